@@ -1,0 +1,1 @@
+"""retask operator console: viser scene, GUI and JSON websocket API on top of sim2d.Session."""

@@ -1,0 +1,29 @@
+"""``retask`` command line: ``check`` (core), ``sim`` (sim2d headless runner), ``console`` (operator console)."""
+
+from __future__ import annotations
+
+import sys
+
+USAGE = "usage: retask {check,sim,console} ...  (retask COMMAND --help for details)"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(USAGE)
+        return 0 if argv else 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd == "check":
+        from core.check import main as run
+    elif cmd == "sim":
+        from sim2d.runner import main as run
+    elif cmd == "console":
+        from console.app import main as run
+    else:
+        print(f"retask: unknown command {cmd!r}\n{USAGE}", file=sys.stderr)
+        return 2
+    return run(rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,53 @@
+"""Control-affine robot models: the paper's Eqn. 1, x_{t+1} = f(x) + g(x) u, with box bounds on u.
+
+Models are written in continuous time, xdot = drift(x) + input_matrix(x) u; ``discrete`` gives the
+paper's discrete form for a step dt (f(x) = x + dt drift(x), g(x) = dt input_matrix(x)). The CBF-QP
+uses the continuous form, the simulator integrates it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class Model(Protocol):
+    state_names: tuple[str, ...]
+    control_names: tuple[str, ...]
+    u_min: np.ndarray
+    u_max: np.ndarray
+
+    def drift(self, x: np.ndarray) -> np.ndarray: ...
+
+    def input_matrix(self, x: np.ndarray) -> np.ndarray: ...
+
+
+def discrete(model: Model, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's (f(x), g(x)) for one step of length dt (explicit Euler)."""
+    return x + dt * model.drift(x), dt * model.input_matrix(x)
+
+
+@dataclass(frozen=True)
+class PointRobot:
+    """Single integrator in the plane with |u_i| <= u_max: the paper's running example."""
+
+    speed: float = 1.0
+    state_names: tuple[str, ...] = ("x", "y")
+    control_names: tuple[str, ...] = ("vx", "vy")
+
+    @property
+    def u_min(self) -> np.ndarray:
+        return np.full(2, -self.speed)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.full(2, self.speed)
+
+    def drift(self, x: np.ndarray) -> np.ndarray:
+        return np.zeros(2)
+
+    def input_matrix(self, x: np.ndarray) -> np.ndarray:
+        return np.eye(2)
