@@ -1,0 +1,856 @@
+"""Büchi automata for the runtime: Spot does the translation, this module makes them cheap to run.
+
+Why a wrapper: the runtime evaluates edges every control step (50 ms budget, most of it for the QP).
+Iterating Spot's ``aut.out(s)`` costs ~1 µs per edge and evaluating BDD labels needs a valuation BDD per
+step, so every label is compiled **once** into cubes -- ``(pos, neg)`` integer bit masks over ``aps`` -- and
+adjacency is kept in plain tuples. Everything a query needs (distance to acceptance, forward reachability,
+propositions on reachable edges) is precomputed at construction, so queries are integer operations.
+
+Acceptance: every :class:`Automaton` has one transition-based Büchi condition. Automata with generalised
+Büchi acceptance (an explicit product has one set per component) are degeneralised with Spot
+(``spot.degeneralize_tba``), so ``distance`` keeps its plain meaning: edges to take until an accepting edge
+that lies on a cycle has been traversed. The implicit product keeps components apart and sums their
+distances instead.
+
+Timeouts: Spot's Python binding holds the GIL for the whole of a C++ call (measured: a 1 s ``translate`` in a
+worker thread stops every other Python thread for that second), so neither a thread with a deadline nor
+``join(timeout)`` can bound it, and a background translation stalls the control loop. A budgeted translation
+(:func:`translate_with_budget`) therefore runs in a helper **process** (started on demand, reused, killed on
+timeout) and comes back as HOA text; waiting on the pipe releases the GIL, so the loop keeps running.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import select
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from typing import NamedTuple
+
+import spot
+from spot import buddy  # spot's bundled buddy (a bare `import buddy` only works after `import spot`)
+
+from core.errors import RetaskError
+
+__all__ = [
+    "UNREACHABLE",
+    "Automaton",
+    "Edge",
+    "ImplicitProduct",
+    "are_equivalent",
+    "cache_info",
+    "clear_cache",
+    "exclusive_word",
+    "from_hoa",
+    "product",
+    "product_or",
+    "start_budget_worker",
+    "stop_budget_worker",
+    "translate",
+    "translate_with_budget",
+]
+
+UNREACHABLE = 10**9
+"""``distance`` of a state from which no accepting cycle is reachable."""
+
+TRANSLATE_OPTIONS: tuple[str, ...] = ("Buchi", "deterministic", "high")
+"""Transition-based Büchi, deterministic when Spot can. 'high' costs ~0.1 ms more than 'low' per small
+response formula and gives the smallest automata, so it is kept."""
+
+
+class Edge(NamedTuple):
+    """One cube of a Spot edge label: enabled under valuation ``m`` iff ``m & pos == pos and not m & neg``.
+
+    ``pos``/``neg`` are bit masks over the automaton's ``aps`` (bit i is ``aps[i]``); a ``true`` label has
+    ``pos == neg == 0``. A label with several cubes gives several Edges (ISOP cubes may overlap).
+    ``acc`` tells whether the Spot edge carries the Büchi mark.
+    """
+
+    src: int
+    dst: int
+    pos: int
+    neg: int
+    acc: bool
+
+
+def _bits_to_indices(bits: int) -> list[int]:
+    out = []
+    while bits:
+        low = bits & -bits
+        out.append(low.bit_length() - 1)
+        bits ^= low
+    return out
+
+
+class Automaton:
+    """An immutable, precompiled view of a Spot ``twa_graph`` with one Büchi acceptance set.
+
+    Build with :func:`translate`, :func:`product`, :func:`from_hoa` or ``Automaton(twa)``. Do not mutate
+    ``.twa`` afterwards: the compiled tables would no longer describe it.
+    """
+
+    __slots__ = (
+        "_twa", "_aps", "_bit", "_initial", "_n", "_num_edges", "_out", "_fast", "_dist", "_good",
+        "_scc", "_reach_bits", "_reach_pos", "_reach_neg", "_ltl", "_pairs", "_hoa", "_build_ms",
+    )
+
+    def __init__(self, twa, *, ltl: str | None = None, pairs: Sequence[tuple[int, ...]] | None = None):
+        t0 = time.perf_counter()
+        twa, pairs = _to_buchi(twa, pairs)
+        acc = twa.acc()
+        if acc.is_t():
+            def is_acc(m) -> bool:
+                return True
+        elif acc.is_f():
+            def is_acc(m) -> bool:
+                return False
+        else:  # is_buchi, or a disjunction of Inf sets: a single edge mark decides
+            def is_acc(m) -> bool:
+                return bool(m) and acc.accepting(m)
+        d = twa.get_dict()
+        aps = tuple(str(ap) for ap in twa.ap())
+        var_bit = {d.varnum(ap): 1 << i for i, ap in enumerate(twa.ap())}
+        n = twa.num_states()
+        cube_cache: dict[int, tuple[tuple[int, int], ...]] = {}
+        out: list[tuple[Edge, ...]] = []
+        num_edges = 0
+        for s in range(n):
+            row: list[Edge] = []
+            for e in twa.out(s):
+                num_edges += 1
+                cond = e.cond
+                key = cond.id()
+                cubes = cube_cache.get(key)
+                if cubes is None:
+                    cubes = _cubes(cond, var_bit)
+                    cube_cache[key] = cubes
+                a = is_acc(e.acc)
+                dst = e.dst
+                for pos, neg in cubes:
+                    row.append(Edge(s, dst, pos, neg, a))
+            out.append(tuple(row))
+        setattr_ = object.__setattr__
+        setattr_(self, "_twa", twa)
+        setattr_(self, "_aps", aps)
+        setattr_(self, "_bit", {name: 1 << i for i, name in enumerate(aps)})
+        setattr_(self, "_initial", twa.get_init_state_number())
+        setattr_(self, "_n", n)
+        setattr_(self, "_num_edges", num_edges)
+        setattr_(self, "_out", tuple(out))
+        setattr_(self, "_fast", tuple(tuple((e.pos, e.neg, e.dst) for e in row) for row in out))
+        setattr_(self, "_ltl", ltl)
+        setattr_(self, "_pairs", None if pairs is None else tuple(tuple(p) for p in pairs))
+        setattr_(self, "_hoa", None)
+        self._analyse()
+        setattr_(self, "_build_ms", (time.perf_counter() - t0) * 1e3)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("Automaton is immutable")
+
+    def __repr__(self) -> str:
+        what = f" {self._ltl!r}" if self._ltl is not None else ""
+        return f"<Automaton{what}: {self._n} states, {self._num_edges} edges, aps={self._aps}>"
+
+    # -- construction-time analysis ------------------------------------------------------------------
+    def _analyse(self) -> None:
+        """SCCs (Tarjan, iterative), accepting-cycle distance (backward BFS), reachability DP over SCCs."""
+        n, out = self._n, self._out
+        succ = [sorted({e.dst for e in row}) for row in out]
+        index = [-1] * n
+        low = [0] * n
+        on_stack = [False] * n
+        scc = [-1] * n
+        stack: list[int] = []
+        sccs: list[list[int]] = []  # in reverse topological order (sinks first)
+        counter = 0
+        for root in range(n):
+            if index[root] != -1:
+                continue
+            work = [(root, 0)]
+            index[root] = low[root] = counter
+            counter += 1
+            stack.append(root)
+            on_stack[root] = True
+            while work:
+                v, i = work[-1]
+                sv = succ[v]
+                if i < len(sv):
+                    work[-1] = (v, i + 1)
+                    w = sv[i]
+                    if index[w] == -1:
+                        index[w] = low[w] = counter
+                        counter += 1
+                        stack.append(w)
+                        on_stack[w] = True
+                        work.append((w, 0))
+                    elif on_stack[w] and index[w] < low[v]:
+                        low[v] = index[w]
+                else:
+                    work.pop()
+                    if work:
+                        u = work[-1][0]
+                        if low[v] < low[u]:
+                            low[u] = low[v]
+                    if low[v] == index[v]:
+                        comp = []
+                        while True:
+                            w = stack.pop()
+                            on_stack[w] = False
+                            scc[w] = len(sccs)
+                            comp.append(w)
+                            if w == v:
+                                break
+                        sccs.append(comp)
+        # accepting edges on a cycle: accepting and inside one SCC (self-loops included)
+        good = frozenset((e.src, e.dst) for row in out for e in row if e.acc and scc[e.src] == scc[e.dst])
+        dist = [UNREACHABLE] * n
+        pred: list[list[int]] = [[] for _ in range(n)]
+        for s in range(n):
+            for d in succ[s]:
+                pred[d].append(s)
+        frontier = sorted({s for s, _ in good})
+        for s in frontier:
+            dist[s] = 1
+        level = 1
+        while frontier:
+            level += 1
+            nxt = []
+            for v in frontier:
+                for u in pred[v]:
+                    if dist[u] == UNREACHABLE:
+                        dist[u] = level
+                        nxt.append(u)
+            frontier = nxt
+        # forward reachability, and literals on reachable edges, per SCC (sinks come first)
+        c_bits = [0] * len(sccs)
+        c_pos = [0] * len(sccs)
+        c_neg = [0] * len(sccs)
+        for c, comp in enumerate(sccs):
+            bits = pos = neg = 0
+            for s in comp:
+                bits |= 1 << s
+                for e in out[s]:
+                    pos |= e.pos
+                    neg |= e.neg
+                    dc = scc[e.dst]
+                    if dc != c:
+                        bits |= c_bits[dc]
+                        pos |= c_pos[dc]
+                        neg |= c_neg[dc]
+            c_bits[c], c_pos[c], c_neg[c] = bits, pos, neg
+        setattr_ = object.__setattr__
+        setattr_(self, "_scc", tuple(scc))
+        setattr_(self, "_good", good)
+        setattr_(self, "_dist", tuple(dist))
+        setattr_(self, "_reach_bits", tuple(c_bits[scc[s]] for s in range(n)))
+        setattr_(self, "_reach_pos", tuple(c_pos[scc[s]] for s in range(n)))
+        setattr_(self, "_reach_neg", tuple(c_neg[scc[s]] for s in range(n)))
+
+    # -- public surface ------------------------------------------------------------------------------
+    @property
+    def aps(self) -> tuple[str, ...]:
+        """Atomic propositions; bit i of every mask is ``aps[i]``."""
+        return self._aps
+
+    @property
+    def initial(self) -> int:
+        return self._initial
+
+    @property
+    def num_states(self) -> int:
+        return self._n
+
+    @property
+    def num_edges(self) -> int:
+        """Spot edges (a label with several cubes counts once)."""
+        return self._num_edges
+
+    @property
+    def twa(self):
+        """The underlying ``spot.twa_graph`` (for products and language checks; do not mutate)."""
+        return self._twa
+
+    @property
+    def ltl(self) -> str | None:
+        """The LTL text this automaton was translated from, if any."""
+        return self._ltl
+
+    @property
+    def pairs(self) -> tuple[tuple[int, ...], ...] | None:
+        """For a product: ``pairs[s] = (left_state, right_state)``; None otherwise."""
+        return self._pairs
+
+    @property
+    def build_ms(self) -> float:
+        """Time spent compiling the Spot automaton into this object (not the translation)."""
+        return self._build_ms
+
+    def hoa(self) -> str:
+        """The automaton in HOA format (computed once)."""
+        if self._hoa is None:
+            object.__setattr__(self, "_hoa", self._twa.to_str("hoa"))
+        return self._hoa
+
+    def edges_from(self, s: int) -> tuple[Edge, ...]:
+        return self._out[s]
+
+    def edges(self) -> Iterable[Edge]:
+        for row in self._out:
+            yield from row
+
+    def mask(self, true_aps: Iterable[str] | Mapping[str, bool]) -> int:
+        """Bit mask of the true propositions; names this automaton does not use are ignored."""
+        bit = self._bit
+        m = 0
+        if isinstance(true_aps, Mapping):
+            for name, value in true_aps.items():
+                if value:
+                    m |= bit.get(name, 0)
+        else:
+            for name in true_aps:
+                m |= bit.get(name, 0)
+        return m
+
+    def names(self, bits: int) -> frozenset[str]:
+        """The propositions named by a bit mask (e.g. ``Edge.pos``)."""
+        aps = self._aps
+        return frozenset(aps[i] for i in _bits_to_indices(bits))
+
+    def step(self, states: Iterable[int], mask: int) -> frozenset[int]:
+        """Successors of ``states`` under the full valuation ``mask``."""
+        fast = self._fast
+        nxt = set()
+        for s in states:
+            for pos, neg, dst in fast[s]:
+                if mask & pos == pos and not mask & neg:
+                    nxt.add(dst)
+        return frozenset(nxt)
+
+    def enabled(self, s: int, mask: int) -> tuple[Edge, ...]:
+        """Edges (cubes) out of ``s`` enabled under the full valuation ``mask``."""
+        return tuple(e for e in self._out[s] if mask & e.pos == e.pos and not mask & e.neg)
+
+    def consistent(self, s: int, known: int, values: int) -> tuple[Edge, ...]:
+        """Edges out of ``s`` whose cube agrees with a partial valuation.
+
+        ``known`` marks the propositions whose truth is fixed (observed events), ``values`` their truth.
+        What an edge still needs from the rest is ``e.pos & ~known`` (must become true) and
+        ``e.neg & ~known`` (must stay false).
+        """
+        tv = values & known
+        return tuple(e for e in self._out[s] if e.pos & known & ~tv == 0 and not e.neg & tv)
+
+    def distance(self, s: int) -> int:
+        """Edges to take from ``s`` until an accepting edge on a cycle is traversed (>= 1), or UNREACHABLE."""
+        return self._dist[s]
+
+    def min_distance(self, states: Iterable[int]) -> int:
+        dist = self._dist
+        return min((dist[s] for s in states), default=UNREACHABLE)
+
+    def distance_via(self, e: Edge) -> int:
+        """The distance achieved from ``e.src`` by taking ``e`` first.
+
+        1 if ``e`` is an accepting edge on a cycle, else ``1 + distance(e.dst)``; so
+        ``distance(s) == min(distance_via(e) for e in edges_from(s))``.
+        """
+        if e.acc and (e.src, e.dst) in self._good:
+            return 1
+        d = self._dist[e.dst]
+        return UNREACHABLE if d >= UNREACHABLE else d + 1
+
+    def is_accepting_cycle_edge(self, e: Edge) -> bool:
+        return e.acc and (e.src, e.dst) in self._good
+
+    def reachable(self, states: Iterable[int]) -> frozenset[int]:
+        """Forward closure of ``states`` (the states included)."""
+        rb = self._reach_bits
+        bits = 0
+        for s in states:
+            bits |= rb[s]
+        return frozenset(_bits_to_indices(bits))
+
+    def reachable_aps(self, states: Iterable[int]) -> frozenset[str]:
+        """Propositions that appear as a positive literal on an edge whose source is reachable."""
+        rp = self._reach_pos
+        bits = 0
+        for s in states:
+            bits |= rp[s]
+        return self.names(bits)
+
+    def reachable_literals(self, states: Iterable[int]) -> frozenset[str]:
+        """Literals (``"a"``, ``"!a"``) on edges whose source is reachable from ``states``."""
+        rp, rn = self._reach_pos, self._reach_neg
+        pos = neg = 0
+        for s in states:
+            pos |= rp[s]
+            neg |= rn[s]
+        return self.names(pos) | frozenset("!" + a for a in self.names(neg))
+
+    def rerooted(self, s: int) -> Automaton:
+        """The same automaton started in state ``s`` (state numbers unchanged)."""
+        twa = spot.make_twa_graph(self._twa, spot.twa_prop_set.all())
+        twa.set_init_state(s)
+        return Automaton(twa, ltl=None, pairs=self._pairs)
+
+
+def _cubes(cond, var_bit: Mapping[int, int]) -> tuple[tuple[int, int], ...]:
+    """A BDD label as an irredundant sum of cubes, each (must-true, must-false) bits."""
+    if cond == buddy.bddtrue:
+        return ((0, 0),)
+    isop = spot.minato_isop(cond)
+    out = []
+    c = isop.next()
+    while c != buddy.bddfalse:
+        pos = neg = 0
+        x = c
+        while x != buddy.bddtrue:
+            v = buddy.bdd_var(x)
+            lo = buddy.bdd_low(x)
+            if lo == buddy.bddfalse:
+                pos |= var_bit[v]
+                x = buddy.bdd_high(x)
+            else:
+                neg |= var_bit[v]
+                x = lo
+        out.append((pos, neg))
+        c = isop.next()
+    return tuple(out)
+
+
+def _to_buchi(twa, pairs):
+    """Bring any acceptance to one Büchi set (or t/f), keeping the product pairs through degeneralisation."""
+    acc = twa.acc()
+    if acc.is_t() or acc.is_f() or acc.is_buchi():
+        return twa, pairs
+    code = twa.get_acceptance()
+    if acc.is_generalized_buchi():
+        src = twa
+    elif code.used_inf_fin_sets()[1] == 0 and all(
+        d.used_sets().count() == 1 for d in code.top_disjuncts()
+    ):
+        # Inf(0) | Inf(1) | ...: one edge mark decides, just rename every mark to set 0
+        twa = spot.make_twa_graph(twa, spot.twa_prop_set.all())
+        for e in twa.edges():
+            e.acc = spot.mark_t([0]) if e.acc else spot.mark_t([])
+        twa.set_buchi()
+        return twa, pairs
+    else:
+        src = spot.to_generalized_buchi(twa)
+        pairs = None
+    deg = spot.degeneralize_tba(src)
+    if pairs is not None:
+        orig = deg.get_original_states()
+        if orig is None or len(orig) != deg.num_states():
+            pairs = None
+        else:
+            pairs = [pairs[o] for o in orig]
+    return deg, pairs
+
+
+# -- translation and its cache -----------------------------------------------------------------------
+_lock = threading.Lock()
+_by_text: dict[str, Automaton] = {}
+_by_norm: dict[str, Automaton] = {}
+_inflight: dict[str, threading.Event] = {}
+_stats = {"hits": 0, "misses": 0}
+
+
+def clear_cache() -> None:
+    """Forget every cached translation (benchmarks use it to measure cold translation)."""
+    with _lock:
+        _by_text.clear()
+        _by_norm.clear()
+
+
+def cache_info() -> dict:
+    with _lock:
+        return {"texts": len(_by_text), "formulas": len(_by_norm), **_stats}
+
+
+def _parse(ltl: str):
+    try:
+        f = spot.formula(ltl)
+    except (SyntaxError, RuntimeError, ValueError) as exc:
+        msg = str(exc).strip().replace("\n\n", "\n")
+        raise RetaskError(f"Spot cannot parse LTL {ltl!r}: {msg}", kind="automaton") from None
+    if not f.is_ltl_formula():
+        raise RetaskError(f"not an LTL formula: {ltl!r}", kind="automaton")
+    return f
+
+
+def _check_size(aut: Automaton, ltl: str, max_states: int | None, ms: float | None) -> None:
+    if max_states is not None and aut.num_states > max_states:
+        took = f" in {ms:.1f} ms" if ms is not None else ""
+        raise RetaskError(
+            f"automaton for {ltl!r} has {aut.num_states} states ({aut.num_edges} edges){took}, "
+            f"over the cap of {max_states}",
+            kind="budget",
+        )
+
+
+def _lookup(ltl: str):
+    """(cached automaton or None, normalised text or None). Parses only on a text miss."""
+    with _lock:
+        hit = _by_text.get(ltl)
+        if hit is not None:
+            _stats["hits"] += 1
+            return hit, None, None
+    f = _parse(ltl)
+    norm = str(f)
+    with _lock:
+        hit = _by_norm.get(norm)
+        if hit is not None:
+            _by_text[ltl] = hit
+            _stats["hits"] += 1
+        return hit, norm, f
+
+
+def _claim(ltl: str, norm: str):
+    """(cached automaton, None), or (None, event to wait for), or (None, None): this thread translates."""
+    with _lock:
+        hit = _by_norm.get(norm)
+        if hit is not None:
+            _by_text[ltl] = hit
+            return hit, None
+        ev = _inflight.get(norm)
+        if ev is None:
+            _inflight[norm] = threading.Event()
+        return None, ev
+
+
+def _publish(ltl: str, norm: str, aut: Automaton | None) -> None:
+    with _lock:
+        if aut is not None:
+            _by_norm[norm] = aut
+            _by_text[ltl] = aut
+            _by_text.setdefault(norm, aut)
+            _stats["misses"] += 1
+        ev = _inflight.pop(norm, None)
+    if ev is not None:
+        ev.set()
+
+
+def translate(ltl: str, *, timeout_s: float | None = None, max_states: int | None = None) -> Automaton:
+    """LTL text -> transition-based Büchi :class:`Automaton` (deterministic when Spot can), cached.
+
+    The cache is keyed by the text and by Spot's normalised formula, so an identical formula is never
+    translated twice (also not by two threads at once). ``max_states`` raises RetaskError(kind="budget")
+    with the measured size; the automaton stays cached. ``timeout_s`` runs the translation through
+    :func:`translate_with_budget` (a helper process), because an in-process Spot call cannot be interrupted.
+    Parse errors raise RetaskError(kind="automaton").
+    """
+    if timeout_s is not None:
+        return translate_with_budget(ltl, timeout_s, max_states)
+    while True:
+        hit, norm, f = _lookup(ltl)
+        if hit is not None:
+            _check_size(hit, ltl, max_states, None)
+            return hit
+        hit, ev = _claim(ltl, norm)
+        if hit is not None:
+            _check_size(hit, ltl, max_states, None)
+            return hit
+        if ev is None:
+            break
+        ev.wait()
+    aut = None
+    try:
+        t0 = time.perf_counter()
+        twa = spot.translate(f, *TRANSLATE_OPTIONS)
+        aut = Automaton(twa, ltl=ltl)
+        ms = (time.perf_counter() - t0) * 1e3
+    finally:
+        _publish(ltl, norm, aut)
+    _check_size(aut, ltl, max_states, ms)
+    return aut
+
+
+def from_hoa(text: str, *, ltl: str | None = None) -> Automaton:
+    """Parse HOA text (e.g. :meth:`Automaton.hoa`) back into an Automaton."""
+    try:
+        twa = spot.automaton(text)
+    except (SyntaxError, RuntimeError, ValueError) as exc:
+        raise RetaskError(f"bad HOA automaton: {str(exc).strip()}", kind="automaton") from None
+    return Automaton(twa, ltl=ltl)
+
+
+# -- budgeted translation in a helper process ----------------------------------------------------------
+_WORKER_CODE = r"""
+import json, sys, time
+import spot
+out = sys.stdout
+out.write('{"ready": true}\n'); out.flush()
+for line in sys.stdin:
+    req = json.loads(line)
+    t0 = time.perf_counter()
+    try:
+        aut = spot.translate(req["ltl"], *req["opts"])
+        ms = (time.perf_counter() - t0) * 1e3
+        n, m = aut.num_states(), aut.num_edges()
+        cap = req.get("max_states")
+        if cap is not None and n > cap:
+            resp = {"ok": False, "kind": "budget", "states": n, "edges": m, "ms": ms}
+        else:
+            resp = {"ok": True, "hoa": aut.to_str("hoa"), "states": n, "edges": m, "ms": ms}
+    except Exception as exc:
+        resp = {"ok": False, "kind": "automaton", "error": str(exc)}
+    out.write(json.dumps(resp) + "\n"); out.flush()
+"""
+
+
+class _Worker:
+    """One helper process that translates LTL and answers with HOA text, one JSON line per request."""
+
+    def __init__(self) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _WORKER_CODE],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, bufsize=0,
+        )
+        self.buf = b""
+        line = self.readline(time.monotonic() + 30.0)
+        if line is None or not json.loads(line).get("ready"):
+            self.kill()
+            raise RetaskError("the Spot helper process did not start", kind="automaton")
+
+    def readline(self, deadline: float) -> bytes | None:
+        """One line from the worker, or None when the deadline passes first (or the worker died)."""
+        fd = self.proc.stdout.fileno()
+        while b"\n" not in self.buf:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            ready, _, _ = select.select([fd], [], [], left)
+            if not ready:
+                return None
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                return None
+            self.buf += chunk
+        line, _, self.buf = self.buf.partition(b"\n")
+        return line
+
+    def request(self, req: dict, deadline: float) -> dict | None:
+        self.proc.stdin.write((json.dumps(req) + "\n").encode())
+        self.proc.stdin.flush()
+        line = self.readline(deadline)
+        return None if line is None else json.loads(line)
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+
+
+_worker_lock = threading.Lock()
+_worker: _Worker | None = None
+
+
+def start_budget_worker() -> None:
+    """Start the helper process now (~0.1 s, importing Spot) so the first budgeted call does not pay it."""
+    global _worker
+    with _worker_lock:
+        if _worker is None or _worker.proc.poll() is not None:
+            _worker = _Worker()
+
+
+def stop_budget_worker() -> None:
+    global _worker
+    with _worker_lock:
+        if _worker is not None:
+            _worker.kill()
+            _worker = None
+
+
+atexit.register(stop_budget_worker)
+
+
+def translate_with_budget(ltl: str, timeout_s: float, max_states: int | None = None) -> Automaton:
+    """Like :func:`translate` but gives up after ``timeout_s`` seconds or above ``max_states`` states.
+
+    Cached formulas return at once. Otherwise Spot runs in a helper process (see the module docstring for
+    why not a thread); on timeout the process is killed (a fresh one starts on the next call) and
+    RetaskError(kind="budget") is raised. Starting the helper the first time is not counted against the
+    timeout (call :func:`start_budget_worker` early). Safe to call from any thread; the wait releases the GIL.
+    """
+    global _worker
+    while True:
+        hit, norm, _f = _lookup(ltl)
+        if hit is not None:
+            _check_size(hit, ltl, max_states, None)
+            return hit
+        hit, ev = _claim(ltl, norm)
+        if hit is not None:
+            _check_size(hit, ltl, max_states, None)
+            return hit
+        if ev is None:
+            break
+        if not ev.wait(timeout_s):
+            raise RetaskError(f"translation of {ltl!r} did not finish within {timeout_s:g} s", kind="budget")
+    aut = None
+    try:
+        with _worker_lock:
+            if _worker is None or _worker.proc.poll() is not None:
+                _worker = _Worker()
+            t0 = time.perf_counter()
+            resp = _worker.request({"ltl": norm, "opts": list(TRANSLATE_OPTIONS), "max_states": max_states},
+                                   time.monotonic() + timeout_s)
+            ms = (time.perf_counter() - t0) * 1e3
+            if resp is None:
+                _worker.kill()
+                _worker = None
+                raise RetaskError(
+                    f"translation of {ltl!r} did not finish within {timeout_s:g} s "
+                    f"(stopped after {ms:.0f} ms)",
+                    kind="budget",
+                )
+        if not resp["ok"]:
+            if resp["kind"] == "budget":
+                raise RetaskError(
+                    f"automaton for {ltl!r} has {resp['states']} states ({resp['edges']} edges) after "
+                    f"{resp['ms']:.1f} ms, over the cap of {max_states}",
+                    kind="budget",
+                )
+            raise RetaskError(f"Spot failed on {ltl!r}: {resp.get('error', '')}", kind="automaton")
+        aut = Automaton(spot.automaton(resp["hoa"]), ltl=ltl)
+    finally:
+        _publish(ltl, norm, aut)
+    return aut
+
+
+# -- products and language helpers ------------------------------------------------------------------
+def product(a: Automaton, b: Automaton, a_state: int | None = None, b_state: int | None = None) -> Automaton:
+    """Explicit synchronous product (language ∩), started from ``(a_state, b_state)`` (default: initials).
+
+    Alphabets may differ (Spot takes the union). The result is degeneralised back to one Büchi set;
+    ``.pairs[s]`` gives the ``(a_state, b_state)`` of product state ``s``.
+    """
+    ls = a.initial if a_state is None else a_state
+    rs = b.initial if b_state is None else b_state
+    _check_state(a, ls)
+    _check_state(b, rs)
+    twa = spot.product(a.twa, b.twa, ls, rs)
+    return Automaton(twa, pairs=list(twa.get_product_states()))
+
+
+def product_or(
+    a: Automaton, b: Automaton, a_state: int | None = None, b_state: int | None = None
+) -> Automaton:
+    """Explicit product for the union of the languages (either run accepting), from chosen states."""
+    ls = a.initial if a_state is None else a_state
+    rs = b.initial if b_state is None else b_state
+    _check_state(a, ls)
+    _check_state(b, rs)
+    twa = spot.product_or(a.twa, b.twa, ls, rs)
+    return Automaton(twa, pairs=list(twa.get_product_states()))
+
+
+def _check_state(a: Automaton, s: int) -> None:
+    if not 0 <= s < a.num_states:
+        raise RetaskError(f"state {s} is not in an automaton with {a.num_states} states", kind="automaton")
+
+
+def are_equivalent(a: Automaton, b: Automaton) -> bool:
+    """Same language (Spot's ``are_equivalent``)."""
+    return bool(spot.are_equivalent(a.twa, b.twa))
+
+
+def exclusive_word(a: Automaton, b: Automaton) -> str | None:
+    """A lasso word accepted by exactly one of the two, in Spot's syntax (``a & !b; cycle{b}``), or None."""
+    w = a.twa.exclusive_word(b.twa)
+    if w is None:
+        return None
+    w.simplify()
+    return str(w)
+
+
+# -- implicit product ----------------------------------------------------------------------------------
+class ImplicitProduct:
+    """The product of independent components, run without building it: the state is one state set per
+    component. Per-step work is linear in the number of components. ``distance`` is the sum of the
+    component distances (each component must still meet its own accepting cycle)."""
+
+    __slots__ = ("components", "aps", "_where")
+
+    def __init__(self, components: Sequence[Automaton]):
+        object.__setattr__(self, "components", tuple(components))
+        where: dict[str, list[tuple[int, int]]] = {}
+        for i, c in enumerate(self.components):
+            for j, name in enumerate(c.aps):
+                where.setdefault(name, []).append((i, 1 << j))
+        object.__setattr__(self, "aps", tuple(where))
+        object.__setattr__(self, "_where", {k: tuple(v) for k, v in where.items()})
+
+    def __setattr__(self, name, value):
+        raise AttributeError("ImplicitProduct is immutable")
+
+    def __len__(self) -> int:
+        return len(self.components)
+
+    @property
+    def initial(self) -> tuple[frozenset[int], ...]:
+        return tuple(frozenset((c.initial,)) for c in self.components)
+
+    def masks(self, valuation: Iterable[str] | Mapping[str, bool]) -> tuple[int, ...]:
+        """One mask per component from the set of true names (or a name -> bool mapping)."""
+        masks = [0] * len(self.components)
+        where = self._where
+        names = (k for k, v in valuation.items() if v) if isinstance(valuation, Mapping) else valuation
+        for name in names:
+            for i, bit in where.get(name, ()):
+                masks[i] |= bit
+        return tuple(masks)
+
+    def step(self, state: Sequence[frozenset[int]], valuation) -> tuple[frozenset[int], ...]:
+        """Advance every component; ``valuation`` is a masks tuple from :meth:`masks` or true names."""
+        if not (isinstance(valuation, tuple) and (not valuation or isinstance(valuation[0], int))):
+            valuation = self.masks(valuation)
+        return tuple(c.step(s, m) for c, s, m in zip(self.components, state, valuation, strict=True))
+
+    def distance(self, state: Sequence[frozenset[int]]) -> int:
+        total = 0
+        for c, s in zip(self.components, state, strict=True):
+            d = c.min_distance(s)
+            if d >= UNREACHABLE:
+                return UNREACHABLE
+            total += d
+        return total
+
+    def enabled(self, state: Sequence[frozenset[int]], masks: Sequence[int]) -> tuple[tuple[Edge, ...], ...]:
+        """Per component, the edges enabled from its current states."""
+        out = []
+        for c, states, m in zip(self.components, state, masks, strict=True):
+            if len(states) == 1:
+                (s,) = states
+                out.append(c.enabled(s, m))
+            else:
+                out.append(tuple(e for s in states for e in c.enabled(s, m)))
+        return tuple(out)
+
+    def reachable_aps(self, state: Sequence[frozenset[int]]) -> frozenset[str]:
+        out: frozenset[str] = frozenset()
+        for c, s in zip(self.components, state, strict=True):
+            out |= c.reachable_aps(s)
+        return out
+
+    def explicit(self, state: Sequence[frozenset[int]] | None = None) -> Automaton:
+        """The explicit product (tests, small cases), from ``state`` (singleton sets) or the initials."""
+        if not self.components:
+            return translate("true")
+        starts = [c.initial for c in self.components] if state is None else [_single(s) for s in state]
+        acc = self.components[0].rerooted(starts[0]) if starts[0] != self.components[0].initial \
+            else self.components[0]
+        for c, s in zip(self.components[1:], starts[1:], strict=True):
+            acc = product(acc, c, None, s)
+        return acc
+
+
+def _single(states: frozenset[int]) -> int:
+    if len(states) != 1:
+        raise RetaskError("explicit(): every component must be in exactly one state", kind="automaton")
+    (s,) = states
+    return s
