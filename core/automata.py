@@ -392,6 +392,13 @@ class Automaton:
             neg |= rn[s]
         return self.names(pos) | frozenset("!" + a for a in self.names(neg))
 
+    def _replace_pairs(self, pairs: Sequence[tuple[int, ...]]) -> Automaton:
+        new = object.__new__(Automaton)
+        for slot in Automaton.__slots__:
+            object.__setattr__(new, slot, getattr(self, slot))
+        object.__setattr__(new, "_pairs", tuple(tuple(p) for p in pairs))
+        return new
+
     def rerooted(self, s: int) -> Automaton:
         """The same automaton started in state ``s`` (state numbers unchanged)."""
         twa = spot.make_twa_graph(self._twa, spot.twa_prop_set.all())
@@ -838,15 +845,20 @@ class ImplicitProduct:
         return out
 
     def explicit(self, state: Sequence[frozenset[int]] | None = None) -> Automaton:
-        """The explicit product (tests, small cases), from ``state`` (singleton sets) or the initials."""
+        """The explicit product (tests, small cases), from ``state`` (singleton sets) or the initials.
+
+        Its ``.pairs[s]`` is the k-tuple of component states of product state ``s``.
+        """
         if not self.components:
             return translate("true")
         starts = [c.initial for c in self.components] if state is None else [_single(s) for s in state]
-        acc = self.components[0].rerooted(starts[0]) if starts[0] != self.components[0].initial \
-            else self.components[0]
+        first = self.components[0]
+        acc = first.rerooted(starts[0]) if starts[0] != first.initial else first
+        flat: list[tuple[int, ...]] = [(s,) for s in range(acc.num_states)]
         for c, s in zip(self.components[1:], starts[1:], strict=True):
             acc = product(acc, c, None, s)
-        return acc
+            flat = [(*flat[left], right) for left, right in acc.pairs]
+        return acc._replace_pairs(flat)
 
 
 def _single(states: frozenset[int]) -> int:
