@@ -1,0 +1,80 @@
+"""Scale of the automaton layer: k independent obligations G(e_i -> F p_i), k = 2, 4, ..., 20.
+
+prep: translate every conjunct cold (cache cleared) and build the ImplicitProduct (median of 5).
+step: what the runtime does per control step on the automata -- component masks from the observed events,
+the edges consistent with them (what each still needs from the controlled p_i), one full valuation,
+``step`` and ``distance`` -- median over 2000 random steps. Targets at k = 20: prep <= 100 ms, step <= 2 ms.
+A monolithic translation would have 2^k states (> 60 s at k = 8 already, see NOTES).
+
+    python bench/scale.py [--json] [--steps N]
+"""
+
+from __future__ import annotations
+
+import random
+import sys
+
+from _common import emit, median, percentile, timed
+
+from core import automata as A
+
+
+def prep(k: int) -> A.ImplicitProduct:
+    A.clear_cache()
+    return A.ImplicitProduct(tuple(A.translate(f"G(e{i} -> F p{i})") for i in range(k)))
+
+
+def run(k: int, steps: int, rng: random.Random) -> dict:
+    prep_ms = median(timed(lambda: prep(k), 5))
+    ip = prep(k)
+    comps = ip.components
+    events = [f"e{i}" for i in range(k)]
+    # observed bits per component: the events are known, the p_i are the controller's to choose
+    known = tuple(c.mask(events) for c in comps)
+    frames = []
+    for _ in range(steps):
+        on = {e for e in events if rng.random() < 0.1}
+        want = {f"p{i}" for i in range(k) if rng.random() < 0.3}
+        frames.append((on, on | want))
+    state = [ip.initial]
+    it = iter(frames)
+
+    def one_step():
+        on, full = next(it)
+        obs = ip.masks(on)
+        cur = state[0]
+        options = 0
+        for c, states, kn, ob in zip(comps, cur, known, obs, strict=True):
+            for s in states:
+                options += len(c.consistent(s, kn, ob))
+        masks = ip.masks(full)
+        nxt = ip.step(cur, masks)
+        ip.distance(nxt)
+        state[0] = nxt
+        return options
+
+    ts = timed(one_step, steps)
+    return {
+        "k": k,
+        "components": len(comps),
+        "implicit_states": 2**k,
+        "prep_ms": round(prep_ms, 3),
+        "step_median_ms": round(median(ts), 4),
+        "step_p95_ms": round(percentile(ts, 95), 4),
+    }
+
+
+def main(argv: list[str]) -> None:
+    steps = 2000
+    if "--steps" in argv:
+        steps = int(argv[argv.index("--steps") + 1])
+    rng = random.Random(0)
+    A.translate("G(warm -> F up)")  # load Spot's translator once, outside the figures
+    rows = [run(k, steps, rng) for k in range(2, 21, 2)]
+    title = f"k independent G(e_i -> F p_i): cold per-conjunct prep, per-step automaton work ({steps} steps)"
+    emit({"rows": rows}, argv, cols=["k", "implicit_states", "prep_ms", "step_median_ms", "step_p95_ms"],
+         title=title)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
