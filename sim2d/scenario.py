@@ -1,0 +1,374 @@
+"""Scenario files (TOML): the lab's arena, walls, robot start, entities, vocabulary and spec.
+
+Layout (see ``static/scenarios/lab.toml``)::
+
+    name = "lab"
+    spec_file = "../specs/collect.stl"     # or: spec = "..." (inline); the path is relative to this file
+    extends = "other.toml"                 # optional: start from another scenario and override keys
+
+    [arena]            width = 16.0, height = 9.0                      (metres; walls all round)
+    [[walls]]          a = [x, y], b = [x, y], thickness = 0.1          (interior walls)
+    [robot]            x, y, theta (rad), d (m), z (m), beta (cm)       (see sim2d.stretch for units)
+    [entities.NAME]    kind = "object" | "depot" | "cone", x, y, z, radius, height
+    [vocabulary]       events = ["pick"]
+    [vocabulary.lets]  d_obj = "dist(obj1)", theta_obj = "bearing(obj1)", ...
+
+Every error is a ``RetaskError`` naming the file, the key (``entities.obj1.x``) and the problem.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from core.errors import RetaskError
+from core.vocabulary import Vocabulary
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from sim2d.stretch import DEFAULT_LIMITS, STATE_NAMES, StretchLimits
+from sim2d.world import KINDS, RobotStart, Wall, World, _seg_point_dist
+
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_MAX_EXTENDS = 8
+DEFAULT_RADIUS = {"object": 0.04, "depot": 0.25, "cone": 0.1}
+ENTITY_ATTRS = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class EntitySpec:
+    name: str
+    kind: str
+    x: float
+    y: float
+    z: float = 0.0
+    radius: float = 0.05
+    height: float = 0.0
+    """Drawn height (m): a depot's table, a cone's height; an object's z is its grasp height."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: str
+    arena: tuple[float, float]
+    robot: RobotStart
+    entities: tuple[EntitySpec, ...]
+    walls: tuple[Wall, ...] = ()
+    lets: tuple[tuple[str, str], ...] = ()
+    events: tuple[str, ...] = ()
+    spec_text: str | None = None
+    spec_path: str | None = None
+    description: str = ""
+    limits: StretchLimits = DEFAULT_LIMITS
+    vocabulary: Vocabulary = field(default=None, compare=False)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.vocabulary is None:
+            vocab = Vocabulary(
+                state=STATE_NAMES,
+                position=("x", "y"),
+                heading="theta",
+                entities=tuple((e.name, ENTITY_ATTRS) for e in self.entities),
+                lets=self.lets,
+                events=self.events,
+            )
+            object.__setattr__(self, "vocabulary", vocab)
+
+    def entity(self, name: str) -> EntitySpec:
+        for e in self.entities:
+            if e.name == name:
+                return e
+        raise RetaskError(f"{self.path}: no entity {name!r}")
+
+    def world(self, dt: float = 0.05, **kw) -> World:
+        return World(self.arena, self.robot, self.entities, self.walls, limits=self.limits, dt=dt, **kw)
+
+    def with_robot(self, **kw) -> Scenario:
+        """A copy with some robot start values replaced (``x``, ``y``, ``theta``, ``d``, ``z``, ``beta``)."""
+        bad = set(kw) - {"x", "y", "theta", "d", "z", "beta"}
+        if bad:
+            raise RetaskError(f"robot: unknown key(s) {', '.join(sorted(bad))}")
+        clean = {}
+        for k, v in kw.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise RetaskError(f"robot.{k}: expected a finite number, got {v!r}")
+            clean[k] = float(v)
+        sc = replace(self, robot=replace(self.robot, **clean), vocabulary=self.vocabulary)
+        sc.world()  # validates the new start
+        return sc
+
+    def with_spec(self, text: str, path: str | None = None) -> Scenario:
+        return replace(self, spec_text=text, spec_path=path, vocabulary=self.vocabulary)
+
+
+# ---------------------------------------------------------------- loading
+
+
+class _Reader:
+    def __init__(self, file: str):
+        self.file = file
+
+    def err(self, key: str, problem: str) -> RetaskError:
+        return RetaskError(f"{self.file}: {key}: {problem}", kind="scenario")
+
+    def table(self, data: dict, key: str, *, required: bool = True) -> dict:
+        val = self._lookup(data, key, required)
+        if val is None:
+            return {}
+        if not isinstance(val, dict):
+            raise self.err(key, f"expected a table, got {type(val).__name__}")
+        return val
+
+    def _lookup(self, data: dict, key: str, required: bool):
+        node = data
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                if required:
+                    raise self.err(key, "missing key")
+                return None
+            node = node[part]
+        return node
+
+    def number(self, data: dict, key: str, default: float | None = None, *, positive: bool = False) -> float:
+        val = self._lookup(data, key, default is None)
+        if val is None:
+            return float(default)  # type: ignore[arg-type]
+        if isinstance(val, bool) or not isinstance(val, (int, float)):
+            raise self.err(key, f"expected a number, got {type(val).__name__} {val!r}")
+        f = float(val)
+        if not math.isfinite(f):
+            raise self.err(key, f"expected a finite number, got {val!r}")
+        if positive and f <= 0:
+            raise self.err(key, f"expected a positive number, got {val!r}")
+        return f
+
+    def string(self, data: dict, key: str, default: str | None = None) -> str:
+        val = self._lookup(data, key, default is None)
+        if val is None:
+            return default  # type: ignore[return-value]
+        if not isinstance(val, str):
+            raise self.err(key, f"expected a string, got {type(val).__name__} {val!r}")
+        return val
+
+    def point(self, data: dict, key: str) -> tuple[float, float]:
+        val = self._lookup(data, key, True)
+        if (
+            not isinstance(val, list)
+            or len(val) != 2
+            or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in val)
+        ):
+            raise self.err(key, f"expected [x, y] (two numbers), got {val!r}")
+        if not all(math.isfinite(float(v)) for v in val):
+            raise self.err(key, f"expected finite numbers, got {val!r}")
+        return float(val[0]), float(val[1])
+
+    def unknown(self, data: dict, prefix: str, allowed: set[str]) -> None:
+        for k in data:
+            if k not in allowed:
+                where = f"{prefix}.{k}" if prefix else k
+                raise self.err(where, f"unknown key (expected one of {', '.join(sorted(allowed))})")
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _read_toml(path: Path, depth: int = 0) -> dict:
+    file = str(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise RetaskError(f"{file}: no such scenario file", kind="scenario") from None
+    except OSError as e:
+        raise RetaskError(f"{file}: cannot read: {e.strerror or e}", kind="scenario") from None
+    except tomllib.TOMLDecodeError as e:
+        raise RetaskError(f"{file}: not valid TOML: {e}", kind="scenario") from None
+    except UnicodeDecodeError:
+        raise RetaskError(f"{file}: not valid UTF-8 text", kind="scenario") from None
+    ext = data.pop("extends", None)
+    if ext is not None:
+        if not isinstance(ext, str):
+            raise RetaskError(f"{file}: extends: expected a file name, got {ext!r}", kind="scenario")
+        if depth >= _MAX_EXTENDS:
+            raise RetaskError(
+                f"{file}: extends: chain longer than {_MAX_EXTENDS} (a cycle?)", kind="scenario"
+            )
+        parent = _read_toml(path.parent / ext, depth + 1)
+        # a spec given here replaces the parent's, whichever form either uses
+        if "spec" in data or "spec_file" in data:
+            parent.pop("spec", None)
+            parent.pop("spec_file", None)
+            parent.pop("_spec_base", None)
+        data = _merge(parent, data)
+    if "spec_file" in data and "_spec_base" not in data:
+        data["_spec_base"] = str(path.parent)
+    return data
+
+
+TOP_KEYS = {"name", "description", "spec", "spec_file", "arena", "walls", "robot", "entities", "vocabulary"}
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file. Raises RetaskError naming the file, key and problem."""
+    path = Path(path)
+    file = str(path)
+    data = _read_toml(path)
+    spec_base = data.pop("_spec_base", str(path.parent))
+    r = _Reader(file)
+    r.unknown(data, "", TOP_KEYS)
+
+    name = r.string(data, "name", path.stem)
+    description = r.string(data, "description", "")
+    width = r.number(data, "arena.width", positive=True)
+    height = r.number(data, "arena.height", positive=True)
+    r.unknown(r.table(data, "arena"), "arena", {"width", "height"})
+
+    walls = []
+    raw_walls = data.get("walls", [])
+    if not isinstance(raw_walls, list):
+        raise r.err("walls", "expected an array of tables ([[walls]])")
+    for i, w in enumerate(raw_walls):
+        key = f"walls[{i}]"
+        if not isinstance(w, dict):
+            raise r.err(key, "expected a table with a, b, thickness")
+        r.unknown(w, key, {"a", "b", "thickness"})
+        a, b = r.point(w, "a"), r.point(w, "b")
+        th = r.number(w, "thickness", 0.1, positive=True)
+        for nm, p in (("a", a), ("b", b)):
+            if not (0 <= p[0] <= width and 0 <= p[1] <= height):
+                raise r.err(f"{key}.{nm}", f"{list(p)} is outside the arena {width:g} x {height:g}")
+        walls.append(Wall(a, b, th))
+
+    rob = r.table(data, "robot")
+    r.unknown(rob, "robot", {"x", "y", "theta", "d", "z", "beta"})
+    L = DEFAULT_LIMITS
+    robot = RobotStart(
+        x=r.number(data, "robot.x"),
+        y=r.number(data, "robot.y"),
+        theta=r.number(data, "robot.theta", 0.0),
+        d=r.number(data, "robot.d", 0.1),
+        z=r.number(data, "robot.z", 0.5),
+        beta=r.number(data, "robot.beta", 6.0),
+    )
+    for k, (lo, hi) in zip(("d", "z", "beta"), L.ranges(), strict=True):
+        v = getattr(robot, k)
+        if not lo <= v <= hi:
+            raise r.err(f"robot.{k}", f"{v:g} is outside its range [{lo:g}, {hi:g}]")
+    rr = L.base_radius
+    if not (rr <= robot.x <= width - rr and rr <= robot.y <= height - rr):
+        raise r.err("robot", f"start ({robot.x:g}, {robot.y:g}) is outside the arena {width:g} x {height:g}")
+    for i, w in enumerate(walls):
+        if _seg_point_dist(w.a, w.b, (robot.x, robot.y)) < rr + w.thickness / 2:
+            raise r.err("robot", f"start ({robot.x:g}, {robot.y:g}) overlaps walls[{i}]")
+
+    ents = []
+    raw_ents = r.table(data, "entities")
+    for ename, e in raw_ents.items():
+        key = f"entities.{ename}"
+        if not _NAME.match(ename) or ename in STATE_NAMES or ename == "robot":
+            raise r.err(key, "entity names must be identifiers and not a state name or 'robot'")
+        if not isinstance(e, dict):
+            raise r.err(key, "expected a table")
+        r.unknown(e, key, {"kind", "x", "y", "z", "radius", "height"})
+        kind = r.string(e, "kind")
+        if kind not in KINDS:
+            raise r.err(f"{key}.kind", f"unknown kind {kind!r} (expected one of {', '.join(KINDS)})")
+        ex, ey = r.number(e, "x"), r.number(e, "y")
+        ez = r.number(e, "z", 0.0)
+        rad = r.number(e, "radius", DEFAULT_RADIUS[kind], positive=True)
+        hgt = r.number(e, "height", 0.0)
+        if not (rad <= ex <= width - rad and rad <= ey <= height - rad):
+            raise r.err(key, f"({ex:g}, {ey:g}) is outside the arena {width:g} x {height:g}")
+        for i, w in enumerate(walls):
+            if _seg_point_dist(w.a, w.b, (ex, ey)) < rad + w.thickness / 2:
+                raise r.err(key, f"({ex:g}, {ey:g}) is inside walls[{i}]")
+        if kind == "cone" and math.hypot(ex - robot.x, ey - robot.y) < rad + rr:
+            raise r.err(key, "cone overlaps the robot start")
+        ents.append(EntitySpec(ename, kind, ex, ey, ez, rad, hgt))
+
+    voc = r.table(data, "vocabulary", required=False)
+    r.unknown(voc, "vocabulary", {"events", "lets"})
+    events = voc.get("events", [])
+    if not isinstance(events, list) or not all(isinstance(x, str) and _NAME.match(x) for x in events):
+        raise r.err("vocabulary.events", f"expected a list of event names, got {events!r}")
+    lets = []
+    raw_lets = voc.get("lets", {})
+    if not isinstance(raw_lets, dict):
+        raise r.err("vocabulary.lets", 'expected a table of name = "expression"')
+    known = set(STATE_NAMES) | {e.name for e in ents} | set(events)
+    for ln, lt in raw_lets.items():
+        key = f"vocabulary.lets.{ln}"
+        if not _NAME.match(ln) or ln in known:
+            raise r.err(key, "a let name must be an identifier that is not a state, entity or event name")
+        if not isinstance(lt, str) or not lt.strip():
+            raise r.err(key, f"expected an expression as text, got {lt!r}")
+        lets.append((ln, lt))
+
+    spec_text = spec_path = None
+    if "spec" in data and "spec_file" in data:
+        raise r.err("spec", "give either spec or spec_file, not both")
+    if "spec" in data:
+        spec_text = r.string(data, "spec")
+    elif "spec_file" in data:
+        rel = r.string(data, "spec_file")
+        sp = Path(spec_base) / rel
+        try:
+            spec_text = sp.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as ex_:
+            raise r.err("spec_file", f"cannot read {sp}: {getattr(ex_, 'strerror', None) or ex_}") from None
+        spec_path = str(sp)
+
+    sc = Scenario(
+        name=name,
+        path=file,
+        arena=(width, height),
+        robot=robot,
+        entities=tuple(ents),
+        walls=tuple(walls),
+        lets=tuple(lets),
+        events=tuple(events),
+        spec_text=spec_text,
+        spec_path=spec_path,
+        description=description,
+    )
+    _check_lets(sc, r)
+    return sc
+
+
+def _check_lets(sc: Scenario, r: _Reader) -> None:
+    """Parse each let against the vocabulary when the parser is available."""
+    try:
+        from core.parse import parse  # noqa: PLC0415
+    except ImportError:  # core.parse not there yet
+        return
+    from core.errors import SpecError
+
+    bare = Vocabulary(
+        state=sc.vocabulary.state,
+        position=sc.vocabulary.position,
+        heading=sc.vocabulary.heading,
+        entities=sc.vocabulary.entities,
+        events=sc.vocabulary.events,
+    )
+    defined: list[str] = []
+    for ln, lt in sc.lets:
+        prior = "".join(f"let {n} = {t}\n" for n, t in sc.lets if n in defined)
+        text = prior + f"let {ln} = {lt}\nF[0,1] ({ln} > 0)"
+        try:
+            parse(text, bare, source=f"{sc.path}:vocabulary.lets.{ln}")
+        except SpecError as e:
+            raise r.err(f"vocabulary.lets.{ln}", f"bad expression {lt!r}: {e.message}") from None
+        defined.append(ln)

@@ -1,0 +1,225 @@
+"""The Hello Robot Stretch as the controller sees it, and the wheel commands the simulator applies.
+
+State and control are the paper's (§V):
+
+    x = [x, y, theta, d, z, beta]        u = [v_x, v_y, omega, v_d, v_z, v_beta]
+
+Units and limits live in ONE place, :class:`StretchLimits` (docs/stretch.md repeats them for the README):
+
+- ``x, y`` metres: the base origin, the midpoint of the drive-wheel axle (the point the base rotates about).
+- ``theta`` radians: base heading (direction of forward driving), unwrapped.
+- ``d`` metres: gripper-tip distance from the base origin, perpendicular to the heading. The arm points
+  sideways, towards ``theta + pi/2``, so the paper's theta_E = |theta - atan2(E.y - y, E.x - x) + pi/2| is 0
+  exactly when entity E lies on the arm's line; then ``d = dist(E)`` puts the tip on E. Range [0, 1.1] m:
+  an *idealised* reach measured from the base origin. The real telescoping stroke is 0.52 m, mounted
+  off-centre; the paper's spec (``|d - d_obj| < 0.05`` right after ``d_obj < 1``, ``d < 0.2`` while
+  carrying) needs a reach of about 1 m from the base reference point, so we model that.
+- ``z`` metres: lift height of the gripper, range [0, 1.1] m at <= 0.15 m/s.
+- ``beta`` centimetres: gripper aperture, range [0, 12.5] cm at <= 5 cm/s; ``beta < 1`` is closed and
+  ``beta > 3`` is open in the paper's numbers.
+
+The controller sees a holonomic, control-affine base (drift 0, input matrix identity, box bounds), as the
+paper says. The simulator turns (v_x, v_y, omega) into differential-drive commands (v, w) with
+:func:`wheel_command`: feedback linearisation about a reference point ``lookahead`` metres ahead of the
+axle, plus the controller's own omega:
+
+    v     = cos(theta) v_x + sin(theta) v_y
+    w_fl  = (-sin(theta) v_x + cos(theta) v_y) / lookahead
+    w     = w_fl + omega
+
+With omega = 0 the look-ahead point moves exactly with (v_x, v_y) and the axle follows it (lagging by at most
+``lookahead``); with (v_x, v_y) = 0 the base turns in place about the axle at omega, which leaves (x, y) and
+so every ``dist`` unchanged while the controller aligns the arm. A diff drive cannot do both at once (it
+cannot translate sideways, which is where the arm points), so when both are commanded the sum is a
+compromise the closed loop corrects at the next step. (v, w) is then saturated: |v| <= base_speed,
+|w| <= yaw_rate, and both wheel speeds v +- w track/2 <= wheel_speed, by scaling (v, w) together so the
+reference point keeps its commanded direction.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+STATE_NAMES = ("x", "y", "theta", "d", "z", "beta")
+CONTROL_NAMES = ("vx", "vy", "omega", "vd", "vz", "vbeta")
+ARM_OFFSET = math.pi / 2
+"""The arm points at heading + ARM_OFFSET (the paper's + pi/2 in theta_obj)."""
+
+
+@dataclass(frozen=True)
+class StretchLimits:
+    """Every limit and unit of the simulated Stretch (Hello Robot's published parameters where they exist)."""
+
+    # base (differential drive)
+    base_speed: float = 0.3
+    """m/s, forward speed of the base (Hello Robot: 0.3 m/s)."""
+    base_accel: float = 0.3
+    """m/s^2, wheel acceleration limit (Hello Robot: 0.3 m/s^2); the world applies it to the wheel speeds."""
+    track: float = 0.3153
+    """m, distance between the drive wheels."""
+    wheel_speed: float = 0.3
+    """m/s, per-wheel speed limit."""
+    yaw_rate: float = 1.6
+    """rad/s, base turn rate cap (2 * wheel_speed / track = 1.90 rad/s turning in place; capped lower)."""
+    lookahead: float = 0.1
+    """m, feedback-linearisation reference point ahead of the axle."""
+    base_radius: float = 0.17
+    """m, collision footprint of the base (a circle)."""
+    # arm (telescoping, idealised reach from the base origin)
+    d_min: float = 0.0
+    d_max: float = 1.1
+    """m; idealised (the real stroke is 0.52 m, mounted off-centre)."""
+    arm_speed: float = 0.4
+    """m/s (Hello Robot: 0.4 m/s)."""
+    # lift
+    z_min: float = 0.0
+    z_max: float = 1.1
+    """m (Hello Robot: 0-1.10 m)."""
+    lift_speed: float = 0.15
+    """m/s (Hello Robot: 0.15 m/s)."""
+    # gripper aperture, centimetres
+    beta_min: float = 0.0
+    beta_max: float = 12.5
+    """cm (Hello Robot: ~0.125 m open)."""
+    gripper_speed: float = 5.0
+    """cm/s."""
+    beta_closed: float = 1.0
+    """cm; the paper's ``beta < 1`` means closed."""
+    beta_open: float = 3.0
+    """cm; the paper's ``beta > 3`` means open."""
+    # grasping
+    grasp_beta: float = 1.5
+    """cm; closing below this with an object at the tip grasps it."""
+    grasp_planar_tol: float = 0.08
+    """m; tip-to-object planar distance for a grasp."""
+    grasp_z_tol: float = 0.06
+    """m; |z - object z| for a grasp."""
+    release_beta: float = 3.0
+    """cm; opening above this releases a held object."""
+
+    @property
+    def planar_speed(self) -> float:
+        """Per-axis bound on v_x, v_y given to the controller (the base moves at most base_speed overall)."""
+        return self.base_speed
+
+    def ranges(self) -> tuple[tuple[float, float], ...]:
+        """(lo, hi) per joint state d, z, beta."""
+        return ((self.d_min, self.d_max), (self.z_min, self.z_max), (self.beta_min, self.beta_max))
+
+    def as_dict(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+DEFAULT_LIMITS = StretchLimits()
+
+
+@dataclass(frozen=True)
+class StretchModel:
+    """``core.model.Model`` for the Stretch: xdot = u (holonomic base, kinematic joints), box bounds on u."""
+
+    limits: StretchLimits = DEFAULT_LIMITS
+    state_names: tuple[str, ...] = STATE_NAMES
+    control_names: tuple[str, ...] = CONTROL_NAMES
+    _umax: np.ndarray = field(default=None, compare=False, repr=False, hash=False)  # type: ignore[assignment]
+    _eye: np.ndarray = field(default=None, compare=False, repr=False, hash=False)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        L = self.limits
+        umax = np.array(
+            [L.planar_speed, L.planar_speed, L.yaw_rate, L.arm_speed, L.lift_speed, L.gripper_speed],
+            dtype=float,
+        )
+        umax.setflags(write=False)
+        eye = np.eye(6)
+        eye.setflags(write=False)
+        object.__setattr__(self, "_umax", umax)
+        object.__setattr__(self, "_eye", eye)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return self._umax
+
+    @property
+    def u_min(self) -> np.ndarray:
+        return -self._umax
+
+    def drift(self, x: np.ndarray) -> np.ndarray:
+        return np.zeros(6)
+
+    def input_matrix(self, x: np.ndarray) -> np.ndarray:
+        return self._eye
+
+
+def arm_direction(theta: float) -> tuple[float, float]:
+    """Unit vector the arm extends along (heading + pi/2)."""
+    return -math.sin(theta), math.cos(theta)
+
+
+def tip_position(x) -> tuple[float, float, float]:
+    """Gripper tip (x, y, z) in metres for a state vector ``[x, y, theta, d, z, beta]``."""
+    ax, ay = arm_direction(float(x[2]))
+    d = float(x[3])
+    return float(x[0]) + d * ax, float(x[1]) + d * ay, float(x[4])
+
+
+def reference_point(x, limits: StretchLimits = DEFAULT_LIMITS) -> tuple[float, float]:
+    """The feedback-linearisation point ``lookahead`` ahead of the axle."""
+    th = float(x[2])
+    return float(x[0]) + limits.lookahead * math.cos(th), float(x[1]) + limits.lookahead * math.sin(th)
+
+
+def wheel_command(
+    theta: float, vx: float, vy: float, omega: float, limits: StretchLimits = DEFAULT_LIMITS
+) -> tuple[float, float]:
+    """Unicycle command (v, w) for a holonomic (vx, vy) of the reference point plus a turn rate omega.
+
+    See the module docstring for the blend and the saturation.
+    """
+    c, s = math.cos(theta), math.sin(theta)
+    v = c * vx + s * vy
+    w = (-s * vx + c * vy) / limits.lookahead + omega
+    return saturate_unicycle(v, w, limits)
+
+
+def saturate_unicycle(v: float, w: float, limits: StretchLimits = DEFAULT_LIMITS) -> tuple[float, float]:
+    """Scale (v, w) by one factor so that |v|, |w| and both wheel speeds respect the limits."""
+    if not (math.isfinite(v) and math.isfinite(w)):
+        return 0.0, 0.0
+    k = 1.0
+    av, aw = abs(v), abs(w)
+    if av > limits.base_speed:
+        k = min(k, limits.base_speed / av)
+    if aw > limits.yaw_rate:
+        k = min(k, limits.yaw_rate / aw)
+    wheel = av + aw * limits.track / 2
+    if wheel > limits.wheel_speed:
+        k = min(k, limits.wheel_speed / wheel)
+    return v * k, w * k
+
+
+def wheel_speeds(v: float, w: float, limits: StretchLimits = DEFAULT_LIMITS) -> tuple[float, float]:
+    """(left, right) wheel rim speeds in m/s for a unicycle command."""
+    h = w * limits.track / 2
+    return v - h, v + h
+
+
+def unicycle_from_wheels(
+    left: float, right: float, limits: StretchLimits = DEFAULT_LIMITS
+) -> tuple[float, float]:
+    return (left + right) / 2, (right - left) / limits.track
+
+
+def clip_joint_rates(u, limits: StretchLimits = DEFAULT_LIMITS) -> tuple[float, float, float]:
+    """(v_d, v_z, v_beta) clipped to their speed limits (NaN -> 0)."""
+    out = []
+    for val, lim in ((u[3], limits.arm_speed), (u[4], limits.lift_speed), (u[5], limits.gripper_speed)):
+        f = float(val)
+        if not math.isfinite(f):
+            f = 0.0
+        out.append(min(lim, max(-lim, f)))
+    return out[0], out[1], out[2]

@@ -1,0 +1,427 @@
+"""The 2-D lab in pymunk: a differential-drive Stretch base, walls, cones, objects and depots.
+
+- The base is a dynamic circle driven through ``body.velocity_func`` with the unicycle command from
+  :func:`sim2d.stretch.wheel_command`, recomputed every substep (setting ``body.velocity`` from outside the
+  step lets the body sink into and tunnel through obstacles; see NOTES). Walls (segments) and cones (static
+  circles) collide physically; every contact that begins is counted in ``World.contacts``.
+- Arm extension d, lift z and gripper aperture beta are kinematic joints: rates clipped to their speed limits,
+  positions clipped to their ranges.
+- Objects and depots are entities the arm reaches over; they do not block the base. Closing the gripper
+  (beta falling below ``grasp_beta``) with the tip within ``grasp_planar_tol`` (planar) and ``grasp_z_tol``
+  (height) of an object attaches it; a held object follows the tip (its z is the lift height). Opening
+  (beta rising above ``release_beta``) releases it onto the depot under the tip (its z becomes the depot top,
+  ``placed_on`` records the depot) or onto the floor (z = 0, ``placed_on = "floor"``). Moving a depot carries
+  the objects placed on it.
+- A non-finite control, a non-finite state or a base outside the arena raises ``RetaskError(kind="runstop")``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+
+from core.errors import RetaskError
+from sim2d.stretch import DEFAULT_LIMITS, StretchLimits, arm_direction, saturate_unicycle, wheel_speeds
+
+KINDS = ("object", "depot", "cone")
+CT_ROBOT, CT_WALL, CT_CONE = 1, 2, 3
+_OUTSIDE_TOL = 0.5  # m the base may be outside the arena (numerically) before a runstop
+
+
+@dataclass
+class Entity:
+    """A named thing in the lab. ``z`` is the grasp height (objects) or top height (depots) in metres."""
+
+    name: str
+    kind: str
+    x: float
+    y: float
+    z: float = 0.0
+    radius: float = 0.05
+    placed_on: str | None = None
+    held: bool = False
+
+    def as_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "x": self.x,
+            "y": self.y,
+            "z": self.z,
+            "radius": self.radius,
+            "placed_on": self.placed_on,
+            "held": self.held,
+        }
+
+
+@dataclass(frozen=True)
+class Wall:
+    a: tuple[float, float]
+    b: tuple[float, float]
+    thickness: float = 0.1
+
+
+@dataclass(frozen=True)
+class RobotStart:
+    x: float
+    y: float
+    theta: float = 0.0
+    d: float = 0.1
+    z: float = 0.5
+    beta: float = 6.0
+
+    def vector(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta, self.d, self.z, self.beta], dtype=float)
+
+
+def _seg_point_dist(a, b, p) -> float:
+    ax, ay = a
+    bx, by = b
+    px, py = p
+    dx, dy = bx - ax, by - ay
+    ll = dx * dx + dy * dy
+    t = 0.0 if ll == 0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / ll))
+    return math.hypot(px - ax - t * dx, py - ay - t * dy)
+
+
+class World:
+    """One lab: physics, joints, grasping. Not thread-safe on its own (the Session holds the lock)."""
+
+    def __init__(
+        self,
+        arena: tuple[float, float],
+        robot: RobotStart,
+        entities: Iterable[Entity] = (),
+        walls: Iterable[Wall] = (),
+        *,
+        limits: StretchLimits = DEFAULT_LIMITS,
+        dt: float = 0.05,
+        substep: float = 1 / 200,
+        accel_limit: bool = True,
+    ):
+        if not (math.isfinite(dt) and dt > 0):
+            raise RetaskError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.arena = (float(arena[0]), float(arena[1]))
+        self.limits = limits
+        self.dt = float(dt)
+        self.substeps = max(1, int(round(self.dt / substep)))
+        self._h = self.dt / self.substeps
+        self.accel_limit = accel_limit
+        self.walls = tuple(walls)
+        self.t = 0.0
+        self.contacts = {"wall": 0, "cone": 0}
+        self.in_contact: set[str] = set()
+        self.last_event: str | None = None  # "grasp obj1" / "release obj1 on dep1"
+        self._robot_start = robot
+
+        space = pymunk.Space()
+        space.gravity = (0.0, 0.0)
+        space.iterations = 20
+        self.space = space
+        # arena boundary + interior walls
+        w, h = self.arena
+        self._boundary = (
+            Wall((0.0, 0.0), (w, 0.0)),
+            Wall((w, 0.0), (w, h)),
+            Wall((w, h), (0.0, h)),
+            Wall((0.0, h), (0.0, 0.0)),
+        )
+        for wall in self._boundary + self.walls:
+            seg = pymunk.Segment(space.static_body, wall.a, wall.b, wall.thickness / 2)
+            seg.collision_type = CT_WALL
+            seg.friction = 0.0
+            seg.elasticity = 0.0
+            space.add(seg)
+
+        L = limits
+        mass = 50.0
+        body = pymunk.Body(mass, pymunk.moment_for_circle(mass, 0, L.base_radius))
+        shape = pymunk.Circle(body, L.base_radius)
+        shape.collision_type = CT_ROBOT
+        shape.friction = 0.0
+        shape.elasticity = 0.0
+        body.velocity_func = self._velocity_func
+        space.add(body, shape)
+        self.body = body
+        self.shape = shape
+
+        self.entities_: dict[str, Entity] = {}
+        self._cone_bodies: dict[str, pymunk.Body] = {}
+        for e in entities:
+            self._add_entity(e)
+
+        space.on_collision(CT_ROBOT, CT_WALL, begin=self._begin, separate=self._separate, data="wall")
+        space.on_collision(CT_ROBOT, CT_CONE, begin=self._begin, separate=self._separate, data="cone")
+
+        self._cmd = np.zeros(6)
+        self._v = 0.0
+        self._w = 0.0
+        self._wheels = [0.0, 0.0]
+        self.held: str | None = None
+        self._set_robot(robot)
+        self._check_start()
+
+    # ------------------------------------------------------------ set-up
+
+    def _add_entity(self, e: Entity) -> None:
+        if e.kind not in KINDS:
+            raise RetaskError(
+                f"entity {e.name!r}: unknown kind {e.kind!r} (expected one of {', '.join(KINDS)})"
+            )
+        if e.name in self.entities_ or e.name == "robot":
+            raise RetaskError(f"entity {e.name!r} defined twice")
+        ent = Entity(
+            e.name, e.kind, float(e.x), float(e.y), float(e.z), float(e.radius), getattr(e, "placed_on", None)
+        )
+        self._check_place(ent, ent.x, ent.y)
+        self.entities_[e.name] = ent
+        if e.kind == "cone":
+            body = pymunk.Body(body_type=pymunk.Body.STATIC)
+            body.position = (ent.x, ent.y)
+            circ = pymunk.Circle(body, ent.radius)
+            circ.collision_type = CT_CONE
+            circ.friction = 0.0
+            circ.elasticity = 0.0
+            self.space.add(body, circ)
+            self._cone_bodies[e.name] = body
+
+    def _set_robot(self, r: RobotStart) -> None:
+        L = self.limits
+        self.body.position = (float(r.x), float(r.y))
+        self.body.angle = float(r.theta)
+        self.body.velocity = (0.0, 0.0)
+        self.body.angular_velocity = 0.0
+        self.space.reindex_shapes_for_body(self.body)
+        self.d = min(L.d_max, max(L.d_min, float(r.d)))
+        self.z = min(L.z_max, max(L.z_min, float(r.z)))
+        self.beta = min(L.beta_max, max(L.beta_min, float(r.beta)))
+        self._v = self._w = 0.0
+        self._wheels = [0.0, 0.0]
+
+    def _check_start(self) -> None:
+        x, y = self.body.position
+        r = self.limits.base_radius
+        w, h = self.arena
+        if not (r <= x <= w - r and r <= y <= h - r):
+            raise RetaskError(f"robot start ({x:g}, {y:g}) is outside the arena {w:g} x {h:g} m")
+        for wall in self.walls:
+            if _seg_point_dist(wall.a, wall.b, (x, y)) < r + wall.thickness / 2:
+                raise RetaskError(f"robot start ({x:g}, {y:g}) overlaps a wall {wall.a}-{wall.b}")
+        for e in self.entities_.values():
+            if e.kind == "cone" and math.hypot(e.x - x, e.y - y) < r + e.radius:
+                raise RetaskError(f"robot start ({x:g}, {y:g}) overlaps cone {e.name!r}")
+
+    def _check_place(self, e: Entity, x: float, y: float) -> None:
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise RetaskError(f"{e.name}: position must be finite numbers, got ({x!r}, {y!r})")
+        w, h = self.arena
+        if not (e.radius <= x <= w - e.radius and e.radius <= y <= h - e.radius):
+            raise RetaskError(f"{e.name}: ({x:g}, {y:g}) is outside the arena 0..{w:g} x 0..{h:g} m")
+        for wall in self.walls:
+            if _seg_point_dist(wall.a, wall.b, (x, y)) < e.radius + wall.thickness / 2:
+                raise RetaskError(f"{e.name}: ({x:g}, {y:g}) is inside the wall {wall.a}-{wall.b}")
+
+    # ------------------------------------------------------------ physics callbacks
+
+    def _velocity_func(self, body, gravity, damping, dt) -> None:
+        th = body.angle
+        body.velocity = (self._v * math.cos(th), self._v * math.sin(th))
+        body.angular_velocity = self._w
+
+    def _begin(self, arbiter, space, data) -> None:
+        self.contacts[data] += 1
+        self.in_contact.add(data)
+
+    def _separate(self, arbiter, space, data) -> None:
+        self.in_contact.discard(data)
+
+    # ------------------------------------------------------------ stepping
+
+    def step(self, u) -> None:
+        """Apply control u = [vx, vy, omega, vd, vz, vbeta] for one control period ``dt``."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (6,):
+            raise RetaskError(f"control must have 6 components, got shape {u.shape}", kind="runstop")
+        if not np.all(np.isfinite(u)):
+            self._v = self._w = 0.0
+            self._wheels = [0.0, 0.0]
+            raise RetaskError(f"runstop: non-finite control {u.tolist()}", kind="runstop")
+        L = self.limits
+        h = self._h
+        vx, vy, om = float(u[0]), float(u[1]), float(u[2])
+        vd = min(L.arm_speed, max(-L.arm_speed, float(u[3])))
+        vz = min(L.lift_speed, max(-L.lift_speed, float(u[4])))
+        vb = min(L.gripper_speed, max(-L.gripper_speed, float(u[5])))
+        inv_l = 1.0 / L.lookahead
+        half = L.track / 2
+        dw = L.base_accel * h
+        beta0 = self.beta
+        for _ in range(self.substeps):
+            th = self.body.angle
+            c, s = math.cos(th), math.sin(th)
+            v, w = saturate_unicycle(c * vx + s * vy, (-s * vx + c * vy) * inv_l + om, L)
+            if self.accel_limit:
+                lt, rt = v - w * half, v + w * half
+                wl, wr = self._wheels
+                wl += min(dw, max(-dw, lt - wl))
+                wr += min(dw, max(-dw, rt - wr))
+                self._wheels[0], self._wheels[1] = wl, wr
+                v, w = (wl + wr) / 2, (wr - wl) / L.track
+            self._v, self._w = v, w
+            self.space.step(h)
+            self.d = min(L.d_max, max(L.d_min, self.d + vd * h))
+            self.z = min(L.z_max, max(L.z_min, self.z + vz * h))
+            self.beta = min(L.beta_max, max(L.beta_min, self.beta + vb * h))
+        self.t += self.dt
+        self._cmd[:] = u
+        self._gripper(beta0)
+        if self.held is not None:
+            self._follow_tip(self.entities_[self.held])
+        self._check_state()
+
+    def _gripper(self, beta0: float) -> None:
+        L = self.limits
+        self.last_event = None
+        if self.held is None and beta0 >= L.grasp_beta > self.beta:
+            tx, ty, tz = self.tip()
+            best, bd = None, math.inf
+            for e in self.entities_.values():
+                if e.kind != "object":
+                    continue
+                pd = math.hypot(e.x - tx, e.y - ty)
+                if pd <= L.grasp_planar_tol and abs(e.z - tz) <= L.grasp_z_tol and pd < bd:
+                    best, bd = e, pd
+            if best is not None:
+                self.held = best.name
+                best.held = True
+                best.placed_on = None
+                self.last_event = f"grasp {best.name}"
+        elif self.held is not None and beta0 <= L.release_beta < self.beta:
+            e = self.entities_[self.held]
+            self._follow_tip(e)
+            e.held = False
+            self.held = None
+            on = None
+            for dep in self.entities_.values():
+                if dep.kind == "depot" and math.hypot(dep.x - e.x, dep.y - e.y) <= dep.radius:
+                    on = dep
+                    break
+            if on is not None:
+                e.z = on.z
+                e.placed_on = on.name
+            else:
+                e.z = 0.0
+                e.placed_on = "floor"
+            self.last_event = f"release {e.name} on {e.placed_on}"
+
+    def _follow_tip(self, e: Entity) -> None:
+        tx, ty, tz = self.tip()
+        e.x, e.y, e.z = tx, ty, tz
+
+    def _check_state(self) -> None:
+        x, y = self.body.position
+        th = self.body.angle
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+            self._v = self._w = 0.0
+            raise RetaskError(f"runstop: non-finite base state ({x}, {y}, {th})", kind="runstop")
+        w, h = self.arena
+        tol = _OUTSIDE_TOL
+        if not (-tol <= x <= w + tol and -tol <= y <= h + tol):
+            self._v = self._w = 0.0
+            raise RetaskError(
+                f"runstop: base ({x:.3f}, {y:.3f}) left the arena {w:g} x {h:g} m", kind="runstop"
+            )
+
+    # ------------------------------------------------------------ queries
+
+    def state(self) -> np.ndarray:
+        """Robot state ``[x, y, theta, d, z, beta]`` (see sim2d.stretch for units)."""
+        x, y = self.body.position
+        return np.array([x, y, self.body.angle, self.d, self.z, self.beta], dtype=float)
+
+    def tip(self) -> tuple[float, float, float]:
+        x, y = self.body.position
+        ax, ay = arm_direction(self.body.angle)
+        return x + self.d * ax, y + self.d * ay, self.z
+
+    def unicycle(self) -> tuple[float, float]:
+        """The (v, w) applied in the last substep."""
+        return self._v, self._w
+
+    def wheel_speeds(self) -> tuple[float, float]:
+        return wheel_speeds(self._v, self._w, self.limits)
+
+    def entities(self) -> dict[str, dict]:
+        return {name: e.as_dict() for name, e in self.entities_.items()}
+
+    def entity(self, name: str) -> Entity:
+        try:
+            return self.entities_[name]
+        except KeyError:
+            raise RetaskError(
+                f"unknown entity {name!r} (known: {', '.join(self.entities_) or 'none'})"
+            ) from None
+
+    def env_values(self) -> dict[str, dict[str, float]]:
+        """``{name: {"x", "y", "z"}}`` for ``Vocabulary.env_vector``."""
+        return {n: {"x": e.x, "y": e.y, "z": e.z} for n, e in self.entities_.items()}
+
+    def env_filler(self, layout: Iterable[tuple[str, str]]):
+        """A fast function writing entity attributes into a preallocated env vector laid out as ``layout``."""
+        slots = [(self.entities_[n], a) for n, a in layout]
+
+        def fill(out: np.ndarray) -> np.ndarray:
+            for i, (e, a) in enumerate(slots):
+                out[i] = getattr(e, a)
+            return out
+
+        return fill
+
+    # ------------------------------------------------------------ edits while running
+
+    def move(self, name: str, x: float, y: float) -> None:
+        """Move an entity (the paper moves depots and places cones while running). Refuses bad places."""
+        if name == "robot":
+            raise RetaskError("the robot cannot be moved; reset the session with another start instead")
+        e = self.entity(name)
+        try:
+            x, y = float(x), float(y)
+        except (TypeError, ValueError):
+            raise RetaskError(f"{name}: position must be numbers, got ({x!r}, {y!r})") from None
+        self._check_place(e, x, y)
+        if e.held:
+            raise RetaskError(f"{name} is held by the gripper; open the gripper first")
+        if e.kind == "cone":
+            rx, ry = self.body.position
+            if math.hypot(rx - x, ry - y) < self.limits.base_radius + e.radius:
+                raise RetaskError(f"{name}: ({x:g}, {y:g}) overlaps the robot")
+            body = self._cone_bodies[name]
+            body.position = (x, y)
+            self.space.reindex_shapes_for_body(body)
+        dx, dy = x - e.x, y - e.y
+        e.x, e.y = x, y
+        if e.kind == "depot":
+            for o in self.entities_.values():
+                if o.placed_on == name:
+                    o.x += dx
+                    o.y += dy
+
+    def reset(self, robot: RobotStart | None = None, entities: Mapping[str, Entity] | None = None) -> None:
+        """Back to a start: robot pose and joints, entity positions (from a scenario: a fresh World)."""
+        self.t = 0.0
+        self.contacts = {"wall": 0, "cone": 0}
+        self.in_contact.clear()
+        self.held = None
+        self.last_event = None
+        if entities is not None:
+            for name, src in entities.items():
+                e = self.entities_[name]
+                e.x, e.y, e.z, e.placed_on, e.held = src.x, src.y, src.z, src.placed_on, False
+                if name in self._cone_bodies:
+                    self._cone_bodies[name].position = (e.x, e.y)
+                    self.space.reindex_shapes_for_body(self._cone_bodies[name])
+        self._set_robot(robot or self._robot_start)
+        self._check_start()
