@@ -1,0 +1,375 @@
+"""The JSON websocket API (docs/api.md): scripts and tests drive the console through it.
+
+Runs a ``websockets`` server on its own thread and asyncio loop (viser has no hook for extra routes).
+Every request is validated before it reaches the Session; every failure is an error reply and the
+connection and the task carry on. Blocking operations (a modification's Spot work, ``step`` n) run on a
+small worker pool so that telemetry keeps streaming meanwhile.
+
+Limits: a frame above ``MAX_MESSAGE_BYTES`` gets a ``too_large`` error reply; one above
+``MAX_FRAME_BYTES`` is refused by the websocket layer itself (close code 1009, that client only).
+A client sending faster than ``RATE_PER_S`` (burst ``RATE_BURST``) gets ``rate_limited`` replies for the
+excess. The token (``--token``) is compared in constant time and never logged or echoed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import logging
+import math
+import threading
+import time
+from typing import Any
+
+from core.errors import RetaskError
+
+log = logging.getLogger("retask.console.api")
+
+MAX_MESSAGE_BYTES = 1 << 20
+"""1 MiB: larger requests get an error reply (``too_large``)."""
+MAX_FRAME_BYTES = 4 << 20
+"""4 MiB: larger frames close that client's connection (1009) before they are buffered."""
+RATE_PER_S = 200.0
+RATE_BURST = 400.0
+RATE_MESSAGE = f"too many requests: at most {RATE_PER_S:g} per second (burst {RATE_BURST:g})"
+MAX_ID_CHARS = 128
+TELEMETRY_HZ_DEFAULT = 20.0
+TELEMETRY_HZ_RANGE = (1.0, 60.0)
+
+READ_OPS = frozenset({"state", "subscribe", "unsubscribe", "ping"})
+MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop"})
+ALL_OPS = READ_OPS | MUTATING_OPS
+# allowed keys per op (besides id, op, token)
+OP_FIELDS: dict[str, frozenset[str]] = {
+    "state": frozenset(),
+    "ping": frozenset(),
+    "subscribe": frozenset({"rate_hz"}),
+    "unsubscribe": frozenset(),
+    "event": frozenset({"name", "value"}),
+    "modify": frozenset({"spec", "dry_run"}),
+    "move": frozenset({"entity", "x", "y"}),
+    "pause": frozenset(),
+    "resume": frozenset(),
+    "step": frozenset({"n"}),
+    "reset": frozenset(),
+    "run_stop": frozenset({"reason"}),
+}
+REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
+    "event": ("name",),
+    "modify": ("spec",),
+    "move": ("entity", "x", "y"),
+}
+
+
+class ApiError(Exception):
+    def __init__(self, kind: str, message: str, **extra: Any):
+        super().__init__(message)
+        self.kind = kind
+        self.message = message
+        self.extra = extra
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "message": self.message, **self.extra}
+
+
+def dumps(obj: Any) -> str:
+    return json.dumps(obj, allow_nan=False, separators=(",", ":"))
+
+
+class _Bucket:
+    def __init__(self, rate: float, burst: float):
+        self.rate, self.burst = rate, burst
+        self.level = burst
+        self.t = time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.level = min(self.burst, self.level + (now - self.t) * self.rate)
+        self.t = now
+        if self.level >= 1.0:
+            self.level -= 1.0
+            return True
+        return False
+
+
+class ApiServer:
+    """The websocket endpoint around a ConsoleApp (``op_*`` methods, ``check_token``, ``loop``)."""
+
+    def __init__(self, console: Any, host: str = "127.0.0.1", port: int = 8081, *, workers: int = 4):
+        self.console = console
+        self.host = host
+        self.port = port
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+        self._stopped: asyncio.Event | None = None
+        self._startup_error: BaseException | None = None
+        self._pool = concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="retask-api")
+        self.connections = 0  # currently open
+        self.total_connections = 0
+        self._tel_cache: tuple[int, str] | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self, timeout: float = 10.0) -> None:
+        self._thread = threading.Thread(target=self._thread_main, name="retask-api", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise RuntimeError("API server did not start in time")
+        if self._startup_error is not None:
+            raise self._startup_error
+
+    def stop(self, timeout: float = 5.0) -> None:
+        if self._loop is not None and self._stopped is not None:
+            try:
+                self._loop.call_soon_threadsafe(self._stopped.set)
+            except RuntimeError:
+                pass
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    def _thread_main(self) -> None:
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        try:
+            loop.run_until_complete(self._serve())
+        except BaseException as e:  # bind failure: report to start()
+            self._startup_error = e
+            self._ready.set()
+        finally:
+            loop.close()
+
+    async def _serve(self) -> None:
+        from websockets.asyncio.server import serve
+
+        self._stopped = asyncio.Event()
+        async with serve(
+            self._handler,
+            self.host,
+            self.port,
+            max_size=MAX_FRAME_BYTES,
+            max_queue=32,
+            compression=None,
+            ping_interval=20,
+            ping_timeout=20,
+            logger=logging.getLogger("retask.console.api.ws"),
+        ) as server:
+            self.server = server
+            self._ready.set()
+            await self._stopped.wait()
+            server.close()
+            await server.wait_closed()
+
+    # ------------------------------------------------------------------ one connection
+
+    async def _handler(self, ws: Any) -> None:
+        from websockets.exceptions import ConnectionClosed
+
+        self.connections += 1
+        self.total_connections += 1
+        peer = _peer(ws)
+        log.debug("api client connected: %s", peer)
+        state = {"sub": None}
+        bucket = _Bucket(RATE_PER_S, RATE_BURST)
+        try:
+            async for raw in ws:
+                if not bucket.take():
+                    await ws.send(
+                        dumps(
+                            {
+                                "id": None,
+                                "ok": False,
+                                "error": {
+                                    "kind": "rate_limited",
+                                    "message": RATE_MESSAGE,
+                                },
+                            }
+                        )
+                    )
+                    continue
+                reply = await self._handle_raw(ws, raw, state)
+                if reply is not None:
+                    await ws.send(reply)
+        except ConnectionClosed:
+            pass
+        finally:
+            sub = state.get("sub")
+            if sub is not None:
+                sub.cancel()
+                try:
+                    await sub
+                except (asyncio.CancelledError, Exception):
+                    pass
+            self.connections -= 1
+            log.debug("api client left: %s", peer)
+
+    async def _handle_raw(self, ws: Any, raw: Any, state: dict) -> str | None:
+        req_id: Any = None
+        try:
+            if isinstance(raw, (bytes, bytearray, memoryview)):
+                if len(raw) > MAX_MESSAGE_BYTES:
+                    raise ApiError(
+                        "too_large", f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES} bytes"
+                    )
+                try:
+                    raw = bytes(raw).decode("utf-8")
+                except UnicodeDecodeError:
+                    raise ApiError("bad_json", "binary frame is not UTF-8 JSON") from None
+            if len(raw) > MAX_MESSAGE_BYTES:  # characters >= bytes/4; check the encoded size only when close
+                size = len(raw.encode("utf-8", "surrogatepass"))
+                if size > MAX_MESSAGE_BYTES:
+                    raise ApiError("too_large", f"message of {size} bytes exceeds {MAX_MESSAGE_BYTES} bytes")
+            try:
+                msg = json.loads(raw, parse_constant=_reject_constant)
+            except ValueError as e:
+                line = getattr(e, "lineno", None)
+                col = getattr(e, "colno", None)
+                extra = {"line": line, "column": col} if line is not None else {}
+                raise ApiError("bad_json", f"malformed JSON: {getattr(e, 'msg', str(e))}", **extra) from None
+            except RecursionError:
+                raise ApiError("bad_json", "JSON nested too deeply") from None
+            if not isinstance(msg, dict):
+                raise ApiError("bad_request", 'a request must be a JSON object {"id", "op", ...}')
+            req_id = msg.get("id")
+            if "id" not in msg:
+                raise ApiError("bad_request", 'missing "id" (a string or an integer you choose)')
+            if not _valid_id(req_id):
+                bad = req_id
+                req_id = None
+                raise ApiError(
+                    "bad_request",
+                    f'"id" must be a string (<= {MAX_ID_CHARS} chars) or an integer, '
+                    f"got {type(bad).__name__}",
+                )
+            op = msg.get("op")
+            if not isinstance(op, str):
+                raise ApiError("bad_request", 'missing or non-string "op"')
+            if op not in ALL_OPS:
+                raise ApiError("unknown_op", f"unknown op {op[:40]!r}; known: {', '.join(sorted(ALL_OPS))}")
+            extra_keys = set(msg) - {"id", "op", "token"} - OP_FIELDS[op]
+            if extra_keys:
+                raise ApiError(
+                    "bad_request", f"unexpected field(s) for {op}: {', '.join(sorted(extra_keys)[:5])}"
+                )
+            for f in REQUIRED_FIELDS.get(op, ()):
+                if f not in msg:
+                    raise ApiError("bad_request", f'{op} needs "{f}"')
+            if op in MUTATING_OPS and not self.console.check_token(msg.get("token")):
+                log.warning("api: %s refused (missing or wrong token) from %s", op, _peer(ws))
+                raise ApiError("unauthorized", f'{op} needs the operator token ("token" field)')
+            result = await self._dispatch(ws, op, msg, state)
+            return dumps({"id": req_id, "ok": True, "result": result})
+        except ApiError as e:
+            return dumps({"id": req_id, "ok": False, "error": e.to_dict()})
+        except RetaskError as e:
+            from console.app import error_dict
+
+            return dumps({"id": req_id, "ok": False, "error": error_dict(e)})
+        except Exception as e:  # a bug: report it, keep the connection
+            log.exception("api: internal error")
+            return dumps(
+                {
+                    "id": req_id,
+                    "ok": False,
+                    "error": {"kind": "internal", "message": f"{type(e).__name__}: {e}"},
+                }
+            )
+
+    async def _dispatch(self, ws: Any, op: str, msg: dict, state: dict) -> Any:
+        c = self.console
+        if op == "ping":
+            return {"pong": True}
+        if op == "state":
+            return c.op_state()
+        if op == "subscribe":
+            rate = msg.get("rate_hz", TELEMETRY_HZ_DEFAULT)
+            if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate):
+                raise ApiError("bad_request", "rate_hz must be a number")
+            lo, hi = TELEMETRY_HZ_RANGE
+            if not lo <= rate <= hi:
+                raise ApiError("bad_request", f"rate_hz must be between {lo:g} and {hi:g}")
+            old = state.get("sub")
+            if old is not None:
+                old.cancel()
+            state["sub"] = asyncio.ensure_future(self._stream(ws, float(rate)))
+            return {"subscribed": True, "rate_hz": float(rate)}
+        if op == "unsubscribe":
+            old = state.pop("sub", None)
+            state["sub"] = None
+            if old is not None:
+                old.cancel()
+            return {"subscribed": False, "was_subscribed": old is not None}
+        loop = asyncio.get_running_loop()
+        if op == "event":
+            return await loop.run_in_executor(self._pool, c.op_event, msg["name"], msg.get("value"))
+        if op == "modify":
+            return await loop.run_in_executor(self._pool, c.op_modify, msg["spec"], msg.get("dry_run", False))
+        if op == "move":
+            return await loop.run_in_executor(self._pool, c.op_move, msg["entity"], msg["x"], msg["y"])
+        if op == "step":
+            return await loop.run_in_executor(self._pool, c.op_step, msg.get("n", 1))
+        if op == "pause":
+            return c.op_pause()
+        if op == "resume":
+            return c.op_resume()
+        if op == "reset":
+            return await loop.run_in_executor(self._pool, c.op_reset)
+        if op == "run_stop":
+            return await loop.run_in_executor(self._pool, c.op_run_stop, msg.get("reason"))
+        raise ApiError("unknown_op", op)  # unreachable: ALL_OPS checked
+
+    def _telemetry_text(self, seq: int) -> str:
+        """Encode the latest snapshot once per loop version, shared by all subscribers."""
+        from console.app import jsonable
+
+        version = self.console.loop.version
+        cached = self._tel_cache
+        if cached is None or cached[0] != version:
+            # "type" and "seq" come first so the placeholder replaced below is always this one
+            body = {"type": "telemetry", "seq": -1, **jsonable(self.console.loop.snapshot())}
+            text = dumps(body)
+            cached = (version, text)
+            self._tel_cache = cached
+        return cached[1].replace('"seq":-1', f'"seq":{seq}', 1)
+
+    async def _stream(self, ws: Any, rate_hz: float) -> None:
+        from websockets.exceptions import ConnectionClosed
+
+        period = 1.0 / rate_hz
+        seq = 0
+        next_due = time.monotonic()
+        try:
+            while True:
+                await ws.send(self._telemetry_text(seq))
+                seq += 1
+                next_due += period
+                delay = next_due - time.monotonic()
+                if delay < -1.0:
+                    next_due = time.monotonic()
+                    delay = 0
+                await asyncio.sleep(max(0.0, delay))
+        except (ConnectionClosed, asyncio.CancelledError):
+            return
+
+
+def _reject_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not valid JSON")
+
+
+def _valid_id(v: Any) -> bool:
+    if isinstance(v, bool):
+        return False
+    if isinstance(v, int):
+        return abs(v) < 2**53
+    return isinstance(v, str) and len(v) <= MAX_ID_CHARS
+
+
+def _peer(ws: Any) -> str:
+    try:
+        a = ws.remote_address
+        return f"{a[0]}:{a[1]}"
+    except Exception:
+        return "?"

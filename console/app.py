@@ -1,0 +1,482 @@
+"""The operator console: one Session, one control loop, the viser page and the JSON websocket API.
+
+``ConsoleApp`` is the only object that mutates the Session on behalf of people and scripts. The GUI
+callbacks (viser's thread pool) and the API handlers (their own asyncio thread) both call the ``op_*``
+methods below, so both get the same validation, the same serialisation of edits and the same results; the
+Session's own lock makes each call atomic with respect to the control step.
+
+Threads: the control loop (``console.loop``), a render thread (scene at ``scene_hz``, GUI text at
+``gui_hz``), the API thread (``console.api``) and viser's own threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import ipaddress
+import logging
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from console.loop import MAX_STEP_N, ControlLoop
+from core.errors import RetaskError, SpecError
+
+log = logging.getLogger("retask.console")
+
+MAX_SPEC_CHARS = 100_000
+"""Longest spec text accepted from the GUI or the API (characters)."""
+MAX_NAME_CHARS = 128
+COORD_LIMIT = 1e4
+"""|x|, |y| of a move must be below this many metres (the Session checks the arena itself)."""
+
+
+# ---------------------------------------------------------------------------------------------- JSON
+
+
+def jsonable(obj: Any, _depth: int = 0) -> Any:
+    """Turn core/sim2d results (dataclasses, tuples, numpy, AST nodes) into strict JSON values.
+
+    Non-finite floats become None (JSON has no inf/NaN); AST nodes become their printed text.
+    """
+    if _depth > 40:
+        return repr(obj)
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, int):
+        return int(obj)
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item(), _depth + 1)
+    if isinstance(obj, np.ndarray):
+        return [jsonable(v, _depth + 1) for v in obj.tolist()]
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v, _depth + 1) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        items = sorted(obj, key=repr) if isinstance(obj, (set, frozenset)) else obj
+        return [jsonable(v, _depth + 1) for v in items]
+    mod = type(obj).__module__ or ""
+    if mod == "core.ast":
+        return _format_ast(obj)
+    if callable(getattr(obj, "to_dict", None)) and not isinstance(obj, type):
+        return jsonable(obj.to_dict(), _depth + 1)
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: jsonable(getattr(obj, f.name), _depth + 1) for f in dataclasses.fields(obj)}
+    return str(obj)
+
+
+def _format_ast(node: Any) -> str:
+    try:
+        from core import printer
+
+        if type(node).__name__ == "Spec":
+            return printer.format_spec(node)
+        try:
+            return printer.format_formula(node)
+        except Exception:
+            return printer.format_expr(node)
+    except Exception:
+        return repr(node)
+
+
+def error_dict(e: BaseException) -> dict:
+    """``{"kind", "message", "line"?, "column"?, "expected"?, "source_line"?}`` for a reply or the GUI."""
+    if isinstance(e, RetaskError):
+        d = dict(e.to_dict())
+        if isinstance(e, SpecError) and e.source_line is not None:
+            d["source_line"] = e.source_line
+        return d
+    return {"kind": "internal", "message": f"{type(e).__name__}: {e}"}
+
+
+# ---------------------------------------------------------------------------------------------- validation
+
+
+def _req_str(v: Any, field: str, *, max_len: int = MAX_NAME_CHARS, allow_empty: bool = False) -> str:
+    if not isinstance(v, str):
+        raise RetaskError(f"{field} must be a string, got {type(v).__name__}", kind="bad_request")
+    if len(v) > max_len:
+        raise RetaskError(f"{field} is too long ({len(v)} characters, at most {max_len})", kind="too_large")
+    if not allow_empty and not v.strip():
+        raise RetaskError(f"{field} must not be empty", kind="bad_request")
+    return v
+
+
+def _req_num(v: Any, field: str, limit: float = COORD_LIMIT) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise RetaskError(f"{field} must be a number, got {type(v).__name__}", kind="bad_request")
+    f = float(v)
+    if not math.isfinite(f):
+        raise RetaskError(f"{field} must be finite, got {v!r}", kind="bad_request")
+    if abs(f) > limit:
+        raise RetaskError(f"{field} = {f:g} is out of range (|{field}| < {limit:g})", kind="bad_request")
+    return f
+
+
+# ---------------------------------------------------------------------------------------------- app
+
+
+class ConsoleApp:
+    """The console around one Session: ``start()`` brings up viser, the API and the loop; ``stop()``."""
+
+    def __init__(
+        self,
+        session: Any,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        api_port: int | None = None,
+        token: str | None = None,
+        *,
+        urdf: bool = True,
+        paused: bool = False,
+        realtime: bool = True,
+        scene_hz: float = 30.0,
+        gui_hz: float = 5.0,
+        viser: bool = True,
+        verbose: bool = False,
+    ):
+        self.session = session
+        self.host = host
+        self.port = int(port)
+        self.api_port = int(api_port) if api_port is not None else self.port + 1
+        if token is not None and not isinstance(token, str):
+            raise TypeError("token must be a string")
+        self._token = token or None
+        self.use_urdf = urdf
+        self.scene_hz = scene_hz
+        self.gui_hz = gui_hz
+        self.use_viser = viser
+        self.verbose = verbose
+        self.loop = ControlLoop(session, paused=paused, realtime=realtime)
+        self._modify_lock = threading.Lock()  # edits are serialised: one modification at a time
+        self.busy: str | None = None  # what the console is doing right now ("validating…"), for the GUI
+        self.last_modify: dict | None = None  # the last modify/dry-run result (or error) for the GUI
+        self.server = None
+        self.scene = None
+        self.gui = None
+        self.api = None
+        self._render_thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.scene_frames = 0
+        self.scene_frame_ms: list[float] = []
+        self._started = False
+
+    # ------------------------------------------------------------------ token
+
+    @property
+    def token_required(self) -> bool:
+        return self._token is not None
+
+    def check_token(self, given: Any) -> bool:
+        if self._token is None:
+            return True
+        if not isinstance(given, str):
+            return False
+        import hmac
+
+        return hmac.compare_digest(given.encode("utf-8", "replace"), self._token.encode("utf-8"))
+
+    # ------------------------------------------------------------------ lifecycle
+
+    @property
+    def url(self) -> str:
+        return f"http://{_url_host(self.host)}:{self.port}"
+
+    @property
+    def api_url(self) -> str:
+        return f"ws://{_url_host(self.host)}:{self.api_port}"
+
+    def start(self) -> ConsoleApp:
+        from console.api import ApiServer
+
+        if self._started:
+            return self
+        self._started = True
+        self.api = ApiServer(self, host=self.host, port=self.api_port)
+        self.api.start()
+        if self.use_viser:
+            import viser
+
+            from console.gui import ConsoleGui
+            from console.scene import SceneView
+
+            self.server = viser.ViserServer(
+                host=self.host, port=self.port, label="retask", verbose=self.verbose
+            )
+            self.scene = SceneView(self.server, self.session, urdf=self.use_urdf)
+            self.gui = ConsoleGui(self.server, self)
+            self._render_thread = threading.Thread(target=self._render, name="retask-render", daemon=True)
+            self._render_thread.start()
+        self.loop.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.loop.close()
+        if self.api is not None:  # stop the API before viser (NOTES)
+            self.api.stop()
+        if self._render_thread is not None:
+            self._render_thread.join(5)
+        if self.server is not None:
+            self.server.stop()
+        self._started = False
+
+    def __enter__(self) -> ConsoleApp:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def _render(self) -> None:
+        """Scene at scene_hz (robot joints at <= 15 Hz inside SceneView), GUI text at gui_hz."""
+        period = 1.0 / self.scene_hz
+        gui_every = max(1, int(round(self.scene_hz / self.gui_hz)))
+        next_due = time.monotonic()
+        k = 0
+        while not self._stop.is_set():
+            snap = self.loop.snapshot()
+            t0 = time.perf_counter()
+            try:
+                self.scene.update(snap)
+                if k % gui_every == 0:
+                    self.gui.update(snap)
+            except Exception:  # a rendering bug must not stop the console
+                log.exception("render failed")
+                self._stop.wait(0.5)
+            self.scene_frame_ms.append((time.perf_counter() - t0) * 1e3)
+            if len(self.scene_frame_ms) > 600:
+                del self.scene_frame_ms[:300]
+            self.scene_frames += 1
+            k += 1
+            next_due += period
+            delay = next_due - time.monotonic()
+            if delay < -5 * period:
+                next_due = time.monotonic()
+            elif delay > 0:
+                self._stop.wait(delay)
+
+    # ------------------------------------------------------------------ operations (GUI + API)
+
+    def op_state(self) -> dict:
+        return jsonable(self.loop.snapshot())
+
+    def op_event(self, name: Any, value: Any = None) -> dict:
+        name = _req_str(name, "name")
+        if value is not None and not isinstance(value, bool):
+            raise RetaskError(
+                "value must be true, false or null (null = a one-step pulse)", kind="bad_request"
+            )
+        self.session.event(name, value)
+        log.info("event %s%s", name, "" if value is None else f"={value}")
+        snap = self.loop.refresh()
+        return {"t": jsonable(snap.get("t")), "event": name, "value": value}
+
+    def op_modify(self, spec: Any, dry_run: Any = False) -> dict:
+        spec = _req_str(spec, "spec", max_len=MAX_SPEC_CHARS)
+        if not isinstance(dry_run, bool):
+            raise RetaskError("dry_run must be true or false", kind="bad_request")
+        what = "validating" if dry_run else "applying"
+        with self._modify_lock:
+            self.busy = f"{what} a modification…"
+            t0 = time.perf_counter()
+            try:
+                r = self.session.modify(spec, dry_run=dry_run)
+            except RetaskError as e:
+                self.last_modify = {"ok": False, "dry_run": dry_run, "text": spec, "error": error_dict(e)}
+                log.info("modify%s refused: %s", " (dry run)" if dry_run else "", e.message)
+                raise
+            finally:
+                self.busy = None
+            wall_ms = (time.perf_counter() - t0) * 1e3
+            res = jsonable(r)
+            if isinstance(res, dict):
+                res.setdefault("wall_ms", wall_ms)
+            self.last_modify = {"ok": True, "dry_run": dry_run, "text": spec, "result": res}
+            if not dry_run:
+                log.info("modification applied: kinds=%s in %.1f ms", res.get("kinds"), wall_ms)
+        self.loop.refresh()
+        return res
+
+    def op_move(self, entity: Any, x: Any, y: Any) -> dict:
+        entity = _req_str(entity, "entity")
+        fx, fy = _req_num(x, "x"), _req_num(y, "y")
+        self.session.move(entity, fx, fy)
+        self.loop.refresh()
+        return {"entity": entity, "x": fx, "y": fy}
+
+    def op_pause(self) -> dict:
+        self.loop.pause()
+        return self._mode()
+
+    def op_resume(self) -> dict:
+        self.loop.resume()
+        return self._mode()
+
+    def op_run_stop(self, reason: Any = None) -> dict:
+        if reason is None:
+            reason = "operator pressed run-stop"
+        reason = _req_str(reason, "reason", max_len=500)
+        self.loop.run_stop(reason)
+        return self._mode()
+
+    def op_step(self, n: Any = 1) -> dict:
+        if isinstance(n, bool) or not isinstance(n, int):
+            raise RetaskError(f"n must be an integer between 1 and {MAX_STEP_N}", kind="bad_request")
+        r = self.loop.step(n)
+        snap = self.loop.snapshot()
+        out = {"t": jsonable(snap.get("t")), "steps": n, "mode": self.loop.mode}
+        if r is not None:
+            out["last"] = step_summary(r)
+        else:
+            out["run_stop_reason"] = self.loop.run_stop_reason
+        return out
+
+    def op_reset(self) -> dict:
+        with self._modify_lock:
+            self.loop.reset()
+        self.last_modify = None
+        return self._mode()
+
+    def _mode(self) -> dict:
+        snap = self.loop.snapshot()
+        return {
+            "mode": self.loop.mode,
+            "run_stop_reason": self.loop.run_stop_reason,
+            "t": jsonable(snap.get("t")),
+        }
+
+
+def step_summary(r: Any) -> dict:
+    """The small JSON view of a StepResult (the full one is in telemetry)."""
+    get = (lambda k, d=None: r.get(k, d)) if isinstance(r, dict) else (lambda k, d=None: getattr(r, k, d))
+    return jsonable(
+        {
+            "t": get("t"),
+            "u": get("u"),
+            "followed": get("followed"),
+            "qp_status": get("qp_status"),
+            "step_ms": get("step_ms"),
+            "satisfied_so_far": get("satisfied_so_far"),
+            "active": [
+                getattr(p, "name", None) if not isinstance(p, dict) else p.get("name")
+                for p in (get("active") or ())
+            ],
+            "warnings": get("warnings") or (),
+        }
+    )
+
+
+def _url_host(host: str) -> str:
+    if host in ("0.0.0.0", "::", ""):
+        return "127.0.0.1"
+    return f"[{host}]" if ":" in host else host
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost",):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "static" / "scenarios" / "lab.toml"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="retask console",
+        description="Operator console: change a robot's temporal-logic task while it runs.",
+    )
+    p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: %(default)s)")
+    p.add_argument("--spec", default=None, help="spec file overriding the scenario's spec")
+    p.add_argument(
+        "--host", default="127.0.0.1", help="bind address for the page and the API (default %(default)s)"
+    )
+    p.add_argument("--port", type=int, default=8080, help="viser page port (default %(default)s)")
+    p.add_argument("--api-port", type=int, default=None, help="websocket API port (default: page port + 1)")
+    p.add_argument(
+        "--token", default=None, help="require this token for every mutating API op and GUI action"
+    )
+    p.add_argument("--dt", type=float, default=0.05, help="control step in seconds (default %(default)s)")
+    p.add_argument("--no-urdf", action="store_true", help="draw the Stretch from primitives (faster start)")
+    p.add_argument("--paused", action="store_true", help="start paused")
+    p.add_argument("-v", "--verbose", action="store_true", help="log more")
+    return p
+
+
+def make_session(scenario: str, spec: str | None = None, dt: float = 0.05) -> Any:
+    """Load a scenario file and build the Session (sim2d)."""
+    from sim2d.session import Session
+
+    from sim2d.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    spec_text = Path(spec).read_text() if spec else None
+    return Session(sc, spec_text, dt=dt)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if not (0 < args.port < 65536) or (args.api_port is not None and not 0 < args.api_port < 65536):
+        print("retask console: ports must be between 1 and 65535", file=sys.stderr)
+        return 2
+    if not (math.isfinite(args.dt) and 0.001 <= args.dt <= 1.0):
+        print("retask console: --dt must be between 0.001 and 1 second", file=sys.stderr)
+        return 2
+    if not is_loopback(args.host) and not args.token:
+        print(
+            f"WARNING: binding to {args.host} (not loopback) without --token: anyone who can reach this "
+            "machine can change the robot's task. Pass --token T (and share T only with operators).",
+            file=sys.stderr,
+        )
+    try:
+        session = make_session(args.scenario, args.spec, args.dt)
+    except RetaskError as e:
+        print(f"retask console: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"retask console: cannot read {e.filename}: {e.strerror}", file=sys.stderr)
+        return 2
+    app = ConsoleApp(
+        session,
+        host=args.host,
+        port=args.port,
+        api_port=args.api_port,
+        token=args.token,
+        urdf=not args.no_urdf,
+        paused=args.paused,
+        verbose=args.verbose,
+    )
+    try:
+        app.start()
+    except OSError as e:
+        print(f"retask console: cannot bind {args.host}: {e.strerror or e}", file=sys.stderr)
+        app.stop()
+        return 1
+    print(f"retask console: open {app.url}", flush=True)
+    print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
+    if args.token:
+        print(f"retask console: operator token: {args.token}", flush=True)
+    print("retask console: Ctrl-C to quit", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        print("\nretask console: stopping", flush=True)
+    finally:
+        app.stop()
+    return 0

@@ -1,0 +1,568 @@
+"""The control panel: what the operator reads and clicks.
+
+Top to bottom, most urgent first: a coloured banner with the single most important thing (run-stop,
+violation, a deadline that will be missed — with a one-click fix — or "on track"), the robot controls,
+one button per event, the spec editor (Validate = dry run, Apply), warnings with their fixes,
+obligations with deadlines and slack (table and live plot), automata and loop times, and the history.
+
+GUI elements are server-wide, so every browser sees the same state and the same editor text. Callbacks run
+on viser's thread pool and go through ``ConsoleApp.op_*`` (validation, the Session lock, one modification
+at a time). With ``--token`` each browser must unlock itself with the token before it may change anything.
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+import math
+import re
+import threading
+from typing import Any
+
+import numpy as np
+
+from core.errors import RetaskError
+
+log = logging.getLogger("retask.console.gui")
+
+MAX_PLOT_SERIES = 4
+SPEC_LABEL = "Spec"
+
+
+def _md_code(text: str) -> str:
+    """Fenced code block that cannot be broken out of by the text itself."""
+    return "```\n" + str(text).replace("`", "\u02cb") + "\n```"
+
+
+def _md_inline(text: str) -> str:
+    t = str(text).replace("`", "\u02cb").replace("|", "\u2223").replace("\n", " ")
+    return f"`{t}`"
+
+
+def _num(v: Any, fmt: str = "{:.1f}", none: str = "–") -> str:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        return none
+    return fmt.format(v)
+
+
+def _banner(colour: str, title: str, body: str = "") -> str:
+    colours = {
+        "red": ("#fde2e2", "#b71c1c"),
+        "orange": ("#fff0d9", "#a65b00"),
+        "yellow": ("#fff9d6", "#7a6400"),
+        "green": ("#e3f6e6", "#1b6e2d"),
+        "blue": ("#e2eefc", "#0d47a1"),
+        "grey": ("#eeeeee", "#333333"),
+    }
+    bg, fg = colours.get(colour, colours["grey"])
+    b = f"<div style='margin-top:4px;font-size:0.85em'>{html.escape(body)}</div>" if body else ""
+    return (
+        f"<div data-testid='retask-banner' data-level='{colour}' style='background:{bg};color:{fg};"
+        f"border-left:6px solid {fg};padding:8px 10px;border-radius:4px;font-family:sans-serif'>"
+        f"<b>{html.escape(title)}</b>{b}</div>"
+    )
+
+
+def format_error(err: dict, text: str | None = None) -> str:
+    """A located spec error as markdown: where, what, the line and a caret, what was expected."""
+    line, col = err.get("line"), err.get("column")
+    where = ""
+    if line is not None:
+        where = f"line {line}" + (f", column {col}" if col is not None else "")
+    out = [f"**Error{' at ' + where if where else ''}:** {_md_inline(err.get('message', 'error'))}"]
+    src = err.get("source_line")
+    if src is None and text is not None and isinstance(line, int) and line >= 1:
+        lines = str(text).splitlines()
+        if line <= len(lines):
+            src = lines[line - 1]
+    if src is not None:
+        caret = (" " * (col - 1) + "^") if isinstance(col, int) and col >= 1 else ""
+        out.append(_md_code(f"{src}\n{caret}" if caret else src))
+    if err.get("expected"):
+        out.append(f"Expected: {_md_inline(err['expected'])}")
+    out.append("The running task is unchanged.")
+    return "\n\n".join(out)
+
+
+def format_modify(res: dict, dry_run: bool) -> str:
+    """What findMods found (dry run) or what was applied, with feedback and cost."""
+    kinds = ", ".join(res.get("kinds") or []) or "none"
+    head = "**Valid — nothing changed yet.** Apply would make" if dry_run else "**Applied**"
+    t = _num(res.get("t"))
+    out = [f"{head}: {kinds} modification (at t = {t} s)."]
+    mods = res.get("mods") or {}
+    for a in mods.get("additions") or []:
+        op = {"&": "conjunction (&)", "|": "disjunction (|)"}.get(a.get("op"), a.get("op"))
+        out.append(f"- adds by {op}: {_md_inline(a.get('spec'))}")
+    for c in mods.get("changes") or []:
+        out.append(
+            f"- changes {'/'.join(c.get('kinds') or [])}: {_md_inline(c.get('old'))} → "
+            f"{_md_inline(c.get('new'))}"
+        )
+    fb = [f for f in res.get("feedback") or [] if f.get("kind") not in ("applied",)]
+    for f in fb:
+        out.append(f"- **{html.escape(str(f.get('kind')))}:** {html.escape(str(f.get('text')))}")
+    ms = res.get("ms") or {}
+    if ms:
+        parts = " · ".join(f"{k} {_num(v, '{:.1f}')} ms" for k, v in ms.items() if k != "total")
+        total = _num(ms.get("total"), "{:.1f}")
+        out.append(f"{'Estimated cost' if dry_run else 'Cost'}: **{total} ms** ({parts})")
+    return "\n".join(out)
+
+
+class ConsoleGui:
+    def __init__(self, server: Any, app: Any):
+        self.server = server
+        self.app = app
+        self.gui = server.gui
+        self._unlocked: set[int] = set()
+        self._events: tuple[str, ...] = ()
+        self._event_buttons: list[Any] = []
+        self._warn_key: Any = None
+        self._warn_buttons: list[Any] = []
+        self._plot_names: tuple[str, ...] = ()
+        self._last_spec: str | None = None
+        self._lock = threading.Lock()
+        self._suggestion: str | None = None
+        self._top_fix: str | None = None
+        server.gui.configure_theme(
+            control_layout="fixed",
+            control_width="large",
+            dark_mode=False,
+            show_logo=False,
+            show_share_button=False,
+        )
+        server.gui.set_panel_label("retask operator console")
+        if app.token_required:
+            server.on_client_connect(self._add_token_box)
+            server.on_client_disconnect(lambda c: self._unlocked.discard(c.client_id))
+        self._build()
+
+    # ------------------------------------------------------------------ access
+
+    def _add_token_box(self, client: Any) -> None:
+        with client.gui.add_folder("Operator access", order=-100):
+            client.gui.add_markdown("This console needs the operator token before it accepts changes.")
+            box = client.gui.add_text("Token", "", hint="the token printed when the console started")
+            btn = client.gui.add_button("Unlock")
+            status = client.gui.add_markdown("Locked: you can watch, not change.")
+
+        @btn.on_click
+        def _(ev: Any) -> None:
+            if self.app.check_token(box.value):
+                self._unlocked.add(client.client_id)
+                status.content = "**Unlocked** for this browser."
+                box.value = ""
+            else:
+                status.content = "**Wrong token.** Still locked."
+                log.warning("gui: wrong token from client %s", client.client_id)
+
+    def _allowed(self, ev: Any) -> bool:
+        if not self.app.token_required:
+            return True
+        cid = getattr(ev, "client_id", None)
+        if cid in self._unlocked:
+            return True
+        self._notify(ev, "Locked", "Enter the operator token under 'Operator access' first.", "red")
+        return False
+
+    def can_edit_client(self, client: Any) -> bool:
+        return not self.app.token_required or getattr(client, "client_id", None) in self._unlocked
+
+    def _notify(self, ev: Any, title: str, body: str, colour: str = "blue") -> None:
+        client = getattr(ev, "client", None)
+        if client is None:
+            return
+        try:
+            client.add_notification(title, body, auto_close_seconds=6.0, color=colour)
+        except Exception:
+            pass
+
+    def _run(self, ev: Any, what: str, fn: Any, *args: Any) -> Any:
+        """Run an op for a GUI callback: errors become a notification, never an exception in viser."""
+        if not self._allowed(ev):
+            return None
+        try:
+            return fn(*args)
+        except RetaskError as e:
+            self._notify(ev, f"{what} refused", e.message, "red")
+        except Exception as e:
+            log.exception("gui: %s failed", what)
+            self._notify(ev, f"{what} failed", f"{type(e).__name__}: {e}", "red")
+        return None
+
+    # ------------------------------------------------------------------ layout
+
+    def _build(self) -> None:
+        g = self.gui
+        self.banner = g.add_html(_banner("grey", "Starting…"))
+        self.fix_button = g.add_button(
+            "Apply suggested fix",
+            color="orange",
+            visible=False,
+            hint="apply the fix proposed for the warning above",
+        )
+        self.fix_button.on_click(lambda ev: self._apply_text(ev, self._top_fix, "Suggested fix"))
+
+        with g.add_folder("Robot"):
+            self.status = g.add_markdown("")
+            self.b_pause = g.add_button("Pause", icon=None)
+            self.b_resume = g.add_button("Resume", color="green")
+            self.b_step = g.add_button("Step 1", hint="advance one control step (only while paused)")
+            self.b_reset = g.add_button("Reset", hint="back to the scenario start and spec; leaves it paused")
+            self.b_stop = g.add_button("RUN-STOP", color="red", hint="stop the robot now; Resume releases it")
+        self.b_pause.on_click(lambda ev: self._run(ev, "Pause", self.app.op_pause))
+        self.b_resume.on_click(lambda ev: self._run(ev, "Resume", self.app.op_resume))
+        self.b_step.on_click(lambda ev: self._run(ev, "Step", self.app.op_step, 1))
+        self.b_reset.on_click(self._on_reset)
+        self.b_stop.on_click(
+            lambda ev: self._run(
+                ev, "Run-stop", self.app.op_run_stop, "operator pressed RUN-STOP in the console"
+            )
+        )
+
+        self.events_folder = g.add_folder("Events")
+        with self.events_folder:
+            self.events_help = g.add_markdown(
+                "Click to send an event to the running task (true for one step)."
+            )
+
+        with g.add_folder("Change the task"):
+            g.add_markdown("**Running spec**")
+            self.spec_md = g.add_markdown(_md_code(""))
+            self.editor = g.add_text(
+                SPEC_LABEL,
+                "",
+                multiline=True,
+                hint="a full new spec, or '& …' to add by conjunction, '| …' to add by disjunction",
+            )
+            self.b_validate = g.add_button(
+                "Validate", hint="dry run: shows what would change; changes nothing"
+            )
+            self.b_apply = g.add_button("Apply", color="blue", hint="apply the edit to the running task")
+            self.b_load = g.add_button("Load running spec", hint="copy the running spec into the editor")
+            self.result_md = g.add_markdown("")
+            self.b_suggest = g.add_button("Apply suggestion", color="orange", visible=False)
+        self.b_validate.on_click(lambda ev: self._modify(ev, True))
+        self.b_apply.on_click(lambda ev: self._modify(ev, False))
+        self.b_load.on_click(self._on_load)
+        self.b_suggest.on_click(lambda ev: self._apply_text(ev, self._suggestion, "Suggestion"))
+
+        self.warn_folder = g.add_folder("Warnings")
+        with self.warn_folder:
+            self.warn_md = g.add_markdown("No warnings.")
+
+        self.props_folder = g.add_folder("Obligations")
+        with self.props_folder:
+            self.props_md = g.add_markdown("")
+            self.plot = self._make_plot(())
+
+        with g.add_folder("Automata and timing", expand_by_default=False):
+            self.automata_md = g.add_markdown("")
+
+        with g.add_folder("History", expand_by_default=False):
+            self.history_md = g.add_markdown("No modifications yet.")
+
+    def _make_plot(self, names: tuple[str, ...]) -> Any:
+        from viser import uplot
+
+        n = max(1, len(names))
+        data = tuple(np.zeros(2) for _ in range(n + 1))
+        palette = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]
+        series = [uplot.Series(label="t [s]")]
+        for i in range(n):
+            label = names[i] if i < len(names) else "no active obligation"
+            series.append(uplot.Series(label=label[:40], stroke=palette[i % len(palette)], width=2))
+        return self.gui.add_uplot(
+            data,
+            tuple(series),
+            title="Time slack of active obligations [s] (below 0: deadline at risk)",
+            aspect=2.0,
+            legend=uplot.Legend(show=True),
+        )
+
+    # ------------------------------------------------------------------ callbacks
+
+    def _on_reset(self, ev: Any) -> None:
+        if self._run(ev, "Reset", self.app.op_reset) is not None:
+            self.result_md.content = ""
+            self.b_suggest.visible = False
+            self._notify(ev, "Reset", "Back to the start; paused. Press Resume to run.", "blue")
+
+    def _on_load(self, ev: Any) -> None:
+        snap = self.app.loop.snapshot()
+        self.editor.value = str(snap.get("spec") or "")
+
+    def _modify(self, ev: Any, dry_run: bool) -> None:
+        self._apply_text(ev, self.editor.value, "Validate" if dry_run else "Apply", dry_run=dry_run)
+
+    def _apply_text(self, ev: Any, text: str | None, what: str, dry_run: bool = False) -> None:
+        if not self._allowed(ev):
+            return
+        if not text or not text.strip():
+            self.result_md.content = "**Nothing to do:** type a new spec, or `& …` / `| …`, in the box above."
+            return
+        busy = [self.b_validate, self.b_apply, self.b_suggest, self.fix_button]
+        self.result_md.content = "_Validating…_" if dry_run else "_Applying…_"
+        for b in busy:
+            b.disabled = True
+        try:
+            res = self.app.op_modify(text, dry_run)
+        except RetaskError as e:
+            from console.app import error_dict
+
+            self.result_md.content = format_error(error_dict(e), text)
+            self.b_suggest.visible = False
+            return
+        except Exception as e:
+            log.exception("gui: modify failed")
+            self.result_md.content = f"**Internal error:** {_md_inline(f'{type(e).__name__}: {e}')}"
+            return
+        finally:
+            for b in busy:
+                b.disabled = False
+        self.result_md.content = format_modify(res, dry_run)
+        sugg = next((f.get("suggestion") for f in res.get("feedback") or [] if f.get("suggestion")), None)
+        self._suggestion = sugg
+        self.b_suggest.visible = sugg is not None
+        if sugg is not None:
+            self.b_suggest.label = (
+                "Apply suggestion (add via conjunction)"
+                if sugg.lstrip().startswith("&")
+                else "Apply suggestion"
+            )
+        if not dry_run:
+            self._notify(ev, what, f"applied ({', '.join(res.get('kinds') or [])})", "green")
+        self.update(self.app.loop.snapshot())
+
+    def _on_event(self, ev: Any, name: str) -> None:
+        if self._run(ev, f"Event {name}", self.app.op_event, name) is not None:
+            self._notify(
+                ev, "Event sent", f"{name} at t = {_num(self.app.loop.snapshot().get('t'))} s", "blue"
+            )
+
+    # ------------------------------------------------------------------ periodic update
+
+    def update(self, snap: dict) -> None:
+        if not snap:
+            return
+        with self._lock:
+            self._update(snap)
+
+    def _update(self, snap: dict) -> None:
+        con = snap.get("console") or {}
+        mode = con.get("mode", "?")
+        warnings = [w for w in snap.get("warnings") or [] if isinstance(w, dict)]
+        active = [p for p in snap.get("active") or [] if isinstance(p, dict)]
+        self._update_banner(snap, con, mode, warnings, active)
+        self.b_pause.disabled = mode != "running"
+        self.b_resume.disabled = mode == "running"
+        self.b_step.disabled = mode != "paused"
+        self.b_resume.label = "Release run-stop and resume" if mode == "run-stopped" else "Resume"
+        rate = con.get("step_rate_hz")
+        self.status.content = (
+            f"**t = {_num(snap.get('t'))} s** · **{mode}** · control step {_num(con.get('step_ms_last'))} ms "
+            f"(median {_num(con.get('step_ms_median'))}, max {_num(con.get('step_ms_max'))} ms) · "
+            f"{_num(rate, '{:.0f}')} Hz of {_num(1 / con['dt'] if con.get('dt') else None, '{:.0f}')} Hz"
+            + (f" · {con.get('overruns')} overruns" if con.get("overruns") else "")
+        )
+        spec = str(snap.get("spec") or "")
+        if spec != self._last_spec:
+            self.spec_md.content = _md_code(spec)
+            if self._last_spec is None and not self.editor.value:
+                self.editor.value = spec
+            self._last_spec = spec
+        self._update_events(snap)
+        self._update_warnings(warnings)
+        self._update_props(snap, active)
+        self._update_automata(snap, con)
+        self._update_history(snap)
+
+    def _update_banner(self, snap: dict, con: dict, mode: str, warnings: list, active: list) -> None:
+        fix = None
+        order = {"violation": 0, "solver": 1, "deadline": 2, "qp-slack": 3, "what-if": 4}
+        top = min(warnings, key=lambda w: order.get(w.get("kind"), 9), default=None)
+        if mode == "run-stopped":
+            html_ = _banner(
+                "red",
+                "RUN-STOP ENGAGED — the robot is stopped",
+                f"{con.get('run_stop_reason') or ''}. Press 'Release run-stop and resume' to continue.",
+            )
+        elif snap.get("telemetry_error"):
+            html_ = _banner("red", "Telemetry error", str(snap["telemetry_error"]))
+        elif top is not None and top.get("kind") in ("violation", "solver"):
+            html_ = _banner(
+                "red", f"{top.get('kind').upper()}: {top.get('text')}", f"since t = {_num(top.get('t'))} s"
+            )
+            fix = top.get("suggestion")
+        elif top is not None and top.get("kind") in ("deadline", "qp-slack"):
+            html_ = _banner(
+                "orange",
+                f"WARNING: {top.get('text')}",
+                f"raised at t = {_num(top.get('t'))} s"
+                + (
+                    " — 'Apply suggested fix' below applies the proposed bound."
+                    if top.get("suggestion")
+                    else ""
+                ),
+            )
+            fix = top.get("suggestion")
+        elif self.app.busy:
+            html_ = _banner("blue", self.app.busy.capitalize())
+        elif top is not None:
+            html_ = _banner("yellow", f"Note: {top.get('text')}", "nothing is failing now")
+            fix = top.get("suggestion")
+        elif mode == "paused":
+            html_ = _banner("grey", f"Paused at t = {_num(snap.get('t'))} s", "Press Resume to run.")
+        elif active:
+            slacks = [p.get("slack") for p in active if isinstance(p.get("slack"), (int, float))]
+            tight = f", tightest slack {min(slacks):.1f} s" if slacks else ""
+            html_ = _banner(
+                "green", f"On track — {len(active)} active obligation{'s' * (len(active) != 1)}{tight}"
+            )
+        else:
+            evs = ", ".join(snap.get("events") or [])
+            html_ = _banner(
+                "green",
+                "Running — no active obligation",
+                f"waiting for an event{(': ' + evs) if evs else ''}",
+            )
+        self.banner.content = html_
+        self._top_fix = fix
+        self.fix_button.visible = fix is not None
+
+    def _update_events(self, snap: dict) -> None:
+        events = tuple(str(e) for e in snap.get("events") or [])
+        if events == self._events:
+            return
+        for b in self._event_buttons:
+            b.remove()
+        self._event_buttons = []
+        with self.events_folder:
+            for name in events:
+                b = self.gui.add_button(name, color="violet", hint=f"send event '{name}' now")
+                b.on_click(lambda ev, name=name: self._on_event(ev, name))
+                self._event_buttons.append(b)
+        self.events_help.content = (
+            "Click to send an event to the running task (true for one step)."
+            if events
+            else "The running spec has no events."
+        )
+        self._events = events
+
+    def _update_warnings(self, warnings: list) -> None:
+        if not warnings:
+            self.warn_md.content = "No warnings."
+        else:
+            icon = {"violation": "🔴", "solver": "🔴", "deadline": "🟠", "qp-slack": "🟠", "what-if": "🟡"}
+            lines = [
+                f"{icon.get(w.get('kind'), '•')} **{w.get('kind')}** (t = {_num(w.get('t'))} s): "
+                f"{html.escape(str(w.get('text')))}"
+                for w in warnings
+            ]
+            self.warn_md.content = "\n\n".join(lines)
+        key = tuple(
+            (w.get("kind"), w.get("prop"), w.get("suggestion")) for w in warnings if w.get("suggestion")
+        )
+        if key == self._warn_key:
+            return
+        for b in self._warn_buttons:
+            b.remove()
+        self._warn_buttons = []
+        with self.warn_folder:
+            for i, (kind, _prop, sugg) in enumerate(key):
+                w = next(w for w in warnings if w.get("suggestion") == sugg)
+                m = re.search(r"suggest (\[[^\]]*\])", str(w.get("text")))
+                what = f"window {m.group(1)}" if m else f"#{i + 1}"
+                b = self.gui.add_button(
+                    f"Fix {kind}: {what}", color="orange", hint="applies the suggested modification"
+                )
+                b.on_click(lambda ev, s=sugg: self._apply_text(ev, s, "Fix"))
+                self._warn_buttons.append(b)
+        self._warn_key = key
+
+    def _update_props(self, snap: dict, active: list) -> None:
+        t = snap.get("t") or 0.0
+        if not active:
+            self.props_md.content = "No active obligations."
+        else:
+            rows = ["| | obligation | deadline | slack | h(x) |", "|---|---|---|---|---|"]
+            for p in active:
+                sl = p.get("slack")
+                icon = "🟢"
+                if isinstance(sl, (int, float)):
+                    icon = "🔴" if sl < 0 else ("🟡" if sl < 5 else "🟢")
+                dl = p.get("deadline")
+                dl_s = f"t = {_num(dl)} s (in {_num(dl - t)} s)" if isinstance(dl, (int, float)) else "none"
+                rows.append(
+                    f"| {icon} | {_md_inline(p.get('text'))} ({p.get('kind')}) | {dl_s} | "
+                    f"{_num(sl)} s | {_num(p.get('robustness'), '{:.2f}')} |"
+                )
+            self.props_md.content = "\n".join(rows)
+        self._update_plot()
+
+    def _update_plot(self) -> None:
+        loop = self.app.loop
+        props = dict(loop.plot_props)
+        ts = list(loop.plot_t)
+        if len(ts) < 2:
+            return
+        names = tuple(sorted(props, key=lambda n: props[n][-1][0], reverse=True)[:MAX_PLOT_SERIES])
+        labels = tuple(loop.prop_text.get(n, n) for n in names)
+        if labels != self._plot_names:
+            self.plot.remove()
+            with self.props_folder:
+                self.plot = self._make_plot(labels)
+            self._plot_names = labels
+        step = max(1, len(ts) // 300)  # at most ~300 points per series
+        t_arr = np.array(ts[::step], float)
+        cols = [t_arr]
+        for n in names:
+            m = {round(tt, 6): sl for tt, sl, _ in props[n]}
+            cols.append(
+                np.array(
+                    [
+                        m.get(round(tt, 6), np.nan) if m.get(round(tt, 6)) is not None else np.nan
+                        for tt in t_arr
+                    ],
+                    float,
+                )
+            )
+        if not names:
+            cols.append(np.full(len(t_arr), np.nan))
+        self.plot.data = tuple(cols)
+
+    def _update_automata(self, snap: dict, con: dict) -> None:
+        lines = []
+        for i, a in enumerate(snap.get("automata") or []):
+            if not isinstance(a, dict):
+                continue
+            comps = a.get("components") or []
+            cur = " ".join(str(c.get("current")) for c in comps)
+            size = " × ".join(str(c.get("states")) for c in comps)
+            mark = " ← followed" if i == snap.get("followed") else ""
+            lines.append(f"- Büchi {i} {_md_inline(a.get('label', ''))}: states {size}; current {cur}{mark}")
+        hist = [h for h in snap.get("history") or [] if isinstance(h, dict)]
+        if hist:
+            ms = hist[-1].get("ms") or {}
+            lines.append(f"- last modification: {_num(ms.get('total'))} ms")
+        lines.append(
+            f"- control loop: {con.get('steps', 0)} steps, {con.get('overruns', 0)} overruns, "
+            f"{con.get('errors', 0)} errors"
+        )
+        self.automata_md.content = "\n".join(lines) or "–"
+
+    def _update_history(self, snap: dict) -> None:
+        hist = [h for h in snap.get("history") or [] if isinstance(h, dict)]
+        if not hist:
+            self.history_md.content = "No modifications yet."
+            return
+        rows = ["| t [s] | kinds | ms | spec |", "|---|---|---|---|"]
+        for h in hist[-15:][::-1]:
+            ms = h.get("ms") or {}
+            text = str(h.get("text") or h.get("spec") or "")
+            rows.append(
+                f"| {_num(h.get('t'))} | {', '.join(h.get('kinds') or [])} | {_num(ms.get('total'))} | "
+                f"{_md_inline(text[:80] + ('…' if len(text) > 80 else ''))} |"
+            )
+        self.history_md.content = "\n".join(rows)

@@ -1,0 +1,761 @@
+"""The 3-D lab in viser: floor, walls, entities (draggable), the Stretch, its trail, goals and CBF level sets.
+
+Update budget (render thread, ``SceneView.update`` at 10-30 Hz): the robot base pose and everything planar
+every frame (cheap property writes; viser drops writes of unchanged values); the robot's joints at
+``robot_hz`` (<= 15 Hz); the trail and the labels at a few Hz. ``ViserUrdf.update_cfg`` recomputes every
+joint of the Stretch (~10-14 ms), so the URDF robot writes only the lift, arm and finger frames itself and
+falls back to ``update_cfg`` when ViserUrdf's internals are not what this module expects.
+
+Level sets: for each active proposition whose predicates are planar distances (``dist(E) < r``,
+``dist(px, py) > r``, or ``let`` names for them) the zero level set of h is a circle on the floor, drawn
+thin and grey; the current time-varying safe set {x : h(x) >= gamma(t)} is a second circle of radius
+``r - gamma(t)`` (reach) or ``r + gamma(t)`` (keep-out), coloured by the proposition's slack: green when
+there is time to spare, amber when tight, red when negative. Non-planar predicates (d, z, beta) are
+listed in a label beside the robot with their current values.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger("retask.console.scene")
+
+GREEN = (40, 170, 70)
+AMBER = (235, 160, 20)
+RED = (215, 40, 40)
+GREY = (120, 120, 120)
+BLUE = (40, 110, 220)
+SLACK_TIGHT_S = 5.0
+"""Slack (seconds) below which a goal is drawn amber."""
+
+ENTITY_COLOURS = {
+    "object": [(210, 40, 40), (40, 90, 210), (150, 60, 200), (20, 150, 150)],
+    "depot": [(150, 110, 60), (110, 140, 70), (120, 90, 140)],
+    "cone": [(250, 120, 20)],
+}
+CIRCLE_SEGMENTS = 72
+STRETCH_URDF = "SE3/stretch_description_SE3_eoa_wrist_dw3_tool_sg3.urdf"
+
+
+def slack_colour(slack: float | None, robustness: float | None) -> tuple[int, int, int]:
+    """Green / amber / red for an obligation: by time slack when known, else by the sign of h."""
+    if slack is not None and math.isfinite(slack):
+        if slack < 0:
+            return RED
+        if slack < SLACK_TIGHT_S:
+            return AMBER
+        return GREEN
+    if robustness is not None and math.isfinite(robustness):
+        return GREEN if robustness >= 0 else RED
+    return GREY
+
+
+def yaw_wxyz(yaw: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+def _unit_circle(n: int = CIRCLE_SEGMENTS) -> np.ndarray:
+    a = np.linspace(0, 2 * math.pi, n + 1)
+    pts = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)
+    return np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+
+
+def _cone_mesh(radius: float, height: float, n: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    ring = np.stack([radius * np.cos(a), radius * np.sin(a), np.zeros(n)], axis=1)
+    verts = np.vstack([ring, [[0, 0, height]], [[0, 0, 0]]]).astype(np.float32)
+    apex, centre = n, n + 1
+    faces = []
+    for i in range(n):
+        j = (i + 1) % n
+        faces.append((i, j, apex))
+        faces.append((j, i, centre))
+    return verts, np.array(faces, dtype=np.uint32)
+
+
+# ---------------------------------------------------------------------------------------------- geometry
+
+
+_DIST_ENTITY = re.compile(r"^\s*dist\(\s*([A-Za-z_]\w*)\s*\)\s*$")
+_DIST_POINT = re.compile(r"^\s*dist\(\s*(-?[\d.eE+-]+)\s*,\s*(-?[\d.eE+-]+)\s*\)\s*$")
+_STATE_JOINTS = ("d", "z", "beta")
+
+
+def _resolve_dist(expr: Any, lets: dict, vocab_lets: dict, depth: int = 0) -> tuple | None:
+    """``("entity", E)`` or ``("point", x, y)`` if expr is a planar distance (through lets), else None."""
+    from core import ast as A
+
+    if depth > 20:
+        return None
+    if isinstance(expr, A.Call) and expr.func == "dist":
+        if len(expr.args) == 1 and isinstance(expr.args[0], A.Name):
+            return ("entity", expr.args[0].name)
+        if len(expr.args) == 2 and all(isinstance(a, A.Num) for a in expr.args):
+            return ("point", float(expr.args[0].value), float(expr.args[1].value))
+        return None
+    if isinstance(expr, A.Name):
+        if expr.name in lets:
+            return _resolve_dist(lets[expr.name], lets, vocab_lets, depth + 1)
+        text = vocab_lets.get(expr.name)
+        if text is not None:
+            m = _DIST_ENTITY.match(text)
+            if m:
+                return ("entity", m.group(1))
+            m = _DIST_POINT.match(text)
+            if m:
+                try:
+                    return ("point", float(m.group(1)), float(m.group(2)))
+                except ValueError:
+                    return None
+    return None
+
+
+def _names_in(expr: Any, lets: dict, vocab_lets: dict, out: set, depth: int = 0) -> None:
+    from core import ast as A
+
+    if depth > 30:
+        return
+    if isinstance(expr, A.Name):
+        if expr.name in lets:
+            _names_in(lets[expr.name], lets, vocab_lets, out, depth + 1)
+        elif expr.name in vocab_lets:
+            for tok in re.findall(r"[A-Za-z_]\w*", vocab_lets[expr.name]):
+                if tok in _STATE_JOINTS:
+                    out.add(tok)
+        else:
+            out.add(expr.name)
+    elif isinstance(expr, A.Neg):
+        _names_in(expr.arg, lets, vocab_lets, out, depth + 1)
+    elif isinstance(expr, A.BinOp):
+        _names_in(expr.left, lets, vocab_lets, out, depth + 1)
+        _names_in(expr.right, lets, vocab_lets, out, depth + 1)
+    elif isinstance(expr, A.Call):
+        for a in expr.args:
+            _names_in(a, lets, vocab_lets, out, depth + 1)
+
+
+def _preds(f: Any) -> list:
+    from core import ast as A
+
+    if isinstance(f, A.Pred):
+        return [f]
+    if isinstance(f, (A.And, A.Or)):
+        return [p for a in f.args for p in _preds(a)]
+    if isinstance(f, A.Not):
+        return _preds(f.arg)
+    return []
+
+
+def analyse_formula(formula: Any, lets: dict, vocab_lets: dict) -> tuple[list[dict], list[dict]]:
+    """Split a proposition's state formula into planar circles and non-planar gauges.
+
+    circle: ``{"center": ("entity", E) | ("point", x, y), "r": r, "inside": bool, "pred": Pred}``;
+    gauge: ``{"vars": ["d", ...], "pred": Pred}``.
+    """
+    from core import ast as A
+
+    circles, gauges = [], []
+    for p in _preds(formula):
+        c = None
+        left, right = p.left, p.right
+        if isinstance(right, A.Num):
+            c = _resolve_dist(left, lets, vocab_lets)
+            inside = p.op in ("<", "<=")
+            r = float(right.value)
+        elif isinstance(left, A.Num):
+            c = _resolve_dist(right, lets, vocab_lets)
+            inside = p.op in (">", ">=")
+            r = float(left.value)
+        if c is not None and math.isfinite(r) and r >= 0:
+            circles.append({"center": c, "r": r, "inside": inside, "pred": p})
+            continue
+        names: set[str] = set()
+        _names_in(left, lets, vocab_lets, names)
+        _names_in(right, lets, vocab_lets, names)
+        joints = sorted(names & set(_STATE_JOINTS))
+        if joints:
+            gauges.append({"vars": joints, "pred": p})
+    return circles, gauges
+
+
+# ---------------------------------------------------------------------------------------------- robot
+
+
+class PrimitiveRobot:
+    """The Stretch from boxes and cylinders: base, mast, lift carriage, sideways arm, gripper."""
+
+    def __init__(self, server: Any, root: str = "/robot"):
+        s = server.scene
+        self.root = root
+        s.add_cylinder(f"{root}/base", radius=0.17, height=0.25, color=(70, 70, 80), position=(0, 0, 0.125))
+        s.add_box(
+            f"{root}/front", color=(240, 200, 40), dimensions=(0.05, 0.12, 0.02), position=(0.15, 0, 0.26)
+        )
+        s.add_box(
+            f"{root}/mast", color=(40, 40, 40), dimensions=(0.07, 0.07, 1.3), position=(-0.06, -0.1, 0.9)
+        )
+        self.carriage = s.add_box(
+            f"{root}/carriage",
+            color=(200, 200, 210),
+            dimensions=(0.12, 0.12, 0.1),
+            position=(-0.06, -0.1, 0.5),
+        )
+        self.arm = s.add_box(
+            f"{root}/arm",
+            color=(150, 150, 160),
+            dimensions=(1.0, 1.0, 1.0),
+            scale=(0.05, 0.1, 0.04),
+            position=(-0.06, 0.05, 0.5),
+        )
+        self.gripper = s.add_box(
+            f"{root}/gripper", color=(30, 30, 30), dimensions=(0.06, 0.05, 0.05), position=(-0.06, 0.1, 0.5)
+        )
+        self.finger_l = s.add_box(
+            f"{root}/finger_l",
+            color=(60, 60, 60),
+            dimensions=(0.015, 0.06, 0.03),
+            position=(-0.02, 0.13, 0.5),
+        )
+        self.finger_r = s.add_box(
+            f"{root}/finger_r",
+            color=(60, 60, 60),
+            dimensions=(0.015, 0.06, 0.03),
+            position=(-0.10, 0.13, 0.5),
+        )
+
+    def set_joints(self, d: float, z: float, beta: float) -> None:
+        d = max(0.02, d)
+        self.carriage.position = (-0.06, -0.1, z)
+        # the arm points along local +y (heading + pi/2); its tip is at distance d from the base origin
+        self.arm.scale = (0.05, d + 0.1, 0.04)
+        self.arm.position = (-0.06, (d - 0.1) / 2, z)
+        self.gripper.position = (-0.06, d - 0.02, z)
+        half = 0.0075 + max(0.0, beta) / 200.0  # beta in cm: half the aperture in metres, plus the finger
+        self.finger_l.position = (-0.06 + half, d + 0.02, z)
+        self.finger_r.position = (-0.06 - half, d + 0.02, z)
+
+    @property
+    def yaw_offset(self) -> float:
+        return 0.0
+
+
+class UrdfRobot:
+    """The Stretch SE3 from ``hello-robot-stretch-urdf`` through ViserUrdf.
+
+    The URDF's arm extends along its base's -y; the model's arm points at heading + pi/2, so the URDF is
+    yawed by pi. The model's reach d (0-1.1 m from the base origin) is idealised; the URDF's telescope
+    covers d0 .. d0 + 0.52 m, so the drawn arm saturates outside that and a small sphere marks the model's
+    true tip.
+    """
+
+    ARM_JOINTS = ("joint_arm_l0", "joint_arm_l1", "joint_arm_l2", "joint_arm_l3")
+    FINGERS = ("joint_gripper_finger_left", "joint_gripper_finger_right")
+
+    def __init__(self, server: Any, root: str = "/robot"):
+        import importlib.resources
+
+        import yourdfpy
+        from viser.extras import ViserUrdf
+
+        pkg = Path(str(importlib.resources.files("stretch_urdf")))
+        path = pkg / STRETCH_URDF
+        urdf = yourdfpy.URDF.load(
+            str(path),
+            mesh_dir=str(path.parent / "meshes"),
+            build_collision_scene_graph=False,
+            load_collision_meshes=False,
+        )
+        self.root = root
+        self.names = list(urdf.actuated_joint_names)
+        cfg = np.zeros(len(self.names))
+        urdf.update_cfg(cfg)
+        grasp = urdf.get_transform("link_grasp_center", "base_link")[:3, 3]
+        self.d0 = float(-grasp[1])  # tip distance at zero extension (arm along -y)
+        self.z0 = float(grasp[2])
+        self.stroke = sum(float(urdf.joint_map[j].limit.upper) for j in self.ARM_JOINTS)
+        self.lift_max = float(urdf.joint_map["joint_lift"].limit.upper)
+        self.cfg = cfg
+        self.vu = ViserUrdf(server, urdf, root_node_name=f"{root}/urdf")
+        self.vu.update_cfg(cfg)
+        self._fast = self._setup_fast_path()
+
+    def _setup_fast_path(self) -> dict | None:
+        """Map the joints we animate to ViserUrdf's frame handles (private; fall back if absent)."""
+        try:
+            frames = self.vu._joint_frames
+            joints = self.vu._joint_map_values
+            if len(frames) != len(joints):
+                return None
+            out = {}
+            from viser import transforms as tf
+
+            for jnt, fr in zip(joints, frames, strict=False):
+                if jnt.name in ("joint_lift", *self.ARM_JOINTS, *self.FINGERS):
+                    origin = np.asarray(jnt.origin if jnt.origin is not None else np.eye(4), float)
+                    axis = np.asarray(jnt.axis if jnt.axis is not None else (1, 0, 0), float)
+                    out[jnt.name] = (fr, jnt.type, origin, axis / (np.linalg.norm(axis) or 1.0))
+            if "joint_lift" not in out or any(j not in out for j in self.ARM_JOINTS):
+                return None
+            self._tf = tf
+            return out
+        except Exception:
+            log.info("ViserUrdf internals differ; using update_cfg for the Stretch joints")
+            return None
+
+    @property
+    def yaw_offset(self) -> float:
+        return math.pi
+
+    def set_joints(self, d: float, z: float, beta: float) -> None:
+        ext = min(max(d - self.d0, 0.0), self.stroke)
+        lift = min(max(z - self.z0, 0.0), self.lift_max)
+        finger = 0.35 * (min(max(beta, 0.0), 12.5) / 12.5) - 0.1  # radians, a visual cue only
+        q = {"joint_lift": lift, "joint_gripper_finger_left": finger, "joint_gripper_finger_right": finger}
+        for j in self.ARM_JOINTS:
+            q[j] = ext / len(self.ARM_JOINTS)
+        if self._fast is None:
+            for name, v in q.items():
+                if name in self.names:
+                    self.cfg[self.names.index(name)] = v
+            self.vu.update_cfg(self.cfg)
+            return
+        for name, v in q.items():
+            fr, typ, origin, axis = self._fast[name] if name in self._fast else (None, None, None, None)
+            if fr is None:
+                continue
+            if typ == "prismatic":
+                fr.position = origin[:3, 3] + origin[:3, :3] @ (axis * v)
+            elif typ in ("revolute", "continuous"):
+                c, s = math.cos(v / 2), math.sin(v / 2)
+                rot = self._tf.SO3(np.array([c, *(s * axis)]))
+                fr.wxyz = (self._tf.SO3.from_matrix(origin[:3, :3]) @ rot).wxyz
+
+
+# ---------------------------------------------------------------------------------------------- scene
+
+
+class SceneView:
+    """Builds the lab once, then ``update(snapshot)`` moves what moved."""
+
+    def __init__(
+        self,
+        server: Any,
+        session: Any,
+        *,
+        urdf: bool = True,
+        robot_hz: float = 15.0,
+        on_move: Callable[[str, float, float, Any], None] | None = None,
+    ):
+        self.server = server
+        self.session = session
+        self.robot_period = 1.0 / robot_hz
+        self.on_move = on_move
+        self._last_robot = -1.0
+        self._last_slow = -1.0
+        self.frames = 0
+        self.robot_updates = 0
+        world = getattr(session, "world", None)
+        scen = getattr(session, "scenario", None)
+        self.arena = tuple(getattr(world, "arena", None) or getattr(scen, "arena", None) or (10.0, 10.0))
+        self._entity_specs = {e.name: e for e in getattr(scen, "entities", ())}
+        self.vocab_lets = dict(getattr(getattr(scen, "vocabulary", None), "lets", ()) or ())
+        self._build_static(world)
+        self.entities: dict[str, dict] = {}
+        ents = {}
+        try:
+            ents = world.entities() if world is not None else {}
+        except Exception:
+            log.exception("cannot read entities")
+        for i, (name, e) in enumerate(ents.items()):
+            self._add_entity(name, e, i)
+        self.robot_kind = "primitives"
+        self.robot: Any = None
+        self.robot_root = server.scene.add_frame("/robot", show_axes=False)
+        if urdf:
+            t0 = time.perf_counter()
+            try:
+                self.robot = UrdfRobot(server)
+                self.robot_kind = "urdf"
+                log.info("Stretch URDF loaded in %.1f s", time.perf_counter() - t0)
+            except Exception as e:
+                log.warning("Stretch URDF unavailable (%s: %s); drawing primitives", type(e).__name__, e)
+                try:
+                    server.scene.remove_by_name("/robot/urdf")
+                except Exception:
+                    pass
+        if self.robot is None:
+            self.robot = PrimitiveRobot(server)
+        self.tip = server.scene.add_icosphere("/tip", radius=0.025, color=(250, 220, 0))
+        self.gauge = server.scene.add_label("/robot_gauges", "", position=(0, 0, 1.7), font_screen_scale=0.8)
+        self.trail_pts: deque[tuple[float, float]] = deque(maxlen=1500)
+        self.trail = server.scene.add_line_segments(
+            "/trail", np.zeros((1, 2, 3), np.float32), (60, 110, 230), thickness=2.0, thickness_units="screen"
+        )
+        self._unit = _unit_circle()
+        self.props: dict[str, dict] = {}
+        self._geom_key: Any = None
+        self._geom: dict[str, tuple[list, list]] = {}
+        self._poses: deque = deque(maxlen=4)  # (wall, t, state) for interpolation
+        self._last_t: float | None = None
+
+    # ------------------------------------------------------------------ static lab
+
+    def _build_static(self, world: Any) -> None:
+        s = self.server.scene
+        w, h = self.arena
+        s.set_up_direction("+z")
+        cam = self.server.initial_camera
+        cam.look_at = (w / 2, h / 2, 0.0)
+        cam.position = (w / 2, -0.55 * h, 0.8 * max(w, h))
+        cam.up = (0.0, 0.0, 1.0)
+        s.add_grid(
+            "/floor/grid",
+            width=w,
+            height=h,
+            position=(w / 2, h / 2, 0.001),
+            cell_size=0.5,
+            section_size=1.0,
+            plane="xy",
+        )
+        s.add_box(
+            "/floor/plane",
+            color=(235, 235, 230),
+            dimensions=(w, h, 0.01),
+            position=(w / 2, h / 2, -0.006),
+            receive_shadow=0.3,
+            cast_shadow=False,
+        )
+        walls = list(getattr(world, "_boundary", ())) + list(getattr(world, "walls", ()))
+        if not walls:
+            from types import SimpleNamespace as NS
+
+            walls = [
+                NS(a=(0, 0), b=(w, 0), thickness=0.1),
+                NS(a=(w, 0), b=(w, h), thickness=0.1),
+                NS(a=(w, h), b=(0, h), thickness=0.1),
+                NS(a=(0, h), b=(0, 0), thickness=0.1),
+            ]
+        for i, wall in enumerate(walls):
+            (ax, ay), (bx, by) = wall.a, wall.b
+            length = math.hypot(bx - ax, by - ay)
+            th = float(getattr(wall, "thickness", 0.1))
+            s.add_box(
+                f"/walls/{i}",
+                color=(160, 160, 170),
+                dimensions=(length + th, th, 0.5),
+                position=((ax + bx) / 2, (ay + by) / 2, 0.25),
+                wxyz=yaw_wxyz(math.atan2(by - ay, bx - ax)),
+            )
+        s.add_label("/floor/origin", "(0, 0)", position=(0, 0, 0.05), font_screen_scale=0.6)
+        s.add_label("/floor/extent", f"({w:g}, {h:g}) m", position=(w, h, 0.05), font_screen_scale=0.6)
+
+    def _add_entity(self, name: str, e: dict, i: int) -> None:
+        s = self.server.scene
+        kind = e.get("kind", "object")
+        spec = self._entity_specs.get(name)
+        r = float(e.get("radius", getattr(spec, "radius", 0.05)) or 0.05)
+        z = float(e.get("z", 0.0) or 0.0)
+        height = float(getattr(spec, "height", 0.0) or 0.0)
+        same_kind = [n for n, v in self.entities.items() if v["kind"] == kind]
+        palette = ENTITY_COLOURS.get(kind, [(128, 128, 128)])
+        colour = palette[len(same_kind) % len(palette)]
+        base = f"/entities/{name}"
+        ctrl = s.add_transform_controls(
+            base,
+            scale=max(0.35, 2.5 * r),
+            active_axes=(True, True, False),
+            disable_rotations=True,
+            disable_sliders=False,
+            depth_test=False,
+            position=(float(e["x"]), float(e["y"]), 0.0),
+        )
+        body = None
+        if kind == "object":
+            s.add_cylinder(
+                f"{base}/stand",
+                radius=0.01,
+                height=max(z - 0.03, 0.01),
+                color=(180, 180, 180),
+                position=(0, 0, max(z - 0.03, 0.01) / 2),
+            )
+            body = s.add_box(
+                f"{base}/body", color=colour, dimensions=(2 * r, 2 * r, 0.06), position=(0, 0, z)
+            )
+        elif kind == "depot":
+            hh = height or z or 0.5
+            body = s.add_cylinder(
+                f"{base}/body", radius=r, height=hh, color=colour, position=(0, 0, hh / 2), opacity=0.85
+            )
+        elif kind == "cone":
+            verts, faces = _cone_mesh(r, height or 0.45)
+            body = s.add_mesh_simple(f"{base}/body", verts, faces, color=colour)
+        label = s.add_label(
+            f"{base}/label", name, position=(0, 0, max(z, height, 0.3) + 0.2), font_screen_scale=0.8
+        )
+        self.entities[name] = {
+            "kind": kind,
+            "ctrl": ctrl,
+            "body": body,
+            "label": label,
+            "drag_until": 0.0,
+            "z": z,
+            "last_sent": 0.0,
+        }
+
+        @ctrl.on_update
+        def _(event: Any, name: str = name) -> None:
+            self._on_drag(name, event)
+
+    def _on_drag(self, name: str, event: Any) -> None:
+        ent = self.entities.get(name)
+        if ent is None:
+            return
+        ent["drag_until"] = time.monotonic() + 1.0
+        phase = getattr(event, "phase", "update")
+        now = time.monotonic()
+        if phase != "end" and now - ent["last_sent"] < 0.1:  # at most 10 moves a second while dragging
+            return
+        ent["last_sent"] = now
+        x, y = float(event.target.position[0]), float(event.target.position[1])
+        if self.on_move is not None:
+            self.on_move(name, x, y, getattr(event, "client", None))
+        if phase == "end":
+            ent["drag_until"] = time.monotonic() + 0.3
+
+    # ------------------------------------------------------------------ geometry of propositions
+
+    def _geometry(self) -> dict[str, tuple[list, list]]:
+        ex = getattr(self.session, "executor", None)
+        if ex is None:
+            return {}
+        key = (id(ex), getattr(ex, "version", None), getattr(ex, "spec_text", None))
+        if key == self._geom_key:
+            return self._geom
+        out: dict[str, tuple[list, list]] = {}
+        try:
+            spec = ex.spec
+            lets = {lt.name: lt.expr for lt in getattr(spec, "lets", ())}
+            vlets = dict(self.vocab_lets)
+            vlets.update(dict(getattr(getattr(ex, "vocab", None), "lets", ()) or ()))
+            for name, p in list(getattr(ex, "props", {}).items()):
+                formula = getattr(getattr(p, "function", None), "formula", None)
+                if formula is not None:
+                    out[name] = analyse_formula(formula, lets, vlets)
+        except Exception:
+            log.exception("proposition geometry failed")
+        self._geom_key, self._geom = key, out
+        return out
+
+    def _gamma(self, name: str, t: float, pred: Any) -> float | None:
+        """gamma(t) of the proposition's barrier for this predicate, from the executor's schedules.
+
+        Reads core.runtime internals (PropState.schedules keyed by literal): display only, never fatal.
+        """
+        ex = getattr(self.session, "executor", None)
+        try:
+            st = ex.pstate[name]
+            scheds = list(st.schedules.values())
+            if not scheds:
+                return None
+            p = ex.props[name]
+            for clause in p.function.clauses:
+                for lit in clause:
+                    src = getattr(lit.pred, "pred", None) or getattr(lit.pred, "source", None)
+                    sched = st.schedules.get(id(lit))
+                    if sched is not None and (src is None or src == pred):
+                        return float(sched.gamma(t)[0])
+            return float(scheds[0].gamma(t)[0]) if len(scheds) == 1 else None
+        except Exception:
+            return None
+
+    # ------------------------------------------------------------------ per frame
+
+    def _state(self, snap: dict) -> dict | None:
+        st = snap.get("state")
+        if isinstance(st, dict):
+            return st
+        if isinstance(st, (list, tuple)) and len(st) >= 6:
+            return dict(zip(("x", "y", "theta", "d", "z", "beta"), st, strict=False))
+        return None
+
+    def _interp(self, snap: dict) -> dict | None:
+        """Base pose at (now - one control period), interpolated between snapshots, for smooth motion."""
+        st = self._state(snap)
+        if st is None:
+            return None
+        t = snap.get("t")
+        wall = (snap.get("console") or {}).get("wall") or time.monotonic()
+        if not self._poses or self._poses[-1][1] != t:
+            if self._poses and t is not None and self._poses[-1][1] is not None and t < self._poses[-1][1]:
+                self._poses.clear()  # reset: time went backwards
+            self._poses.append((wall, t, st))
+        if len(self._poses) < 2 or (snap.get("console") or {}).get("mode") != "running":
+            return st
+        dt = float((snap.get("console") or {}).get("dt") or 0.05)
+        target = time.monotonic() - dt
+        (w0, _, s0), (w1, _, s1) = self._poses[-2], self._poses[-1]
+        if w1 <= w0 or target >= w1:
+            return s1
+        a = max(0.0, min(1.0, (target - w0) / (w1 - w0)))
+        out = dict(s1)
+        for k in ("x", "y", "d", "z", "beta"):
+            try:
+                out[k] = float(s0[k]) + a * (float(s1[k]) - float(s0[k]))
+            except (KeyError, TypeError, ValueError):
+                pass
+        try:
+            dth = math.remainder(float(s1["theta"]) - float(s0["theta"]), 2 * math.pi)
+            out["theta"] = float(s0["theta"]) + a * dth
+        except (KeyError, TypeError, ValueError):
+            pass
+        return out
+
+    def update(self, snap: dict) -> None:
+        if not snap:
+            return
+        self.frames += 1
+        now = time.monotonic()
+        st = self._interp(snap)
+        t = snap.get("t")
+        if t is not None and self._last_t is not None and t < self._last_t:
+            self.trail_pts.clear()
+        self._last_t = t
+        if st is not None:
+            x, y, th = float(st.get("x", 0)), float(st.get("y", 0)), float(st.get("theta", 0))
+            d, z, beta = float(st.get("d", 0)), float(st.get("z", 0)), float(st.get("beta", 0))
+            self.robot_root.position = (x, y, 0.0)
+            self.robot_root.wxyz = yaw_wxyz(th + self.robot.yaw_offset)
+            ax, ay = -math.sin(th), math.cos(th)
+            self.tip.position = (x + d * ax, y + d * ay, z)
+            self.gauge.position = (x, y, 1.75)
+            if now - self._last_robot >= self.robot_period:
+                self._last_robot = now
+                self.robot.set_joints(d, z, beta)
+                self.robot_updates += 1
+            if not self.trail_pts or math.hypot(x - self.trail_pts[-1][0], y - self.trail_pts[-1][1]) > 0.03:
+                self.trail_pts.append((x, y))
+        self._update_entities(snap, now)
+        slow = now - self._last_slow >= 0.25
+        if slow:
+            self._last_slow = now
+            self._update_trail()
+        self._update_props(snap, st, slow)
+
+    def _update_entities(self, snap: dict, now: float) -> None:
+        ents = snap.get("entities")
+        if not isinstance(ents, dict):
+            return
+        for name, e in ents.items():
+            v = self.entities.get(name)
+            if v is None or not isinstance(e, dict):
+                continue
+            if now < v["drag_until"]:
+                continue
+            try:
+                x, y = float(e["x"]), float(e["y"])
+            except (KeyError, TypeError, ValueError):
+                continue
+            v["ctrl"].position = (x, y, 0.0)
+            if v["kind"] == "object" and v["body"] is not None:
+                z = float(e.get("z", v["z"]) or 0.0)
+                v["body"].position = (0.0, 0.0, z)
+
+    def _update_trail(self) -> None:
+        pts = list(self.trail_pts)
+        if len(pts) < 2:
+            self.trail.visible = False
+            return
+        arr = np.array(pts, np.float32)
+        seg = np.zeros((len(arr) - 1, 2, 3), np.float32)
+        seg[:, 0, :2] = arr[:-1]
+        seg[:, 1, :2] = arr[1:]
+        seg[:, :, 2] = 0.01
+        self.trail.points = seg
+        self.trail.colors = np.broadcast_to(np.array(BLUE, np.uint8), seg.shape).copy()
+        self.trail.visible = True
+
+    def _centre(self, c: tuple, ents: dict) -> tuple[float, float] | None:
+        if c[0] == "point":
+            return c[1], c[2]
+        e = ents.get(c[1]) if isinstance(ents, dict) else None
+        if not isinstance(e, dict):
+            return None
+        try:
+            return float(e["x"]), float(e["y"])
+        except (KeyError, TypeError, ValueError):
+            return None
+
+    def _circle(self, key: str, colour: tuple, thickness: float) -> Any:
+        h = self.server.scene.add_line_segments(
+            f"/levelsets/{key}", self._unit, colour, thickness=thickness, thickness_units="screen"
+        )
+        h._rt_colour = colour
+        return h
+
+    def _update_props(self, snap: dict, st: dict | None, slow: bool) -> None:
+        from core.printer import format_formula
+
+        geom = self._geometry()
+        ents = snap.get("entities") or {}
+        t = float(snap.get("t") or 0.0)
+        seen: set[str] = set()
+        gauge_lines: list[str] = []
+        for p in snap.get("active") or snap.get("active_props") or []:
+            if not isinstance(p, dict):
+                continue
+            name = str(p.get("name"))
+            circles, gauges = geom.get(name, ([], []))
+            slack, rob = p.get("slack"), p.get("robustness")
+            colour = slack_colour(slack, rob)
+            for i, c in enumerate(circles):
+                centre = self._centre(c["center"], ents)
+                if centre is None:
+                    continue
+                key = f"{name}_{i}"
+                seen.add(key)
+                v = self.props.get(key)
+                if v is None:
+                    v = self.props[key] = {
+                        "zero": self._circle(f"{key}/zero", GREY, 1.5),
+                        "safe": self._circle(f"{key}/safe", colour, 3.5),
+                    }
+                r = c["r"]
+                gamma = self._gamma(name, t, c["pred"])
+                r_safe = r
+                if gamma is not None and math.isfinite(gamma):
+                    r_safe = r - gamma if c["inside"] else r + gamma
+                r_safe = max(0.01, min(r_safe, 100.0))
+                cx, cy = centre
+                v["zero"].position = (cx, cy, 0.015)
+                v["zero"].scale = (max(r, 0.01), max(r, 0.01), 1.0)
+                v["safe"].position = (cx, cy, 0.02)
+                v["safe"].scale = (r_safe, r_safe, 1.0)
+                if v["safe"]._rt_colour != colour:
+                    v["safe"].colors = np.broadcast_to(np.array(colour, np.uint8), self._unit.shape).copy()
+                    v["safe"]._rt_colour = colour
+                for h in (v["zero"], v["safe"]):
+                    h.visible = True
+            if gauges and st is not None and slow:
+                for g in gauges:
+                    vals = ", ".join(f"{k} = {float(st.get(k, float('nan'))):.2f}" for k in g["vars"])
+                    sl = f"slack {slack:.1f} s" if isinstance(slack, (int, float)) else "no deadline"
+                    gauge_lines.append(f"{format_formula(g['pred'])}   [{vals}]  {sl}")
+        for key, v in self.props.items():
+            if key not in seen:
+                for h in (v["zero"], v["safe"]):
+                    h.visible = False
+        if slow and st is not None:
+            head = (
+                f"d {float(st.get('d', 0)):.2f} m | z {float(st.get('z', 0)):.2f} m | "
+                f"beta {float(st.get('beta', 0)):.1f} cm"
+            )
+            self.gauge.text = "\n".join([head, *gauge_lines[:4]])
