@@ -125,18 +125,21 @@ class _Reader:
             raise self.err(key, f"expected a table, got {type(val).__name__}")
         return val
 
-    def _lookup(self, data: dict, key: str, required: bool):
+    def _lookup(self, data: dict, key: str, required: bool, prefix: str = ""):
         node = data
         for part in key.split("."):
             if not isinstance(node, dict) or part not in node:
                 if required:
-                    raise self.err(key, "missing key")
+                    raise self.err(_join(prefix, key), "missing key")
                 return None
             node = node[part]
         return node
 
-    def number(self, data: dict, key: str, default: float | None = None, *, positive: bool = False) -> float:
-        val = self._lookup(data, key, default is None)
+    def number(
+        self, data: dict, key: str, default: float | None = None, *, positive: bool = False, prefix: str = ""
+    ) -> float:
+        val = self._lookup(data, key, default is None, prefix)
+        key = _join(prefix, key)
         if val is None:
             return float(default)  # type: ignore[arg-type]
         if isinstance(val, bool) or not isinstance(val, (int, float)):
@@ -148,16 +151,18 @@ class _Reader:
             raise self.err(key, f"expected a positive number, got {val!r}")
         return f
 
-    def string(self, data: dict, key: str, default: str | None = None) -> str:
-        val = self._lookup(data, key, default is None)
+    def string(self, data: dict, key: str, default: str | None = None, *, prefix: str = "") -> str:
+        val = self._lookup(data, key, default is None, prefix)
+        key = _join(prefix, key)
         if val is None:
             return default  # type: ignore[return-value]
         if not isinstance(val, str):
             raise self.err(key, f"expected a string, got {type(val).__name__} {val!r}")
         return val
 
-    def point(self, data: dict, key: str) -> tuple[float, float]:
-        val = self._lookup(data, key, True)
+    def point(self, data: dict, key: str, *, prefix: str = "") -> tuple[float, float]:
+        val = self._lookup(data, key, True, prefix)
+        key = _join(prefix, key)
         if (
             not isinstance(val, list)
             or len(val) != 2
@@ -173,6 +178,10 @@ class _Reader:
             if k not in allowed:
                 where = f"{prefix}.{k}" if prefix else k
                 raise self.err(where, f"unknown key (expected one of {', '.join(sorted(allowed))})")
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -245,8 +254,8 @@ def load_scenario(path: str | Path) -> Scenario:
         if not isinstance(w, dict):
             raise r.err(key, "expected a table with a, b, thickness")
         r.unknown(w, key, {"a", "b", "thickness"})
-        a, b = r.point(w, "a"), r.point(w, "b")
-        th = r.number(w, "thickness", 0.1, positive=True)
+        a, b = r.point(w, "a", prefix=key), r.point(w, "b", prefix=key)
+        th = r.number(w, "thickness", 0.1, positive=True, prefix=key)
         for nm, p in (("a", a), ("b", b)):
             if not (0 <= p[0] <= width and 0 <= p[1] <= height):
                 raise r.err(f"{key}.{nm}", f"{list(p)} is outside the arena {width:g} x {height:g}")
@@ -283,13 +292,13 @@ def load_scenario(path: str | Path) -> Scenario:
         if not isinstance(e, dict):
             raise r.err(key, "expected a table")
         r.unknown(e, key, {"kind", "x", "y", "z", "radius", "height"})
-        kind = r.string(e, "kind")
+        kind = r.string(e, "kind", prefix=key)
         if kind not in KINDS:
             raise r.err(f"{key}.kind", f"unknown kind {kind!r} (expected one of {', '.join(KINDS)})")
-        ex, ey = r.number(e, "x"), r.number(e, "y")
-        ez = r.number(e, "z", 0.0)
-        rad = r.number(e, "radius", DEFAULT_RADIUS[kind], positive=True)
-        hgt = r.number(e, "height", 0.0)
+        ex, ey = r.number(e, "x", prefix=key), r.number(e, "y", prefix=key)
+        ez = r.number(e, "z", 0.0, prefix=key)
+        rad = r.number(e, "radius", DEFAULT_RADIUS[kind], positive=True, prefix=key)
+        hgt = r.number(e, "height", 0.0, prefix=key)
         if not (rad <= ex <= width - rad and rad <= ey <= height - rad):
             raise r.err(key, f"({ex:g}, {ey:g}) is outside the arena {width:g} x {height:g}")
         for i, w in enumerate(walls):

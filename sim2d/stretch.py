@@ -93,8 +93,10 @@ class StretchLimits:
     # grasping
     grasp_beta: float = 1.5
     """cm; closing below this with an object at the tip grasps it."""
-    grasp_planar_tol: float = 0.08
-    """m; tip-to-object planar distance for a grasp."""
+    grasp_planar_tol: float = 0.12
+    """m; tip-to-object planar distance for a grasp. The paper's own tolerances (|d - d_obj| < 0.05 and
+    theta_obj < 0.1 rad at d_obj < 1 m) allow a tip error up to sqrt(0.05^2 + 0.1^2) = 0.112 m, so a
+    tighter grasp tolerance would let Ψ_collect be satisfied with the object left behind."""
     grasp_z_tol: float = 0.06
     """m; |z - object z| for a grasp."""
     release_beta: float = 3.0
@@ -102,8 +104,13 @@ class StretchLimits:
 
     @property
     def planar_speed(self) -> float:
-        """Per-axis bound on v_x, v_y given to the controller (the base moves at most base_speed overall)."""
-        return self.base_speed
+        """Per-axis bound on v_x and v_y given to the controller: base_speed / sqrt(2) = 0.212 m/s.
+
+        The core's models have box bounds; this is the square inscribed in the 0.3 m/s disc, so every
+        command in the box is one the base can actually drive, and the controller's time estimates
+        (fastest rate under the box) are achievable. Diagonal commands reach the full 0.3 m/s.
+        """
+        return self.base_speed / math.sqrt(2.0)
 
     def ranges(self) -> tuple[tuple[float, float], ...]:
         """(lo, hi) per joint state d, z, beta."""
