@@ -1,0 +1,965 @@
+"""Event-based STL text -> typed AST (core/ast.py), with located, worded errors.
+
+Why this shape: the grammar (core/grammar.lark) is LALR and runs with an inline transformer, so text
+becomes frozen AST nodes in one pass without a parse tree. The grammar cannot tell an arithmetic "("
+from a formula "(", so the transformer sorts every node into a layer (expression, state formula,
+temporal spec) and refuses misplaced layers there. Name checks need the vocabulary and run after.
+Every failure is a ``SpecError``; lark, recursion and numeric exceptions never escape.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+from collections.abc import Iterable
+from functools import lru_cache
+from pathlib import Path
+
+from lark import Lark, Token, Transformer
+from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedInput, UnexpectedToken
+
+from core.ast import (
+    TEMPORAL,
+    Always,
+    And,
+    Attr,
+    BinOp,
+    Bound,
+    Call,
+    Event,
+    Eventually,
+    Expr,
+    Let,
+    Name,
+    Neg,
+    Not,
+    Num,
+    Or,
+    Pos,
+    Pred,
+    Spec,
+    Spec_,
+    SpecAnd,
+    SpecOr,
+    StateFormula,
+    Trigger,
+    Until,
+)
+from core.errors import SpecError
+from core.vocabulary import POINT_ROBOT, Vocabulary
+
+__all__ = [
+    "FUNCTIONS",
+    "MAX_BYTES",
+    "MAX_DEPTH",
+    "SpecError",
+    "parse",
+    "parse_expr",
+    "resolved_lets",
+    "vocab_lets",
+]
+
+MAX_BYTES = 64 * 1024
+MAX_DEPTH = 64
+FUNCTIONS: dict[str, tuple[int, int | None]] = {
+    "abs": (1, 1),
+    "sqrt": (1, 1),
+    "min": (2, None),
+    "max": (2, None),
+    "hypot": (2, 2),
+    "atan2": (2, 2),
+    "sin": (1, 1),
+    "cos": (1, 1),
+    "dist": (1, 2),
+    "bearing": (1, 1),
+}
+"""Function name -> (min, max) argument count (max None: any number)."""
+KEYWORDS = frozenset({"G", "F", "U", "let", "inf"})
+
+_EXPR_T = (Num, Name, Attr, Neg, BinOp, Call)
+_STATE_T = (Pred, Event, Not, And, Or)
+_EXAMPLE = "e.g. G[0,10](x < 1) or G(alarm -> F[0,5](x > 2))"
+
+
+class _Err(Exception):
+    """A located error raised inside the transformer/validator; parse() adds text and source."""
+
+    def __init__(self, message: str, pos: Pos | None, expected: str | None = None):
+        super().__init__(message)
+        self.message = message
+        self.pos = pos
+        self.expected = expected
+
+
+def _tpos(tok: Token) -> Pos:
+    return Pos(tok.line, tok.column)
+
+
+def _snippet(node) -> str:
+    from core.printer import format_formula
+
+    try:
+        s = format_formula(node)
+    except Exception:  # the snippet is decoration only
+        return ""
+    return f" '{s}'" if len(s) <= 40 else ""
+
+
+def _layer(node) -> str:
+    if isinstance(node, TEMPORAL):
+        return "temporal formula"
+    if isinstance(node, Pred):
+        return "comparison"
+    if isinstance(node, _STATE_T):
+        return "state formula"
+    return "expression"
+
+
+def _expr(node, where: str = "here"):
+    if isinstance(node, _EXPR_T):
+        return node
+    raise _Err(f"a {_layer(node)}{_snippet(node)} cannot be used as a number {where}", node.pos)
+
+
+def _state(node, where: str):
+    """Coerce to a state formula: a bare name in a Boolean place is an event."""
+    t = type(node)
+    if t in _STATE_T:
+        return node
+    if t is Name:
+        return Event(node.name, node.pos)
+    if isinstance(node, TEMPORAL):
+        raise _Err(
+            f"{where} must be a state formula (comparisons joined by !, &, |), not a temporal formula",
+            node.pos,
+        )
+    raise _Err(
+        f"expected a comparison after the expression{_snippet(node)}",
+        node.pos,
+        expected="a comparison (<, <=, >, >=)",
+    )
+
+
+def _spec(node, where: str):
+    if isinstance(node, TEMPORAL):
+        return node
+    if isinstance(node, _STATE_T) or type(node) is Name:
+        raise _Err(
+            f"{where} must be a temporal formula (F[a,b] ..., G[a,b] ..., ... U[a,b] ..., G(... -> ...)); "
+            f"wrap the state formula{_snippet(node)} in F[a,b](...) or G[a,b](...)",
+            node.pos,
+        )
+    raise _Err(f"{where} must be a temporal formula, {_EXAMPLE}", node.pos)
+
+
+def _junction(ch: list, state_cls, spec_cls, op: str):
+    temporal = [isinstance(c, TEMPORAL) for c in ch]
+    if any(temporal):
+        for c, t in zip(ch, temporal, strict=True):
+            if not t:
+                raise _Err(
+                    f"'{op}' joins a temporal formula with a {_layer(c)}{_snippet(c)}; put state formulas "
+                    "inside F[a,b](...), G[a,b](...) or U",
+                    c.pos,
+                )
+        return spec_cls(tuple(ch), ch[0].pos)
+    return state_cls(tuple(_state(c, f"an operand of '{op}'") for c in ch), ch[0].pos)
+
+
+def _number(tok: Token) -> float:
+    try:
+        v = float(tok)
+    except (ValueError, OverflowError):  # pragma: no cover - the lexer only passes numerals
+        raise _Err(f"bad number '{tok}'", _tpos(tok), expected="a number") from None
+    if not math.isfinite(v):
+        raise _Err(f"number '{tok}' is too large (not finite)", _tpos(tok), expected="a finite number")
+    return v
+
+
+class _Build(Transformer):
+    """Inline LALR callbacks: children in, frozen AST nodes out (vocabulary-independent checks only)."""
+
+    def start(self, ch):
+        return tuple(ch[:-1]), _spec(ch[-1], "a spec")
+
+    def expr_start(self, ch):
+        return _expr(ch[0], "")
+
+    def let_def(self, ch):
+        name = ch[0]
+        return Let(str(name), _expr(ch[1], f"in 'let {name}'"), _tpos(name))
+
+    def or_(self, ch):
+        return _junction(ch, Or, SpecOr, "|")
+
+    def and_(self, ch):
+        return _junction(ch, And, SpecAnd, "&")
+
+    def until(self, ch):
+        left, bound, right = ch
+        return Until(
+            bound, _state(left, "the left side of U"), _state(right, "the right side of U"), left.pos
+        )
+
+    def always(self, ch):
+        g, bound, body = ch
+        return Always(bound, _state(body, "the body of G[a,b]"), _tpos(g))
+
+    def eventually(self, ch):
+        f, bound, body = ch
+        return Eventually(bound, _state(body, "the body of F[a,b]"), _tpos(f))
+
+    def trigger(self, ch):
+        g, cond, body = ch
+        return Trigger(_state(cond, "a trigger condition"), _spec(body, "the body of a trigger"), _tpos(g))
+
+    def not_(self, ch):
+        tok, arg = ch
+        if isinstance(arg, TEMPORAL):
+            raise _Err("'!' cannot negate a temporal formula, only a state formula", _tpos(tok))
+        return Not(_state(arg, "the operand of '!'"), _tpos(tok))
+
+    def pred(self, ch):
+        left, op, right = ch
+        return Pred(_expr(left, f"left of '{op}'"), str(op), _expr(right, f"right of '{op}'"), left.pos)
+
+    def bound(self, ch):
+        tok, (lo, lo_pos), (hi, hi_pos) = ch
+        if lo > hi:
+            raise _Err(
+                f"bound [{_fmt(lo)}, {_fmt(hi)}]: the lower end exceeds the upper end",
+                lo_pos,
+                expected=f"a lower end <= {_fmt(hi)}",
+            )
+        return Bound(lo, hi, _tpos(tok))
+
+    def bnum(self, ch):
+        return _number(ch[0]), _tpos(ch[0])
+
+    def bneg(self, ch):
+        minus, tok = ch
+        v = _number(tok)
+        if v != 0.0:
+            raise _Err(f"bound -{tok} is negative; time bounds are >= 0", _tpos(minus), "a number >= 0")
+        return 0.0, _tpos(minus)
+
+    def binf(self, ch):
+        return math.inf, _tpos(ch[0])
+
+    def binop(self, ch):
+        left, op, right = ch
+        return BinOp(str(op), _expr(left, f"left of '{op}'"), _expr(right, f"right of '{op}'"), left.pos)
+
+    def neg(self, ch):
+        tok, arg = ch
+        arg = _expr(arg, "after '-'")
+        if type(arg) is Num:  # canonical form: -3 is Num(-3.0), not Neg(Num(3.0))
+            return Num(-arg.value, _tpos(tok))
+        return Neg(arg, _tpos(tok))
+
+    def num(self, ch):
+        return Num(_number(ch[0]), _tpos(ch[0]))
+
+    def name(self, ch):
+        return Name(str(ch[0]), _tpos(ch[0]))
+
+    def attr(self, ch):
+        ent, att = ch
+        return Attr(str(ent), str(att), _tpos(ent))
+
+    def call(self, ch):
+        func = str(ch[0])
+        args = tuple(_expr(a, f"as an argument of {func}()") for a in ch[1:] if a is not None)
+        lo, hi = FUNCTIONS[func]
+        if len(args) < lo or (hi is not None and len(args) > hi):
+            want = f"{lo}" if lo == hi else (f"{lo} or more" if hi is None else f"{lo} to {hi}")
+            raise _Err(
+                f"{func}() takes {want} argument{'s' if want != '1' else ''}, got {len(args)}",
+                _tpos(ch[0]),
+                expected=f"{want} argument{'s' if want != '1' else ''}",
+            )
+        return Call(func, args, _tpos(ch[0]))
+
+
+def _fmt(v: float) -> str:
+    if math.isinf(v):
+        return "inf"
+    return str(int(v)) if v.is_integer() and abs(v) < 1e16 else repr(v)
+
+
+_GRAMMAR = (Path(__file__).with_name("grammar.lark")).read_text()
+_BUILD = _Build()
+_PARSER = Lark(
+    _GRAMMAR,
+    parser="lalr",
+    start=["start", "expr_start"],
+    transformer=_BUILD,
+    maybe_placeholders=False,
+)
+# The one LALR conflict is benign and resolved as shift (binary minus): after "let a = b", a "-" continues
+# the expression; a spec that starts with "-" after a let needs "let a = b;" (tests/test_parse.py pins this).
+
+
+class _Tok(str):
+    """A lexed terminal: the text, with the fields the callbacks read (a cheap stand-in for lark.Token)."""
+
+    __slots__ = ("type", "line", "column")
+
+
+class _Fast:
+    """A lean driver over lark's own LALR tables and the same callbacks (about 3x faster than lark's loop).
+
+    Why: lark's generic loop costs ~1 ms for Psi_collect, mostly unit reductions through the precedence
+    ladder; here they are a single goto, filtered tokens are never built, and children are filtered by
+    precomputed indices. It accepts exactly what lark accepts on the happy path; on any lexing or parse
+    failure it returns None and parse() re-runs lark, which then produces the result or the error.
+    """
+
+    SHIFT, UNIT, PICK, CALL = range(4)
+
+    def __init__(self, lark: Lark, build: Transformer):
+        from lark.parsers.lalr_analysis import Shift
+
+        inner = lark.parser.parser.parser
+        table = inner.parse_table
+        self.start_states = {str(k): v for k, v in table.start_states.items()}
+        self.end_states = {str(k): v for k, v in table.end_states.items()}
+        name_re = next(t for t in lark.terminals if t.name == "NAME").pattern.to_regexp()
+        self.keywords: dict[str, str] = {}
+        parts = []
+        ignore = set(lark.ignore_tokens)
+        terms = sorted(lark.terminals, key=lambda t: (-t.priority, -t.pattern.max_width, t.name))
+        for t in terms:
+            if t.pattern.type == "str" and re.fullmatch(name_re, t.pattern.value):
+                self.keywords[t.pattern.value] = t.name
+                continue
+            parts.append(f"(?P<{t.name}>{t.pattern.to_regexp()})")
+        # Blanks before a token are skipped inside the match; newlines go through the ignore terminal.
+        self.master = re.compile(r"[ \t\f\r]*(?:" + "|".join(parts) + ")")
+        self.units: dict[tuple[int, int, str], int] = {}
+        self.skip = frozenset(ignore)
+        keep_terms = {t.name for t in lark.terminals if not t.name.startswith("_")}
+        self.keep_terms = frozenset(keep_terms)
+        rule_info = {}
+        for r in lark.rules:
+            keep = []
+            for i, sym in enumerate(r.expansion):
+                if sym.is_term and sym.filter_out:
+                    continue
+                keep.append((i, (not sym.is_term) and sym.name.startswith("_")))
+            origin = str(r.origin.name)
+            size = len(r.expansion)
+            if origin.startswith("_"):  # EBNF helper: its children are spliced into the parent
+                rule_info[r] = (self.CALL, (size, tuple(keep), None, origin))
+            elif r.options.expand1 and r.alias is None and len(keep) == 1 and not keep[0][1]:
+                if size == 1:
+                    rule_info[r] = (self.UNIT, origin)
+                else:
+                    rule_info[r] = (self.PICK, (size, keep[0][0], origin))
+            else:
+                fn = getattr(build, str(r.alias or origin))
+                rule_info[r] = (self.CALL, (size, tuple(keep), fn, origin))
+        term_names = {t.name for t in lark.terminals} | {"$END"}
+        self.actions: dict[int, dict[str, tuple]] = {}
+        self.goto: dict[int, dict[str, int]] = {}
+        for st, acts in table.states.items():
+            a: dict[str, tuple] = {}
+            g: dict[str, int] = {}
+            for sym, (action, arg) in acts.items():
+                sym = str(sym)
+                if action is Shift:
+                    if sym in term_names:
+                        a[sym] = (self.SHIFT, arg)
+                    else:
+                        g[sym] = arg
+                else:
+                    a[sym] = rule_info[arg]
+            self.actions[st] = a
+            self.goto[st] = g
+
+    def parse(self, text: str, start: str):
+        actions, goto, keywords, keep_terms = self.actions, self.goto, self.keywords, self.keep_terms
+        SHIFT, UNIT, PICK = self.SHIFT, self.UNIT, self.PICK
+        units = self.units
+        ss = [self.start_states[start]]
+        vs: list = []
+        end = self.end_states[start]
+        match = self.master.match
+        skip = self.skip
+        line, line_start, pos, n = 1, 0, 0, len(text)
+        while True:
+            m = match(text, pos) if pos < n else None
+            if m is not None:
+                g = tt = m.lastgroup
+                pos = m.end()
+                if tt in skip:
+                    val = m.group(g)
+                    c = val.count("\n")
+                    if c:
+                        line += c
+                        line_start = m.start(g) + val.rindex("\n") + 1
+                    continue
+                if tt == "NAME":
+                    tt = keywords.get(m.group(g), "NAME")
+                if tt in keep_terms:
+                    tok = _Tok(m.group(g))
+                    tok.type = tt
+                    tok.line = line
+                    tok.column = m.start(g) - line_start + 1
+                else:
+                    tok = None
+            elif pos < n and not text[pos:].isspace():
+                return None
+            else:
+                tt = "$END"
+                tok = None
+            while True:
+                top = ss[-1]
+                a = actions[top].get(tt)
+                if a is None:
+                    return None
+                kind, arg = a
+                if kind is SHIFT:
+                    ss.append(arg)
+                    vs.append(tok)
+                    break
+                if kind is UNIT:  # a chain of unit reductions depends only on (below, top, lookahead)
+                    key = (ss[-2], top, tt)
+                    new = units.get(key)
+                    if new is None:
+                        new = goto[ss[-2]][arg]
+                        while True:
+                            b = actions[new].get(tt)
+                            if b is None or b[0] is not UNIT or (tt == "$END" and new == end):
+                                break
+                            new = goto[ss[-2]][b[1]]
+                        units[key] = new
+                    ss[-1] = new
+                    if tt == "$END" and new == end:
+                        return vs[-1]
+                    continue
+                if kind is PICK:
+                    size, idx, origin = arg
+                    v = vs[idx - size]
+                else:
+                    size, keep, fn, origin = arg
+                    base = len(vs) - size
+                    ch: list = []
+                    for i, splice in keep:
+                        if splice:
+                            ch.extend(vs[base + i])
+                        else:
+                            ch.append(vs[base + i])
+                    v = ch if fn is None else fn(ch)
+                del ss[-size:]
+                del vs[-size:]
+                ss.append(goto[ss[-1]][origin])
+                vs.append(v)
+                if tt == "$END" and ss[-1] == end:
+                    return v
+
+
+_FAST = _Fast(_PARSER, _BUILD)
+
+
+# ---------------------------------------------------------------- syntax errors in words
+
+_WORDS = {
+    "NUMBER": "a number",
+    "NAME": "a name",
+    "FUNC": "a function call",
+    "CMP": "a comparison (<, <=, >, >=)",
+    "INF": "'inf'",
+    "_LPAR": "'('",
+    "_RPAR": "')'",
+    "LSQB": "'['",
+    "_RSQB": "']'",
+    "_COMMA": "','",
+    "_DOT": "'.'",
+    "_EQ": "'='",
+    "_SEMI": "';'",
+    "_ARROW": "'->'",
+    "_AND": "'&'",
+    "_OR": "'|'",
+    "NOT": "'!'",
+    "G": "'G'",
+    "F": "'F'",
+    "_U": "'U'",
+    "_LET": "'let'",
+    "$END": "the end of the spec",
+}
+_OPERATORS = {"PLUS", "MINUS", "STAR", "SLASH", "POW"}
+_OPERAND = {"NUMBER", "NAME", "FUNC", "_LPAR", "MINUS"}
+_ORDER = ["_LET", "CMP", "_AND", "_OR", "_U", "_ARROW", "_COMMA", "_RPAR", "_RSQB", "_SEMI", "$END"]
+
+
+def _join(words: list[str]) -> str:
+    if len(words) <= 1:
+        return "".join(words)
+    return ", ".join(words[:-1]) + " or " + words[-1]
+
+
+def expected_words(names: Iterable[str]) -> str:
+    """Lark terminal names -> a short English list ("a number", "']'", "a comparison (<, <=, >, >=)")."""
+    exp = set(names)
+    words: list[str] = []
+    if "NUMBER" in exp and "NAME" in exp:  # an operand is expected
+        if "G" in exp or "F" in exp:
+            words.append("a formula (G[a,b] ..., F[a,b] ..., G(... -> ...)) or a predicate such as x < 1")
+        elif "NOT" in exp:
+            words.append("a predicate such as x < 1, '!' or '('")
+        else:
+            words.append("an expression (a number, a name, a call or '(')")
+        exp -= _OPERAND | {"G", "F", "NOT"}
+    elif "NUMBER" in exp:  # inside a bound
+        words.append("'inf' or a number" if "INF" in exp else "a number")
+        exp -= {"NUMBER", "MINUS", "INF"}
+    if exp & _OPERATORS and "PLUS" in exp:
+        words.append("an arithmetic operator (+, -, *, /, ^)")
+        exp -= _OPERATORS | {"_DOT"}
+    for n in _ORDER:
+        if n in exp:
+            words.append(_WORDS[n])
+            exp.discard(n)
+    words.extend(_WORDS.get(n, n.lower()) for n in sorted(exp))
+    return _join(words)
+
+
+def _end_pos(text: str) -> Pos:
+    """Just after the last character that is not blank or comment (where 'end of input' happens)."""
+    lines = text.split("\n")
+    for i in range(len(lines) - 1, -1, -1):
+        s = lines[i].split("#", 1)[0].rstrip()
+        if s:
+            return Pos(i + 1, len(s) + 1)
+    return Pos(1, 1)
+
+
+_IDENT_BEFORE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)\s*$")
+
+
+def _syntax_error(e: UnexpectedInput, text: str, source: str) -> SpecError:
+    if isinstance(e, UnexpectedToken):
+        tok = e.token
+        exp = set(getattr(e, "accepts", None) or e.expected)
+        if tok.type == "$END":
+            pos = _end_pos(text)
+            found = "end of the spec"
+        else:
+            pos = Pos(tok.line, tok.column)
+            found = f"'{tok}'"
+        msg = f"unexpected {found}"
+        extra = None
+        line = text.split("\n")[pos.line - 1] if pos.line >= 1 else ""
+        before = line[: pos.column - 1]
+        if str(tok) == "(" and tok.type == "_LPAR":
+            m = _IDENT_BEFORE.search(before)
+            if m and m.group(1) not in KEYWORDS:
+                msg = f"unknown function '{m.group(1)}'{_did_you_mean(m.group(1), FUNCTIONS)}"
+                pos = Pos(pos.line, m.start(1) + 1)
+                exp = set()
+                extra = "a function: " + ", ".join(FUNCTIONS)
+        elif re.search(r"!\s*[GF]\s*$", before):
+            msg = "'!' cannot negate a temporal formula, only a state formula"
+            pos = Pos(pos.line, before.rindex("!") + 1)
+        elif tok.type == "CMP":
+            msg += "; comparisons cannot be chained (write a < b & b < c)"
+        elif tok.type == "_ARROW":
+            msg += "; '->' belongs in a trigger G(condition -> spec), which takes no bound"
+        elif tok.type == "_EQ":
+            msg += "; comparisons are <, <=, > and >= (there is no equality predicate)"
+        elif "_ARROW" in exp and tok.type == "_RPAR":
+            msg += "; G without a bound is a trigger G(condition -> spec); write G[a,b](...) for 'always'"
+        elif tok.type == "INF":
+            msg += "; 'inf' is only allowed as the upper end of a bound"
+        return _located(msg, pos, text, source, extra or expected_words(exp) or None)
+    if isinstance(e, UnexpectedCharacters):
+        pos = Pos(e.line, e.column)
+        ch = text[e.pos_in_stream] if 0 <= e.pos_in_stream < len(text) else "?"
+        return _located(f"unexpected character {ch!r}", pos, text, source, None)
+    pos = _end_pos(text)
+    return _located("unexpected end of the spec", pos, text, source, None)
+
+
+def _located(msg: str, pos: Pos | None, text: str, source: str, expected: str | None) -> SpecError:
+    line = col = src = None
+    if pos is not None:
+        line, col = pos.line, pos.column
+        lines = text.split("\n")
+        if 1 <= line <= len(lines):
+            src = lines[line - 1].rstrip("\r")
+    return SpecError(msg, line=line, column=col, expected=expected, source_line=src, source=source)
+
+
+def _did_you_mean(name: str, candidates: Iterable[str]) -> str:
+    close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
+    return f"; did you mean '{close[0]}'?" if close else ""
+
+
+# ---------------------------------------------------------------- pre-checks
+
+_BLANK = re.compile(r"(?:\s|#[^\n]*)*")
+_BRACKETS = re.compile(r"[()\[\]]|#[^\n]*")
+
+
+def _precheck(text: str, source: str) -> None:
+    if not isinstance(text, str):
+        raise SpecError(f"spec text must be a str, not {type(text).__name__}", source=source)
+    if len(text) > MAX_BYTES or len(text.encode("utf-8", "replace")) > MAX_BYTES:
+        raise SpecError(f"spec text is over {MAX_BYTES // 1024} KiB", source=source, kind="spec")
+    if _BLANK.fullmatch(text):
+        raise _located("empty spec", Pos(1, 1), text, source, f"a temporal formula, {_EXAMPLE}")
+    if text.count("(") + text.count("[") <= MAX_DEPTH:
+        return  # cannot nest deeper than the limit
+    depth = 0
+    for m in _BRACKETS.finditer(text):
+        c = m.group()
+        if c == "(" or c == "[":
+            depth += 1
+            if depth > MAX_DEPTH:
+                p = m.start()
+                ln = text.count("\n", 0, p) + 1
+                col = p - (text.rfind("\n", 0, p) + 1) + 1
+                raise _located(
+                    f"brackets nested deeper than {MAX_DEPTH} levels", Pos(ln, col), text, source, None
+                )
+        elif c == ")" or c == "]":
+            depth -= 1
+
+
+def _children(n) -> tuple:
+    t = type(n)
+    if t in (Num, Name, Attr, Event, Bound):
+        return ()
+    if t is Neg or t is Not:
+        return (n.arg,)
+    if t is BinOp or t is Pred:
+        return (n.left, n.right)
+    if t is Call or t is And or t is Or or t is SpecAnd or t is SpecOr:
+        return n.args
+    if t is Always or t is Eventually:
+        return (n.body,)
+    if t is Until:
+        return (n.left, n.right)
+    if t is Trigger:
+        return (n.cond, n.body)
+    if t is Let:
+        return (n.expr,)
+    return ()
+
+
+def _check_depth(roots: Iterable) -> None:
+    """Iterative, so a pathological chain (x+x+...+x, !!!...) is refused before anything recurses."""
+    stack = [(r, 1) for r in roots]
+    while stack:
+        n, d = stack.pop()
+        if d > MAX_DEPTH:
+            raise _Err(f"formula nested deeper than {MAX_DEPTH} levels", getattr(n, "pos", None))
+        for c in _children(n):
+            stack.append((c, d + 1))
+
+
+# ---------------------------------------------------------------- vocabulary-dependent checks
+
+
+class _Names:
+    """The names a spec may use, and the located checks that use them."""
+
+    def __init__(self, vocab: Vocabulary, let_names: Iterable[str], events: Iterable[str] = ()):
+        self.vocab = vocab
+        self.state = frozenset(vocab.state)
+        self.entities = {e: frozenset(a) for e, a in vocab.entities}
+        self.lets = frozenset(let_names)
+        self.events = frozenset(events) | frozenset(vocab.events)
+
+    def known(self) -> list[str]:
+        return sorted(self.state | self.lets)
+
+    def expr(self, e) -> None:
+        t = type(e)
+        if t is Num:
+            return
+        if t is Name:
+            n = e.name
+            if n in self.state or n in self.lets:
+                return
+            if n in self.events:
+                raise _Err(
+                    f"event '{n}' cannot be used inside a predicate; events are true/false, "
+                    f"use them in a trigger G({n} -> ...)",
+                    e.pos,
+                )
+            if n in self.entities:
+                raise _Err(f"'{n}' is an entity, not a number; use {n}.x, dist({n}) or bearing({n})", e.pos)
+            if n.lower() in ("inf", "nan", "infinity"):
+                raise _Err(f"non-finite number '{n}' is not allowed here", e.pos, "a finite number")
+            known = self.known()
+            hint = _did_you_mean(n, known)
+            if not hint and len(known) <= 12:
+                hint = f"; known names: {', '.join(known)}"
+            raise _Err(f"unknown name '{n}'{hint}", e.pos, "a state variable or a let name")
+        if t is Attr:
+            attrs = self.entities.get(e.entity)
+            if attrs is None:
+                hint = _did_you_mean(e.entity, self.entities) or (
+                    f"; entities: {', '.join(self.entities)}" if self.entities else "; there are no entities"
+                )
+                raise _Err(f"unknown entity '{e.entity}'{hint}", e.pos, "an entity name")
+            if e.attr not in attrs:
+                raise _Err(
+                    f"entity '{e.entity}' has no attribute '{e.attr}' (it has {', '.join(sorted(attrs))})",
+                    e.pos,
+                    "an attribute name",
+                )
+            return
+        if t is Neg:
+            self.expr(e.arg)
+            return
+        if t is BinOp:
+            self.expr(e.left)
+            self.expr(e.right)
+            return
+        if t is Call:
+            if e.func in ("dist", "bearing"):
+                px, py = self.vocab.position
+                if px not in self.state or py not in self.state:
+                    raise _Err(f"{e.func}() needs the robot position, which this vocabulary lacks", e.pos)
+            if e.func == "bearing":
+                h = self.vocab.heading
+                if h is None or h not in self.state:
+                    raise _Err("bearing() needs a robot heading, which this vocabulary does not have", e.pos)
+            if e.func in ("dist", "bearing") and len(e.args) == 1:
+                a = e.args[0]
+                if type(a) is not Name or a.name not in self.entities:
+                    ents = ", ".join(self.entities) or "none in this vocabulary"
+                    raise _Err(
+                        f"{e.func}(E) takes an entity name (entities: {ents})",
+                        a.pos,
+                        "an entity name",
+                    )
+                return
+            for a in e.args:
+                self.expr(a)
+
+    def event(self, ev: Event) -> None:
+        n = ev.name
+        if n in self.state:
+            kind = "a state variable"
+        elif n in self.lets:
+            kind = "a let name"
+        elif n in self.entities:
+            kind = "an entity"
+        else:
+            return
+        raise _Err(
+            f"'{n}' is {kind}, not an event; write a comparison such as {n} < 1",
+            ev.pos,
+            "a comparison (<, <=, >, >=)",
+        )
+
+    def state_formula(self, f, where: str | None) -> None:
+        """Check a phi (where = operator name: events refused) or an alpha (where None)."""
+        t = type(f)
+        if t is Pred:
+            self.expr(f.left)
+            self.expr(f.right)
+        elif t is Event:
+            self.event(f)
+            if where is not None:
+                raise _Err(
+                    f"event '{f.name}' cannot appear in {where}; events are uncontrolled and belong in "
+                    f"a trigger condition, G({f.name} -> ...)",
+                    f.pos,
+                )
+        elif t is Not:
+            self.state_formula(f.arg, where)
+        else:
+            for a in f.args:
+                self.state_formula(a, where)
+
+    def spec(self, s) -> None:
+        t = type(s)
+        if t is Eventually:
+            self.state_formula(s.body, "the body of F")
+        elif t is Always:
+            self.state_formula(s.body, "the body of G")
+        elif t is Until:
+            self.state_formula(s.left, "an operand of U")
+            self.state_formula(s.right, "an operand of U")
+        elif t is Trigger:
+            self.state_formula(s.cond, None)
+            self.spec(s.body)
+        else:
+            for a in s.args:
+                self.spec(a)
+
+
+def _collect_events(s, out: set[str]) -> None:
+    t = type(s)
+    if t is Trigger:
+        _collect_state_events(s.cond, out)
+        _collect_events(s.body, out)
+    elif t is SpecAnd or t is SpecOr:
+        for a in s.args:
+            _collect_events(a, out)
+
+
+def _collect_state_events(f, out: set[str]) -> None:
+    t = type(f)
+    if t is Event:
+        out.add(f.name)
+    elif t is Not:
+        _collect_state_events(f.arg, out)
+    elif t is And or t is Or:
+        for a in f.args:
+            _collect_state_events(a, out)
+
+
+def _let_deps(e, lets, state) -> list[Name]:
+    out: list[Name] = []
+    stack = [e]
+    while stack:
+        n = stack.pop()
+        if type(n) is Name:
+            if n.name in lets and n.name not in state:
+                out.append(n)
+        elif type(n) is Call and n.func in ("dist", "bearing") and len(n.args) == 1:
+            continue  # entity argument, not a value
+        else:
+            stack.extend(_children(n))
+    return out
+
+
+def _check_cycles(lets: dict[str, Let], state: frozenset[str]) -> None:
+    """Refuse let definitions that refer to themselves, directly or through other lets (iterative DFS)."""
+    done: set[str] = set()
+    for root in lets:
+        if root in done:
+            continue
+        path: list[str] = [root]
+        stack = [iter(_let_deps(lets[root].expr, lets, state))]
+        while stack:
+            nxt = next(stack[-1], None)
+            if nxt is None:
+                stack.pop()
+                done.add(path.pop())
+                continue
+            if nxt.name in path:
+                cyc = path[path.index(nxt.name) :] + [nxt.name]
+                raise _Err(f"let '{cyc[0]}' refers to itself ({' -> '.join(cyc)})", lets[cyc[0]].pos)
+            if nxt.name not in done:
+                path.append(nxt.name)
+                stack.append(iter(_let_deps(lets[nxt.name].expr, lets, state)))
+
+
+@lru_cache(maxsize=64)
+def vocab_lets(vocab: Vocabulary) -> dict[str, Let]:
+    """The vocabulary's default lets, parsed and checked once per vocabulary (do not mutate the result)."""
+    out: dict[str, Let] = {}
+    names = [n for n, _ in vocab.lets]
+    checker = _Names(vocab, names)
+    for name, text in vocab.lets:
+        src = f"<vocabulary let {name}>"
+        if name in checker.state or name in checker.entities or name in KEYWORDS or name in FUNCTIONS:
+            msg = f"vocabulary let '{name}' clashes with a state, entity or reserved name"
+            raise SpecError(msg, source=src)
+        e = parse_expr(text, vocab, source=src, _check=False)
+        try:
+            checker.expr(e)
+        except _Err as err:
+            raise _located(err.message, err.pos, text, src, err.expected) from None
+        out[name] = Let(name, e, None)
+    try:
+        _check_cycles(out, checker.state)
+    except _Err as err:
+        raise SpecError(err.message, source="<vocabulary lets>") from None
+    return out
+
+
+def resolved_lets(spec: Spec, vocab: Vocabulary) -> dict[str, Expr]:
+    """All let definitions in force for ``spec``: the vocabulary's, overridden by the spec's own."""
+    lets = dict(vocab_lets(vocab))
+    for let in spec.lets:
+        lets[let.name] = let
+    try:
+        _check_cycles(lets, frozenset(vocab.state))
+    except _Err as err:
+        text = spec.source or ""
+        raise _located(err.message, err.pos, text, "<spec>", None) from None
+    return {n: let.expr for n, let in lets.items()}
+
+
+# ---------------------------------------------------------------- entry points
+
+
+def _run(text: str, start: str, source: str):
+    try:
+        out = _FAST.parse(text, start)
+        if out is not None:
+            return out
+        return _PARSER.parse(text, start=start)
+    except _Err as e:
+        raise _located(e.message, e.pos, text, source, e.expected) from None
+    except UnexpectedInput as e:
+        raise _syntax_error(e, text, source) from None
+    except SpecError:
+        raise
+    except (LarkError, RecursionError, ValueError, OverflowError, TypeError, IndexError) as e:
+        raise SpecError(f"cannot parse spec: {type(e).__name__}: {e}", source=source) from None
+
+
+def parse(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>") -> Spec:
+    """Parse and validate a whole spec (``let`` lines then one temporal formula) against ``vocab``."""
+    _precheck(text, source)
+    lets, formula = _run(text, "start", source)
+    try:
+        _check_depth((formula, *lets))
+        own = [let.name for let in lets]
+        seen: set[str] = set()
+        state = frozenset(vocab.state)
+        ents = set(vocab.entity_names)
+        for let in lets:
+            if let.name in seen:
+                raise _Err(f"let '{let.name}' is defined twice", let.pos)
+            seen.add(let.name)
+            if let.name in state or let.name in ents or let.name in KEYWORDS:
+                what = "a state variable" if let.name in state else "an entity or a reserved word"
+                raise _Err(f"let '{let.name}' would shadow {what}", let.pos, "another name")
+        base = vocab_lets(vocab)
+        events: set[str] = set()
+        _collect_events(formula, events)
+        names = _Names(vocab, [*base, *own], events)
+        for let in lets:
+            names.expr(let.expr)
+        merged = dict(base)
+        merged.update({let.name: let for let in lets})
+        _check_cycles(merged, state)
+        names.spec(formula)
+    except _Err as e:
+        raise _located(e.message, e.pos, text, source, e.expected) from None
+    except RecursionError:  # pragma: no cover - depth is bounded above
+        raise SpecError("spec nested too deeply", source=source) from None
+    return Spec(lets, formula, source=text)
+
+
+def parse_expr(
+    text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<expr>", _check: bool = True
+) -> Expr:
+    """Parse one arithmetic expression (e.g. a vocabulary let's text), checking names against ``vocab``."""
+    _precheck(text, source)
+    e = _run(text, "expr_start", source)
+    try:
+        _check_depth((e,))
+        if _check:
+            _Names(vocab, vocab_lets(vocab)).expr(e)
+    except _Err as err:
+        raise _located(err.message, err.pos, text, source, err.expected) from None
+    return e
+
+
+def parse_formula(
+    text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>"
+) -> Spec_ | StateFormula:
+    """Parse a spec and return just its formula (convenience for tests and the console)."""
+    return parse(text, vocab, source=source).formula

@@ -1,0 +1,154 @@
+"""AST -> Event-based STL text that parses back to an equal AST.
+
+Why precedence-driven: one ladder  | < & < U/G/F < ! < comparison < + - < * / < unary - < ^  (the
+grammar's) decides where parentheses are needed, so output is minimal but exact; nested operators of
+the same kind keep their parentheses because the AST distinguishes (a & b) & c from a & b & c.
+By convention (the paper's) bodies of F/G/U are always parenthesised, and ``!`` of anything but an
+event is written ``!(...)``. Canonical-form notes: the parser folds ``-3`` into ``Num(-3.0)``, so a
+hand-built ``Neg(Num(3.0))`` prints as ``-3`` and reparses as ``Num(-3.0)``; non-finite numbers in
+expressions print as ``inf``/``nan``, which the parser refuses.
+"""
+
+from __future__ import annotations
+
+import math
+
+from core.ast import (
+    Always,
+    And,
+    Attr,
+    BinOp,
+    Bound,
+    Call,
+    Event,
+    Eventually,
+    Let,
+    Name,
+    Neg,
+    Not,
+    Num,
+    Or,
+    Pred,
+    Spec,
+    SpecAnd,
+    SpecOr,
+    Trigger,
+    Until,
+)
+
+__all__ = ["format_bound", "format_expr", "format_formula", "format_number", "format_spec"]
+
+OR, AND, TEMP, NOT, CMP, SUM, PROD, UNARY, POW, ATOM = range(1, 11)
+_BIN_LEVEL = {"+": SUM, "-": SUM, "*": PROD, "/": PROD, "^": POW}
+WRAP = 80
+"""Top-level conjunctions/disjunctions longer than this are broken one operand per line."""
+
+
+def format_number(v: float) -> str:
+    """Shortest text that reparses to the same float (integers without '.0')."""
+    v = float(v)
+    if math.isnan(v):
+        return "nan"
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    if v.is_integer() and abs(v) < 1e16:
+        return str(int(v))
+    return repr(v)
+
+
+def format_bound(b: Bound) -> str:
+    return f"[{format_number(b.lo)},{format_number(b.hi)}]"
+
+
+def _level(n) -> int:
+    t = type(n)
+    if t is Num:
+        return UNARY if n.value < 0 else ATOM
+    if t is Name or t is Attr or t is Call or t is Event:
+        return ATOM
+    if t is Neg:
+        return UNARY
+    if t is BinOp:
+        return _BIN_LEVEL[n.op]
+    if t is Pred:
+        return CMP
+    if t is Not:
+        return NOT
+    if t is And or t is SpecAnd:
+        return AND
+    if t is Or or t is SpecOr:
+        return OR
+    return TEMP  # Always, Eventually, Until, Trigger
+
+
+def _fmt(n, min_level: int) -> str:
+    s = _text(n)
+    return f"({s})" if _level(n) < min_level else s
+
+
+def _text(n) -> str:
+    t = type(n)
+    if t is Num:
+        return format_number(n.value)
+    if t is Name or t is Event:
+        return n.name
+    if t is Attr:
+        return f"{n.entity}.{n.attr}"
+    if t is Call:
+        return f"{n.func}({', '.join(_fmt(a, SUM) for a in n.args)})"
+    if t is Neg:
+        return "-" + _fmt(n.arg, UNARY)
+    if t is BinOp:
+        lvl = _BIN_LEVEL[n.op]
+        if n.op == "^":
+            return f"{_fmt(n.left, ATOM)}^{_fmt(n.right, UNARY)}"
+        right_min = lvl + 1 if lvl == SUM else UNARY
+        return f"{_fmt(n.left, lvl)} {n.op} {_fmt(n.right, right_min)}"
+    if t is Pred:
+        return f"{_fmt(n.left, SUM)} {n.op} {_fmt(n.right, SUM)}"
+    if t is Not:
+        a = n.arg
+        if type(a) is Event or type(a) is Not:
+            return "!" + _text(a)
+        return f"!({_text(a)})"
+    if t is And or t is SpecAnd:
+        return " & ".join(_fmt(a, TEMP) for a in n.args)
+    if t is Or or t is SpecOr:
+        return " | ".join(_fmt(a, AND) for a in n.args)
+    if t is Always:
+        return f"G{format_bound(n.bound)}({_text(n.body)})"
+    if t is Eventually:
+        return f"F{format_bound(n.bound)}({_text(n.body)})"
+    if t is Until:
+        return f"({_text(n.left)}) U{format_bound(n.bound)} ({_text(n.right)})"
+    if t is Trigger:
+        return f"G({_text(n.cond)} -> {_text(n.body)})"
+    raise TypeError(f"not an Event-based STL node: {n!r}")
+
+
+def format_expr(e) -> str:
+    """An arithmetic expression."""
+    return _text(e)
+
+
+def format_formula(node) -> str:
+    """Any node: a temporal spec (Psi), a state formula (phi/alpha), a predicate or an expression."""
+    return _text(node)
+
+
+def format_let(let: Let) -> str:
+    return f"let {let.name} = {_text(let.expr)}"
+
+
+def format_spec(spec: Spec) -> str:
+    """Lets one per line, then the formula; a long top-level &/| chain gets one operand per line."""
+    lines = [format_let(let) for let in spec.lets]
+    f = spec.formula
+    s = _text(f)
+    if len(s) > WRAP and type(f) in (SpecAnd, SpecOr):
+        op = "&" if type(f) is SpecAnd else "|"
+        lvl = TEMP if op == "&" else AND
+        parts = [_fmt(a, lvl) for a in f.args]
+        s = parts[0] + "".join(f"\n{op} {p}" for p in parts[1:])
+    lines.append(s)
+    return "\n".join(lines)
