@@ -6,11 +6,15 @@ step, so every label is compiled **once** into cubes -- ``(pos, neg)`` integer b
 adjacency is kept in plain tuples. Everything a query needs (distance to acceptance, forward reachability,
 propositions on reachable edges) is precomputed at construction, so queries are integer operations.
 
-Acceptance: every :class:`Automaton` has one transition-based Büchi condition. Automata with generalised
-Büchi acceptance (an explicit product has one set per component) are degeneralised with Spot
-(``spot.degeneralize_tba``), so ``distance`` keeps its plain meaning: edges to take until an accepting edge
-that lies on a cycle has been traversed. The implicit product keeps components apart and sums their
-distances instead.
+Acceptance: transition-based generalised Büchi with n >= 1 sets (n = 1 is plain Büchi, which is what
+:func:`translate` gives; an explicit product has one set per component). Products are **not**
+degeneralised: measured, degeneralising after every product step grows k response components as ~3^k
+states (1215 states / 155 k edges at k = 7, 2 s) instead of 2^k (128 / 16 k, 4 ms in Spot).
+``distance(s)`` = sum over acceptance sets j of d_j(s), where d_j(s) is the number of edges to take from
+``s`` until an edge carrying set j inside an accepting SCC (one whose internal edges meet every set) has
+been traversed. For Büchi that is exactly "edges until an accepting edge that lies on a cycle", and for a
+product of independent components it is the sum of the component distances, as in :class:`ImplicitProduct`.
+Other conditions (Fin, Inf-disjunctions) are brought to this form with Spot on construction.
 
 Timeouts: Spot's Python binding holds the GIL for the whole of a C++ call (measured: a 1 s ``translate`` in a
 worker thread stops every other Python thread for that second), so neither a thread with a deadline nor
@@ -24,6 +28,7 @@ from __future__ import annotations
 import atexit
 import json
 import os
+import re
 import select
 import subprocess
 import sys
@@ -48,6 +53,7 @@ __all__ = [
     "exclusive_word",
     "from_hoa",
     "product",
+    "product_all",
     "product_or",
     "start_budget_worker",
     "stop_budget_worker",
@@ -68,7 +74,8 @@ class Edge(NamedTuple):
 
     ``pos``/``neg`` are bit masks over the automaton's ``aps`` (bit i is ``aps[i]``); a ``true`` label has
     ``pos == neg == 0``. A label with several cubes gives several Edges (ISOP cubes may overlap).
-    ``acc`` tells whether the Spot edge carries the Büchi mark.
+    ``acc``: the Spot edge carries every acceptance set (for Büchi: the mark). ``marks``: bit j set iff it
+    carries set j. Whether taking it makes progress is :meth:`Automaton.distance_via`.
     """
 
     src: int
@@ -76,6 +83,7 @@ class Edge(NamedTuple):
     pos: int
     neg: int
     acc: bool
+    marks: int = 0
 
 
 def _bits_to_indices(bits: int) -> list[int]:
@@ -88,35 +96,43 @@ def _bits_to_indices(bits: int) -> list[int]:
 
 
 class Automaton:
-    """An immutable, precompiled view of a Spot ``twa_graph`` with one Büchi acceptance set.
+    """An immutable, precompiled view of a Spot ``twa_graph`` with (generalised) Büchi acceptance.
 
     Build with :func:`translate`, :func:`product`, :func:`from_hoa` or ``Automaton(twa)``. Do not mutate
     ``.twa`` afterwards: the compiled tables would no longer describe it.
     """
 
     __slots__ = (
-        "_twa", "_aps", "_bit", "_initial", "_n", "_num_edges", "_out", "_fast", "_dist", "_good",
-        "_scc", "_reach_bits", "_reach_pos", "_reach_neg", "_ltl", "_pairs", "_hoa", "_build_ms",
+        "_twa", "_aps", "_bit", "_initial", "_n", "_num_edges", "_num_sets", "_out", "_fast", "_dist",
+        "_dset", "_scc", "_acc_scc", "_reach_bits", "_reach_pos", "_reach_neg", "_ltl", "_pairs", "_hoa",
+        "_build_ms",
     )
 
     def __init__(self, twa, *, ltl: str | None = None, pairs: Sequence[tuple[int, ...]] | None = None):
         t0 = time.perf_counter()
-        twa, pairs = _to_buchi(twa, pairs)
+        twa, pairs = _to_gba(twa, pairs)
         acc = twa.acc()
         if acc.is_t():
-            def is_acc(m) -> bool:
-                return True
+            num_sets, full, always = 1, 1, True  # every edge accepting: one virtual set on all edges
         elif acc.is_f():
-            def is_acc(m) -> bool:
-                return False
-        else:  # is_buchi, or a disjunction of Inf sets: a single edge mark decides
-            def is_acc(m) -> bool:
-                return bool(m) and acc.accepting(m)
+            num_sets, full, always = 1, 1, False  # never accepting: no edge carries the set
+        else:
+            num_sets, full, always = twa.num_sets(), (1 << twa.num_sets()) - 1, None
         d = twa.get_dict()
         aps = tuple(str(ap) for ap in twa.ap())
         var_bit = {d.varnum(ap): 1 << i for i, ap in enumerate(twa.ap())}
         n = twa.num_states()
+        # Spot prints a whole ISOP in one call ("<a:1, b:0><c:1>"); parsing that is ~2x faster than
+        # walking each cube's BDD through the binding. Names that would confuse the parse use the walk.
+        name_bit = {name: 1 << i for i, name in enumerate(aps)}
+        if all(_PLAIN_AP.match(a) for a in aps):
+            def cubes_of(cond):
+                return _cubes_fmt(d, cond, name_bit)
+        else:
+            def cubes_of(cond):
+                return _cubes(cond, var_bit)
         cube_cache: dict[int, tuple[tuple[int, int], ...]] = {}
+        mark_cache: dict[int, int] = {}
         out: list[tuple[Edge, ...]] = []
         num_edges = 0
         for s in range(n):
@@ -127,26 +143,36 @@ class Automaton:
                 key = cond.id()
                 cubes = cube_cache.get(key)
                 if cubes is None:
-                    cubes = _cubes(cond, var_bit)
+                    cubes = cubes_of(cond)
                     cube_cache[key] = cubes
-                a = is_acc(e.acc)
+                if always is None:
+                    m = e.acc
+                    h = m.hash()
+                    marks = mark_cache.get(h)
+                    if marks is None:
+                        marks = sum(1 << j for j in m.sets())
+                        mark_cache[h] = marks
+                else:
+                    marks = full if always else 0
+                a = marks == full
                 dst = e.dst
                 for pos, neg in cubes:
-                    row.append(Edge(s, dst, pos, neg, a))
+                    row.append(Edge(s, dst, pos, neg, a, marks))
             out.append(tuple(row))
         setattr_ = object.__setattr__
         setattr_(self, "_twa", twa)
         setattr_(self, "_aps", aps)
-        setattr_(self, "_bit", {name: 1 << i for i, name in enumerate(aps)})
+        setattr_(self, "_bit", name_bit)
         setattr_(self, "_initial", twa.get_init_state_number())
         setattr_(self, "_n", n)
         setattr_(self, "_num_edges", num_edges)
+        setattr_(self, "_num_sets", num_sets)
         setattr_(self, "_out", tuple(out))
         setattr_(self, "_fast", tuple(tuple((e.pos, e.neg, e.dst) for e in row) for row in out))
         setattr_(self, "_ltl", ltl)
         setattr_(self, "_pairs", None if pairs is None else tuple(tuple(p) for p in pairs))
         setattr_(self, "_hoa", None)
-        self._analyse()
+        self._analyse(full)
         setattr_(self, "_build_ms", (time.perf_counter() - t0) * 1e3)
 
     def __setattr__(self, name, value):
@@ -154,11 +180,12 @@ class Automaton:
 
     def __repr__(self) -> str:
         what = f" {self._ltl!r}" if self._ltl is not None else ""
-        return f"<Automaton{what}: {self._n} states, {self._num_edges} edges, aps={self._aps}>"
+        sets = f", {self._num_sets} acceptance sets" if self._num_sets != 1 else ""
+        return f"<Automaton{what}: {self._n} states, {self._num_edges} edges{sets}, aps={self._aps}>"
 
     # -- construction-time analysis ------------------------------------------------------------------
-    def _analyse(self) -> None:
-        """SCCs (Tarjan, iterative), accepting-cycle distance (backward BFS), reachability DP over SCCs."""
+    def _analyse(self, full: int) -> None:
+        """SCCs (Tarjan, iterative), per-set distances (backward BFS), reachability DP over SCCs."""
         n, out = self._n, self._out
         succ = [sorted({e.dst for e in row}) for row in out]
         index = [-1] * n
@@ -206,26 +233,47 @@ class Automaton:
                             if w == v:
                                 break
                         sccs.append(comp)
-        # accepting edges on a cycle: accepting and inside one SCC (self-loops included)
-        good = frozenset((e.src, e.dst) for row in out for e in row if e.acc and scc[e.src] == scc[e.dst])
-        dist = [UNREACHABLE] * n
+        # accepting SCCs: their internal edges meet every set (a Büchi SCC with an accepting edge on a cycle)
+        inner = [0] * len(sccs)
+        for row in out:
+            for e in row:
+                if e.marks and scc[e.src] == scc[e.dst]:
+                    inner[scc[e.src]] |= e.marks
+        acc_scc = tuple(full != 0 and m & full == full for m in inner)
         pred: list[list[int]] = [[] for _ in range(n)]
         for s in range(n):
             for d in succ[s]:
                 pred[d].append(s)
-        frontier = sorted({s for s, _ in good})
-        for s in frontier:
-            dist[s] = 1
-        level = 1
-        while frontier:
-            level += 1
-            nxt = []
-            for v in frontier:
-                for u in pred[v]:
-                    if dist[u] == UNREACHABLE:
-                        dist[u] = level
-                        nxt.append(u)
-            frontier = nxt
+        src_marks = [0] * n  # sets for which some edge out of s is progress
+        for s, row in enumerate(out):
+            c = scc[s]
+            if acc_scc[c]:
+                for e in row:
+                    if e.marks and scc[e.dst] == c:
+                        src_marks[s] |= e.marks
+        dsets = []
+        for j in range(self._num_sets):
+            bit = 1 << j
+            dist = [UNREACHABLE] * n
+            frontier = [s for s in range(n) if src_marks[s] & bit]
+            for s in frontier:
+                dist[s] = 1
+            level = 1
+            while frontier:
+                level += 1
+                nxt = []
+                for v in frontier:
+                    for u in pred[v]:
+                        if dist[u] == UNREACHABLE:
+                            dist[u] = level
+                            nxt.append(u)
+                frontier = nxt
+            dsets.append(tuple(dist))
+        if len(dsets) == 1:
+            total = dsets[0]
+        else:
+            total = tuple(UNREACHABLE if max(ds) >= UNREACHABLE else sum(ds)
+                          for ds in zip(*dsets, strict=True))
         # forward reachability, and literals on reachable edges, per SCC (sinks come first)
         c_bits = [0] * len(sccs)
         c_pos = [0] * len(sccs)
@@ -245,8 +293,9 @@ class Automaton:
             c_bits[c], c_pos[c], c_neg[c] = bits, pos, neg
         setattr_ = object.__setattr__
         setattr_(self, "_scc", tuple(scc))
-        setattr_(self, "_good", good)
-        setattr_(self, "_dist", tuple(dist))
+        setattr_(self, "_acc_scc", acc_scc)
+        setattr_(self, "_dset", tuple(dsets))
+        setattr_(self, "_dist", total)
         setattr_(self, "_reach_bits", tuple(c_bits[scc[s]] for s in range(n)))
         setattr_(self, "_reach_pos", tuple(c_pos[scc[s]] for s in range(n)))
         setattr_(self, "_reach_neg", tuple(c_neg[scc[s]] for s in range(n)))
@@ -345,27 +394,60 @@ class Automaton:
         tv = values & known
         return tuple(e for e in self._out[s] if e.pos & known & ~tv == 0 and not e.neg & tv)
 
+    @property
+    def num_sets(self) -> int:
+        """Acceptance sets (1 for Büchi; a product of k Büchi automata has k)."""
+        return self._num_sets
+
     def distance(self, s: int) -> int:
-        """Edges to take from ``s`` until an accepting edge on a cycle is traversed (>= 1), or UNREACHABLE."""
+        """Progress measure to acceptance (module docstring); for Büchi: edges to take from ``s`` until an
+        accepting edge on a cycle has been traversed (>= 1). UNREACHABLE if no accepting SCC is reachable."""
         return self._dist[s]
+
+    def set_distance(self, j: int, s: int) -> int:
+        """d_j(s): edges until an edge of acceptance set ``j`` inside an accepting SCC has been traversed."""
+        return self._dset[j][s]
 
     def min_distance(self, states: Iterable[int]) -> int:
         dist = self._dist
         return min((dist[s] for s in states), default=UNREACHABLE)
 
+    def _good_for(self, e: Edge) -> int:
+        """Sets for which ``e`` is progress: carried, internal to its SCC, and that SCC accepting."""
+        c = self._scc[e.src]
+        return e.marks if c == self._scc[e.dst] and self._acc_scc[c] else 0
+
     def distance_via(self, e: Edge) -> int:
         """The distance achieved from ``e.src`` by taking ``e`` first.
 
-        1 if ``e`` is an accepting edge on a cycle, else ``1 + distance(e.dst)``; so
-        ``distance(s) == min(distance_via(e) for e in edges_from(s))``.
+        Büchi: 1 if ``e`` is an accepting edge on a cycle, else ``1 + distance(e.dst)``; so
+        ``distance(s) == min(distance_via(e) for e in edges_from(s))``. Generalised: the sum over sets j of
+        (1 if ``e`` is progress for j else ``1 + d_j(e.dst)``), which is >= ``distance(e.src)``.
         """
-        if e.acc and (e.src, e.dst) in self._good:
-            return 1
-        d = self._dist[e.dst]
-        return UNREACHABLE if d >= UNREACHABLE else d + 1
+        good = self._good_for(e)
+        if self._num_sets == 1:
+            if good:
+                return 1
+            d = self._dist[e.dst]
+            return UNREACHABLE if d >= UNREACHABLE else d + 1
+        total = 0
+        for j, ds in enumerate(self._dset):
+            if good >> j & 1:
+                total += 1
+            else:
+                d = ds[e.dst]
+                if d >= UNREACHABLE:
+                    return UNREACHABLE
+                total += d + 1
+        return total
 
     def is_accepting_cycle_edge(self, e: Edge) -> bool:
-        return e.acc and (e.src, e.dst) in self._good
+        """``e`` carries every set and lies on a cycle (so looping through it is accepting)."""
+        return e.acc and self._good_for(e) != 0
+
+    def is_accepting_scc(self, s: int) -> bool:
+        """The SCC of ``s`` holds an accepting cycle."""
+        return self._acc_scc[self._scc[s]]
 
     def reachable(self, states: Iterable[int]) -> frozenset[int]:
         """Forward closure of ``states`` (the states included)."""
@@ -405,23 +487,40 @@ class Automaton:
         twa.set_init_state(s)
         return Automaton(twa, ltl=None, pairs=self._pairs)
 
+    def degeneralized(self) -> Automaton:
+        """A one-set Büchi equivalent (Spot's ``degeneralize_tba``); ``pairs`` follow the original states.
+        Grows the state count (a level per set); not needed for ``distance``."""
+        if self._num_sets <= 1:
+            return self
+        deg = spot.degeneralize_tba(self._twa)
+        pairs = None
+        if self._pairs is not None:
+            orig = deg.get_original_states()
+            if orig is not None and len(orig) == deg.num_states():
+                pairs = [self._pairs[o] for o in orig]
+        return Automaton(deg, ltl=self._ltl, pairs=pairs)
+
+
+_PLAIN_AP = re.compile(r"^[^<>:,\s](?:[^<>:,]*[^<>:,\s])?$")
+
 
 def _cubes(cond, var_bit: Mapping[int, int]) -> tuple[tuple[int, int], ...]:
-    """A BDD label as an irredundant sum of cubes, each (must-true, must-false) bits."""
-    if cond == buddy.bddtrue:
+    """A BDD label as an irredundant sum of cubes (``spot.minato_isop``), each (must-true, must-false)."""
+    if cond.id() == 1:  # bddtrue
         return ((0, 0),)
     isop = spot.minato_isop(cond)
+    low, high, var = buddy.bdd_low, buddy.bdd_high, buddy.bdd_var
     out = []
     c = isop.next()
-    while c != buddy.bddfalse:
+    while c.id() != 0:  # bddfalse ends the enumeration
         pos = neg = 0
         x = c
-        while x != buddy.bddtrue:
-            v = buddy.bdd_var(x)
-            lo = buddy.bdd_low(x)
-            if lo == buddy.bddfalse:
+        while x.id() != 1:
+            v = var(x)
+            lo = low(x)
+            if lo.id() == 0:
                 pos |= var_bit[v]
-                x = buddy.bdd_high(x)
+                x = high(x)
             else:
                 neg |= var_bit[v]
                 x = lo
@@ -430,34 +529,38 @@ def _cubes(cond, var_bit: Mapping[int, int]) -> tuple[tuple[int, int], ...]:
     return tuple(out)
 
 
-def _to_buchi(twa, pairs):
-    """Bring any acceptance to one Büchi set (or t/f), keeping the product pairs through degeneralisation."""
+def _cubes_fmt(d, cond, name_bit: Mapping[str, int]) -> tuple[tuple[int, int], ...]:
+    """Same cubes as :func:`_cubes`, parsed from ``spot.bdd_format_isop`` (``<a:1, b:0><c:1>``)."""
+    text = spot.bdd_format_isop(d, cond)
+    if text == "T":
+        return ((0, 0),)
+    out = []
+    for cube in text[1:-1].split("><"):
+        pos = neg = 0
+        for lit in cube.split(", "):
+            name, _, v = lit.rpartition(":")
+            if v == "1":
+                pos |= name_bit[name]
+            else:
+                neg |= name_bit[name]
+        out.append((pos, neg))
+    return tuple(out)
+
+
+def _to_gba(twa, pairs):
+    """Bring any acceptance to generalised Büchi (or t/f), keeping product pairs where possible."""
     acc = twa.acc()
-    if acc.is_t() or acc.is_f() or acc.is_buchi():
+    if acc.is_t() or acc.is_f() or acc.is_generalized_buchi():
         return twa, pairs
     code = twa.get_acceptance()
-    if acc.is_generalized_buchi():
-        src = twa
-    elif code.used_inf_fin_sets()[1] == 0 and all(
-        d.used_sets().count() == 1 for d in code.top_disjuncts()
-    ):
-        # Inf(0) | Inf(1) | ...: one edge mark decides, just rename every mark to set 0
+    if code.used_inf_fin_sets()[1] == 0 and all(d.used_sets().count() == 1 for d in code.top_disjuncts()):
+        # Inf(0) | Inf(1) | ... (e.g. product_or): one edge mark decides, so rename every mark to set 0
         twa = spot.make_twa_graph(twa, spot.twa_prop_set.all())
         for e in twa.edges():
             e.acc = spot.mark_t([0]) if e.acc else spot.mark_t([])
         twa.set_buchi()
         return twa, pairs
-    else:
-        src = spot.to_generalized_buchi(twa)
-        pairs = None
-    deg = spot.degeneralize_tba(src)
-    if pairs is not None:
-        orig = deg.get_original_states()
-        if orig is None or len(orig) != deg.num_states():
-            pairs = None
-        else:
-            pairs = [pairs[o] for o in orig]
-    return deg, pairs
+    return spot.to_generalized_buchi(twa), None
 
 
 # -- translation and its cache -----------------------------------------------------------------------
@@ -733,8 +836,8 @@ def translate_with_budget(ltl: str, timeout_s: float, max_states: int | None = N
 def product(a: Automaton, b: Automaton, a_state: int | None = None, b_state: int | None = None) -> Automaton:
     """Explicit synchronous product (language ∩), started from ``(a_state, b_state)`` (default: initials).
 
-    Alphabets may differ (Spot takes the union). The result is degeneralised back to one Büchi set;
-    ``.pairs[s]`` gives the ``(a_state, b_state)`` of product state ``s``.
+    Alphabets may differ (Spot takes the union). Acceptance stays generalised (``a.num_sets + b.num_sets``
+    sets; see the module docstring for ``distance``). ``.pairs[s]`` is the ``(a_state, b_state)`` of ``s``.
     """
     ls = a.initial if a_state is None else a_state
     rs = b.initial if b_state is None else b_state
@@ -742,6 +845,29 @@ def product(a: Automaton, b: Automaton, a_state: int | None = None, b_state: int
     _check_state(b, rs)
     twa = spot.product(a.twa, b.twa, ls, rs)
     return Automaton(twa, pairs=list(twa.get_product_states()))
+
+
+def product_all(automata: Sequence[Automaton], states: Sequence[int | None] | None = None) -> Automaton:
+    """The explicit product of several automata, from chosen states, compiled once at the end.
+
+    ``.pairs[s]`` is the k-tuple of component states. Its size is the product of the sizes (and the cube
+    count of its labels multiplies too): keep independent components in an :class:`ImplicitProduct`.
+    """
+    if not automata:
+        return translate("true")
+    starts = [a.initial if st is None else st
+              for a, st in zip(automata, states or [None] * len(automata), strict=True)]
+    for a, st in zip(automata, starts, strict=True):
+        _check_state(a, st)
+    first = automata[0]
+    if len(automata) == 1:
+        return first if starts[0] == first.initial else first.rerooted(starts[0])
+    twa = first.twa
+    flat: list[tuple[int, ...]] = [(st,) for st in range(first.num_states)]
+    for i, (a, st) in enumerate(zip(automata[1:], starts[1:], strict=True)):
+        twa = spot.product(twa, a.twa, starts[0] if i == 0 else twa.get_init_state_number(), st)
+        flat = [(*flat[left], right) for left, right in twa.get_product_states()]
+    return Automaton(twa, pairs=flat)
 
 
 def product_or(
@@ -849,16 +975,8 @@ class ImplicitProduct:
 
         Its ``.pairs[s]`` is the k-tuple of component states of product state ``s``.
         """
-        if not self.components:
-            return translate("true")
-        starts = [c.initial for c in self.components] if state is None else [_single(s) for s in state]
-        first = self.components[0]
-        acc = first.rerooted(starts[0]) if starts[0] != first.initial else first
-        flat: list[tuple[int, ...]] = [(s,) for s in range(acc.num_states)]
-        for c, s in zip(self.components[1:], starts[1:], strict=True):
-            acc = product(acc, c, None, s)
-            flat = [(*flat[left], right) for left, right in acc.pairs]
-        return acc._replace_pairs(flat)
+        starts = None if state is None else [_single(s) for s in state]
+        return product_all(self.components, starts)
 
 
 def _single(states: frozenset[int]) -> int:

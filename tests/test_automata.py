@@ -276,6 +276,67 @@ def test_exclusive_word_names_the_difference():
     assert new.twa.intersects(lasso) and not old.twa.intersects(lasso)
 
 
+def test_generalised_product_distance_and_degeneralisation():
+    a, b = A.translate("G(e1 -> F p1)"), A.translate("G(e2 -> F p2)")
+    p = A.product(a, b)
+    assert p.num_sets == 2 and a.num_sets == 1
+    for s in range(p.num_states):
+        sa, sb = p.pairs[s]
+        assert p.distance(s) == a.distance(sa) + b.distance(sb)
+        assert [p.set_distance(j, s) for j in range(2)] == [a.distance(sa), b.distance(sb)]
+        vias = [p.distance_via(e) for e in p.edges_from(s)]
+        assert min(vias) == p.distance(s) and all(v >= p.distance(s) for v in vias)
+        assert p.is_accepting_scc(s)
+    # an edge carrying both sets is the only kind with acc=True
+    assert all(e.acc == (e.marks == 0b11) for e in p.edges())
+    g = p.degeneralized()
+    assert g.num_sets == 1 and g.num_states >= p.num_states and A.are_equivalent(g, p)
+    assert {g.pairs[s] for s in range(g.num_states)} == set(p.pairs)
+    assert all(g.distance(s) < UNREACHABLE for s in range(g.num_states))
+
+
+def test_product_all_flattens_pairs():
+    comps = [A.translate(f"G(pa_e{i} -> F pa_p{i})") for i in range(3)]
+    waiting = next(iter(comps[1].step({comps[1].initial}, comps[1].mask({"pa_e1"}))))
+    p = A.product_all(comps, [None, waiting, None])
+    assert p.pairs[p.initial] == (comps[0].initial, waiting, comps[2].initial)
+    assert len(set(p.pairs)) == p.num_states == 8
+    assert A.are_equivalent(p, A.translate("G(pa_e0 -> F pa_p0) & F pa_p1 & G(pa_e1 -> F pa_p1) & "
+                                           "G(pa_e2 -> F pa_p2)"))
+
+
+def test_t_acceptance_and_fin_acceptance():
+    t_hoa = """HOA: v1
+States: 2
+Start: 0
+AP: 1 "a"
+Acceptance: 0 t
+--BODY--
+State: 0
+[0] 1
+State: 1
+[t] 1
+--END--
+"""
+    aut = A.from_hoa(t_hoa)
+    assert [aut.distance(s) for s in range(2)] == [2, 1]
+    assert all(e.acc for e in aut.edges())
+    cobuchi = """HOA: v1
+States: 1
+Start: 0
+AP: 1 "a"
+Acceptance: 1 Fin(0)
+--BODY--
+State: 0
+[0] 0
+[!0] 0 {0}
+--END--
+"""
+    fg = A.from_hoa(cobuchi)  # Fin is brought to generalised Büchi by Spot on construction
+    assert A.are_equivalent(fg, A.translate("FG a"))
+    assert fg.min_distance(range(fg.num_states)) < UNREACHABLE
+
+
 def test_hoa_round_trip():
     for ltl in FORMULAS:
         a = A.translate(ltl)
@@ -346,6 +407,11 @@ def test_implicit_product_matches_explicit(ltls):
             assert len(es) == 1
             assert ex.pairs[next(iter(es))] == tuple(next(iter(s)) for s in state)
             assert (ip.distance(state) == UNREACHABLE) == (ex.min_distance(es) == UNREACHABLE)
+    # distance: with one acceptance set per component, the explicit product's sum of per-set distances is
+    # the implicit sum of component distances, state by state
+    if ex.num_sets == len(comps):
+        for s in range(ex.num_states):
+            assert ex.distance(s) == ip.distance(tuple(frozenset({x}) for x in ex.pairs[s])), s
     # 2. acceptance of random lasso words agrees with Spot on the explicit product
     for _ in range(60):
         prefix = [{n for n in names if rng.random() < 0.4} for _ in range(rng.randint(0, 4))]
