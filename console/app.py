@@ -19,6 +19,7 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -164,6 +165,7 @@ class ConsoleApp:
         self._render_thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.scene_frames = 0
+        self._frame_times: deque[float] = deque(maxlen=91)
         self.scene_frame_ms: list[float] = []
         self._started = False
 
@@ -253,6 +255,7 @@ class ConsoleApp:
             if len(self.scene_frame_ms) > 600:
                 del self.scene_frame_ms[:300]
             self.scene_frames += 1
+            self._frame_times.append(time.monotonic())
             k += 1
             next_due += period
             delay = next_due - time.monotonic()
@@ -264,7 +267,23 @@ class ConsoleApp:
     # ------------------------------------------------------------------ operations (GUI + API)
 
     def op_state(self) -> dict:
-        return jsonable(self.loop.snapshot())
+        out = jsonable(self.loop.snapshot())
+        out["render"] = self.render_stats()
+        return out
+
+    def render_stats(self) -> dict:
+        """Scene frames pushed so far and the recent frame rate (for the benchmark and the status)."""
+        times = list(self._frame_times)
+        hz = (len(times) - 1) / (times[-1] - times[0]) if len(times) >= 2 and times[-1] > times[0] else None
+        ms = self.scene_frame_ms[-200:]
+        return {
+            "scene_frames": self.scene_frames,
+            "scene_hz": hz,
+            "robot_updates": getattr(self.scene, "robot_updates", 0),
+            "robot_model": getattr(self.scene, "robot_kind", None),
+            "frame_ms_median": sorted(ms)[len(ms) // 2] if ms else None,
+            "clients": len(self.server.get_clients()) if self.server is not None else 0,
+        }
 
     def op_event(self, name: Any, value: Any = None) -> dict:
         name = _req_str(name, "name")
@@ -315,6 +334,9 @@ class ConsoleApp:
         return self._mode()
 
     def op_resume(self) -> dict:
+        stopped = getattr(self.session, "stopped", None)
+        if stopped:
+            raise RetaskError(f"the simulator run-stopped ({stopped}); press Reset to restart", kind="state")
         self.loop.resume()
         return self._mode()
 
@@ -416,9 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def make_session(scenario: str, spec: str | None = None, dt: float = 0.05) -> Any:
     """Load a scenario file and build the Session (sim2d)."""
-    from sim2d.session import Session
-
     from sim2d.scenario import load_scenario
+    from sim2d.session import Session
 
     sc = load_scenario(scenario)
     spec_text = Path(spec).read_text() if spec else None

@@ -110,6 +110,14 @@ def format_modify(res: dict, dry_run: bool) -> str:
     return "\n".join(out)
 
 
+def event_names(snap: dict) -> tuple[str, ...]:
+    """Events of the running spec (and the scenario): telemetry gives ``{"declared": [...], ...}``."""
+    ev = snap.get("events")
+    if isinstance(ev, dict):
+        ev = ev.get("declared")
+    return tuple(str(e) for e in ev or [])
+
+
 class ConsoleGui:
     def __init__(self, server: Any, app: Any):
         self.server = server
@@ -360,10 +368,15 @@ class ConsoleGui:
         self.b_step.disabled = mode != "paused"
         self.b_resume.label = "Release run-stop and resume" if mode == "run-stopped" else "Resume"
         rate = con.get("step_rate_hz")
+        sms = snap.get("step_ms") if isinstance(snap.get("step_ms"), dict) else {}
+        last_ms = sms.get("last", con.get("step_ms_last"))
+        med_ms = sms.get("median", con.get("step_ms_median"))
+        p99_ms = sms.get("p99", con.get("step_ms_max"))
+        hz = 1 / con["dt"] if con.get("dt") else None
         self.status.content = (
-            f"**t = {_num(snap.get('t'))} s** · **{mode}** · control step {_num(con.get('step_ms_last'))} ms "
-            f"(median {_num(con.get('step_ms_median'))}, max {_num(con.get('step_ms_max'))} ms) · "
-            f"{_num(rate, '{:.0f}')} Hz of {_num(1 / con['dt'] if con.get('dt') else None, '{:.0f}')} Hz"
+            f"**t = {_num(snap.get('t'))} s** · **{mode}** · control step {_num(last_ms)} ms "
+            f"(median {_num(med_ms)}, p99 {_num(p99_ms)} ms) · "
+            f"{_num(rate, '{:.0f}')} of {_num(hz, '{:.0f}')} steps/s"
             + (f" · {con.get('overruns')} overruns" if con.get("overruns") else "")
         )
         spec = str(snap.get("spec") or "")
@@ -382,7 +395,13 @@ class ConsoleGui:
         fix = None
         order = {"violation": 0, "solver": 1, "deadline": 2, "qp-slack": 3, "what-if": 4}
         top = min(warnings, key=lambda w: order.get(w.get("kind"), 9), default=None)
-        if mode == "run-stopped":
+        if snap.get("stopped"):
+            html_ = _banner(
+                "red",
+                "SIMULATOR RUN-STOP — the robot is stopped",
+                f"{snap.get('stopped')}. Press Reset to start again.",
+            )
+        elif mode == "run-stopped":
             html_ = _banner(
                 "red",
                 "RUN-STOP ENGAGED — the robot is stopped",
@@ -421,7 +440,7 @@ class ConsoleGui:
                 "green", f"On track — {len(active)} active obligation{'s' * (len(active) != 1)}{tight}"
             )
         else:
-            evs = ", ".join(snap.get("events") or [])
+            evs = ", ".join(event_names(snap))
             html_ = _banner(
                 "green",
                 "Running — no active obligation",
@@ -432,7 +451,7 @@ class ConsoleGui:
         self.fix_button.visible = fix is not None
 
     def _update_events(self, snap: dict) -> None:
-        events = tuple(str(e) for e in snap.get("events") or [])
+        events = event_names(snap)
         if events == self._events:
             return
         for b in self._event_buttons:

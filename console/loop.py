@@ -184,6 +184,7 @@ class ControlLoop:
             tel["telemetry_error"] = f"{type(e).__name__}: {e}"
         tel = dict(tel)
         tel["console"] = self.loop_status()
+        tel["console"]["wall"] = time.monotonic()
         with self._cv:
             self._snap = tel
             self._snap_at = time.monotonic()

@@ -1,0 +1,226 @@
+"""Operator console under load: scene update rate and console CPU with one headless browser attached, and
+event-to-first-reaction latency through the websocket API.
+
+Targets (issue 6): scene >= 30 Hz, console process < 25 % of one core, event latency <= 100 ms.
+
+The console runs as a separate process (``run_console.py`` on the lab scenario, real time); one headless
+Debian chromium opens the page (requestAnimationFrame throttled to 5 Hz unless ``--no-throttle``, so that
+the software-WebGL browser does not starve the console on a 2-core machine — the server sends the same
+updates either way). Measured:
+
+- ``scene_update_hz``: the console's render-loop rate (frames it pushed per second);
+- ``browser_frames_hz``: viser websocket frames the browser received per second (end to end);
+- ``cpu_percent``: the console process's user+system CPU over the window, in % of one core (/proc);
+- ``event_latency_ms``: from sending ``event pick`` to the first telemetry message in which the pick
+  obligation is armed (median and max over ``--events`` trials, loop running at real time);
+- ``event_ack_ms``: from sending the event to its reply.
+
+Usage: ``python bench/console.py [--json] [--seconds S] [--events N] [--urdf] [--no-throttle]``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+
+from _common import _ROOT, emit, median  # _common also puts the repository on sys.path
+
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+RAF_THROTTLE = (
+    "(() => { const raf = window.requestAnimationFrame.bind(window);"
+    " window.requestAnimationFrame = cb => setTimeout(() => raf(cb), 200); })()"
+)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    utime, stime = int(fields[11]), int(fields[12])
+    return (utime + stime) / os.sysconf("SC_CLK_TCK")
+
+
+class Client:
+    def __init__(self, url: str):
+        from websockets.sync.client import connect
+
+        self.ws = connect(url, max_size=None, compression=None)
+        self._id = 0
+
+    def call(self, op: str, **kw) -> dict:
+        self._id += 1
+        self.ws.send(json.dumps({"id": self._id, "op": op, **kw}))
+        while True:
+            m = json.loads(self.ws.recv(timeout=30))
+            if "type" not in m and m.get("id") == self._id:
+                if not m["ok"]:
+                    raise RuntimeError(f"{op}: {m['error']}")
+                return m["result"]
+
+
+def _armed(msg: dict) -> bool:
+    for p in msg.get("props") or []:
+        if p.get("armed_at") is not None and "d_obj" in str(p.get("text")):
+            return True
+    return False
+
+
+def event_latency(url: str, trials: int) -> tuple[list[float], list[float]]:
+    """Reset, resume, wait, send ``pick``, time to the first telemetry with the pick obligation armed."""
+    from websockets.sync.client import connect
+
+    lat, ack = [], []
+    ctl = Client(url)
+    with connect(url, max_size=None, compression=None) as sub:
+        sub.send(json.dumps({"id": "s", "op": "subscribe", "rate_hz": 60}))
+        for _ in range(trials):
+            ctl.call("reset")
+            ctl.call("resume")
+            time.sleep(0.3)
+            while True:  # drain
+                try:
+                    sub.recv(timeout=0.0)
+                except TimeoutError:
+                    break
+            t0 = time.perf_counter()
+            ctl.call("event", name="pick")
+            ack.append((time.perf_counter() - t0) * 1e3)
+            while True:
+                m = json.loads(sub.recv(timeout=5))
+                if m.get("type") == "telemetry" and _armed(m):
+                    lat.append((time.perf_counter() - t0) * 1e3)
+                    break
+    ctl.call("pause")
+    ctl.ws.close()
+    return lat, ack
+
+
+def main(argv: list[str]) -> int:
+    seconds = float(argv[argv.index("--seconds") + 1]) if "--seconds" in argv else 10.0
+    trials = int(argv[argv.index("--events") + 1]) if "--events" in argv else 10
+    port, api_port = _free_port(), _free_port()
+    cmd = [
+        sys.executable,
+        os.path.join(_ROOT, "run_console.py"),
+        "--port",
+        str(port),
+        "--api-port",
+        str(api_port),
+    ]
+    if "--urdf" not in argv:
+        cmd.append("--no-urdf")
+    proc = subprocess.Popen(cmd, cwd=_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t_start = time.monotonic()
+        for line in proc.stdout:  # wait for the banner
+            if "websocket API" in line:
+                break
+            if time.monotonic() - t_start > 60:
+                raise RuntimeError("console did not start")
+        url = f"ws://127.0.0.1:{api_port}"
+        ctl = Client(url)
+        ctl.call("event", name="pick")  # something moving in the scene
+
+        from playwright.sync_api import sync_playwright
+
+        frames = [0]
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            if "--no-throttle" not in argv:
+                page.add_init_script(RAF_THROTTLE)
+            page.on(
+                "websocket",
+                lambda ws: ws.on("framereceived", lambda _f: frames.__setitem__(0, frames[0] + 1)),
+            )
+            page.goto(f"http://127.0.0.1:{port}")
+            page.get_by_text("Connecting...").wait_for(state="hidden", timeout=60_000)
+            time.sleep(2.0)
+            st0 = ctl.call("state")
+            f0, b0, c0, w0 = (
+                st0["render"]["scene_frames"],
+                frames[0],
+                _cpu_seconds(proc.pid),
+                time.monotonic(),
+            )
+            time.sleep(seconds)
+            st1 = ctl.call("state")
+            f1, b1, c1, w1 = (
+                st1["render"]["scene_frames"],
+                frames[0],
+                _cpu_seconds(proc.pid),
+                time.monotonic(),
+            )
+            clients = st1["render"]["clients"]
+            robot_model = st1["render"]["robot_model"]
+            lat, ack = event_latency(url, trials)
+            browser.close()
+        span = w1 - w0
+        figures = {
+            "scene_update_hz": (f1 - f0) / span,
+            "browser_frames_hz": (b1 - b0) / span,
+            "cpu_percent": 100.0 * (c1 - c0) / span,
+            "event_latency_ms": median(lat),
+            "event_latency_max_ms": max(lat),
+            "event_ack_ms": median(ack),
+            "step_ms_median": (st1.get("step_ms") or {}).get("median"),
+            "window_s": span,
+            "browser_clients": clients,
+            "robot_model": robot_model,
+            "raf_throttled": "--no-throttle" not in argv,
+        }
+        figures["rows"] = [
+            {
+                "figure": "scene update rate",
+                "value": f"{figures['scene_update_hz']:.1f} Hz",
+                "target": ">= 30 Hz",
+            },
+            {"figure": "browser frames", "value": f"{figures['browser_frames_hz']:.1f} Hz", "target": ""},
+            {
+                "figure": "console CPU",
+                "value": f"{figures['cpu_percent']:.1f} %",
+                "target": "< 25 % of a core",
+            },
+            {
+                "figure": "event latency (median)",
+                "value": f"{figures['event_latency_ms']:.1f} ms",
+                "target": "<= 100 ms",
+            },
+            {
+                "figure": "event latency (max)",
+                "value": f"{figures['event_latency_max_ms']:.1f} ms",
+                "target": "",
+            },
+            {"figure": "event ack", "value": f"{figures['event_ack_ms']:.1f} ms", "target": ""},
+        ]
+        if "--json" in argv:
+            figures.pop("rows")
+        emit(figures, argv, cols=["figure", "value", "target"], title="console benchmark (lab scenario)")
+        return 0
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,8 @@
+"""Start the retask operator console (same as ``retask console``). See ``--help`` and docs/api.md."""
+
+import sys
+
+from console.app import main
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
