@@ -746,8 +746,11 @@ class _Worker:
         return line
 
     def request(self, req: dict, deadline: float) -> dict | None:
-        self.proc.stdin.write((json.dumps(req) + "\n").encode())
-        self.proc.stdin.flush()
+        try:
+            self.proc.stdin.write((json.dumps(req) + "\n").encode())
+            self.proc.stdin.flush()
+        except OSError:  # the helper died (e.g. killed from outside)
+            return None
         line = self.readline(deadline)
         return None if line is None else json.loads(line)
 
@@ -803,21 +806,32 @@ def translate_with_budget(ltl: str, timeout_s: float, max_states: int | None = N
             raise RetaskError(f"translation of {ltl!r} did not finish within {timeout_s:g} s", kind="budget")
     aut = None
     try:
-        with _worker_lock:
+        deadline = time.monotonic() + timeout_s
+        if not _worker_lock.acquire(timeout=timeout_s):
+            raise RetaskError(f"translation of {ltl!r} did not start within {timeout_s:g} s: the Spot "
+                              "helper is busy with another translation", kind="budget")
+        try:
             if _worker is None or _worker.proc.poll() is not None:
                 _worker = _Worker()
+                deadline = max(deadline, time.monotonic() + timeout_s)  # start-up is not counted
             t0 = time.perf_counter()
             resp = _worker.request({"ltl": norm, "opts": list(TRANSLATE_OPTIONS), "max_states": max_states},
-                                   time.monotonic() + timeout_s)
+                                   deadline)
             ms = (time.perf_counter() - t0) * 1e3
             if resp is None:
+                died = _worker.proc.poll() is not None
                 _worker.kill()
                 _worker = None
+                if died:
+                    raise RetaskError(f"the Spot helper process died translating {ltl!r} after {ms:.0f} ms",
+                                      kind="budget")
                 raise RetaskError(
                     f"translation of {ltl!r} did not finish within {timeout_s:g} s "
                     f"(stopped after {ms:.0f} ms)",
                     kind="budget",
                 )
+        finally:
+            _worker_lock.release()
         if not resp["ok"]:
             if resp["kind"] == "budget":
                 raise RetaskError(

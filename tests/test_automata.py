@@ -101,6 +101,24 @@ def test_true_label_is_empty_cube():
     assert (e.pos, e.neg, e.acc, e.dst) == (0, 0, True, done)
 
 
+@pytest.mark.parametrize("ltl", FORMULAS[:4])
+def test_consistent_is_some_completion_enables(ltl):
+    """consistent(s, known, values) == edges that some valuation of the unknown propositions enables."""
+    aut = A.translate(ltl)
+    n = len(aut.aps)
+    rng = random.Random(5)
+    for s in range(aut.num_states):
+        for _ in range(20):
+            known = rng.getrandbits(n)
+            values = rng.getrandbits(n)
+            free = [1 << i for i in range(n) if not known >> i & 1]
+            some = set()
+            for bits in itertools.product((0, 1), repeat=len(free)):
+                full = (values & known) | sum(b for b, on in zip(free, bits, strict=True) if on)
+                some |= set(aut.enabled(s, full))
+            assert set(aut.consistent(s, known, values)) == some
+
+
 def test_mask_accepts_mapping_and_names():
     aut = A.translate("G((a & b) -> (F p & F q))")
     assert aut.mask({"a", "q", "zzz"}) == aut.mask({"a": True, "q": True, "b": False})
@@ -490,6 +508,30 @@ def test_budget_helper_gives_up_on_a_huge_formula():
     small = A.translate_with_budget("G(bud_e -> F bud_p)", timeout_s=30)
     assert small.num_states == 2 and A.translate("G(bud_e -> F bud_p)") is small
     assert A.translate("G(bud_e2 -> F bud_p2)", timeout_s=30).num_states == 2
+
+
+def test_budget_helper_busy_and_parse_errors():
+    A.start_budget_worker()
+    huge = " & ".join(f"G(busy_e{i} -> F busy_p{i})" for i in range(13))
+    errors: list[RetaskError] = []
+
+    def long_one():
+        try:
+            A.translate_with_budget(huge, timeout_s=1.0)
+        except RetaskError as exc:
+            errors.append(exc)
+
+    t = threading.Thread(target=long_one)
+    t.start()
+    time.sleep(0.2)
+    with pytest.raises(RetaskError) as ei:
+        A.translate_with_budget("G(busy_x -> F busy_y)", timeout_s=0.2)
+    assert ei.value.kind == "budget" and "busy" in ei.value.message
+    t.join()
+    assert errors and errors[0].kind == "budget"
+    with pytest.raises(RetaskError) as ei:
+        A.translate_with_budget("G(a ->", timeout_s=1.0)
+    assert ei.value.kind == "automaton"
 
 
 def test_budget_wait_does_not_block_other_threads():
