@@ -465,6 +465,16 @@ def test_cache_identity_normalisation_and_speed():
     assert per_call_us < 50, per_call_us
 
 
+def test_cold_translate_is_fast():
+    A.translate("G(warm_e -> F warm_p)")
+    times = []
+    for i in range(20):
+        t0 = time.perf_counter()
+        A.translate(f"G(cold_e{i} -> F cold_p{i})")
+        times.append((time.perf_counter() - t0) * 1e3)
+    assert sorted(times)[10] < 10.0, times  # ~0.4 ms here; target <= 2 ms
+
+
 def test_cache_translates_once_across_threads():
     ltl = "G(thr_a -> F thr_b) & G(thr_c -> F thr_d) & G(thr_e -> F thr_f)"
     before = A.cache_info()["misses"]
