@@ -1,0 +1,825 @@
+"""Predicates mu -> numeric functions h(x, env) with analytic gradients dh/dx (forward mode).
+
+Why closures: they run about 20 times per control step, so each AST is compiled once into a tree of
+Python closures (no eval/exec, no code from user text): one value-only closure over Python floats and
+one value+gradient closure. Subtrees that do not depend on the robot state carry no gradient at all,
+and constants are folded. The gradient is a plain list of floats for small states and a small numpy
+array above ``LIST_MAX_N`` (measured; see ``python -m core.predicates``). Numeric edge cases
+never raise: 1/0 gives +-inf (nan for 0/0), sqrt of a negative number and sin(inf) give nan, and
+non-differentiable points (abs at 0, sqrt/hypot/dist at 0, min/max ties) get a zero or one-sided
+gradient, never nan from the guard itself.
+
+h = right - left for < and <=, left - right for > and >=; mu holds iff h >= 0.
+``dist(E)`` = hypot(x - E.x, y - E.y) over ``vocab.position``; ``dist(px, py)`` to a point;
+``bearing(E)`` = |wrap(theta - atan2(E.y - y, E.x - x) + pi/2)| with wrap to (-pi, pi], in [0, pi].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from core.ast import Attr, BinOp, Call, Expr, Name, Neg, Num, Pred, Spec
+from core.errors import SpecError
+from core.parse import resolved_lets, vocab_lets
+from core.vocabulary import Vocabulary
+
+__all__ = [
+    "CompiledExpr",
+    "CompiledPredicate",
+    "Scope",
+    "compile_expr",
+    "compile_predicate",
+    "wrap_angle",
+]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_HALF_PI = 0.5 * math.pi
+_NAN = math.nan
+_INF = math.inf
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap to (-pi, pi]."""
+    return _PI - ((_PI - a) % _TWO_PI)
+
+
+# ---------------------------------------------------------------- scope
+
+
+@dataclass(frozen=True, eq=False)
+class Scope:
+    """The names predicates resolve against: the vocabulary plus the let definitions in force."""
+
+    vocab: Vocabulary
+    lets: Mapping[str, Expr]
+    _memo: dict = field(default_factory=dict, repr=False)  # let name -> compiled node (shared per scope)
+
+    @classmethod
+    def for_spec(cls, spec: Spec, vocab: Vocabulary) -> Scope:
+        """Spec lets override vocabulary lets (vocabulary lets are expression text, parsed once)."""
+        return cls(vocab, MappingProxyType(resolved_lets(spec, vocab)))
+
+    @classmethod
+    def for_vocab(cls, vocab: Vocabulary) -> Scope:
+        return cls(vocab, MappingProxyType({n: let.expr for n, let in vocab_lets(vocab).items()}))
+
+
+# ---------------------------------------------------------------- gradient arithmetic on lists
+
+
+class _Grad:
+    """Dense gradient lists of length n; inputs are never mutated (unit vectors are shared)."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.zero = [0.0] * n
+        self.units = []
+        for i in range(n):
+            g = [0.0] * n
+            g[i] = 1.0
+            self.units.append(g)
+
+    @staticmethod
+    def scale(c: float, g: list) -> list:
+        return [c * v for v in g]
+
+    @staticmethod
+    def neg(g: list) -> list:
+        return [-v for v in g]
+
+    @staticmethod
+    def add(a: list, b: list) -> list:
+        return [p + q for p, q in zip(a, b, strict=True)]
+
+    @staticmethod
+    def sub(a: list, b: list) -> list:
+        return [p - q for p, q in zip(a, b, strict=True)]
+
+    @staticmethod
+    def axpy(ca: float, a: list, cb: float, b: list) -> list:
+        return [ca * p + cb * q for p, q in zip(a, b, strict=True)]
+
+
+class _NumpyGrad(_Grad):
+    """The alternative kept for the measurement in ``__main__``: small numpy arrays."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.zero = np.zeros(n)
+        self.units = [np.eye(n)[i] for i in range(n)]
+
+    @staticmethod
+    def scale(c, g):
+        return c * g
+
+    @staticmethod
+    def neg(g):
+        return -g
+
+    @staticmethod
+    def add(a, b):
+        return a + b
+
+    @staticmethod
+    def sub(a, b):
+        return a - b
+
+    @staticmethod
+    def axpy(ca, a, cb, b):
+        return ca * a + cb * b
+
+
+# ---------------------------------------------------------------- compiled nodes
+
+
+@dataclass
+class _Node:
+    f: Callable[[list, Any], float]  # value on (x list, env list)
+    fg: Callable[[list, Any], tuple[float, list]] | None  # None: independent of x (zero gradient)
+    deps: frozenset[int]  # state indices the value depends on
+    env: bool  # reads env
+    const: float | None = None  # folded constant
+
+
+def _const(v: float) -> _Node:
+    return _Node(lambda x, e: v, None, frozenset(), False, v)
+
+
+def _safe(fn: Callable[..., float]) -> Callable[..., float]:
+    """Numeric domain errors become nan/inf instead of exceptions (the control loop must not die)."""
+
+    def g(*a: float) -> float:
+        try:
+            return fn(*a)
+        except ValueError:
+            return _NAN
+        except OverflowError:
+            return _INF
+        except ZeroDivisionError:
+            return _NAN
+
+    return g
+
+
+def _div(a: float, b: float) -> float:
+    try:
+        return a / b
+    except ZeroDivisionError:
+        if a == 0.0 or a != a:
+            return _NAN
+        return math.copysign(_INF, a) * math.copysign(1.0, b)
+
+
+def _pow(a: float, b: float) -> float:
+    try:
+        return math.pow(a, b)
+    except ValueError:
+        return _NAN
+    except OverflowError:
+        return _INF
+
+
+def _sqrt(a: float) -> float:
+    return math.sqrt(a) if a >= 0.0 else _NAN
+
+
+_sin = _safe(math.sin)
+_cos = _safe(math.cos)
+
+
+def _finite(d: float) -> float:
+    return d if d - d == 0.0 else 0.0
+
+
+def _backend(n: int) -> type[_Grad]:
+    """Measured (python -m core.predicates, Psi_collect's 17 predicates): lists win at n = 2, small
+    numpy arrays at n = 6 (about 1.0 vs 1.2 us and 1.8 vs 1.6 us per value_grad)."""
+    return _Grad if n <= LIST_MAX_N else _NumpyGrad
+
+
+LIST_MAX_N = 4
+
+
+class _Compiler:
+    def __init__(self, scope: Scope, grad: type[_Grad] | None = None):
+        self.scope = scope
+        self.vocab = scope.vocab
+        self.n = len(scope.vocab.state)
+        self.G = (grad or _backend(self.n))(self.n)
+        self.state = {s: i for i, s in enumerate(scope.vocab.state)}
+        self.active: set[str] = set()
+
+    def err(self, msg: str, node) -> SpecError:
+        pos = getattr(node, "pos", None)
+        return SpecError(
+            msg, line=pos.line if pos else None, column=pos.column if pos else None, source="<predicate>"
+        )
+
+    # -- leaves
+
+    def expr(self, e) -> _Node:
+        t = type(e)
+        if t is Num:
+            return _const(float(e.value))
+        if t is Name:
+            return self.name(e)
+        if t is Attr:
+            try:
+                j = self.vocab.env_index(e.entity, e.attr)
+            except KeyError:
+                raise self.err(f"unknown entity attribute '{e.entity}.{e.attr}'", e) from None
+            return _Node(lambda x, env: env[j], None, frozenset(), True)
+        if t is Neg:
+            return self.neg(self.expr(e.arg))
+        if t is BinOp:
+            return self.binop(e.op, self.expr(e.left), self.expr(e.right), e)
+        if t is Call:
+            return self.call(e)
+        raise self.err(f"not an expression: {type(e).__name__}", e)
+
+    def name(self, e: Name) -> _Node:
+        i = self.state.get(e.name)
+        if i is not None:
+            unit = self.G.units[i]
+            return _Node(lambda x, env: x[i], lambda x, env: (x[i], unit), frozenset((i,)), False)
+        memo = self.scope._memo
+        key = (type(self.G), e.name)
+        node = memo.get(key)
+        if node is not None:
+            return node
+        if e.name not in self.scope.lets:
+            raise self.err(f"unknown name '{e.name}'", e)
+        if e.name in self.active:
+            raise self.err(f"let '{e.name}' refers to itself", e)
+        self.active.add(e.name)
+        try:
+            node = self.expr(self.scope.lets[e.name])
+        finally:
+            self.active.discard(e.name)
+        memo[key] = node
+        return node
+
+    # -- arithmetic
+
+    def neg(self, a: _Node) -> _Node:
+        if a.const is not None:
+            return _const(-a.const)
+        af, ag, neg = a.f, a.fg, self.G.neg
+
+        def fg(x, e):
+            v, g = ag(x, e)
+            return -v, neg(g)
+
+        return _Node(lambda x, e: -af(x, e), fg if ag else None, a.deps, a.env)
+
+    def binop(self, op: str, a: _Node, b: _Node, where) -> _Node:
+        if a.const is not None and b.const is not None:
+            return _const(_BINOPS[op](a.const, b.const))
+        deps, env = a.deps | b.deps, a.env or b.env
+        af, bf, ag, bg = a.f, b.f, a.fg, b.fg
+        G = self.G
+        ca, cb = a.const, b.const
+        if op == "+":
+            if cb is not None:
+                f = lambda x, e: af(x, e) + cb  # noqa: E731
+            elif ca is not None:
+                f = lambda x, e: ca + bf(x, e)  # noqa: E731
+            else:
+                f = lambda x, e: af(x, e) + bf(x, e)  # noqa: E731
+            if ag and bg:
+                add = G.add
+
+                def fg(x, e):
+                    va, ga = ag(x, e)
+                    vb, gb = bg(x, e)
+                    return va + vb, add(ga, gb)
+
+            elif ag:
+
+                def fg(x, e):
+                    va, ga = ag(x, e)
+                    return va + bf(x, e), ga
+
+            elif bg:
+
+                def fg(x, e):
+                    vb, gb = bg(x, e)
+                    return af(x, e) + vb, gb
+
+            else:
+                fg = None
+            return _Node(f, fg, deps, env)
+        if op == "-":
+            if cb is not None:
+                f = lambda x, e: af(x, e) - cb  # noqa: E731
+            elif ca is not None:
+                f = lambda x, e: ca - bf(x, e)  # noqa: E731
+            else:
+                f = lambda x, e: af(x, e) - bf(x, e)  # noqa: E731
+            if ag and bg:
+                sub = G.sub
+
+                def fg(x, e):
+                    va, ga = ag(x, e)
+                    vb, gb = bg(x, e)
+                    return va - vb, sub(ga, gb)
+
+            elif ag:
+
+                def fg(x, e):
+                    va, ga = ag(x, e)
+                    return va - bf(x, e), ga
+
+            elif bg:
+                neg = G.neg
+
+                def fg(x, e):
+                    vb, gb = bg(x, e)
+                    return af(x, e) - vb, neg(gb)
+
+            else:
+                fg = None
+            return _Node(f, fg, deps, env)
+        if op == "*":
+            if cb is not None:
+                f = lambda x, e: af(x, e) * cb  # noqa: E731
+            elif ca is not None:
+                f = lambda x, e: ca * bf(x, e)  # noqa: E731
+            else:
+                f = lambda x, e: af(x, e) * bf(x, e)  # noqa: E731
+            scale = G.scale
+            if ag and bg:
+                axpy = G.axpy
+
+                def fg(x, e):
+                    va, ga = ag(x, e)
+                    vb, gb = bg(x, e)
+                    return va * vb, axpy(vb, ga, va, gb)
+
+            elif ag:
+
+                def fg(x, e):
+                    va, ga = ag(x, e)
+                    vb = bf(x, e)
+                    return va * vb, scale(vb, ga)
+
+            elif bg:
+
+                def fg(x, e):
+                    vb, gb = bg(x, e)
+                    va = af(x, e)
+                    return va * vb, scale(va, gb)
+
+            else:
+                fg = None
+            return _Node(f, fg, deps, env)
+        if op == "/":
+            f = lambda x, e: _div(af(x, e), bf(x, e))  # noqa: E731
+            scale, axpy, zero = G.scale, G.axpy, G.zero
+            if ag and bg:
+
+                def fg(x, e):
+                    va, ga = ag(x, e)
+                    vb, gb = bg(x, e)
+                    if vb == 0.0:
+                        return _div(va, vb), zero
+                    return va / vb, axpy(1.0 / vb, ga, -va / (vb * vb), gb)
+
+            elif ag:
+
+                def fg(x, e):
+                    va, ga = ag(x, e)
+                    vb = bf(x, e)
+                    if vb == 0.0:
+                        return _div(va, vb), zero
+                    return va / vb, scale(1.0 / vb, ga)
+
+            elif bg:
+
+                def fg(x, e):
+                    vb, gb = bg(x, e)
+                    va = af(x, e)
+                    if vb == 0.0:
+                        return _div(va, vb), zero
+                    return va / vb, scale(-va / (vb * vb), gb)
+
+            else:
+                fg = None
+            return _Node(f, fg, deps, env)
+        if op == "^":
+            return self.power(a, b, deps, env)
+        raise self.err(f"unknown operator '{op}'", where)
+
+    def power(self, a: _Node, b: _Node, deps, env) -> _Node:
+        af, bf, ag, bg = a.f, b.f, a.fg, b.fg
+        G = self.G
+        scale, axpy = G.scale, G.axpy
+        cb = b.const
+        if cb == 2.0:
+            f = lambda x, e: _sq(af(x, e))  # noqa: E731
+            if ag:
+
+                def fg(x, e):
+                    va, ga = ag(x, e)
+                    return _sq(va), scale(_finite(2.0 * va), ga)
+
+            else:
+                fg = None
+            return _Node(f, fg, deps, env)
+        f = lambda x, e: _pow(af(x, e), bf(x, e))  # noqa: E731
+
+        def partials(va: float, vb: float) -> tuple[float, float, float]:
+            v = _pow(va, vb)
+            da = _finite(vb * _pow(va, vb - 1.0)) if vb != 0.0 else 0.0
+            db = _finite(v * math.log(va)) if va > 0.0 else 0.0
+            return v, da, db
+
+        if ag and bg:
+
+            def fg(x, e):
+                va, ga = ag(x, e)
+                vb, gb = bg(x, e)
+                v, da, db = partials(va, vb)
+                return v, axpy(da, ga, db, gb)
+
+        elif ag:
+
+            def fg(x, e):
+                va, ga = ag(x, e)
+                v, da, _ = partials(va, bf(x, e))
+                return v, scale(da, ga)
+
+        elif bg:
+
+            def fg(x, e):
+                vb, gb = bg(x, e)
+                v, _, db = partials(af(x, e), vb)
+                return v, scale(db, gb)
+
+        else:
+            fg = None
+        return _Node(f, fg, deps, env)
+
+    # -- calls
+
+    def call(self, c: Call) -> _Node:
+        fn = c.func
+        if fn == "dist":
+            if len(c.args) == 1:
+                ent = self.entity(c.args[0], c)
+                ex = self.vocab.env_index(ent, "x")
+                ey = self.vocab.env_index(ent, "y")
+                return self.dist_point(
+                    _Node(lambda x, e: e[ex], None, frozenset(), True),
+                    _Node(lambda x, e: e[ey], None, frozenset(), True),
+                    c,
+                )
+            if len(c.args) == 2:
+                return self.dist_point(self.expr(c.args[0]), self.expr(c.args[1]), c)
+        elif fn == "bearing" and len(c.args) == 1:
+            return self.bearing(self.entity(c.args[0], c), c)
+        args = [self.expr(a) for a in c.args]
+        if fn in ("abs", "sqrt", "sin", "cos") and len(args) == 1:
+            return self.unary(fn, args[0])
+        if fn in ("min", "max") and len(args) >= 2:
+            return self.minmax(fn, args)
+        if fn == "hypot" and len(args) == 2:
+            return self.hypot(*args)
+        if fn == "atan2" and len(args) == 2:
+            return self.atan2(*args)
+        raise self.err(f"cannot compile call {fn}() with {len(c.args)} argument(s)", c)
+
+    def entity(self, a, c: Call) -> str:
+        if type(a) is not Name or a.name not in self.vocab.entity_names:
+            raise self.err(f"{c.func}(E) needs an entity name", c)
+        return a.name
+
+    def pos_index(self, c: Call) -> tuple[int, int]:
+        px, py = self.vocab.position
+        if px not in self.state or py not in self.state:
+            raise self.err(f"{c.func}() needs the robot position", c)
+        return self.state[px], self.state[py]
+
+    def unary(self, fn: str, a: _Node) -> _Node:
+        if a.const is not None:
+            return _const({"abs": abs, "sqrt": _sqrt, "sin": _sin, "cos": _cos}[fn](a.const))
+        af, ag = a.f, a.fg
+        scale, neg, zero = self.G.scale, self.G.neg, self.G.zero
+        fg = None
+        if fn == "abs":
+            f = lambda x, e: abs(af(x, e))  # noqa: E731
+            if ag:
+
+                def fg(x, e):
+                    v, g = ag(x, e)
+                    if v > 0.0:
+                        return v, g
+                    if v < 0.0:
+                        return -v, neg(g)
+                    return abs(v), zero
+
+        elif fn == "sqrt":
+            f = lambda x, e: _sqrt(af(x, e))  # noqa: E731
+            if ag:
+
+                def fg(x, e):
+                    v, g = ag(x, e)
+                    r = _sqrt(v)
+                    return (r, scale(0.5 / r, g)) if r > 0.0 else (r, zero)
+
+        elif fn == "sin":
+            f = lambda x, e: _sin(af(x, e))  # noqa: E731
+            if ag:
+
+                def fg(x, e):
+                    v, g = ag(x, e)
+                    return _sin(v), scale(_finite(_cos(v)), g)
+
+        else:
+            f = lambda x, e: _cos(af(x, e))  # noqa: E731
+            if ag:
+
+                def fg(x, e):
+                    v, g = ag(x, e)
+                    return _cos(v), scale(_finite(-_sin(v)), g)
+
+        return _Node(f, fg, a.deps, a.env)
+
+    def minmax(self, fn: str, args: list[_Node]) -> _Node:
+        fs = [a.f for a in args]
+        zero = self.G.zero
+        gs = [a.fg or _lift(a.f, zero) for a in args]
+        deps = frozenset().union(*(a.deps for a in args))
+        env = any(a.env for a in args)
+        better = (lambda u, v: u < v) if fn == "min" else (lambda u, v: u > v)
+        pick = min if fn == "min" else max
+        if len(fs) == 2:
+            f0, f1 = fs
+            f = (
+                (lambda x, e: min(f0(x, e), f1(x, e)))
+                if fn == "min"
+                else (lambda x, e: max(f0(x, e), f1(x, e)))
+            )
+        else:
+            f = lambda x, e: pick([g(x, e) for g in fs])  # noqa: E731
+
+        def fg(x, e):  # the active branch (first one on ties)
+            bv, bgr = gs[0](x, e)
+            for g in gs[1:]:
+                v, gr = g(x, e)
+                if better(v, bv):
+                    bv, bgr = v, gr
+            return bv, bgr
+
+        return _Node(f, fg if deps else None, deps, env)
+
+    def hypot(self, a: _Node, b: _Node) -> _Node:
+        if a.const is not None and b.const is not None:
+            return _const(math.hypot(a.const, b.const))
+        af, bf = a.f, b.f
+        zero, axpy, scale = self.G.zero, self.G.axpy, self.G.scale
+        ag, bg = a.fg, b.fg
+        f = lambda x, e: math.hypot(af(x, e), bf(x, e))  # noqa: E731
+        if ag and bg:
+
+            def fg(x, e):
+                va, ga = ag(x, e)
+                vb, gb = bg(x, e)
+                r = math.hypot(va, vb)
+                return (r, axpy(va / r, ga, vb / r, gb)) if r > 0.0 else (r, zero)
+
+        elif ag or bg:
+            one, other = (ag, bf) if ag else (bg, af)
+
+            def fg(x, e):
+                v, g = one(x, e)
+                r = math.hypot(v, other(x, e))
+                return (r, scale(v / r, g)) if r > 0.0 else (r, zero)
+
+        else:
+            fg = None
+        return _Node(f, fg, a.deps | b.deps, a.env or b.env)
+
+    def atan2(self, a: _Node, b: _Node) -> _Node:
+        if a.const is not None and b.const is not None:
+            return _const(math.atan2(a.const, b.const))
+        af, bf = a.f, b.f
+        G = self.G
+        f = lambda x, e: math.atan2(af(x, e), bf(x, e))  # noqa: E731
+        ag = a.fg or _lift(af, G.zero)
+        bg = b.fg or _lift(bf, G.zero)
+        axpy, zero = G.axpy, G.zero
+
+        def fg(x, e):  # d atan2(a, b) = (b da - a db) / (a^2 + b^2)
+            va, ga = ag(x, e)
+            vb, gb = bg(x, e)
+            r2 = va * va + vb * vb
+            if not r2 > 0.0:
+                return math.atan2(va, vb), zero
+            return math.atan2(va, vb), axpy(vb / r2, ga, -va / r2, gb)
+
+        deps = a.deps | b.deps
+        return _Node(f, fg if deps else None, deps, a.env or b.env)
+
+    def dist_point(self, px: _Node, py: _Node, c: Call) -> _Node:
+        """Planar distance from the robot base to (px, py); specialised when the point is not the robot's."""
+        ix, iy = self.pos_index(c)
+        if px.deps or py.deps:  # unusual: the point moves with the robot state; use the generic path
+            x_, y_ = self.name(Name(self.vocab.position[0])), self.name(Name(self.vocab.position[1]))
+            return self.hypot(self.binop("-", x_, px, c), self.binop("-", y_, py, c))
+        pf, qf, cp, cq = px.f, py.f, px.const, py.const
+        zero = self.G.zero
+        hypot = math.hypot
+        if cp is not None and cq is not None:
+            f = lambda x, e: hypot(x[ix] - cp, x[iy] - cq)  # noqa: E731
+
+            def fg(x, e):
+                dx = x[ix] - cp
+                dy = x[iy] - cq
+                r = hypot(dx, dy)
+                g = zero.copy()
+                if r > 0.0:
+                    g[ix] = dx / r
+                    g[iy] = dy / r
+                return r, g
+
+        else:
+            f = lambda x, e: hypot(x[ix] - pf(x, e), x[iy] - qf(x, e))  # noqa: E731
+
+            def fg(x, e):
+                dx = x[ix] - pf(x, e)
+                dy = x[iy] - qf(x, e)
+                r = hypot(dx, dy)
+                g = zero.copy()
+                if r > 0.0:
+                    g[ix] = dx / r
+                    g[iy] = dy / r
+                return r, g
+
+        return _Node(f, fg, frozenset((ix, iy)), px.env or py.env)
+
+    def bearing(self, ent: str, c: Call) -> _Node:
+        ix, iy = self.pos_index(c)
+        h = self.vocab.heading
+        if h is None or h not in self.state:
+            raise self.err("bearing() needs a robot heading", c)
+        ih = self.state[h]
+        ex, ey = self.vocab.env_index(ent, "x"), self.vocab.env_index(ent, "y")
+        zero = self.G.zero
+        atan2 = math.atan2
+
+        def f(x, e):
+            w = _PI - ((_PI - (x[ih] - atan2(e[ey] - x[iy], e[ex] - x[ix]) + _HALF_PI)) % _TWO_PI)
+            return -w if w < 0.0 else w
+
+        def fg(x, e):
+            dx = e[ex] - x[ix]
+            dy = e[ey] - x[iy]
+            w = _PI - ((_PI - (x[ih] - atan2(dy, dx) + _HALF_PI)) % _TWO_PI)
+            s = -1.0 if w < 0.0 else 1.0
+            g = zero.copy()
+            r2 = dx * dx + dy * dy
+            g[ih] = s
+            if r2 > 0.0:  # d(phi)/d(x_r) = dy / r^2, d(phi)/d(y_r) = -dx / r^2, and w = theta - phi + ...
+                g[ix] = -s * dy / r2
+                g[iy] = s * dx / r2
+            return w * s, g
+
+        return _Node(f, fg, frozenset((ix, iy, ih)), True)
+
+
+def _sq(v: float) -> float:
+    try:
+        return v * v
+    except OverflowError:  # pragma: no cover - float * float does not raise
+        return _INF
+
+
+def _lift(f, zero):
+    return lambda x, e: (f(x, e), zero)
+
+
+_BINOPS: dict[str, Callable[[float, float], float]] = {
+    "+": lambda a, b: a + b,
+    "-": lambda a, b: a - b,
+    "*": lambda a, b: a * b,
+    "/": _div,
+    "^": _pow,
+}
+
+
+# ---------------------------------------------------------------- public compiled objects
+
+
+def _as_list(v) -> Any:
+    if v is None:
+        return None
+    if type(v) is list:
+        return v
+    try:
+        return v.tolist()
+    except AttributeError:
+        return list(v)
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledExpr:
+    """A compiled expression. ``value``/``value_grad`` take ndarrays; ``*_lists`` take lists (faster)."""
+
+    source: Any
+    n: int
+    state_deps: frozenset[int]
+    uses_env: bool
+    _f: Callable = field(repr=False)
+    _fg: Callable | None = field(repr=False)
+
+    def value(self, x: np.ndarray, env: np.ndarray | None = None) -> float:
+        return float(self._f(_as_list(x), _as_list(env) if self.uses_env else None))
+
+    def value_grad(self, x: np.ndarray, env: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        """h and dh/dx (length len(vocab.state))."""
+        e = _as_list(env) if self.uses_env else None
+        xl = _as_list(x)
+        if self._fg is None:
+            return float(self._f(xl, e)), np.zeros(self.n)
+        v, g = self._fg(xl, e)
+        return float(v), np.array(g, dtype=float)
+
+    def value_lists(self, x: list, env: list | None = None) -> float:
+        return self._f(x, env)
+
+    def value_grad_lists(self, x: list, env: list | None = None) -> tuple[float, list]:
+        """Like value_grad on lists; the returned list is a fresh copy."""
+        if self._fg is None:
+            return self._f(x, env), [0.0] * self.n
+        v, g = self._fg(x, env)
+        return v, (g.tolist() if type(g) is np.ndarray else list(g))
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledPredicate(CompiledExpr):
+    """h(x, env) of a predicate: mu holds iff h >= 0."""
+
+    source: Pred
+
+
+def compile_expr(expr: Expr, scope: Scope) -> CompiledExpr:
+    """Compile an arithmetic expression (names resolve through ``scope``)."""
+    node = _Compiler(scope).expr(expr)
+    return CompiledExpr(expr, len(scope.vocab.state), node.deps, node.env, node.f, node.fg)
+
+
+def compile_predicate(pred: Pred, scope: Scope, *, _grad: type[_Grad] | None = None) -> CompiledPredicate:
+    """Compile ``pred`` into h with h >= 0 iff it holds; raises SpecError for names ``scope`` lacks."""
+    if not isinstance(pred, Pred):
+        raise SpecError(f"not a predicate: {type(pred).__name__}", source="<predicate>")
+    comp = _Compiler(scope, _grad)
+    left, right = comp.expr(pred.left), comp.expr(pred.right)
+    if pred.op in ("<", "<="):
+        node = comp.binop("-", right, left, pred)
+    elif pred.op in (">", ">="):
+        node = comp.binop("-", left, right, pred)
+    else:
+        raise SpecError(f"unknown comparison '{pred.op}'", source="<predicate>")
+    return CompiledPredicate(pred, comp.n, node.deps, node.env, node.f, node.fg)
+
+
+def _bench() -> None:  # pragma: no cover - measurement, run by hand: python -m core.predicates
+    import timeit
+
+    from core.parse import parse
+    from core.printer import format_formula
+
+    for n, state, heading in ((2, ("x", "y"), None), (6, ("x", "y", "theta", "d", "z", "beta"), "theta")):
+        vocab = Vocabulary(
+            state=state,
+            heading=heading,
+            entities=(("obj1", ("x", "y", "z")),),
+            lets=(("d_obj", "dist(obj1)"),),
+        )
+        other = "d" if "d" in state else "y"
+        spec = parse(f"G[0,1](abs({other} - d_obj) < 0.05)", vocab)
+        x = np.linspace(0.1, 0.9, n)
+        env = vocab.env_vector({"obj1": {"x": 1.5, "y": 0.8, "z": 0.6}})
+        for name, grad in (("list", _Grad), ("numpy", _NumpyGrad)):
+            p = compile_predicate(spec.formula.body, Scope.for_spec(spec, vocab), _grad=grad)
+            k = 20000
+            tv = min(timeit.repeat(lambda p=p, x=x, env=env: p.value(x, env), number=k, repeat=5)) / k * 1e6
+            tg = (
+                min(timeit.repeat(lambda p=p, x=x, env=env: p.value_grad(x, env), number=k, repeat=5))
+                / k
+                * 1e6
+            )
+            what = format_formula(spec.formula.body)
+            print(f"n={n} {name:5s} value {tv:5.2f} us  value_grad {tg:5.2f} us  ({what})")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _bench()
