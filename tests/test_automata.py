@@ -313,6 +313,34 @@ def test_generalised_product_distance_and_degeneralisation():
     assert all(g.distance(s) < UNREACHABLE for s in range(g.num_states))
 
 
+def test_generalised_scc_must_meet_every_set():
+    # SCC {0} loops with set 0 only (not accepting); SCC {2} has both sets.
+    hoa = """HOA: v1
+States: 3
+Start: 0
+AP: 1 "a"
+Acceptance: 2 Inf(0)&Inf(1)
+--BODY--
+State: 0
+[t] 0 {0}
+[t] 1
+State: 1
+[t] 2
+State: 2
+[0] 2 {0}
+[!0] 2 {1}
+--END--
+"""
+    aut = A.from_hoa(hoa)
+    assert aut.num_sets == 2
+    assert [aut.is_accepting_scc(s) for s in range(3)] == [False, False, True]
+    assert [aut.set_distance(0, s) for s in range(3)] == [3, 2, 1]
+    assert [aut.distance(s) for s in range(3)] == [6, 4, 2]
+    (loop0,) = [e for e in aut.edges_from(0) if e.dst == 0]
+    assert not loop0.acc and aut.distance_via(loop0) == 8  # (1 + 3) + (1 + 3): not progress for set 0
+    assert not any(aut.is_accepting_cycle_edge(e) for e in aut.edges())  # no single edge carries both
+
+
 def test_product_all_flattens_pairs():
     comps = [A.translate(f"G(pa_e{i} -> F pa_p{i})") for i in range(3)]
     waiting = next(iter(comps[1].step({comps[1].initial}, comps[1].mask({"pa_e1"}))))
