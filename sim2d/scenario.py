@@ -93,7 +93,7 @@ class Scenario:
         """A copy with some robot start values replaced (``x``, ``y``, ``theta``, ``d``, ``z``, ``beta``)."""
         bad = set(kw) - {"x", "y", "theta", "d", "z", "beta"}
         if bad:
-            raise RetaskError(f"robot: unknown key(s) {', '.join(sorted(bad))}")
+            raise RetaskError(f"robot.{sorted(bad)[0]}: unknown key (expected x, y, theta, d, z, beta)")
         clean = {}
         for k, v in kw.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -358,26 +358,13 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def _check_lets(sc: Scenario, r: _Reader) -> None:
-    """Parse each let against the vocabulary when the parser is available."""
-    try:
-        from core.parse import parse  # noqa: PLC0415
-    except ImportError:  # core.parse not there yet
-        return
+    """Parse and check the vocabulary's lets (names, cycles) with the core parser."""
     from core.errors import SpecError
+    from core.parse import vocab_lets
 
-    bare = Vocabulary(
-        state=sc.vocabulary.state,
-        position=sc.vocabulary.position,
-        heading=sc.vocabulary.heading,
-        entities=sc.vocabulary.entities,
-        events=sc.vocabulary.events,
-    )
-    defined: list[str] = []
-    for ln, lt in sc.lets:
-        prior = "".join(f"let {n} = {t}\n" for n, t in sc.lets if n in defined)
-        text = prior + f"let {ln} = {lt}\nF[0,1] ({ln} > 0)"
-        try:
-            parse(text, bare, source=f"{sc.path}:vocabulary.lets.{ln}")
-        except SpecError as e:
-            raise r.err(f"vocabulary.lets.{ln}", f"bad expression {lt!r}: {e.message}") from None
-        defined.append(ln)
+    try:
+        vocab_lets(sc.vocabulary)
+    except SpecError as e:
+        m = re.search(r"<vocabulary let (\w+)>", e.source or "")
+        key = f"vocabulary.lets.{m.group(1)}" if m else "vocabulary.lets"
+        raise r.err(key, f"bad expression: {e.format()}") from None

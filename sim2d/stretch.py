@@ -57,7 +57,8 @@ class StretchLimits:
     base_speed: float = 0.3
     """m/s, forward speed of the base (Hello Robot: 0.3 m/s)."""
     base_accel: float = 0.3
-    """m/s^2, wheel acceleration limit (Hello Robot: 0.3 m/s^2); the world applies it to the wheel speeds."""
+    """m/s^2, wheel acceleration limit (Hello Robot: 0.3 m/s^2); the world applies it to the wheel speeds when
+    ``accel_limit`` is on (off by default: the controller commands velocities)."""
     track: float = 0.3153
     """m, distance between the drive wheels."""
     wheel_speed: float = 0.3

@@ -100,7 +100,7 @@ class World:
         limits: StretchLimits = DEFAULT_LIMITS,
         dt: float = 0.05,
         substep: float = 1 / 200,
-        accel_limit: bool = True,
+        accel_limit: bool = False,
     ):
         if not (math.isfinite(dt) and dt > 0):
             raise RetaskError(f"dt must be a positive number of seconds, got {dt!r}")

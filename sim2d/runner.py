@@ -1,0 +1,418 @@
+"""``retask sim``: run a scenario headless, faster than real time, optionally from a script.
+
+    retask sim SCENARIO [--spec FILE] [--script FILE] [--until T] [--dt DT] [--log FILE.mcap] [--json]
+
+A script is TOML::
+
+    spec = "..."                 # optional: replaces the scenario's spec
+    until = 100.0                # optional: seconds to run (--until wins)
+    robot = {x = 14.0, y = 7.0}  # optional: another robot start (x, y, theta, d, z, beta)
+
+    [[action]]
+    t = 1.0
+    event = "pick"               # a pulse; or event = {name = "pick", value = true} to latch
+    [[action]]
+    t = 5.0
+    modify = "& G[0,100](dist(cone1) > 0.3)"    # full Ψ_new, or the & / | shorthands
+    [[action]]
+    t = 8.0
+    move = {entity = "dep2", x = 1.0, y = 0.5}
+
+Each action runs before the first control step at or after its time. ``satisfied`` in the summary comes
+from ``sim2d.monitor`` evaluating the final spec on the recorded trace (independently of the executor):
+every armed obligation met in its window, no G violated.
+
+Exit status: 0 satisfied, 1 not satisfied, 2 bad input (scenario, script, spec), 3 run-stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from core.errors import RetaskError, SpecError
+from core.parse import parse
+from sim2d.scenario import load_scenario
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+DEFAULT_UNTIL = 100.0
+MAX_UNTIL = 24 * 3600.0
+
+
+@dataclass(frozen=True)
+class Action:
+    t: float
+    kind: str  # event | modify | move
+    name: str = ""
+    value: bool | None = None
+    text: str = ""
+    x: float = 0.0
+    y: float = 0.0
+    index: int = 0
+
+    def describe(self) -> str:
+        if self.kind == "event":
+            return f"event {self.name}" + ("" if self.value is None else f" = {str(self.value).lower()}")
+        if self.kind == "modify":
+            return f"modify {self.text!r}"
+        return f"move {self.name} to ({self.x:g}, {self.y:g})"
+
+
+@dataclass(frozen=True)
+class Script:
+    path: str
+    spec: str | None
+    until: float | None
+    robot: dict
+    actions: tuple[Action, ...]
+
+
+def _num(file: str, key: str, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise RetaskError(f"{file}: {key}: expected a finite number, got {v!r}", kind="script")
+    return float(v)
+
+
+def load_script(path: str | Path) -> Script:
+    """Read and validate a script; errors name the file, the key and the problem."""
+    file = str(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise RetaskError(f"{file}: no such script file", kind="script") from None
+    except OSError as e:
+        raise RetaskError(f"{file}: cannot read: {e.strerror or e}", kind="script") from None
+    except tomllib.TOMLDecodeError as e:
+        raise RetaskError(f"{file}: not valid TOML: {e}", kind="script") from None
+    except UnicodeDecodeError:
+        raise RetaskError(f"{file}: not valid UTF-8 text", kind="script") from None
+    allowed = {"spec", "until", "robot", "action", "description", "name"}
+    for k in data:
+        if k not in allowed:
+            raise RetaskError(
+                f"{file}: {k}: unknown key (expected one of {', '.join(sorted(allowed))})", kind="script"
+            )
+    spec = data.get("spec")
+    if spec is not None and not isinstance(spec, str):
+        raise RetaskError(f"{file}: spec: expected spec text, got {type(spec).__name__}", kind="script")
+    until = data.get("until")
+    if until is not None:
+        until = _num(file, "until", until)
+        if not 0 < until <= MAX_UNTIL:
+            raise RetaskError(
+                f"{file}: until: expected 0 < until <= {MAX_UNTIL:g} s, got {until:g}", kind="script"
+            )
+    robot = data.get("robot", {})
+    if not isinstance(robot, dict):
+        raise RetaskError(f"{file}: robot: expected a table like {{x = 1.0, y = 2.0}}", kind="script")
+    for k, v in robot.items():
+        if k not in ("x", "y", "theta", "d", "z", "beta"):
+            raise RetaskError(
+                f"{file}: robot.{k}: unknown key (expected x, y, theta, d, z, beta)", kind="script"
+            )
+        _num(file, f"robot.{k}", v)
+    raw = data.get("action", [])
+    if not isinstance(raw, list):
+        raise RetaskError(f"{file}: action: expected [[action]] tables", kind="script")
+    actions = []
+    for i, a in enumerate(raw):
+        key = f"action[{i}]"
+        if not isinstance(a, dict):
+            raise RetaskError(f"{file}: {key}: expected a table", kind="script")
+        if "t" not in a:
+            raise RetaskError(f"{file}: {key}.t: missing key", kind="script")
+        t = _num(file, f"{key}.t", a["t"])
+        if t < 0:
+            raise RetaskError(f"{file}: {key}.t: must be >= 0, got {t:g}", kind="script")
+        kinds = [k for k in ("event", "modify", "move") if k in a]
+        extra = set(a) - {"t", "event", "modify", "move"}
+        if extra:
+            raise RetaskError(f"{file}: {key}.{sorted(extra)[0]}: unknown key", kind="script")
+        if len(kinds) != 1:
+            raise RetaskError(f"{file}: {key}: expected exactly one of event, modify, move", kind="script")
+        kind = kinds[0]
+        v = a[kind]
+        if kind == "event":
+            if isinstance(v, str):
+                actions.append(Action(t, "event", name=v, index=i))
+            elif isinstance(v, dict) and isinstance(v.get("name"), str) and set(v) <= {"name", "value"}:
+                val = v.get("value")
+                if val is not None and not isinstance(val, bool):
+                    raise RetaskError(f"{file}: {key}.event.value: expected true or false", kind="script")
+                actions.append(Action(t, "event", name=v["name"], value=val, index=i))
+            else:
+                raise RetaskError(
+                    f'{file}: {key}.event: expected "name" or {{name = "...", value = true|false}}',
+                    kind="script",
+                )
+        elif kind == "modify":
+            if not isinstance(v, str) or not v.strip():
+                raise RetaskError(f"{file}: {key}.modify: expected spec text", kind="script")
+            actions.append(Action(t, "modify", text=v, index=i))
+        else:
+            if not isinstance(v, dict) or set(v) != {"entity", "x", "y"} or not isinstance(v["entity"], str):
+                raise RetaskError(
+                    f'{file}: {key}.move: expected {{entity = "...", x = ..., y = ...}}', kind="script"
+                )
+            actions.append(
+                Action(
+                    t,
+                    "move",
+                    name=v["entity"],
+                    x=_num(file, f"{key}.move.x", v["x"]),
+                    y=_num(file, f"{key}.move.y", v["y"]),
+                    index=i,
+                )
+            )
+    actions.sort(key=lambda a: (a.t, a.index))
+    return Script(file, spec, until, dict(robot), tuple(actions))
+
+
+def run(
+    scenario_path: str | Path,
+    *,
+    spec_path: str | None = None,
+    script: Script | str | Path | None = None,
+    until: float | None = None,
+    dt: float = 0.05,
+    log_path: str | None = None,
+    progress=None,
+) -> dict:
+    """Run; return the summary dict (the ``--json`` output). Raises RetaskError / SpecError on bad input."""
+    from sim2d.mcap_log import McapLog
+    from sim2d.monitor import check
+    from sim2d.session import Session, _jsonable
+
+    sc = load_scenario(scenario_path)
+    if script is not None and not isinstance(script, Script):
+        script = load_script(script)
+    spec_text = None
+    spec_source = None
+    if script is not None and script.spec is not None:
+        spec_text, spec_source = script.spec, f"{script.path}:spec"
+    if spec_path is not None:
+        try:
+            spec_text = Path(spec_path).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as e:
+            raise RetaskError(f"{spec_path}: cannot read spec: {getattr(e, 'strerror', None) or e}") from None
+        spec_source = spec_path
+    if spec_text is not None:
+        sc = sc.with_spec(spec_text, spec_source)
+    if script is not None and script.robot:
+        sc = sc.with_robot(**script.robot)
+    horizon = until if until is not None else (script.until if script is not None and script.until else None)
+    horizon = DEFAULT_UNTIL if horizon is None else horizon
+    if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and 0 < horizon <= MAX_UNTIL):
+        raise RetaskError(f"--until must be in (0, {MAX_UNTIL:g}] seconds, got {horizon!r}")
+    actions = list(script.actions) if script is not None else []
+    log = McapLog(log_path) if log_path else None
+    runstop = None
+    action_errors: list[dict] = []
+    warnings: list[dict] = []
+    seen_warn: set = set()
+    followed: list[dict] = []
+    try:
+        s = Session(sc, dt=dt, log=log, record=True)
+        ai = 0
+        eps = 1e-9
+        n_steps = int(math.floor(horizon / s.dt + 1e-9)) + 1
+        for _ in range(n_steps):
+            while ai < len(actions) and actions[ai].t <= s.t + eps:
+                a = actions[ai]
+                ai += 1
+                try:
+                    if a.kind == "event":
+                        s.event(a.name, a.value)
+                    elif a.kind == "modify":
+                        s.modify(a.text)
+                    else:
+                        s.move(a.name, a.x, a.y)
+                except (SpecError, RetaskError) as e:
+                    where = f"{script.path if script else '<script>'}: action[{a.index}] ({a.describe()})"
+                    msg = e.format() if isinstance(e, SpecError) else e.message
+                    action_errors.append({"t": s.t, "action": a.index, "error": msg, "kind": e.kind})
+                    if progress:
+                        progress(f"{where}: {msg}")
+            try:
+                r = s.step()
+            except RetaskError as e:
+                if e.kind == "runstop":
+                    runstop = e.message
+                    break
+                raise
+            if not followed or followed[-1]["followed"] != r.followed:
+                followed.append({"t": r.t, "followed": r.followed})
+            for wn in r.warnings:
+                key = (wn.kind, wn.prop, wn.t)
+                if key not in seen_warn:
+                    seen_warn.add(key)
+                    warnings.append(
+                        {
+                            "t": wn.t,
+                            "kind": wn.kind,
+                            "prop": wn.prop,
+                            "text": wn.text,
+                            "suggestion": wn.suggestion,
+                        }
+                    )
+    finally:
+        if log is not None:
+            log.close()
+    ex = s.executor
+    # the independent check: the final spec on the recorded trace, from the last replace (or t = 0)
+    t0 = 0.0
+    for m in s.modifications:
+        if "replace" in m["kinds"]:
+            t0 = m["t"]
+    final_spec = parse(ex.spec_text, sc.vocabulary)
+    mon = check(final_spec, sc.vocabulary, s.trace(), t0=t0)
+    tel = s.telemetry()
+    stats = s.step_stats()
+    last = s.last
+    summary = {
+        "scenario": sc.name,
+        "satisfied": bool(mon.satisfied and runstop is None),
+        "runstop": runstop,
+        "obligations": [o.to_dict() for o in mon.obligations],
+        "branches": [{"branch": b, "satisfied": ok} for b, ok in mon.branches],
+        "warnings": warnings,
+        "feedback": list(s.feedback),
+        "modifications": [
+            {"t": m["t"], "text": m["text"], "kinds": m["kinds"], "ms": m["ms"], "ok": m["ok"]}
+            for m in s.modifications
+        ],
+        "events": list(s.event_log),
+        "moves": list(s.moves),
+        "action_errors": action_errors,
+        "followed": followed,
+        "world_events": tel["world_events"],
+        "step_ms": {
+            "median": stats["step"]["median"],
+            "p99": stats["step"]["p99"],
+            "mean": stats["step"]["mean"],
+            "max": stats["step"]["max"],
+            "executor_median": stats["executor"]["median"],
+            "executor_p99": stats["executor"]["p99"],
+            "n": stats["step"]["n"],
+        },
+        "executor": {
+            "satisfied_so_far": bool(last.satisfied_so_far) if last else True,
+            "props": [p.to_dict() for p in last.props] if last else [],
+        },
+        "final": {
+            "t": tel["t"],
+            "state": tel["state"],
+            "tip": tel["tip"],
+            "entities": tel["entities"],
+            "held": tel["held"],
+            "placed_on": tel["placed_on"],
+            "contacts": tel["contacts"],
+            "spec": tel["spec"],
+        },
+        "log": log_path,
+    }
+    return _jsonable(summary)
+
+
+def _print_summary(sm: dict, out) -> None:
+    p = lambda *a: print(*a, file=out)  # noqa: E731
+    f = sm["final"]
+    p(
+        f"scenario {sm['scenario']}: ran to t = {f['t']:.2f} s"
+        + (f" (RUN-STOP: {sm['runstop']})" if sm["runstop"] else "")
+    )
+    p(f"satisfied: {'yes' if sm['satisfied'] else 'NO'}")
+    for o in sm["obligations"]:
+        met = f"met at {o['met_at']:.2f}" if o["met_at"] is not None else o["status"]
+        if o["status"] == "violated" and o["violated_at"] is not None:
+            met = f"VIOLATED at {o['violated_at']:.2f}"
+        dl = "inf" if o["deadline"] is None else f"{o['deadline']:.2f}"
+        br = f" [branch {o['branch']}]" if o["branch"] else ""
+        p(f"  {o['kind']} armed {o['armed_at']:.2f} deadline {dl}: {met}  {o['prop']}{br}")
+    for w in sm["warnings"]:
+        p(
+            f"warning t={w['t']:.2f} {w['kind']}: {w['text']}"
+            + (f"\n    suggest: {w['suggestion']}" if w["suggestion"] else "")
+        )
+    for m in sm["modifications"]:
+        total = m["ms"].get("total")
+        p(f"modification t={m['t']:.2f} {'+'.join(m['kinds']) or '-'} ({total:.1f} ms): {m['text']}")
+    for fb in sm["feedback"]:
+        p(f"feedback t={fb['t']:.2f} {fb['kind']}: {fb['text']}")
+    for e in sm["action_errors"]:
+        p(f"action error t={e['t']:.2f} action[{e['action']}]: {e['error']}")
+    for e in sm["world_events"]:
+        p(f"world t={e['t']:.2f}: {e['text']}")
+    st = sm["step_ms"]
+    if st["median"] is not None:
+        p(
+            f"step ms: median {st['median']:.3f}, p99 {st['p99']:.3f}"
+            f" (executor median {st['executor_median']:.3f})"
+        )
+    p(f"final: held {f['held']}, placed_on {f['placed_on']}, contacts {f['contacts']}")
+    if sm["log"]:
+        p(f"log: {sm['log']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="retask sim", description="Run a scenario headless, faster than real time."
+    )
+    ap.add_argument("scenario", help="scenario TOML (e.g. static/scenarios/lab.toml)")
+    ap.add_argument("--spec", help="spec file replacing the scenario's (and the script's)")
+    ap.add_argument("--script", help="script TOML with [[action]] tables")
+    ap.add_argument(
+        "--until", type=float, help=f"seconds to run (default: the script's, else {DEFAULT_UNTIL:g})"
+    )
+    ap.add_argument("--dt", type=float, default=0.05, help="control period in seconds (default 0.05)")
+    ap.add_argument("--log", help="write an MCAP log (opens in Foxglove)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as e:
+        return 0 if e.code == 0 else 2
+    msgs: list[str] = []
+    try:
+        sm = run(
+            args.scenario,
+            spec_path=args.spec,
+            script=args.script,
+            until=args.until,
+            dt=args.dt,
+            log_path=args.log,
+            progress=msgs.append,
+        )
+    except SpecError as e:
+        if args.json:
+            print(json.dumps({"ok": False, "error": e.to_dict() | {"text": e.format()}}))
+        else:
+            print(e.format(), file=sys.stderr)
+        return 2
+    except RetaskError as e:
+        if args.json:
+            print(json.dumps({"ok": False, "error": e.to_dict()}))
+        else:
+            print(f"retask sim: {e.message}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(sm | {"ok": True}, allow_nan=False, default=str))
+    else:
+        for m in msgs:
+            print(m, file=sys.stderr)
+        _print_summary(sm, sys.stdout)
+    if sm["runstop"]:
+        return 3
+    return 0 if sm["satisfied"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,413 @@
+"""The product's single owner of a world and an executor: one lock, one control step at a time.
+
+``Session.step`` runs the paper's loop for the Stretch: observe (state, entities, events), one
+``Executor.step``, apply u to the pymunk world for one control period. Events: ``event(name)`` pulses
+(true for exactly the next control step), ``event(name, True/False)`` latches. ``modify`` does the Spot
+work (``Executor.prepare``) outside the session lock, then switches it in under the lock, i.e. at a step
+boundary; a spec error raises ``SpecError`` and nothing changes. ``reset`` restores the start pose,
+entities and the session's starting spec (the scenario's, or the ``spec_text`` given at construction).
+
+Every public method takes the session lock (an RLock), so console callbacks on other threads are safe.
+
+The base is velocity-controlled, as the paper's control-affine model assumes; ``accel_limit=True`` adds
+the Stretch's 0.3 m/s^2 wheel acceleration limit as a disturbance the controller does not model.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.errors import RetaskError
+from core.parse import parse
+from core.runtime import Executor, ExecutorOptions, StepResult
+from sim2d.scenario import Scenario
+from sim2d.stretch import CONTROL_NAMES, STATE_NAMES, StretchModel, tip_position
+
+_EVENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_STALE_RETRIES = 3
+
+
+def _num(v):
+    if v is None:
+        return None
+    f = float(v)
+    return f if math.isfinite(f) else None
+
+
+def _jsonable(o):
+    """Replace non-finite floats by None and tuples/arrays by lists, recursively."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return [_jsonable(float(v)) for v in o.ravel()]
+    if isinstance(o, (np.floating, np.integer)):
+        return _jsonable(o.item())
+    return o
+
+
+@dataclass(frozen=True)
+class WorldEvent:
+    t: float
+    text: str
+
+
+class Session:
+    """A running scenario: ``step``, ``event``, ``modify``, ``move``, ``reset``, ``telemetry``."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        spec_text: str | None = None,
+        dt: float = 0.05,
+        *,
+        options: ExecutorOptions | None = None,
+        log=None,
+        accel_limit: bool = False,
+        record: bool = False,
+    ):
+        if spec_text is not None:
+            scenario = scenario.with_spec(spec_text)
+        if scenario.spec_text is None:
+            raise RetaskError(f"{scenario.path}: the scenario has no spec; pass one (spec_text / --spec)")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0 < dt <= 1.0):
+            raise RetaskError(f"dt must be in (0, 1] seconds, got {dt!r}")
+        self.scenario = scenario
+        self.dt = float(dt)
+        self.options = options or ExecutorOptions()
+        self.model = StretchModel(scenario.limits)
+        self.log = log
+        self.accel_limit = accel_limit
+        self.record = record
+        self._lock = threading.RLock()
+        self._start()
+
+    # ------------------------------------------------------------ set-up
+
+    def _start(self) -> None:
+        sc = self.scenario
+        vocab = sc.vocabulary
+        spec = parse(sc.spec_text, vocab, source=sc.spec_path or f"{sc.path}:spec")
+        world = sc.world(self.dt, accel_limit=self.accel_limit)
+        ex = Executor(spec, vocab, self.model, self.options, t0=0.0)
+        layout = [None] * vocab.env_size
+        for ent, attrs in vocab.entities:
+            for a in attrs:
+                layout[vocab.env_index(ent, a)] = (ent, a)
+        self.world = world
+        self.executor = ex
+        self._env = np.zeros(vocab.env_size)
+        self._fill = world.env_filler(layout)
+        self._latched: set[str] = set()
+        self._pulses: set[str] = set()
+        self.event_log: list[dict] = []
+        self.moves: list[dict] = []
+        self.world_events: list[WorldEvent] = []
+        self.modifications: list[dict] = []
+        self.feedback: list[dict] = []
+        self.last: StepResult | None = None
+        self.last_u = np.zeros(6)
+        self.stopped: str | None = None
+        self.steps = 0
+        self._step_ms: deque[float] = deque(maxlen=200_000)
+        self._exec_ms: deque[float] = deque(maxlen=200_000)
+        self._warn_keys: set[tuple] = set()
+        self._rec_t: list[float] = []
+        self._rec_x: list[np.ndarray] = []
+        self._rec_env: list[np.ndarray] = []
+        self._rec_events: list[frozenset[str]] = []
+
+    # ------------------------------------------------------------ properties
+
+    @property
+    def t(self) -> float:
+        return self.world.t
+
+    @property
+    def lock(self) -> threading.RLock:
+        return self._lock
+
+    # ------------------------------------------------------------ the loop
+
+    def step(self, n: int = 1) -> StepResult:
+        """Advance n control steps (controller + physics). Returns the last StepResult."""
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise RetaskError(f"step count must be a positive integer, got {n!r}")
+        with self._lock:
+            r = None
+            for _ in range(n):
+                r = self._step_once()
+            return r  # type: ignore[return-value]
+
+    def _step_once(self) -> StepResult:
+        if self.stopped is not None:
+            raise RetaskError(f"run-stopped: {self.stopped} (reset the session)", kind="runstop")
+        w = self.world
+        t0 = time.perf_counter()
+        t = w.t
+        x = w.state()
+        env = self._fill(self._env)
+        events = self._latched | self._pulses if self._pulses else self._latched
+        try:
+            r = self.executor.step(t, x, env, events)
+            t1 = time.perf_counter()
+            w.step(r.u)
+        except RetaskError as e:
+            if e.kind == "runstop":
+                self.stopped = e.message
+                self._log(
+                    "/warning", t, {"kind": "runstop", "prop": None, "text": e.message, "suggestion": None}
+                )
+            raise
+        t2 = time.perf_counter()
+        if self.record:
+            self._rec_t.append(t)
+            self._rec_x.append(x)
+            self._rec_env.append(env.copy())
+            self._rec_events.append(frozenset(events))
+        self._pulses.clear()
+        self.steps += 1
+        self.last = r
+        self.last_u = r.u
+        self._exec_ms.append((t1 - t0) * 1e3)
+        self._step_ms.append((t2 - t0) * 1e3)
+        if w.last_event is not None:
+            self.world_events.append(WorldEvent(w.t, w.last_event))
+            self._log("/world", w.t, {"text": w.last_event})
+        if self.log is not None:
+            self._log_step(t, x, r, events)
+        return r
+
+    def _log_step(self, t: float, x: np.ndarray, r: StepResult, events) -> None:
+        log = self.log
+        ents = self.world.entities_
+        tip = tip_position(x)
+        log.write(
+            "/state",
+            t,
+            {
+                "state": {n: float(v) for n, v in zip(STATE_NAMES, x, strict=True)},
+                "tip": {"x": tip[0], "y": tip[1], "z": tip[2]},
+                "entities": {n: [e.x, e.y, e.z] for n, e in ents.items()},
+                "events": sorted(events),
+                "held": self.world.held,
+                "placed_on": {n: e.placed_on for n, e in ents.items() if e.placed_on is not None},
+                "contacts": dict(self.world.contacts),
+            },
+        )
+        v, om = self.world.unicycle()
+        log.write(
+            "/control",
+            t,
+            {
+                "u": {n: float(val) for n, val in zip(CONTROL_NAMES, r.u, strict=True)},
+                "v": v,
+                "w": om,
+                "followed": r.followed,
+                "qp_status": r.qp_status,
+                "step_ms": r.step_ms,
+                "satisfied_so_far": r.satisfied_so_far,
+            },
+        )
+        log.write("/obligations", t, {"active": [_jsonable(p.to_dict()) for p in r.active]})
+        keys = set()
+        for wn in r.warnings:
+            key = (wn.kind, wn.prop, wn.t)
+            keys.add(key)
+            if key not in self._warn_keys:
+                log.write("/warning", t, _jsonable(wn.to_dict()) | {"t_raised": wn.t})
+        self._warn_keys = keys
+
+    def _log(self, topic: str, t: float, payload: dict) -> None:
+        if self.log is not None:
+            self.log.write(topic, t, _jsonable(payload))
+
+    # ------------------------------------------------------------ operator actions
+
+    def event(self, name: str, value: bool | None = None) -> None:
+        """``value=None``: pulse (true for exactly the next control step); True/False: latch on/off."""
+        if not isinstance(name, str) or not _EVENT.match(name):
+            raise RetaskError(f"event names are identifiers, got {name!r}")
+        if value is not None and not isinstance(value, bool):
+            raise RetaskError(f"event value must be true, false or absent (pulse), got {value!r}")
+        with self._lock:
+            known = set(self.scenario.events) | set(self.executor.events)
+            if name not in known:
+                raise RetaskError(
+                    f"unknown event {name!r} (the scenario and the running spec know: "
+                    f"{', '.join(sorted(known)) or 'none'})"
+                )
+            if value is None:
+                self._pulses.add(name)
+            elif value:
+                self._latched.add(name)
+            else:
+                self._latched.discard(name)
+                self._pulses.discard(name)
+            rec = {"t": self.world.t, "name": name, "value": value}
+            self.event_log.append(rec)
+            self._log("/event", self.world.t, rec)
+
+    def modify(self, text: str, dry_run: bool = False, *, replace_spec: bool = False):
+        """Change the running spec (full Ψ_new, or ``& Ψ'`` / ``| Ψ'``). Spot runs outside the lock.
+
+        Raises SpecError (bad text) or RetaskError; then nothing changes. Returns the ModifyResult.
+        """
+        if not isinstance(text, str):
+            raise RetaskError("a modification must be spec text")
+        for _ in range(_STALE_RETRIES):
+            with self._lock:
+                ex = self.executor
+            if dry_run:
+                return ex.modify(text, dry_run=True, replace_spec=replace_spec)
+            pm = ex.prepare(text, replace_spec=replace_spec)
+            with self._lock:
+                if self.executor is not ex:
+                    raise RetaskError(
+                        "the session was reset while the modification was prepared; submit it again"
+                    )
+                try:
+                    res = ex.apply(pm, self.world.t)
+                except RetaskError as e:
+                    if e.kind == "stale":
+                        continue
+                    raise
+                self._record_mod(text, res)
+                return res
+        raise RetaskError("the running spec kept changing while this modification was prepared", kind="stale")
+
+    def _record_mod(self, text: str, res) -> None:
+        t = self.world.t
+        d = _jsonable(res.to_dict())
+        rec = {
+            "t": t,
+            "text": text,
+            "ok": res.ok,
+            "kinds": list(res.kinds),
+            "ms": d["ms"],
+            "feedback": d["feedback"],
+            "spec": res.spec_text,
+        }
+        self.modifications.append(rec)
+        self._log("/modification", t, rec)
+        for fb in d["feedback"]:
+            f = {"t": t, **fb}
+            self.feedback.append(f)
+            self._log("/feedback", t, f)
+
+    def move(self, entity: str, x: float, y: float) -> None:
+        with self._lock:
+            self.world.move(entity, x, y)
+            rec = {"t": self.world.t, "entity": entity, "x": float(x), "y": float(y)}
+            self.moves.append(rec)
+            self._log("/move", self.world.t, rec)
+
+    def reset(self) -> None:
+        """Back to the scenario's start and the session's starting spec; events, history cleared."""
+        with self._lock:
+            self._start()
+
+    # ------------------------------------------------------------ reporting
+
+    def trace(self):
+        """The recorded run (``record=True``) as a ``sim2d.monitor.Trace``: what the executor observed."""
+        from sim2d.monitor import Trace
+
+        with self._lock:
+            if not self.record:
+                raise RetaskError("this session does not record its trace (Session(..., record=True))")
+            if not self._rec_t:
+                raise RetaskError("nothing recorded yet")
+            vocab = self.scenario.vocabulary
+            env = np.array(self._rec_env)
+            ents = {
+                name: {a: env[:, vocab.env_index(name, a)] for a in attrs} for name, attrs in vocab.entities
+            }
+            names = sorted({e for ev in self._rec_events for e in ev})
+            events = {
+                e: np.fromiter((e in ev for ev in self._rec_events), bool, len(self._rec_events))
+                for e in names
+            }
+            return Trace(np.array(self._rec_t), np.array(self._rec_x), STATE_NAMES, ents, events)
+
+    def step_stats(self) -> dict:
+        with self._lock:
+            return {"step": _stats(self._step_ms), "executor": _stats(self._exec_ms)}
+
+    def step_times(self) -> list[float]:
+        with self._lock:
+            return list(self._step_ms)
+
+    def telemetry(self) -> dict:
+        """Everything a console needs, JSON-able."""
+        with self._lock:
+            w = self.world
+            ex = self.executor
+            x = w.state()
+            tip = w.tip()
+            r = self.last
+            v, om = w.unicycle()
+            snap = ex.snapshot()
+            placed = {n: e.placed_on for n, e in w.entities_.items() if e.placed_on is not None}
+            out = {
+                "t": w.t,
+                "dt": self.dt,
+                "steps": self.steps,
+                "scenario": self.scenario.name,
+                "state": {n: float(val) for n, val in zip(STATE_NAMES, x, strict=True)},
+                "tip": {"x": tip[0], "y": tip[1], "z": tip[2]},
+                "u": {n: float(val) for n, val in zip(CONTROL_NAMES, self.last_u, strict=True)},
+                "base": {"v": v, "w": om, "wheels": list(w.wheel_speeds())},
+                "entities": w.entities(),
+                "arena": list(w.arena),
+                "spec": ex.spec_text,
+                "events": {
+                    "declared": sorted(set(self.scenario.events) | set(ex.events)),
+                    "latched": sorted(self._latched),
+                    "pending": sorted(self._pulses),
+                },
+                "active": [p.to_dict() for p in r.active] if r else [],
+                "props": [p.to_dict() for p in r.props] if r else [],
+                "warnings": [wn.to_dict() for wn in r.warnings] if r else [],
+                "followed": r.followed if r else 0,
+                "qp_status": r.qp_status if r else None,
+                "satisfied_so_far": r.satisfied_so_far if r else True,
+                "feedback": self.feedback[-10:],
+                "last_modification": self.modifications[-1] if self.modifications else None,
+                "history": self.modifications[-50:],
+                "automata": snap.get("automata", []),
+                "step_ms": _stats(self._step_ms),
+                "executor_ms": _stats(self._exec_ms),
+                "attached": w.held,
+                "held": w.held,
+                "placed_on": placed,
+                "contacts": dict(w.contacts),
+                "world_events": [{"t": e.t, "text": e.text} for e in self.world_events[-20:]],
+                "stopped": self.stopped,
+            }
+            return _jsonable(out)
+
+
+def _stats(values) -> dict:
+    n = len(values)
+    if n == 0:
+        return {"n": 0, "last": None, "mean": None, "median": None, "p99": None, "max": None}
+    a = np.fromiter(values, float, n)
+    return {
+        "n": n,
+        "last": float(a[-1]),
+        "mean": float(a.mean()),
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
