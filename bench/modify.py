@@ -1,0 +1,69 @@
+"""Time of each of the paper's four modification kinds on Psi_collect, applied mid-run (after pick).
+Targets: timing and predicate <= 1 ms, conjunction of Psi_avoid <= 20 ms, disjunction of Psi_collect'
+<= 20 ms (<= 1 ms cached). The paper reports 5 / 9 / 230 / 3750 ms."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from _common import emit
+
+from core import automata
+from core.parse import parse
+from core.runtime import Executor
+from sim2d.scenario import load_scenario
+from sim2d.stretch import StretchModel
+
+COLLECT = open("static/specs/collect.stl").read()
+COLLECT2 = open("static/specs/collect_dep2.stl").read()
+AVOID = open("static/specs/avoid.stl").read()
+
+
+def fresh():
+    sc = load_scenario("static/scenarios/lab.toml")
+    voc = sc.vocabulary
+    ex = Executor(parse(COLLECT, voc), voc, StretchModel(sc.limits))
+    r0 = sc.robot
+    x = np.array([r0.x, r0.y, r0.theta, r0.d, r0.z, r0.beta], float)
+    env = voc.env_vector({e.name: {"x": e.x, "y": e.y, "z": e.z} for e in sc.entities})
+    ex.step(0.0, x, env, set())
+    ex.step(0.05, x, env, {"pick"})
+    return ex, x, env
+
+
+def timed_modify(text: str, clear: bool) -> dict:
+    ex, x, env = fresh()
+    if clear:  # after building the executor, so the addition's translation is really cold
+        automata.clear_cache()
+    res = ex.modify(text, 0.1)
+    return res.ms
+
+
+def main(argv: list[str]) -> None:
+    timing = COLLECT.replace("F[0,30]", "F[0,45]")
+    assert timing != COLLECT
+    predicate = COLLECT.replace("d_obj", "d_obj2").replace("theta_obj", "theta_obj2").replace("obj1.z", "obj2.z")
+    cases = [
+        ("timing", timing, False),
+        ("predicate", predicate, False),
+        ("conjunction", "& " + AVOID, True),
+        ("disjunction", "| " + COLLECT2, True),
+        ("disjunction_cached", "| " + COLLECT2, False),
+    ]
+    rows, figures = [], {}
+    for name, text, clear in cases:
+        best = None
+        for _ in range(5):
+            ms = timed_modify(text, clear)
+            if best is None or ms["total"] < best["total"]:
+                best = ms
+        rows.append({"kind": name, "total_ms": best["total"], "find_ms": best.get("find", 0.0),
+                     "translate_ms": best.get("translate", 0.0), "product_ms": best.get("product", 0.0),
+                     "apply_ms": best.get("apply", 0.0)})
+        figures[f"{name}_ms"] = best["total"]
+    emit({"rows": rows, **figures}, argv, title="modification time by kind (best of 5, mid-run)")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,106 @@
+"""``retask check SPEC_FILE|-``: parse, validate, abstract and translate a spec, and report it.
+
+Exit 0 when valid; exit 2 on a bad spec, printing ``FILE:LINE:COL: message``, the offending line with a
+caret, and what was expected. ``--scenario FILE`` checks against that scenario's vocabulary (names of
+state, entities and lets); without it the built-in point-robot vocabulary (state ``x``, ``y``) is used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from core.errors import RetaskError, SpecError
+from core.vocabulary import POINT_ROBOT, Vocabulary
+
+
+def _vocabulary(path: str | None) -> Vocabulary:
+    if path is None:
+        return POINT_ROBOT
+    try:
+        from sim2d.scenario import load_scenario  # only the CLI reaches up; core's library code does not
+    except ImportError as exc:  # pragma: no cover - sim2d ships with the package
+        raise RetaskError(f"scenarios need sim2d: {exc}") from None
+    return load_scenario(path).vocabulary
+
+
+def check_text(text: str, vocab: Vocabulary, source: str = "<spec>") -> dict:
+    """Parse, abstract and translate; the figures ``retask check --json`` prints."""
+    from core.automata import translate
+    from core.parse import parse
+    from core.predicates import Scope
+    from core.prep import NameAllocator, prep_spec
+    from core.printer import format_spec
+
+    t0 = time.perf_counter()
+    spec = parse(text, vocab, source=source)
+    scope = Scope.for_spec(spec, vocab)
+    prepared = prep_spec(spec.formula, scope, NameAllocator())
+    automata = []
+    for disj in prepared.disjuncts:
+        for conj in disj:
+            aut = translate(conj.canonical)
+            automata.append({"states": aut.num_states, "edges": aut.num_edges, "ltl": conj.ltl})
+    prep_ms = (time.perf_counter() - t0) * 1e3
+    props = [{"name": p.name, "kind": p.kind, "bound": [p.bound.lo, p.bound.hi if p.bound.hi != float("inf")
+              else None], "text": p.text, "trigger": p.trigger} for p in prepared.props]
+    props += [{"name": o.name, "kind": "observed", "text": o.text, "trigger": o.trigger}
+              for o in prepared.observations]
+    return {"ok": True, "spec": format_spec(spec), "ltl": prepared.ltl, "propositions": props,
+            "events": list(prepared.events), "automata": automata, "prep_ms": round(prep_ms, 3)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="retask check", description=__doc__.splitlines()[0])
+    ap.add_argument("spec", help="spec file, or - for standard input")
+    ap.add_argument("--scenario", help="check against this scenario's vocabulary")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    source = "<stdin>" if args.spec == "-" else args.spec
+    try:
+        if args.spec == "-":
+            text = sys.stdin.read()
+        else:
+            with open(args.spec, encoding="utf-8") as fh:
+                text = fh.read()
+    except (OSError, UnicodeDecodeError) as exc:
+        msg = f"{source}: cannot read: {exc}"
+        print(json.dumps({"ok": False, "error": {"message": msg, "line": None, "column": None}})
+              if args.json else msg, file=sys.stdout if args.json else sys.stderr)
+        return 2
+    try:
+        vocab = _vocabulary(args.scenario)
+        out = check_text(text, vocab, source)
+    except SpecError as exc:
+        if args.json:
+            print(json.dumps({"ok": False, "error": {"message": exc.message, "line": exc.line,
+                                                     "column": exc.column, "expected": exc.expected}}))
+        else:
+            print(exc.format(), file=sys.stderr)
+        return 2
+    except RetaskError as exc:
+        if args.json:
+            print(json.dumps({"ok": False, "error": {"message": exc.message, "line": None, "column": None}}))
+        else:
+            print(f"{source}: {exc.message}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"spec ({source}):\n  {out['spec']}")
+    print(f"LTL:\n  {out['ltl']}")
+    print("propositions:")
+    for p in out["propositions"]:
+        print(f"  {p['name']:>5}  {p['kind']:<8} {p['text']}" + (f"   (armed by {p['trigger']})"
+                                                                    if p.get("trigger") else ""))
+    print(f"events: {', '.join(out['events']) or '-'}")
+    sizes = ", ".join(f"{a['states']} states/{a['edges']} edges" for a in out["automata"])
+    print(f"automata ({len(out['automata'])} components, implicit product): {sizes}")
+    print(f"prep time: {out['prep_ms']:.1f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

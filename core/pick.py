@@ -1,0 +1,79 @@
+"""pickT and chooseProps: the instantaneously most robust transition toward acceptance.
+
+pickT (per automaton): among the edges enabled by the observed propositions (events and trigger
+predicates) from the current states, keep those on a shortest path to an accepting cycle, and pick the
+one whose required (positive controlled) propositions have the highest minimal robustness; ties go to
+fewer required propositions. A component-wise (implicit) product picks per component: components share
+no controlled proposition, so the product's best move is the tuple of the components' best moves.
+
+chooseProps (over the list B of automata from disjunctions): follow the automaton whose move is most
+robust; ``re-evaluate`` (default, the paper's second method) does so every step, ``commit`` keeps the
+first choice and drops the others.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+BIG = 1e9
+
+
+@dataclass(frozen=True)
+class Move:
+    """The chosen edge of one component: its required propositions and score."""
+
+    component: int
+    edge: object
+    required: tuple[str, ...]
+    score: float
+    cost: int
+
+
+@dataclass(frozen=True)
+class RunChoice:
+    run: int
+    moves: tuple[Move, ...]
+    score: float
+    cost: int
+    viable: bool
+
+
+def pick_t(comp, states, true_unc: int, score: Callable[[str], float], index: int) -> Move | None:
+    """Best enabled edge of one component from its current states (None if none is enabled)."""
+    aut = comp.aut
+    unc = comp.unc_mask
+    best = None
+    best_key = None
+    for s in states:
+        for e in aut.edges_from(s):
+            if (e.pos & unc) & ~true_unc or (e.neg & true_unc):
+                continue
+            d = aut.distance(e.dst)
+            cost = 1 if (e.acc and d < BIG) else 1 + d
+            required = comp.required(e)
+            sc = min((score(p) for p in required), default=BIG)
+            key = (-cost, sc, -len(required))
+            if best_key is None or key > best_key:
+                best_key, best = key, Move(index, e, required, sc, cost)
+    return best
+
+
+def pick_run(run_index: int, run, true_unc_of: Callable[[int], int], score: Callable[[str], float]) -> RunChoice:
+    moves = []
+    viable = True
+    for i, comp in enumerate(run.components):
+        mv = pick_t(comp, run.states[i], true_unc_of(id(comp)), score, i)
+        if mv is None or mv.cost >= BIG:
+            viable = False
+            if mv is None:
+                continue
+        moves.append(mv)
+    sc = min((m.score for m in moves), default=BIG)
+    cost = sum(m.cost for m in moves)
+    return RunChoice(run_index, tuple(moves), sc, cost, viable)
+
+
+def choose_props(choices: list[RunChoice]) -> RunChoice:
+    """Follow the most robust automaton: viable first, then highest score, then shortest, then oldest."""
+    return max(choices, key=lambda c: (c.viable, c.score, -c.cost, -c.run))

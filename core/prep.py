@@ -1,0 +1,350 @@
+"""prepSpec: abstract an Event-based STL spec into LTL over propositions that remember h(X) and [a, b].
+
+The mapping, on the paper's alarm example ``G(alarm -> F[0,7](dist(3,4) < 1))``:
+
+- every temporal operator occurrence becomes a *controlled* proposition that records its kind, bound,
+  state formula and place (path) in the spec: ``F[0,7](dist(3,4) < 1)`` -> ``p0`` (kind F);
+  ``G[a,b] phi`` -> ``p`` (kind G, LTL ``G p``); ``phi1 U[a,b] phi2`` -> a hold proposition ``q`` (phi1)
+  and a reach proposition ``r`` (phi2), LTL ``q U r``;
+- a trigger ``G(alpha -> Psi)`` becomes ``G(alpha' -> Psi')`` where events keep their name (prefixed
+  ``e_``) and each predicate occurrence in alpha becomes an *observed* proposition ``o<k>``
+  (uncontrolled, like an event);
+- spec-level ``&`` / ``|`` stay LTL ``&`` / ``|``.
+
+So Psi_alarm abstracts to ``G(e_alarm -> F p0)``. Timing is not in the LTL: it lives in the
+propositions' truth (``p0`` is true when mu holds inside the armed window [t_e + a, t_e + b]) and in
+the time-varying CBFs, as in the authors' approach. A rising edge of alpha at t_e (re-)arms every
+proposition under that trigger; propositions outside any trigger are armed when their spec starts.
+
+Top-level conjuncts are translated separately (one *component* each) and run as an implicit
+product; a top-level disjunction gives one automaton per disjunct run in parallel (the paper's list
+B). Each conjunct's LTL is translated in a canonical form (APs renamed ``c0, c1, ...`` in order of
+appearance) so structurally equal conjuncts (Psi_pick and Psi_align, or Psi_collect and
+Psi_collect') share one Spot translation.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+from dataclasses import dataclass, field
+
+from core import ast as A
+from core.predicates import CompiledPredicate, Scope, compile_predicate
+from core.printer import format_formula
+
+Path = tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Literal:
+    """One predicate of a clause with its sign (+1: h >= 0 wanted, -1: -h >= 0 wanted)."""
+
+    pred: CompiledPredicate
+    sign: int
+    goal: float
+    """How far inside the safe set the nominal controller aims (a quarter of the threshold)."""
+
+
+@dataclass(frozen=True)
+class StateFunction:
+    """A state formula over predicates in DNF: robustness = max over clauses of min over literals."""
+
+    formula: A.StateFormula
+    clauses: tuple[tuple[Literal, ...], ...]
+
+    def robustness(self, x, env) -> float:
+        best = -float("inf")
+        for clause in self.clauses:
+            r = min(lit.sign * lit.pred.value(x, env) for lit in clause)
+            if r > best:
+                best = r
+        return best
+
+    def best_clause(self, x, env) -> tuple[Literal, ...]:
+        best, arg = -float("inf"), self.clauses[0]
+        for clause in self.clauses:
+            r = min(lit.sign * lit.pred.value(x, env) for lit in clause)
+            if r > best:
+                best, arg = r, clause
+        return arg
+
+
+@dataclass(frozen=True)
+class Proposition:
+    """A controlled proposition abstracting one temporal operator (or one side of an Until)."""
+
+    name: str
+    kind: str  # 'F' | 'G' | 'U-hold' | 'U-reach'
+    bound: A.Bound
+    function: StateFunction
+    trigger: str | None
+    path: Path
+    text: str
+    partner: str | None = None
+
+
+@dataclass(frozen=True)
+class Observation:
+    """An observed (uncontrolled) proposition: one predicate occurrence inside a trigger."""
+
+    name: str
+    function: StateFunction
+    text: str
+    trigger: str
+    path: Path
+
+
+@dataclass(frozen=True)
+class TriggerDef:
+    name: str
+    cond: A.StateFormula
+    path: Path
+    text: str
+    events: tuple[str, ...]
+    observations: tuple[str, ...]
+    """Observation names in the order of the predicates of ``cond`` (pre-order)."""
+
+
+@dataclass(frozen=True)
+class ConjunctLTL:
+    """One top-level conjunct: its LTL over real AP names and its canonical form for the cache."""
+
+    ltl: str
+    canonical: str
+    names: tuple[str, ...]
+    """names[i] is the real AP behind canonical AP ``c<i>``."""
+    path: Path
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """prepSpec's output for one spec formula: propositions, observations, triggers, and per disjunct
+    the conjunct LTLs (the paper's list B before translation)."""
+
+    formula: A.Spec_
+    props: tuple[Proposition, ...]
+    observations: tuple[Observation, ...]
+    triggers: tuple[TriggerDef, ...]
+    disjuncts: tuple[tuple[ConjunctLTL, ...], ...]
+    events: tuple[str, ...]
+    ltl: str
+
+
+@dataclass
+class NameAllocator:
+    """Hands out AP names unique over a whole run, so modifications never collide with old names."""
+
+    counter: itertools.count = field(default_factory=itertools.count)
+
+    def prop(self) -> str:
+        return f"p{next(self.counter)}"
+
+    def obs(self) -> str:
+        return f"o{next(self.counter)}"
+
+    def trig(self) -> str:
+        return f"t{next(self.counter)}"
+
+
+def event_ap(name: str) -> str:
+    return "e_" + name
+
+
+def _goal(pred: A.Pred) -> float:
+    """Aim a quarter of the threshold inside: for ``d_obj < 1`` stop at 0.75, for ``beta > 3`` at 3.75."""
+    const = None
+    if isinstance(pred.right, A.Num):
+        const = pred.right.value
+    elif isinstance(pred.left, A.Num):
+        const = pred.left.value
+    scale = abs(const) if const is not None else 1.0
+    return min(max(0.25 * scale, 1e-3), 0.5)
+
+
+def state_function(phi: A.StateFormula, scope: Scope) -> StateFunction:
+    """Compile a predicate-only state formula to DNF over compiled predicates."""
+
+    def dnf(f: A.StateFormula, neg: bool) -> list[list[tuple[A.Pred, int]]]:
+        if isinstance(f, A.Pred):
+            return [[(f, -1 if neg else 1)]]
+        if isinstance(f, A.Not):
+            return dnf(f.arg, not neg)
+        if isinstance(f, (A.And, A.Or)):
+            conj = isinstance(f, A.And) != neg
+            parts = [dnf(a, neg) for a in f.args]
+            if not conj:
+                return [c for p in parts for c in p]
+            out: list[list[tuple[A.Pred, int]]] = [[]]
+            for p in parts:
+                out = [c1 + c2 for c1 in out for c2 in p]
+                if len(out) > 64:
+                    raise ValueError("state formula too large for DNF")
+            return out
+        raise TypeError(f"events are not allowed in this formula: {f!r}")
+
+    cache: dict[A.Pred, CompiledPredicate] = {}
+    clauses = []
+    for clause in dnf(phi, False):
+        lits = []
+        for pred, sign in clause:
+            if pred not in cache:
+                cache[pred] = compile_predicate(pred, scope)
+            lits.append(Literal(cache[pred], sign, _goal(pred)))
+        clauses.append(tuple(lits))
+    return StateFunction(phi, tuple(clauses))
+
+
+def _ltl_state(f: A.StateFormula, preds: list[A.Pred], obs_names: list[str], events: set[str]) -> str:
+    if isinstance(f, A.Event):
+        events.add(f.name)
+        return event_ap(f.name)
+    if isinstance(f, A.Pred):
+        preds.append(f)
+        return obs_names[len(preds) - 1]
+    if isinstance(f, A.Not):
+        return "!(" + _ltl_state(f.arg, preds, obs_names, events) + ")"
+    op = " & " if isinstance(f, A.And) else " | "
+    return "(" + op.join(_ltl_state(a, preds, obs_names, events) for a in f.args) + ")"
+
+
+def _count_preds(f: A.StateFormula) -> int:
+    if isinstance(f, A.Pred):
+        return 1
+    if isinstance(f, A.Event):
+        return 0
+    if isinstance(f, A.Not):
+        return _count_preds(f.arg)
+    return sum(_count_preds(a) for a in f.args)
+
+
+_AP_RE = re.compile(r"\b(?:e_[A-Za-z0-9_]+|[po]\d+)\b")
+
+
+def canonicalise(ltl: str) -> tuple[str, tuple[str, ...]]:
+    """Rename APs to c0, c1, ... in order of first appearance (for the translation cache)."""
+    names: dict[str, str] = {}
+
+    def sub(m: re.Match) -> str:
+        n = m.group(0)
+        if n not in names:
+            names[n] = f"c{len(names)}"
+        return names[n]
+
+    canon = _AP_RE.sub(sub, ltl)
+    return canon, tuple(names)
+
+
+def prep_spec(formula: A.Spec_, scope: Scope, alloc: NameAllocator, base_path: Path = (),
+              split_or: bool = True) -> Prepared:
+    """The paper's prepSpec: abstraction + per-conjunct LTL (translation happens in core.automata).
+
+    ``split_or``: a top-level disjunction becomes several automata run in parallel (the paper's list B);
+    without it (a spec added by conjunction) it stays one automaton.
+    """
+    props: list[Proposition] = []
+    observations: list[Observation] = []
+    triggers: list[TriggerDef] = []
+    events: set[str] = set()
+
+    def walk(node: A.Spec_, path: Path, trig: str | None) -> str:
+        if isinstance(node, (A.Eventually, A.Always)):
+            kind = "F" if isinstance(node, A.Eventually) else "G"
+            p = Proposition(
+                alloc.prop(), kind, node.bound, state_function(node.body, scope), trig, path,
+                format_formula(node),
+            )
+            props.append(p)
+            return f"F {p.name}" if kind == "F" else f"G {p.name}"
+        if isinstance(node, A.Until):
+            text = format_formula(node)
+            qn, rn = alloc.prop(), alloc.prop()
+            q = Proposition(qn, "U-hold", node.bound, state_function(node.left, scope), trig, path, text, rn)
+            r = Proposition(rn, "U-reach", node.bound, state_function(node.right, scope), trig, path, text, qn)
+            props.extend((q, r))
+            return f"({qn} U {rn})"
+        if isinstance(node, A.Trigger):
+            tname = alloc.trig()
+            n = _count_preds(node.cond)
+            obs_names = [alloc.obs() for _ in range(n)]
+            preds: list[A.Pred] = []
+            evs: set[str] = set()
+            cond_ltl = _ltl_state(node.cond, preds, obs_names, evs)
+            events.update(evs)
+            for name, pred in zip(obs_names, preds):
+                observations.append(
+                    Observation(name, state_function(pred, scope), format_formula(pred), tname, path)
+                )
+            triggers.append(
+                TriggerDef(tname, node.cond, path, format_formula(node.cond), tuple(sorted(evs)),
+                           tuple(obs_names))
+            )
+            body = walk(node.body, path + (0,), tname)
+            return f"G({cond_ltl} -> ({body}))"
+        if isinstance(node, (A.SpecAnd, A.SpecOr)):
+            op = " & " if isinstance(node, A.SpecAnd) else " | "
+            return "(" + op.join(walk(a, path + (i,), trig) for i, a in enumerate(node.args)) + ")"
+        raise TypeError(f"not a temporal spec node: {node!r}")
+
+    def conjuncts(node: A.Spec_, path: Path) -> tuple[ConjunctLTL, ...]:
+        split = isinstance(node, A.SpecAnd)
+        parts = node.args if split else (node,)
+        paths = [path + (i,) for i in range(len(parts))] if split else [path]
+        out = []
+        for part, p in zip(parts, paths):
+            ltl = walk(part, p, None)
+            canon, names = canonicalise(ltl)
+            out.append(ConjunctLTL(ltl, canon, names, p))
+        return tuple(out)
+
+    if isinstance(formula, A.SpecOr) and split_or:
+        disjuncts = tuple(conjuncts(a, base_path + (i,)) for i, a in enumerate(formula.args))
+    else:
+        disjuncts = (conjuncts(formula, base_path),)
+    ltl = " | ".join(
+        "(" + " & ".join("(" + c.ltl + ")" for c in d) + ")" for d in disjuncts
+    )
+    return Prepared(formula, tuple(props), tuple(observations), tuple(triggers), disjuncts,
+                    tuple(sorted(events)), ltl)
+
+
+# ---------------------------------------------------------------- paths into the AST
+
+
+def children(node: A.Spec_) -> tuple[A.Spec_, ...]:
+    if isinstance(node, (A.SpecAnd, A.SpecOr)):
+        return node.args
+    if isinstance(node, A.Trigger):
+        return (node.body,)
+    return ()
+
+
+def node_at(formula: A.Spec_, path: Path) -> A.Spec_:
+    node = formula
+    for i in path:
+        node = children(node)[i]
+    return node
+
+
+def replace_at(formula: A.Spec_, path: Path, new: A.Spec_) -> A.Spec_:
+    """A copy of ``formula`` with the node at ``path`` replaced (for suggested modifications)."""
+    if not path:
+        return new
+    i, rest = path[0], path[1:]
+    if isinstance(formula, (A.SpecAnd, A.SpecOr)):
+        args = list(formula.args)
+        args[i] = replace_at(args[i], rest, new)
+        return type(formula)(tuple(args), formula.pos)
+    if isinstance(formula, A.Trigger):
+        return A.Trigger(formula.cond, replace_at(formula.body, rest, new), formula.pos)
+    raise IndexError(path)
+
+
+def with_bound(node: A.Spec_, bound: A.Bound) -> A.Spec_:
+    if isinstance(node, A.Eventually):
+        return A.Eventually(bound, node.body, node.pos)
+    if isinstance(node, A.Always):
+        return A.Always(bound, node.body, node.pos)
+    if isinstance(node, A.Until):
+        return A.Until(bound, node.left, node.right, node.pos)
+    raise TypeError(node)

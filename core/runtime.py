@@ -1,0 +1,522 @@
+"""The paper's Algo. 1: one ``Executor.step`` per control step, with online modifications between steps.
+
+Per step: observe events and trigger predicates; arm obligations on rising edges; evaluate every
+controlled proposition (window semantics); advance every automaton on the actual valuation; pickT per
+automaton, chooseProps across the list B; generateControl from the chosen propositions' CBFs; and
+preFailure. Deterministic for equal inputs (no randomness, no wall-clock dependence except step_ms).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Collection
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from core import ast as A
+from core.automata import Automaton, translate, translate_with_budget
+from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_needed
+from core.control import SLACK_TOL, BarrierQP, QPResult, generate_control
+from core.errors import RetaskError
+from core.model import Model
+from core.pick import BIG, RunChoice, choose_props, pick_run
+from core.predicates import Scope
+from core.prefailure import Warning, WarningBoard, pre_failure
+from core.prep import ConjunctLTL, NameAllocator, Prepared, Proposition, event_ap, prep_spec
+from core.printer import format_spec
+from core.vocabulary import Vocabulary
+
+NOMINAL_GAIN = 1.0
+IN_PROCESS_MAX_APS = 8
+
+
+@dataclass(frozen=True)
+class ExecutorOptions:
+    disjunction: str = "re-evaluate"  # or "commit" (the paper's two methods)
+    translate_timeout_s: float = 5.0
+    max_states: int = 20000
+    history_limit: int = 1000
+
+
+@dataclass(frozen=True)
+class PropStatus:
+    name: str
+    text: str
+    kind: str
+    armed_at: float | None
+    window: tuple[float, float] | None
+    deadline: float | None
+    robustness: float
+    slack: float | None
+    active: bool
+    met_at: float | None
+    truth: bool
+    violated: bool
+
+    def to_dict(self) -> dict:
+        def f(v):
+            if v is None:
+                return None
+            return None if not math.isfinite(v) else round(v, 6)
+
+        return {
+            "name": self.name, "text": self.text, "kind": self.kind, "armed_at": f(self.armed_at),
+            "window": None if self.window is None else [f(self.window[0]), f(self.window[1])],
+            "deadline": f(self.deadline), "robustness": f(self.robustness), "slack": f(self.slack),
+            "active": self.active, "met_at": f(self.met_at), "truth": self.truth, "violated": self.violated,
+        }
+
+
+@dataclass(frozen=True)
+class StepResult:
+    t: float
+    u: np.ndarray
+    followed: int
+    active: tuple[PropStatus, ...]
+    props: tuple[PropStatus, ...]
+    warnings: tuple[Warning, ...]
+    qp_status: str
+    step_ms: float
+    satisfied_so_far: bool
+    states: tuple[tuple[tuple[int, ...], ...], ...]
+
+
+class Component:
+    """One translated conjunct: a canonical Spot automaton plus the real names of its APs."""
+
+    def __init__(self, aut: Automaton, conj: ConjunctLTL):
+        self.aut = aut
+        self.conj = conj
+        real = {f"c{i}": n for i, n in enumerate(conj.names)}
+        self.names = tuple(real[a] for a in aut.aps)
+        self.bits = tuple((1 << i, n) for i, n in enumerate(self.names))
+        self.unc_mask = sum(b for b, n in self.bits if not n.startswith("p"))
+        self.props = tuple(n for n in self.names if n.startswith("p"))
+        self._required: dict[tuple[int, int], tuple[str, ...]] = {}
+
+    def mask(self, truth: dict[str, bool]) -> int:
+        m = 0
+        for b, n in self.bits:
+            if truth.get(n, False):
+                m |= b
+        return m
+
+    def required(self, e) -> tuple[str, ...]:
+        key = (e.pos, e.neg)
+        r = self._required.get(key)
+        if r is None:
+            ctrl = e.pos & ~self.unc_mask
+            r = tuple(n for b, n in self.bits if ctrl & b)
+            self._required[key] = r
+        return r
+
+    def reachable_names(self, states: frozenset[int]) -> frozenset[str]:
+        """Real names of APs that appear (with either sign) on an edge reachable from ``states``."""
+        out = 0
+        for s in self.aut.reachable(states):
+            for e in self.aut.edges_from(s):
+                out |= e.pos | e.neg
+        return frozenset(n for b, n in self.bits if out & b)
+
+
+@dataclass
+class Run:
+    """One automaton of the paper's list B: an implicit product of components with current states."""
+
+    components: list[Component]
+    states: list[frozenset[int]]
+    label: str
+
+    def copy(self) -> Run:
+        return Run(list(self.components), list(self.states), self.label)
+
+
+@dataclass
+class PropState:
+    armed_at: float | None = None
+    met_at: float | None = None
+    violated_at: float | None = None
+    truth: bool = False
+    active: bool = False
+    schedules: dict = field(default_factory=dict)
+
+
+@dataclass
+class TriggerState:
+    prev: bool = False
+    last_rise: float | None = None
+
+
+class Executor:
+    """Runs an Event-based STL spec on a control-affine model; see the module docstring."""
+
+    def __init__(self, spec: A.Spec, vocab: Vocabulary, model: Model, options: ExecutorOptions | None = None,
+                 t0: float = 0.0):
+        self.vocab = vocab
+        self.model = model
+        self.options = options or ExecutorOptions()
+        self.u_min = np.asarray(model.u_min, float)
+        self.u_max = np.asarray(model.u_max, float)
+        self._qp = BarrierQP(self.u_min, self.u_max)
+        G0 = np.asarray(model.input_matrix(np.zeros(len(vocab.state))))
+        ix, iy = (vocab.state_index(n) for n in vocab.position)
+        self._planar_cols = (int(np.argmax(np.abs(G0[ix]))), int(np.argmax(np.abs(G0[iy]))))
+        self._alloc = NameAllocator()
+        self._lock = threading.RLock()
+        self.version = 0
+        self.history: list = []
+        self.board = WarningBoard()
+        self.t = t0
+        self._t_start = t0
+        self.spec = spec
+        self.scope = Scope.for_spec(spec, vocab)
+        self.props: dict[str, Proposition] = {}
+        self.pstate: dict[str, PropState] = {}
+        self.observations: dict = {}
+        self.triggers: dict = {}
+        self.tstate: dict[str, TriggerState] = {}
+        self.obs_truth: dict[str, bool] = {}
+        self.runs: list[Run] = []
+        self.followed = 0
+        self._committed = False
+        prepared = prep_spec(spec.formula, self.scope, self._alloc)
+        comps = self.translate_prepared(prepared)
+        self.register(prepared, t0)
+        for i, d in enumerate(comps):
+            self.runs.append(Run(d, [frozenset([c.aut.initial]) for c in d], f"B{i}"))
+        self.last: StepResult | None = None
+
+    # ------------------------------------------------------------ construction helpers
+
+    def translate_prepared(self, prepared: Prepared, timings: dict | None = None,
+                           budgeted: bool = False) -> list[list[Component]]:
+        """Spot translation of each conjunct (cached by canonical LTL).
+
+        Small conjuncts (at most IN_PROCESS_MAX_APS APs, ~1 ms) translate in-process; with ``budgeted``
+        bigger ones go to the helper process under the time and size budget, so a slow Spot call can
+        neither stall the control loop (Spot holds the GIL) nor run unbounded.
+        """
+        t0 = time.perf_counter()
+        out = []
+        for disj in prepared.disjuncts:
+            comps = []
+            for conj in disj:
+                if budgeted and len(conj.names) > IN_PROCESS_MAX_APS:
+                    aut = translate_with_budget(conj.canonical, self.options.translate_timeout_s,
+                                                self.options.max_states)
+                else:
+                    aut = translate(conj.canonical, max_states=self.options.max_states)
+                comps.append(Component(aut, conj))
+            out.append(comps)
+        if timings is not None:
+            timings["translate"] = timings.get("translate", 0.0) + (time.perf_counter() - t0) * 1e3
+        return out
+
+    def register(self, prepared: Prepared, t: float) -> None:
+        """Add prepared propositions, observations and triggers; top-level ones are armed now."""
+        for p in prepared.props:
+            self.props[p.name] = p
+            self.pstate[p.name] = PropState(armed_at=t if p.trigger is None else None)
+        for o in prepared.observations:
+            self.observations[o.name] = o
+        for tr in prepared.triggers:
+            self.triggers[tr.name] = tr
+            self.tstate[tr.name] = TriggerState()
+
+    @property
+    def spec_text(self) -> str:
+        return format_spec(self.spec)
+
+    @property
+    def events(self) -> tuple[str, ...]:
+        names = set()
+        for tr in self.triggers.values():
+            names.update(tr.events)
+        return tuple(sorted(names))
+
+    # ------------------------------------------------------------ the control step
+
+    def step(self, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str] = ()) -> StepResult:
+        with self._lock:
+            return self._step(t, np.asarray(x, float), np.asarray(env, float), frozenset(events))
+
+    def _window(self, p: Proposition, st: PropState) -> tuple[float, float] | None:
+        if st.armed_at is None:
+            return None
+        if p.kind == "U-hold":
+            return (st.armed_at, st.armed_at + p.bound.hi)
+        return (st.armed_at + p.bound.lo, st.armed_at + p.bound.hi)
+
+    def _eval_cond(self, f: A.StateFormula, events: frozenset[str], obs: list[str], idx: list[int]) -> bool:
+        if isinstance(f, A.Event):
+            return f.name in events
+        if isinstance(f, A.Pred):
+            name = obs[idx[0]]
+            idx[0] += 1
+            return self.obs_truth[name]
+        if isinstance(f, A.Not):
+            return not self._eval_cond(f.arg, events, obs, idx)
+        vals = [self._eval_cond(a, events, obs, idx) for a in f.args]
+        return all(vals) if isinstance(f, A.And) else any(vals)
+
+    def _step(self, t: float, x: np.ndarray, env: np.ndarray, events: frozenset[str]) -> StepResult:
+        t_wall = time.perf_counter()
+        self.t = t
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(env))):
+            raise RetaskError("state or environment contains NaN/inf: run-stop", kind="runstop")
+        truth: dict[str, bool] = {event_ap(e): True for e in events}
+        # observed trigger predicates and rising edges (re-arming)
+        for name, o in self.observations.items():
+            v = o.function.robustness(x, env) >= 0.0
+            self.obs_truth[name] = v
+            truth[name] = v
+        for tname, tr in self.triggers.items():
+            ts = self.tstate[tname]
+            v = self._eval_cond(tr.cond, events, list(tr.observations), [0])
+            if v and not ts.prev:
+                ts.last_rise = t
+                for pname, p in self.props.items():
+                    if p.trigger == tname:
+                        self.pstate[pname] = PropState(armed_at=t)
+            ts.prev = v
+        # controlled propositions: window semantics (F latched once met)
+        rob: dict[str, float] = {}
+        for name, p in self.props.items():
+            st = self.pstate[name]
+            h = p.function.robustness(x, env)
+            rob[name] = h
+            w = self._window(p, st)
+            if p.kind in ("F", "U-reach"):
+                if st.met_at is None and w is not None and w[0] <= t <= w[1] and h >= 0.0:
+                    st.met_at = t
+                if st.met_at is None and w is not None and t > w[1] and st.violated_at is None:
+                    st.violated_at = t
+                st.truth = st.met_at is not None
+        for name, p in self.props.items():
+            st = self.pstate[name]
+            if p.kind not in ("G", "U-hold"):
+                continue
+            w = self._window(p, st)
+            h = rob[name]
+            if p.kind == "U-hold" and self.pstate[p.partner].met_at is not None:
+                st.truth = True
+                continue
+            inside = w is not None and w[0] <= t <= w[1]
+            st.truth = (not inside) or h >= 0.0
+            if inside and h < 0.0 and st.violated_at is None:
+                st.violated_at = t
+        for name, st in self.pstate.items():
+            truth[name] = st.truth
+        # advance every automaton on the actual valuation
+        for run in self.runs:
+            for i, comp in enumerate(run.components):
+                nxt = comp.aut.step(run.states[i], comp.mask(truth))
+                if nxt:
+                    run.states[i] = nxt
+        # pickT per automaton, chooseProps over B
+        cache: dict[str, float] = {}
+        grads: dict[str, list] = {}
+        f_drift = self.model.drift(x)
+        G = self.model.input_matrix(x)
+
+        def literal_data(pname: str):
+            d = grads.get(pname)
+            if d is None:
+                p = self.props[pname]
+                clause = p.function.best_clause(x, env)
+                d = []
+                for lit in clause:
+                    hv, gr = lit.pred.value_grad(x, env)
+                    hv *= lit.sign
+                    gr = gr * lit.sign
+                    d.append((lit, hv, gr @ G, float(gr @ f_drift)))
+                grads[pname] = d
+            return d
+
+        def need(pname: str) -> float:
+            return max((time_needed(hv, 0.0, a, dr, self.u_min, self.u_max)
+                        for lit, hv, a, dr in literal_data(pname)), default=0.0)
+
+        def score(pname: str) -> float:
+            s = cache.get(pname)
+            if s is not None:
+                return s
+            p = self.props[pname]
+            st = self.pstate[pname]
+            w = self._window(p, st)
+            h = rob[pname]
+            if p.kind in ("F", "U-reach"):
+                if st.met_at is not None:
+                    s = BIG
+                elif w is None or t > w[1]:
+                    s = -BIG
+                elif h >= 0.0 and t >= w[0]:
+                    s = h
+                else:
+                    s = w[1] - max(t + need(pname), w[0])
+            else:
+                if w is None or t > w[1] or (p.kind == "U-hold" and self.pstate[p.partner].met_at is not None):
+                    s = BIG
+                elif h >= 0.0:
+                    s = h
+                elif t < w[0]:
+                    s = w[0] - t - need(pname)
+                else:
+                    s = h
+            cache[pname] = s
+            return s
+
+        unc_cache: dict[int, int] = {}
+
+        def true_unc(comp_id: int) -> int:
+            return unc_cache[comp_id]
+
+        for run in self.runs:
+            for comp in run.components:
+                unc_cache[id(comp)] = comp.mask(truth) & comp.unc_mask
+        choices = [pick_run(i, run, true_unc, score) for i, run in enumerate(self.runs)]
+        best: RunChoice = choose_props(choices)
+        if self.options.disjunction == "commit" and len(self.runs) > 1 and not self._committed:
+            self.runs = [self.runs[best.run]]
+            best = replace(best, run=0)
+            self._committed = True
+        self.followed = best.run
+        active: list[str] = []
+        for mv in best.moves:
+            for pname in mv.required:
+                if pname not in active:
+                    active.append(pname)
+                partner = self.props[pname].partner
+                if self.props[pname].kind == "U-reach" and partner not in active:
+                    active.append(partner)
+        # generateControl
+        rows = []
+        safety_near: list[np.ndarray] = []
+        u_nom = np.zeros(len(self.u_min))
+        active_set = set(active)
+        for name, st in self.pstate.items():
+            was = st.active
+            st.active = name in active_set
+            if st.active and not was:
+                st.schedules.clear()
+        for pname in active:
+            p = self.props[pname]
+            st = self.pstate[pname]
+            w = self._window(p, st)
+            if w is None or t > w[1]:
+                continue
+            if p.kind in ("F", "U-reach") and st.met_at is not None:
+                continue
+            if p.kind == "U-hold" and self.pstate[p.partner].met_at is not None:
+                continue
+            for lit, hv, a, dr in literal_data(pname):
+                eps = 0.5 * lit.goal
+                key = id(lit)
+                sched: Schedule | None = st.schedules.get(key)
+                if p.kind in ("F", "U-reach") or t < w[0]:
+                    if sched is None:
+                        nd = time_needed(hv, eps, a, dr, self.u_min, self.u_max)
+                        hi = w[1] if p.kind in ("F", "U-reach") else w[0]
+                        sched = make_schedule(t, hv, eps, nd if math.isfinite(nd) else (hi - t), w[0]
+                                              if p.kind in ("F", "U-reach") else t, hi)
+                        st.schedules[key] = sched
+                    rows.append(barrier_row(pname, hv, a, dr, sched, t, safety=p.kind in ("G", "U-hold")))
+                else:
+                    rows.append(barrier_row(pname, hv, a, dr, None, t, safety=True))
+                    if hv < max(0.3, 2 * lit.goal):
+                        safety_near.append(a)
+                if p.kind in ("F", "U-reach") and hv < lit.goal:
+                    n2 = float(a @ a)
+                    if n2 > 1e-12:
+                        u_nom += a * (NOMINAL_GAIN * (lit.goal - hv) / n2)
+        for a in safety_near:
+            u_nom = circulate(u_nom, a, self._planar_cols)
+        qp: QPResult = generate_control(rows, u_nom, self._qp)
+        slack_rows = [(r.prop, float(s)) for r, s in zip(rows, qp.slack) if s > SLACK_TOL]
+        u = qp.u
+        if not qp.ok:
+            u = np.zeros(len(self.u_min))
+        # preFailure
+        statuses = self._statuses(t, rob, score, active_set)
+        warnings = pre_failure(self, t, x, env, statuses, slack_rows, qp, active_set, literal_data)
+        satisfied = self._satisfied()
+        res = StepResult(
+            t, u, self.followed, tuple(s for s in statuses if s.active), tuple(statuses), warnings,
+            qp.status, (time.perf_counter() - t_wall) * 1e3, satisfied,
+            tuple(tuple(tuple(sorted(s)) for s in run.states) for run in self.runs),
+        )
+        self.last = res
+        return res
+
+    def _statuses(self, t, rob, score, active_set) -> list[PropStatus]:
+        out = []
+        for name, p in self.props.items():
+            st = self.pstate[name]
+            w = self._window(p, st)
+            sl = None
+            if name in active_set or (p.kind in ("F", "U-reach") and st.armed_at is not None and st.met_at is None):
+                sc = score(name)
+                sl = None if abs(sc) >= BIG else sc
+            out.append(PropStatus(
+                name, p.text, p.kind, st.armed_at, w, None if w is None else w[1], rob[name], sl,
+                name in active_set, st.met_at, st.truth, st.violated_at is not None,
+            ))
+        return out
+
+    def run_props(self, run: Run) -> set[str]:
+        return {n for c in run.components for n in c.props}
+
+    def _satisfied(self) -> bool:
+        for run in self.runs:
+            if not any(self.pstate[n].violated_at is not None for n in self.run_props(run)):
+                return True
+        return False
+
+    # ------------------------------------------------------------ modifications (core.modify)
+
+    def prepare(self, text: str, t: float | None = None, *, replace_spec: bool = False):
+        from core.modify import prepare
+
+        return prepare(self, text, replace_spec=replace_spec)
+
+    def apply(self, prepared, t: float | None = None):
+        from core.modify import apply
+
+        with self._lock:
+            return apply(self, prepared, self.t if t is None else t)
+
+    def modify(self, text: str, t: float | None = None, x=None, env=None, dry_run: bool = False,
+               replace_spec: bool = False):
+        """Validate and (unless dry_run) apply a modification; raises SpecError and changes nothing
+        on bad input."""
+        from core.modify import apply, prepare
+
+        prepared = prepare(self, text, replace_spec=replace_spec)
+        with self._lock:
+            return apply(self, prepared, self.t if t is None else t, dry_run=dry_run)
+
+    # ------------------------------------------------------------ reporting
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            last = self.last
+            return {
+                "t": self.t,
+                "spec": self.spec_text,
+                "events": list(self.events),
+                "followed": self.followed,
+                "automata": [
+                    {"label": r.label,
+                     "components": [{"states": c.aut.num_states, "edges": c.aut.num_edges,
+                                     "current": sorted(s), "ltl": c.conj.ltl}
+                                    for c, s in zip(r.components, r.states)]}
+                    for r in self.runs
+                ],
+                "props": [p.to_dict() for p in (last.props if last else ())],
+                "warnings": [w.to_dict() for w in self.board.current()],
+                "satisfied_so_far": self._satisfied(),
+                "history": [h.to_dict() for h in self.history[-50:]],
+            }

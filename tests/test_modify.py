@@ -1,0 +1,182 @@
+"""Online modifications (issue 4): findMods on the paper's example, intersectB, modifyProp relevance, errors."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from core import ast as A
+from core.automata import are_equivalent, from_hoa, product, translate
+from core.errors import SpecError
+from core.model import PointRobot
+from core.modify import find_mods
+from core.parse import parse
+from core.printer import format_formula
+from core.runtime import Executor
+from core.vocabulary import POINT_ROBOT
+
+ALARM = "G(alarm -> F[0,7](dist(3,4) < 1))"
+ALARM_NEW = ("(G(alarm -> F[0,15](dist(3,5) < 0.5)) & G[0,50](dist(1,1) > 0.5)) "
+             "| G(alarm -> F[0,15](dist(0,4) < 1))")
+ENV = np.zeros(0)
+
+
+def test_find_mods_paper_example():
+    m = find_mods(parse(ALARM).formula, parse(ALARM_NEW).formula)
+    assert [format_formula(p) for p in m.psi] == [
+        format_formula(parse("G[0,50](dist(1,1) > 0.5)").formula),
+        format_formula(parse("G(alarm -> F[0,15](dist(0,4) < 1))").formula),
+    ]
+    assert m.ops == ("&", "|")
+    assert len(m.changes) == 1
+    ch = m.changes[0]
+    assert ch.target == "temporal" and set(ch.kinds) == {"timing", "predicate"}
+    assert ch.old == parse("F[0,7](dist(3,4) < 1)").formula
+    assert ch.new == parse("F[0,15](dist(3,5) < 0.5)").formula
+
+
+def test_paper_example_gives_B_x_B1_and_B2():
+    ex = Executor(parse(ALARM), POINT_ROBOT, PointRobot())
+    ex.step(0.0, np.array([0.0, 0.0]), ENV, set())
+    res = ex.modify(ALARM_NEW, 0.05)
+    assert res.kinds == ("conjunction", "disjunction", "timing", "predicate") or set(res.kinds) == {
+        "conjunction", "disjunction", "timing", "predicate"}
+    assert len(ex.runs) == 2
+    first, second = ex.runs
+    assert len(first.components) == 2 and len(second.components) == 1  # [B x B1, B2], not [B x B1, B2 x B1]
+    assert "G p" in first.components[1].conj.ltl
+    # the pi change was applied in place: the original proposition now targets (3,5) within [0,15]
+    p = next(p for p in ex.props.values() if p.path == (0, 0, 0))
+    assert p.bound.hi == 15 and "dist(3, 5)" in p.text
+    assert ex.spec == parse(ALARM_NEW)
+
+
+def test_conjunction_at_t0_equivalent_to_direct_translation():
+    base, extra = "G(a -> F[0,5](x > 1))", "G(b -> F[0,5](y > 1))"
+    ex = Executor(parse(base), POINT_ROBOT, PointRobot())
+    ex.modify("& " + extra, 0.0)
+    run = ex.runs[0]
+    # explicit product of the running components from their current states vs translating Psi & Psi'
+    auts = [from_hoa(_real_hoa(c)) for c in run.components]
+    prod = product(auts[0], auts[1], min(run.states[0]), min(run.states[1]))
+    direct = translate(f"({run.components[0].conj.ltl}) & ({run.components[1].conj.ltl})")
+    assert are_equivalent(prod, direct)
+
+
+def _real_hoa(comp):
+    """The component's automaton with its canonical AP names replaced by the real ones."""
+    hoa = comp.aut.hoa()
+    for i, name in enumerate(comp.conj.names):
+        hoa = hoa.replace(f'"c{i}"', f'"{name}"')
+    return hoa
+
+
+def test_conjunction_mid_run_starts_from_current_state():
+    ex = Executor(parse("G(a -> F[0,5](x > 1))"), POINT_ROBOT, PointRobot())
+    ex.step(0.0, np.array([0.0, 0.0]), ENV, {"a"})  # armed, not met -> waiting state
+    waiting = ex.runs[0].states[0]
+    assert ex.runs[0].components[0].aut.distance(min(waiting)) > 0
+    ex.modify("& F[0,5](y > 1)", 0.05)
+    assert ex.runs[0].states[0] == waiting  # the old component keeps its state
+    new = ex.runs[0].components[1]
+    assert ex.runs[0].states[1] == frozenset([new.aut.initial])
+    # the new obligation is armed at the time of the modification
+    newp = next(p for p in ex.props.values() if "y > 1" in p.text)
+    assert ex.pstate[newp.name].armed_at == pytest.approx(0.05)
+
+
+def test_room_visited_already_is_no_longer_relevant():
+    spec = "F[0,15](dist(2,0) < 0.3)"
+    # before the visit: the change retargets the robot
+    ex = Executor(parse(spec), POINT_ROBOT, PointRobot())
+    x = np.zeros(2)
+    r = ex.step(0.0, x, ENV, set())
+    res = ex.modify("F[0,15](dist(0,2) < 0.3)", 0.0)
+    assert not any(f.kind == "no-longer-relevant" for f in res.feedback)
+    for k in range(1, 200):
+        r = ex.step(k * 0.05, x, ENV, set())
+        x = x + 0.05 * r.u
+        if r.props[0].met_at is not None:
+            break
+    assert abs(x[0]) < 0.35 and abs(x[1] - 2) < 0.35  # went to the new room
+    # after the visit: moving the room is no longer relevant; the suggestion is a conjunction
+    res = ex.modify("F[0,15](dist(-2,0) < 0.3)", k * 0.05)
+    fb = [f for f in res.feedback if f.kind == "no-longer-relevant"]
+    assert fb and "modification no longer relevant, add via conjunction" in fb[0].text
+    assert fb[0].suggestion.startswith("&")
+    assert parse(fb[0].suggestion[1:]) == parse("F[0,15](dist(-2,0) < 0.3)")
+    ex.modify(fb[0].suggestion, k * 0.05 + 0.05)  # the suggestion applies as-is
+    assert len(ex.runs[0].components) == 2
+
+
+def test_timing_extension_moves_armed_deadline():
+    ex = Executor(parse("G(pick -> F[0,30](dist(20,0) < 1))"), POINT_ROBOT, PointRobot(0.3))
+    ex.step(0.0, np.zeros(2), ENV, set())
+    r = ex.step(2.0, np.zeros(2), ENV, {"pick"})
+    assert r.props[0].deadline == pytest.approx(32.0)
+    assert any(w.kind == "deadline" for w in r.warnings)  # 19 m at 0.3 m/s: 63 s > 30 s
+    res = ex.modify("G(pick -> F[0,80](dist(20,0) < 1))", 2.5)
+    assert res.kinds == ("timing",)
+    r = ex.step(3.0, np.zeros(2), ENV, set())
+    p = r.props[0]
+    assert p.armed_at == pytest.approx(2.0) and p.deadline == pytest.approx(82.0)
+    assert not any(w.kind == "deadline" for w in r.warnings)
+
+
+def _fingerprint(ex):
+    return (
+        ex.spec, ex.version, len(ex.history),
+        [(c.conj.ltl, s) for run in ex.runs for c, s in zip(run.components, run.states)],
+        {n: (p.text, p.bound, p.path) for n, p in ex.props.items()},
+        {n: (s.armed_at, s.met_at) for n, s in ex.pstate.items()},
+    )
+
+
+@pytest.mark.parametrize("bad, line, col", [
+    ("G(alarm -> F[0,7](dist(3,4) < ))", 1, None),  # syntax error
+    ("G(alarm -> F[0,7](dist(3,4) < 1)) & G[0,5](zz > 1)", 1, None),  # unknown name
+    ("G(alarm -> F[9,7](dist(3,4) < 1))", 1, None),  # a > b
+    ("F[0,7](dist(3,4) < 1)", 1, 1),  # does not contain the running spec
+])
+def test_bad_modification_located_and_task_unchanged(bad, line, col):
+    ex = Executor(parse(ALARM), POINT_ROBOT, PointRobot())
+    ex.step(0.0, np.zeros(2), ENV, {"alarm"})
+    before = copy.deepcopy(_fingerprint(ex))
+    with pytest.raises(SpecError) as ei:
+        ex.modify(bad, 0.05)
+    assert ei.value.line == line
+    if col is not None:
+        assert ei.value.column == col
+    assert _fingerprint(ex) == before
+
+
+def test_several_modifications_disjunction_then_conjunction():
+    ex = Executor(parse("G(a -> F[0,9](x > 1))"), POINT_ROBOT, PointRobot())
+    x = np.zeros(2)
+    ex.step(0.0, x, ENV, set())
+    ex.modify("| G(a -> F[0,9](x < -1))", 0.05)
+    assert len(ex.runs) == 2
+    ex.modify("& G[0,100](y > -0.5)", 0.1)
+    assert all(len(r.components) == 2 for r in ex.runs)
+    assert isinstance(ex.spec.formula, A.SpecAnd) and isinstance(ex.spec.formula.args[0], A.SpecOr)
+    # a further timing change still finds its proposition through the composed spec
+    res = ex.modify("(G(a -> F[0,12](x > 1)) | G(a -> F[0,9](x < -1))) & G[0,100](y > -0.5)", 0.15)
+    assert res.kinds == ("timing",)
+    assert len(ex.history) == 3
+    # the robot follows one of the disjuncts and satisfies it
+    for k in range(4, 260):
+        r = ex.step(k * 0.05, x, ENV, {"a"} if k == 5 else set())
+        x = x + 0.05 * r.u
+    assert abs(x[0]) > 1 and x[1] > -0.5
+    assert r.satisfied_so_far
+
+
+def test_dry_run_changes_nothing():
+    ex = Executor(parse(ALARM), POINT_ROBOT, PointRobot())
+    ex.step(0.0, np.zeros(2), ENV, set())
+    before = copy.deepcopy(_fingerprint(ex))
+    res = ex.modify(ALARM_NEW, 0.05, dry_run=True)
+    assert res.dry_run and set(res.kinds) == {"conjunction", "disjunction", "timing", "predicate"}
+    assert _fingerprint(ex) == before
