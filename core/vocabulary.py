@@ -8,8 +8,8 @@ with respect to the robot state only, since entities are not controlled.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 
 @dataclass(frozen=True)
