@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Union
 
 
 @dataclass(frozen=True)
@@ -79,7 +78,7 @@ class Call:
     pos: Pos | None = _pos()
 
 
-Expr = Union[Num, Name, Attr, Neg, BinOp, Call]
+Expr = Num | Name | Attr | Neg | BinOp | Call
 
 
 # ---------------------------------------------------------------- predicates and state formulas
@@ -127,7 +126,7 @@ class Or:
     pos: Pos | None = _pos()
 
 
-StateFormula = Union[Pred, Event, Not, And, Or]
+StateFormula = Pred | Event | Not | And | Or
 
 
 # ---------------------------------------------------------------- temporal specs
@@ -194,7 +193,7 @@ class SpecOr:
     pos: Pos | None = _pos()
 
 
-Spec_ = Union[Eventually, Always, Until, Trigger, SpecAnd, SpecOr]
+Spec_ = Eventually | Always | Until | Trigger | SpecAnd | SpecOr
 TEMPORAL = (Eventually, Always, Until, Trigger, SpecAnd, SpecOr)
 
 
