@@ -30,8 +30,8 @@ MAX_MESSAGE_BYTES = 1 << 20
 """1 MiB: larger requests get an error reply (``too_large``)."""
 MAX_FRAME_BYTES = 4 << 20
 """4 MiB: larger frames close that client's connection (1009) before they are buffered."""
-RATE_PER_S = 200.0
-RATE_BURST = 400.0
+RATE_PER_S = 1000.0
+RATE_BURST = 2000.0
 RATE_MESSAGE = f"too many requests: at most {RATE_PER_S:g} per second (burst {RATE_BURST:g})"
 MAX_ID_CHARS = 128
 TELEMETRY_HZ_DEFAULT = 20.0
@@ -155,7 +155,7 @@ class ApiServer:
             compression=None,
             ping_interval=20,
             ping_timeout=20,
-            logger=logging.getLogger("retask.console.api.ws"),
+            logger=_NoFrameLogger(logging.getLogger("retask.console.api.ws"), {}),
         ) as server:
             self.server = server
             self._ready.set()
@@ -176,21 +176,7 @@ class ApiServer:
         bucket = _Bucket(RATE_PER_S, RATE_BURST)
         try:
             async for raw in ws:
-                if not bucket.take():
-                    await ws.send(
-                        dumps(
-                            {
-                                "id": None,
-                                "ok": False,
-                                "error": {
-                                    "kind": "rate_limited",
-                                    "message": RATE_MESSAGE,
-                                },
-                            }
-                        )
-                    )
-                    continue
-                reply = await self._handle_raw(ws, raw, state)
+                reply = await self._handle_raw(ws, raw, state, bucket)
                 if reply is not None:
                     await ws.send(reply)
         except ConnectionClosed:
@@ -206,7 +192,7 @@ class ApiServer:
             self.connections -= 1
             log.debug("api client left: %s", peer)
 
-    async def _handle_raw(self, ws: Any, raw: Any, state: dict) -> str | None:
+    async def _handle_raw(self, ws: Any, raw: Any, state: dict, bucket: _Bucket | None = None) -> str | None:
         req_id: Any = None
         try:
             if isinstance(raw, (bytes, bytearray, memoryview)):
@@ -244,6 +230,8 @@ class ApiServer:
                     f'"id" must be a string (<= {MAX_ID_CHARS} chars) or an integer, '
                     f"got {type(bad).__name__}",
                 )
+            if bucket is not None and not bucket.take():
+                raise ApiError("rate_limited", RATE_MESSAGE)
             op = msg.get("op")
             if not isinstance(op, str):
                 raise ApiError("bad_request", 'missing or non-string "op"')
@@ -353,6 +341,16 @@ class ApiServer:
                 await asyncio.sleep(max(0.0, delay))
         except (ConnectionClosed, asyncio.CancelledError):
             return
+
+
+class _NoFrameLogger(logging.LoggerAdapter):
+    """websockets logs every frame at DEBUG — frames carry the token, so DEBUG is off for this logger."""
+
+    def isEnabledFor(self, level: int) -> bool:  # noqa: N802 (logging API)
+        return level > logging.DEBUG and self.logger.isEnabledFor(level)
+
+    def debug(self, *args: Any, **kwargs: Any) -> None:
+        return None
 
 
 def _reject_constant(name: str) -> Any:
