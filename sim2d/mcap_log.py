@@ -134,12 +134,8 @@ class McapLog:
         self._w.start(profile="", library="retask")
         self._channels: dict[str, int] = {}
         for topic, schema in SCHEMAS.items():
-            sid = self._w.register_schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-            self._channels[topic] = self._w.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid
-            )
+            sid = self._w.register_schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
+            self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         self._t0 = time.time_ns() if t0_wall_ns is None else int(t0_wall_ns)
         self._seq = 0
         self.count = 0

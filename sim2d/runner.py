@@ -98,9 +98,7 @@ def load_script(path: str | Path) -> Script:
     allowed = {"spec", "until", "robot", "action", "description", "name"}
     for k in data:
         if k not in allowed:
-            raise RetaskError(
-                f"{file}: {k}: unknown key (expected one of {', '.join(sorted(allowed))})", kind="script"
-            )
+            raise RetaskError(f"{file}: {k}: unknown key (expected one of {', '.join(sorted(allowed))})", kind="script")
     spec = data.get("spec")
     if spec is not None and not isinstance(spec, str):
         raise RetaskError(f"{file}: spec: expected spec text, got {type(spec).__name__}", kind="script")
@@ -108,17 +106,13 @@ def load_script(path: str | Path) -> Script:
     if until is not None:
         until = _num(file, "until", until)
         if not 0 < until <= MAX_UNTIL:
-            raise RetaskError(
-                f"{file}: until: expected 0 < until <= {MAX_UNTIL:g} s, got {until:g}", kind="script"
-            )
+            raise RetaskError(f"{file}: until: expected 0 < until <= {MAX_UNTIL:g} s, got {until:g}", kind="script")
     robot = data.get("robot", {})
     if not isinstance(robot, dict):
         raise RetaskError(f"{file}: robot: expected a table like {{x = 1.0, y = 2.0}}", kind="script")
     for k, v in robot.items():
         if k not in ("x", "y", "theta", "d", "z", "beta"):
-            raise RetaskError(
-                f"{file}: robot.{k}: unknown key (expected x, y, theta, d, z, beta)", kind="script"
-            )
+            raise RetaskError(f"{file}: robot.{k}: unknown key (expected x, y, theta, d, z, beta)", kind="script")
         _num(file, f"robot.{k}", v)
     raw = data.get("action", [])
     if not isinstance(raw, list):
@@ -160,9 +154,7 @@ def load_script(path: str | Path) -> Script:
             actions.append(Action(t, "modify", text=v, index=i))
         else:
             if not isinstance(v, dict) or set(v) != {"entity", "x", "y"} or not isinstance(v["entity"], str):
-                raise RetaskError(
-                    f'{file}: {key}.move: expected {{entity = "...", x = ..., y = ...}}', kind="script"
-                )
+                raise RetaskError(f'{file}: {key}.move: expected {{entity = "...", x = ..., y = ...}}', kind="script")
             actions.append(
                 Action(
                     t,
@@ -287,8 +279,7 @@ def run(
         "warnings": warnings,
         "feedback": list(s.feedback),
         "modifications": [
-            {"t": m["t"], "text": m["text"], "kinds": m["kinds"], "ms": m["ms"], "ok": m["ok"]}
-            for m in s.modifications
+            {"t": m["t"], "text": m["text"], "kinds": m["kinds"], "ms": m["ms"], "ok": m["ok"]} for m in s.modifications
         ],
         "events": list(s.event_log),
         "moves": list(s.moves),
@@ -339,13 +330,13 @@ def _print_summary(sm: dict, out) -> None:
         br = f" [branch {o['branch']}]" if o["branch"] else ""
         p(f"  {o['kind']} armed {o['armed_at']:.2f} deadline {dl}: {met}  {o['prop']}{br}")
     for w in sm["warnings"]:
-        p(
-            f"warning t={w['t']:.2f} {w['kind']}: {w['text']}"
-            + (f"\n    suggest: {w['suggestion']}" if w["suggestion"] else "")
-        )
+        p(f"warning t={w['t']:.2f} {w['kind']}: {w['text']}")
+        if w["suggestion"]:
+            p("    suggest: " + w["suggestion"].strip().replace("\n", "\n             "))
     for m in sm["modifications"]:
         total = m["ms"].get("total")
-        p(f"modification t={m['t']:.2f} {'+'.join(m['kinds']) or '-'} ({total:.1f} ms): {m['text']}")
+        text = m["text"].strip().replace("\n", "\n    ")
+        p(f"modification t={m['t']:.2f} {'+'.join(m['kinds']) or '-'} ({total:.1f} ms): {text}")
     for fb in sm["feedback"]:
         p(f"feedback t={fb['t']:.2f} {fb['kind']}: {fb['text']}")
     for e in sm["action_errors"]:
@@ -354,25 +345,18 @@ def _print_summary(sm: dict, out) -> None:
         p(f"world t={e['t']:.2f}: {e['text']}")
     st = sm["step_ms"]
     if st["median"] is not None:
-        p(
-            f"step ms: median {st['median']:.3f}, p99 {st['p99']:.3f}"
-            f" (executor median {st['executor_median']:.3f})"
-        )
+        p(f"step ms: median {st['median']:.3f}, p99 {st['p99']:.3f} (executor median {st['executor_median']:.3f})")
     p(f"final: held {f['held']}, placed_on {f['placed_on']}, contacts {f['contacts']}")
     if sm["log"]:
         p(f"log: {sm['log']}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="retask sim", description="Run a scenario headless, faster than real time."
-    )
+    ap = argparse.ArgumentParser(prog="retask sim", description="Run a scenario headless, faster than real time.")
     ap.add_argument("scenario", help="scenario TOML (e.g. static/scenarios/lab.toml)")
     ap.add_argument("--spec", help="spec file replacing the scenario's (and the script's)")
     ap.add_argument("--script", help="script TOML with [[action]] tables")
-    ap.add_argument(
-        "--until", type=float, help=f"seconds to run (default: the script's, else {DEFAULT_UNTIL:g})"
-    )
+    ap.add_argument("--until", type=float, help=f"seconds to run (default: the script's, else {DEFAULT_UNTIL:g})")
     ap.add_argument("--dt", type=float, default=0.05, help="control period in seconds (default 0.05)")
     ap.add_argument("--log", help="write an MCAP log (opens in Foxglove)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")

@@ -212,9 +212,7 @@ def _read_toml(path: Path, depth: int = 0) -> dict:
         if not isinstance(ext, str):
             raise RetaskError(f"{file}: extends: expected a file name, got {ext!r}", kind="scenario")
         if depth >= _MAX_EXTENDS:
-            raise RetaskError(
-                f"{file}: extends: chain longer than {_MAX_EXTENDS} (a cycle?)", kind="scenario"
-            )
+            raise RetaskError(f"{file}: extends: chain longer than {_MAX_EXTENDS} (a cycle?)", kind="scenario")
         parent = _read_toml(path.parent / ext, depth + 1)
         # a spec given here replaces the parent's, whichever form either uses
         if "spec" in data or "spec_file" in data:

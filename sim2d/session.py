@@ -165,9 +165,7 @@ class Session:
         except RetaskError as e:
             if e.kind == "runstop":
                 self.stopped = e.message
-                self._log(
-                    "/warning", t, {"kind": "runstop", "prop": None, "text": e.message, "suggestion": None}
-                )
+                self._log("/warning", t, {"kind": "runstop", "prop": None, "text": e.message, "suggestion": None})
             raise
         t2 = time.perf_counter()
         if self.record:
@@ -273,9 +271,7 @@ class Session:
             pm = ex.prepare(text, replace_spec=replace_spec)
             with self._lock:
                 if self.executor is not ex:
-                    raise RetaskError(
-                        "the session was reset while the modification was prepared; submit it again"
-                    )
+                    raise RetaskError("the session was reset while the modification was prepared; submit it again")
                 try:
                     res = ex.apply(pm, self.world.t)
                 except RetaskError as e:
@@ -330,14 +326,9 @@ class Session:
                 raise RetaskError("nothing recorded yet")
             vocab = self.scenario.vocabulary
             env = np.array(self._rec_env)
-            ents = {
-                name: {a: env[:, vocab.env_index(name, a)] for a in attrs} for name, attrs in vocab.entities
-            }
+            ents = {name: {a: env[:, vocab.env_index(name, a)] for a in attrs} for name, attrs in vocab.entities}
             names = sorted({e for ev in self._rec_events for e in ev})
-            events = {
-                e: np.fromiter((e in ev for ev in self._rec_events), bool, len(self._rec_events))
-                for e in names
-            }
+            events = {e: np.fromiter((e in ev for ev in self._rec_events), bool, len(self._rec_events)) for e in names}
             return Trace(np.array(self._rec_t), np.array(self._rec_x), STATE_NAMES, ents, events)
 
     def step_stats(self) -> dict:

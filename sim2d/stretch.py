@@ -216,9 +216,7 @@ def wheel_speeds(v: float, w: float, limits: StretchLimits = DEFAULT_LIMITS) -> 
     return v - h, v + h
 
 
-def unicycle_from_wheels(
-    left: float, right: float, limits: StretchLimits = DEFAULT_LIMITS
-) -> tuple[float, float]:
+def unicycle_from_wheels(left: float, right: float, limits: StretchLimits = DEFAULT_LIMITS) -> tuple[float, float]:
     return (left + right) / 2, (right - left) / limits.track
 
 

@@ -168,14 +168,10 @@ class World:
 
     def _add_entity(self, e: Entity) -> None:
         if e.kind not in KINDS:
-            raise RetaskError(
-                f"entity {e.name!r}: unknown kind {e.kind!r} (expected one of {', '.join(KINDS)})"
-            )
+            raise RetaskError(f"entity {e.name!r}: unknown kind {e.kind!r} (expected one of {', '.join(KINDS)})")
         if e.name in self.entities_ or e.name == "robot":
             raise RetaskError(f"entity {e.name!r} defined twice")
-        ent = Entity(
-            e.name, e.kind, float(e.x), float(e.y), float(e.z), float(e.radius), getattr(e, "placed_on", None)
-        )
+        ent = Entity(e.name, e.kind, float(e.x), float(e.y), float(e.z), float(e.radius), getattr(e, "placed_on", None))
         self._check_place(ent, ent.x, ent.y)
         self.entities_[e.name] = ent
         if e.kind == "cone":
@@ -331,9 +327,7 @@ class World:
         tol = _OUTSIDE_TOL
         if not (-tol <= x <= w + tol and -tol <= y <= h + tol):
             self._v = self._w = 0.0
-            raise RetaskError(
-                f"runstop: base ({x:.3f}, {y:.3f}) left the arena {w:g} x {h:g} m", kind="runstop"
-            )
+            raise RetaskError(f"runstop: base ({x:.3f}, {y:.3f}) left the arena {w:g} x {h:g} m", kind="runstop")
 
     # ------------------------------------------------------------ queries
 
@@ -361,9 +355,7 @@ class World:
         try:
             return self.entities_[name]
         except KeyError:
-            raise RetaskError(
-                f"unknown entity {name!r} (known: {', '.join(self.entities_) or 'none'})"
-            ) from None
+            raise RetaskError(f"unknown entity {name!r} (known: {', '.join(self.entities_) or 'none'})") from None
 
     def env_values(self) -> dict[str, dict[str, float]]:
         """``{name: {"x", "y", "z"}}`` for ``Vocabulary.env_vector``."""
