@@ -148,3 +148,76 @@ def test_robustness_and_slack_hand_computed():
     d = math.hypot(3, 3)
     assert p.robustness == pytest.approx(1 - d)
     assert p.slack == pytest.approx(6.0 - (d - 1) / (6 / d))
+
+
+def _closed_loop(ex, x0, steps, events_at=None):
+    x = np.array(x0, float)
+    out = []
+    for k in range(steps):
+        t = k * DT
+        r = ex.step(t, x, np.zeros(0), (events_at or {}).get(k, set()))
+        out.append((r.followed, r.u.copy()))
+        x = x + DT * r.u
+    return out, x
+
+
+def test_disjunction_reevaluate_follows_the_more_robust_branch_and_commit_drops_the_other():
+    from core.runtime import ExecutorOptions
+
+    spec = "G(go -> F[0,10](dist(4,0) < 0.5)) | G(go -> F[0,10](dist(-2,0) < 0.5))"
+    ex = Executor(parse(spec), POINT_ROBOT, PointRobot(1.0))
+    assert len(ex.runs) == 2
+    out, x = _closed_loop(ex, (0.0, 0.0), 120, {2: {"go"}})
+    assert out[10][0] == 1  # the nearer goal (-2, 0) has more slack
+    assert math.hypot(x[0] + 2, x[1]) < 0.5 and len(ex.runs) == 2
+    exc = Executor(parse(spec), POINT_ROBOT, PointRobot(1.0), ExecutorOptions(disjunction="commit"))
+    outc, xc = _closed_loop(exc, (0.0, 0.0), 120, {2: {"go"}})
+    assert len(exc.runs) == 1  # committed to one branch at the first choice
+    assert exc.events == ("go",)
+
+
+def test_deterministic_for_equal_inputs():
+    spec = "G(go -> F[0,6](dist(3,1) < 0.5)) & G[0,50](dist(1.5,0.5) > 0.4)"
+    a, xa = _closed_loop(Executor(parse(spec), POINT_ROBOT, PointRobot()), (0.0, 0.0), 150, {3: {"go"}})
+    b, xb = _closed_loop(Executor(parse(spec), POINT_ROBOT, PointRobot()), (0.0, 0.0), 150, {3: {"go"}})
+    assert all(fa == fb and np.array_equal(ua, ub) for (fa, ua), (fb, ub) in zip(a, b))
+    assert np.array_equal(xa, xb)
+
+
+def test_what_if_warning_for_an_event_not_yet_seen():
+    ex = Executor(parse("G(pick -> F[0,5](dist(10,0) < 1))"), POINT_ROBOT, PointRobot(1.0))
+    r = ex.step(0.0, np.zeros(2), np.zeros(0), set())
+    w = [w for w in r.warnings if w.kind == "what-if"]
+    assert len(w) == 1 and "pick" in w[0].text and "9.0 s" in w[0].text
+    assert parse(w[0].suggestion).formula.body.bound.hi >= 9
+    # near the goal the what-if clears
+    r = ex.step(0.05, np.array([8.0, 0.0]), np.zeros(0), set())
+    assert not any(w.kind == "what-if" for w in r.warnings)
+
+
+def test_nan_state_is_a_runstop_not_silent():
+    from core.errors import RetaskError
+
+    ex = Executor(parse("F[0,5](x > 1)"), POINT_ROBOT, PointRobot())
+    with pytest.raises(RetaskError) as ei:
+        ex.step(0.0, np.array([np.nan, 0.0]), np.zeros(0), set())
+    assert ei.value.kind == "runstop"
+
+
+def test_qp_failure_falls_back_to_stop_with_a_warning(monkeypatch):
+    import core.control as control
+
+    ex = Executor(parse("F[0,5](x > 1)"), POINT_ROBOT, PointRobot())
+    r = ex.step(0.0, np.zeros(2), np.zeros(0), set())
+    assert np.abs(r.u).max() > 0.1
+
+    def boom(self, *a, **k):
+        raise RuntimeError("solver exploded")
+
+    monkeypatch.setattr(control._Solver, "solve", boom)
+    r = ex.step(0.05, np.zeros(2), np.zeros(0), set())
+    assert np.array_equal(r.u, np.zeros(2))
+    assert [w.kind for w in r.warnings] == ["solver"] and "solver exploded" in r.warnings[0].text
+    monkeypatch.undo()
+    r = ex.step(0.1, np.zeros(2), np.zeros(0), set())  # the loop goes on and recovers
+    assert np.abs(r.u).max() > 0.1 and not any(w.kind == "solver" for w in r.warnings)
