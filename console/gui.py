@@ -26,6 +26,8 @@ from core.errors import RetaskError
 log = logging.getLogger("retask.console.gui")
 
 MAX_PLOT_SERIES = 4
+TIGHT_SLACK_S = 5.0
+"""Time slack (s) below which an obligation is reported as tight (yellow)."""
 SPEC_LABEL = "Spec"
 
 
@@ -63,6 +65,15 @@ def _banner(colour: str, title: str, body: str = "") -> str:
     )
 
 
+def _spec_html(spec: str) -> str:
+    """The running spec, wrapped (long conjuncts stay readable in the narrow panel), HTML-escaped."""
+    return (
+        "<pre data-testid='retask-running-spec' style='white-space:pre-wrap;word-break:break-word;"
+        "font-size:12px;line-height:1.35;background:#f6f8fa;border-radius:4px;padding:6px 8px;margin:0'>"
+        f"{html.escape(spec)}</pre>"
+    )
+
+
 def format_error(err: dict, text: str | None = None) -> str:
     """A located spec error as markdown: where, what, the line and a caret, what was expected."""
     line, col = err.get("line"), err.get("column")
@@ -96,11 +107,9 @@ def format_modify(res: dict, dry_run: bool) -> str:
         out.append(f"- adds by {op}: {_md_inline(a.get('spec'))}")
     for c in mods.get("changes") or []:
         out.append(
-            f"- changes {'/'.join(c.get('kinds') or [])}: {_md_inline(c.get('old'))} → "
-            f"{_md_inline(c.get('new'))}"
+            f"- changes {'/'.join(c.get('kinds') or [])}: {_md_inline(c.get('old'))} → {_md_inline(c.get('new'))}"
         )
-    fb = [f for f in res.get("feedback") or [] if f.get("kind") not in ("applied",)]
-    for f in fb:
+    for f in res.get("feedback") or []:
         out.append(f"- **{html.escape(str(f.get('kind')))}:** {html.escape(str(f.get('text')))}")
     ms = res.get("ms") or {}
     if ms:
@@ -224,29 +233,23 @@ class ConsoleGui:
         self.b_step.on_click(lambda ev: self._run(ev, "Step", self.app.op_step, 1))
         self.b_reset.on_click(self._on_reset)
         self.b_stop.on_click(
-            lambda ev: self._run(
-                ev, "Run-stop", self.app.op_run_stop, "operator pressed RUN-STOP in the console"
-            )
+            lambda ev: self._run(ev, "Run-stop", self.app.op_run_stop, "operator pressed RUN-STOP in the console")
         )
 
         self.events_folder = g.add_folder("Events")
         with self.events_folder:
-            self.events_help = g.add_markdown(
-                "Click to send an event to the running task (true for one step)."
-            )
+            self.events_help = g.add_markdown("Click to send an event to the running task (true for one step).")
 
         with g.add_folder("Change the task"):
             g.add_markdown("**Running spec**")
-            self.spec_md = g.add_markdown(_md_code(""))
+            self.spec_md = g.add_html(_spec_html(""))
             self.editor = g.add_text(
                 SPEC_LABEL,
                 "",
                 multiline=True,
                 hint="a full new spec, or '& …' to add by conjunction, '| …' to add by disjunction",
             )
-            self.b_validate = g.add_button(
-                "Validate", hint="dry run: shows what would change; changes nothing"
-            )
+            self.b_validate = g.add_button("Validate", hint="dry run: shows what would change; changes nothing")
             self.b_apply = g.add_button("Apply", color="blue", hint="apply the edit to the running task")
             self.b_load = g.add_button("Load running spec", hint="copy the running spec into the editor")
             self.result_md = g.add_markdown("")
@@ -335,9 +338,7 @@ class ConsoleGui:
         self.b_suggest.visible = sugg is not None
         if sugg is not None:
             self.b_suggest.label = (
-                "Apply suggestion (add via conjunction)"
-                if sugg.lstrip().startswith("&")
-                else "Apply suggestion"
+                "Apply suggestion (add via conjunction)" if sugg.lstrip().startswith("&") else "Apply suggestion"
             )
         if not dry_run:
             self._notify(ev, what, f"applied ({', '.join(res.get('kinds') or [])})", "green")
@@ -345,9 +346,7 @@ class ConsoleGui:
 
     def _on_event(self, ev: Any, name: str) -> None:
         if self._run(ev, f"Event {name}", self.app.op_event, name) is not None:
-            self._notify(
-                ev, "Event sent", f"{name} at t = {_num(self.app.loop.snapshot().get('t'))} s", "blue"
-            )
+            self._notify(ev, "Event sent", f"{name} at t = {_num(self.app.loop.snapshot().get('t'))} s", "blue")
 
     # ------------------------------------------------------------------ periodic update
 
@@ -381,7 +380,7 @@ class ConsoleGui:
         )
         spec = str(snap.get("spec") or "")
         if spec != self._last_spec:
-            self.spec_md.content = _md_code(spec)
+            self.spec_md.content = _spec_html(spec)
             if self._last_spec is None and not self.editor.value:
                 self.editor.value = spec
             self._last_spec = spec
@@ -410,20 +409,14 @@ class ConsoleGui:
         elif snap.get("telemetry_error"):
             html_ = _banner("red", "Telemetry error", str(snap["telemetry_error"]))
         elif top is not None and top.get("kind") in ("violation", "solver"):
-            html_ = _banner(
-                "red", f"{top.get('kind').upper()}: {top.get('text')}", f"since t = {_num(top.get('t'))} s"
-            )
+            html_ = _banner("red", f"{top.get('kind').upper()}: {top.get('text')}", f"since t = {_num(top.get('t'))} s")
             fix = top.get("suggestion")
         elif top is not None and top.get("kind") in ("deadline", "qp-slack"):
             html_ = _banner(
                 "orange",
                 f"WARNING: {top.get('text')}",
                 f"raised at t = {_num(top.get('t'))} s"
-                + (
-                    " — 'Apply suggested fix' below applies the proposed bound."
-                    if top.get("suggestion")
-                    else ""
-                ),
+                + (" — 'Apply suggested fix' below applies the proposed bound." if top.get("suggestion") else ""),
             )
             fix = top.get("suggestion")
         elif self.app.busy:
@@ -435,10 +428,17 @@ class ConsoleGui:
             html_ = _banner("grey", f"Paused at t = {_num(snap.get('t'))} s", "Press Resume to run.")
         elif active:
             slacks = [p.get("slack") for p in active if isinstance(p.get("slack"), (int, float))]
-            tight = f", tightest slack {min(slacks):.1f} s" if slacks else ""
-            html_ = _banner(
-                "green", f"On track — {len(active)} active obligation{'s' * (len(active) != 1)}{tight}"
-            )
+            n = f"{len(active)} active obligation{'s' * (len(active) != 1)}"
+            if slacks and min(slacks) < TIGHT_SLACK_S:
+                worst = min((p for p in active if isinstance(p.get("slack"), (int, float))), key=lambda p: p["slack"])
+                html_ = _banner(
+                    "yellow",
+                    f"Tight: {worst.get('text')} has {worst['slack']:.1f} s to spare",
+                    f"{n}; the deadline is t = {_num(worst.get('deadline'))} s",
+                )
+            else:
+                tight = f", tightest slack {min(slacks):.1f} s" if slacks else ""
+                html_ = _banner("green", f"On track — {n}{tight}")
         else:
             evs = ", ".join(event_names(snap))
             html_ = _banner(
@@ -480,9 +480,7 @@ class ConsoleGui:
                 for w in warnings
             ]
             self.warn_md.content = "\n\n".join(lines)
-        key = tuple(
-            (w.get("kind"), w.get("prop"), w.get("suggestion")) for w in warnings if w.get("suggestion")
-        )
+        key = tuple((w.get("kind"), w.get("prop"), w.get("suggestion")) for w in warnings if w.get("suggestion"))
         if key == self._warn_key:
             return
         for b in self._warn_buttons:
@@ -540,10 +538,7 @@ class ConsoleGui:
             m = {round(tt, 6): sl for tt, sl, _ in props[n]}
             cols.append(
                 np.array(
-                    [
-                        m.get(round(tt, 6), np.nan) if m.get(round(tt, 6)) is not None else np.nan
-                        for tt in t_arr
-                    ],
+                    [m.get(round(tt, 6), np.nan) if m.get(round(tt, 6)) is not None else np.nan for tt in t_arr],
                     float,
                 )
             )

@@ -181,9 +181,7 @@ def analyse_formula(formula: Any, lets: dict, vocab_lets: dict) -> tuple[list[di
         names: set[str] = set()
         _names_in(left, lets, vocab_lets, names)
         _names_in(right, lets, vocab_lets, names)
-        joints = sorted(names & set(_STATE_JOINTS))
-        if joints:
-            gauges.append({"vars": joints, "pred": p})
+        gauges.append({"vars": sorted(names & set(_STATE_JOINTS)), "pred": p})
     return circles, gauges
 
 
@@ -197,12 +195,8 @@ class PrimitiveRobot:
         s = server.scene
         self.root = root
         s.add_cylinder(f"{root}/base", radius=0.17, height=0.25, color=(70, 70, 80), position=(0, 0, 0.125))
-        s.add_box(
-            f"{root}/front", color=(240, 200, 40), dimensions=(0.05, 0.12, 0.02), position=(0.15, 0, 0.26)
-        )
-        s.add_box(
-            f"{root}/mast", color=(40, 40, 40), dimensions=(0.07, 0.07, 1.3), position=(-0.06, -0.1, 0.9)
-        )
+        s.add_box(f"{root}/front", color=(240, 200, 40), dimensions=(0.05, 0.12, 0.02), position=(0.15, 0, 0.26))
+        s.add_box(f"{root}/mast", color=(40, 40, 40), dimensions=(0.07, 0.07, 1.3), position=(-0.06, -0.1, 0.9))
         self.carriage = s.add_box(
             f"{root}/carriage",
             color=(200, 200, 210),
@@ -415,7 +409,7 @@ class SceneView:
         s.set_up_direction("+z")
         cam = self.server.initial_camera
         cam.look_at = (w / 2, h / 2, 0.0)
-        cam.position = (w / 2, -0.55 * h, 0.8 * max(w, h))
+        cam.position = (w / 2, -0.2 * h, 0.62 * max(w, h))
         cam.up = (0.0, 0.0, 1.0)
         s.add_grid(
             "/floor/grid",
@@ -487,9 +481,7 @@ class SceneView:
                 color=(180, 180, 180),
                 position=(0, 0, max(z - 0.03, 0.01) / 2),
             )
-            body = s.add_box(
-                f"{base}/body", color=colour, dimensions=(2 * r, 2 * r, 0.06), position=(0, 0, z)
-            )
+            body = s.add_box(f"{base}/body", color=colour, dimensions=(2 * r, 2 * r, 0.06), position=(0, 0, z))
         elif kind == "depot":
             hh = height or z or 0.5
             body = s.add_cylinder(
@@ -498,9 +490,7 @@ class SceneView:
         elif kind == "cone":
             verts, faces = _cone_mesh(r, height or 0.45)
             body = s.add_mesh_simple(f"{base}/body", verts, faces, color=colour)
-        label = s.add_label(
-            f"{base}/label", name, position=(0, 0, max(z, height, 0.3) + 0.2), font_screen_scale=0.8
-        )
+        label = s.add_label(f"{base}/label", name, position=(0, 0, max(z, height, 0.3) + 0.2), font_screen_scale=0.8)
         self.entities[name] = {
             "kind": kind,
             "ctrl": ctrl,
@@ -748,7 +738,9 @@ class SceneView:
                 for g in gauges:
                     vals = ", ".join(f"{k} = {float(st.get(k, float('nan'))):.2f}" for k in g["vars"])
                     sl = f"slack {slack:.1f} s" if isinstance(slack, (int, float)) else "no deadline"
-                    gauge_lines.append(f"{format_formula(g['pred'])}   [{vals}]  {sl}")
+                    h = f"h = {rob:.2f}" if isinstance(rob, (int, float)) else ""
+                    extra = "  ".join(x for x in (f"[{vals}]" if vals else "", h, sl) if x)
+                    gauge_lines.append(f"{format_formula(g['pred'])}   {extra}")
         for key, v in self.props.items():
             if key not in seen:
                 for h in (v["zero"], v["safe"]):
