@@ -8,7 +8,7 @@ target time no later than the deadline; for ``G`` (and the hold side of ``U``) g
 window (ramping in first if the window has not started and the predicate is false). Because this is
 h-based, ``<`` and ``>`` predicates are handled alike (h = rhs - lhs or lhs - rhs).
 
-The QP is  min ||u - u_nom||^2 + sum(rho2 s_k^2 + rho1 s_k)  s.t.  row_k u + s_k >= rhs_k,
+The QP is  min sum_j w_j (u_j - u_nom_j)^2 + sum(rho2 s_k^2 + rho1 s_k)  s.t.  row_k u + s_k >= rhs_k,
 u_min <= u <= u_max, s >= 0: one penalised slack per barrier, so it is never infeasible; a row whose
 slack is used is reported. Solvers are set up once per shape (m, rows) and warm-started; only the
 matrix values and vectors are updated each step (building matrices costs more than solving).
@@ -52,8 +52,10 @@ class QPResult:
 class _Solver:
     """An OSQP problem of a fixed shape; values are written into its fixed CSC pattern each step."""
 
-    def __init__(self, m: int, r: int, u_min: np.ndarray, u_max: np.ndarray, safety: tuple[bool, ...]):
+    def __init__(self, m: int, r: int, u_min: np.ndarray, u_max: np.ndarray, safety: tuple[bool, ...],
+                 weights: np.ndarray):
         self.m, self.r = m, r
+        self.weights = weights
         w = np.array([SAFETY_FACTOR if s else 1.0 for s in safety])
         n = m + r
         # A = [[G (r x m dense), I_r], [I_m, 0], [0, I_r]] in CSC, column by column.
@@ -70,7 +72,7 @@ class _Solver:
             indptr.append(len(indices))
         self.data = np.array(data)
         self.A = sp.csc_matrix((self.data.copy(), np.array(indices), np.array(indptr)), shape=(r + m + r, n))
-        self.P = sp.diags(np.r_[np.full(m, 2.0), 2 * RHO_QUAD * w]).tocsc()
+        self.P = sp.diags(np.r_[2.0 * weights, 2 * RHO_QUAD * w]).tocsc()
         self.l = np.r_[np.zeros(r), u_min, np.zeros(r)]
         self.u = np.r_[np.full(r, np.inf), u_max, np.full(r, np.inf)]
         self.q = np.r_[np.zeros(m), RHO_LIN * w]
@@ -88,7 +90,7 @@ class _Solver:
         self.l[:r] = rhs
         self.l[r:r + m] = u_min
         self.u[r:r + m] = u_max
-        self.q[:m] = -2.0 * u_nom
+        self.q[:m] = -2.0 * self.weights * u_nom
         self.solver.update(q=self.q, l=self.l, u=self.u, Ax=self.data.copy())
         res = self.solver.solve(raise_error=False)
         status = str(res.info.status)
@@ -110,10 +112,11 @@ class _Solver:
 class BarrierQP:
     """Caches one solver per shape; ``solve`` returns the control closest to u_nom meeting the rows."""
 
-    def __init__(self, u_min: np.ndarray, u_max: np.ndarray):
+    def __init__(self, u_min: np.ndarray, u_max: np.ndarray, weights: np.ndarray | None = None):
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
         self.m = len(self.u_min)
+        self.weights = np.ones(self.m) if weights is None else np.asarray(weights, float)
         self._solvers: dict[tuple[bool, ...], _Solver] = {}
 
     def solve(self, rows: list[Row], u_nom: np.ndarray) -> QPResult:
@@ -126,13 +129,13 @@ class BarrierQP:
         if solver is None:
             if len(self._solvers) > 256:  # bounded: shapes are few in practice
                 self._solvers.clear()
-            solver = self._solvers[shape] = _Solver(self.m, r, self.u_min, self.u_max, shape)
+            solver = self._solvers[shape] = _Solver(self.m, r, self.u_min, self.u_max, shape, self.weights)
         G = np.array([row.a for row in rows])
         rhs = np.array([row.rhs for row in rows])
         try:
             res = solver.solve(G, rhs, u_nom, self.u_min, self.u_max)
             if not res.ok:  # a stale warm start can stall ADMM: retry once from a fresh setup
-                solver = self._solvers[shape] = _Solver(self.m, r, self.u_min, self.u_max, shape)
+                solver = self._solvers[shape] = _Solver(self.m, r, self.u_min, self.u_max, shape, self.weights)
                 res = solver.solve(G, rhs, u_nom, self.u_min, self.u_max)
             return res
         except Exception as exc:  # an OSQP internal error must not stop the robot's loop

@@ -25,6 +25,12 @@ class Model(Protocol):
     def input_matrix(self, x: np.ndarray) -> np.ndarray: ...
 
 
+def control_weights(model: Model) -> np.ndarray:
+    """Per-control cost weights of the QP (a model may define ``control_weights``; default all 1)."""
+    w = getattr(model, "control_weights", None)
+    return np.ones(len(model.control_names)) if w is None else np.asarray(w, float)
+
+
 def discrete(model: Model, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The paper's (f(x), g(x)) for one step of length dt (explicit Euler)."""
     return x + dt * model.drift(x), dt * model.input_matrix(x)

@@ -61,6 +61,25 @@ class StateFunction:
                 best = r
         return best
 
+    def evaluate(self, x, env) -> tuple[float, bool]:
+        """Robustness, and whether some clause holds with every literal at least half its goal inside
+        (the margin the runtime wants before it calls an F obligation met)."""
+        best = -float("inf")
+        deep = False
+        for clause in self.clauses:
+            r = float("inf")
+            ok = True
+            for lit in clause:
+                v = lit.sign * lit.pred.value(x, env)
+                if v < r:
+                    r = v
+                if v < 0.5 * lit.goal:
+                    ok = False
+            if r > best:
+                best = r
+            deep = deep or ok
+        return best, deep
+
     def best_clause(self, x, env) -> tuple[Literal, ...]:
         best, arg = -float("inf"), self.clauses[0]
         for clause in self.clauses:
@@ -93,6 +112,11 @@ class Observation:
     text: str
     trigger: str
     path: Path
+
+    @property
+    def band(self) -> float:
+        """Hysteresis band of this observation (half the nominal goal of its predicate)."""
+        return 0.5 * min(lit.goal for clause in self.function.clauses for lit in clause)
 
 
 @dataclass(frozen=True)
@@ -152,7 +176,8 @@ def event_ap(name: str) -> str:
 
 
 def _goal(pred: A.Pred) -> float:
-    """Aim a quarter of the threshold inside: for ``d_obj < 1`` stop at 0.75, for ``beta > 3`` at 3.75."""
+    """How deep the nominal controller aims: a quarter of the threshold inside (``d_obj < 1``: 0.75); half
+    of it is the hysteresis band of observed trigger predicates (core.runtime)."""
     const = None
     if isinstance(pred.right, A.Num):
         const = pred.right.value

@@ -21,7 +21,7 @@ from core.automata import Automaton, translate, translate_with_budget
 from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_needed
 from core.control import SLACK_TOL, BarrierQP, QPResult, generate_control
 from core.errors import RetaskError
-from core.model import Model
+from core.model import Model, control_weights
 from core.pick import BIG, RunChoice, choose_props, pick_run
 from core.predicates import Scope
 from core.prefailure import Warning, WarningBoard, pre_failure
@@ -30,6 +30,7 @@ from core.printer import format_spec
 from core.vocabulary import Vocabulary
 
 NOMINAL_GAIN = 1.0
+SETTLE_S = 2.0
 IN_PROCESS_MAX_APS = 8
 
 
@@ -160,7 +161,9 @@ class Executor:
         self.options = options or ExecutorOptions()
         self.u_min = np.asarray(model.u_min, float)
         self.u_max = np.asarray(model.u_max, float)
-        self._qp = BarrierQP(self.u_min, self.u_max)
+        self._w = control_weights(model)
+        self._winv = 1.0 / self._w
+        self._qp = BarrierQP(self.u_min, self.u_max, self._w)
         G0 = np.asarray(model.input_matrix(np.zeros(len(vocab.state))))
         ix, iy = (vocab.state_index(n) for n in vocab.position)
         self._planar_cols = (int(np.argmax(np.abs(G0[ix]))), int(np.argmax(np.abs(G0[iy]))))
@@ -270,7 +273,10 @@ class Executor:
         truth: dict[str, bool] = {event_ap(e): True for e in events}
         # observed trigger predicates and rising edges (re-arming)
         for name, o in self.observations.items():
-            v = o.function.robustness(x, env) >= 0.0
+            # hysteresis: an observed predicate turns true at h >= 0 but false only below -band, so a
+            # robot that stops on a boundary does not re-arm the triggers it feeds every other step
+            h = o.function.robustness(x, env)
+            v = h >= (-o.band if self.obs_truth.get(name, False) else 0.0)
             self.obs_truth[name] = v
             truth[name] = v
         for tname, tr in self.triggers.items():
@@ -428,10 +434,28 @@ class Executor:
                     rows.append(barrier_row(pname, hv, a, dr, None, t, safety=True))
                     if hv < max(0.3, 2 * lit.goal):
                         safety_near.append(a)
-                if p.kind in ("F", "U-reach") and hv < lit.goal:
-                    n2 = float(a @ a)
+                if p.kind in ("F", "U-reach") and hv < lit.goal and (sched is None or t >= sched.t_start):
+                    # weighted least-effort direction: cheap controls (the arm) before costly ones (base)
+                    wa = self._winv * a
+                    n2 = float(a @ wa)
                     if n2 > 1e-12:
-                        u_nom += a * (NOMINAL_GAIN * (lit.goal - hv) / n2)
+                        u_nom += wa * (NOMINAL_GAIN * (lit.goal - hv) / n2)
+        # settle: a just-met F obligation keeps a nominal push (no barrier) for SETTLE_S toward half its goal,
+        # so the robot does not stop on the boundary (a grasp needs the arm aligned, not 0.0999 rad off)
+        for pname in self.run_props(self.runs[best.run]):
+            p = self.props[pname]
+            st = self.pstate[pname]
+            if p.kind != "F" or st.met_at is None or t - st.met_at > SETTLE_S or pname in active_set:
+                continue
+            w = self._window(p, st)
+            if w is None or t > w[1]:
+                continue
+            for lit, hv, a, _dr in literal_data(pname):
+                if hv < 0.5 * lit.goal:
+                    wa = self._winv * a
+                    n2 = float(a @ wa)
+                    if n2 > 1e-12:
+                        u_nom += wa * (NOMINAL_GAIN * (lit.goal - hv) / n2)
         for a in safety_near:
             u_nom = circulate(u_nom, a, self._planar_cols)
         qp: QPResult = generate_control(rows, u_nom, self._qp)
