@@ -216,3 +216,9 @@ class Spec:
         from core.printer import format_spec
 
         return format_spec(self)
+
+    def resolved_lets(self, vocab) -> dict[str, Expr]:
+        """Every let in force: the vocabulary's defaults overridden by this spec's own ``lets``."""
+        from core.parse import resolved_lets
+
+        return resolved_lets(self, vocab)

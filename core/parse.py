@@ -198,9 +198,7 @@ class _Build(Transformer):
 
     def until(self, ch):
         left, bound, right = ch
-        return Until(
-            bound, _state(left, "the left side of U"), _state(right, "the right side of U"), left.pos
-        )
+        return Until(bound, _state(left, "the left side of U"), _state(right, "the right side of U"), left.pos)
 
     def always(self, ch):
         g, bound, body = ch
@@ -316,7 +314,7 @@ class _Fast:
     failure it returns None and parse() re-runs lark, which then produces the result or the error.
     """
 
-    SHIFT, UNIT, PICK, CALL = range(4)
+    SHIFT, UNIT, PICK, CALL, SPLICE = range(5)
 
     def __init__(self, lark: Lark, build: Transformer):
         from lark.parsers.lalr_analysis import Shift
@@ -351,7 +349,7 @@ class _Fast:
             origin = str(r.origin.name)
             size = len(r.expansion)
             if origin.startswith("_"):  # EBNF helper: its children are spliced into the parent
-                rule_info[r] = (self.CALL, (size, tuple(keep), None, origin))
+                rule_info[r] = (self.SPLICE, (size, tuple(keep), None, origin))
             elif r.options.expand1 and r.alias is None and len(keep) == 1 and not keep[0][1]:
                 if size == 1:
                     rule_info[r] = (self.UNIT, origin)
@@ -359,7 +357,10 @@ class _Fast:
                     rule_info[r] = (self.PICK, (size, keep[0][0], origin))
             else:
                 fn = getattr(build, str(r.alias or origin))
-                rule_info[r] = (self.CALL, (size, tuple(keep), fn, origin))
+                if any(sp for _, sp in keep):
+                    rule_info[r] = (self.SPLICE, (size, tuple(keep), fn, origin))
+                else:  # children by negative index into the value stack
+                    rule_info[r] = (self.CALL, (size, tuple(i - size for i, _ in keep), fn, origin))
         term_names = {t.name for t in lark.terminals} | {"$END"}
         self.actions: dict[int, dict[str, tuple]] = {}
         self.goto: dict[int, dict[str, int]] = {}
@@ -380,7 +381,7 @@ class _Fast:
 
     def parse(self, text: str, start: str):
         actions, goto, keywords, keep_terms = self.actions, self.goto, self.keywords, self.keep_terms
-        SHIFT, UNIT, PICK = self.SHIFT, self.UNIT, self.PICK
+        SHIFT, UNIT, PICK, CALL = self.SHIFT, self.UNIT, self.PICK, self.CALL
         units = self.units
         ss = [self.start_states[start]]
         vs: list = []
@@ -439,7 +440,10 @@ class _Fast:
                     if tt == "$END" and new == end:
                         return vs[-1]
                     continue
-                if kind is PICK:
+                if kind is CALL:
+                    size, idx, fn, origin = arg
+                    v = fn([vs[i] for i in idx])
+                elif kind is PICK:
                     size, idx, origin = arg
                     v = vs[idx - size]
                 else:
@@ -621,9 +625,7 @@ def _precheck(text: str, source: str) -> None:
                 p = m.start()
                 ln = text.count("\n", 0, p) + 1
                 col = p - (text.rfind("\n", 0, p) + 1) + 1
-                raise _located(
-                    f"brackets nested deeper than {MAX_DEPTH} levels", Pos(ln, col), text, source, None
-                )
+                raise _located(f"brackets nested deeper than {MAX_DEPTH} levels", Pos(ln, col), text, source, None)
         elif c == ")" or c == "]":
             depth -= 1
 
@@ -910,7 +912,25 @@ def _run(text: str, start: str, source: str):
 
 
 def parse(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>") -> Spec:
-    """Parse and validate a whole spec (``let`` lines then one temporal formula) against ``vocab``."""
+    """Parse and validate a whole spec (``let`` lines then one temporal formula) against ``vocab``.
+
+    ``Spec.lets`` holds the spec's own ``let`` lines; ``resolved_lets`` adds the vocabulary's defaults.
+    Results are cached by (text, vocab, source): specs are immutable, and modify/dry-run re-parse often.
+    """
+    if type(text) is str:
+        try:
+            return _parse_cached(text, vocab, source)
+        except TypeError:  # an unhashable vocabulary-like object: parse without the cache
+            pass
+    return _parse(text, vocab, source)
+
+
+@lru_cache(maxsize=64)
+def _parse_cached(text: str, vocab: Vocabulary, source: str) -> Spec:
+    return _parse(text, vocab, source)
+
+
+def _parse(text: str, vocab: Vocabulary, source: str) -> Spec:
     _precheck(text, source)
     lets, formula = _run(text, "start", source)
     try:
@@ -943,9 +963,7 @@ def parse(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>")
     return Spec(lets, formula, source=text)
 
 
-def parse_expr(
-    text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<expr>", _check: bool = True
-) -> Expr:
+def parse_expr(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<expr>", _check: bool = True) -> Expr:
     """Parse one arithmetic expression (e.g. a vocabulary let's text), checking names against ``vocab``."""
     _precheck(text, source)
     e = _run(text, "expr_start", source)
@@ -958,8 +976,6 @@ def parse_expr(
     return e
 
 
-def parse_formula(
-    text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>"
-) -> Spec_ | StateFormula:
+def parse_formula(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>") -> Spec_ | StateFormula:
     """Parse a spec and return just its formula (convenience for tests and the console)."""
     return parse(text, vocab, source=source).formula

@@ -35,7 +35,7 @@ from core.ast import (
     Until,
 )
 from core.errors import SpecError
-from core.parse import _FAST, _GRAMMAR, _PARSER, parse, parse_expr, resolved_lets, vocab_lets
+from core.parse import _FAST, _GRAMMAR, _PARSER, _parse, parse, parse_expr, resolved_lets, vocab_lets
 from core.printer import format_spec
 from core.vocabulary import POINT_ROBOT, Vocabulary
 
@@ -285,6 +285,7 @@ def test_lets_are_the_specs_own_and_resolved_lets_merge():
     assert merged["d_obj"] == Call("dist", (Name("obj2"),))
     assert merged["theta_obj"] == Call("bearing", (Name("obj1"),))
     assert "d_dep2" in merged
+    assert lab.resolved_lets(LAB) == merged
     assert "d_obj" in vocab_lets(LAB) and vocab_lets(LAB)["d_obj"].expr == Call("dist", (Name("obj1"),))
 
 
@@ -570,12 +571,12 @@ def test_grammar_has_only_the_documented_conflict(caplog):
 
 def test_parse_speed_collect():
     text = (SPECS / "collect.stl").read_text()
-    parse(text, LAB)
+    _parse(text, LAB, "<spec>")
     best = math.inf
     for _ in range(5):
         t = time.perf_counter()
         for _ in range(20):
-            parse(text, LAB)
+            _parse(text, LAB, "<spec>")  # uncached
         best = min(best, (time.perf_counter() - t) / 20)
     assert best < 1e-3, f"parse(collect) took {best * 1e3:.2f} ms"
 
@@ -586,3 +587,12 @@ def test_spec_is_frozen_and_hashable():
     assert hash(s) == hash(parse(format_spec(s), LAB))
     with pytest.raises(AttributeError):
         s.formula = None  # type: ignore[misc]
+
+
+def test_parse_is_cached_but_errors_are_not():
+    text = "G(alarm -> F[0,7](dist(3, 4) < 1))"
+    assert parse(text) is parse(text)
+    assert parse(text, source="a.stl") == parse(text, source="b.stl")
+    for _ in range(2):
+        with pytest.raises(SpecError):
+            parse("G[0,1](zz < 1)")
