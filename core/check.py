@@ -44,9 +44,10 @@ def check_text(text: str, vocab: Vocabulary, source: str = "<spec>") -> dict:
             aut = translate(conj.canonical)
             automata.append({"states": aut.num_states, "edges": aut.num_edges, "ltl": conj.ltl})
     prep_ms = (time.perf_counter() - t0) * 1e3
+    trig = {tr.name: tr.text for tr in prepared.triggers}
     props = [{"name": p.name, "kind": p.kind, "bound": [p.bound.lo, p.bound.hi if p.bound.hi != float("inf")
-              else None], "text": p.text, "trigger": p.trigger} for p in prepared.props]
-    props += [{"name": o.name, "kind": "observed", "text": o.text, "trigger": o.trigger}
+              else None], "text": p.text, "trigger": trig.get(p.trigger)} for p in prepared.props]
+    props += [{"name": o.name, "kind": "observed", "text": o.text, "trigger": trig.get(o.trigger)}
               for o in prepared.observations]
     return {"ok": True, "spec": format_spec(spec), "ltl": prepared.ltl, "propositions": props,
             "events": list(prepared.events), "automata": automata, "prep_ms": round(prep_ms, 3)}
