@@ -218,9 +218,7 @@ class _Compiler:
 
     def err(self, msg: str, node) -> SpecError:
         pos = getattr(node, "pos", None)
-        return SpecError(
-            msg, line=pos.line if pos else None, column=pos.column if pos else None, source="<predicate>"
-        )
+        return SpecError(msg, line=pos.line if pos else None, column=pos.column if pos else None, source="<predicate>")
 
     # -- leaves
 
@@ -562,11 +560,7 @@ class _Compiler:
         pick = min if fn == "min" else max
         if len(fs) == 2:
             f0, f1 = fs
-            f = (
-                (lambda x, e: min(f0(x, e), f1(x, e)))
-                if fn == "min"
-                else (lambda x, e: max(f0(x, e), f1(x, e)))
-            )
+            f = (lambda x, e: min(f0(x, e), f1(x, e))) if fn == "min" else (lambda x, e: max(f0(x, e), f1(x, e)))
         else:
             f = lambda x, e: pick([g(x, e) for g in fs])  # noqa: E731
 
@@ -812,11 +806,7 @@ def _bench() -> None:  # pragma: no cover - measurement, run by hand: python -m 
             p = compile_predicate(spec.formula.body, Scope.for_spec(spec, vocab), _grad=grad)
             k = 20000
             tv = min(timeit.repeat(lambda p=p, x=x, env=env: p.value(x, env), number=k, repeat=5)) / k * 1e6
-            tg = (
-                min(timeit.repeat(lambda p=p, x=x, env=env: p.value_grad(x, env), number=k, repeat=5))
-                / k
-                * 1e6
-            )
+            tg = min(timeit.repeat(lambda p=p, x=x, env=env: p.value_grad(x, env), number=k, repeat=5)) / k * 1e6
             what = format_formula(spec.formula.body)
             print(f"n={n} {name:5s} value {tv:5.2f} us  value_grad {tg:5.2f} us  ({what})")
 
