@@ -180,3 +180,20 @@ def test_dry_run_changes_nothing():
     res = ex.modify(ALARM_NEW, 0.05, dry_run=True)
     assert res.dry_run and set(res.kinds) == {"conjunction", "disjunction", "timing", "predicate"}
     assert _fingerprint(ex) == before
+
+
+def test_oversized_conjunction_is_refused_within_budget_and_task_untouched():
+    from core.errors import RetaskError
+    from core.runtime import ExecutorOptions
+
+    ex = Executor(parse(ALARM), POINT_ROBOT, PointRobot(), ExecutorOptions(translate_timeout_s=1.0, max_states=500))
+    ex.step(0.0, np.zeros(2), ENV, {"alarm"})
+    before = copy.deepcopy(_fingerprint(ex))
+    body = " & ".join(f"F[0,{5 + i}](x > {i})" for i in range(12))
+    with pytest.raises(RetaskError) as ei:
+        ex.modify(f"& G(go -> ({body}))", 0.05)
+    assert ei.value.kind == "budget"
+    assert "within 1 s" in ei.value.message or "over the cap of 500" in ei.value.message
+    assert _fingerprint(ex) == before
+    r = ex.step(0.05, np.zeros(2), ENV, set())  # the running task carries on
+    assert r.props[0].armed_at == 0.0 and np.abs(r.u).max() > 0
