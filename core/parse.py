@@ -958,8 +958,11 @@ def _parse(text: str, vocab: Vocabulary, source: str) -> Spec:
         names.spec(formula)
     except _Err as e:
         raise _located(e.message, e.pos, text, source, e.expected) from None
-    except RecursionError:  # pragma: no cover - depth is bounded above
-        raise SpecError("spec nested too deeply", source=source) from None
+    except SpecError:
+        raise
+    except (RecursionError, ValueError, OverflowError, TypeError, KeyError, IndexError, AttributeError) as e:
+        # a safety net for the contract (only SpecError escapes); the fuzz tests never reach it
+        raise SpecError(f"cannot check spec: {type(e).__name__}: {e}", source=source) from None
     return Spec(lets, formula, source=text)
 
 

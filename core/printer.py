@@ -36,7 +36,7 @@ from core.ast import (
     Until,
 )
 
-__all__ = ["format_bound", "format_expr", "format_formula", "format_number", "format_spec"]
+__all__ = ["format_bound", "format_expr", "format_formula", "format_let", "format_number", "format_spec"]
 
 OR, AND, TEMP, NOT, CMP, SUM, PROD, UNARY, POW, ATOM = range(1, 11)
 _BIN_LEVEL = {"+": SUM, "-": SUM, "*": PROD, "/": PROD, "^": POW}
@@ -123,6 +123,12 @@ def _text(n) -> str:
         return f"({_text(n.left)}) U{format_bound(n.bound)} ({_text(n.right)})"
     if t is Trigger:
         return f"G({_text(n.cond)} -> {_text(n.body)})"
+    if t is Bound:
+        return format_bound(n)
+    if t is Let:
+        return format_let(n)
+    if t is Spec:
+        return format_spec(n)
     raise TypeError(f"not an Event-based STL node: {n!r}")
 
 

@@ -249,3 +249,10 @@ def test_expression_round_trip(e):
         )
         == e
     )
+
+
+def test_format_formula_accepts_bounds_lets_and_specs():
+    assert format_formula(Bound(0, math.inf)) == "[0,inf]"
+    assert format_formula(Let("r", BinOp("*", X, N(2)))) == "let r = x * 2"
+    s = parse("let r = x\nG[0,1](r < 1)")
+    assert format_formula(s) == format_spec(s) == "let r = x\nG[0,1](r < 1)"
