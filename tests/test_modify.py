@@ -197,3 +197,30 @@ def test_oversized_conjunction_is_refused_within_budget_and_task_untouched():
     assert _fingerprint(ex) == before
     r = ex.step(0.05, np.zeros(2), ENV, set())  # the running task carries on
     assert r.props[0].armed_at == 0.0 and np.abs(r.u).max() > 0
+
+
+def test_replace_restarts_with_the_new_spec():
+    ex = Executor(parse(ALARM), POINT_ROBOT, PointRobot())
+    ex.step(0.0, np.zeros(2), ENV, {"alarm"})
+    with pytest.raises(SpecError) as ei:
+        ex.modify("F[0,9](x > 2)", 0.05)  # not a modification of the running spec
+    assert "replace" in ei.value.message
+    res = ex.modify("F[0,9](x > 2)", 0.05, replace_spec=True)
+    assert res.kinds == ("replace",) and ex.spec == parse("F[0,9](x > 2)")
+    assert len(ex.runs) == 1 and len(ex.props) == 1
+    p = next(iter(ex.props.values()))
+    assert ex.pstate[p.name].armed_at == pytest.approx(0.05)
+    assert ex.events == ()
+
+
+def test_prepared_modification_is_refused_after_the_spec_changed():
+    from core.errors import RetaskError
+
+    ex = Executor(parse(ALARM), POINT_ROBOT, PointRobot())
+    ex.step(0.0, np.zeros(2), ENV, set())
+    p1 = ex.prepare("& G[0,50](x > -5)")
+    ex.modify("G(alarm -> F[0,9](dist(3,4) < 1))", 0.05)
+    with pytest.raises(RetaskError) as ei:
+        ex.apply(p1)
+    assert ei.value.kind == "stale"
+    assert ex.spec == parse("G(alarm -> F[0,9](dist(3,4) < 1))")
