@@ -21,19 +21,22 @@ Units and limits live in ONE place, :class:`StretchLimits` (docs/stretch.md repe
 The controller sees a holonomic, control-affine base (drift 0, input matrix identity, box bounds), as the
 paper says. The simulator turns (v_x, v_y, omega) into differential-drive commands (v, w) with
 :func:`wheel_command`: feedback linearisation about a reference point ``lookahead`` metres ahead of the
-axle, plus the controller's own omega:
+axle, faded in with the planar speed, plus the controller's own omega:
 
-    v     = cos(theta) v_x + sin(theta) v_y
-    w_fl  = (-sin(theta) v_x + cos(theta) v_y) / lookahead
-    w     = w_fl + omega
+    v     = cos(theta) v_x + sin(theta) v_y                  (the forward part is always driven)
+    w_fl  = (-sin(theta) v_x + cos(theta) v_y) / lookahead   (turn so the reference point moves sideways)
+    w     = sigma(|(v_x, v_y)|) * w_fl + omega
 
-With omega = 0 the look-ahead point moves exactly with (v_x, v_y) and the axle follows it (lagging by at most
-``lookahead``); with (v_x, v_y) = 0 the base turns in place about the axle at omega, which leaves (x, y) and
-so every ``dist`` unchanged while the controller aligns the arm. A diff drive cannot do both at once (it
-cannot translate sideways, which is where the arm points), so when both are commanded the sum is a
-compromise the closed loop corrects at the next step. (v, w) is then saturated: |v| <= base_speed,
-|w| <= yaw_rate, and both wheel speeds v +- w track/2 <= wheel_speed, by scaling (v, w) together so the
-reference point keeps its commanded direction.
+sigma is 0 below ``fl_speed_lo`` (0.16 m/s), 1 above ``fl_speed_hi`` (0.21 m/s), smooth in between. Driving
+(the controller asks for 0.2-0.3 m/s) is thus full feedback linearisation: the look-ahead point moves with
+(v_x, v_y) and the axle follows it, lagging by at most ``lookahead``. Slow planar commands, which the
+controller issues while it aligns, reaches with the arm or deposits, do not turn the base: only their
+forward part is driven and the heading follows the controller's omega. (A diff drive cannot move sideways,
+which is exactly where the arm points; feedback-linearising a small sideways correction would swing the
+heading, and with it the arm, by far more than the 0.1 rad alignment the spec asks for.) With
+(v_x, v_y) = 0 the base turns in place about the axle at omega, which leaves (x, y) and every ``dist``
+unchanged. (v, w) is then saturated: |v| <= base_speed, |w| <= yaw_rate, and both wheel speeds
+v +- w track/2 <= wheel_speed, by scaling (v, w) together so the reference point keeps its direction.
 """
 
 from __future__ import annotations
@@ -67,6 +70,10 @@ class StretchLimits:
     """rad/s, base turn rate cap (2 * wheel_speed / track = 1.90 rad/s turning in place; capped lower)."""
     lookahead: float = 0.1
     """m, feedback-linearisation reference point ahead of the axle."""
+    fl_speed_lo: float = 0.16
+    """m/s; planar commands slower than this do not turn the base (see the module docstring)."""
+    fl_speed_hi: float = 0.21
+    """m/s; planar commands faster than this are fully feedback-linearised."""
     base_radius: float = 0.17
     """m, collision footprint of the base (a circle)."""
     # arm (telescoping, idealised reach from the base origin)
@@ -156,6 +163,13 @@ class StretchModel:
     def u_min(self) -> np.ndarray:
         return -self._umax
 
+    @property
+    def control_weights(self) -> np.ndarray:
+        """Cost of each control in the CBF-QP. Driving the base sideways turns a differential drive (the
+        feedback linearisation's w_fl = v_lateral / lookahead) and so loses the arm's alignment: the arm,
+        lift, gripper and turning in place do what they can before the base translates."""
+        return np.array([100.0, 100.0, 1.0, 1.0, 1.0, 1.0])
+
     def drift(self, x: np.ndarray) -> np.ndarray:
         return np.zeros(6)
 
@@ -181,6 +195,17 @@ def reference_point(x, limits: StretchLimits = DEFAULT_LIMITS) -> tuple[float, f
     return float(x[0]) + limits.lookahead * math.cos(th), float(x[1]) + limits.lookahead * math.sin(th)
 
 
+def fl_weight(speed: float, limits: StretchLimits = DEFAULT_LIMITS) -> float:
+    """sigma: 0 below fl_speed_lo, 1 above fl_speed_hi, smoothstep in between."""
+    lo, hi = limits.fl_speed_lo, limits.fl_speed_hi
+    if speed <= lo:
+        return 0.0
+    if speed >= hi:
+        return 1.0
+    s = (speed - lo) / (hi - lo)
+    return s * s * (3.0 - 2.0 * s)
+
+
 def wheel_command(
     theta: float, vx: float, vy: float, omega: float, limits: StretchLimits = DEFAULT_LIMITS
 ) -> tuple[float, float]:
@@ -190,7 +215,8 @@ def wheel_command(
     """
     c, s = math.cos(theta), math.sin(theta)
     v = c * vx + s * vy
-    w = (-s * vx + c * vy) / limits.lookahead + omega
+    sigma = fl_weight(math.hypot(vx, vy), limits)
+    w = sigma * (-s * vx + c * vy) / limits.lookahead + omega
     return saturate_unicycle(v, w, limits)
 
 

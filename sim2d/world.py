@@ -25,7 +25,7 @@ import numpy as np
 import pymunk
 
 from core.errors import RetaskError
-from sim2d.stretch import DEFAULT_LIMITS, StretchLimits, arm_direction, saturate_unicycle, wheel_speeds
+from sim2d.stretch import DEFAULT_LIMITS, StretchLimits, arm_direction, wheel_command, wheel_speeds
 
 KINDS = ("object", "depot", "cone")
 CT_ROBOT, CT_WALL, CT_CONE = 1, 2, 3
@@ -251,14 +251,11 @@ class World:
         vd = min(L.arm_speed, max(-L.arm_speed, float(u[3])))
         vz = min(L.lift_speed, max(-L.lift_speed, float(u[4])))
         vb = min(L.gripper_speed, max(-L.gripper_speed, float(u[5])))
-        inv_l = 1.0 / L.lookahead
         half = L.track / 2
         dw = L.base_accel * h
         beta0 = self.beta
         for _ in range(self.substeps):
-            th = self.body.angle
-            c, s = math.cos(th), math.sin(th)
-            v, w = saturate_unicycle(c * vx + s * vy, (-s * vx + c * vy) * inv_l + om, L)
+            v, w = wheel_command(self.body.angle, vx, vy, om, L)
             if self.accel_limit:
                 lt, rt = v - w * half, v + w * half
                 wl, wr = self._wheels

@@ -15,6 +15,7 @@ from sim2d.stretch import (
     STATE_NAMES,
     StretchLimits,
     StretchModel,
+    fl_weight,
     reference_point,
     saturate_unicycle,
     tip_position,
@@ -54,9 +55,7 @@ def test_limits_are_hello_robot_numbers():
 def test_tip_is_on_the_arm_line_where_the_paper_bearing_is_zero():
     rng = np.random.default_rng(1)
     for _ in range(50):
-        x = np.array(
-            [rng.uniform(0, 5), rng.uniform(0, 5), rng.uniform(-4, 4), rng.uniform(0.1, 1.1), 0.5, 3]
-        )
+        x = np.array([rng.uniform(0, 5), rng.uniform(0, 5), rng.uniform(-4, 4), rng.uniform(0.1, 1.1), 0.5, 3])
         tx, ty, tz = tip_position(x)
         assert math.hypot(tx - x[0], ty - x[1]) == pytest.approx(x[3])
         assert tz == x[4]
@@ -85,6 +84,28 @@ def test_small_commands_pass_unsaturated():
     assert (v, w) == pytest.approx((0.1, 0.0))
     v, w = wheel_command(0.0, 0.0, 0.0, 0.5)
     assert (v, w) == pytest.approx((0.0, 0.5))
+
+
+def test_feedback_linearisation_fades_in_with_speed():
+    assert fl_weight(0.0) == 0.0 and fl_weight(L.fl_speed_lo) == 0.0
+    assert fl_weight(L.fl_speed_hi) == 1.0 and fl_weight(L.planar_speed) == 1.0
+    ws = [fl_weight(s) for s in np.linspace(0, 0.3, 61)]
+    assert all(b >= a for a, b in zip(ws, ws[1:], strict=False))
+    # a slow sideways command does not swing the heading (the arm points sideways) ...
+    v, w = wheel_command(0.0, 0.0, 0.1, 0.0)
+    assert (v, w) == pytest.approx((0.0, 0.0))
+    v, w = wheel_command(0.0, 0.05, 0.1, 0.2)
+    assert (v, w) == pytest.approx((0.05, 0.2))  # forward part and the controller's own omega only
+    # ... a driving command is feedback-linearised
+    v, w = wheel_command(0.0, 0.0, L.planar_speed, 0.0)
+    assert v == pytest.approx(0.0) and w > 1.0
+
+
+def test_slow_commands_keep_the_heading_while_the_arm_works():
+    w = _free_world(theta=0.5)
+    for _ in range(60):
+        w.step([0.06, -0.08, 0.0, 0.4, 0.0, 0.0])
+    assert w.state()[2] == pytest.approx(0.5, abs=1e-9)
 
 
 def _free_world(theta=0.0, accel=False):
