@@ -294,6 +294,7 @@ _PARSER = Lark(
     start=["start", "expr_start"],
     transformer=_BUILD,
     maybe_placeholders=False,
+    lexer="basic",  # keywords are reserved everywhere (as in the fast driver); builds in half the time
 )
 # The one LALR conflict is benign and resolved as shift (binary minus): after "let a = b", a "-" continues
 # the expression; a spec that starts with "-" after a let needs "let a = b;" (tests/test_parse.py pins this).
@@ -564,7 +565,7 @@ def _syntax_error(e: UnexpectedInput, text: str, source: str) -> SpecError:
                 pos = Pos(pos.line, m.start(1) + 1)
                 exp = set()
                 extra = "a function: " + ", ".join(FUNCTIONS)
-        elif re.search(r"!\s*[GF]\s*$", before):
+        elif tok.type in ("G", "F") and re.search(r"!\s*$", before):
             msg = "'!' cannot negate a temporal formula, only a state formula"
             pos = Pos(pos.line, before.rindex("!") + 1)
         elif tok.type == "CMP":

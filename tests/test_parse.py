@@ -343,7 +343,7 @@ ERRORS = [
     ("G[-1,3](x < 1)", 1, 3, "negative", ">= 0"),
     ("G[0,1e999](x < 1)", 1, 5, "not finite", "finite"),
     ("G[0,1](x < 1e400)", 1, 12, "not finite", "finite"),
-    ("G[0,1](x < inf)", 1, 12, "non-finite", "finite"),
+    ("G[0,1](x < inf)", 1, 12, "'inf' is only allowed as the upper end of a bound", "an expression"),
     ("G[0,1](x < nan)", 1, 12, "non-finite", None),
     ("G[0,1](foo < 1)", 1, 8, "unknown name 'foo'", "state variable"),
     ("G[0,1](\n  yy < 1)", 2, 3, "did you mean 'y'", None),
