@@ -169,7 +169,7 @@ def test_reset_restores_start_and_spec(lab):
     s.reset()
     tel = s.telemetry()
     assert tel["t"] == 0.0 and tel["steps"] == 0
-    assert tel["state"]["x"] == 11.0 and tel["entities"]["dep2"]["x"] == 1.0
+    assert tel["state"]["x"] == 11.0 and tel["entities"]["dep2"]["x"] == 1.5
     assert tel["spec"] == s.executor.spec_text and "F[0,30]" in tel["spec"]
     assert tel["events"]["latched"] == [] and tel["history"] == []
 
