@@ -13,7 +13,7 @@ import numpy as np
 from core.control import KAPPA, Row, max_rate
 
 LEAD = 1.3  # aim to finish in LEAD x the minimum time at full control
-PAD = 0.3  # seconds added to that
+PAD = 2.0  # seconds added to that: time for a differential drive to turn toward a new goal
 
 
 @dataclass(frozen=True)
@@ -47,13 +47,13 @@ def time_needed(h: float, target: float, a: np.ndarray, drift_term: float, u_min
 
 
 def make_schedule(t: float, h: float, eps: float, need: float, lo: float, hi: float) -> Schedule:
-    """Ramp so that h reaches eps by max(window start, now + LEAD*need), but before the deadline."""
+    """Ramp so that h reaches eps by max(window start, now + LEAD*need + PAD), but before the deadline."""
     margin = min(0.5, 0.1 * max(hi - lo, 0.0))
     span = LEAD * need + PAD
     goal = max(lo, t + span)
     goal = min(goal, hi - margin) if np.isfinite(hi) else goal
     goal = max(goal, t + 1e-3)
-    start = max(t, goal - span)
+    start = max(t, goal - LEAD * need)  # hold for PAD first (a diff drive turns before it gets going)
     return Schedule(start, goal, h, eps)
 
 

@@ -4,7 +4,8 @@ Kinds: ``deadline`` (an active obligation's time slack is negative: "F[0,30](d_o
 more", with a suggested bound as ready-to-apply spec text), ``what-if`` (an event trigger that is not
 true now would, if it fired now, arm an obligation that cannot be met), ``qp-slack`` (a barrier needed
 the QP's slack: the bounded control cannot follow it), ``violation`` (a deadline passed or a G/U was
-broken) and ``solver`` (the QP failed; the robot holds still). Warnings are deduplicated by
+broken), ``branch`` (the same, in a disjunction's alternative that is not followed while another one still
+holds) and ``solver`` (the QP failed; the robot holds still). Warnings are deduplicated by
 (kind, proposition), keep the time they first appeared, and disappear when they no longer hold.
 """
 
@@ -19,6 +20,7 @@ from core.prep import node_at, replace_at, with_bound
 from core.printer import format_spec
 
 SLACK_WARN = 0.05
+SLACK_PERSIST_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,7 @@ class WarningBoard:
     def __init__(self) -> None:
         self._current: dict[tuple[str, str | None], Warning] = {}
         self.log: list[Warning] = []
+        self.slack_since: dict[str, float] = {}
 
     def update(self, raised: list[Warning]) -> tuple[Warning, ...]:
         new: dict[tuple[str, str | None], Warning] = {}
@@ -82,11 +85,17 @@ def suggest_bound(ex, pname: str, extra: float) -> tuple[str | None, A.Bound | N
 def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_data) -> tuple[Warning, ...]:
     """The paper's preFailure; returns the current (deduplicated) warnings."""
     raised: list[Warning] = []
+    followed_props = ex.run_props(ex.runs[ex.followed]) if ex.runs else set()
     for s in statuses:
         p = ex.props[s.name]
         if s.violated:
             what = "missed its deadline" if p.kind in ("F", "U-reach") else "was violated"
-            raised.append(Warning("violation", s.name, f"{p.text} {what}", None, t))
+            if s.name not in followed_props and ex._satisfied():
+                # a disjunction's alternative that is no longer needed: say so, but it is no failure
+                raised.append(Warning("branch", s.name, f"alternative not taken: {p.text} {what}; the task "
+                                      "continues on the other alternative", None, t))
+            else:
+                raised.append(Warning("violation", s.name, f"{p.text} {what}", None, t))
             continue
         if (s.active and p.kind in ("F", "U-reach") and s.met_at is None and s.slack is not None
                 and s.slack < 0):
@@ -100,6 +109,9 @@ def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_dat
         for pname, p in ex.props.items():
             if p.trigger != tname or p.kind not in ("F", "U-reach"):
                 continue
+            st = ex.pstate[pname]
+            if st.armed_at is not None and st.met_at is None and st.violated_at is None:
+                continue  # armed and pending: its own deadline warning speaks for it
             need = max((time_needed(hv, 0.0, a, dr, ex.u_min, ex.u_max)
                         for _, hv, a, dr in literal_data(pname)), default=0.0)
             if need > p.bound.hi:
@@ -112,11 +124,18 @@ def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_dat
     worst: dict[str, float] = {}
     for pname, sl in slack_rows:
         worst[pname] = max(worst.get(pname, 0.0), sl)
+    since = ex.board.slack_since
+    for pname in list(since):
+        if worst.get(pname, 0.0) <= SLACK_WARN:
+            del since[pname]
     for pname, sl in worst.items():
-        if sl > SLACK_WARN:
+        if sl <= SLACK_WARN:
+            continue
+        first = since.setdefault(pname, t)
+        if t - first >= SLACK_PERSIST_S:  # a barrier re-initialised mid-motion may need slack for a step or two
             raised.append(Warning("qp-slack", pname,
-                                  f"barrier of {ex.props[pname].text} needs QP slack {sl:.2f}: "
-                                  "the bounded control cannot follow it", None, t))
+                                  f"barrier of {ex.props[pname].text} has needed QP slack for {t - first:.1f} s "
+                                  f"(now {sl:.2f}): the bounded control cannot follow it", None, first))
     if not qp.ok:
         raised.append(Warning("solver", None, f"QP failed ({qp.status}); holding still", None, t))
     return ex.board.update(raised)

@@ -434,7 +434,8 @@ class Executor:
                     rows.append(barrier_row(pname, hv, a, dr, None, t, safety=True))
                     if hv < max(0.3, 2 * lit.goal):
                         safety_near.append(a)
-                if p.kind in ("F", "U-reach") and hv < lit.goal and (sched is None or t >= sched.t_start):
+                if p.kind in ("F", "U-reach") and hv < lit.goal and (t >= w[0] or sched is None
+                                                                       or t >= sched.t_start):
                     # weighted least-effort direction: cheap controls (the arm) before costly ones (base)
                     wa = self._winv * a
                     n2 = float(a @ wa)
