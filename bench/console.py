@@ -9,7 +9,7 @@ the software-WebGL browser does not starve the console on a 2-core machine — t
 updates either way). Measured:
 
 - ``scene_update_hz``: the console's render-loop rate (frames it pushed per second);
-- ``browser_frames_hz``: viser websocket frames the browser received per second (end to end);
+- ``robot_update_hz``: robot joint updates per second (URDF or primitives; capped at 15 Hz);
 - ``cpu_percent``: the console process's user+system CPU over the window, in % of one core (/proc);
 - ``event_latency_ms``: from sending ``event pick`` to the first telemetry message in which the pick
   obligation is armed (median and max over ``--events`` trials, loop running at real time);
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import shutil
 import socket
 import subprocess
@@ -93,7 +94,7 @@ def event_latency(url: str, trials: int) -> tuple[list[float], list[float]]:
         for _ in range(trials):
             ctl.call("reset")
             ctl.call("resume")
-            time.sleep(0.3)
+            time.sleep(random.uniform(0.25, 0.35))  # a random phase against the 50 ms control period
             while True:  # drain
                 try:
                     sub.recv(timeout=0.0)
@@ -140,23 +141,18 @@ def main(argv: list[str]) -> int:
 
         from playwright.sync_api import sync_playwright
 
-        frames = [0]
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             if "--no-throttle" not in argv:
                 page.add_init_script(RAF_THROTTLE)
-            page.on(
-                "websocket",
-                lambda ws: ws.on("framereceived", lambda _f: frames.__setitem__(0, frames[0] + 1)),
-            )
             page.goto(f"http://127.0.0.1:{port}")
             page.get_by_text("Connecting...").wait_for(state="hidden", timeout=60_000)
             time.sleep(2.0)
             st0 = ctl.call("state")
             f0, b0, c0, w0 = (
                 st0["render"]["scene_frames"],
-                frames[0],
+                st0["render"]["robot_updates"],
                 _cpu_seconds(proc.pid),
                 time.monotonic(),
             )
@@ -164,7 +160,7 @@ def main(argv: list[str]) -> int:
             st1 = ctl.call("state")
             f1, b1, c1, w1 = (
                 st1["render"]["scene_frames"],
-                frames[0],
+                st1["render"]["robot_updates"],
                 _cpu_seconds(proc.pid),
                 time.monotonic(),
             )
@@ -175,9 +171,10 @@ def main(argv: list[str]) -> int:
         span = w1 - w0
         figures = {
             "scene_update_hz": (f1 - f0) / span,
-            "browser_frames_hz": (b1 - b0) / span,
+            "robot_update_hz": (b1 - b0) / span,
             "cpu_percent": 100.0 * (c1 - c0) / span,
             "event_latency_ms": median(lat),
+            "event_latency_p95_ms": sorted(lat)[int(0.95 * (len(lat) - 1))],
             "event_latency_max_ms": max(lat),
             "event_ack_ms": median(ack),
             "step_ms_median": (st1.get("step_ms") or {}).get("median"),
@@ -192,7 +189,7 @@ def main(argv: list[str]) -> int:
                 "value": f"{figures['scene_update_hz']:.1f} Hz",
                 "target": ">= 30 Hz",
             },
-            {"figure": "browser frames", "value": f"{figures['browser_frames_hz']:.1f} Hz", "target": ""},
+            {"figure": "robot joint updates", "value": f"{figures['robot_update_hz']:.1f} Hz", "target": "<= 15 Hz"},
             {
                 "figure": "console CPU",
                 "value": f"{figures['cpu_percent']:.1f} %",

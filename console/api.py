@@ -36,6 +36,8 @@ RATE_MESSAGE = f"too many requests: at most {RATE_PER_S:g} per second (burst {RA
 MAX_ID_CHARS = 128
 TELEMETRY_HZ_DEFAULT = 20.0
 TELEMETRY_HZ_RANGE = (1.0, 60.0)
+MAX_PUSH_HZ = 100.0
+"""Telemetry is pushed on every new snapshot, but never faster than this."""
 
 READ_OPS = frozenset({"state", "subscribe", "unsubscribe", "ping"})
 MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop"})
@@ -146,6 +148,8 @@ class ApiServer:
         from websockets.asyncio.server import serve
 
         self._stopped = asyncio.Event()
+        self._tick = asyncio.Event()
+        self.console.loop.add_listener(self._on_snapshot)
         async with serve(
             self._handler,
             self.host,
@@ -159,9 +163,12 @@ class ApiServer:
         ) as server:
             self.server = server
             self._ready.set()
-            await self._stopped.wait()
-            server.close()
-            await server.wait_closed()
+            try:
+                await self._stopped.wait()
+            finally:
+                self.console.loop.remove_listener(self._on_snapshot)
+                server.close()
+                await server.wait_closed()
 
     # ------------------------------------------------------------------ one connection
 
@@ -197,9 +204,7 @@ class ApiServer:
         try:
             if isinstance(raw, (bytes, bytearray, memoryview)):
                 if len(raw) > MAX_MESSAGE_BYTES:
-                    raise ApiError(
-                        "too_large", f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES} bytes"
-                    )
+                    raise ApiError("too_large", f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES} bytes")
                 try:
                     raw = bytes(raw).decode("utf-8")
                 except UnicodeDecodeError:
@@ -227,8 +232,7 @@ class ApiServer:
                 req_id = None
                 raise ApiError(
                     "bad_request",
-                    f'"id" must be a string (<= {MAX_ID_CHARS} chars) or an integer, '
-                    f"got {type(bad).__name__}",
+                    f'"id" must be a string (<= {MAX_ID_CHARS} chars) or an integer, got {type(bad).__name__}',
                 )
             if bucket is not None and not bucket.take():
                 raise ApiError("rate_limited", RATE_MESSAGE)
@@ -239,9 +243,7 @@ class ApiServer:
                 raise ApiError("unknown_op", f"unknown op {op[:40]!r}; known: {', '.join(sorted(ALL_OPS))}")
             extra_keys = set(msg) - {"id", "op", "token"} - OP_FIELDS[op]
             if extra_keys:
-                raise ApiError(
-                    "bad_request", f"unexpected field(s) for {op}: {', '.join(sorted(extra_keys)[:5])}"
-                )
+                raise ApiError("bad_request", f"unexpected field(s) for {op}: {', '.join(sorted(extra_keys)[:5])}")
             for f in REQUIRED_FIELDS.get(op, ()):
                 if f not in msg:
                     raise ApiError("bad_request", f'{op} needs "{f}"')
@@ -324,23 +326,49 @@ class ApiServer:
         return cached[1].replace('"seq":-1', f'"seq":{seq}', 1)
 
     async def _stream(self, ws: Any, rate_hz: float) -> None:
+        """Push each new snapshot as soon as it exists (at most MAX_PUSH_HZ), and at least every 1/rate_hz
+        seconds (the latest one again) so that a paused console still streams at the asked rate."""
         from websockets.exceptions import ConnectionClosed
 
-        period = 1.0 / rate_hz
+        heartbeat = 1.0 / rate_hz
+        min_gap = 1.0 / MAX_PUSH_HZ
         seq = 0
-        next_due = time.monotonic()
+        sent_version = None
+        last = 0.0
         try:
             while True:
-                await ws.send(self._telemetry_text(seq))
-                seq += 1
-                next_due += period
-                delay = next_due - time.monotonic()
-                if delay < -1.0:
-                    next_due = time.monotonic()
-                    delay = 0
-                await asyncio.sleep(max(0.0, delay))
+                tick = self._tick
+                version = self.console.loop.version
+                now = time.monotonic()
+                if version != sent_version or now - last >= heartbeat:
+                    gap = min_gap - (now - last)
+                    if gap > 0:
+                        await asyncio.sleep(gap)
+                    await ws.send(self._telemetry_text(seq))
+                    seq += 1
+                    sent_version = version
+                    last = time.monotonic()
+                    continue
+                try:
+                    await asyncio.wait_for(tick.wait(), timeout=max(0.0, heartbeat - (now - last)))
+                except asyncio.TimeoutError:
+                    pass
         except (ConnectionClosed, asyncio.CancelledError):
             return
+
+    def _on_snapshot(self) -> None:
+        """Loop listener (any thread): wake the subscribers."""
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            loop.call_soon_threadsafe(self._wake)
+        except RuntimeError:
+            pass
+
+    def _wake(self) -> None:
+        tick, self._tick = self._tick, asyncio.Event()
+        tick.set()
 
 
 class _NoFrameLogger(logging.LoggerAdapter):

@@ -73,6 +73,7 @@ class ControlLoop:
         self._thread: threading.Thread | None = None
         self._snap: dict = {}
         self._snap_at = 0.0
+        self._step_snap_at = 0.0
         self._version = 0
         self.steps = 0
         self.overruns = 0
@@ -85,6 +86,7 @@ class ControlLoop:
         self.prop_text: dict[str, str] = {}
         self.trail: deque[tuple[float, float]] = deque(maxlen=3000)
         self._rate_window: deque[float] = deque(maxlen=64)
+        self._listeners: list = []
         self.refresh()
 
     # ------------------------------------------------------------------ lifecycle
@@ -146,9 +148,7 @@ class ControlLoop:
         if self._mode == RUNNING:
             raise RetaskError("the loop is running: pause first, then step", kind="state")
         if self._mode == RUN_STOPPED:
-            raise RetaskError(
-                f"run-stop is engaged ({self.run_stop_reason}); resume to release it", kind="state"
-            )
+            raise RetaskError(f"run-stop is engaged ({self.run_stop_reason}); resume to release it", kind="state")
         result = None
         with self._step_lock:
             for _ in range(n):
@@ -190,7 +190,20 @@ class ControlLoop:
             self._snap_at = time.monotonic()
             self._version += 1
             self._cv.notify_all()
+        for fn in list(self._listeners):
+            try:
+                fn()
+            except Exception:
+                log.exception("snapshot listener failed")
         return tel
+
+    def add_listener(self, fn) -> None:
+        """``fn()`` is called (on the refreshing thread; keep it short) after every new snapshot."""
+        self._listeners.append(fn)
+
+    def remove_listener(self, fn) -> None:
+        if fn in self._listeners:
+            self._listeners.remove(fn)
 
     def _mark_changed(self) -> None:
         self.refresh()
@@ -295,5 +308,10 @@ class ControlLoop:
             if lag > self.max_lag_steps * self.dt:
                 self.overruns += 1
                 next_due = time.monotonic()
-            if time.monotonic() - self._snap_at >= self.telemetry_period or self._mode != RUNNING:
+            # every step's result is published (throttled to telemetry_hz when dt is shorter); a refresh
+            # made by an operator action in between does not count, or the step's reaction would wait
+            # a whole control period to be seen
+            now = time.monotonic()
+            if now - self._step_snap_at >= self.telemetry_period * 0.9 or self._mode != RUNNING:
+                self._step_snap_at = now
                 self.refresh()

@@ -351,7 +351,7 @@ class SceneView:
     ):
         self.server = server
         self.session = session
-        self.robot_period = 1.0 / robot_hz
+        self.robot_period = 0.95 / robot_hz  # a little under, so 30 Hz frames give 15 Hz (every other)
         self.on_move = on_move
         self._last_robot = -1.0
         self._last_slow = -1.0
