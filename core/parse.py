@@ -465,7 +465,10 @@ class _Fast:
                     return v
 
 
-_FAST = _Fast(_PARSER, _BUILD)
+try:
+    _FAST: _Fast | None = _Fast(_PARSER, _BUILD)
+except Exception:  # pragma: no cover - lark's internals moved (another version): use lark's own loop
+    _FAST = None
 
 
 # ---------------------------------------------------------------- syntax errors in words
@@ -898,7 +901,7 @@ def resolved_lets(spec: Spec, vocab: Vocabulary) -> dict[str, Expr]:
 
 def _run(text: str, start: str, source: str):
     try:
-        out = _FAST.parse(text, start)
+        out = _FAST.parse(text, start) if _FAST is not None else None
         if out is not None:
             return out
         return _PARSER.parse(text, start=start)
