@@ -1,6 +1,7 @@
 """Scale of the automaton layer: k independent obligations G(e_i -> F p_i), k = 2, 4, ..., 20.
 
 prep: translate every conjunct cold (cache cleared) and build the ImplicitProduct (median of 5).
+executor_*: the same k obligations as Event-based STL on the point robot, through the whole Executor.
 step: what the runtime does per control step on the automata -- component masks from the observed events,
 the edges consistent with them (what each still needs from the controlled p_i), one full valuation,
 ``step`` and ``distance`` -- median over 2000 random steps. Targets at k = 20: prep <= 100 ms, step <= 2 ms.
@@ -13,10 +14,16 @@ from __future__ import annotations
 
 import random
 import sys
+import time
 
+import numpy as np
 from _common import emit, median, percentile, timed
 
 from core import automata as A
+from core.model import PointRobot
+from core.parse import parse
+from core.runtime import Executor
+from core.vocabulary import POINT_ROBOT
 
 
 def prep(k: int) -> A.ImplicitProduct:
@@ -54,6 +61,7 @@ def run(k: int, steps: int, rng: random.Random) -> dict:
         return options
 
     ts = timed(one_step, steps)
+    ex_prep, ex_step = executor_figures(k, rng)
     return {
         "k": k,
         "components": len(comps),
@@ -61,7 +69,29 @@ def run(k: int, steps: int, rng: random.Random) -> dict:
         "prep_ms": round(prep_ms, 3),
         "step_median_ms": round(median(ts), 4),
         "step_p95_ms": round(percentile(ts, 95), 4),
+        "executor_prep_ms": round(ex_prep, 3),
+        "executor_step_median_ms": round(median(ex_step), 4),
+        "executor_step_p99_ms": round(percentile(ex_step, 99), 4),
     }
+
+
+def executor_figures(k: int, rng: random.Random, steps: int = 400) -> tuple[float, list[float]]:
+    """The whole control step (truth, automata, pickT, CBF-QP, preFailure) with k armed-able obligations
+    G(e_i -> F[0,40](dist(i, 1) < 0.5)) on the point robot; prep = parse + abstract + translate, cold."""
+    text = " & ".join(f"G(e{i} -> F[0,40](dist({i}, 1) < 0.5))" for i in range(k))
+    A.clear_cache()
+    t0 = time.perf_counter()
+    ex = Executor(parse(text), POINT_ROBOT, PointRobot(1.0))
+    prep_ms = (time.perf_counter() - t0) * 1e3
+    x = np.zeros(2)
+    env = np.zeros(0)
+    out = []
+    for j in range(steps):
+        ev = {f"e{i}" for i in range(k) if rng.random() < 0.01}
+        r = ex.step(j * 0.05, x, env, ev)
+        out.append(r.step_ms)
+        x = x + 0.05 * r.u
+    return prep_ms, out
 
 
 def main(argv: list[str]) -> None:
@@ -72,7 +102,8 @@ def main(argv: list[str]) -> None:
     A.translate("G(warm -> F up)")  # load Spot's translator once, outside the figures
     rows = [run(k, steps, rng) for k in range(2, 21, 2)]
     title = f"k independent G(e_i -> F p_i): cold per-conjunct prep, per-step automaton work ({steps} steps)"
-    emit({"rows": rows}, argv, cols=["k", "implicit_states", "prep_ms", "step_median_ms", "step_p95_ms"],
+    emit({"rows": rows}, argv, cols=["k", "implicit_states", "prep_ms", "step_median_ms", "step_p95_ms",
+                                     "executor_prep_ms", "executor_step_median_ms", "executor_step_p99_ms"],
          title=title)
 
 
