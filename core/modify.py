@@ -393,6 +393,41 @@ def _relevance(ex, pm: PreparedModification, reach: frozenset[str]):
     return out
 
 
+def inherit_pending(ex, prepared: Prepared, run, old_triggers: dict) -> list[str]:
+    """A disjunct added after its trigger fired would otherwise be vacuously true (its trigger never rose
+    for it) and the most robust thing to follow would be to do nothing. So an alternative whose trigger
+    is the same condition as a running trigger with pending obligations takes over that arming: same
+    arming time, and its automaton replays the trigger. Returns the triggers' texts."""
+    out = []
+    for tr in prepared.triggers:
+        for old in old_triggers.values():
+            if old.cond != tr.cond:
+                continue
+            ots = ex.tstate[old.name]
+            pending = [n for n, p in ex.props.items() if p.trigger == old.name
+                       and ex.pstate[n].armed_at is not None and ex.pstate[n].met_at is None
+                       and ex.pstate[n].violated_at is None]
+            if not pending or ots.last_rise is None:
+                continue
+            ts = ex.tstate[tr.name]
+            ts.prev, ts.last_rise = ots.prev, ots.last_rise
+            for n, p in ex.props.items():
+                if p.trigger == tr.name:
+                    ex.pstate[n].armed_at = ots.last_rise
+            # replay the rising edge in the new automaton: the trigger true, nothing met yet
+            truth = {f"e_{e}": True for e in tr.events}
+            for o in tr.observations:
+                truth[o] = True
+            for i, comp in enumerate(run.components):
+                if any(n in comp.names for n in truth):
+                    nxt = comp.aut.step(run.states[i], comp.mask(truth))
+                    if nxt:
+                        run.states[i] = nxt
+            out.append(tr.text)
+            break
+    return out
+
+
 def modify_prop(ex, ch: PiChange, fn, names: list[str]) -> None:
     """The paper's modifyProp: update predicate/bound in place, re-initialise the barrier; the automata
     stay as they are and an armed obligation keeps its arming time."""
@@ -458,6 +493,7 @@ def apply(ex, pm: PreparedModification, t: float, dry_run: bool = False) -> Modi
     # additions in the order findMods gives (innermost first)
     tp = time.perf_counter()
     for add, prepared, comps in pm.additions:
+        old_triggers = dict(ex.triggers)
         ex.register(prepared, t)
         if add.op == "&":
             intersect_b(ex.runs, comps[0])
@@ -465,7 +501,12 @@ def apply(ex, pm: PreparedModification, t: float, dry_run: bool = False) -> Modi
             from core.runtime import Run
 
             for d in comps:
-                ex.runs.append(Run(list(d), [frozenset([c.aut.initial]) for c in d], f"B{len(ex.runs)}"))
+                run = Run(list(d), [frozenset([c.aut.initial]) for c in d], f"B{len(ex.runs)}")
+                inherited = inherit_pending(ex, prepared, run, old_triggers)
+                if inherited:
+                    feedback.append(Feedback("inherited", "the new alternative takes over the pending "
+                                             + ", ".join(inherited) + " (armed before this modification)"))
+                ex.runs.append(run)
             ex._committed = False
     ms["product"] = (time.perf_counter() - tp) * 1e3
     for ch, fn, names, relevant in rel:

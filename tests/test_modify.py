@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -224,3 +225,21 @@ def test_prepared_modification_is_refused_after_the_spec_changed():
         ex.apply(p1)
     assert ei.value.kind == "stale"
     assert ex.spec == parse("G(alarm -> F[0,9](dist(3,4) < 1))")
+
+
+def test_disjunction_added_after_the_event_inherits_the_pending_obligation():
+    base = "G(go -> F[0,10](dist(4,0) < 0.5))"
+    ex = Executor(parse(base), POINT_ROBOT, PointRobot(1.0))
+    x = np.zeros(2)
+    ex.step(0.0, x, ENV, {"go"})  # armed at 0, pending
+    res = ex.modify("| G(go -> F[0,10](dist(-2,0) < 0.5))", 0.05)
+    assert any(f.kind == "inherited" for f in res.feedback)
+    new = next(p for p in ex.props.values() if "dist(-2, 0)" in p.text)
+    assert ex.pstate[new.name].armed_at == 0.0  # the same arming as the running alternative
+    comp = ex.runs[1].components[0]
+    assert comp.aut.distance(min(ex.runs[1].states[0])) > 0  # its automaton waits for the obligation
+    for k in range(1, 200):
+        r = ex.step(k * 0.05, x, ENV, set())
+        x = x + 0.05 * r.u
+    assert math.hypot(x[0] + 2, x[1]) < 0.5  # it moved (to the nearer alternative) instead of idling
+    assert r.satisfied_so_far
