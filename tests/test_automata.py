@@ -481,26 +481,13 @@ def test_implicit_masks_enabled_and_distance():
 
 
 # -- cache and budget ----------------------------------------------------------------------------------
-def test_cache_identity_normalisation_and_speed():
+def test_cache_identity_and_normalisation():
     ltl = "G(cache_e -> F cache_p)"
+    before = A.cache_info()["misses"]
     a = A.translate(ltl)
     assert A.translate(ltl) is a
     assert A.translate("G (cache_e->F cache_p)") is a  # same formula after Spot's normalisation
-    t0 = time.perf_counter()
-    for _ in range(1000):
-        A.translate(ltl)
-    per_call_us = (time.perf_counter() - t0) * 1e3
-    assert per_call_us < 50, per_call_us
-
-
-def test_cold_translate_is_fast():
-    A.translate("G(warm_e -> F warm_p)")
-    times = []
-    for i in range(20):
-        t0 = time.perf_counter()
-        A.translate(f"G(cold_e{i} -> F cold_p{i})")
-        times.append((time.perf_counter() - t0) * 1e3)
-    assert sorted(times)[10] < 10.0, times  # ~0.4 ms here; target <= 2 ms
+    assert A.cache_info()["misses"] == before + 1  # translated once (speed: bench/scale.py)
 
 
 def test_cache_translates_once_across_threads():

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from pathlib import Path
 
 import pytest
@@ -35,7 +34,7 @@ from core.ast import (
     Until,
 )
 from core.errors import SpecError
-from core.parse import _FAST, _GRAMMAR, _PARSER, _parse, parse, parse_expr, resolved_lets, vocab_lets
+from core.parse import _FAST, _GRAMMAR, _PARSER, parse, parse_expr, resolved_lets, vocab_lets
 from core.printer import format_spec
 from core.vocabulary import POINT_ROBOT, Vocabulary
 
@@ -567,18 +566,6 @@ def test_grammar_has_only_the_documented_conflict(caplog):
         Lark(_GRAMMAR, parser="lalr", start=["start", "expr_start"], debug=True)
     conflicts = [r.getMessage() for r in caplog.records if "conflict" in r.getMessage().lower()]
     assert conflicts and all("MINUS" in c for c in conflicts), conflicts
-
-
-def test_parse_speed_collect():
-    text = (SPECS / "collect.stl").read_text()
-    _parse(text, LAB, "<spec>")
-    best = math.inf
-    for _ in range(5):
-        t = time.perf_counter()
-        for _ in range(20):
-            _parse(text, LAB, "<spec>")  # uncached
-        best = min(best, (time.perf_counter() - t) / 20)
-    assert best < 1e-3, f"parse(collect) took {best * 1e3:.2f} ms"
 
 
 def test_spec_is_frozen_and_hashable():

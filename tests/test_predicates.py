@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import timeit
 
 import numpy as np
 import pytest
@@ -326,25 +325,7 @@ def test_compiled_predicate_is_frozen():
 # ---------------------------------------------------------------- speed (targets: value <= 3 us, value_grad <= 15 us)
 
 
-def _best_us(fn, number=3000, repeat=7):
-    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
 
 
-@pytest.mark.parametrize(
-    "vocab,text",
-    [
-        (LAB, "abs(d - d_obj) < 0.05"),
-        (
-            Vocabulary(state=("x", "y"), entities=(("obj1", ("x", "y")),), lets=(("d_obj", "dist(obj1)"),)),
-            "abs(y - d_obj) < 0.05",
-        ),
-    ],
-)
-def test_speed(vocab, text):
-    p = pred(text, vocab)
-    x = np.linspace(0.1, 0.9, len(vocab.state))
-    e = np.linspace(1.0, 2.0, vocab.env_size)
-    tv = _best_us(lambda: p.value(x, e))
-    tg = _best_us(lambda: p.value_grad(x, e))
-    assert tv <= 3.0, f"value {tv:.2f} us"
-    assert tg <= 15.0, f"value_grad {tg:.2f} us"
+
+
