@@ -49,8 +49,7 @@ def pick_t(comp, states, true_unc: int, score: Callable[[str], float], index: in
         for e in aut.edges_from(s):
             if (e.pos & unc) & ~true_unc or (e.neg & true_unc):
                 continue
-            d = aut.distance(e.dst)
-            cost = 1 if (e.acc and d < BIG) else 1 + d
+            cost = aut.distance_via(e)  # 1 for an accepting edge on a cycle, else 1 + distance(dst)
             required = comp.required(e)
             sc = min((score(p) for p in required), default=BIG)
             key = (-cost, sc, -len(required))
