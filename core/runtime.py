@@ -143,6 +143,8 @@ class PropState:
     truth: bool = False
     active: bool = False
     schedules: dict = field(default_factory=dict)
+    violations: int = 0
+    """Violations of earlier armings (a re-arm starts a fresh obligation but the record stays)."""
 
 
 @dataclass
@@ -286,7 +288,9 @@ class Executor:
                 ts.last_rise = t
                 for pname, p in self.props.items():
                     if p.trigger == tname:
-                        self.pstate[pname] = PropState(armed_at=t)
+                        old = self.pstate[pname]
+                        self.pstate[pname] = PropState(
+                            armed_at=t, violations=old.violations + (old.violated_at is not None))
             ts.prev = v
         # controlled propositions: window semantics (F latched once met)
         rob: dict[str, float] = {}
@@ -496,7 +500,8 @@ class Executor:
 
     def _satisfied(self) -> bool:
         for run in self.runs:
-            if not any(self.pstate[n].violated_at is not None for n in self.run_props(run)):
+            if not any(self.pstate[n].violated_at is not None or self.pstate[n].violations
+                       for n in self.run_props(run)):
                 return True
         return False
 

@@ -221,3 +221,15 @@ def test_qp_failure_falls_back_to_stop_with_a_warning(monkeypatch):
     monkeypatch.undo()
     r = ex.step(0.1, np.zeros(2), np.zeros(0), set())  # the loop goes on and recovers
     assert np.abs(r.u).max() > 0.1 and not any(w.kind == "solver" for w in r.warnings)
+
+
+def test_a_missed_deadline_stays_on_record_after_the_trigger_rearms():
+    ex = Executor(parse("G(go -> F[0,1](x > 5))"), POINT_ROBOT, PointRobot(1.0))
+    x = np.zeros(2)
+    for k in range(60):  # go at 0: 5 m in 1 s is impossible -> violated at ~1 s
+        r = ex.step(k * DT, x, np.zeros(0), {"go"} if k in (0, 40) else set())
+        x = x + DT * r.u
+        if k == 30:
+            assert r.props[0].violated and not r.satisfied_so_far
+    assert r.props[0].armed_at == pytest.approx(2.0) and not r.props[0].violated  # fresh arming
+    assert not r.satisfied_so_far  # but the earlier miss is not forgotten
