@@ -51,6 +51,7 @@ __all__ = [
     "cache_info",
     "clear_cache",
     "exclusive_word",
+    "exclusive_word_with_budget",
     "from_hoa",
     "product",
     "product_all",
@@ -699,6 +700,32 @@ out.write('{"ready": true}\n'); out.flush()
 for line in sys.stdin:
     req = json.loads(line)
     t0 = time.perf_counter()
+    if req.get("op") == "xword":
+        def build(runs):
+            # a disjunction (list) of conjunctions (lists) of small formulas: translate each piece and
+            # combine with products, far faster than one monolithic translation
+            total = None
+            for run in runs:
+                acc = None
+                for f in run:
+                    a = spot.translate(f, "Buchi", "deterministic", "high")
+                    acc = a if acc is None else spot.product(acc, a)
+                total = acc if total is None else spot.product_or(total, acc)
+            return total
+        try:
+            a, b = build(req["a"]), build(req["b"])
+            mode = req.get("mode")
+            if mode == "minus":  # a word of a that b rejects: complement only b (small, usually deterministic)
+                w = a.intersecting_word(spot.complement(b))
+            else:
+                w = a.exclusive_word(b)
+            if w is not None:
+                w.simplify()
+            resp = {"ok": True, "word": None if w is None else str(w), "ms": (time.perf_counter() - t0) * 1e3}
+        except Exception as exc:
+            resp = {"ok": False, "kind": "automaton", "error": str(exc)}
+        out.write(json.dumps(resp) + "\n"); out.flush()
+        continue
     try:
         aut = spot.translate(req["ltl"], *req["opts"])
         ms = (time.perf_counter() - t0) * 1e3
@@ -844,6 +871,27 @@ def translate_with_budget(ltl: str, timeout_s: float, max_states: int | None = N
     finally:
         _publish(ltl, norm, aut)
     return aut
+
+
+def exclusive_word_with_budget(a: list[list[str]], b: list[list[str]], timeout_s: float,
+                               mode: str = "exclusive") -> str | None:
+    """A word accepted by exactly one of two specs, each given as a disjunction (outer list) of conjunctions
+    (inner lists) of LTL formulas (Spot's word syntax), computed in the helper process under a time budget
+    from per-formula translations and products; None when the languages are equal. ``mode="minus"``: a word
+    of a that b rejects (only b is complemented), None if a is contained in b.
+    Raises RetaskError(kind="budget") on timeout."""
+    global _worker
+    with _worker_lock:
+        if _worker is None or _worker.proc.poll() is not None:
+            _worker = _Worker()
+        resp = _worker.request({"op": "xword", "a": a, "b": b, "mode": mode}, time.monotonic() + timeout_s)
+        if resp is None:
+            _worker.kill()
+            _worker = None
+            raise RetaskError(f"language comparison did not finish within {timeout_s:g} s", kind="budget")
+    if not resp["ok"]:
+        raise RetaskError(f"Spot failed comparing languages: {resp.get('error', '')}", kind="automaton")
+    return resp["word"]
 
 
 # -- products and language helpers ------------------------------------------------------------------

@@ -15,6 +15,7 @@ translates (it mutates nothing); ``apply`` switches at a step boundary, from the
 
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass, field, replace
 
@@ -391,6 +392,91 @@ def _relevance(ex, pm: PreparedModification, reach: frozenset[str]):
         relevant = any(n in reach for n in names)
         out.append((ch, fn, names, relevant))
     return out
+
+
+DISJ_COMPARE_MAX = 4
+"""Largest number of components a disjunction's language comparison is attempted for."""
+_LIT = re.compile(r"(!?)\b(e_[A-Za-z0-9_]+|[po]\d+)\b")
+
+
+def _readable_word(ex, word: str, props: dict, observations: dict) -> str:
+    """Spot's ``prefix; cycle{...}`` word over abstract APs, in the operator's terms."""
+
+    def lit(m: re.Match) -> str:
+        neg, name = m.group(1) == "!", m.group(2)
+        if name.startswith("e_"):
+            return f"no {name[2:]}" if neg else name[2:]
+        if name in observations:
+            return ("not " if neg else "") + observations[name].text
+        p = props.get(name)
+        if p is None:
+            return ("!" if neg else "") + name
+        if p.kind in ("F", "U-reach"):
+            return f"{p.text} {'not yet met' if neg else 'met'}"
+        return f"{p.text} {'broken' if neg else 'holds'}"
+
+    def letter(part: str) -> str:
+        seen: list[str] = []
+        for lt in part.split(" & "):
+            r = _LIT.sub(lit, lt.strip())
+            if r not in seen:
+                seen.append(r)
+        return ", ".join(seen)
+
+    out = []
+    for step in word.split(";"):
+        step = step.strip()
+        if step.startswith("cycle{") and step.endswith("}"):
+            out.append("then forever {" + "; ".join(letter(p) for p in step[6:-1].split(";")) + "}")
+        elif step:
+            out.append(letter(step))
+    return "; ".join(out)
+
+
+def explain(ex, pm: PreparedModification, timeout_s: float = 2.0) -> Feedback | None:
+    """Spot's verdict on what an addition changes: a behaviour that the old spec and the new one disagree on
+    (``exclusive_word``), computed in the helper process so it can neither stall nor outlast the budget."""
+    from core.automata import exclusive_word_with_budget
+
+    if pm.replace_all is not None or not pm.additions:
+        return None
+    runs = [[c.conj.ltl for c in run.components] for run in ex.runs]
+    new = [list(r) for r in runs]
+    props = dict(ex.props)
+    observations = dict(ex.observations)
+    added_and: list[str] = []
+    added_or: list[list[str]] = []
+    for add, prepared, _comps in pm.additions:
+        props.update({p.name: p for p in prepared.props})
+        observations.update({o.name: o for o in prepared.observations})
+        if add.op == "&":
+            added_and.extend(c.ltl for c in prepared.disjuncts[0])
+            for r in new:
+                r.extend(c.ltl for c in prepared.disjuncts[0])
+        else:
+            added_or.extend([c.ltl for c in d] for d in prepared.disjuncts)
+            new.extend([c.ltl for c in d] for d in prepared.disjuncts)
+    ops = {a.op for a, _, _ in pm.additions}
+    if ops != {"&"} and sum(map(len, runs)) + sum(map(len, added_or)) > DISJ_COMPARE_MAX:
+        # measured: complementing a product of five deterministic components and checking emptiness
+        # against another takes far beyond the budget; not worth the operator's wait
+        return Feedback("language", "language comparison skipped: the disjunction is too large to compare "
+                                    "within the budget")
+    try:
+        if ops == {"&"}:  # new = old & added: what the old accepted and the added part rejects
+            word = exclusive_word_with_budget(runs, [added_and], timeout_s, mode="minus")
+        elif ops == {"|"}:  # new = old | added: what the added part accepts and the old rejected
+            word = exclusive_word_with_budget(added_or, runs, timeout_s, mode="minus")
+        else:
+            word = exclusive_word_with_budget(runs, new, timeout_s)
+    except RetaskError as e:
+        return Feedback("language", f"language comparison skipped: {e.message}")
+    if word is None:
+        return Feedback("language", "Spot: the new spec accepts exactly the same behaviours (at the level of "
+                                    "its propositions) as the running one")
+    head = ("now rejected (the running spec accepted it)" if ops == {"&"} else
+            "now also accepted" if ops == {"|"} else "accepted by exactly one of the old and the new spec")
+    return Feedback("language", f"Spot: {head}: {_readable_word(ex, word, props, observations)}")
 
 
 def inherit_pending(ex, prepared: Prepared, run, old_triggers: dict) -> list[str]:

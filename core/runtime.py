@@ -522,11 +522,16 @@ class Executor:
                replace_spec: bool = False):
         """Validate and (unless dry_run) apply a modification; raises SpecError and changes nothing
         on bad input."""
-        from core.modify import apply, prepare
+        from core.modify import apply, explain, prepare
 
         prepared = prepare(self, text, replace_spec=replace_spec)
+        if not dry_run:
+            with self._lock:
+                return apply(self, prepared, self.t if t is None else t)
+        lang = explain(self, prepared)  # a dry run also asks Spot what the edit changes (off the lock)
         with self._lock:
-            return apply(self, prepared, self.t if t is None else t, dry_run=dry_run)
+            res = apply(self, prepared, self.t if t is None else t, dry_run=True)
+        return res if lang is None else replace(res, feedback=res.feedback + (lang,))
 
     # ------------------------------------------------------------ reporting
 

@@ -243,3 +243,19 @@ def test_disjunction_added_after_the_event_inherits_the_pending_obligation():
         x = x + 0.05 * r.u
     assert math.hypot(x[0] + 2, x[1]) < 0.5  # it moved (to the nearer alternative) instead of idling
     assert r.satisfied_so_far
+
+
+def test_validate_asks_spot_what_the_edit_changes():
+    ex = Executor(parse(ALARM), POINT_ROBOT, PointRobot())
+    ex.step(0.0, np.zeros(2), ENV, set())
+    conj = ex.modify("& G[0,50](dist(1,1) > 0.5)", 0.05, dry_run=True)
+    lang = [f for f in conj.feedback if f.kind == "language"]
+    assert len(lang) == 1 and "now rejected" in lang[0].text
+    assert "G[0,50](dist(1, 1) > 0.5) broken" in lang[0].text  # the behaviour the conjunction forbids
+    disj = ex.modify("| G(alarm -> F[0,15](dist(0,4) < 1))", 0.05, dry_run=True)
+    lang = [f for f in disj.feedback if f.kind == "language"]
+    assert "now also accepted" in lang[0].text and "alarm" in lang[0].text
+    assert "F[0,15](dist(0, 4) < 1) met" in lang[0].text and "F[0,7](dist(3, 4) < 1) not yet met" in lang[0].text
+    timing = ex.modify("G(alarm -> F[0,9](dist(3,4) < 1))", 0.05, dry_run=True)
+    assert not any(f.kind == "language" for f in timing.feedback)  # same LTL: nothing to compare
+    assert len(ex.runs) == 1 and ex.spec == parse(ALARM)  # dry runs changed nothing
