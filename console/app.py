@@ -208,9 +208,7 @@ class ConsoleApp:
             from console.gui import ConsoleGui
             from console.scene import SceneView
 
-            self.server = viser.ViserServer(
-                host=self.host, port=self.port, label="retask", verbose=self.verbose
-            )
+            self.server = viser.ViserServer(host=self.host, port=self.port, label="retask", verbose=self.verbose)
             self.scene = SceneView(self.server, self.session, urdf=self.use_urdf)
             self.gui = ConsoleGui(self.server, self)
             self._render_thread = threading.Thread(target=self._render, name="retask-render", daemon=True)
@@ -288,9 +286,7 @@ class ConsoleApp:
     def op_event(self, name: Any, value: Any = None) -> dict:
         name = _req_str(name, "name")
         if value is not None and not isinstance(value, bool):
-            raise RetaskError(
-                "value must be true, false or null (null = a one-step pulse)", kind="bad_request"
-            )
+            raise RetaskError("value must be true, false or null (null = a one-step pulse)", kind="bad_request")
         self.session.event(name, value)
         log.info("event %s%s", name, "" if value is None else f"={value}")
         snap = self.loop.refresh()
@@ -386,8 +382,7 @@ def step_summary(r: Any) -> dict:
             "step_ms": get("step_ms"),
             "satisfied_so_far": get("satisfied_so_far"),
             "active": [
-                getattr(p, "name", None) if not isinstance(p, dict) else p.get("name")
-                for p in (get("active") or ())
+                getattr(p, "name", None) if not isinstance(p, dict) else p.get("name") for p in (get("active") or ())
             ],
             "warnings": get("warnings") or (),
         }
@@ -421,14 +416,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: %(default)s)")
     p.add_argument("--spec", default=None, help="spec file overriding the scenario's spec")
-    p.add_argument(
-        "--host", default="127.0.0.1", help="bind address for the page and the API (default %(default)s)"
-    )
+    p.add_argument("--host", default="127.0.0.1", help="bind address for the page and the API (default %(default)s)")
     p.add_argument("--port", type=int, default=8080, help="viser page port (default %(default)s)")
     p.add_argument("--api-port", type=int, default=None, help="websocket API port (default: page port + 1)")
-    p.add_argument(
-        "--token", default=None, help="require this token for every mutating API op and GUI action"
-    )
+    p.add_argument("--token", default=None, help="require this token for every mutating API op and GUI action")
     p.add_argument("--dt", type=float, default=0.05, help="control step in seconds (default %(default)s)")
     p.add_argument("--no-urdf", action="store_true", help="draw the Stretch from primitives (faster start)")
     p.add_argument("--paused", action="store_true", help="start paused")

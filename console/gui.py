@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from console.loop import time_slack
 from core.errors import RetaskError
 
 log = logging.getLogger("retask.console.gui")
@@ -427,17 +428,18 @@ class ConsoleGui:
         elif mode == "paused":
             html_ = _banner("grey", f"Paused at t = {_num(snap.get('t'))} s", "Press Resume to run.")
         elif active:
-            slacks = [p.get("slack") for p in active if isinstance(p.get("slack"), (int, float))]
+            timed = [(time_slack(p), p) for p in active if time_slack(p) is not None]
             n = f"{len(active)} active obligation{'s' * (len(active) != 1)}"
-            if slacks and min(slacks) < TIGHT_SLACK_S:
-                worst = min((p for p in active if isinstance(p.get("slack"), (int, float))), key=lambda p: p["slack"])
+            worst = min(timed, key=lambda sp: sp[0], default=None)
+            if worst is not None and worst[0] < TIGHT_SLACK_S:
+                sl, p = worst
                 html_ = _banner(
                     "yellow",
-                    f"Tight: {worst.get('text')} has {worst['slack']:.1f} s to spare",
-                    f"{n}; the deadline is t = {_num(worst.get('deadline'))} s",
+                    f"Tight: {p.get('text')} has {sl:.1f} s to spare",
+                    f"{n}; its deadline is t = {_num(p.get('deadline'))} s",
                 )
             else:
-                tight = f", tightest slack {min(slacks):.1f} s" if slacks else ""
+                tight = f", tightest time slack {worst[0]:.1f} s" if worst is not None else ""
                 html_ = _banner("green", f"On track — {n}{tight}")
         else:
             evs = ", ".join(event_names(snap))
@@ -503,17 +505,24 @@ class ConsoleGui:
         if not active:
             self.props_md.content = "No active obligations."
         else:
-            rows = ["| | obligation | deadline | slack | h(x) |", "|---|---|---|---|---|"]
+            rows = ["| | obligation | deadline | time to spare | h(x) |", "|---|---|---|---|---|"]
             for p in active:
-                sl = p.get("slack")
-                icon = "🟢"
-                if isinstance(sl, (int, float)):
-                    icon = "🔴" if sl < 0 else ("🟡" if sl < 5 else "🟢")
+                sl = time_slack(p)
+                rob = p.get("robustness")
+                if sl is not None:
+                    icon = "🔴" if sl < 0 else ("🟡" if sl < TIGHT_SLACK_S else "🟢")
+                    spare = f"{sl:.1f} s"
+                else:
+                    bad = isinstance(rob, (int, float)) and rob < 0 and p.get("kind") in ("G", "U-hold")
+                    icon = "🔴" if bad else "🟢"
+                    spare = "holds" if not bad else "violated"
+                    if p.get("kind") in ("F", "U-reach") and p.get("met_at") is None:
+                        spare = "reaching" if isinstance(rob, (int, float)) and rob >= 0 else "–"
                 dl = p.get("deadline")
                 dl_s = f"t = {_num(dl)} s (in {_num(dl - t)} s)" if isinstance(dl, (int, float)) else "none"
                 rows.append(
                     f"| {icon} | {_md_inline(p.get('text'))} ({p.get('kind')}) | {dl_s} | "
-                    f"{_num(sl)} s | {_num(p.get('robustness'), '{:.2f}')} |"
+                    f"{spare} | {_num(rob, '{:.2f}')} |"
                 )
             self.props_md.content = "\n".join(rows)
         self._update_plot()

@@ -40,6 +40,19 @@ def _finite(v: Any) -> float | None:
     return f if math.isfinite(f) else None
 
 
+def time_slack(p: Any) -> float | None:
+    """Seconds to spare of a reach obligation (F or the reach side of U) that is not met yet, else None.
+
+    The core's ``PropStatus.slack`` is a time only in that case; for a met obligation or a hold-type one
+    (G, the hold side of U) it carries h instead, which must not be shown as seconds.
+    """
+    sl = _finite(_get(p, "slack"))
+    if sl is None or _get(p, "kind") not in ("F", "U-reach") or _get(p, "met_at") is not None:
+        return None
+    rob = _finite(_get(p, "robustness"))
+    return sl if rob is None or rob < 0 else None
+
+
 def _get(obj: Any, name: str, default: Any = None) -> Any:
     """Field of a dataclass-like object or a dict (the core returns dataclasses, telemetry holds dicts)."""
     if isinstance(obj, dict):
@@ -276,7 +289,7 @@ class ControlLoop:
             if dq is None:
                 dq = self.plot_props[name] = deque(maxlen=self.plot_t.maxlen)
                 self.prop_text[name] = str(_get(p, "text", name))
-            dq.append((t, _finite(_get(p, "slack")), _finite(_get(p, "robustness"))))
+            dq.append((t, time_slack(p), _finite(_get(p, "robustness"))))
         # forget propositions that left the plotted window
         if self.plot_t:
             t_min = self.plot_t[0]

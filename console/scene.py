@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from console.loop import time_slack
+
 log = logging.getLogger("retask.console.scene")
 
 GREEN = (40, 170, 70)
@@ -407,19 +409,28 @@ class SceneView:
         s = self.server.scene
         w, h = self.arena
         s.set_up_direction("+z")
+        # no HDRI environment map: its prefiltering costs a software-WebGL page ~4 s at every load;
+        # a hemisphere light keeps the sides of things readable instead
+        s.configure_environment_map(hdri=None)
+        s.add_light_hemisphere(
+            "/lights/hemisphere", sky_color=(255, 255, 255), ground_color=(120, 120, 130), intensity=1.2
+        )
         cam = self.server.initial_camera
         cam.look_at = (w / 2, h / 2, 0.0)
-        cam.position = (w / 2, -0.2 * h, 0.62 * max(w, h))
+        cam.position = (w / 2, -0.35 * h, 0.7 * max(w, h))
         cam.up = (0.0, 0.0, 1.0)
-        s.add_grid(
-            "/floor/grid",
-            width=w,
-            height=h,
-            position=(w / 2, h / 2, 0.001),
-            cell_size=0.5,
-            section_size=1.0,
-            plane="xy",
-        )
+        # floor lines every 0.5 m (darker every metre) as plain line segments: viser's shader grid makes
+        # software-WebGL browsers (headless, GPU-less laptops) unresponsive for many seconds
+        fine, major = [], []
+        for k in range(int(w / 0.5) + 1):
+            (major if k % 2 == 0 else fine).append([[k * 0.5, 0, 0.002], [k * 0.5, h, 0.002]])
+        for k in range(int(h / 0.5) + 1):
+            (major if k % 2 == 0 else fine).append([[0, k * 0.5, 0.002], [w, k * 0.5, 0.002]])
+        for name, segs, colour in (("grid_fine", fine, (215, 215, 215)), ("grid", major, (170, 170, 170))):
+            if segs:
+                s.add_line_segments(
+                    f"/floor/{name}", np.array(segs, np.float32), colour, thickness=1.0, thickness_units="screen"
+                )
         s.add_box(
             "/floor/plane",
             color=(235, 235, 230),
@@ -473,6 +484,17 @@ class SceneView:
             position=(float(e["x"]), float(e["y"]), 0.0),
         )
         body = None
+        if kind in ("object", "cone"):  # a floor disc, so that small things are visible from afar
+            s.add_cylinder(
+                f"{base}/disc",
+                radius=max(0.15, 1.5 * r),
+                height=0.006,
+                color=colour,
+                opacity=0.45,
+                position=(0, 0, 0.004),
+                cast_shadow=False,
+                receive_shadow=False,
+            )
         if kind == "object":
             s.add_cylinder(
                 f"{base}/stand",
@@ -704,7 +726,7 @@ class SceneView:
                 continue
             name = str(p.get("name"))
             circles, gauges = geom.get(name, ([], []))
-            slack, rob = p.get("slack"), p.get("robustness")
+            slack, rob = time_slack(p), p.get("robustness")
             colour = slack_colour(slack, rob)
             for i, c in enumerate(circles):
                 centre = self._centre(c["center"], ents)
@@ -737,7 +759,7 @@ class SceneView:
             if gauges and st is not None and slow:
                 for g in gauges:
                     vals = ", ".join(f"{k} = {float(st.get(k, float('nan'))):.2f}" for k in g["vars"])
-                    sl = f"slack {slack:.1f} s" if isinstance(slack, (int, float)) else "no deadline"
+                    sl = f"{slack:.1f} s to spare" if slack is not None else ""
                     h = f"h = {rob:.2f}" if isinstance(rob, (int, float)) else ""
                     extra = "  ".join(x for x in (f"[{vals}]" if vals else "", h, sl) if x)
                     gauge_lines.append(f"{format_formula(g['pred'])}   {extra}")

@@ -1,8 +1,9 @@
 """The operator's page in a real headless browser (Debian chromium through Playwright), on the real Session.
 
 One console and two pages for the whole module (software WebGL is slow; requestAnimationFrame is throttled
-to 5 Hz, as NOTES says). The loop is paused so every check is deterministic: the API steps the robot.
-A failing test saves a screenshot of each page under tests/artifacts/.
+to 5 Hz, as NOTES says). The console runs with ``--token``, so each page starts locked and is unlocked with
+the token (the first test checks that). The loop is paused so every check is deterministic: the API steps
+the robot. A failing test saves a screenshot of each page under tests/artifacts/.
 """
 
 from __future__ import annotations
@@ -29,18 +30,20 @@ RAF_THROTTLE = (
     " window.requestAnimationFrame = cb => setTimeout(() => raf(cb), 200); })()"
 )
 SPEC_BOX = 'div.mantine-Flex-root:has(label:text-is("Spec")) textarea'
+TOKEN_BOX = 'div.mantine-Flex-root:has(label:text-is("Token")) input'
+TOKEN = "gui-token-77"
 
 
 @pytest.fixture(scope="module")
 def console(make_console_module):
     if shutil.which("chromium") is None:
         pytest.skip("chromium is not installed (make browser)")
-    return make_console_module(LAB, paused=True, urdf=False)
+    return make_console_module(LAB, token=TOKEN, paused=True, urdf=False)
 
 
 @pytest.fixture(scope="module")
 def api(console):
-    c = ApiClient(console.api_url)
+    c = ApiClient(console.api_url, token=TOKEN)
     yield c
     c.close()
 
@@ -60,11 +63,20 @@ def pages(console):
             page.goto(console.url)
             out.append(page)
         for page in out:
-            page.get_by_text("Connecting...").wait_for(state="hidden", timeout=60_000)
-            page.locator("canvas").first.wait_for(state="visible")
-            page.locator("[data-testid=retask-running-spec]").wait_for()
+            wait_ready(page)
         yield out
         browser.close()
+
+
+@pytest.fixture
+def unlocked(pages):
+    """Both pages unlocked with the token (idempotent)."""
+    for page in pages:
+        if not page.get_by_text("Unlocked for this browser.").is_visible():
+            page.locator(TOKEN_BOX).fill(TOKEN)
+            page.get_by_role("button", name="Unlock").click()
+            page.get_by_text("Unlocked for this browser.").wait_for()
+    return pages
 
 
 @pytest.fixture(autouse=True)
@@ -78,6 +90,15 @@ def _screenshot_on_failure(request):
                 page.screenshot(path=str(ARTIFACTS / f"{request.node.name}-page{i}.png"), full_page=True)
             except Exception:
                 pass
+
+
+def wait_ready(page) -> None:
+    """Connected, scene canvas up, panel built, and the page answering input (software WebGL can keep a
+    fresh page busy for several seconds: a trial click waits that out once, with a generous timeout)."""
+    page.get_by_text("Connecting...").wait_for(state="hidden", timeout=60_000)
+    page.locator("canvas").first.wait_for(state="visible", timeout=60_000)
+    page.locator("[data-testid=retask-running-spec]").wait_for(timeout=60_000)
+    page.get_by_role("button", name="Load running spec").click(trial=True, timeout=60_000)
 
 
 def running_spec(page) -> str:
@@ -97,6 +118,29 @@ def wait_until(fn, timeout: float = 15.0, what: str = "condition") -> None:
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def test_page_is_locked_until_the_token_is_entered(pages, api):
+    """Runs first (file order): a fresh page cannot change anything until it is unlocked."""
+    page = pages[1]
+    if page.get_by_text("Unlocked for this browser.").is_visible():
+        pytest.skip("this page was already unlocked by an earlier test")
+    page.get_by_role("button", name="pick", exact=True).click()
+    wait_text(page, "Enter the operator token")
+    page.get_by_role("button", name="RUN-STOP").click()
+    time.sleep(0.3)
+    st = api.ok("state")
+    assert st["events"]["pending"] == [] and st["console"]["mode"] == "paused"
+    page.locator(TOKEN_BOX).fill("wrong")
+    page.get_by_role("button", name="Unlock").click()
+    wait_text(page, "Wrong token.")
+    page.locator(TOKEN_BOX).fill(TOKEN)
+    page.get_by_role("button", name="Unlock").click()
+    wait_text(page, "Unlocked for this browser.")
+    assert TOKEN not in page.locator(TOKEN_BOX).input_value()  # the box is cleared
+    page.get_by_role("button", name="pick", exact=True).click()
+    wait_until(lambda: "pick" in api.ok("state")["events"]["pending"], what="pick pending after unlock")
+    api.ok("reset")
+
+
 def test_page_loads_with_scene_status_and_spec(pages, api):
     page = pages[0]
     st = api.ok("state")
@@ -108,8 +152,8 @@ def test_page_loads_with_scene_status_and_spec(pages, api):
     wait_text(page, "Paused at t = 0.0 s")
 
 
-def test_timing_modification_validate_then_apply_seen_by_both_pages(pages, api):
-    page, other = pages
+def test_timing_modification_validate_then_apply_seen_by_both_pages(unlocked, api):
+    page, other = unlocked
     spec0 = api.ok("state")["spec"]
     new = re.sub(r"F\[0,\s*30\]\(d_obj < 1\)", "F[0,45](d_obj < 1)", spec0, count=1)
     assert new != spec0
@@ -128,8 +172,8 @@ def test_timing_modification_validate_then_apply_seen_by_both_pages(pages, api):
     wait_until(lambda: "F[0,45](d_obj < 1)" in running_spec(other), what="new spec on page 2")
 
 
-def test_invalid_edit_shows_located_error_and_keeps_the_spec(pages, api):
-    page = pages[0]
+def test_invalid_edit_shows_located_error_and_keeps_the_spec(unlocked, api):
+    page = unlocked[0]
     spec0 = api.ok("state")["spec"]
     page.locator(SPEC_BOX).fill("G(pick -> F[0,30](d_obj < ))")
     page.get_by_role("button", name="Apply", exact=True).click()
@@ -141,8 +185,8 @@ def test_invalid_edit_shows_located_error_and_keeps_the_spec(pages, api):
     assert running_spec(page).strip() == spec0.strip()
 
 
-def test_event_button_changes_the_robot_state(pages, api):
-    page = pages[1]
+def test_event_button_changes_the_robot_state(unlocked, api):
+    page = unlocked[1]
     st0 = api.ok("state")
     assert st0["console"]["mode"] == "paused"
     page.get_by_role("button", name="pick", exact=True).click()
@@ -154,3 +198,24 @@ def test_event_button_changes_the_robot_state(pages, api):
     moved = abs(st["state"]["x"] - st0["state"]["x"]) + abs(st["state"]["y"] - st0["state"]["y"])
     assert moved > 0.05, (st0["state"], st["state"])
     wait_text(page, "active obligation")  # the banner and the obligations table follow
+
+
+def test_deadline_warning_with_one_click_fix(unlocked, api):
+    page = unlocked[0]
+    api.ok("reset")
+    far = api.ok("state")["entities"]["dep1"]  # put obj1 far from the robot: 30 s is not enough
+    api.ok("move", entity="obj1", x=far["x"] - 1.0, y=far["y"] + 5.0)
+    api.ok("event", name="pick")
+    api.ok("step", n=5)
+    st = api.ok("state")
+    warn = [w for w in st["warnings"] if w["kind"] == "deadline"]
+    assert warn and warn[0]["suggestion"], st["warnings"]
+    wait_text(page, "WARNING: F[0,30](d_obj < 1) needs")
+    m = re.search(r"suggest \[0, (\d+)\]", warn[0]["text"])
+    assert m, warn[0]["text"]
+    page.get_by_role("button", name="Apply suggested fix").click()
+    wait_until(lambda: f"F[0,{m.group(1)}](d_obj < 1)" in api.ok("state")["spec"], what="the fix applied")
+    wait_until(lambda: f"F[0,{m.group(1)}](d_obj < 1)" in running_spec(page), what="the fix on the page")
+    api.ok("step", n=5)
+    assert not [w for w in api.ok("state")["warnings"] if w["kind"] == "deadline"]
+    api.ok("reset")
