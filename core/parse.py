@@ -615,7 +615,10 @@ def _precheck(text: str, source: str) -> None:
     if not isinstance(text, str):
         raise SpecError(f"spec text must be a str, not {type(text).__name__}", source=source)
     if len(text) > MAX_BYTES or len(text.encode("utf-8", "replace")) > MAX_BYTES:
-        raise SpecError(f"spec text is over {MAX_BYTES // 1024} KiB", source=source, kind="spec")
+        # located at the first character past the limit (no source line: that may be the whole megabyte)
+        p = len(text.encode("utf-8", "replace")[:MAX_BYTES].decode("utf-8", "ignore"))
+        ln, col = text.count("\n", 0, p) + 1, p - (text.rfind("\n", 0, p) + 1) + 1
+        raise SpecError(f"spec text is over {MAX_BYTES // 1024} KiB", line=ln, column=col, source=source, kind="spec")
     if _BLANK.fullmatch(text):
         raise _located("empty spec", Pos(1, 1), text, source, f"a temporal formula, {_EXAMPLE}")
     if text.count("(") + text.count("[") <= MAX_DEPTH:
