@@ -178,7 +178,9 @@ class StretchModel:
 
 
 def arm_direction(theta: float) -> tuple[float, float]:
-    """Unit vector the arm extends along (heading + pi/2)."""
+    """Unit vector the arm extends along (heading + pi/2); nan for a non-finite heading (math.sin raises)."""
+    if not math.isfinite(theta):
+        return math.nan, math.nan
     return -math.sin(theta), math.cos(theta)
 
 
