@@ -168,6 +168,7 @@ class ConsoleApp:
         self._frame_times: deque[float] = deque(maxlen=91)
         self.scene_frame_ms: list[float] = []
         self._started = False
+        self._notified: dict = {}
 
     # ------------------------------------------------------------------ token
 
@@ -209,7 +210,11 @@ class ConsoleApp:
             from console.scene import SceneView
 
             self.server = viser.ViserServer(host=self.host, port=self.port, label="retask", verbose=self.verbose)
-            self.scene = SceneView(self.server, self.session, urdf=self.use_urdf)
+            actual = self.server.get_port()
+            if actual != self.port:  # viser moves to the next free port when the asked one is taken
+                log.warning("page port %d was taken; viser is serving on %d instead", self.port, actual)
+                self.port = actual
+            self.scene = SceneView(self.server, self.session, urdf=self.use_urdf, on_move=self._drag_move)
             self.gui = ConsoleGui(self.server, self)
             self._render_thread = threading.Thread(target=self._render, name="retask-render", daemon=True)
             self._render_thread.start()
@@ -261,6 +266,27 @@ class ConsoleApp:
                 next_due = time.monotonic()
             elif delay > 0:
                 self._stop.wait(delay)
+
+    def _drag_move(self, entity: str, x: float, y: float, client: Any) -> None:
+        """An entity dragged in the scene (viser thread pool): same checks as the API's move."""
+        if self.gui is not None and not self.gui.can_edit_client(client):
+            self._notify_once(client, "Locked", "Enter the operator token under 'Operator access' first.")
+            return
+        try:
+            self.op_move(entity, x, y)
+        except RetaskError as e:  # e.g. into a wall: the entity snaps back at the next scene update
+            self._notify_once(client, f"Cannot move {entity}", e.message)
+
+    def _notify_once(self, client: Any, title: str, body: str, every_s: float = 2.0) -> None:
+        key = (getattr(client, "client_id", None), title)
+        now = time.monotonic()
+        if now - self._notified.get(key, -1e9) < every_s or client is None:
+            return
+        self._notified[key] = now
+        try:
+            client.add_notification(title, body, auto_close_seconds=5.0, color="red")
+        except Exception:
+            pass
 
     # ------------------------------------------------------------------ operations (GUI + API)
 

@@ -75,6 +75,23 @@ def _spec_html(spec: str) -> str:
     )
 
 
+def _nan(v: Any) -> float:
+    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else float("nan")
+
+
+def _p(text: str) -> str:
+    return f"<div style='font-size:0.85em'>{html.escape(text)}</div>"
+
+
+def _tag(text: str, colour: str) -> str:
+    """A small coloured label (works without emoji fonts, which headless browsers often lack)."""
+    bg = {"red": "#c62828", "orange": "#ef6c00", "yellow": "#f9a825", "green": "#2e7d32"}.get(colour, "#616161")
+    return (
+        f"<span style='background:{bg};color:white;border-radius:3px;padding:0 4px;font-size:0.85em;"
+        f"white-space:nowrap'>{html.escape(text)}</span>"
+    )
+
+
 def format_error(err: dict, text: str | None = None) -> str:
     """A located spec error as markdown: where, what, the line and a caret, what was expected."""
     line, col = err.get("line"), err.get("column")
@@ -139,6 +156,7 @@ class ConsoleGui:
         self._warn_key: Any = None
         self._warn_buttons: list[Any] = []
         self._plot_names: tuple[str, ...] = ()
+        self._plot_range: tuple[float, float] | None = None
         self._last_spec: str | None = None
         self._lock = threading.Lock()
         self._suggestion: str | None = None
@@ -262,11 +280,11 @@ class ConsoleGui:
 
         self.warn_folder = g.add_folder("Warnings")
         with self.warn_folder:
-            self.warn_md = g.add_markdown("No warnings.")
+            self.warn_md = g.add_html(_p("No warnings."))
 
         self.props_folder = g.add_folder("Obligations")
         with self.props_folder:
-            self.props_md = g.add_markdown("")
+            self.props_md = g.add_html("")
             self.plot = self._make_plot(())
 
         with g.add_folder("Automata and timing", expand_by_default=False):
@@ -288,6 +306,7 @@ class ConsoleGui:
         return self.gui.add_uplot(
             data,
             tuple(series),
+            scales={"x": uplot.Scale(time=False), "y": uplot.Scale(auto=False, range=(-5.0, 30.0))},
             title="Time slack of active obligations [s] (below 0: deadline at risk)",
             aspect=2.0,
             legend=uplot.Legend(show=True),
@@ -473,15 +492,16 @@ class ConsoleGui:
 
     def _update_warnings(self, warnings: list) -> None:
         if not warnings:
-            self.warn_md.content = "No warnings."
+            self.warn_md.content = _p("No warnings.")
         else:
-            icon = {"violation": "🔴", "solver": "🔴", "deadline": "🟠", "qp-slack": "🟠", "what-if": "🟡"}
-            lines = [
-                f"{icon.get(w.get('kind'), '•')} **{w.get('kind')}** (t = {_num(w.get('t'))} s): "
-                f"{html.escape(str(w.get('text')))}"
+            level = {"violation": "red", "solver": "red", "deadline": "orange", "qp-slack": "orange"}
+            items = [
+                f"<div style='margin:3px 0'>{_tag(str(w.get('kind')), level.get(w.get('kind'), 'yellow'))} "
+                f"{html.escape(str(w.get('text')))} <span style='color:#777'>(since t = {_num(w.get('t'))} s)"
+                "</span></div>"
                 for w in warnings
             ]
-            self.warn_md.content = "\n\n".join(lines)
+            self.warn_md.content = "<div style='font-size:0.85em'>" + "".join(items) + "</div>"
         key = tuple((w.get("kind"), w.get("prop"), w.get("suggestion")) for w in warnings if w.get("suggestion"))
         if key == self._warn_key:
             return
@@ -503,56 +523,80 @@ class ConsoleGui:
     def _update_props(self, snap: dict, active: list) -> None:
         t = snap.get("t") or 0.0
         if not active:
-            self.props_md.content = "No active obligations."
+            self.props_md.content = _p("No active obligations.")
         else:
-            rows = ["| | obligation | deadline | time to spare | h(x) |", "|---|---|---|---|---|"]
+            rows = []
             for p in active:
                 sl = time_slack(p)
                 rob = p.get("robustness")
-                if sl is not None:
-                    icon = "🔴" if sl < 0 else ("🟡" if sl < TIGHT_SLACK_S else "🟢")
-                    spare = f"{sl:.1f} s"
+                kind = p.get("kind")
+                met = p.get("met_at")
+                if p.get("violated"):
+                    tag, spare = _tag("LATE" if kind in ("F", "U-reach") else "VIOLATED", "red"), "–"
+                elif met is not None:
+                    tag, spare = _tag("met", "green"), f"met at t = {_num(met)} s"
+                elif sl is not None:
+                    tag = (
+                        _tag("LATE", "red")
+                        if sl < 0
+                        else (_tag("tight", "yellow") if sl < TIGHT_SLACK_S else _tag("ok", "green"))
+                    )
+                    spare = f"{sl:.1f} s to spare"
+                elif isinstance(rob, (int, float)) and rob < 0:
+                    tag, spare = _tag("not holding", "red"), "–"
                 else:
-                    bad = isinstance(rob, (int, float)) and rob < 0 and p.get("kind") in ("G", "U-hold")
-                    icon = "🔴" if bad else "🟢"
-                    spare = "holds" if not bad else "violated"
-                    if p.get("kind") in ("F", "U-reach") and p.get("met_at") is None:
-                        spare = "reaching" if isinstance(rob, (int, float)) and rob >= 0 else "–"
+                    tag, spare = _tag("holds", "green"), "–"
                 dl = p.get("deadline")
-                dl_s = f"t = {_num(dl)} s (in {_num(dl - t)} s)" if isinstance(dl, (int, float)) else "none"
+                if met is None and isinstance(dl, (int, float)):
+                    dl_s = f"t = {_num(dl)} s<br><span style='color:#777'>in {_num(dl - t)} s</span>"
+                else:
+                    dl_s = "–" if met is not None or not isinstance(dl, (int, float)) else f"t = {_num(dl)} s"
                 rows.append(
-                    f"| {icon} | {_md_inline(p.get('text'))} ({p.get('kind')}) | {dl_s} | "
-                    f"{spare} | {_num(rob, '{:.2f}')} |"
+                    f"<tr><td>{tag}</td><td><code>{html.escape(str(p.get('text')))}</code> "
+                    f"<span style='color:#777'>({html.escape(str(kind))})</span></td><td>{dl_s}</td>"
+                    f"<td>{spare}</td><td>{_num(rob, '{:.2f}')}</td></tr>"
                 )
-            self.props_md.content = "\n".join(rows)
+            self.props_md.content = (
+                "<table data-testid='retask-obligations' style='font-size:0.8em;border-collapse:collapse;"
+                "width:100%'><tr style='text-align:left'><th></th><th>obligation</th><th>deadline</th>"
+                "<th>time</th><th>h(x)</th></tr>" + "".join(rows) + "</table>"
+            )
         self._update_plot()
 
     def _update_plot(self) -> None:
+        """Time slack of the (up to 4) most recent obligations that had one; gaps where it is not a time."""
+        from viser import uplot
+
         loop = self.app.loop
-        props = dict(loop.plot_props)
+        props = {n: list(dq) for n, dq in list(loop.plot_props.items())}
         ts = list(loop.plot_t)
         if len(ts) < 2:
             return
-        names = tuple(sorted(props, key=lambda n: props[n][-1][0], reverse=True)[:MAX_PLOT_SERIES])
+        timed = [n for n, rows in props.items() if rows and any(sl is not None for _, sl, _ in rows)]
+        names = tuple(sorted(timed, key=lambda n: props[n][-1][0], reverse=True)[:MAX_PLOT_SERIES])
         labels = tuple(loop.prop_text.get(n, n) for n in names)
         if labels != self._plot_names:
             self.plot.remove()
             with self.props_folder:
                 self.plot = self._make_plot(labels)
             self._plot_names = labels
+            self._plot_range = None
         step = max(1, len(ts) // 300)  # at most ~300 points per series
         t_arr = np.array(ts[::step], float)
         cols = [t_arr]
         for n in names:
             m = {round(tt, 6): sl for tt, sl, _ in props[n]}
-            cols.append(
-                np.array(
-                    [m.get(round(tt, 6), np.nan) if m.get(round(tt, 6)) is not None else np.nan for tt in t_arr],
-                    float,
-                )
-            )
+            cols.append(np.array([_nan(m.get(round(tt, 6))) for tt in t_arr], float))
         if not names:
             cols.append(np.full(len(t_arr), np.nan))
+        finite = np.concatenate([c[np.isfinite(c)] for c in cols[1:]])
+        lo, hi = -5.0, 30.0
+        if finite.size:  # uPlot cannot auto-range series with gaps (NaN): set the range ourselves
+            lo = min(-1.0, 5.0 * math.floor(float(finite.min()) / 5.0))
+            hi = max(5.0, 5.0 * math.ceil(float(finite.max()) / 5.0))
+        if (lo, hi) != self._plot_range:
+            self.plot.scales = {"x": uplot.Scale(time=False), "y": uplot.Scale(auto=False, range=(lo, hi))}
+            self._plot_range = (lo, hi)
         self.plot.data = tuple(cols)
 
     def _update_automata(self, snap: dict, con: dict) -> None:
