@@ -358,9 +358,7 @@ def test_token_is_required_for_mutating_ops_and_never_logged(make_console, api_c
     assert op.ok("step", n=3)["steps"] == 3
     assert op.ok("event", name="pick")["event"] == "pick"
     assert op.ok("modify", spec="& F[0,50](d_obj < 3)", dry_run=True)["dry_run"] is True
-    console_logs = "\n".join(
-        r.getMessage() for r in caplog.records if not r.name.startswith("websockets.client")
-    )
+    console_logs = "\n".join(r.getMessage() for r in caplog.records if not r.name.startswith("websockets.client"))
     assert TOKEN not in console_logs
     assert "refused" in console_logs
 
@@ -389,9 +387,7 @@ def test_demo1_start_too_far_warning_then_timing_modification(make_console, api_
         c.ok("step", n=10)
         st = c.ok("state")
         assert st["t"] < 25.0, f"no pre-failure warning by t = {st['t']}: {st['warnings']}"
-        warn = [
-            w for w in st["warnings"] if w["kind"] in ("deadline", "what-if") and "d_obj < 1" in w["text"]
-        ]
+        warn = [w for w in st["warnings"] if w["kind"] in ("deadline", "what-if") and "d_obj < 1" in w["text"]]
     assert warn[0]["suggestion"], warn[0]
     assert "needs" in warn[0]["text"] and "suggest" in warn[0]["text"]
     assert not [w for w in st["warnings"] if w["kind"] == "violation"]
@@ -405,9 +401,7 @@ def test_demo1_start_too_far_warning_then_timing_modification(make_console, api_
     assert any(f["kind"] == "applied" for f in r["feedback"]), r["feedback"]
     c.ok("step", n=4)
     st = c.ok("state")
-    assert not [w for w in st["warnings"] if w["kind"] == "deadline" and "d_obj < 1" in w["text"]], st[
-        "warnings"
-    ]
+    assert not [w for w in st["warnings"] if w["kind"] == "deadline" and "d_obj < 1" in w["text"]], st["warnings"]
     violations = []
     st = _run_until(
         c,
@@ -438,9 +432,7 @@ def test_demo3_conjunction_with_avoid(make_console, api_client):
         x=r0["x"] + 0.45 * (o["x"] - r0["x"]) + 0.03,
         y=r0["y"] + 0.45 * (o["y"] - r0["y"]),
     )
-    c.ok(
-        "move", entity="cone2", x=o["x"] + 0.5 * (d["x"] - o["x"]), y=o["y"] + 0.5 * (d["y"] - o["y"]) + 0.03
-    )
+    c.ok("move", entity="cone2", x=o["x"] + 0.5 * (d["x"] - o["x"]), y=o["y"] + 0.5 * (d["y"] - o["y"]) + 0.03)
     c.ok("event", name="pick")
     c.ok("step", n=20)
     r = c.ok("modify", spec="& " + avoid)
@@ -483,3 +475,32 @@ def test_feedback_no_longer_relevant_then_apply_suggestion(make_console, api_cli
     st = _run_until(c, 80.0, chunk=40)
     p2 = _prop(st, "d_obj2 < 1")
     assert p2 is not None and p2["met_at"] is not None, st["props"]
+
+
+def test_a_failing_step_run_stops_with_the_reason(make_console, api_client):
+    """A controller/simulator failure stops the robot with an explicit reason; the console stays up."""
+    from core.errors import RetaskError
+
+    app = make_console(LAB, viser=False)
+    c = api_client(app)
+    real_step = app.session.step
+
+    def broken(n=1):
+        raise RetaskError("runstop: state contains NaN (injected by the test)", kind="runstop")
+
+    app.session.step = broken
+    c.ok("resume")
+    for _ in range(100):
+        st = c.ok("state")
+        if st["console"]["mode"] == "run-stopped":
+            break
+        time.sleep(0.02)
+    assert st["console"]["mode"] == "run-stopped"
+    assert "NaN (injected by the test)" in st["console"]["run_stop_reason"]
+    assert st["console"]["errors"] >= 1
+    rep = c.call("step", n=1)
+    assert not rep["ok"] and rep["error"]["kind"] == "state"
+    app.session.step = real_step
+    assert c.ok("resume")["mode"] == "running"  # the operator releases it
+    c.ok("pause")
+    assert c.ok("ping")["pong"]

@@ -219,3 +219,27 @@ def test_deadline_warning_with_one_click_fix(unlocked, api):
     api.ok("step", n=5)
     assert not [w for w in api.ok("state")["warnings"] if w["kind"] == "deadline"]
     api.ok("reset")
+
+
+def test_dragging_an_entity_moves_it_through_the_session(unlocked, console, api):
+    """The transform-control callback (what a drag in the scene fires) goes through op_move and the token."""
+    from types import SimpleNamespace as NS
+
+    import numpy as np
+
+    api.ok("reset")
+    e0 = api.ok("state")["entities"]["dep2"]
+    goal = np.array([e0["x"] - 0.7, e0["y"] + 0.4, 0.0])
+    notes = []
+    locked = NS(client_id=-12345, add_notification=lambda title, body, **kw: notes.append((title, body)))
+    console.scene._on_drag("dep2", NS(phase="end", client=locked, target=NS(position=goal)))
+    assert api.ok("state")["entities"]["dep2"]["x"] == e0["x"]
+    assert notes and notes[0][0] == "Locked"
+    client = console.server.get_clients()[next(iter(console.gui._unlocked))]
+    console.scene._on_drag("dep2", NS(phase="end", client=client, target=NS(position=goal)))
+    e1 = api.ok("state")["entities"]["dep2"]
+    assert (round(e1["x"], 6), round(e1["y"], 6)) == (round(goal[0], 6), round(goal[1], 6))
+    # outside the arena: refused, the entity stays where it was
+    console.scene._on_drag("dep2", NS(phase="end", client=client, target=NS(position=np.array([-3.0, 1.0, 0]))))
+    assert api.ok("state")["entities"]["dep2"]["x"] == e1["x"]
+    api.ok("reset")
