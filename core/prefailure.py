@@ -77,6 +77,8 @@ def suggest_bound(ex, pname: str, extra: float) -> tuple[str | None, A.Bound | N
     if not isinstance(node, (A.Eventually, A.Always, A.Until)):
         return None, None
     hi = node.bound.hi + 1.2 * extra + 1.0
+    if not math.isfinite(hi):  # unreachable (the control cannot change h) or unbounded: no bound helps
+        return None, None
     new_bound = A.Bound(node.bound.lo, float(math.ceil(hi)))
     formula = replace_at(ex.spec.formula, p.path, with_bound(node, new_bound))
     return format_spec(A.Spec(ex.spec.lets, formula)), new_bound
