@@ -459,8 +459,9 @@ def make_session(scenario: str, spec: str | None = None, dt: float = 0.05) -> An
     from sim2d.session import Session
 
     sc = load_scenario(scenario)
-    spec_text = Path(spec).read_text() if spec else None
-    return Session(sc, spec_text, dt=dt)
+    if spec:
+        sc = sc.with_spec(Path(spec).read_text(), path=str(spec))  # errors then name the spec file
+    return Session(sc, dt=dt)
 
 
 def main(argv: list[str] | None = None) -> int:
