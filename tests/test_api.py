@@ -314,18 +314,21 @@ def test_subscribe_streams_at_least_10_hz_and_unsubscribe_stops(c):
 def test_clients_that_come_and_go_leak_nothing(app, api_client):
     base_threads = threading.active_count()
     base_conn = app.api.connections
-    for i in range(60):
+    for i in range(200):
         cl = ApiClient(app.api_url)
-        if i % 2:
+        if i % 3 == 1:
             cl.ok("subscribe", rate_hz=60)
             cl.ok("state")
+        elif i % 3 == 2:  # leave in the middle of a request
+            cl.send_raw(json.dumps({"id": 1, "op": "step", "n": 5}))
         cl.close()
     for _ in range(50):
         if app.api.connections == base_conn:
             break
         time.sleep(0.05)
     assert app.api.connections == base_conn
-    assert threading.active_count() <= base_threads + 2
+    assert threading.active_count() <= base_threads + 4  # + the API worker pool's threads, if new
+    assert app.api.total_connections >= 200
 
 
 # ---------------------------------------------------------------------------------------------- token
