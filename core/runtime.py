@@ -200,16 +200,18 @@ class Executor:
                            budgeted: bool = False) -> list[list[Component]]:
         """Spot translation of each conjunct (cached by canonical LTL).
 
-        Small conjuncts (at most IN_PROCESS_MAX_APS APs, ~1 ms) translate in-process; with ``budgeted``
-        bigger ones go to the helper process under the time and size budget, so a slow Spot call can
-        neither stall the control loop (Spot holds the GIL) nor run unbounded.
+        With ``budgeted`` (a modification, while the task runs) every uncached conjunct goes to the helper
+        process under the time and size budget, so a slow Spot call can neither stall the control loop
+        (Spot holds the GIL) nor run unbounded; ~1 ms more than in-process. The AP count does not bound
+        the cost: an 8-AP trigger with a disjunction of F's takes Spot ~14 s (tests/test_hardening.py).
+        Without ``budgeted`` (construction) conjuncts translate in-process.
         """
         t0 = time.perf_counter()
         out = []
         for disj in prepared.disjuncts:
             comps = []
             for conj in disj:
-                if budgeted and len(conj.names) > IN_PROCESS_MAX_APS:
+                if budgeted:
                     aut = translate_with_budget(conj.canonical, self.options.translate_timeout_s,
                                                 self.options.max_states)
                 else:
