@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from core import ast as A
-from core.automata import Automaton, translate, translate_with_budget
+from core.automata import Automaton, start_budget_worker, translate, translate_with_budget
 from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_needed
 from core.control import SLACK_TOL, BarrierQP, QPResult, generate_control
 from core.errors import RetaskError
@@ -83,6 +83,13 @@ class StepResult:
     step_ms: float
     satisfied_so_far: bool
     states: tuple[tuple[tuple[int, ...], ...], ...]
+
+
+def _warm_budget_worker() -> None:
+    try:
+        start_budget_worker()
+    except Exception:  # noqa: BLE001 - a failed start is retried (and reported) by the first budgeted call
+        pass
 
 
 class Component:
@@ -193,6 +200,8 @@ class Executor:
         for i, d in enumerate(comps):
             self.runs.append(Run(d, [frozenset([c.aut.initial]) for c in d], f"B{i}"))
         self.last: StepResult | None = None
+        # start Spot's helper process now, in the background, so the first modification does not pay for it
+        threading.Thread(target=_warm_budget_worker, name="spot-helper-start", daemon=True).start()
 
     # ------------------------------------------------------------ construction helpers
 
