@@ -31,7 +31,6 @@ from core.vocabulary import Vocabulary
 
 NOMINAL_GAIN = 1.0
 SETTLE_S = 2.0
-IN_PROCESS_MAX_APS = 8
 
 
 @dataclass(frozen=True)
