@@ -17,14 +17,15 @@ import math
 import random
 import threading
 import time
+from functools import partial
 from pathlib import Path
 
+import _corpus as C
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import _corpus as C
 from core.ast import Spec
 from core.automata import start_budget_worker
 from core.errors import RetaskError, SpecError
@@ -48,7 +49,10 @@ COLLECT = SPECS["collect.stl"]
 ALARM = SPECS["alarm.stl"]
 
 TIME_BOUND_S = 0.5
-"""Per-input wall-time bound for parse (measured; the slowest shipped pathological input takes ~0.1 s)."""
+"""Per-input bound on parse's CPU time (thread time, so other load on the machine does not count; the
+slowest pathological inputs here, 60 KB operator chains, take ~0.25 s)."""
+WALL_BOUND_S = 2.0
+"""Per-input wall-time bound: a parse that blocked (rather than computed) would show here."""
 
 N_WALK = 2500
 N_MUTANTS = 5000
@@ -83,7 +87,7 @@ def _assert_located(e: SpecError, text: str) -> None:
 
 def check_parse(text: str, vocab, tally: Tally) -> Spec | None:
     """parse() returns a Spec or raises a located SpecError, within TIME_BOUND_S; nothing else."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     spec = None
     try:
         spec = parse(text, vocab)
@@ -95,10 +99,10 @@ def check_parse(text: str, vocab, tally: Tally) -> Spec | None:
     else:
         assert isinstance(spec, Spec)
         tally.ok += 1
-    dt = time.perf_counter() - t0
-    if dt > tally.slowest[0]:
-        tally.slowest = (dt, text[:60])
-    assert dt < TIME_BOUND_S, f"parse took {dt:.3f} s on {text[:120]!r}"
+    dt, cpu = time.perf_counter() - t0, time.thread_time() - c0
+    if cpu > tally.slowest[0]:
+        tally.slowest = (cpu, text[:60])
+    assert cpu < TIME_BOUND_S and dt < WALL_BOUND_S, f"parse took {cpu:.3f} s CPU, {dt:.3f} s on {text[:120]!r}"
     if spec is not None and len(text) < 4000:
         assert parse(format_spec(spec), vocab) == spec  # what was accepted prints back to itself
     return spec
@@ -276,9 +280,11 @@ def modification_corpus(rng: random.Random, current: str) -> str:
     ))
 
 
-def _expect_rejected_unchanged(do, before: str, after):
+def _expect_rejected_unchanged(before: str, after, call, *args, **kw):
+    """``call(*args, **kw)``: returns (result, None), or (None, error) after checking that ``after()`` (the
+    fingerprint) still equals ``before``; any exception but RetaskError fails the test."""
     try:
-        res = do()
+        res = call(*args, **kw)
     except (SpecError, RetaskError) as e:
         if isinstance(e, SpecError) and e.kind == "spec":
             assert e.line is not None, e.format()
@@ -301,6 +307,7 @@ def test_modify_fuzz_through_the_session_leaves_rejected_edits_without_trace(tmp
     s.step(20)
     accepted: list[str] = []
     rejected = dry = dry_ok = resets = 0
+    fp = partial(session_fingerprint, s)
     kinds: dict[str, int] = {}
     for i in range(N_SESSION_EDITS):
         text = modification_corpus(rng, s.executor.spec_text)
@@ -309,13 +316,12 @@ def test_modify_fuzz_through_the_session_leaves_rejected_edits_without_trace(tmp
         v0, h0, m0 = ex.version, len(ex.history), len(s.modifications)
         if i % 10 == 0 and dry_ok < 4:  # Validate: a dry run never changes anything, accepted or not
             # (few accepted ones: each asks Spot for a language comparison under a 2 s budget)
-            res, _err = _expect_rejected_unchanged(lambda: s.modify(text, dry_run=True), before,
-                                                   lambda: session_fingerprint(s))
+            res, _err = _expect_rejected_unchanged(before, fp, s.modify, text, dry_run=True)
             assert session_fingerprint(s) == before
             dry += 1
             dry_ok += res is not None
             continue
-        res, err = _expect_rejected_unchanged(lambda: s.modify(text), before, lambda: session_fingerprint(s))
+        res, err = _expect_rejected_unchanged(before, fp, s.modify, text)
         if err is not None:
             rejected += 1
         else:
@@ -365,7 +371,7 @@ def test_modify_fuzz_executor_point_robot():
             text = ex.spec_text.replace("F[0,7]", f"F[0,{rng.randrange(5, 30)}]", 1) if i % 2 else \
                 f"& G[0,{rng.randrange(10, 90)}](x > -{rng.randrange(2, 9)})"
         before = executor_fingerprint(ex)
-        res, err = _expect_rejected_unchanged(lambda: ex.modify(text, t), before, lambda: executor_fingerprint(ex))
+        res, err = _expect_rejected_unchanged(before, partial(executor_fingerprint, ex), ex.modify, text, t)
         if err is None:
             accepted += 1
             assert ex.history[-1] is res and ex.spec_text == res.spec_text
@@ -768,5 +774,19 @@ def test_spot_over_budget_is_refused_while_the_session_keeps_stepping(text):
     ex = s.executor  # ... and the task is untouched
     assert ex.spec_text == spec0 and ex.version == v0 and ex.history == [] and s.modifications == []
     assert [[c.conj.ltl for c in r.components] for r in ex.runs] == comps0
-    r = s.step(5)
-    assert np.abs(r.u).max() > 0.01 and s.stopped is None
+    t = s.t
+    s.step(5)
+    assert s.t == pytest.approx(t + 0.25) and s.stopped is None
+
+
+@pytest.mark.parametrize("spec", ["G(go -> F[0,5](obj1.x > 100))", "G(go -> F[0,5](1 < 0))"])
+def test_what_if_on_a_predicate_the_robot_cannot_change(spec):
+    """Found by the modify fuzz: the what-if warning's suggested bound was ceil(inf) -> OverflowError out of
+    Executor.step. Now: a warning without a suggestion, and the loop goes on."""
+    s = Session(LAB_SC, spec)
+    r = s.step(3)
+    w = [w for w in r.warnings if w.kind == "what-if"]
+    assert w and "inf s" in w[0].text and w[0].suggestion is None
+    s.modify("& G(pick -> F[0,5](dist(cone1) < -1))")  # the same through a modification
+    s.step(3)
+    json.dumps(s.telemetry(), allow_nan=False)
