@@ -243,3 +243,28 @@ def test_dragging_an_entity_moves_it_through_the_session(unlocked, console, api)
     console.scene._on_drag("dep2", NS(phase="end", client=client, target=NS(position=np.array([-3.0, 1.0, 0]))))
     assert api.ok("state")["entities"]["dep2"]["x"] == e1["x"]
     api.ok("reset")
+
+
+def test_no_longer_relevant_feedback_with_one_click_suggestion(unlocked, api):
+    """Edit an obligation that is already met: the page shows the core's feedback and its suggestion,
+    and 'Apply suggestion' adds the edit by conjunction."""
+    page = unlocked[0]
+    api.ok("reset")
+    api.ok("modify", spec="& F[0,60](d_obj2 < 1)")
+    met = None
+    for _ in range(60):
+        api.ok("step", n=20)
+        met = next((p for p in api.ok("state")["props"] if p["text"] == "F[0,60](d_obj2 < 1)"), None)
+        if met and met["met_at"] is not None:
+            break
+    assert met and met["met_at"] is not None, met
+    spec = api.ok("state")["spec"]
+    page.locator(SPEC_BOX).fill(spec.replace("F[0,60](d_obj2 < 1)", "F[0,60](d_dep2 < 1)"))
+    page.get_by_role("button", name="Apply", exact=True).click()
+    wait_text(page, "no-longer-relevant")
+    wait_text(page, "modification no longer relevant, add via conjunction")
+    button = page.get_by_role("button", name="Apply suggestion (add via conjunction)")
+    button.click()
+    wait_until(lambda: "conjunction" in api.ok("state")["history"][-1]["kinds"], what="the suggestion applied")
+    assert api.ok("state")["history"][-1]["text"].lstrip().startswith("&")
+    api.ok("reset")
