@@ -509,7 +509,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"retask console: open {app.url}", flush=True)
     print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
     if args.token:
-        print(f"retask console: operator token: {args.token}", flush=True)
+        print("retask console: mutating ops need the operator token (--token; not shown)", flush=True)
     print("retask console: Ctrl-C to quit", flush=True)
     try:
         while True:
