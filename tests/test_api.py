@@ -312,23 +312,49 @@ def test_subscribe_streams_at_least_10_hz_and_unsubscribe_stops(c):
 
 
 def test_clients_that_come_and_go_leak_nothing(app, api_client):
-    base_threads = threading.active_count()
+    """200 clients connect and leave (some mid-request, some subscribed): no connection, asyncio task or
+    thread is left behind."""
+    import asyncio
+
+    def api_tasks() -> int:
+        async def count():
+            return len(asyncio.all_tasks())
+
+        return asyncio.run_coroutine_threadsafe(count(), app.api._loop).result(5)
+
+    def cycles(n: int) -> None:
+        for i in range(n):
+            cl = ApiClient(app.api_url)
+            if i % 3 == 1:
+                cl.ok("subscribe", rate_hz=60)
+                cl.ok("state")
+            elif i % 3 == 2:  # leave in the middle of a request
+                cl.send_raw(json.dumps({"id": 1, "op": "step", "n": 5}))
+            cl.close()
+
+    def settle(base_conn: int) -> None:
+        for _ in range(100):
+            if app.api.connections == base_conn:
+                break
+            time.sleep(0.05)
+        time.sleep(0.2)
+
     base_conn = app.api.connections
-    for i in range(200):
-        cl = ApiClient(app.api_url)
-        if i % 3 == 1:
-            cl.ok("subscribe", rate_hz=60)
-            cl.ok("state")
-        elif i % 3 == 2:  # leave in the middle of a request
-            cl.send_raw(json.dumps({"id": 1, "op": "step", "n": 5}))
-        cl.close()
-    for _ in range(50):
-        if app.api.connections == base_conn:
-            break
-        time.sleep(0.05)
+    cycles(12)  # warm up: the API's worker pool starts its threads on first use
+    settle(base_conn)
+    base_threads = {t.name for t in threading.enumerate()}
+    base_tasks = api_tasks()
+    total0 = app.api.total_connections
+    cycles(200)
+    settle(base_conn)
     assert app.api.connections == base_conn
-    assert threading.active_count() <= base_threads + 4  # + the API worker pool's threads, if new
-    assert app.api.total_connections >= 200
+    assert app.api.total_connections - total0 == 200
+    assert api_tasks() <= base_tasks
+    names = {t.name for t in threading.enumerate()}
+    pool = {n for n in names if re.fullmatch(r"retask-api_\d+", n)}
+    assert len(pool) <= 4  # the API's bounded worker pool
+    new = names - base_threads - pool
+    assert not {n for n in new if n.startswith(("retask", "websockets", "ThreadPool", "asyncio"))}, new
 
 
 # ---------------------------------------------------------------------------------------------- token
