@@ -15,6 +15,7 @@ the Stretch's 0.3 m/s^2 wheel acceleration limit as a disturbance the controller
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 import threading
@@ -377,8 +378,10 @@ class Session:
                 "last_modification": self.modifications[-1] if self.modifications else None,
                 "history": self.modifications[-50:],
                 "automata": snap.get("automata", []),
-                "step_ms": _stats(self._step_ms),
-                "executor_ms": _stats(self._exec_ms),
+                # a recent window: telemetry runs at 20 Hz under the lock, and all of a long run is 200 000
+                # samples (step_stats() has those for the runner's summary)
+                "step_ms": _stats(_recent(self._step_ms)),
+                "executor_ms": _stats(_recent(self._exec_ms)),
                 "attached": w.held,
                 "held": w.held,
                 "placed_on": placed,
@@ -387,6 +390,14 @@ class Session:
                 "stopped": self.stopped,
             }
             return _jsonable(out)
+
+
+TELEMETRY_WINDOW = 2000
+"""Control steps (100 s at 20 Hz) that telemetry's step-time statistics cover."""
+
+
+def _recent(values: deque) -> list[float]:
+    return list(itertools.islice(reversed(values), TELEMETRY_WINDOW))[::-1]  # O(window), not O(len)
 
 
 def _stats(values) -> dict:
