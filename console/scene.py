@@ -568,26 +568,14 @@ class SceneView:
         return out
 
     def _gamma(self, name: str, t: float, pred: Any) -> float | None:
-        """gamma(t) of the proposition's barrier for this predicate, from the executor's schedules.
-
-        Reads core.runtime internals (PropState.schedules keyed by literal): display only, never fatal.
-        """
+        """gamma(t) of the proposition's barrier for this predicate, from the last step's public barrier list
+        (``StepResult.barriers``); None when the predicate has no barrier this step."""
         ex = getattr(self.session, "executor", None)
-        try:
-            st = ex.pstate[name]
-            scheds = list(st.schedules.values())
-            if not scheds:
-                return None
-            p = ex.props[name]
-            for clause in p.function.clauses:
-                for lit in clause:
-                    src = getattr(lit.pred, "pred", None) or getattr(lit.pred, "source", None)
-                    sched = st.schedules.get(id(lit))
-                    if sched is not None and (src is None or src == pred):
-                        return float(sched.gamma(t)[0])
-            return float(scheds[0].gamma(t)[0]) if len(scheds) == 1 else None
-        except Exception:
-            return None
+        last = getattr(ex, "last", None)
+        for b in getattr(last, "barriers", ()) or ():
+            if b.prop == name and b.pred == pred:
+                return float(b.gamma)
+        return None
 
     # ------------------------------------------------------------------ per frame
 

@@ -55,6 +55,8 @@ class PropStatus:
     met_at: float | None
     truth: bool
     violated: bool
+    score: float | None = None
+    """The robustness pickT ranks by: h for a proposition that holds, else its time slack (None: unbounded)."""
 
     def to_dict(self) -> dict:
         def f(v):
@@ -67,7 +69,27 @@ class PropStatus:
             "window": None if self.window is None else [f(self.window[0]), f(self.window[1])],
             "deadline": f(self.deadline), "robustness": f(self.robustness), "slack": f(self.slack),
             "active": self.active, "met_at": f(self.met_at), "truth": self.truth, "violated": self.violated,
+            "score": f(self.score),
         }
+
+
+@dataclass(frozen=True)
+class BarrierStatus:
+    """One barrier row of this step's QP: b = h - gamma(t) >= 0 for one literal of an active proposition.
+    For a planar predicate, {x : h(x) >= gamma} is the current time-varying safe set the console draws."""
+
+    prop: str
+    pred: A.Pred
+    sign: int
+    h: float
+    gamma: float
+    qp_slack: float
+
+    def to_dict(self) -> dict:
+        from core.printer import format_formula
+
+        return {"prop": self.prop, "pred": format_formula(self.pred), "sign": self.sign,
+                "h": round(self.h, 6), "gamma": round(self.gamma, 6), "qp_slack": round(self.qp_slack, 6)}
 
 
 @dataclass(frozen=True)
@@ -82,6 +104,7 @@ class StepResult:
     step_ms: float
     satisfied_so_far: bool
     states: tuple[tuple[tuple[int, ...], ...], ...]
+    barriers: tuple[BarrierStatus, ...] = ()
 
 
 def _warm_budget_worker() -> None:
@@ -414,6 +437,7 @@ class Executor:
                     active.append(partner)
         # generateControl
         rows = []
+        row_meta: list[tuple] = []
         safety_near: list[np.ndarray] = []
         u_nom = np.zeros(len(self.u_min))
         active_set = set(active)
@@ -436,6 +460,7 @@ class Executor:
                 eps = 0.5 * lit.goal
                 key = id(lit)
                 sched: Schedule | None = st.schedules.get(key)
+                row_meta.append((pname, lit, hv, sched if (p.kind in ("F", "U-reach") or t < w[0]) else None))
                 if p.kind in ("F", "U-reach") or t < w[0]:
                     if sched is None:
                         nd = time_needed(hv, eps, a, dr, self.u_min, self.u_max)
@@ -475,33 +500,50 @@ class Executor:
             u_nom = circulate(u_nom, a, self._planar_cols)
         qp: QPResult = generate_control(rows, u_nom, self._qp)
         slack_rows = [(r.prop, float(s)) for r, s in zip(rows, qp.slack) if s > SLACK_TOL]
+        barriers = []
+        for (pname, lit, hv, _sched), slk in zip(row_meta, qp.slack if len(qp.slack) == len(rows) else
+                                                 np.zeros(len(rows))):
+            sched = self.pstate[pname].schedules.get(id(lit))
+            g = sched.gamma(t)[0] if sched is not None else 0.0
+            barriers.append(BarrierStatus(pname, lit.pred.source, lit.sign, hv, g, float(slk)))
         u = qp.u
         if not qp.ok:
             u = np.zeros(len(self.u_min))
         # preFailure
-        statuses = self._statuses(t, rob, score, active_set)
+        statuses = self._statuses(t, rob, score, need, active_set)
         warnings = pre_failure(self, t, x, env, statuses, slack_rows, qp, active_set, literal_data)
         satisfied = self._satisfied()
         res = StepResult(
             t, u, self.followed, tuple(s for s in statuses if s.active), tuple(statuses), warnings,
             qp.status, (time.perf_counter() - t_wall) * 1e3, satisfied,
             tuple(tuple(tuple(sorted(s)) for s in run.states) for run in self.runs),
+            tuple(barriers),
         )
         self.last = res
         return res
 
-    def _statuses(self, t, rob, score, active_set) -> list[PropStatus]:
+    def _statuses(self, t, rob, score, need, active_set) -> list[PropStatus]:
+        """Status of every proposition. ``slack`` is always seconds: the time to spare of a pending
+        obligation (window end - earliest completion at full control), else None."""
         out = []
         for name, p in self.props.items():
             st = self.pstate[name]
             w = self._window(p, st)
             sl = None
-            if name in active_set or (p.kind in ("F", "U-reach") and st.armed_at is not None and st.met_at is None):
-                sc = score(name)
-                sl = None if abs(sc) >= BIG else sc
+            sc = None
+            pending = w is not None and t <= w[1] and st.violated_at is None
+            if p.kind in ("F", "U-reach") and pending and st.met_at is None:
+                sl = w[1] - max(t + need(name), w[0])
+            elif p.kind in ("G", "U-hold") and pending and t < w[0] and rob[name] < 0:
+                sl = w[0] - t - need(name)
+            if sl is not None and not math.isfinite(sl):
+                sl = None
+            if name in active_set or sl is not None:
+                v = score(name)
+                sc = None if abs(v) >= BIG else v
             out.append(PropStatus(
                 name, p.text, p.kind, st.armed_at, w, None if w is None else w[1], rob[name], sl,
-                name in active_set, st.met_at, st.truth, st.violated_at is not None,
+                name in active_set, st.met_at, st.truth, st.violated_at is not None, sc,
             ))
         return out
 

@@ -233,3 +233,20 @@ def test_a_missed_deadline_stays_on_record_after_the_trigger_rearms():
             assert r.props[0].violated and not r.satisfied_so_far
     assert r.props[0].armed_at == pytest.approx(2.0) and not r.props[0].violated  # fresh arming
     assert not r.satisfied_so_far  # but the earlier miss is not forgotten
+
+
+def test_barriers_are_reported_with_a_rising_gamma():
+    ex, trace, res = run("G(alarm -> F[0,7](dist(3,4) < 1))", (-3.0, 4.0), speed=1.0, until=8,
+                         events={(1.0, 1.05): ["alarm"]})
+    before = [r for r in res if r.t < 1.0]
+    assert all(r.barriers == () for r in before)  # nothing armed, nothing to enforce
+    rows = [(r.t, r.barriers[0]) for r in res if r.barriers]
+    assert rows and all(b.prop == res[-1].props[0].name for _, b in rows)
+    gammas = [b.gamma for _, b in rows]
+    assert gammas[0] == pytest.approx(1 - 6.0, abs=1e-6)  # starts at h(x) when the alarm arms it
+    assert all(g2 >= g1 - 1e-12 for g1, g2 in zip(gammas, gammas[1:]))  # and only rises
+    assert all(b.h >= b.gamma - 0.05 for _, b in rows)  # the robot keeps inside the shrinking safe set
+    p = [q for q in res[30].props][0]
+    assert p.slack is not None and p.score is not None  # pending: seconds to spare and the pick score
+    done = res[-1].props[0]
+    assert done.met_at is not None and done.slack is None  # met: no time slack any more
