@@ -43,14 +43,13 @@ def _finite(v: Any) -> float | None:
 def time_slack(p: Any) -> float | None:
     """Seconds to spare of a reach obligation (F or the reach side of U) that is not met yet, else None.
 
-    The core's ``PropStatus.slack`` is a time only in that case; for a met obligation or a hold-type one
-    (G, the hold side of U) it carries h instead, which must not be shown as seconds.
+    The core's ``PropStatus.slack`` is always seconds (None when there is no pending deadline); this keeps
+    the console to reach obligations, the ones a deadline warning is about.
     """
     sl = _finite(_get(p, "slack"))
     if sl is None or _get(p, "kind") not in ("F", "U-reach") or _get(p, "met_at") is not None:
         return None
-    rob = _finite(_get(p, "robustness"))
-    return sl if rob is None or rob < 0 else None
+    return sl
 
 
 def _get(obj: Any, name: str, default: Any = None) -> Any:
