@@ -350,6 +350,59 @@ def test_modify_fuzz_through_the_session_leaves_rejected_edits_without_trace(tmp
     assert logged == accepted  # every accepted modification is in the log, in order, and nothing else
 
 
+def test_modify_fuzz_concurrent_with_the_control_loop(tmp_path):
+    """The console's shape: one thread steps the Session without pause while another feeds it edits (the
+    Spot work off the lock, the switch at a step boundary). Neither sees anything but RetaskError, the
+    loop never stalls on a rejected edit, and the log holds exactly the accepted ones."""
+    rng = random.Random(23)
+    log_path = tmp_path / "concurrent.mcap"
+    log = McapLog(log_path)
+    s = Session(LAB_SC, log=log)
+    s.event("pick")
+    stop = threading.Event()
+    errors: list[BaseException] = []
+    gaps: list[float] = []
+
+    def loop():
+        last = time.perf_counter()
+        try:
+            while not stop.is_set():
+                s.step()
+                now = time.perf_counter()
+                gaps.append(now - last)
+                last = now
+        except BaseException as e:  # reported below
+            errors.append(e)
+
+    th = threading.Thread(target=loop)
+    th.start()
+    accepted, rejected = [], 0
+    try:
+        for _ in range(400):
+            text = modification_corpus(rng, s.executor.spec_text)
+            try:
+                s.modify(text)
+                accepted.append(text)
+            except (SpecError, RetaskError):
+                rejected += 1
+            if len(s.executor.props) > 40:
+                s.modify(COLLECT, replace_spec=True)
+                accepted.append(COLLECT)
+            if errors:
+                break
+    finally:
+        stop.set()
+        th.join(10)
+    log.close()
+    assert errors == [], errors
+    assert len(gaps) > 200 and s.stopped is None
+    # measured up to ~150 ms: parsing a 64 KiB spec (the special inputs) holds the GIL in long C stretches
+    assert max(gaps) < 0.5, f"the control loop stalled {max(gaps):.2f} s"
+    print(f"\nconcurrent: {len(gaps)} steps, max gap {max(gaps) * 1e3:.0f} ms, {len(accepted)} accepted")
+    assert accepted and rejected > 100, (len(accepted), rejected)
+    assert [m["text"] for m in read_log(log_path)["/modification"]] == accepted
+
+
 N_EXECUTOR_EDITS = 800
 
 
