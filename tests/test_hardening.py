@@ -351,7 +351,7 @@ def test_modify_fuzz_through_the_session_leaves_rejected_edits_without_trace(tmp
 
 
 def test_modify_fuzz_concurrent_with_the_control_loop(tmp_path):
-    """The console's shape: one thread steps the Session without pause while another feeds it edits (the
+    """The console's shape: one thread steps the Session at speed while another feeds it edits (the
     Spot work off the lock, the switch at a step boundary). Neither sees anything but RetaskError, the
     loop never stalls on a rejected edit, and the log holds exactly the accepted ones."""
     rng = random.Random(23)
@@ -368,6 +368,9 @@ def test_modify_fuzz_concurrent_with_the_control_loop(tmp_path):
         try:
             while not stop.is_set():
                 s.step()
+                # ~40x real time, as the console's loop: a loop that re-takes the lock back-to-back starves
+                # the other callers (Python's locks are not fair: 0.3-0.9 s per acquisition, measured)
+                time.sleep(0.001)
                 now = time.perf_counter()
                 gaps.append(now - last)
                 last = now
@@ -395,7 +398,7 @@ def test_modify_fuzz_concurrent_with_the_control_loop(tmp_path):
         th.join(10)
     log.close()
     assert errors == [], errors
-    assert len(gaps) > 200 and s.stopped is None
+    assert len(gaps) > 50 and s.stopped is None
     # measured up to ~150 ms: parsing a 64 KiB spec (the special inputs) holds the GIL in long C stretches
     assert max(gaps) < 0.5, f"the control loop stalled {max(gaps):.2f} s"
     print(f"\nconcurrent: {len(gaps)} steps, max gap {max(gaps) * 1e3:.0f} ms, {len(accepted)} accepted")
