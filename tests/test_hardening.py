@@ -124,6 +124,7 @@ def test_spec_fuzz_grammar_walk():
     walk()
     assert tally.n >= N_WALK
     assert tally.ok > N_WALK // 20 and tally.err > N_WALK // 20, vars(tally)
+    print(f"\ngrammar walk: {tally.n} inputs, {tally.ok} valid, slowest {tally.slowest[0] * 1e3:.1f} ms CPU")
 
 
 def test_spec_fuzz_mutations():
@@ -139,6 +140,7 @@ def test_spec_fuzz_mutations():
         check_parse(C.mutate(base, rng), vocab, tally)
     assert tally.n == N_MUTANTS
     assert tally.ok > 100 and tally.err > 1000, vars(tally)
+    print(f"\nmutations: {tally.n} inputs, {tally.ok} valid, slowest {tally.slowest[0] * 1e3:.1f} ms CPU")
 
 
 def test_spec_fuzz_truncations_at_every_offset():
@@ -150,6 +152,7 @@ def test_spec_fuzz_truncations_at_every_offset():
         assert parse(text, vocab)  # the whole file is fine
     assert tally.n == N_TRUNCATIONS
     assert tally.ok > 5  # e.g. collect.stl cut after a whole conjunct line
+    print(f"\ntruncations: {tally.n} inputs, {tally.ok} valid, slowest {tally.slowest[0] * 1e3:.1f} ms CPU")
 
 
 def test_spec_fuzz_random_bytes_and_unicode():
@@ -163,6 +166,7 @@ def test_spec_fuzz_random_bytes_and_unicode():
             text = ALARM[:k] + text + ALARM[k:]
         check_parse(text, rng.choice((LAB, POINT_ROBOT)), tally)
     assert tally.n == N_RANDOM
+    print(f"\nrandom bytes/unicode: {tally.n} inputs, {tally.ok} valid")
 
 
 ACCEPTED = {"long and chain", "long or chain", "max float", "denormal", "huge finite bound", "negative zero bound",
@@ -348,6 +352,8 @@ def test_modify_fuzz_through_the_session_leaves_rejected_edits_without_trace(tmp
     assert {"conjunction", "disjunction", "timing", "predicate"} <= set(kinds), kinds
     logged = [m["text"] for m in read_log(log_path)["/modification"]]
     assert logged == accepted  # every accepted modification is in the log, in order, and nothing else
+    print(f"\nsession modify fuzz: {N_SESSION_EDITS} edits: {len(accepted)} accepted {kinds}, {rejected} rejected, "
+          f"{dry} dry runs, {resets} resets")
 
 
 def test_modify_fuzz_concurrent_with_the_control_loop(tmp_path):
@@ -440,6 +446,7 @@ def test_modify_fuzz_executor_point_robot():
         assert np.all(np.isfinite(st_.u))
         x = x + 0.05 * st_.u
     assert accepted > 50 and rejected > 300, (accepted, rejected)
+    print(f"\nexecutor modify fuzz: {N_EXECUTOR_EDITS} edits: {accepted} accepted, {rejected} rejected")
 
 
 @pytest.mark.parametrize("addition", [
@@ -619,6 +626,7 @@ def test_scenario_mutation_fuzz(tmp_path):
         except Exception as e:
             pytest.fail(f"{type(e).__name__}: {e}\n---\n" + "\n".join(ls))
     assert loaded > 20 and refused > 50, (loaded, refused)
+    print(f"\nscenario fuzz: {loaded} loaded and ran, {refused} refused")
 
 
 @pytest.mark.parametrize("text,where", [
@@ -697,6 +705,7 @@ def test_script_mutation_fuzz(tmp_path):
             except RetaskError as e:  # e.g. a robot start the scenario refuses
                 assert e.message
     assert ok > 50 and bad > 20, (ok, bad)
+    print(f"\nscript fuzz: {ok} loaded ({ran} ran), {bad} refused")
 
 
 # ---------------------------------------------------------------- 4. faults
