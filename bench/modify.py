@@ -55,7 +55,7 @@ def main(argv: list[str]) -> None:
     for name, text, clear in cases:
         best = None
         for i in range(5):
-            ms = timed_modify(f"{text}\n# run {i}", clear)  # a fresh text each time: the parse cache never hits
+            ms = timed_modify(f"{text}\n# {name} run {i}", clear)  # a fresh text each time: the parse cache never hits
             if best is None or ms["total"] < best["total"]:
                 best = ms
         rows.append({"kind": name, "total_ms": best["total"], "find_ms": best.get("find", 0.0),
