@@ -61,8 +61,8 @@ def _valid_edit(rng: random.Random, s: Session) -> tuple[str, bool]:
     r = rng.randrange(5)
     if r == 0 and re.search(r"G\(pick -> F\[0,\d+\]", cur):
         return re.sub(r"G\(pick -> F\[0,\d+\]", f"G(pick -> F[0,{rng.randrange(25, 60)}]", cur, count=1), False
-    if r == 1 and "d_obj < 1" in cur:
-        return cur.replace("d_obj < 1", f"d_obj < {rng.choice(('1.1', '1.2', '0.9'))}", 1), False
+    if r == 1 and re.search(r"\(d_obj < [\d.]+\)", cur):  # the pick obligation's predicate
+        return re.sub(r"\(d_obj < [\d.]+\)", f"(d_obj < {rng.choice(('1', '1.1', '1.2', '0.9'))})", cur, count=1), False
     if r == 2:
         return f"& G[0,{rng.randrange(5, 120)}](dist(cone1) > 0.2)", False
     if r == 3:
@@ -160,7 +160,7 @@ def test_soak_lab_session_with_random_events_and_edits(tmp_path):
     assert sim >= min(SIM_S, MIN_SIM_S), f"only {sim:.0f} s simulated in {wall:.0f} s"
     n_valid = len(accepted) - counts["invalid_accepted"]
     assert n_valid > sim / 30 and counts["invalid"] > sim / 40 and counts["events"] > sim / 30, counts
-    assert counts["valid_refused"] <= n_valid // 10, counts  # the valid edits really are valid
+    assert counts["valid_refused"] == 0, counts  # the valid edits really are valid
     # -- bounded: history, warning log, buffers
     ex = s.executor
     assert len(ex.history) == min(HISTORY_LIMIT, len(accepted))
