@@ -111,11 +111,12 @@ class Session:
         self._fill = world.env_filler(layout)
         self._latched: set[str] = set()
         self._pulses: set[str] = set()
-        self.event_log: list[dict] = []
-        self.moves: list[dict] = []
-        self.world_events: list[WorldEvent] = []
-        self.modifications: list[dict] = []
-        self.feedback: list[dict] = []
+        # bounded: a console runs for days; the MCAP log keeps everything
+        self.event_log: list[dict] = BoundedList(LOG_LIMIT)
+        self.moves: list[dict] = BoundedList(LOG_LIMIT)
+        self.world_events: list[WorldEvent] = BoundedList(LOG_LIMIT)
+        self.modifications: list[dict] = BoundedList(LOG_LIMIT)
+        self.feedback: list[dict] = BoundedList(LOG_LIMIT)
         self.last: StepResult | None = None
         self.last_u = np.zeros(6)
         self.stopped: str | None = None
@@ -390,6 +391,23 @@ class Session:
                 "stopped": self.stopped,
             }
             return _jsonable(out)
+
+
+LOG_LIMIT = 10_000
+"""Most recent entries the Session keeps of each of its event/move/modification/feedback lists."""
+
+
+class BoundedList(list):
+    """A list that forgets its oldest entries beyond ``cap`` (trimmed in chunks, so append stays O(1))."""
+
+    def __init__(self, cap: int):
+        super().__init__()
+        self.cap = cap
+
+    def append(self, item) -> None:  # type: ignore[override]
+        super().append(item)
+        if len(self) > self.cap + self.cap // 4:
+            del self[: len(self) - self.cap]
 
 
 TELEMETRY_WINDOW = 2000

@@ -242,3 +242,13 @@ def test_trace_matches_the_world(lab):
     assert tr.x.shape == (5, 6)
     with pytest.raises(RetaskError):
         Session(lab).trace()
+
+
+def test_session_logs_are_bounded():
+    from sim2d.session import BoundedList
+
+    b = BoundedList(100)
+    for i in range(1000):
+        b.append(i)
+    assert 100 <= len(b) <= 125 and b[-1] == 999 and b[0] >= 875
+    assert b[-10:] == list(range(990, 1000))  # slicing still works for telemetry
