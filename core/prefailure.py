@@ -5,7 +5,8 @@ more", with a suggested bound as ready-to-apply spec text), ``what-if`` (an even
 true now would, if it fired now, arm an obligation that cannot be met), ``qp-slack`` (a barrier needed
 the QP's slack: the bounded control cannot follow it), ``violation`` (a deadline passed or a G/U was
 broken), ``branch`` (the same, in a disjunction's alternative that is not followed while another one still
-holds) and ``solver`` (the QP failed; the robot holds still). Warnings are deduplicated by
+holds), ``barrier`` (a predicate is not finite in this state, so it is left out of the QP) and ``solver``
+(the QP failed; the robot holds still). Warnings are deduplicated by
 (kind, proposition), keep the time they first appeared, and disappear when they no longer hold.
 """
 
@@ -84,9 +85,12 @@ def suggest_bound(ex, pname: str, extra: float) -> tuple[str | None, A.Bound | N
     return format_spec(A.Spec(ex.spec.lets, formula)), new_bound
 
 
-def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_data) -> tuple[Warning, ...]:
+def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_data,
+                bad_rows=frozenset()) -> tuple[Warning, ...]:
     """The paper's preFailure; returns the current (deduplicated) warnings."""
-    raised: list[Warning] = []
+    raised: list[Warning] = [
+        Warning("barrier", p, f"{ex.props[p].text} is not finite in this state (overflow, 0/0 or the like): "
+                "it cannot be enforced", None, t) for p in sorted(bad_rows)]
     followed_props = ex.run_props(ex.runs[ex.followed]) if ex.runs else set()
     for s in statuses:
         p = ex.props[s.name]

@@ -478,7 +478,7 @@ class Executor:
                     # weighted least-effort direction: cheap controls (the arm) before costly ones (base)
                     wa = self._winv * a
                     n2 = float(a @ wa)
-                    if n2 > 1e-12:
+                    if n2 > 1e-12 and math.isfinite(n2) and math.isfinite(hv):
                         u_nom += wa * (NOMINAL_GAIN * (lit.goal - hv) / n2)
         # settle: a just-met F obligation keeps a nominal push (no barrier) for SETTLE_S toward half its goal,
         # so the robot does not stop on the boundary (a grasp needs the arm aligned, not 0.0999 rad off)
@@ -494,10 +494,19 @@ class Executor:
                 if hv < 0.5 * lit.goal:
                     wa = self._winv * a
                     n2 = float(a @ wa)
-                    if n2 > 1e-12:
+                    if n2 > 1e-12 and math.isfinite(n2) and math.isfinite(hv):
                         u_nom += wa * (NOMINAL_GAIN * (lit.goal - hv) / n2)
         for a in safety_near:
             u_nom = circulate(u_nom, a, self._planar_cols)
+        # a predicate that is not finite here (e.g. 10^300 * 10^300, sqrt of a negative) cannot be a barrier:
+        # leave its rows out of the QP (OSQP would refuse the whole problem) and say so
+        bad_rows = {r.prop for r in rows if not (math.isfinite(r.rhs) and np.all(np.isfinite(r.a)))}
+        if bad_rows:
+            keep = [i for i, r in enumerate(rows) if r.prop not in bad_rows]
+            rows = [rows[i] for i in keep]
+            row_meta = [row_meta[i] for i in keep]
+        if not np.all(np.isfinite(u_nom)):
+            u_nom = np.zeros(len(self.u_min))
         qp: QPResult = generate_control(rows, u_nom, self._qp)
         slack_rows = [(r.prop, float(s)) for r, s in zip(rows, qp.slack) if s > SLACK_TOL]
         barriers = []
@@ -511,7 +520,7 @@ class Executor:
             u = np.zeros(len(self.u_min))
         # preFailure
         statuses = self._statuses(t, rob, score, need, active_set)
-        warnings = pre_failure(self, t, x, env, statuses, slack_rows, qp, active_set, literal_data)
+        warnings = pre_failure(self, t, x, env, statuses, slack_rows, qp, active_set, literal_data, bad_rows)
         satisfied = self._satisfied()
         res = StepResult(
             t, u, self.followed, tuple(s for s in statuses if s.active), tuple(statuses), warnings,

@@ -250,3 +250,15 @@ def test_barriers_are_reported_with_a_rising_gamma():
     assert p.slack is not None and p.score is not None  # pending: seconds to spare and the pick score
     done = res[-1].props[0]
     assert done.met_at is not None and done.slack is None  # met: no time slack any more
+
+
+def test_a_non_finite_predicate_is_left_out_of_the_qp_with_a_warning(capfd):
+    ex = Executor(parse("F[0,9](x > 2) & F[0,5](10 ^ 300 * 10 ^ 300 < x)"), POINT_ROBOT, PointRobot())
+    x = np.zeros(2)
+    for k in range(40):
+        r = ex.step(k * DT, x, np.zeros(0), set())
+        x = x + DT * r.u
+    assert any(w.kind == "barrier" and "not finite" in w.text for w in r.warnings)
+    assert not any(w.kind == "solver" for w in r.warnings)
+    assert x[0] > 0.5  # the finite obligation is still pursued
+    assert "ERROR" not in capfd.readouterr().err  # OSQP never saw the bad row
