@@ -585,9 +585,31 @@ def _syntax_error(e: UnexpectedInput, text: str, source: str) -> SpecError:
     if isinstance(e, UnexpectedCharacters):
         pos = Pos(e.line, e.column)
         ch = text[e.pos_in_stream] if 0 <= e.pos_in_stream < len(text) else "?"
-        return _located(f"unexpected character {ch!r}", pos, text, source, None)
+        hint = _lookalike(ch)
+        msg = f"unexpected character {ch!r}" + (f"; did you mean {hint!r}? (specs are plain ASCII)" if hint else "")
+        return _located(msg, pos, text, source, None)
     pos = _end_pos(text)
     return _located("unexpected end of the spec", pos, text, source, None)
+
+
+_CONFUSABLE = {
+    "∧": "&", "∨": "|", "¬": "!", "→": "->", "⇒": "=>", "≤": "<=", "≥": ">=", "−": "-", "–": "-", "—": "-",
+    "□": "G", "◇": "F", "а": "a", "е": "e", "о": "o", "р": "p", "с": "c", "х": "x", "у": "y", "і": "i",
+    "А": "A", "В": "B", "Е": "E", "К": "K", "М": "M", "Н": "H", "О": "O", "Р": "P", "С": "C", "Т": "T",
+    "Х": "X", "α": "a", "ο": "o", "ρ": "p", "Α": "A", "Β": "B", "Ε": "E", "Ο": "O", "Ρ": "P", "Τ": "T",
+    "“": '"', "”": '"', "‘": "'", "’": "'",
+}
+
+
+def _lookalike(ch: str) -> str | None:
+    """The ASCII an operator probably meant: the paper's symbols (∧ ∨ → ≤ □ ◇) pasted in, full-width or
+    Cyrillic/Greek look-alike letters."""
+    if ch in _CONFUSABLE:
+        return _CONFUSABLE[ch]
+    import unicodedata
+
+    nf = unicodedata.normalize("NFKC", ch)
+    return nf if nf != ch and nf.isascii() and nf.isprintable() else None
 
 
 def _located(msg: str, pos: Pos | None, text: str, source: str, expected: str | None) -> SpecError:

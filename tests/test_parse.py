@@ -583,3 +583,16 @@ def test_parse_is_cached_but_errors_are_not():
     for _ in range(2):
         with pytest.raises(SpecError):
             parse("G[0,1](zz < 1)")
+
+
+@pytest.mark.parametrize("text, col, meant", [
+    ("G(alarm → F[0,7](x < 1))", 9, "->"),
+    ("Ｆ[0,1](x < 1)", 1, "F"),
+    ("F[0,1](x ≤ 1)", 10, "<="),
+    ("F[0,1](\u0445 < 1)", 8, "x"),  # Cyrillic ha
+    ("F[0,1](x < 1) ∧ F[0,2](y < 1)", 15, "&"),
+])
+def test_lookalike_characters_get_a_hint(text, col, meant):
+    with pytest.raises(SpecError) as ei:
+        parse(text)
+    assert ei.value.column == col and f"did you mean {meant!r}" in ei.value.message
