@@ -2,18 +2,35 @@
 
 Exit 0 when valid; exit 2 on a bad spec, printing ``FILE:LINE:COL: message``, the offending line with a
 caret, and what was expected. ``--scenario FILE`` checks against that scenario's vocabulary (names of
-state, entities and lets); without it the built-in point-robot vocabulary (state ``x``, ``y``) is used.
+state, entities and lets); without it, the scenario the spec names in a leading ``# scenario: PATH``
+comment, else the built-in point-robot vocabulary (state ``x``, ``y``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import sys
 import time
 
 from core.errors import RetaskError, SpecError
 from core.vocabulary import POINT_ROBOT, Vocabulary
+
+
+_DIRECTIVE = re.compile(r"^\s*#\s*scenario:\s*(\S+)\s*$")
+
+
+def declared_scenario(text: str, spec_path: str | None) -> str | None:
+    """A spec may name the world it is written for in a leading comment ``# scenario: PATH`` (relative to
+    the spec file), so ``retask check static/specs/collect.stl`` needs no ``--scenario``."""
+    for line in text.splitlines()[:10]:
+        m = _DIRECTIVE.match(line)
+        if m:
+            base = os.path.dirname(spec_path) if spec_path else "."
+            return os.path.normpath(os.path.join(base, m.group(1)))
+    return None
 
 
 def _vocabulary(path: str | None) -> Vocabulary:
@@ -72,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
               if args.json else msg, file=sys.stdout if args.json else sys.stderr)
         return 2
     try:
-        vocab = _vocabulary(args.scenario)
+        scenario = args.scenario or declared_scenario(text, None if args.spec == "-" else args.spec)
+        vocab = _vocabulary(scenario)
         out = check_text(text, vocab, source)
     except SpecError as exc:
         if args.json:

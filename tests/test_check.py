@@ -25,8 +25,15 @@ def test_collect_against_the_lab_scenario(capsys):
     assert pick["trigger"] == "pick" and pick["bound"] == [0.0, 30.0]
 
 
-def test_collect_needs_the_scenario_names(capsys):
-    assert main(["static/specs/collect.stl", "--json"]) == 2  # the point robot has no d_obj
+def test_collect_needs_the_scenario_names(capsys, tmp_path):
+    # the shipped file names its scenario in a leading comment, so it checks as it is
+    assert main(["static/specs/collect.stl", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["events"] == ["pick"]
+    # without that comment it is checked against the point robot, which has no d_obj
+    bare = tmp_path / "collect.stl"
+    bare.write_text("\n".join(ln for ln in open("static/specs/collect.stl").read().splitlines()
+                              if not ln.startswith("# scenario:")))
+    assert main([str(bare), "--json"]) == 2
     err = json.loads(capsys.readouterr().out)["error"]
     assert err["line"] == 6 and "d_obj" in err["message"]
 
