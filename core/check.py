@@ -18,7 +18,6 @@ import time
 from core.errors import RetaskError, SpecError
 from core.vocabulary import POINT_ROBOT, Vocabulary
 
-
 _DIRECTIVE = re.compile(r"^\s*#\s*scenario:\s*(\S+)\s*$")
 
 
