@@ -647,6 +647,22 @@ def _publish(ltl: str, norm: str, aut: Automaton | None) -> None:
         ev.set()
 
 
+def _cached_or_claim(ltl: str, max_states: int | None, wait_s: float | None):
+    """``(automaton, norm, formula)`` from the cache, or ``(None, norm, formula)`` once this thread has
+    claimed the translation; waits (at most ``wait_s``) while another thread translates the same formula."""
+    while True:
+        hit, norm, f = _lookup(ltl)
+        if hit is None:
+            hit, ev = _claim(ltl, norm)
+            if hit is None and ev is None:
+                return None, norm, f
+        if hit is not None:
+            _check_size(hit, ltl, max_states, None)
+            return hit, norm, f
+        if not ev.wait(wait_s):
+            raise RetaskError(f"translation of {ltl!r} did not finish within {wait_s:g} s", kind="budget")
+
+
 def translate(ltl: str, *, timeout_s: float | None = None, max_states: int | None = None) -> Automaton:
     """LTL text -> transition-based Büchi :class:`Automaton` (deterministic when Spot can), cached.
 
@@ -658,18 +674,9 @@ def translate(ltl: str, *, timeout_s: float | None = None, max_states: int | Non
     """
     if timeout_s is not None:
         return translate_with_budget(ltl, timeout_s, max_states)
-    while True:
-        hit, norm, f = _lookup(ltl)
-        if hit is not None:
-            _check_size(hit, ltl, max_states, None)
-            return hit
-        hit, ev = _claim(ltl, norm)
-        if hit is not None:
-            _check_size(hit, ltl, max_states, None)
-            return hit
-        if ev is None:
-            break
-        ev.wait()
+    hit, norm, f = _cached_or_claim(ltl, max_states, None)
+    if hit is not None:
+        return hit
     aut = None
     try:
         t0 = time.perf_counter()
@@ -818,19 +825,9 @@ def translate_with_budget(ltl: str, timeout_s: float, max_states: int | None = N
     timeout (call :func:`start_budget_worker` early). Safe to call from any thread; the wait releases the GIL.
     """
     global _worker
-    while True:
-        hit, norm, _f = _lookup(ltl)
-        if hit is not None:
-            _check_size(hit, ltl, max_states, None)
-            return hit
-        hit, ev = _claim(ltl, norm)
-        if hit is not None:
-            _check_size(hit, ltl, max_states, None)
-            return hit
-        if ev is None:
-            break
-        if not ev.wait(timeout_s):
-            raise RetaskError(f"translation of {ltl!r} did not finish within {timeout_s:g} s", kind="budget")
+    hit, norm, _f = _cached_or_claim(ltl, max_states, timeout_s)
+    if hit is not None:
+        return hit
     aut = None
     try:
         deadline = time.monotonic() + timeout_s
