@@ -399,8 +399,9 @@ DISJ_COMPARE_MAX = 4
 _LIT = re.compile(r"(!?)\b(e_[A-Za-z0-9_]+|[po]\d+)\b")
 
 
-def _readable_word(ex, word: str, props: dict, observations: dict) -> str:
-    """Spot's ``prefix; cycle{...}`` word over abstract APs, in the operator's terms."""
+def _readable_word(ex, word: str, props: dict, observations: dict, focus: set[str] | None = None) -> str:
+    """Spot's ``prefix; cycle{...}`` word over abstract APs, in the operator's terms; with ``focus``, only the
+    literals over those APs (the added part's), the rest being whatever the running spec does."""
 
     def lit(m: re.Match) -> str:
         neg, name = m.group(1) == "!", m.group(2)
@@ -418,10 +419,13 @@ def _readable_word(ex, word: str, props: dict, observations: dict) -> str:
     def letter(part: str) -> str:
         seen: list[str] = []
         for lt in part.split(" & "):
+            m = _LIT.search(lt)
+            if focus is not None and m is not None and m.group(2) not in focus:
+                continue
             r = _LIT.sub(lit, lt.strip())
             if r not in seen:
                 seen.append(r)
-        return ", ".join(seen)
+        return ", ".join(seen) or "anything"
 
     out = []
     for step in word.split(";"):
@@ -446,9 +450,13 @@ def explain(ex, pm: PreparedModification, timeout_s: float = 2.0) -> Feedback | 
     observations = dict(ex.observations)
     added_and: list[str] = []
     added_or: list[list[str]] = []
+    focus: set[str] = set()
     for add, prepared, _comps in pm.additions:
         props.update({p.name: p for p in prepared.props})
         observations.update({o.name: o for o in prepared.observations})
+        focus.update(p.name for p in prepared.props)
+        focus.update(o.name for o in prepared.observations)
+        focus.update(f"e_{e}" for e in prepared.events)
         if add.op == "&":
             added_and.extend(c.ltl for c in prepared.disjuncts[0])
             for r in new:
@@ -476,6 +484,9 @@ def explain(ex, pm: PreparedModification, timeout_s: float = 2.0) -> Feedback | 
                                     "its propositions) as the running one")
     head = ("now rejected (the running spec accepted it)" if ops == {"&"} else
             "now also accepted" if ops == {"|"} else "accepted by exactly one of the old and the new spec")
+    if ops == {"&"}:  # the running spec's literals are noise here: it accepted the word either way
+        return Feedback("language", f"Spot: {head}: {_readable_word(ex, word, props, observations, focus)}, "
+                                    "whatever the running spec's own obligations do")
     return Feedback("language", f"Spot: {head}: {_readable_word(ex, word, props, observations)}")
 
 
