@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import ipaddress
 import logging
 import math
@@ -506,6 +507,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"retask console: cannot bind {args.host}: {e.strerror or e}", file=sys.stderr)
         app.stop()
         return 1
+    # everything loaded so far (Spot, the URDF meshes, viser) lives for the whole run: move it out of the
+    # collector's reach, so the generation-2 collections the control loop pays for stay short
+    gc.collect()
+    gc.freeze()
     print(f"retask console: open {app.url}", flush=True)
     print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
     if args.token:
