@@ -417,7 +417,7 @@ class SceneView:
         )
         cam = self.server.initial_camera
         cam.look_at = (w / 2, h / 2, 0.0)
-        cam.position = (w / 2, -0.35 * h, 0.7 * max(w, h))
+        cam.position = (w / 2, -0.3 * h, 0.6 * max(w, h))  # the whole arena, filling the view
         cam.up = (0.0, 0.0, 1.0)
         # floor lines every 0.5 m (darker every metre) as plain line segments: viser's shader grid makes
         # software-WebGL browsers (headless, GPU-less laptops) unresponsive for many seconds
