@@ -315,6 +315,8 @@ class ControlLoop:
                 if self._mode != RUNNING:
                     continue
                 self._step_once()
+            if not self.realtime:
+                time.sleep(0)  # let an operator's modify/telemetry take the session lock between steps
             next_due += self.dt
             lag = time.monotonic() - next_due
             if lag > self.max_lag_steps * self.dt:
