@@ -372,6 +372,7 @@ class Session:
                 "active": [p.to_dict() for p in r.active] if r else [],
                 "props": [p.to_dict() for p in r.props] if r else [],
                 "warnings": [wn.to_dict() for wn in r.warnings] if r else [],
+                "barriers": [b.to_dict() for b in getattr(r, "barriers", ())] if r else [],
                 "followed": r.followed if r else 0,
                 "qp_status": r.qp_status if r else None,
                 "satisfied_so_far": r.satisfied_so_far if r else True,

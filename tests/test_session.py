@@ -252,3 +252,17 @@ def test_session_logs_are_bounded():
         b.append(i)
     assert 100 <= len(b) <= 125 and b[-1] == 999 and b[0] >= 875
     assert b[-10:] == list(range(990, 1000))  # slicing still works for telemetry
+
+
+def test_telemetry_carries_the_barriers_of_the_last_step():
+    from sim2d.scenario import load_scenario
+    from sim2d.session import Session
+
+    s = Session(load_scenario("static/scenarios/lab.toml"))
+    s.step()
+    assert s.telemetry()["barriers"] == []  # nothing armed yet
+    s.event("pick")
+    s.step(3)
+    bars = s.telemetry()["barriers"]
+    assert bars and all(b["pred"] == "d_obj < 1" for b in bars)
+    assert bars[0]["gamma"] <= bars[0]["h"] + 1e-6
