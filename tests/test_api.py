@@ -339,7 +339,15 @@ def test_clients_that_come_and_go_leak_nothing(app, api_client):
             time.sleep(0.05)
         time.sleep(0.2)
 
-    base_conn = app.api.connections
+    def steady() -> int:  # connections of earlier tests may still be closing: wait for a stable count
+        last, since = app.api.connections, time.monotonic()
+        while time.monotonic() - since < 0.5:
+            time.sleep(0.05)
+            if app.api.connections != last:
+                last, since = app.api.connections, time.monotonic()
+        return last
+
+    base_conn = steady()
     cycles(12)  # warm up: the API's worker pool starts its threads on first use
     settle(base_conn)
     base_threads = {t.name for t in threading.enumerate()}
@@ -347,7 +355,7 @@ def test_clients_that_come_and_go_leak_nothing(app, api_client):
     total0 = app.api.total_connections
     cycles(200)
     settle(base_conn)
-    assert app.api.connections == base_conn
+    assert app.api.connections <= base_conn  # none left behind (fewer: an older one finished closing)
     assert app.api.total_connections - total0 == 200
     assert api_tasks() <= base_tasks
     names = {t.name for t in threading.enumerate()}

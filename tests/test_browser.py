@@ -62,8 +62,13 @@ def pages(console):
             page.add_init_script(RAF_THROTTLE)
             page.goto(console.url)
             out.append(page)
-        for page in out:
-            wait_ready(page)
+        for i, page in enumerate(out):
+            try:
+                wait_ready(page)
+            except Exception:
+                ARTIFACTS.mkdir(parents=True, exist_ok=True)
+                page.screenshot(path=str(ARTIFACTS / f"setup-page{i}.png"), full_page=True)
+                raise
         yield out
         browser.close()
 
@@ -98,7 +103,13 @@ def wait_ready(page) -> None:
     page.get_by_text("Connecting...").wait_for(state="hidden", timeout=60_000)
     page.locator("canvas").first.wait_for(state="visible", timeout=60_000)
     page.locator("[data-testid=retask-running-spec]").wait_for(timeout=60_000)
-    page.get_by_role("button", name="Load running spec").click(trial=True, timeout=60_000)
+    # visible and enabled, not a trial click: that also waits for the button to stop moving, which a
+    # panel whose status lines rewrap as the clock runs may not do for a long time on a starved page
+    button = page.get_by_role("button", name="Load running spec")
+    button.wait_for(state="visible", timeout=60_000)
+    deadline = time.monotonic() + 60
+    while not button.is_enabled() and time.monotonic() < deadline:
+        time.sleep(0.1)
 
 
 def running_spec(page) -> str:
