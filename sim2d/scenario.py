@@ -127,12 +127,16 @@ class _Reader:
 
     def _lookup(self, data: dict, key: str, required: bool, prefix: str = ""):
         node = data
+        walked: list[str] = []
         for part in key.split("."):
-            if not isinstance(node, dict) or part not in node:
+            if not isinstance(node, dict):  # e.g. ``arena = 6`` where [arena] is a table
+                raise self.err(_join(prefix, ".".join(walked)), f"expected a table, got {type(node).__name__}")
+            if part not in node:
                 if required:
                     raise self.err(_join(prefix, key), "missing key")
                 return None
             node = node[part]
+            walked.append(part)
         return node
 
     def number(

@@ -524,7 +524,7 @@ _NO_WALLS = ("[[walls]]\na = [3.0, 0.0]\nb = [3.0, 2.0]\n", "")
     ((_NO_WALLS, ('name = "mini"', 'name = "mini"\nwalls = 3')), None, "walls", "array of tables"),
     ((_NO_WALLS, ('name = "mini"', 'name = "mini"\nwalls = [1, 2]')), None, "walls[0]", "expected a table"),
     ((("[arena]\nwidth = 6.0\nheight = 4.0\n", ""), ('name = "mini"', 'name = "mini"\narena = 6')), None,
-     "arena.width", "missing key"),
+     "arena", "expected a table"),
     ("height = 4.0", "height = nan", "arena.height", "finite"),
     ("height = 4.0", 'height = "4"', "arena.height", "expected a number"),
     ("z = 0.4", "z = nan", "entities.obj1.z", "finite"),

@@ -190,3 +190,14 @@ def test_extends_overrides_and_inherits(tmp_path):
     sc = load_scenario(p)
     assert sc.name == "child" and sc.robot.x == 4.5 and sc.robot.y == 3.0 and len(sc.entities) == 2
     assert sc.spec_text.startswith("G(pick")
+
+
+def test_a_scalar_where_a_table_belongs_is_named(tmp_path):
+    from core.errors import RetaskError
+    from sim2d.scenario import load_scenario
+
+    f = tmp_path / "s.toml"
+    f.write_text('name = "x"\narena = 6\n[robot]\nx = 1\ny = 1\n')
+    with pytest.raises(RetaskError) as ei:
+        load_scenario(f)
+    assert "arena: expected a table, got int" in str(ei.value)
