@@ -720,10 +720,19 @@ for line in sys.stdin:
                 total = acc if total is None else spot.product_or(total, acc)
             return total
         try:
-            a, b = build(req["a"]), build(req["b"])
             mode = req.get("mode")
+            a = build(req["a"])
+            b = None if mode == "minus_conj" else build(req["b"])
             if mode == "minus":  # a word of a that b rejects: complement only b (small, usually deterministic)
                 w = a.intersecting_word(spot.complement(b))
+            elif mode == "minus_conj":  # b is one conjunction: not-b is "some conjunct fails", and each
+                w = None                # conjunct is small, so complement them one at a time
+                keep = []               # the word's letters use these automata's BDD variables: keep them
+                for f in req["b"][0]:
+                    keep.append(spot.complement(spot.translate(f, "Buchi", "deterministic", "high")))
+                    w = a.intersecting_word(keep[-1])
+                    if w is not None:
+                        break
             else:
                 w = a.exclusive_word(b)
             if w is not None:
@@ -875,7 +884,8 @@ def exclusive_word_with_budget(a: list[list[str]], b: list[list[str]], timeout_s
     """A word accepted by exactly one of two specs, each given as a disjunction (outer list) of conjunctions
     (inner lists) of LTL formulas (Spot's word syntax), computed in the helper process under a time budget
     from per-formula translations and products; None when the languages are equal. ``mode="minus"``: a word
-    of a that b rejects (only b is complemented), None if a is contained in b.
+    of a that b rejects (only b is complemented), None if a is contained in b; ``mode="minus_conj"``: the
+    same for a b that is a single conjunction, complementing its conjuncts one by one.
     Raises RetaskError(kind="budget") on timeout."""
     global _worker
     with _worker_lock:

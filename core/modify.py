@@ -395,11 +395,13 @@ def _relevance(ex, pm: PreparedModification, reach: frozenset[str]):
 
 
 DISJ_COMPARE_MAX = 4
-"""Largest number of components a disjunction's language comparison is attempted for."""
+"""Largest number of components a language comparison against several running automata is attempted for
+(one running automaton is compared conjunct by conjunct, which stays cheap)."""
 _LIT = re.compile(r"(!?)\b(e_[A-Za-z0-9_]+|[po]\d+)\b")
 
 
-def _readable_word(ex, word: str, props: dict, observations: dict, focus: set[str] | None = None) -> str:
+def _readable_word(ex, word: str, props: dict, observations: dict, focus: set[str] | None = None,
+                   tag: set[str] | None = None) -> str:
     """Spot's ``prefix; cycle{...}`` word over abstract APs, in the operator's terms; with ``focus``, only the
     literals over those APs (the added part's), the rest being whatever the running spec does."""
 
@@ -412,9 +414,10 @@ def _readable_word(ex, word: str, props: dict, observations: dict, focus: set[st
         p = props.get(name)
         if p is None:
             return ("!" if neg else "") + name
+        text = p.text + (" (new alternative)" if tag and name in tag else "")
         if p.kind in ("F", "U-reach"):
-            return f"{p.text} {'not yet met' if neg else 'met'}"
-        return f"{p.text} {'broken' if neg else 'holds'}"
+            return f"{text} {'not yet met' if neg else 'met'}"
+        return f"{text} {'broken' if neg else 'holds'}"
 
     def letter(part: str) -> str:
         seen: list[str] = []
@@ -465,7 +468,7 @@ def explain(ex, pm: PreparedModification, timeout_s: float = 2.0) -> Feedback | 
             added_or.extend([c.ltl for c in d] for d in prepared.disjuncts)
             new.extend([c.ltl for c in d] for d in prepared.disjuncts)
     ops = {a.op for a, _, _ in pm.additions}
-    if ops != {"&"} and sum(map(len, runs)) + sum(map(len, added_or)) > DISJ_COMPARE_MAX:
+    if ops != {"&"} and len(runs) > 1 and sum(map(len, runs)) + sum(map(len, added_or)) > DISJ_COMPARE_MAX:
         # measured: complementing a product of five deterministic components and checking emptiness
         # against another takes far beyond the budget; not worth the operator's wait
         return Feedback("language", "language comparison skipped: the disjunction is too large to compare "
@@ -473,7 +476,9 @@ def explain(ex, pm: PreparedModification, timeout_s: float = 2.0) -> Feedback | 
     try:
         if ops == {"&"}:  # new = old & added: what the old accepted and the added part rejects
             word = exclusive_word_with_budget(runs, [added_and], timeout_s, mode="minus")
-        elif ops == {"|"}:  # new = old | added: what the added part accepts and the old rejected
+        elif ops == {"|"} and len(runs) == 1:  # new = old | added: what the added part accepts and the old
+            word = exclusive_word_with_budget(added_or, runs, timeout_s, mode="minus_conj")  # rejected
+        elif ops == {"|"}:
             word = exclusive_word_with_budget(added_or, runs, timeout_s, mode="minus")
         else:
             word = exclusive_word_with_budget(runs, new, timeout_s)
@@ -487,7 +492,7 @@ def explain(ex, pm: PreparedModification, timeout_s: float = 2.0) -> Feedback | 
     if ops == {"&"}:  # the running spec's literals are noise here: it accepted the word either way
         return Feedback("language", f"Spot: {head}: {_readable_word(ex, word, props, observations, focus)}, "
                                     "whatever the running spec's own obligations do")
-    return Feedback("language", f"Spot: {head}: {_readable_word(ex, word, props, observations)}")
+    return Feedback("language", f"Spot: {head}: {_readable_word(ex, word, props, observations, tag=focus)}")
 
 
 def inherit_pending(ex, prepared: Prepared, run, old_triggers: dict) -> list[str]:

@@ -255,7 +255,24 @@ def test_validate_asks_spot_what_the_edit_changes():
     disj = ex.modify("| G(alarm -> F[0,15](dist(0,4) < 1))", 0.05, dry_run=True)
     lang = [f for f in disj.feedback if f.kind == "language"]
     assert "now also accepted" in lang[0].text and "alarm" in lang[0].text
-    assert "F[0,15](dist(0, 4) < 1) met" in lang[0].text and "F[0,7](dist(3, 4) < 1) not yet met" in lang[0].text
+    assert "F[0,15](dist(0, 4) < 1) (new alternative) met" in lang[0].text
+    assert "F[0,7](dist(3, 4) < 1) not yet met" in lang[0].text
     timing = ex.modify("G(alarm -> F[0,9](dist(3,4) < 1))", 0.05, dry_run=True)
     assert not any(f.kind == "language" for f in timing.feedback)  # same LTL: nothing to compare
     assert len(ex.runs) == 1 and ex.spec == parse(ALARM)  # dry runs changed nothing
+
+
+def test_validate_compares_a_disjunction_against_a_large_running_spec():
+    from sim2d.scenario import load_scenario
+    from sim2d.stretch import StretchModel
+
+    sc = load_scenario("static/scenarios/lab.toml")
+    v = sc.vocabulary
+    ex = Executor(parse(open("static/specs/collect.stl").read(), v), v, StretchModel())
+    x = np.array([11.0, 7.0, 0.0, 0.1, 0.8, 6.0])
+    env = v.env_vector({e.name: {"x": e.x, "y": e.y, "z": e.z} for e in sc.entities})
+    ex.step(0.0, x, env, set())
+    res = ex.modify("| " + open("static/specs/collect_dep2.stl").read(), dry_run=True)
+    lang = [f for f in res.feedback if f.kind == "language"]
+    assert lang and "now also accepted" in lang[0].text  # five components: compared conjunct by conjunct
+    assert "(new alternative)" in lang[0].text
