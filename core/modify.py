@@ -23,7 +23,7 @@ from core import ast as A
 from core.errors import RetaskError, SpecError
 from core.parse import parse
 from core.predicates import Scope
-from core.prep import Path, Prepared, node_at, prep_spec, state_function
+from core.prep import Path, Prepared, prep_spec, state_function
 from core.printer import format_expr, format_formula, format_spec
 
 # ---------------------------------------------------------------- values
@@ -316,8 +316,6 @@ def prepare(ex, text: str, *, replace_spec: bool = False) -> PreparedModificatio
     scope = Scope.for_spec(new_spec, ex.vocab)
     if replace_spec:
         ms["find"] = (time.perf_counter() - t0) * 1e3
-        from core.prep import NameAllocator  # noqa: F401  (names keep coming from the executor's allocator)
-
         prepared = prep_spec(new_spec.formula, scope, ex._alloc)
         comps = ex.translate_prepared(prepared, ms, budgeted=True)
         return PreparedModification(version, new_spec, scope, None, (), (), (prepared, comps), ms)
@@ -655,7 +653,3 @@ def _record(ex, res: ModifyResult) -> None:
     ex.history.append(res)
     if len(ex.history) > ex.options.history_limit:
         del ex.history[: len(ex.history) - ex.options.history_limit]
-
-
-def node_text(formula: A.Spec_, path: Path) -> str:
-    return format_formula(node_at(formula, path))

@@ -86,7 +86,7 @@ def suggest_bound(ex, pname: str, extra: float) -> tuple[str | None, A.Bound | N
 
 
 def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_data,
-                bad_rows=frozenset()) -> tuple[Warning, ...]:
+                bad_rows=frozenset(), satisfied: bool = True) -> tuple[Warning, ...]:
     """The paper's preFailure; returns the current (deduplicated) warnings."""
     raised: list[Warning] = [
         Warning("barrier", p, f"{ex.props[p].text} is not finite in this state (overflow, 0/0 or the like): "
@@ -96,7 +96,7 @@ def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_dat
         p = ex.props[s.name]
         if s.violated:
             what = "missed its deadline" if p.kind in ("F", "U-reach") else "was violated"
-            if s.name not in followed_props and ex._satisfied():
+            if s.name not in followed_props and satisfied:
                 # a disjunction's alternative that is no longer needed: say so, but it is no failure
                 raised.append(Warning("branch", s.name, f"alternative not taken: {p.text} {what}; the task "
                                       "continues on the other alternative", None, t))

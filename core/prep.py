@@ -61,32 +61,14 @@ class StateFunction:
                 best = r
         return best
 
-    def evaluate(self, x, env) -> tuple[float, bool]:
-        """Robustness, and whether some clause holds with every literal at least half its goal inside
-        (the margin the runtime wants before it calls an F obligation met)."""
-        best = -float("inf")
-        deep = False
-        for clause in self.clauses:
-            r = float("inf")
-            ok = True
-            for lit in clause:
-                v = lit.sign * lit.pred.value(x, env)
-                if v < r:
-                    r = v
-                if v < 0.5 * lit.goal:
-                    ok = False
-            if r > best:
-                best = r
-            deep = deep or ok
-        return best, deep
-
-    def best_clause(self, x, env) -> tuple[Literal, ...]:
+    def best(self, x, env) -> tuple[float, tuple[Literal, ...]]:
+        """Robustness and the clause that attains it (the one the barriers enforce), in one pass."""
         best, arg = -float("inf"), self.clauses[0]
         for clause in self.clauses:
             r = min(lit.sign * lit.pred.value(x, env) for lit in clause)
             if r > best:
                 best, arg = r, clause
-        return arg
+        return best, arg
 
 
 @dataclass(frozen=True)

@@ -122,6 +122,7 @@ class Component:
         self.conj = conj
         real = {f"c{i}": n for i, n in enumerate(conj.names)}
         self.names = tuple(real[a] for a in aut.aps)
+        self._real = dict(zip(aut.aps, self.names))
         self.bits = tuple((1 << i, n) for i, n in enumerate(self.names))
         self.unc_mask = sum(b for b, n in self.bits if not n.startswith("p"))
         self.props = tuple(n for n in self.names if n.startswith("p"))
@@ -145,11 +146,7 @@ class Component:
 
     def reachable_names(self, states: frozenset[int]) -> frozenset[str]:
         """Real names of APs that appear (with either sign) on an edge reachable from ``states``."""
-        out = 0
-        for s in self.aut.reachable(states):
-            for e in self.aut.edges_from(s):
-                out |= e.pos | e.neg
-        return frozenset(n for b, n in self.bits if out & b)
+        return frozenset(self._real[lit.lstrip("!")] for lit in self.aut.reachable_literals(states))
 
 
 @dataclass
@@ -327,9 +324,10 @@ class Executor:
             ts.prev = v
         # controlled propositions: window semantics (F latched once met)
         rob: dict[str, float] = {}
+        clauses: dict[str, tuple] = {}
         for name, p in self.props.items():
             st = self.pstate[name]
-            h = p.function.robustness(x, env)
+            h, clauses[name] = p.function.best(x, env)
             rob[name] = h
             w = self._window(p, st)
             if p.kind in ("F", "U-reach"):
@@ -368,8 +366,7 @@ class Executor:
         def literal_data(pname: str):
             d = grads.get(pname)
             if d is None:
-                p = self.props[pname]
-                clause = p.function.best_clause(x, env)
+                clause = clauses[pname]  # the clause the robustness came from, evaluated once this step
                 d = []
                 for lit in clause:
                     hv, gr = lit.pred.value_grad(x, env)
@@ -520,8 +517,9 @@ class Executor:
             u = np.zeros(len(self.u_min))
         # preFailure
         statuses = self._statuses(t, rob, score, need, active_set)
-        warnings = pre_failure(self, t, x, env, statuses, slack_rows, qp, active_set, literal_data, bad_rows)
         satisfied = self._satisfied()
+        warnings = pre_failure(self, t, x, env, statuses, slack_rows, qp, active_set, literal_data, bad_rows,
+                               satisfied)
         res = StepResult(
             t, u, self.followed, tuple(s for s in statuses if s.active), tuple(statuses), warnings,
             qp.status, (time.perf_counter() - t_wall) * 1e3, satisfied,
@@ -568,7 +566,8 @@ class Executor:
 
     # ------------------------------------------------------------ modifications (core.modify)
 
-    def prepare(self, text: str, t: float | None = None, *, replace_spec: bool = False):
+    def prepare(self, text: str, *, replace_spec: bool = False):
+        """Parse, findMods and translate (mutates nothing; call it off the control loop)."""
         from core.modify import prepare
 
         return prepare(self, text, replace_spec=replace_spec)
@@ -579,8 +578,7 @@ class Executor:
         with self._lock:
             return apply(self, prepared, self.t if t is None else t)
 
-    def modify(self, text: str, t: float | None = None, x=None, env=None, dry_run: bool = False,
-               replace_spec: bool = False):
+    def modify(self, text: str, t: float | None = None, dry_run: bool = False, replace_spec: bool = False):
         """Validate and (unless dry_run) apply a modification; raises SpecError and changes nothing
         on bad input."""
         from core.modify import apply, explain, prepare
