@@ -36,12 +36,7 @@ from pathlib import Path
 
 from core.errors import RetaskError, SpecError
 from core.parse import parse
-from sim2d.scenario import load_scenario
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
+from sim2d.scenario import load_scenario, read_toml
 
 DEFAULT_UNTIL = 100.0
 MAX_UNTIL = 24 * 3600.0
@@ -84,17 +79,7 @@ def _num(file: str, key: str, v) -> float:
 def load_script(path: str | Path) -> Script:
     """Read and validate a script; errors name the file, the key and the problem."""
     file = str(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise RetaskError(f"{file}: no such script file", kind="script") from None
-    except OSError as e:
-        raise RetaskError(f"{file}: cannot read: {e.strerror or e}", kind="script") from None
-    except tomllib.TOMLDecodeError as e:
-        raise RetaskError(f"{file}: not valid TOML: {e}", kind="script") from None
-    except UnicodeDecodeError:
-        raise RetaskError(f"{file}: not valid UTF-8 text", kind="script") from None
+    data = read_toml(path, "script")
     allowed = {"spec", "until", "robot", "action", "description", "name"}
     for k in data:
         if k not in allowed:

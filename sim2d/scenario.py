@@ -198,19 +198,26 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _read_toml(path: Path, depth: int = 0) -> dict:
+def read_toml(path: str | Path, kind: str) -> dict:
+    """A TOML file as a dict; every way it can fail is a RetaskError(kind) naming the file (scenarios and
+    runner scripts share this)."""
     file = str(path)
     try:
         with open(path, "rb") as f:
-            data = tomllib.load(f)
+            return tomllib.load(f)
     except FileNotFoundError:
-        raise RetaskError(f"{file}: no such scenario file", kind="scenario") from None
+        raise RetaskError(f"{file}: no such {kind} file", kind=kind) from None
     except OSError as e:
-        raise RetaskError(f"{file}: cannot read: {e.strerror or e}", kind="scenario") from None
+        raise RetaskError(f"{file}: cannot read: {e.strerror or e}", kind=kind) from None
     except tomllib.TOMLDecodeError as e:
-        raise RetaskError(f"{file}: not valid TOML: {e}", kind="scenario") from None
+        raise RetaskError(f"{file}: not valid TOML: {e}", kind=kind) from None
     except UnicodeDecodeError:
-        raise RetaskError(f"{file}: not valid UTF-8 text", kind="scenario") from None
+        raise RetaskError(f"{file}: not valid UTF-8 text", kind=kind) from None
+
+
+def _read_toml(path: Path, depth: int = 0) -> dict:
+    file = str(path)
+    data = read_toml(path, "scenario")
     ext = data.pop("extends", None)
     if ext is not None:
         if not isinstance(ext, str):
