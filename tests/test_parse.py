@@ -39,23 +39,7 @@ from core.printer import format_spec
 from core.vocabulary import POINT_ROBOT, Vocabulary
 
 SPECS = Path(__file__).resolve().parent.parent / "static" / "specs"
-ENTS = ("obj1", "obj2", "dep1", "dep2", "cone1", "cone2")
-LAB = Vocabulary(
-    state=("x", "y", "theta", "d", "z", "beta"),
-    heading="theta",
-    entities=tuple((e, ("x", "y", "z")) for e in ENTS),
-    lets=(
-        ("d_obj", "dist(obj1)"),
-        ("theta_obj", "bearing(obj1)"),
-        ("d_dep", "dist(dep1)"),
-        ("theta_dep", "bearing(dep1)"),
-        ("d_obj2", "dist(obj2)"),
-        ("theta_obj2", "bearing(obj2)"),
-        ("d_dep2", "dist(dep2)"),
-        ("theta_dep2", "bearing(dep2)"),
-    ),
-    events=("pick",),
-)
+from _lab import LAB  # noqa: E402  (tests/ is on sys.path, as for _corpus)
 
 
 def P(left, op, right):

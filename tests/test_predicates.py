@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from _lab import LAB  # noqa: E402  (tests/ is on sys.path, as for _corpus)
 
 from core.ast import Always, Bound, Let, Name, Num, Pred, Spec
 from core.errors import SpecError
@@ -21,22 +22,6 @@ from core.predicates import (
 )
 from core.vocabulary import POINT_ROBOT, Vocabulary
 
-ENTS = ("obj1", "obj2", "dep1", "dep2", "cone1", "cone2")
-LAB = Vocabulary(
-    state=("x", "y", "theta", "d", "z", "beta"),
-    heading="theta",
-    entities=tuple((e, ("x", "y", "z")) for e in ENTS),
-    lets=(
-        ("d_obj", "dist(obj1)"),
-        ("theta_obj", "bearing(obj1)"),
-        ("d_dep", "dist(dep1)"),
-        ("theta_dep", "bearing(dep1)"),
-        ("d_obj2", "dist(obj2)"),
-        ("theta_obj2", "bearing(obj2)"),
-        ("d_dep2", "dist(dep2)"),
-        ("theta_dep2", "bearing(dep2)"),
-    ),
-)
 PI = math.pi
 
 
