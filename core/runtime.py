@@ -457,7 +457,6 @@ class Executor:
                 eps = 0.5 * lit.goal
                 key = id(lit)
                 sched: Schedule | None = st.schedules.get(key)
-                row_meta.append((pname, lit, hv, sched if (p.kind in ("F", "U-reach") or t < w[0]) else None))
                 if p.kind in ("F", "U-reach") or t < w[0]:
                     if sched is None:
                         nd = time_needed(hv, eps, a, dr, self.u_min, self.u_max)
@@ -466,8 +465,10 @@ class Executor:
                                               if p.kind in ("F", "U-reach") else t, hi)
                         st.schedules[key] = sched
                     rows.append(barrier_row(pname, hv, a, dr, sched, t, safety=p.kind in ("G", "U-hold")))
+                    row_meta.append((pname, lit, hv, sched.gamma(t)[0]))
                 else:
                     rows.append(barrier_row(pname, hv, a, dr, None, t, safety=True))
+                    row_meta.append((pname, lit, hv, 0.0))
                     if hv < max(0.3, 2 * lit.goal):
                         safety_near.append(a)
                 if p.kind in ("F", "U-reach") and hv < lit.goal and (t >= w[0] or sched is None
@@ -507,10 +508,8 @@ class Executor:
         qp: QPResult = generate_control(rows, u_nom, self._qp)
         slack_rows = [(r.prop, float(s)) for r, s in zip(rows, qp.slack) if s > SLACK_TOL]
         barriers = []
-        for (pname, lit, hv, _sched), slk in zip(row_meta, qp.slack if len(qp.slack) == len(rows) else
-                                                 np.zeros(len(rows))):
-            sched = self.pstate[pname].schedules.get(id(lit))
-            g = sched.gamma(t)[0] if sched is not None else 0.0
+        for (pname, lit, hv, g), slk in zip(row_meta, qp.slack if len(qp.slack) == len(rows) else
+                                            np.zeros(len(rows))):
             barriers.append(BarrierStatus(pname, lit.pred.source, lit.sign, hv, g, float(slk)))
         u = qp.u
         if not qp.ok:
