@@ -48,10 +48,11 @@ SPECS = C.spec_texts()
 COLLECT = SPECS["collect.stl"]
 ALARM = SPECS["alarm.stl"]
 
-TIME_BOUND_S = 0.5
-"""Per-input bound on parse's CPU time (thread time, so other load on the machine does not count; the
-slowest pathological inputs here, 60 KB operator chains, take ~0.25 s)."""
-WALL_BOUND_S = 2.0
+TIME_BOUND_S = 2.0
+"""Per-input bound on parse's CPU time (thread time, so other load on the machine does not count): a hang
+guard, not a speed target (bench/language.py measures speed). The slowest pathological inputs here, 60 KB
+operator chains, take ~0.25-0.5 s; 0.5 s was hit once on a busy machine."""
+WALL_BOUND_S = 5.0
 """Per-input wall-time bound: a parse that blocked (rather than computed) would show here."""
 
 N_WALK = 2500
