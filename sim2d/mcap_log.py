@@ -1,4 +1,4 @@
-"""MCAP run log: JSON messages with JSON schemas, appended in small chunks (opens in Foxglove).
+"""MCAP run log: JSON messages with JSON schemas (opens in Foxglove), durable where it matters.
 
 Topics (sim time ``t`` in seconds is in every message; MCAP log times are the wall clock at the start of
 the run plus ``t``):
@@ -13,21 +13,37 @@ the run plus ``t``):
     /move          an entity moved by the operator / script
     /world         grasp and release events of the gripper
 
-The file is written through a flushing stream with a small chunk size, so a crash loses at most the
-chunk being filled. :func:`read_log` reads a complete or a truncated file back.
+Durability: the high-rate topics go into zstd chunks of ``chunk_size`` bytes, each handed to the OS as
+soon as it is complete, so a crash of the process loses at most the chunk being filled. A record that
+someone will be told about (an accepted modification) is written with :meth:`McapLog.write_durable` or
+followed by :meth:`McapLog.sync`: that ends the chunk in progress, flushes it and fsyncs the file, so
+once it returns the record survives a SIGKILL of the process and a power cut of the machine.
+
+Failures: a log that cannot be opened raises ``RetaskError`` naming the file. A write that fails later
+(disk full, file system gone) never stops the run: the log records the error (:attr:`McapLog.error`),
+warns once on the ``retask.log`` logger, and drops every later record (counted in ``dropped``).
+
+Rotation: with ``max_bytes``, once a file has grown past it the log is finished (summary written) and
+continues in ``<stem>.1.mcap``, ``<stem>.2.mcap``, … (:attr:`McapLog.paths`). :func:`read_log` reads a
+complete or a truncated file back (a file cut by a crash has no summary; it is read record by record).
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 import struct
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
 from core.errors import RetaskError
+
+log = logging.getLogger("retask.log")
 
 _OBJ = {"type": "object"}
 _NUM = {"type": "number"}
@@ -100,15 +116,21 @@ def _default(o):
     return str(o)
 
 
-class _FlushingFile:
-    """A file whose every write reaches the OS at once (the mcap writer writes whole chunks)."""
+def _oserror_text(e: OSError) -> str:
+    return e.strerror or str(e)
 
-    def __init__(self, path: str):
-        self._f = open(path, "wb")  # noqa: SIM115 - closed in close()
+
+class _FlushingFile:
+    """A file whose every write reaches the OS at once (the mcap writer writes whole records and chunks)."""
+
+    def __init__(self, path: str, exclusive: bool):
+        self._f = open(path, "xb" if exclusive else "wb")  # noqa: SIM115 - closed in close()
+        self.size = 0
 
     def write(self, data) -> int:
         n = self._f.write(data)
         self._f.flush()
+        self.size += n
         return n
 
     def tell(self) -> int:
@@ -117,33 +139,133 @@ class _FlushingFile:
     def flush(self) -> None:
         self._f.flush()
 
+    def fsync(self) -> None:
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def fileno(self) -> int:
+        return self._f.fileno()
+
     def close(self) -> None:
         self._f.close()
 
 
-class McapLog:
-    """Append-only MCAP writer for one run. ``write(topic, t, payload)``; ``close()`` writes the summary."""
+def _fsync_dir(path: str) -> None:
+    """Make a new file's directory entry durable too (a fsynced file nobody can find is lost)."""
+    try:
+        fd = os.open(os.path.dirname(os.path.abspath(path)) or ".", os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems cannot fsync a directory; the file itself is still fsynced
+    finally:
+        os.close(fd)
 
-    def __init__(self, path: str | Path, *, chunk_size: int = 32 * 1024, t0_wall_ns: int | None = None):
+
+def part_path(path: str | Path, n: int) -> str:
+    """The n-th rotated file of a log: ``run.mcap`` -> ``run.1.mcap`` (n = 0 is ``path`` itself)."""
+    p = Path(path)
+    if n == 0:
+        return str(p)
+    suffix = p.suffix or ".mcap"
+    return str(p.with_name(f"{p.stem if p.suffix else p.name}.{n}{suffix}"))
+
+
+class McapLog:
+    """Append-only MCAP writer for one run: ``write`` (chunked), ``write_durable`` / ``sync`` (on disk
+    before they return), ``close()`` (summary). Thread-safe. See the module docstring for failures and
+    rotation (``max_bytes``); ``exclusive`` refuses to overwrite an existing file (also for the parts)."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        chunk_size: int = 32 * 1024,
+        t0_wall_ns: int | None = None,
+        max_bytes: int | None = None,
+        exclusive: bool = False,
+    ):
+        if max_bytes is not None and (isinstance(max_bytes, bool) or not isinstance(max_bytes, int) or max_bytes < 1):
+            raise RetaskError(f"log size limit must be a positive number of bytes, got {max_bytes!r}")
         self.path = str(path)
-        try:
-            self._f = _FlushingFile(self.path)
-        except OSError as e:
-            raise RetaskError(f"{self.path}: cannot write log: {e.strerror or e}") from None
-        self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._w.start(profile="", library="retask")
-        self._channels: dict[str, int] = {}
-        for topic, schema in SCHEMAS.items():
-            sid = self._w.register_schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
-            self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self.paths: list[str] = []
+        self.chunk_size = int(chunk_size)
+        self.max_bytes = max_bytes
+        self.exclusive = exclusive
         self._t0 = time.time_ns() if t0_wall_ns is None else int(t0_wall_ns)
+        self._lock = threading.Lock()
         self._seq = 0
         self.count = 0
+        self.dropped = 0
+        self.error: str | None = None
         self.closed = False
+        self.on_new_file: list[Callable[[McapLog], None]] = []
+        """Called (under the log's lock: use ``write`` only) after each rotation opened a new file."""
+        self._open(self.path, part=0)
+
+    # ------------------------------------------------------------ files
+
+    def _open(self, path: str, part: int) -> None:
+        """Open ``path`` and write the header, schemas and channels; RetaskError if that fails."""
+        f = None
+        try:
+            f = _FlushingFile(path, self.exclusive)
+            w = Writer(f, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+            w.start(profile="", library="retask")
+            if part:
+                w.add_metadata("retask.part", {"part": str(part), "previous": self.paths[-1]})
+            channels: dict[str, int] = {}
+            for topic, schema in SCHEMAS.items():
+                sid = w.register_schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
+                channels[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            w.flush()
+            f.fsync()
+        except OSError as e:
+            if f is not None:
+                try:
+                    f.close()
+                except OSError:
+                    pass
+            raise RetaskError(f"{path}: cannot write the log: {_oserror_text(e)}") from None
+        _fsync_dir(path)
+        self._f, self._w, self._channels = f, w, channels
+        self.current = path
+        self.paths.append(path)
+
+    def _rotate(self) -> None:
+        """Finish the current file (summary) and go on in the next part; a failure is a write failure."""
+        self._w.finish()
+        self._f.fsync()
+        self._f.close()
+        n = len(self.paths)
+        while True:
+            nxt = part_path(self.path, n)
+            if not (self.exclusive and os.path.exists(nxt)):
+                break
+            n += 1
+        try:
+            self._open(nxt, part=n)
+        except RetaskError as e:
+            raise OSError(e.message) from None
+        for cb in self.on_new_file:
+            cb(self)
+
+    def _fail(self, e: OSError) -> None:
+        """A write failed: remember it, warn once, stop writing; the run goes on."""
+        self.error = f"{self.current}: log write failed, no further records are written: {_oserror_text(e)}"
+        self.closed = True
+        log.error("%s", self.error)
+        try:
+            self._f.close()
+        except OSError:
+            pass
+
+    # ------------------------------------------------------------ records
 
     def write(self, topic: str, t: float, payload: dict) -> None:
-        if self.closed:
-            return
+        """Append one record (in the chunk being filled: on disk once that chunk is complete)."""
         cid = self._channels.get(topic)
         if cid is None:
             raise RetaskError(f"unknown log topic {topic!r}")
@@ -151,18 +273,61 @@ class McapLog:
         msg["t"] = float(t)
         data = json.dumps(msg, default=_default, allow_nan=False, separators=(",", ":")).encode()
         ns = self._t0 + int(round(float(t) * 1e9))
-        self._seq += 1
-        self._w.add_message(channel_id=cid, log_time=ns, data=data, publish_time=ns, sequence=self._seq)
-        self.count += 1
+        with self._lock:
+            if self.closed:
+                if self.error is not None:
+                    self.dropped += 1
+                return
+            try:
+                self._seq += 1
+                self._w.add_message(channel_id=cid, log_time=ns, data=data, publish_time=ns, sequence=self._seq)
+                self.count += 1
+                if self.max_bytes is not None and self._f.size >= self.max_bytes:
+                    self._rotate()
+            except OSError as e:
+                self.dropped += 1  # this record may or may not have reached the file
+                self._fail(e)
+
+    def sync(self) -> bool:
+        """End the chunk in progress, flush and fsync: every record written so far is on disk.
+
+        Returns False (and the log is failed, see ``error``) when that could not be done."""
+        with self._lock:
+            if self.closed:
+                return False
+            try:
+                self._w.flush()
+                self._f.fsync()
+                return True
+            except OSError as e:
+                self._fail(e)
+                return False
+
+    def write_durable(self, topic: str, t: float, payload: dict) -> bool:
+        """``write`` then ``sync``: the record is on disk when this returns True."""
+        self.write(topic, t, payload)
+        return self.sync()
+
+    def status(self) -> dict:
+        """``{"path", "paths", "records", "dropped", "error"}`` for telemetry and summaries."""
+        return {"path": self.current, "paths": list(self.paths), "records": self.count, "dropped": self.dropped,
+                "error": self.error}
 
     def close(self) -> None:
-        if self.closed:
-            return
-        self.closed = True
-        try:
-            self._w.finish()
-        finally:
-            self._f.close()
+        with self._lock:
+            if self.closed:
+                return
+            try:
+                self._w.finish()
+                self._f.fsync()
+            except OSError as e:
+                self._fail(e)
+                return
+            self.closed = True
+            try:
+                self._f.close()
+            except OSError:
+                pass
 
     def __enter__(self) -> McapLog:
         return self

@@ -168,6 +168,7 @@ class Session:
             if e.kind == "runstop":
                 self.stopped = e.message
                 self._log("/warning", t, {"kind": "runstop", "prop": None, "text": e.message, "suggestion": None})
+                self._sync_log()
             raise
         t2 = time.perf_counter()
         if self.record:
@@ -231,6 +232,12 @@ class Session:
     def _log(self, topic: str, t: float, payload: dict) -> None:
         if self.log is not None:
             self.log.write(topic, t, _jsonable(payload))
+
+    def _sync_log(self) -> None:
+        """Records so far on disk (fsync) before anyone hears of them: called under the session lock, so
+        neither the caller's return nor the next control step's telemetry can announce them earlier."""
+        if self.log is not None:
+            self.log.sync()
 
     # ------------------------------------------------------------ operator actions
 
@@ -302,6 +309,7 @@ class Session:
             f = {"t": t, **fb}
             self.feedback.append(f)
             self._log("/feedback", t, f)
+        self._sync_log()  # an accepted modification is on disk before modify() returns
 
     def move(self, entity: str, x: float, y: float) -> None:
         with self._lock:
@@ -390,6 +398,7 @@ class Session:
                 "contacts": dict(w.contacts),
                 "world_events": [{"t": e.t, "text": e.text} for e in self.world_events[-20:]],
                 "stopped": self.stopped,
+                "log": self.log.status() if self.log is not None else None,
             }
             return _jsonable(out)
 
