@@ -17,6 +17,7 @@ import gc
 import ipaddress
 import logging
 import math
+import signal
 import sys
 import threading
 import time
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from console.loop import MAX_STEP_N, ControlLoop
+from console.runlog import add_log_arguments, open_run_log
 from core.errors import RetaskError, SpecError
 
 log = logging.getLogger("retask.console")
@@ -451,18 +453,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-urdf", action="store_true", help="draw the Stretch from primitives (faster start)")
     p.add_argument("--paused", action="store_true", help="start paused")
     p.add_argument("-v", "--verbose", action="store_true", help="log more")
+    add_log_arguments(p)
     return p
 
 
-def make_session(scenario: str, spec: str | None = None, dt: float = 0.05) -> Any:
-    """Load a scenario file and build the Session (sim2d)."""
+def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: Any = None) -> Any:
+    """Load a scenario file and build the Session (sim2d), logging to ``log`` (an McapLog) if given."""
     from sim2d.scenario import load_scenario
     from sim2d.session import Session
 
     sc = load_scenario(scenario)
     if spec:
         sc = sc.with_spec(Path(spec).read_text(), path=str(spec))  # errors then name the spec file
-    return Session(sc, dt=dt)
+    return Session(sc, dt=dt, log=log)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -484,12 +487,19 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
     try:
-        session = make_session(args.scenario, args.spec, args.dt)
+        run_log = open_run_log(args)
     except RetaskError as e:
-        print(f"retask console: {e}", file=sys.stderr)
+        print(f"retask console: {e.message}", file=sys.stderr)
         return 2
-    except OSError as e:
-        print(f"retask console: cannot read {e.filename}: {e.strerror}", file=sys.stderr)
+    try:
+        session = make_session(args.scenario, args.spec, args.dt, log=run_log)
+    except (RetaskError, OSError) as e:
+        if run_log is not None:
+            run_log.close()
+        if isinstance(e, RetaskError):
+            print(f"retask console: {e}", file=sys.stderr)
+        else:
+            print(f"retask console: cannot read {e.filename}: {e.strerror}", file=sys.stderr)
         return 2
     app = ConsoleApp(
         session,
@@ -515,7 +525,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
     if args.token:
         print("retask console: mutating ops need the operator token (--token; not shown)", flush=True)
+    if run_log is not None:
+        print(f"retask console: run log {run_log.current} (--no-log to keep none)", flush=True)
     print("retask console: Ctrl-C to quit", flush=True)
+    signal.signal(signal.SIGTERM, _interrupt)  # a service manager's stop closes the log like Ctrl-C
     try:
         while True:
             time.sleep(1.0)
@@ -523,4 +536,13 @@ def main(argv: list[str] | None = None) -> int:
         print("\nretask console: stopping", flush=True)
     finally:
         app.stop()
+        if run_log is not None:
+            run_log.close()
+            st = run_log.status()
+            print(f"retask console: log {', '.join(st['paths'])}: {st['records']} records"
+                  + (f"; {st['error']}" if st["error"] else ""), flush=True)
     return 0
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt

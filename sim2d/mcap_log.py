@@ -226,6 +226,8 @@ class McapLog:
             if f is not None:
                 try:
                     f.close()
+                    if self.exclusive:  # a file this log created: do not leave a broken stub behind
+                        os.unlink(path)
                 except OSError:
                     pass
             raise RetaskError(f"{path}: cannot write the log: {_oserror_text(e)}") from None

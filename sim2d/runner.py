@@ -191,7 +191,10 @@ def run(
     if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and 0 < horizon <= MAX_UNTIL):
         raise RetaskError(f"--until must be in (0, {MAX_UNTIL:g}] seconds, got {horizon!r}")
     actions = list(script.actions) if script is not None else []
-    log = McapLog(log_path) if log_path else None
+    try:
+        log = McapLog(log_path) if log_path else None
+    except RetaskError as e:
+        raise RetaskError(f"--log {e.message}") from None
     runstop = None
     action_errors: list[dict] = []
     warnings: list[dict] = []
@@ -295,6 +298,7 @@ def run(
             "spec": tel["spec"],
         },
         "log": log_path,
+        "log_error": log.error if log is not None else None,
     }
     return _jsonable(summary)
 
@@ -333,7 +337,7 @@ def _print_summary(sm: dict, out) -> None:
         p(f"step ms: median {st['median']:.3f}, p99 {st['p99']:.3f} (executor median {st['executor_median']:.3f})")
     p(f"final: held {f['held']}, placed_on {f['placed_on']}, contacts {f['contacts']}")
     if sm["log"]:
-        p(f"log: {sm['log']}")
+        p(f"log: {sm['log']}" + (f" ({sm['log_error']})" if sm.get("log_error") else ""))
 
 
 def main(argv: list[str] | None = None) -> int:
