@@ -8,7 +8,11 @@ small worker pool so that telemetry keeps streaming meanwhile.
 Limits: a frame above ``MAX_MESSAGE_BYTES`` gets a ``too_large`` error reply; one above
 ``MAX_FRAME_BYTES`` is refused by the websocket layer itself (close code 1009, that client only).
 A client sending faster than ``RATE_PER_S`` (burst ``RATE_BURST``) gets ``rate_limited`` replies for the
-excess. The token (``--token``) is compared in constant time and never logged or echoed.
+excess. Every field is checked against ``FIELD_RULES`` (type, finite, range; a spec at most
+``MAX_SPEC_BYTES``) before anything runs, with an error naming the field. The token (``--token``) is
+compared in constant time and never logged or echoed. Refused requests are logged through one token
+bucket for the whole server (``REFUSED_LOG_PER_S``, burst ``REFUSED_LOG_BURST``): a flood from any number
+of connections costs the log a few lines a second plus a count of what was left out.
 """
 
 from __future__ import annotations
@@ -22,7 +26,10 @@ import threading
 import time
 from typing import Any
 
+from console.app import COORD_LIMIT
+from console.loop import MAX_STEP_N
 from core.errors import RetaskError
+from core.parse import MAX_BYTES as MAX_SPEC_BYTES
 
 log = logging.getLogger("retask.console.api")
 
@@ -31,9 +38,17 @@ MAX_MESSAGE_BYTES = 1 << 20
 MAX_FRAME_BYTES = 4 << 20
 """4 MiB: larger frames close that client's connection (1009) before they are buffered."""
 RATE_PER_S = 1000.0
+"""Requests per second per connection. A client that waits for each reply is throttled by the console
+itself (a tight ``step``/``state`` loop runs at several hundred a second); this stops pipelined floods."""
 RATE_BURST = 2000.0
 RATE_MESSAGE = f"too many requests: at most {RATE_PER_S:g} per second (burst {RATE_BURST:g})"
 MAX_ID_CHARS = 128
+MAX_REASON_CHARS = 500
+REFUSED_LOG_PER_S = 10.0
+"""Log lines per second about refused requests, for the whole server (any number of connections)."""
+REFUSED_LOG_BURST = 50.0
+REFUSED_LOG_SUMMARY_S = 1.0
+"""How soon after the first left-out line the count of left-out lines is logged."""
 TELEMETRY_HZ_DEFAULT = 20.0
 TELEMETRY_HZ_RANGE = (1.0, 60.0)
 MAX_PUSH_HZ = 100.0
@@ -62,6 +77,95 @@ REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
     "modify": ("spec",),
     "move": ("entity", "x", "y"),
 }
+
+
+def _describe(v: Any) -> str:
+    """A short description of a bad value (never the whole of a 400-digit number or a long string)."""
+    if isinstance(v, bool) or v is None:
+        return json.dumps(v)
+    if isinstance(v, int):
+        text = str(v)  # JSON integers have at most 4300 digits (Python's conversion limit)
+        return text if len(text) <= 21 else f"an integer of {len(text.lstrip('-'))} digits"
+    if isinstance(v, float):
+        return repr(v)
+    return f"a {'string' if isinstance(v, str) else type(v).__name__}"
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _number(lo: float, hi: float, *, closed: bool = True) -> Any:
+    """A finite number in [lo, hi] (or (lo, hi)). Compared before any float() of it: a huge JSON integer
+    is simply out of range, not an OverflowError."""
+    def check(v: Any) -> str | None:
+        if not _is_num(v):
+            return f"must be a number, got {_describe(v)}"
+        if isinstance(v, float) and not math.isfinite(v):
+            return f"must be finite, got {_describe(v)}"
+        ok = lo <= v <= hi if closed else lo < v < hi
+        return None if ok else f"must be between {lo:g} and {hi:g}, got {_describe(v)}"
+    return check
+
+
+def _integer(lo: int, hi: int) -> Any:
+    def check(v: Any) -> str | None:
+        if not isinstance(v, int) or isinstance(v, bool):
+            return f"must be an integer, got {_describe(v)}"
+        return None if lo <= v <= hi else f"must be between {lo} and {hi}, got {_describe(v)}"
+    return check
+
+
+def _text(max_chars: int, *, nullable: bool = False) -> Any:
+    def check(v: Any) -> str | None:
+        if v is None and nullable:
+            return None
+        if not isinstance(v, str):
+            return f"must be a string{' or null' if nullable else ''}, got {_describe(v)}"
+        return None if len(v) <= max_chars else f"is too long ({len(v)} characters, at most {max_chars})"
+    return check
+
+
+def _spec(v: Any) -> str | None:
+    if not isinstance(v, str):
+        return f"must be a string, got {_describe(v)}"
+    if len(v) > MAX_SPEC_BYTES or len(v.encode("utf-8", "surrogatepass")) > MAX_SPEC_BYTES:
+        raise ApiError(
+            "too_large",
+            f"spec: {len(v.encode('utf-8', 'surrogatepass'))} bytes of UTF-8, at most {MAX_SPEC_BYTES} "
+            f"({MAX_SPEC_BYTES // 1024} KiB)",
+            field="spec",
+        )
+    return None
+
+
+def _flag(*, nullable: bool) -> Any:
+    def check(v: Any) -> str | None:
+        if isinstance(v, bool) or (v is None and nullable):
+            return None
+        return f"must be true{', false or null' if nullable else ' or false'}, got {_describe(v)}"
+    return check
+
+
+FIELD_RULES: dict[str, dict[str, Any]] = {
+    "subscribe": {"rate_hz": _number(*TELEMETRY_HZ_RANGE)},
+    "event": {"name": _text(MAX_ID_CHARS), "value": _flag(nullable=True)},
+    "modify": {"spec": _spec, "dry_run": _flag(nullable=False)},
+    "move": {"entity": _text(MAX_ID_CHARS), "x": _number(-COORD_LIMIT, COORD_LIMIT, closed=False),
+             "y": _number(-COORD_LIMIT, COORD_LIMIT, closed=False)},
+    "step": {"n": _integer(1, MAX_STEP_N)},
+    "run_stop": {"reason": _text(MAX_REASON_CHARS, nullable=True)},
+}
+"""Per op, per field: a check returning None or what is wrong (the op's handlers check again)."""
+
+
+def validate_fields(op: str, msg: dict) -> None:
+    """Raise ``bad_request`` (``too_large`` for a spec) naming the first bad field of a request."""
+    for field, check in FIELD_RULES.get(op, {}).items():
+        if field in msg:
+            problem = check(msg[field])
+            if problem is not None:
+                raise ApiError("bad_request", f"{op}.{field} {problem}", field=field)
 
 
 class ApiError(Exception):
@@ -95,6 +199,44 @@ class _Bucket:
         return False
 
 
+class _RefusedLog:
+    """One token bucket for every "refused" log line of the server; what it leaves out is counted and
+    reported in one summary line (at the next line let through, or REFUSED_LOG_SUMMARY_S later).
+    Used from the API's event loop thread only."""
+
+    def __init__(self, rate: float = REFUSED_LOG_PER_S, burst: float = REFUSED_LOG_BURST):
+        self.bucket = _Bucket(rate, burst)
+        self.suppressed = 0
+        self.logged = 0
+        self._since = 0.0
+        self._timer: asyncio.TimerHandle | None = None
+
+    def note(self, level: int, fmt: str, *args: Any, exc_info: bool = False) -> None:
+        if self.bucket.take():
+            self.flush()
+            log.log(level, fmt, *args, exc_info=exc_info)
+            self.logged += 1
+            return
+        if self.suppressed == 0:
+            self._since = time.monotonic()
+            try:
+                self._timer = asyncio.get_running_loop().call_later(REFUSED_LOG_SUMMARY_S, self.flush)
+            except RuntimeError:  # no loop (a direct call): the next line let through reports the count
+                self._timer = None
+        self.suppressed += 1
+
+    def flush(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        if self.suppressed:
+            log.warning(
+                "api: %d more refused request(s) in the last %.1f s not logged (at most %g lines/s, burst %g)",
+                self.suppressed, time.monotonic() - self._since, self.bucket.rate, self.bucket.burst,
+            )
+            self.suppressed = 0
+
+
 class ApiServer:
     """The websocket endpoint around a ConsoleApp (``op_*`` methods, ``check_token``, ``loop``)."""
 
@@ -111,6 +253,7 @@ class ApiServer:
         self.connections = 0  # currently open
         self.total_connections = 0
         self._tel_cache: tuple[int, str] | None = None
+        self.refused_log = _RefusedLog()
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -248,8 +391,11 @@ class ApiServer:
                 if f not in msg:
                     raise ApiError("bad_request", f'{op} needs "{f}"')
             if op in MUTATING_OPS and not self.console.check_token(msg.get("token")):
-                log.warning("api: %s refused (missing or wrong token) from %s", op, _peer(ws))
+                self.refused_log.note(
+                    logging.WARNING, "api: %s refused (missing or wrong token) from %s", op, _peer(ws)
+                )
                 raise ApiError("unauthorized", f'{op} needs the operator token ("token" field)')
+            validate_fields(op, msg)
             result = await self._dispatch(ws, op, msg, state)
             return dumps({"id": req_id, "ok": True, "result": result})
         except ApiError as e:
@@ -259,7 +405,7 @@ class ApiServer:
 
             return dumps({"id": req_id, "ok": False, "error": error_dict(e)})
         except Exception as e:  # a bug: report it, keep the connection
-            log.exception("api: internal error")
+            self.refused_log.note(logging.ERROR, "api: internal error", exc_info=True)
             return dumps(
                 {
                     "id": req_id,
@@ -275,12 +421,7 @@ class ApiServer:
         if op == "state":
             return c.op_state()
         if op == "subscribe":
-            rate = msg.get("rate_hz", TELEMETRY_HZ_DEFAULT)
-            if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate):
-                raise ApiError("bad_request", "rate_hz must be a number")
-            lo, hi = TELEMETRY_HZ_RANGE
-            if not lo <= rate <= hi:
-                raise ApiError("bad_request", f"rate_hz must be between {lo:g} and {hi:g}")
+            rate = msg.get("rate_hz", TELEMETRY_HZ_DEFAULT)  # checked by validate_fields
             old = state.get("sub")
             if old is not None:
                 old.cancel()

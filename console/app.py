@@ -33,8 +33,9 @@ from core.errors import RetaskError, SpecError
 
 log = logging.getLogger("retask.console")
 
-MAX_SPEC_CHARS = 100_000
-"""Longest spec text accepted from the GUI or the API (characters)."""
+MAX_SPEC_CHARS = 64 * 1024
+"""Longest spec text accepted from the GUI or the API in characters; its UTF-8 is capped at the same
+64 KiB (the API checks it up front, the parser for every source: ``core.parse.MAX_BYTES``)."""
 MAX_NAME_CHARS = 128
 COORD_LIMIT = 1e4
 """|x|, |y| of a move must be below this many metres (the Session checks the arena itself)."""

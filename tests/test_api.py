@@ -18,6 +18,8 @@ import time
 import pytest
 from conftest import LAB, ROOT, ApiClient
 
+from console.api import RATE_BURST
+
 LAB_FAR = ROOT / "static" / "scenarios" / "lab_far.toml"
 TOKEN = "tok-3f9a-operator"
 
@@ -272,7 +274,7 @@ def test_flood_is_rate_limited_and_others_keep_streaming(app, api_client):
     assert [r["id"] for r in replies] == list(range(n))
     limited = [r for r in replies if not r["ok"]]
     assert limited and {r["error"]["kind"] for r in limited} == {"rate_limited"}
-    assert sum(r["ok"] for r in replies) >= 1000  # the burst gets through
+    assert sum(r["ok"] for r in replies) >= RATE_BURST  # the burst gets through
     t0 = time.monotonic()
     got = 0
     while time.monotonic() - t0 < 0.5:
