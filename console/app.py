@@ -496,7 +496,7 @@ def main(argv: list[str] | None = None) -> int:
         session = make_session(args.scenario, args.spec, args.dt, log=run_log)
     except (RetaskError, OSError) as e:
         if run_log is not None:
-            run_log.close()
+            run_log.discard()  # nothing ran: no log file
         if isinstance(e, RetaskError):
             print(f"retask console: {e}", file=sys.stderr)
         else:

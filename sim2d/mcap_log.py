@@ -331,6 +331,15 @@ class McapLog:
             except OSError:
                 pass
 
+    def discard(self) -> None:
+        """Close and delete every file of this log (a run that never started leaves no stub behind)."""
+        self.close()
+        for p in self.paths:
+            try:
+                os.unlink(p)
+            except OSError:
+                pass
+
     def __enter__(self) -> McapLog:
         return self
 

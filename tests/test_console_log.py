@@ -91,6 +91,13 @@ def test_default_log_path_is_new_per_run_and_no_log_keeps_none(tmp_path, monkeyp
         build_parser().parse_args(["--no-log", "--log", "x.mcap"])
 
 
+def test_a_console_that_cannot_start_leaves_no_log(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["--scenario", str(tmp_path / "missing.toml"), "--no-urdf"]) == 2
+    assert "missing.toml" in capsys.readouterr().err
+    assert list((tmp_path / "runs").glob("*")) == []
+
+
 def test_log_rotates_at_the_size_limit(tmp_path):
     """--log-max-mb 0.05: each file is finished near 50 kB and the run goes on in run.1.mcap, run.2.mcap…;
     every file is a complete MCAP, and together they hold every step once, in order."""
