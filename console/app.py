@@ -517,6 +517,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         print(f"retask console: cannot bind {args.host}: {e.strerror or e}", file=sys.stderr)
         app.stop()
+        if run_log is not None:
+            run_log.discard()  # the console never ran
         return 1
     # everything loaded so far (Spot, the URDF meshes, viser) lives for the whole run: move it out of the
     # collector's reach, so the generation-2 collections the control loop pays for stay short

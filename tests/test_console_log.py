@@ -7,6 +7,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -95,6 +96,17 @@ def test_a_console_that_cannot_start_leaves_no_log(tmp_path, monkeypatch, capsys
     monkeypatch.chdir(tmp_path)
     assert main(["--scenario", str(tmp_path / "missing.toml"), "--no-urdf"]) == 2
     assert "missing.toml" in capsys.readouterr().err
+    assert list((tmp_path / "runs").glob("*")) == []
+
+
+def test_a_console_that_cannot_bind_leaves_no_log(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        api_port = taken.getsockname()[1]
+        assert main(["--port", str(free_port()), "--api-port", str(api_port), "--no-urdf"]) == 1
+    assert "cannot bind" in capsys.readouterr().err
     assert list((tmp_path / "runs").glob("*")) == []
 
 
