@@ -191,7 +191,7 @@ def test_console_process_binds_loopback_only_and_never_prints_the_token(tmp_path
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "run_console.py"), "--port", str(port), "--api-port", str(api_port),
-         "--token", token, "--no-urdf", "--paused", "-v"],
+         "--token", token, "--no-urdf", "--paused", "--no-log", "-v"],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     lines: list[str] = []
