@@ -30,6 +30,7 @@ import numpy as np
 from console.loop import MAX_STEP_N, ControlLoop
 from console.runlog import add_log_arguments, open_run_log
 from core.errors import RetaskError, SpecError
+from retask_static import resolve
 
 log = logging.getLogger("retask.console")
 
@@ -436,7 +437,8 @@ def is_loopback(host: str) -> bool:
 
 # ---------------------------------------------------------------------------------------------- CLI
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "static" / "scenarios" / "lab.toml"
+DEFAULT_SCENARIO = "lab"
+"""The built-in lab (package data, see retask_static): the console needs no checkout."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -444,8 +446,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="retask console",
         description="Operator console: change a robot's temporal-logic task while it runs.",
     )
-    p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: %(default)s)")
-    p.add_argument("--spec", default=None, help="spec file overriding the scenario's spec")
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario TOML or built-in name (default: %(default)s)")
+    p.add_argument("--spec", default=None, help="spec file or built-in name (e.g. collect) overriding the scenario's")
     p.add_argument("--host", default="127.0.0.1", help="bind address for the page and the API (default %(default)s)")
     p.add_argument("--port", type=int, default=8080, help="viser page port (default %(default)s)")
     p.add_argument("--api-port", type=int, default=None, help="websocket API port (default: page port + 1)")
@@ -493,7 +495,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"retask console: {e.message}", file=sys.stderr)
         return 2
     try:
-        session = make_session(args.scenario, args.spec, args.dt, log=run_log)
+        spec = args.spec and resolve("spec", args.spec)
+        session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log)
     except (RetaskError, OSError) as e:
         if run_log is not None:
             run_log.discard()  # nothing ran: no log file

@@ -17,6 +17,7 @@ import time
 
 from core.errors import RetaskError, SpecError
 from core.vocabulary import POINT_ROBOT, Vocabulary
+from retask_static import resolve
 
 _DIRECTIVE = re.compile(r"^\s*#\s*scenario:\s*(\S+)\s*$")
 
@@ -71,10 +72,11 @@ def check_text(text: str, vocab: Vocabulary, source: str = "<spec>") -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="retask check", description=__doc__.splitlines()[0])
-    ap.add_argument("spec", help="spec file, or - for standard input")
-    ap.add_argument("--scenario", help="check against this scenario's vocabulary")
+    ap.add_argument("spec", help="spec file, a built-in name (e.g. collect), or - for standard input")
+    ap.add_argument("--scenario", help="check against this scenario's vocabulary (a file or a built-in name)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
+    args.spec = resolve("spec", args.spec)
     source = "<stdin>" if args.spec == "-" else args.spec
     try:
         if args.spec == "-":
@@ -88,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
               if args.json else msg, file=sys.stdout if args.json else sys.stderr)
         return 2
     try:
-        scenario = args.scenario or declared_scenario(text, None if args.spec == "-" else args.spec)
+        scenario = args.scenario and resolve("scenario", args.scenario)
+        scenario = scenario or declared_scenario(text, None if args.spec == "-" else args.spec)
         vocab = _vocabulary(scenario)
         out = check_text(text, vocab, source)
     except SpecError as exc:

@@ -36,6 +36,7 @@ from pathlib import Path
 
 from core.errors import RetaskError, SpecError
 from core.parse import parse
+from retask_static import resolve
 from sim2d.scenario import load_scenario, read_toml
 
 DEFAULT_UNTIL = 100.0
@@ -342,9 +343,9 @@ def _print_summary(sm: dict, out) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="retask sim", description="Run a scenario headless, faster than real time.")
-    ap.add_argument("scenario", help="scenario TOML (e.g. static/scenarios/lab.toml)")
-    ap.add_argument("--spec", help="spec file replacing the scenario's (and the script's)")
-    ap.add_argument("--script", help="script TOML with [[action]] tables")
+    ap.add_argument("scenario", help="scenario TOML, or a built-in name (lab, lab_far)")
+    ap.add_argument("--spec", help="spec file replacing the scenario's (and the script's), or a built-in name")
+    ap.add_argument("--script", help="script TOML with [[action]] tables, or a built-in name (demo0 .. demo4)")
     ap.add_argument("--until", type=float, help=f"seconds to run (default: the script's, else {DEFAULT_UNTIL:g})")
     ap.add_argument("--dt", type=float, default=0.05, help="control period in seconds (default 0.05)")
     ap.add_argument("--log", help="write an MCAP log (opens in Foxglove)")
@@ -356,9 +357,9 @@ def main(argv: list[str] | None = None) -> int:
     msgs: list[str] = []
     try:
         sm = run(
-            args.scenario,
-            spec_path=args.spec,
-            script=args.script,
+            resolve("scenario", args.scenario),
+            spec_path=args.spec and resolve("spec", args.spec),
+            script=args.script and resolve("script", args.script),
             until=args.until,
             dt=args.dt,
             log_path=args.log,

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from core.errors import RetaskError
 from core.vocabulary import Vocabulary
+from retask_static import hint
 
 try:
     import tomllib
@@ -206,7 +207,7 @@ def read_toml(path: str | Path, kind: str) -> dict:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except FileNotFoundError:
-        raise RetaskError(f"{file}: no such {kind} file", kind=kind) from None
+        raise RetaskError(f"{file}: no such {kind} file{hint(kind)}", kind=kind) from None
     except OSError as e:
         raise RetaskError(f"{file}: cannot read: {e.strerror or e}", kind=kind) from None
     except tomllib.TOMLDecodeError as e:
