@@ -12,6 +12,7 @@ the run plus ``t``):
     /feedback      operator feedback of a modification
     /move          an entity moved by the operator / script
     /world         grasp and release events of the gripper
+    /tf, /scene    the robot's frames and the lab in Foxglove's protobuf schemas (sim2d/foxglove_scene.py)
 
 Durability: the high-rate topics go into zstd chunks of ``chunk_size`` bytes, each handed to the OS as
 soon as it is complete, so a crash of the process loses at most the chunk being filled. A record that
@@ -196,6 +197,9 @@ class McapLog:
         self.exclusive = exclusive
         self._t0 = time.time_ns() if t0_wall_ns is None else int(t0_wall_ns)
         self._lock = threading.Lock()
+        self._raw: dict[str, int] = {}
+        self._raw_specs: dict[str, tuple[str, str, bytes, str]] = {}
+        """Channels of messages encoded elsewhere (add_channel), registered again in every part."""
         self._seq = 0
         self.count = 0
         self.dropped = 0
@@ -220,6 +224,10 @@ class McapLog:
             for topic, schema in SCHEMAS.items():
                 sid = w.register_schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
                 channels[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            raw: dict[str, int] = {}
+            for topic, (name, schema_encoding, data, encoding) in self._raw_specs.items():
+                sid = w.register_schema(name=name, encoding=schema_encoding, data=data)
+                raw[topic] = w.register_channel(topic=topic, message_encoding=encoding, schema_id=sid)
             w.flush()
             f.fsync()
         except OSError as e:
@@ -232,7 +240,7 @@ class McapLog:
                     pass
             raise RetaskError(f"{path}: cannot write the log: {_oserror_text(e)}") from None
         _fsync_dir(path)
-        self._f, self._w, self._channels = f, w, channels
+        self._f, self._w, self._channels, self._raw = f, w, channels, raw
         self.current = path
         self.paths.append(path)
 
@@ -268,13 +276,15 @@ class McapLog:
 
     def write(self, topic: str, t: float, payload: dict) -> None:
         """Append one record (in the chunk being filled: on disk once that chunk is complete)."""
-        cid = self._channels.get(topic)
-        if cid is None:
+        if topic not in self._channels:
             raise RetaskError(f"unknown log topic {topic!r}")
         msg = dict(payload)
         msg["t"] = float(t)
         data = json.dumps(msg, default=_default, allow_nan=False, separators=(",", ":")).encode()
-        ns = self._t0 + int(round(float(t) * 1e9))
+        self._add(False, topic, self.log_time_ns(t), data)
+
+    def _add(self, raw: bool, topic: str, ns: int, data: bytes) -> None:
+        """Append one encoded message to the current part (JSON channel, or ``raw``: one of add_channel's)."""
         with self._lock:
             if self.closed:
                 if self.error is not None:
@@ -282,6 +292,7 @@ class McapLog:
                 return
             try:
                 self._seq += 1
+                cid = (self._raw if raw else self._channels)[topic]  # this part's channel ids
                 self._w.add_message(channel_id=cid, log_time=ns, data=data, publish_time=ns, sequence=self._seq)
                 self.count += 1
                 if self.max_bytes is not None and self._f.size >= self.max_bytes:
@@ -314,6 +325,29 @@ class McapLog:
         """``{"path", "paths", "records", "dropped", "error"}`` for telemetry and summaries."""
         return {"path": self.current, "paths": list(self.paths), "records": self.count, "dropped": self.dropped,
                 "error": self.error}
+
+    def add_channel(self, topic: str, schema_name: str, schema_encoding: str, schema: bytes, encoding: str) -> None:
+        """A channel beside the JSON ones for messages encoded elsewhere (Foxglove's protobuf scene,
+        sim2d/foxglove_scene.py); written with :meth:`write_bytes`, skipped by :func:`iter_log`."""
+        with self._lock:
+            if topic in self._channels or topic in self._raw_specs:
+                raise RetaskError(f"log topic {topic!r} exists already")
+            self._raw_specs[topic] = (schema_name, schema_encoding, schema, encoding)
+            if self.closed:
+                return
+            sid = self._w.register_schema(name=schema_name, encoding=schema_encoding, data=schema)
+            self._raw[topic] = self._w.register_channel(topic=topic, message_encoding=encoding, schema_id=sid)
+
+    def log_time_ns(self, t: float) -> int:
+        """The MCAP log time of sim time ``t`` (wall clock at the start of the run plus t)."""
+        return self._t0 + int(round(float(t) * 1e9))
+
+    def write_bytes(self, topic: str, t: float, data: bytes) -> None:
+        """An already-encoded message on a channel made by :meth:`add_channel` (as ``write``: chunked,
+        rotated, a failure stops the log and the run goes on)."""
+        if topic not in self._raw_specs:
+            raise RetaskError(f"unknown log topic {topic!r}")
+        self._add(True, topic, self.log_time_ns(t), data)
 
     def close(self) -> None:
         with self._lock:
@@ -356,6 +390,8 @@ def iter_log(path: str | Path) -> Iterator[tuple[str, int, dict]]:
         reader = NonSeekingReader(f)
         try:
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                if channel.message_encoding != "json":
+                    continue  # Foxglove's protobuf scene (sim2d/foxglove_scene.py)
                 yield channel.topic, message.log_time, json.loads(message.data)
         except (McapError, EOFError, ValueError, OSError, struct.error):
             return  # a cut or damaged tail: everything before it has been yielded

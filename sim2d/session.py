@@ -28,6 +28,7 @@ import numpy as np
 from core.errors import RetaskError
 from core.parse import parse
 from core.runtime import Executor, ExecutorOptions, StepResult
+from sim2d.foxglove_scene import FoxgloveScene
 from sim2d.scenario import Scenario
 from sim2d.stretch import CONTROL_NAMES, STATE_NAMES, StretchModel, tip_position
 
@@ -90,6 +91,7 @@ class Session:
         self.log = log
         self.accel_limit = accel_limit
         self.record = record
+        self._scene: FoxgloveScene | None = None  # the log's 3-D scene for Foxglove, made with the log
         self._lock = threading.RLock()
         self._start()
 
@@ -228,6 +230,9 @@ class Session:
             if key not in self._warn_keys:
                 log.write("/warning", t, _jsonable(wn.to_dict()) | {"t_raised": wn.t})
         self._warn_keys = keys
+        if self._scene is None or self._scene.log is not log:
+            self._scene = FoxgloveScene(log, self.scenario)
+        self._scene.write(t, x, self.world, r, self.executor.spec)
 
     def _log(self, topic: str, t: float, payload: dict) -> None:
         if self.log is not None:

@@ -68,7 +68,8 @@ def test_sigkill_mid_run_leaves_a_readable_log_with_every_accepted_modification(
             time.sleep(0.02)
         started = time.monotonic()
         # ~2 s of logging, longer on a loaded machine: until several chunks (32 KiB each) are on disk
-        while time.monotonic() - started < 2.0 or (log.stat().st_size < 300_000 and time.monotonic() - started < 30):
+        # (800 kB: ~50 s of sim time, the Foxglove scene at 10 Hz included)
+        while time.monotonic() - started < 2.0 or (log.stat().st_size < 800_000 and time.monotonic() - started < 30):
             time.sleep(0.05)
         assert proc.poll() is None, "the runner finished before it could be killed"
         size_at_kill = log.stat().st_size
@@ -114,8 +115,8 @@ def test_sigkill_mid_run_leaves_a_readable_log_with_every_accepted_modification(
     n = 0
     with open(log, "rb") as f:
         try:
-            for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
-                n += 1
+            for _schema, channel, _msg in NonSeekingReader(f).iter_messages(log_time_order=False):
+                n += channel.message_encoding == "json"  # read_log leaves out Foxglove's protobuf scene
         except Exception:  # the cut tail
             pass
     assert n == sum(len(v) for v in msgs.values())

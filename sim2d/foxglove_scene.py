@@ -1,0 +1,310 @@
+"""The run in 3-D for Foxglove: the robot's frames and the lab as Foxglove's well-known protobuf schemas.
+
+Why: the log's JSON channels (``retask.State``, ...) plot in Foxglove but draw nothing in its 3-D panel,
+which understands only its own schemas. This module writes two protobuf channels into the same MCAP file,
+beside the JSON ones, with the schemas of ``foxglove-schemas-protobuf`` (Foxglove's published package, not
+hand-copied definitions):
+
+    /tf     foxglove.FrameTransforms  world -> base_link (x, y, theta), base_link -> lift (0, 0, z),
+                                      lift -> gripper (0, d, 0): the arm extends sideways (theta + pi/2)
+    /scene  foxglove.SceneUpdate      floor and walls; each entity (object sphere, depot table, cone) at its
+                                      position; the robot's base, arm and fingers in its frames; for each
+                                      barrier row of the step whose predicate is a planar distance
+                                      (``dist(E) < r``, ``dist(px, py) > r``, or a let for one) the region
+                                      h >= 0 as a disc (grey: the goal of a reach; red: a keep-out) and the
+                                      barrier ring h = gamma(t), the current safe set's edge (green / amber /
+                                      red by the obligation's slack)
+
+Every ``/scene`` message is the whole scene (Foxglove shows the latest message of a topic after a seek), and
+ids that vanish are deleted. Both are written every ``period`` seconds of sim time (10 Hz by default) so
+logs stay small; timestamps are the messages' log times, so Foxglove finds each frame at each entity's time.
+"""
+
+from __future__ import annotations
+
+import math
+
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.timestamp_pb2 import Timestamp
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from core import ast as A
+from core.parse import resolved_lets
+from core.runtime import StepResult
+from core.vocabulary import Vocabulary
+from sim2d.scenario import Scenario
+
+TF_TOPIC = "/tf"
+SCENE_TOPIC = "/scene"
+WORLD, BASE, LIFT, GRIPPER = "world", "base_link", "lift", "gripper"
+PERIOD_S = 0.1
+"""Sim seconds between two scene messages (10 Hz: a 100 s run adds ~1000 of each)."""
+SLACK_TIGHT_S = 5.0
+"""Slack below which a barrier ring is amber (as in the console's scene)."""
+RING_SEGMENTS = 32
+"""Points of a ring (a ring is ~1 KB of a scene message; the discs are one primitive each)."""
+_UNIT = tuple((math.cos(2 * math.pi * k / RING_SEGMENTS), math.sin(2 * math.pi * k / RING_SEGMENTS))
+              for k in range(RING_SEGMENTS))
+
+GREEN, AMBER, RED = (0.16, 0.67, 0.27, 1.0), (0.92, 0.63, 0.08, 1.0), (0.84, 0.16, 0.16, 1.0)
+GREY = (0.5, 0.5, 0.5, 1.0)
+GOAL = (0.5, 0.5, 0.5, 0.25)
+KEEP_OUT = (0.84, 0.16, 0.16, 0.25)
+PALETTE = {
+    "object": [(0.82, 0.16, 0.16, 1.0), (0.16, 0.35, 0.82, 1.0), (0.59, 0.24, 0.78, 1.0)],
+    "depot": [(0.59, 0.43, 0.24, 1.0), (0.43, 0.55, 0.27, 1.0)],
+    "cone": [(0.98, 0.47, 0.08, 1.0)],
+}
+
+
+# ---------------------------------------------------------------------------------------------- geometry
+
+
+def planar_circle(pred: A.Pred, lets: dict[str, A.Expr]) -> tuple[tuple, float, int] | None:
+    """``(centre, r, c)`` when ``pred`` compares a planar distance with a number, h = c * (dist - r);
+    centre is ``("entity", E)`` or ``("point", x, y)``. None for any other predicate (d, z, beta, ...)."""
+    if isinstance(pred.right, A.Num):
+        dist_side, r, dist_left = pred.left, float(pred.right.value), True
+    elif isinstance(pred.left, A.Num):
+        dist_side, r, dist_left = pred.right, float(pred.left.value), False
+    else:
+        return None
+    centre = _distance_centre(dist_side, lets)
+    if centre is None or not (math.isfinite(r) and r >= 0):
+        return None
+    # h = right - left for < and <=, left - right for > and >=
+    c = (-1 if dist_left else 1) if pred.op in ("<", "<=") else (1 if dist_left else -1)
+    return centre, r, c
+
+
+def _distance_centre(e: A.Expr, lets: dict[str, A.Expr], depth: int = 0) -> tuple | None:
+    while isinstance(e, A.Name) and e.name in lets and depth < 32:
+        e, depth = lets[e.name], depth + 1
+    if not (isinstance(e, A.Call) and e.func == "dist"):
+        return None
+    if len(e.args) == 1 and isinstance(e.args[0], A.Name):
+        return ("entity", e.args[0].name)
+    if len(e.args) == 2 and all(isinstance(a, A.Num) for a in e.args):
+        return ("point", float(e.args[0].value), float(e.args[1].value))
+    return None
+
+
+def ring_colour(slack: float | None, robustness: float | None) -> tuple[float, float, float, float]:
+    """Green / amber / red by time slack when there is a deadline, else by the sign of h (grey: unknown)."""
+    if slack is not None and math.isfinite(slack):
+        return RED if slack < 0 else AMBER if slack < SLACK_TIGHT_S else GREEN
+    if robustness is not None and math.isfinite(robustness):
+        return GREEN if robustness >= 0 else RED
+    return GREY
+
+
+# ---------------------------------------------------------------------------------------------- messages
+
+
+def _ts(ns: int) -> Timestamp:
+    return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
+
+
+def _rgba(c: tuple) -> Color:
+    return Color(r=c[0], g=c[1], b=c[2], a=c[3])
+
+
+def _pose(x: float = 0.0, y: float = 0.0, z: float = 0.0, yaw: float = 0.0) -> Pose:
+    return Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
+
+
+def _tf(stamp: Timestamp, parent: str, child: str, x: float, y: float, z: float, yaw: float = 0.0) -> FrameTransform:
+    return FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
+                          translation=Vector3(x=x, y=y, z=z),
+                          rotation=Quaternion(z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
+
+
+def frame_transforms(stamp: Timestamp, x) -> FrameTransforms:
+    """The robot's frames for a state vector ``[x, y, theta, d, z, beta]``."""
+    px, py, th, d, z = (float(v) for v in x[:5])
+    return FrameTransforms(transforms=[
+        _tf(stamp, WORLD, BASE, px, py, 0.0, th),
+        _tf(stamp, BASE, LIFT, 0.0, 0.0, z),
+        _tf(stamp, LIFT, GRIPPER, 0.0, d, 0.0),
+    ])
+
+
+def _ring(cx: float, cy: float, r: float, z: float, colour: tuple, thickness: float) -> LinePrimitive:
+    pts = [Point3(x=cx + r * u, y=cy + r * v, z=z) for u, v in _UNIT]
+    return LinePrimitive(type=LinePrimitive.LINE_LOOP, pose=_pose(), thickness=thickness, scale_invariant=True,
+                         points=pts, color=_rgba(colour))
+
+
+def _label(text: str, x: float, y: float, z: float) -> TextPrimitive:
+    return TextPrimitive(pose=_pose(x, y, z), billboard=True, font_size=14.0, scale_invariant=True,
+                         color=_rgba((1.0, 1.0, 1.0, 1.0)), text=text)
+
+
+def _robot(stamp: Timestamp, x) -> list[SceneEntity]:
+    """Base and mast (frame base_link), arm (lift), fingers opened by beta cm (gripper): frame-locked."""
+    d, beta = max(0.0, float(x[3])), max(0.0, float(x[5]))
+    dark, yellow, arm = (0.27, 0.27, 0.31, 1.0), (0.94, 0.78, 0.16, 1.0), (0.75, 0.75, 0.78, 1.0)
+    base = SceneEntity(timestamp=stamp, frame_id=BASE, id="robot/base", frame_locked=True,
+                       cylinders=[CylinderPrimitive(pose=_pose(z=0.125), size=Vector3(x=0.34, y=0.34, z=0.25),
+                                                    bottom_scale=1.0, top_scale=1.0, color=_rgba(dark))],
+                       cubes=[CubePrimitive(pose=_pose(0.15, 0, 0.26), size=Vector3(x=0.05, y=0.12, z=0.02),
+                                            color=_rgba(yellow)),
+                              CubePrimitive(pose=_pose(-0.07, 0, 0.8), size=Vector3(x=0.06, y=0.06, z=1.1),
+                                            color=_rgba(dark))])
+    lift = SceneEntity(timestamp=stamp, frame_id=LIFT, id="robot/arm", frame_locked=True,
+                       cubes=[CubePrimitive(pose=_pose(0, d / 2, 0), size=Vector3(x=0.05, y=max(d, 0.01), z=0.05),
+                                            color=_rgba(arm))])
+    gap = min(beta, 12.5) / 100.0  # cm -> m between the fingers
+    fingers = [CubePrimitive(pose=_pose(0, 0, s * (gap / 2 + 0.01)), size=Vector3(x=0.02, y=0.06, z=0.02),
+                             color=_rgba(yellow)) for s in (-1, 1)]
+    grip = SceneEntity(timestamp=stamp, frame_id=GRIPPER, id="robot/gripper", frame_locked=True, cubes=fingers)
+    return [base, lift, grip]
+
+
+def _entity(stamp: Timestamp, name: str, kind: str, x: float, y: float, z: float, radius: float, height: float,
+            colour: tuple) -> SceneEntity:
+    e = SceneEntity(timestamp=stamp, frame_id=WORLD, id=f"entity/{name}")
+    if kind == "object":
+        e.spheres.append(SpherePrimitive(pose=_pose(x, y, z), size=Vector3(x=2 * radius, y=2 * radius, z=2 * radius),
+                                         color=_rgba(colour)))
+    else:
+        h = max(height, 0.02)
+        e.cylinders.append(CylinderPrimitive(pose=_pose(x, y, h / 2), size=Vector3(x=2 * radius, y=2 * radius, z=h),
+                                             bottom_scale=1.0, top_scale=0.0 if kind == "cone" else 1.0,
+                                             color=_rgba(colour)))
+    e.texts.append(_label(name, x, y, max(z, height) + 0.25))
+    return e
+
+
+# ---------------------------------------------------------------------------------------------- writer
+
+
+class FoxgloveScene:
+    """Writes ``/tf`` and ``/scene`` into an open :class:`sim2d.mcap_log.McapLog` every ``period`` sim seconds.
+
+    ``write(t, x, world, result, spec)`` is called by the Session after each logged step; it returns at
+    once between two scene times, so the control loop pays only on the steps that draw.
+    """
+
+    def __init__(self, log, scenario: Scenario, period: float = PERIOD_S):
+        self.log = log
+        self.period = float(period)
+        self.vocab: Vocabulary = scenario.vocabulary
+        self.arena = scenario.arena
+        self.walls = scenario.walls
+        self.specs = {e.name: e for e in scenario.entities}
+        counts: dict[str, int] = {}
+        self.colours: dict[str, tuple] = {}
+        for e in scenario.entities:
+            pal = PALETTE.get(e.kind, [GREY])
+            self.colours[e.name] = pal[counts.get(e.kind, 0) % len(pal)]
+            counts[e.kind] = counts.get(e.kind, 0) + 1
+        for topic, cls in ((TF_TOPIC, FrameTransforms), (SCENE_TOPIC, SceneUpdate)):
+            fds = build_file_descriptor_set(cls).SerializeToString()
+            log.add_channel(topic, cls.DESCRIPTOR.full_name, "protobuf", fds, "protobuf")
+        self._next: float | None = None
+        self._last_t = -math.inf
+        self._ids: set[str] = set()
+        self._lets_key: object = None
+        self._lets: dict[str, A.Expr] = {}
+
+    def due(self, t: float) -> bool:
+        return self._next is None or t + 1e-9 >= self._next or t < self._last_t  # (a reset goes back in time)
+
+    def write(self, t: float, x, world, result: StepResult, spec: A.Spec) -> bool:
+        """Write the frames and the scene at sim time ``t`` if one is due; True when written."""
+        if not self.due(t):
+            return False
+        self._next, self._last_t = t + self.period, t
+        ns = self.log.log_time_ns(t)
+        stamp = _ts(ns)
+        self.log.write_bytes(TF_TOPIC, t, frame_transforms(stamp, x).SerializeToString())
+        entities = self._static(stamp) + _robot(stamp, x) + self._entities(stamp, world)
+        entities += self._rings(stamp, world, result, spec)
+        ids = {e.id for e in entities}
+        gone = [SceneEntityDeletion(timestamp=stamp, type=SceneEntityDeletion.MATCHING_ID, id=i)
+                for i in sorted(self._ids - ids)]
+        self._ids = ids
+        self.log.write_bytes(SCENE_TOPIC, t, SceneUpdate(deletions=gone, entities=entities).SerializeToString())
+        return True
+
+    def _static(self, stamp: Timestamp) -> list[SceneEntity]:
+        w, h = self.arena
+        floor = SceneEntity(timestamp=stamp, frame_id=WORLD, id="lab/floor")
+        floor.cubes.append(CubePrimitive(pose=_pose(w / 2, h / 2, -0.01), size=Vector3(x=w, y=h, z=0.02),
+                                         color=_rgba((0.85, 0.85, 0.82, 1.0))))
+        for wall in self.walls:
+            (ax, ay), (bx, by) = wall.a, wall.b
+            length = math.hypot(bx - ax, by - ay)
+            mid = _pose((ax + bx) / 2, (ay + by) / 2, 0.25, math.atan2(by - ay, bx - ax))
+            floor.cubes.append(CubePrimitive(pose=mid, size=Vector3(x=length + wall.thickness, y=wall.thickness, z=0.5),
+                                             color=_rgba((0.55, 0.55, 0.58, 1.0))))
+        return [floor]
+
+    def _entities(self, stamp: Timestamp, world) -> list[SceneEntity]:
+        out = []
+        for name, e in world.entities_.items():
+            sp = self.specs.get(name)
+            height = sp.height if sp is not None else 0.0
+            out.append(_entity(stamp, name, e.kind, e.x, e.y, e.z, e.radius, height, self.colours.get(name, GREY)))
+        return out
+
+    def _spec_lets(self, spec: A.Spec) -> dict[str, A.Expr]:
+        if self._lets_key is not spec:
+            self._lets_key, self._lets = spec, resolved_lets(spec, self.vocab)
+        return self._lets
+
+    def _rings(self, stamp: Timestamp, world, result: StepResult, spec: A.Spec) -> list[SceneEntity]:
+        """Goal ring, barrier ring and keep-out disc of each planar barrier row of the step."""
+        lets = self._spec_lets(spec)
+        status = {p.name: p for p in result.active}
+        out, seen, per_prop = [], set(), {}
+        for b in result.barriers:
+            circle = planar_circle(b.pred, lets)
+            if circle is None:
+                continue
+            centre, r, c = circle
+            cxy = _centre(centre, world)
+            key = (b.prop, centre, r, c * b.sign)
+            if cxy is None or key in seen:
+                continue
+            seen.add(key)
+            k = per_prop[b.prop] = per_prop.get(b.prop, -1) + 1
+            p = status.get(b.prop)
+            colour = ring_colour(getattr(p, "slack", None), getattr(p, "robustness", None))
+            out.append(_ring_entity(stamp, f"ring/{b.prop}/{k}", cxy, r, c * b.sign, b.gamma, colour))
+        return out
+
+
+def _centre(centre: tuple, world) -> tuple[float, float] | None:
+    if centre[0] == "point":
+        return centre[1], centre[2]
+    e = world.entities_.get(centre[1])
+    return None if e is None else (e.x, e.y)
+
+
+def _ring_entity(stamp: Timestamp, eid: str, cxy: tuple[float, float], r: float, sc: int, gamma: float,
+                 colour: tuple) -> SceneEntity:
+    """h = sc * (dist - r) >= gamma: sc < 0 is a reach (goal disc r, barrier ring r - gamma), sc > 0 a
+    keep-out (red disc r, barrier ring r + gamma)."""
+    cx, cy = cxy
+    safe = max(0.01, r + sc * gamma) if math.isfinite(gamma) else r
+    e = SceneEntity(timestamp=stamp, frame_id=WORLD, id=eid)
+    e.cylinders.append(CylinderPrimitive(pose=_pose(cx, cy, 0.005), size=Vector3(x=2 * r, y=2 * r, z=0.01),
+                                         bottom_scale=1.0, top_scale=1.0, color=_rgba(KEEP_OUT if sc > 0 else GOAL)))
+    e.lines.append(_ring(cx, cy, safe, 0.02, colour, 3.5))
+    return e
