@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import sys
 
-USAGE = "usage: retask {check,sim,console} ...  (retask COMMAND --help for details)"
+USAGE = (
+    "usage: retask {check,sim,console} ...  (retask COMMAND --help for details)\n"
+    "built-in lab (no checkout needed): retask console | retask sim lab --script demo0 | retask check collect"
+)
 
 
 def main(argv: list[str] | None = None) -> int:
