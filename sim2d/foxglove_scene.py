@@ -196,8 +196,8 @@ def _entity(stamp: Timestamp, name: str, kind: str, x: float, y: float, z: float
 class FoxgloveScene:
     """Writes ``/tf`` and ``/scene`` into an open :class:`sim2d.mcap_log.McapLog` every ``period`` sim seconds.
 
-    ``write(t, x, world, result, spec)`` is called by the Session after each logged step; it returns at
-    once between two scene times, so the control loop pays only on the steps that draw.
+    ``write(world, result, spec)`` is called by the Session after each logged step; it returns at once
+    between two scene times, so the control loop pays only on the steps that draw.
     """
 
     def __init__(self, log, scenario: Scenario, period: float = PERIOD_S):
@@ -225,11 +225,16 @@ class FoxgloveScene:
     def due(self, t: float) -> bool:
         return self._next is None or t + 1e-9 >= self._next or t < self._last_t  # (a reset goes back in time)
 
-    def write(self, t: float, x, world, result: StepResult, spec: A.Spec) -> bool:
-        """Write the frames and the scene at sim time ``t`` if one is due; True when written."""
+    def write(self, world, result: StepResult, spec: A.Spec) -> bool:
+        """Write the frames and the scene of ``world`` now (``world.t``) if one is due; True when written.
+
+        Called right after a step: the robot and the entities are the world's at ``world.t``, the rings
+        are the barriers of the step just taken (50 ms earlier), ``spec`` the running spec."""
+        t = world.t
         if not self.due(t):
             return False
         self._next, self._last_t = t + self.period, t
+        x = world.state()
         ns = self.log.log_time_ns(t)
         stamp = _ts(ns)
         self.log.write_bytes(TF_TOPIC, t, frame_transforms(stamp, x).SerializeToString())

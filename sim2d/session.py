@@ -89,9 +89,9 @@ class Session:
         self.options = options or ExecutorOptions()
         self.model = StretchModel(scenario.limits)
         self.log = log
+        self._scene: FoxgloveScene | None = None  # the log's 3-D scene for Foxglove, made with the log
         self.accel_limit = accel_limit
         self.record = record
-        self._scene: FoxgloveScene | None = None  # the log's 3-D scene for Foxglove, made with the log
         self._lock = threading.RLock()
         self._start()
 
@@ -232,7 +232,7 @@ class Session:
         self._warn_keys = keys
         if self._scene is None or self._scene.log is not log:
             self._scene = FoxgloveScene(log, self.scenario)
-        self._scene.write(t, x, self.world, r, self.executor.spec)
+        self._scene.write(self.world, r, self.executor.spec)
 
     def _log(self, topic: str, t: float, payload: dict) -> None:
         if self.log is not None:
