@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import sys
 
-USAGE = (
-    "usage: retask {check,sim,console} ...  (retask COMMAND --help for details)\n"
-    "built-in lab (no checkout needed): retask console | retask sim lab --script demo0 | retask check collect"
-)
+USAGE = "usage: retask {check,sim,console} ...  (retask COMMAND --help for details)"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -74,8 +74,11 @@ def test_frames_follow_the_logged_state_at_ten_hz(log):
     times = np.array([ns for ns, _ in tf], dtype=np.int64)
     assert len(tf) == 301 and np.all(np.abs(np.diff(times) - 100_000_000) < 1000)  # every 0.1 s of sim time
     assert [ns for ns, _ in log["scene"]] == list(times)
-    for ns, msg in tf:
-        st = log["state"][ns]  # the JSON state of the same step
+    # drawn right after a step, at the world's time then: the state the next step starts from (and logs);
+    # the last one follows the run's last step
+    assert times[-1] > max(log["state"]) and all(ns in log["state"] for ns in times[:-1])
+    for ns, msg in tf[:-1]:
+        st = log["state"][ns]  # the JSON state at the same time
         x = st["state"]
         by = {(t.parent_frame_id, t.child_frame_id): t for t in msg.transforms}
         assert set(by) == {("world", "base_link"), ("base_link", "lift"), ("lift", "gripper")}
@@ -110,7 +113,7 @@ def _ring_radius(entity) -> tuple[tuple[float, float], float]:
 def test_entities_and_rings_match_the_trace(log):
     seen_keep_out = seen_reach = 0
     reach: list[float] = []
-    for ns, msg in log["scene"]:
+    for ns, msg in log["scene"][:-1]:
         st = log["state"][ns]
         ents = _entities(msg)
         assert {"lab/floor", "robot/base", "robot/arm", "robot/gripper"} <= set(ents)
@@ -193,3 +196,29 @@ def test_ring_geometry_agrees_with_the_barriers_h():
             assert b.h == pytest.approx(b.sign * c * (math.hypot(x - e.x, y - e.y) - rad), abs=1e-9)
             checked += 1
     assert checked >= 40
+
+
+def test_every_part_of_a_rotated_log_carries_the_scene_channels(tmp_path):
+    from sim2d.mcap_log import McapLog
+
+    sc = load_scenario(LAB)
+    with McapLog(tmp_path / "run.mcap", max_bytes=60_000) as lg:
+        s = Session(sc, log=lg)
+        s.event("pick")
+        s.step(500)
+    assert len(lg.paths) >= 3 and lg.error is None, (lg.paths, lg.error)
+    factory = DecoderFactory()
+    total = 0
+    for path in lg.paths:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            topics = {ch.topic for ch in reader.get_summary().channels.values()}
+            assert {"/tf", "/scene", "/state"} <= topics, (path, topics)
+            n = 0
+            for sch, ch, msg in reader.iter_messages(topics=["/tf"]):
+                tf = factory.decoder_for(ch.message_encoding, sch)(msg.data)
+                assert tf.transforms[0].child_frame_id == "base_link"
+                n += 1
+        assert n > 0, path
+        total += n
+    assert total == 250  # every 0.1 s of the 25 s, none lost at a rotation

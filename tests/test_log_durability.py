@@ -125,8 +125,8 @@ def test_sigkill_at_random_points_loses_no_acknowledged_modification(tmp_path):
             n = 0  # the mcap package reads the same records from the cut file
             with open(path, "rb") as f:
                 try:
-                    for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
-                        n += 1
+                    for _schema, channel, _msg in NonSeekingReader(f).iter_messages(log_time_order=False):
+                        n += channel.message_encoding == "json"  # read_log leaves out the Foxglove scene
                 except Exception:  # the cut tail
                     pass
             assert n == sum(len(v) for v in read_log(path).values())
