@@ -23,6 +23,7 @@ logs stay small; timestamps are the messages' log times, so Foxglove finds each 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
@@ -30,7 +31,6 @@ from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
-from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
@@ -143,10 +143,13 @@ def frame_transforms(stamp: Timestamp, x) -> FrameTransforms:
     ])
 
 
-def _ring(cx: float, cy: float, r: float, z: float, colour: tuple, thickness: float) -> LinePrimitive:
-    pts = [Point3(x=cx + r * u, y=cy + r * v, z=z) for u, v in _UNIT]
-    return LinePrimitive(type=LinePrimitive.LINE_LOOP, pose=_pose(), thickness=thickness, scale_invariant=True,
-                         points=pts, color=_rgba(colour))
+def _ring(line: LinePrimitive, cx: float, cy: float, r: float, z: float, colour: tuple, thickness: float) -> None:
+    line.type, line.thickness, line.scale_invariant = LinePrimitive.LINE_LOOP, thickness, True
+    line.pose.orientation.w = 1.0
+    line.color.CopyFrom(_rgba(colour))
+    add = line.points.add  # (filling in place: ~10x faster than building Point3s and copying them in)
+    for u, v in _UNIT:
+        add(x=cx + r * u, y=cy + r * v, z=z)
 
 
 def _label(text: str, x: float, y: float, z: float) -> TextPrimitive:
@@ -154,30 +157,39 @@ def _label(text: str, x: float, y: float, z: float) -> TextPrimitive:
                          color=_rgba((1.0, 1.0, 1.0, 1.0)), text=text)
 
 
-def _robot(stamp: Timestamp, x) -> list[SceneEntity]:
-    """Base and mast (frame base_link), arm (lift), fingers opened by beta cm (gripper): frame-locked."""
-    d, beta = max(0.0, float(x[3])), max(0.0, float(x[5]))
-    dark, yellow, arm = (0.27, 0.27, 0.31, 1.0), (0.94, 0.78, 0.16, 1.0), (0.75, 0.75, 0.78, 1.0)
-    base = SceneEntity(timestamp=stamp, frame_id=BASE, id="robot/base", frame_locked=True,
+_DARK, _YELLOW, _STEEL = (0.27, 0.27, 0.31, 1.0), (0.94, 0.78, 0.16, 1.0), (0.75, 0.75, 0.78, 1.0)
+
+
+def _robot_base() -> SceneEntity:
+    """Base, heading mark and mast, in base_link (frame-locked: they move with /tf)."""
+    return SceneEntity(frame_id=BASE, id="robot/base", frame_locked=True,
                        cylinders=[CylinderPrimitive(pose=_pose(z=0.125), size=Vector3(x=0.34, y=0.34, z=0.25),
-                                                    bottom_scale=1.0, top_scale=1.0, color=_rgba(dark))],
+                                                    bottom_scale=1.0, top_scale=1.0, color=_rgba(_DARK))],
                        cubes=[CubePrimitive(pose=_pose(0.15, 0, 0.26), size=Vector3(x=0.05, y=0.12, z=0.02),
-                                            color=_rgba(yellow)),
+                                            color=_rgba(_YELLOW)),
                               CubePrimitive(pose=_pose(-0.07, 0, 0.8), size=Vector3(x=0.06, y=0.06, z=1.1),
-                                            color=_rgba(dark))])
-    lift = SceneEntity(timestamp=stamp, frame_id=LIFT, id="robot/arm", frame_locked=True,
+                                            color=_rgba(_DARK))])
+
+
+def _robot_arm(d: float) -> SceneEntity:
+    """The arm from the mast out to the gripper, d m sideways, in the lift frame."""
+    d = max(0.0, d)
+    return SceneEntity(frame_id=LIFT, id="robot/arm", frame_locked=True,
                        cubes=[CubePrimitive(pose=_pose(0, d / 2, 0), size=Vector3(x=0.05, y=max(d, 0.01), z=0.05),
-                                            color=_rgba(arm))])
-    gap = min(beta, 12.5) / 100.0  # cm -> m between the fingers
+                                            color=_rgba(_STEEL))])
+
+
+def _robot_gripper(beta: float) -> SceneEntity:
+    """Two fingers beta cm apart, in the gripper frame."""
+    gap = min(max(0.0, beta), 12.5) / 100.0
     fingers = [CubePrimitive(pose=_pose(0, 0, s * (gap / 2 + 0.01)), size=Vector3(x=0.02, y=0.06, z=0.02),
-                             color=_rgba(yellow)) for s in (-1, 1)]
-    grip = SceneEntity(timestamp=stamp, frame_id=GRIPPER, id="robot/gripper", frame_locked=True, cubes=fingers)
-    return [base, lift, grip]
+                             color=_rgba(_YELLOW)) for s in (-1, 1)]
+    return SceneEntity(frame_id=GRIPPER, id="robot/gripper", frame_locked=True, cubes=fingers)
 
 
-def _entity(stamp: Timestamp, name: str, kind: str, x: float, y: float, z: float, radius: float, height: float,
+def _entity(name: str, kind: str, x: float, y: float, z: float, radius: float, height: float,
             colour: tuple) -> SceneEntity:
-    e = SceneEntity(timestamp=stamp, frame_id=WORLD, id=f"entity/{name}")
+    e = SceneEntity(frame_id=WORLD, id=f"entity/{name}")
     if kind == "object":
         e.spheres.append(SpherePrimitive(pose=_pose(x, y, z), size=Vector3(x=2 * radius, y=2 * radius, z=2 * radius),
                                          color=_rgba(colour)))
@@ -188,6 +200,20 @@ def _entity(stamp: Timestamp, name: str, kind: str, x: float, y: float, z: float
                                              color=_rgba(colour)))
     e.texts.append(_label(name, x, y, max(z, height) + 0.25))
     return e
+
+
+def _lab(arena: tuple[float, float], walls) -> SceneEntity:
+    """The floor and the walls."""
+    w, h = arena
+    lab = SceneEntity(frame_id=WORLD, id="lab/floor")
+    lab.cubes.append(CubePrimitive(pose=_pose(w / 2, h / 2, -0.01), size=Vector3(x=w, y=h, z=0.02),
+                                   color=_rgba((0.85, 0.85, 0.82, 1.0))))
+    for wall in walls:
+        (ax, ay), (bx, by) = wall.a, wall.b
+        mid = _pose((ax + bx) / 2, (ay + by) / 2, 0.25, math.atan2(by - ay, bx - ax))
+        size = Vector3(x=math.hypot(bx - ax, by - ay) + wall.thickness, y=wall.thickness, z=0.5)
+        lab.cubes.append(CubePrimitive(pose=mid, size=size, color=_rgba((0.55, 0.55, 0.58, 1.0))))
+    return lab
 
 
 # ---------------------------------------------------------------------------------------------- writer
@@ -221,6 +247,8 @@ class FoxgloveScene:
         self._ids: set[str] = set()
         self._lets_key: object = None
         self._lets: dict[str, A.Expr] = {}
+        self._lab, self._base = _lab(self.arena, self.walls), _robot_base()
+        self._built: dict[str, tuple[object, SceneEntity]] = {}
 
     def due(self, t: float) -> bool:
         return self._next is None or t + 1e-9 >= self._next or t < self._last_t  # (a reset goes back in time)
@@ -235,45 +263,44 @@ class FoxgloveScene:
             return False
         self._next, self._last_t = t + self.period, t
         x = world.state()
-        ns = self.log.log_time_ns(t)
-        stamp = _ts(ns)
+        stamp = _ts(self.log.log_time_ns(t))
         self.log.write_bytes(TF_TOPIC, t, frame_transforms(stamp, x).SerializeToString())
-        entities = self._static(stamp) + _robot(stamp, x) + self._entities(stamp, world)
-        entities += self._rings(stamp, world, result, spec)
-        ids = {e.id for e in entities}
-        gone = [SceneEntityDeletion(timestamp=stamp, type=SceneEntityDeletion.MATCHING_ID, id=i)
-                for i in sorted(self._ids - ids)]
+        upd = SceneUpdate()
+        for e in self._scene(world, x, result, spec):
+            m = upd.entities.add()
+            m.CopyFrom(e)
+            m.timestamp.CopyFrom(stamp)
+        ids = {e.id for e in upd.entities}
+        for i in sorted(self._ids - ids):
+            upd.deletions.add(timestamp=stamp, type=SceneEntityDeletion.MATCHING_ID, id=i)
         self._ids = ids
-        self.log.write_bytes(SCENE_TOPIC, t, SceneUpdate(deletions=gone, entities=entities).SerializeToString())
+        self.log.write_bytes(SCENE_TOPIC, t, upd.SerializeToString())
         return True
 
-    def _static(self, stamp: Timestamp) -> list[SceneEntity]:
-        w, h = self.arena
-        floor = SceneEntity(timestamp=stamp, frame_id=WORLD, id="lab/floor")
-        floor.cubes.append(CubePrimitive(pose=_pose(w / 2, h / 2, -0.01), size=Vector3(x=w, y=h, z=0.02),
-                                         color=_rgba((0.85, 0.85, 0.82, 1.0))))
-        for wall in self.walls:
-            (ax, ay), (bx, by) = wall.a, wall.b
-            length = math.hypot(bx - ax, by - ay)
-            mid = _pose((ax + bx) / 2, (ay + by) / 2, 0.25, math.atan2(by - ay, bx - ax))
-            floor.cubes.append(CubePrimitive(pose=mid, size=Vector3(x=length + wall.thickness, y=wall.thickness, z=0.5),
-                                             color=_rgba((0.55, 0.55, 0.58, 1.0))))
-        return [floor]
+    def _memo(self, eid: str, key: object, build: Callable[[], SceneEntity]) -> SceneEntity:
+        """The entity ``eid`` built again only when ``key`` (what it depends on) changed."""
+        hit = self._built.get(eid)
+        if hit is None or hit[0] != key:
+            hit = self._built[eid] = (key, build())
+        return hit[1]
 
-    def _entities(self, stamp: Timestamp, world) -> list[SceneEntity]:
-        out = []
+    def _scene(self, world, x, result: StepResult, spec: A.Spec) -> list[SceneEntity]:
+        d, beta = round(float(x[3]), 4), round(float(x[5]), 2)  # (sub-mm, sub-0.1 mm changes are not redrawn)
+        out = [self._lab, self._base, self._memo("robot/arm", d, lambda: _robot_arm(d)),
+               self._memo("robot/gripper", beta, lambda: _robot_gripper(beta))]
         for name, e in world.entities_.items():
             sp = self.specs.get(name)
-            height = sp.height if sp is not None else 0.0
-            out.append(_entity(stamp, name, e.kind, e.x, e.y, e.z, e.radius, height, self.colours.get(name, GREY)))
-        return out
+            args = (name, e.kind, e.x, e.y, e.z, e.radius, sp.height if sp is not None else 0.0,
+                    self.colours.get(name, GREY))
+            out.append(self._memo(f"entity/{name}", args, lambda a=args: _entity(*a)))
+        return out + self._rings(world, result, spec)
 
     def _spec_lets(self, spec: A.Spec) -> dict[str, A.Expr]:
         if self._lets_key is not spec:
             self._lets_key, self._lets = spec, resolved_lets(spec, self.vocab)
         return self._lets
 
-    def _rings(self, stamp: Timestamp, world, result: StepResult, spec: A.Spec) -> list[SceneEntity]:
+    def _rings(self, world, result: StepResult, spec: A.Spec) -> list[SceneEntity]:
         """Goal ring, barrier ring and keep-out disc of each planar barrier row of the step."""
         lets = self._spec_lets(spec)
         status = {p.name: p for p in result.active}
@@ -291,7 +318,7 @@ class FoxgloveScene:
             k = per_prop[b.prop] = per_prop.get(b.prop, -1) + 1
             p = status.get(b.prop)
             colour = ring_colour(getattr(p, "slack", None), getattr(p, "robustness", None))
-            out.append(_ring_entity(stamp, f"ring/{b.prop}/{k}", cxy, r, c * b.sign, b.gamma, colour))
+            out.append(_ring_entity(f"ring/{b.prop}/{k}", cxy, r, c * b.sign, b.gamma, colour))
         return out
 
 
@@ -302,14 +329,13 @@ def _centre(centre: tuple, world) -> tuple[float, float] | None:
     return None if e is None else (e.x, e.y)
 
 
-def _ring_entity(stamp: Timestamp, eid: str, cxy: tuple[float, float], r: float, sc: int, gamma: float,
-                 colour: tuple) -> SceneEntity:
+def _ring_entity(eid: str, cxy: tuple[float, float], r: float, sc: int, gamma: float, colour: tuple) -> SceneEntity:
     """h = sc * (dist - r) >= gamma: sc < 0 is a reach (goal disc r, barrier ring r - gamma), sc > 0 a
     keep-out (red disc r, barrier ring r + gamma)."""
     cx, cy = cxy
     safe = max(0.01, r + sc * gamma) if math.isfinite(gamma) else r
-    e = SceneEntity(timestamp=stamp, frame_id=WORLD, id=eid)
+    e = SceneEntity(frame_id=WORLD, id=eid)
     e.cylinders.append(CylinderPrimitive(pose=_pose(cx, cy, 0.005), size=Vector3(x=2 * r, y=2 * r, z=0.01),
                                          bottom_scale=1.0, top_scale=1.0, color=_rgba(KEEP_OUT if sc > 0 else GOAL)))
-    e.lines.append(_ring(cx, cy, safe, 0.02, colour, 3.5))
+    _ring(e.lines.add(), cx, cy, safe, 0.02, colour, 3.5)
     return e
