@@ -702,7 +702,8 @@ class _Names:
         self.state = frozenset(vocab.state)
         self.entities = {e: frozenset(a) for e, a in vocab.entities}
         self.lets = frozenset(let_names)
-        self.events = frozenset(events) | frozenset(vocab.events)
+        self.declared = None if vocab.events is None else frozenset(vocab.events)
+        self.events = frozenset(events) | (self.declared or frozenset())
 
     def known(self) -> list[str]:
         return sorted(self.state | self.lets)
@@ -781,8 +782,12 @@ class _Names:
             kind = "a let name"
         elif n in self.entities:
             kind = "an entity"
-        else:
+        elif self.declared is None or n in self.declared:
             return
+        else:
+            listed = f"; events: {', '.join(sorted(self.declared))}" if self.declared else "; none is declared"
+            hint = _did_you_mean(n, self.declared) or listed
+            raise _Err(f"unknown event '{n}'{hint}", ev.pos, "an event the scenario declares")
         raise _Err(
             f"'{n}' is {kind}, not an event; write a comparison such as {n} < 1",
             ev.pos,

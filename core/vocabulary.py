@@ -25,8 +25,10 @@ class Vocabulary:
     lets: tuple[tuple[str, str], ...] = ()
     """Default definitions as expression text, e.g. ``(("d_obj", "dist(obj1)"),)``; a spec's own ``let``s
     override them."""
-    events: tuple[str, ...] = ()
-    """Events the world declares (for buttons); a spec may use other event names too."""
+    events: tuple[str, ...] | None = None
+    """The events the world declares: a spec may use only these (an unknown one is a located error with a
+    "did you mean"). None: any name is an event (the built-in point robot and hand-made test vocabularies,
+    e.g. the paper's ``alarm``)."""
     _env_index: dict = field(default=None, compare=False, repr=False, hash=False)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
@@ -35,6 +37,22 @@ class Vocabulary:
             for a in attrs:
                 idx[(ent, a)] = len(idx)
         object.__setattr__(self, "_env_index", idx)
+
+    def to_dict(self) -> dict:
+        """JSON-able form (a run log records the vocabulary, so the log alone can be re-checked)."""
+        return {"state": list(self.state), "position": list(self.position), "heading": self.heading,
+                "entities": [[e, list(a)] for e, a in self.entities], "lets": [list(kv) for kv in self.lets],
+                "events": None if self.events is None else list(self.events)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> Vocabulary:
+        """Inverse of :meth:`to_dict`; raises KeyError/TypeError/ValueError on a malformed record."""
+        ev = d.get("events")
+        return cls(state=tuple(map(str, d["state"])), position=(str(d["position"][0]), str(d["position"][1])),
+                   heading=None if d.get("heading") is None else str(d["heading"]),
+                   entities=tuple((str(e), tuple(map(str, a))) for e, a in d.get("entities", ())),
+                   lets=tuple((str(n), str(t)) for n, t in d.get("lets", ())),
+                   events=None if ev is None else tuple(map(str, ev)))
 
     @property
     def entity_names(self) -> tuple[str, ...]:

@@ -3,12 +3,14 @@
 Topics (sim time ``t`` in seconds is in every message; MCAP log times are the wall clock at the start of
 the run plus ``t``):
 
-    /state         robot state by name, gripper tip, entity positions, held object   (every control step)
+    /run           the start (and every reset): scenario, vocabulary, initial spec, dt
+    /state         robot state by name, gripper tip, entity positions, held object   (every control step,
+                   all taken at the instant the executor observed, before the step)
     /control       u by name, unicycle (v, w), followed automaton, QP status, step ms (every control step)
     /obligations   active propositions with window, deadline, robustness and slack   (every control step)
     /event         an event set, latched or pulsed
     /modification  a modification: text, kinds, ok, time split, resulting spec
-    /warning       a pre-failure warning when it appears
+    /warning       a pre-failure warning when it appears (t: since when; raised_at: the step reporting it)
     /feedback      operator feedback of a modification
     /move          an entity moved by the operator / script
     /world         grasp and release events of the gripper
@@ -49,6 +51,11 @@ log = logging.getLogger("retask.log")
 _OBJ = {"type": "object"}
 _NUM = {"type": "number"}
 SCHEMAS: dict[str, dict] = {
+    "/run": {
+        "title": "retask.Run",
+        "type": "object",
+        "properties": {"t": _NUM, "scenario": {"type": "string"}, "spec": {"type": "string"}, "vocabulary": _OBJ},
+    },
     "/state": {
         "title": "retask.State",
         "type": "object",

@@ -2,37 +2,51 @@
 
 It evaluates the AST directly on the sampled trace (numpy, one array per state variable and entity
 attribute): its own expression evaluator (``dist``, ``bearing`` and the arithmetic), its own window
-semantics. Only parsing and ``let`` resolution come from ``core.parse``.
+semantics, its own reading of the modification history. Only parsing and ``let`` resolution come from
+``core.parse``; everything it needs is in the run log (``check_records`` / ``check_file``): the initial
+spec and vocabulary (``/run``), every modification with its time and resulting spec, and the ``/state``
+samples (state and world at the instant the executor observed).
 
 Semantics (the executor's, written independently): a predicate holds iff h >= 0 (h = right - left for
 < and <=, left - right for > and >=). A trigger ``G(alpha -> Psi)`` arms an instance of Psi at every
 rising edge of alpha (alpha true at the first sample counts); every instance is checked on its own.
-With arming time t_e: ``F[a,b] phi`` is met at the first sample in [t_e+a, t_e+b] where phi holds;
-``G[a,b] phi`` is violated at the first sample in the window where phi fails; ``phi1 U[a,b] phi2`` is
-met at the first sample j in the window with phi2, provided phi1 held at every sample in [t_e, j), and
-violated at the first earlier failure of phi1. An obligation whose window is still open at the end of
-the trace is ``pending``: a pending F or U counts as not (yet) met, a pending G as holding so far.
+With arming time t_e: ``F[a,b] phi`` is met at the first sample in [t_e+a, t_e+b] where phi holds, and
+violated at the first sample past t_e+b; ``G[a,b] phi`` is violated at the first sample in the window
+where phi fails, and held once past it; ``phi1 U[a,b] phi2`` is met at the first sample j in the window
+with phi2, provided phi1 held at every sample in [t_e, j), and violated at the first earlier failure of
+phi1. An obligation whose window is still open at the end of the trace is ``pending``: a pending F or U
+counts as not (yet) met, a pending G as holding so far.
+
+Versions (the paper's "Psi is replaced for the remainder of the execution"): the monitor aligns each
+modification's spec with the running one itself (the running spec is found inside the new one, leftmost
+first; what surrounds it is added by & or |; aligned F/G/U with other predicates or bounds are changes).
+An addition is anchored at its modification time (its top-level obligations are armed then, its
+triggers count rising edges from then). A predicate or bound change applies from its time on, sample by
+sample, to obligations not yet decided (an armed one keeps its arming time); an obligation decided
+before the change keeps its outcome. A trigger offered as an alternative (``|``) whose condition equals a
+running trigger's with an open instance takes over that instance's arming time (otherwise the
+alternative would be vacuously true). A replacing spec starts afresh at its time.
 
 ``satisfied``: no obligation violated and no F/U pending, for a conjunction all parts, for a disjunction
-any branch.
+any branch; ``satisfied_so_far``: nothing violated (the executor's ``satisfied_so_far``).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from core import ast as A
-from core.errors import RetaskError
-from core.parse import resolved_lets
+from core.errors import RetaskError, SpecError
+from core.parse import parse, resolved_lets
 from core.printer import format_formula
 from core.vocabulary import Vocabulary
+from sim2d.mcap_log import iter_log
 
 MET, VIOLATED, PENDING = "met", "violated", "pending"
-
-_TOL = 1e-9
 
 
 @dataclass
@@ -105,10 +119,13 @@ class MonitorResult:
     obligations: tuple[Obligation, ...]
     branches: tuple[tuple[str, bool], ...]
     """For a top-level disjunction: (branch label, satisfied) per disjunct."""
+    satisfied_so_far: bool = True
+    """Nothing violated (pending F/U allowed): what the executor's ``satisfied_so_far`` claims."""
 
     def to_dict(self) -> dict:
         return {
             "satisfied": self.satisfied,
+            "satisfied_so_far": self.satisfied_so_far,
             "obligations": [o.to_dict() for o in self.obligations],
             "branches": [{"branch": b, "satisfied": s} for b, s in self.branches],
         }
@@ -237,92 +254,385 @@ class _Eval:
         raise RetaskError(f"monitor: not a state formula: {type(f).__name__}")
 
 
-class _Monitor:
-    def __init__(self, ev: _Eval):
+# ---------------------------------------------------------------- the spec over the run's versions
+
+
+@dataclass(eq=False)
+class _Node:
+    """One node of the spec across its versions. Leaves keep their temporal formula's versions, triggers
+    their condition's, as ``[(t, node)]`` oldest first; ``born`` is when the node was added (its anchor).
+    ``inherit``: for a trigger added by ``|``, the running triggers with the same condition (see
+    ``_Judge._inherited``)."""
+
+    kind: str  # 'and' | 'or' | 'trigger' | 'leaf'
+    born: float
+    versions: list
+    children: list
+    inherit: tuple = ()
+
+
+def _top_triggers(n: _Node, out: list) -> list:
+    """Triggers not nested in another trigger, in pre-order."""
+    if n.kind == "trigger":
+        out.append(n)
+    elif n.kind in ("and", "or"):
+        for c in n.children:
+            _top_triggers(c, out)
+    return out
+
+
+def _build(f, t: float, op: str = "", running: tuple = ()) -> _Node:
+    if isinstance(f, (A.SpecAnd, A.SpecOr)):
+        kind = "and" if isinstance(f, A.SpecAnd) else "or"
+        return _Node(kind, t, [], [_build(a, t, op, running) for a in f.args])
+    if isinstance(f, A.Trigger):
+        inh = tuple(n for n in running if n.versions[-1][1] == f.cond) if op == "|" else ()
+        return _Node("trigger", t, [(t, f.cond)], [_build(f.body, t, op, ())], inh)
+    if isinstance(f, (A.Eventually, A.Always, A.Until)):
+        return _Node("leaf", t, [(t, f)], [])
+    raise RetaskError(f"monitor: not a temporal formula: {type(f).__name__}")
+
+
+def _shape(c):
+    """A trigger condition with its predicates blanked: a predicate change keeps the shape."""
+    if isinstance(c, A.Pred):
+        return "mu"
+    if isinstance(c, A.Event):
+        return ("ev", c.name)
+    if isinstance(c, A.Not):
+        return ("not", _shape(c.arg))
+    return (type(c).__name__, tuple(_shape(a) for a in c.args))
+
+
+def _matches(n: _Node, f) -> bool:
+    """``f`` is node ``n`` up to changed predicates and bounds."""
+    if n.kind == "leaf":
+        return type(f) is type(n.versions[-1][1])
+    if n.kind == "trigger":
+        return (isinstance(f, A.Trigger) and _shape(f.cond) == _shape(n.versions[-1][1])
+                and _matches(n.children[0], f.body))
+    cls = A.SpecAnd if n.kind == "and" else A.SpecOr
+    return (type(f) is cls and len(f.args) == len(n.children)
+            and all(_matches(c, a) for c, a in zip(n.children, f.args)))
+
+
+def _update(n: _Node, f, t: float) -> None:
+    """Record ``f``'s predicates and bounds as the versions from ``t`` on (after ``_matches``)."""
+    if n.kind in ("leaf", "trigger"):
+        cur = f if n.kind == "leaf" else f.cond
+        if cur != n.versions[-1][1]:
+            n.versions.append((t, cur))
+        if n.kind == "trigger":
+            _update(n.children[0], f.body, t)
+        return
+    for c, a in zip(n.children, f.args):
+        _update(c, a, t)
+
+
+def _locate(n: _Node, f, t: float) -> _Node | None:
+    """The running spec ``n`` inside the new formula ``f``, leftmost first (the grammar puts Psi_new on the
+    left of every added operand); everything around it is an addition anchored at ``t``. Mutates ``n``
+    only on success."""
+    if _matches(n, f):
+        _update(n, f, t)
+        return n
+    if not isinstance(f, (A.SpecAnd, A.SpecOr)):
+        return None
+    kind = "and" if isinstance(f, A.SpecAnd) else "or"
+    op = "&" if kind == "and" else "|"
+    running = tuple(_top_triggers(n, []))
+    if n.kind == kind and len(n.children) < len(f.args):  # Psi = a & b, Psi_new = a & b & c (flattened)
+        pairs: dict[int, _Node] = {}
+        j = 0
+        for c in n.children:
+            while j < len(f.args) and not _matches(c, f.args[j]):
+                j += 1
+            if j == len(f.args):
+                break
+            pairs[j] = c
+            j += 1
+        if len(pairs) == len(n.children):
+            for j, c in pairs.items():
+                _update(c, f.args[j], t)
+            kids = [pairs[k] if k in pairs else _build(a, t, op, running) for k, a in enumerate(f.args)]
+            return _Node(kind, n.born, [], kids)
+    for j, a in enumerate(f.args):
+        r = _locate(n, a, t)
+        if r is not None:
+            kids = [r if k == j else _build(b, t, op, running) for k, b in enumerate(f.args)]
+            return _Node(kind, n.born, [], kids)
+    return None
+
+
+@dataclass(frozen=True)
+class Version:
+    """One spec of the run: the initial one (kinds ()), or the result of a modification at ``t``."""
+
+    t: float
+    spec: A.Spec
+    kinds: tuple[str, ...] = ()
+
+
+def _history(versions: list[Version]) -> tuple[_Node, A.Spec, float]:
+    """The version tree of the last epoch (a replace restarts it), its latest spec, and the epoch start."""
+    v0 = versions[0]
+    root, spec, start = _build(v0.spec.formula, v0.t), v0.spec, v0.t
+    for v in versions[1:]:
+        if "replace" in v.kinds:
+            root, spec, start = _build(v.spec.formula, v.t), v.spec, v.t
+            continue
+        r = _locate(root, v.spec.formula, v.t)
+        if r is None:
+            raise RetaskError(f"monitor: the modification at t = {v.t:g} does not contain the running spec")
+        root, spec = r, v.spec
+    return root, spec, start
+
+
+# ---------------------------------------------------------------- judging
+
+
+@dataclass(frozen=True)
+class _Res:
+    ok: bool
+    so_far: bool
+    decided: int | None
+    """Sample index by which every obligation below was decided (-1: none armed); None: one is open."""
+    obligations: tuple[Obligation, ...]
+
+
+def _all(parts: list[_Res], any_: bool = False) -> _Res:
+    comb = any if any_ else all
+    dec = None if any(p.decided is None for p in parts) else max((p.decided for p in parts), default=-1)
+    return _Res(comb(p.ok for p in parts), comb(p.so_far for p in parts), dec,
+                tuple(o for p in parts for o in p.obligations))
+
+
+class _Judge:
+    """Evaluates the version tree on the trace. Times compare exactly as the executor's do (t_e + a <= t
+    <= t_e + b on the same floats), so a sample on a window's edge is judged alike."""
+
+    def __init__(self, ev: _Eval, root: _Node):
         self.ev = ev
         self.t = ev.tr.t
-        self.t_end = float(ev.tr.t[-1])
+        self.n = len(self.t)
+        self._series_cache: dict[int, tuple] = {}
+        self._memo: dict[int, _Res] = {}
+        self._inst: dict[int, list] = {}
+        self.labels: dict[int, str] = {}
+        self._label(root, "")
 
-    def _window_idx(self, lo: float, hi: float) -> tuple[int, int]:
-        a = int(np.searchsorted(self.t, lo - _TOL, side="left"))
-        b = int(np.searchsorted(self.t, hi + _TOL, side="right"))
-        return a, b
+    def _label(self, n: _Node, branch: str) -> None:
+        self.labels[id(n)] = branch
+        for i, c in enumerate(n.children):
+            self._label(c, (f"{branch}|{i}" if branch else str(i)) if n.kind == "or" else branch)
 
-    def run(self, f, k: int, branch: str, out: list[Obligation]) -> bool:
-        """Check ``f`` armed at sample k; append its obligations; return whether it is satisfied."""
-        t_e = float(self.t[k])
-        if isinstance(f, A.SpecAnd):
-            oks = [self.run(a, k, branch, out) for a in f.args]
-            return all(oks)
-        if isinstance(f, A.SpecOr):
-            oks = [self.run(a, k, f"{branch}|{i}" if branch else str(i), out) for i, a in enumerate(f.args)]
-            return any(oks)
-        if isinstance(f, A.Trigger):
-            cond = self.ev.state(f.cond)
-            ok = True
-            prev = False
-            for i in range(k, len(self.t)):
-                c = bool(cond[i])
-                if c and not prev:
-                    ok = self.run(f.body, i, branch, out) and ok
-                prev = c
-            return ok
-        lo, hi = t_e + f.bound.lo, t_e + f.bound.hi
-        a, b = self._window_idx(lo, hi)
-        text = format_formula(f)
-        open_ = hi > self.t_end + _TOL
+    def idx(self, t: float) -> int:
+        return int(np.searchsorted(self.t, t, side="left"))
+
+    def _segments(self, n: _Node):
+        starts = [0] + [self.idx(tv) for tv, _ in n.versions[1:]] + [self.n]
+        return [(f, tv, a, b) for (tv, f), a, b in zip(n.versions, starts, starts[1:])]
+
+    def series(self, n: _Node) -> tuple:
+        """Per sample, the version in force: (lo, hi, phi / left, right, since)."""
+        s = self._series_cache.get(id(n))
+        if s is not None:
+            return s
+        lo, hi, since = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
+        p, q = np.zeros(self.n, bool), np.zeros(self.n, bool)
+        for f, tv, a, b in self._segments(n):
+            if n.kind == "trigger":
+                p[a:b] = self.ev.state(f)[a:b]
+                continue
+            lo[a:b], hi[a:b], since[a:b] = f.bound.lo, f.bound.hi, tv
+            if isinstance(f, A.Until):
+                p[a:b], q[a:b] = self.ev.state(f.left)[a:b], self.ev.state(f.right)[a:b]
+            else:
+                p[a:b] = self.ev.state(f.body)[a:b]
+        s = (lo, hi, p, q, since)
+        self._series_cache[id(n)] = s
+        return s
+
+    def judge(self, n: _Node, arm: tuple[float, int] | None) -> _Res:
+        """``arm``: (t_e, first sample) of the enclosing trigger instance; None at the top, where every
+        node is armed when it was added."""
+        if n.kind in ("and", "or"):
+            return _all([self.judge(c, arm) for c in n.children], any_=n.kind == "or")
+        if n.kind == "trigger":
+            if arm is None:
+                r = self._memo.get(id(n))
+                if r is None:
+                    r = self._memo[id(n)] = self._trigger(n, n.born)
+                return r
+            return self._trigger(n, arm[0])
+        te, k = (n.born, self.idx(n.born)) if arm is None else arm
+        return self._leaf(n, te, k)
+
+    def _trigger(self, n: _Node, born: float) -> _Res:
+        """Every rising edge of the condition (true at the first sample counts) arms one instance of the body,
+        judged on its own."""
+        kb = self.idx(born)
+        cond = self.series(n)[2]
+        arms = []
+        inh = self._inherited(n, kb) if n.inherit else None
+        prev = False
+        if inh is not None:
+            arms.append((inh, kb))
+            prev = bool(cond[kb - 1]) if kb > 0 else False
+        c = cond[kb:]
+        rise = np.flatnonzero(c & ~np.concatenate(([prev], c[:-1]))) + kb
+        arms += [(float(self.t[i]), int(i)) for i in rise]
+        parts = []
+        inst = []
+        for te, k in arms:
+            r = self.judge(n.children[0], (te, k))
+            parts.append(r)
+            inst.append((te, r.decided))
+        self._inst[id(n)] = inst
+        return _all(parts)
+
+    def _inherited(self, n: _Node, kb: int) -> float | None:
+        """An alternative offered by ``|`` after its trigger fired would be vacuously true; it takes over the
+        arming time of a running trigger with the same condition whose last instance is still open then."""
+        tb = float(self.t[kb]) if kb < self.n else math.inf
+        for c in n.inherit:
+            self.judge(c, None)
+            before = [(te, d) for te, d in self._inst.get(id(c), []) if te < tb]
+            if before and (before[-1][1] is None or before[-1][1] >= kb):
+                return before[-1][0]
+        return None
+
+    def _leaf(self, n: _Node, te: float, k: int) -> _Res:
+        lo, hi, p, q, since = self.series(n)
+        f = n.versions[-1][1]
+        t = self.t[k:]
+        w0, w1 = te + lo[k:], te + hi[k:]
+        past = t > w1
+        inside = (w0 <= t) & (t <= w1)
         if isinstance(f, A.Eventually):
-            body = self.ev.state(f.body)
-            hit = np.flatnonzero(body[a:b])
-            if hit.size:
-                st, met, vio = MET, float(self.t[a + hit[0]]), None
-            elif open_:
-                st, met, vio = PENDING, None, None
-            else:
-                st, met, vio = VIOLATED, None, hi
-            out.append(Obligation(text, "F", t_e, (lo, hi), st, met, vio, branch))
-            return st == MET
-        if isinstance(f, A.Always):
-            body = self.ev.state(f.body)
-            bad = np.flatnonzero(~body[a:b])
-            if bad.size:
-                st, met, vio = VIOLATED, None, float(self.t[a + bad[0]])
-            elif open_:
-                st, met, vio = PENDING, None, None
-            else:
-                st, met, vio = MET, hi, None
-            out.append(Obligation(text, "G", t_e, (lo, hi), st, met, vio, branch))
-            return st != VIOLATED
-        if isinstance(f, A.Until):
-            left = self.ev.state(f.left)
-            right = self.ev.state(f.right)
-            hit = np.flatnonzero(right[a:b])
-            j = a + int(hit[0]) if hit.size else None
-            bad = np.flatnonzero(~left[k:])
-            i = k + int(bad[0]) if bad.size else None
-            if j is not None and (i is None or i >= j):
-                st, met, vio = MET, float(self.t[j]), None
-            elif i is not None and i < b:
-                st, met, vio = VIOLATED, None, float(self.t[i])
-            elif open_:
-                st, met, vio = PENDING, None, None
-            else:
-                st, met, vio = VIOLATED, None, hi
-            out.append(Obligation(text, "U", t_e, (lo, hi), st, met, vio, branch))
-            return st == MET
-        raise RetaskError(f"monitor: not a temporal formula: {type(f).__name__}")
+            kind, good, bad = "F", inside & p[k:], np.zeros(len(t), bool)
+        elif isinstance(f, A.Always):
+            kind, good, bad = "G", np.zeros(len(t), bool), inside & ~p[k:]
+        else:
+            good = inside & q[k:]
+            kind, bad = "U", (te <= t) & (t <= w1) & ~p[k:] & ~good
+        hit = np.flatnonzero(good | bad | past)
+        met = vio = None
+        if not hit.size:
+            st, j = PENDING, None
+        else:
+            j = int(hit[0])
+            if good[j]:
+                st, met = MET, float(t[j])
+            elif bad[j]:
+                st, vio = VIOLATED, float(t[j])
+            elif kind == "G":
+                st, met = MET, float(w1[j])
+            else:  # the deadline passed (a bound changed after it: decided at the change)
+                st, vio = VIOLATED, float(max(w1[j], since[k + j]))
+        jj = j if j is not None else (len(t) - 1 if len(t) else None)
+        g = k + jj if jj is not None else min(k, self.n - 1)
+        window = (float(te + lo[g]), float(te + hi[g]))
+        vf = self._version_at(n, float(self.t[g]) if self.n else te)
+        ob = Obligation(format_formula(vf), kind, float(te), window, st, met, vio, self.labels[id(n)])
+        ok = st == MET or (kind == "G" and st == PENDING)
+        return _Res(ok, st != VIOLATED, None if j is None else k + j, (ob,))
+
+    @staticmethod
+    def _version_at(n: _Node, t: float):
+        f = n.versions[0][1]
+        for tv, g in n.versions:
+            if tv <= t:
+                f = g
+        return f
+
+
+def _judge(root: _Node, spec: A.Spec, vocab: Vocabulary, trace: Trace) -> MonitorResult:
+    j = _Judge(_Eval(spec, vocab, trace), root)
+    r = j.judge(root, None)
+    branches: tuple = ()
+    if root.kind == "or":
+        branches = tuple((str(i), j.judge(c, None).ok) for i, c in enumerate(root.children))
+    return MonitorResult(r.ok, r.obligations, branches, r.so_far)
 
 
 def check(spec: A.Spec, vocab: Vocabulary, trace: Trace, t0: float = 0.0) -> MonitorResult:
-    """Evaluate ``spec`` on ``trace``, armed at the first sample at or after ``t0``."""
-    ev = _Eval(spec, vocab, trace)
-    mon = _Monitor(ev)
-    k = int(np.searchsorted(trace.t, t0 - _TOL, side="left"))
-    if k >= trace.n:
+    """Evaluate one spec on ``trace``, armed at the first sample at or after ``t0``."""
+    if trace.t[-1] < t0:
         raise RetaskError(f"monitor: the trace ends before t0 = {t0:g}")
-    f = spec.formula
-    obls: list[Obligation] = []
-    if isinstance(f, A.SpecOr):
-        branches = tuple((str(i), mon.run(a, k, str(i), obls)) for i, a in enumerate(f.args))
-        return MonitorResult(any(s for _, s in branches), tuple(obls), branches)
-    return MonitorResult(mon.run(f, k, "", obls), tuple(obls), ())
+    return check_versions([Version(t0, spec)], vocab, trace)
+
+
+def check_versions(versions: list[Version], vocab: Vocabulary, trace: Trace) -> MonitorResult:
+    """Judge a run by its spec's versions: the initial spec, then each modification at its time."""
+    if not versions:
+        raise RetaskError("monitor: no spec")
+    root, spec, _start = _history(list(versions))
+    return _judge(root, spec, vocab, trace)
+
+
+MONITOR_TOPICS = ("/run", "/state", "/modification")
+"""What the monitor reads from a run log (everything it needs, and nothing of the executor's state)."""
+
+
+def check_records(records: Iterable[tuple[str, dict]]) -> MonitorResult:
+    """Judge a run from its log messages, ``(topic, message)`` in file order: the last ``/run`` (scenario
+    vocabulary and initial spec), the ``/modification`` records after it (time, kinds, resulting spec) and
+    the ``/state`` samples."""
+    run = None
+    mods: list[dict] = []
+    states: list[dict] = []
+    for topic, msg in records:
+        if topic == "/run":
+            run, mods, states = msg, [], []
+        elif topic == "/modification" and msg.get("ok", True):
+            mods.append(msg)
+        elif topic == "/state":
+            states.append(msg)
+    if run is None:
+        raise RetaskError("monitor: the log has no /run record (written by retask from this version on)")
+    try:
+        vocab = Vocabulary.from_dict(run["vocabulary"])
+        spec_text = str(run["spec"])
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise RetaskError(f"monitor: malformed /run record: {e}") from None
+    versions = [Version(float(run.get("t", 0.0)), parse(spec_text, vocab, source="<log /run spec>"))]
+    for m in mods:
+        t = float(m["t"])
+        versions.append(Version(t, parse(m["spec"], vocab, source=f"<log /modification t = {t:g}>"),
+                                tuple(m.get("kinds", ()))))
+    return check_versions(versions, vocab, Trace.from_records(states, vocab.state))
+
+
+def check_file(path: str) -> MonitorResult:
+    """Judge a run from its MCAP log file (complete or truncated)."""
+    return check_records((topic, msg) for topic, _ns, msg in iter_log(path) if topic in MONITOR_TOPICS)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sim2d.monitor RUN.mcap [--json]``: the verdict from the log alone (exit 0 satisfied, 1 not)."""
+    import argparse
+    import json
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m sim2d.monitor", description=main.__doc__)
+    ap.add_argument("log")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        r = check_file(args.log)
+    except (RetaskError, SpecError, OSError) as e:
+        print(f"monitor: {getattr(e, 'message', None) or e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(r.to_dict()))
+    else:
+        print(f"satisfied: {'yes' if r.satisfied else 'NO'}")
+        for o in r.obligations:
+            br = f" [branch {o.branch}]" if o.branch else ""
+            print(f"  {o.kind} armed {o.armed_at:.2f} {o.status}  {o.prop}{br}")
+    return 0 if r.satisfied else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

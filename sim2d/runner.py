@@ -19,8 +19,10 @@ A script is TOML::
     move = {entity = "dep2", x = 1.0, y = 0.5}
 
 Each action runs before the first control step at or after its time. ``satisfied`` in the summary comes
-from ``sim2d.monitor`` evaluating the final spec on the recorded trace (independently of the executor):
-every armed obligation met in its window, no G violated.
+from ``sim2d.monitor`` judging the run from its log records alone (independently of the executor): the
+spec's versions, each modification from its time on (see sim2d/monitor.py), every armed obligation met in
+its window, no G violated. ``executor.satisfied_so_far`` is the executor's own word (nothing violated);
+``monitor_satisfied_so_far`` the monitor's on the same question.
 
 Exit status: 0 satisfied, 1 not satisfied, 2 bad input (scenario, script, spec), 3 run-stop.
 """
@@ -35,8 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from core.errors import RetaskError, SpecError
-from core.parse import parse
 from retask_static import resolve
+from sim2d.monitor import MONITOR_TOPICS, check_records
 from sim2d.scenario import load_scenario, read_toml
 
 DEFAULT_UNTIL = 100.0
@@ -155,6 +157,46 @@ def load_script(path: str | Path) -> Script:
     return Script(file, spec, until, dict(robot), tuple(actions))
 
 
+class _Records:
+    """The log messages the monitor reads, kept in memory in file order (and passed on to an MCAP log), so
+    the verdict is computed from exactly what a log file holds, with or without ``--log``."""
+
+    def __init__(self, log=None):
+        self.log = log
+        self.messages: list[tuple[str, dict]] = []
+        self.writes_scene = log is not None  # the Foxglove scene only goes to a file
+
+    def __getattr__(self, name: str):  # the rest of McapLog's interface (scene channels, ...), with a file
+        log = self.__dict__.get("log")
+        if log is None:
+            raise AttributeError(name)
+        return getattr(log, name)
+
+    def write(self, topic: str, t: float, payload: dict) -> None:
+        if self.log is not None:
+            self.log.write(topic, t, payload)
+        if topic in MONITOR_TOPICS:
+            msg = dict(payload)
+            if topic == "/state":  # what the monitor reads of a sample
+                msg = {"state": msg["state"], "entities": msg["entities"], "events": msg["events"]}
+            msg["t"] = float(t)
+            self.messages.append((topic, msg))
+
+    def sync(self) -> bool:
+        return self.log.sync() if self.log is not None else True
+
+    def write_durable(self, topic: str, t: float, payload: dict) -> bool:
+        self.write(topic, t, payload)
+        return self.sync()
+
+    def status(self) -> dict | None:
+        return self.log.status() if self.log is not None else None
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.close()
+
+
 def run(
     scenario_path: str | Path,
     *,
@@ -167,8 +209,7 @@ def run(
 ) -> dict:
     """Run; return the summary dict (the ``--json`` output). Raises RetaskError / SpecError on bad input."""
     from sim2d.mcap_log import McapLog
-    from sim2d.monitor import check
-    from sim2d.session import Session, _jsonable
+    from sim2d.session import Session, _jsonable, warning_record
 
     sc = load_scenario(scenario_path)
     if script is not None and not isinstance(script, Script):
@@ -193,16 +234,17 @@ def run(
         raise RetaskError(f"--until must be in (0, {MAX_UNTIL:g}] seconds, got {horizon!r}")
     actions = list(script.actions) if script is not None else []
     try:
-        log = McapLog(log_path) if log_path else None
+        mcap = McapLog(log_path) if log_path else None
     except RetaskError as e:
         raise RetaskError(f"--log {e.message}") from None
+    log = _Records(mcap)
     runstop = None
     action_errors: list[dict] = []
     warnings: list[dict] = []
     seen_warn: set = set()
     followed: list[dict] = []
     try:
-        s = Session(sc, dt=dt, log=log, record=True)
+        s = Session(sc, dt=dt, log=log)
         ai = 0
         eps = 1e-9
         n_steps = int(math.floor(horizon / s.dt + 1e-9)) + 1
@@ -236,32 +278,17 @@ def run(
                 key = (wn.kind, wn.prop, wn.t)
                 if key not in seen_warn:
                     seen_warn.add(key)
-                    warnings.append(
-                        {
-                            "t": wn.t,
-                            "kind": wn.kind,
-                            "prop": wn.prop,
-                            "text": wn.text,
-                            "suggestion": wn.suggestion,
-                        }
-                    )
+                    warnings.append(warning_record(wn, r.t))
     finally:
-        if log is not None:
-            log.close()
-    ex = s.executor
-    # the independent check: the final spec on the recorded trace, from the last replace (or t = 0)
-    t0 = 0.0
-    for m in s.modifications:
-        if "replace" in m["kinds"]:
-            t0 = m["t"]
-    final_spec = parse(ex.spec_text, sc.vocabulary)
-    mon = check(final_spec, sc.vocabulary, s.trace(), t0=t0)
+        log.close()
+    mon = check_records(log.messages)  # the independent check, from the log records alone
     tel = s.telemetry()
     stats = s.step_stats()
     last = s.last
     summary = {
         "scenario": sc.name,
         "satisfied": bool(mon.satisfied and runstop is None),
+        "monitor_satisfied_so_far": bool(mon.satisfied_so_far),
         "runstop": runstop,
         "obligations": [o.to_dict() for o in mon.obligations],
         "branches": [{"branch": b, "satisfied": ok} for b, ok in mon.branches],
@@ -299,7 +326,7 @@ def run(
             "spec": tel["spec"],
         },
         "log": log_path,
-        "log_error": log.error if log is not None else None,
+        "log_error": mcap.error if mcap is not None else None,
     }
     return _jsonable(summary)
 

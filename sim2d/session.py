@@ -130,6 +130,10 @@ class Session:
         self._rec_x: list[np.ndarray] = []
         self._rec_env: list[np.ndarray] = []
         self._rec_events: list[frozenset[str]] = []
+        self._log("/run", world.t, {
+            "scenario": sc.name, "path": sc.path, "spec": sc.spec_text, "spec_source": sc.spec_path,
+            "vocabulary": vocab.to_dict(), "dt": self.dt,
+        })
 
     # ------------------------------------------------------------ properties
 
@@ -165,6 +169,8 @@ class Session:
         try:
             r = self.executor.step(t, x, env, events)
             t1 = time.perf_counter()
+            # the logged sample is what the executor saw at t: robot state and world before the step
+            sample = self._sample(x, events) if self.log is not None else None
             w.step(r.u)
         except RetaskError as e:
             if e.kind == "runstop":
@@ -188,26 +194,26 @@ class Session:
             self.world_events.append(WorldEvent(w.t, w.last_event))
             self._log("/world", w.t, {"text": w.last_event})
         if self.log is not None:
-            self._log_step(t, x, r, events)
+            self._log_step(t, sample, r)
         return r
 
-    def _log_step(self, t: float, x: np.ndarray, r: StepResult, events) -> None:
-        log = self.log
+    def _sample(self, x: np.ndarray, events) -> dict:
+        """The ``/state`` payload at one instant: the state x the executor stepped on and the world then."""
         ents = self.world.entities_
         tip = tip_position(x)
-        log.write(
-            "/state",
-            t,
-            {
-                "state": {n: float(v) for n, v in zip(STATE_NAMES, x, strict=True)},
-                "tip": {"x": tip[0], "y": tip[1], "z": tip[2]},
-                "entities": {n: [e.x, e.y, e.z] for n, e in ents.items()},
-                "events": sorted(events),
-                "held": self.world.held,
-                "placed_on": {n: e.placed_on for n, e in ents.items() if e.placed_on is not None},
-                "contacts": dict(self.world.contacts),
-            },
-        )
+        return {
+            "state": {n: float(v) for n, v in zip(STATE_NAMES, x, strict=True)},
+            "tip": {"x": tip[0], "y": tip[1], "z": tip[2]},
+            "entities": {n: [e.x, e.y, e.z] for n, e in ents.items()},
+            "events": sorted(events),
+            "held": self.world.held,
+            "placed_on": {n: e.placed_on for n, e in ents.items() if e.placed_on is not None},
+            "contacts": dict(self.world.contacts),
+        }
+
+    def _log_step(self, t: float, sample: dict, r: StepResult) -> None:
+        log = self.log
+        log.write("/state", t, sample)
         v, om = self.world.unicycle()
         log.write(
             "/control",
@@ -228,8 +234,10 @@ class Session:
             key = (wn.kind, wn.prop, wn.t)
             keys.add(key)
             if key not in self._warn_keys:
-                log.write("/warning", t, _jsonable(wn.to_dict()) | {"t_raised": wn.t})
+                log.write("/warning", wn.t, warning_record(wn, t))
         self._warn_keys = keys
+        if not getattr(log, "writes_scene", True):
+            return
         if self._scene is None or self._scene.log is not log:
             self._scene = FoxgloveScene(log, self.scenario)
         self._scene.write(self.world, r, self.executor.spec)
@@ -406,6 +414,12 @@ class Session:
                 "log": self.log.status() if self.log is not None else None,
             }
             return _jsonable(out)
+
+
+def warning_record(wn, t_step: float) -> dict:
+    """A warning as the log and the run summary carry it: ``t`` is when its condition began (the console's
+    "since t = ..."), ``raised_at`` the control step that first reported it."""
+    return _jsonable(wn.to_dict() | {"t": wn.t, "raised_at": t_step})
 
 
 LOG_LIMIT = 10_000
