@@ -592,6 +592,7 @@ def apply(ex, pm: PreparedModification, t: float, dry_run: bool = False) -> Modi
         return ModifyResult(True, tuple(kinds), mods, tuple(feedback), ms, new_text, t, True)
     # additions in the order findMods gives (innermost first)
     tp = time.perf_counter()
+    before_props, before_triggers = set(ex.props), set(ex.triggers)  # only these move to Psi_new's places
     for add, prepared, comps in pm.additions:
         old_triggers = dict(ex.triggers)
         ex.register(prepared, t)
@@ -615,10 +616,10 @@ def apply(ex, pm: PreparedModification, t: float, dry_run: bool = False) -> Modi
     # Psi := Psi_new : remap the places of existing propositions and triggers
     pmap = dict(mods.path_map)
     for n, p in list(ex.props.items()):
-        if p.path in pmap:
+        if p.path in pmap and n in before_props:
             ex.props[n] = replace(p, path=pmap[p.path])
     for n, tr in list(ex.triggers.items()):
-        if tr.path in pmap:
+        if tr.path in pmap and n in before_triggers:
             ex.triggers[n] = replace(tr, path=pmap[tr.path])
     ex.spec = A.Spec(pm.new_spec.lets, pm.new_spec.formula, pm.new_spec.source)
     ex.scope = pm.scope

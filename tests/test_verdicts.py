@@ -1,0 +1,239 @@
+"""The verdict after modifications (issue 13.1): sim2d.monitor judges a run by its spec's versions, from the
+log records alone, and agrees with the executor's ``satisfied_so_far``."""
+
+from __future__ import annotations
+
+import random
+import re
+from pathlib import Path
+
+import pytest
+
+from core.errors import SpecError
+from sim2d.mcap_log import McapLog, read_log
+from sim2d.monitor import check_file, check_records
+from sim2d.runner import _Records, run
+from sim2d.scenario import load_scenario
+from sim2d.session import Session
+
+ROOT = Path(__file__).resolve().parents[1]
+LAB = ROOT / "static" / "scenarios" / "lab.toml"
+SCRIPTS = ROOT / "static" / "scripts"
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_scenario(LAB)
+
+
+def _script(tmp_path, body: str) -> str:
+    p = tmp_path / "s.toml"
+    p.write_text(body, encoding="utf-8")
+    return str(p)
+
+
+def _obl(sm: dict, needle: str) -> list[dict]:
+    return [o for o in sm["obligations"] if needle in o["prop"]]
+
+
+def test_addition_is_anchored_at_its_modification_time(tmp_path):
+    # the robot starts at (11, 7); by t = 10 it has left; the executor arms the G at 10 s, window [10, 110]
+    sm = run(LAB, script=_script(tmp_path, """until = 20.0
+[[action]]
+t = 1.0
+event = "pick"
+[[action]]
+t = 10.0
+modify = "& G[0,100](dist(11, 7) > 1)"
+"""))
+    (g,) = _obl(sm, "dist(11, 7)")
+    assert g["armed_at"] == 10.0 and g["window"] == [10.0, 110.0] and g["status"] == "pending"
+    assert sm["monitor_satisfied_so_far"] and sm["executor"]["satisfied_so_far"]
+
+
+def test_added_trigger_is_not_armed_by_an_earlier_event(tmp_path):
+    sm = run(LAB, script=_script(tmp_path, """until = 20.0
+[[action]]
+t = 1.0
+event = "pick"
+[[action]]
+t = 5.0
+modify = "& G(pick -> F[0,10](d_obj2 < 1))"
+[[action]]
+t = 14.0
+event = "pick"
+"""))
+    # armed by the pick at 14 only (the robot cannot reach object 2 by 11 s: the earlier pick would fail it)
+    assert [o["armed_at"] for o in _obl(sm, "d_obj2")] == [14.0]
+    assert sm["monitor_satisfied_so_far"] and sm["executor"]["satisfied_so_far"]
+
+
+def _lab_session(lab, spec: str):
+    rec = _Records()
+    return Session(lab, spec, log=rec), rec
+
+
+def _run_to(s: Session, t: float) -> None:
+    while s.t < t - 1e-9:
+        s.step()
+
+
+def test_no_longer_relevant_change_is_not_judged_retroactively(lab):
+    s, rec = _lab_session(lab, "F[0,40](d_obj < 1)")
+    _run_to(s, 25.0)
+    assert s.last.props[0].met_at is not None  # the robot reached object 1 (about 20 s)
+    res = s.modify("F[0,40](d_dep2 < 1)")
+    (fb,) = [f for f in res.feedback if f.kind == "no-longer-relevant"]
+    _run_to(s, 26.0)
+    mid = check_records(rec.messages)
+    assert mid.satisfied and mid.obligations[0].status == "met"  # decided before the change: stays met
+    s.modify(fb.suggestion)  # the console's own suggestion: add it by conjunction
+    _run_to(s, 55.0)
+    r = check_records(rec.messages)
+    assert [(round(o.armed_at, 6), o.status) for o in r.obligations] == [(0.0, "met"), (26.0, "met")], r
+    assert r.satisfied and s.last.satisfied_so_far
+    assert r.obligations[1].met_at > 40.0  # judged from t = 0, F[0,40] would have failed
+
+
+def test_predicate_change_applies_to_undecided_obligation_from_its_time(lab):
+    s, rec = _lab_session(lab, "F[0,60](d_obj < 1) & G[0,60](dist(cone1) > 0.2)")
+    _run_to(s, 3.0)
+    s.modify("F[0,60](d_dep2 < 1) & G[0,60](dist(cone1) > 0.2)")  # before object 1 is reached
+    _run_to(s, 52.0)
+    r = check_records(rec.messages)
+    f = r.obligations[0]
+    assert f.armed_at == 0.0 and f.prop == "F[0,60](d_dep2 < 1)" and f.status == "met"
+    # the robot went to depot 2, never near object 1
+    assert r.satisfied_so_far == s.last.satisfied_so_far is True
+
+
+def test_bound_change_after_deadline_is_a_violation_at_the_change(lab):
+    s, rec = _lab_session(lab, "F[0,60](d_dep2 < 1)")
+    _run_to(s, 8.0)
+    s.modify("F[0,5](d_dep2 < 1)")  # the new deadline is already past
+    _run_to(s, 9.0)
+    (o,) = check_records(rec.messages).obligations
+    assert o.status == "violated" and o.violated_at == pytest.approx(8.0)
+    assert not s.last.satisfied_so_far
+
+
+def test_verdict_from_the_mcap_file_alone(tmp_path):
+    log = tmp_path / "run.mcap"
+    sm = run(LAB, script=_script(tmp_path, """until = 15.0
+[[action]]
+t = 1.0
+event = "pick"
+[[action]]
+t = 8.0
+modify = "& G[0,100](dist(11, 7) > 1)"
+"""), log_path=str(log))
+    r = check_file(str(log))
+    assert r.satisfied_so_far and [o.to_dict() for o in r.obligations] == sm["obligations"]
+    msgs = read_log(log)
+    (runrec,) = msgs["/run"]
+    assert runrec["spec"].startswith("# scenario") and runrec["vocabulary"]["events"] == ["pick"]
+
+
+def test_state_sample_is_one_instant(lab, tmp_path):
+    """A held object sits at the gripper tip in the same /state sample (it used to be one step ahead)."""
+    p = tmp_path / "run.mcap"
+    with McapLog(p) as log:
+        s = Session(lab, log=log)
+        s.event("pick")
+        _run_to(s, 45.0)
+    held = [m for m in read_log(p)["/state"] if m["held"] == "obj1"]
+    assert len(held) > 20
+    for m in held[1:]:  # the first sample with the object attached shows it where it lay, under the tip
+        ex, ey, ez = m["entities"]["obj1"]
+        tip = m["tip"]
+        assert (ex, ey, ez) == pytest.approx((tip["x"], tip["y"], tip["z"]), abs=1e-9)
+
+
+def test_warning_t_is_the_same_in_summary_and_log(tmp_path):
+    log = tmp_path / "run.mcap"
+    sm = run(ROOT / "static" / "scenarios" / "lab_far.toml", script=SCRIPTS / "demo1.toml", until=4.0,
+             log_path=str(log))
+    logged = {(w["kind"], w["prop"]): (w["t"], w["raised_at"]) for w in read_log(log)["/warning"]}
+    assert sm["warnings"]
+    for w in sm["warnings"]:
+        assert logged[(w["kind"], w["prop"])] == (w["t"], w["raised_at"])
+
+
+# ---------------------------------------------------------------- agreement with the executor
+
+
+@pytest.mark.parametrize("n", range(5))
+def test_shipped_scripts_monitor_agrees_with_executor(n):
+    sc = ROOT / "static" / "scenarios" / ("lab_far.toml" if n == 1 else "lab.toml")
+    sm = run(sc, script=SCRIPTS / f"demo{n}.toml")
+    assert sm["satisfied"] == sm["executor"]["satisfied_so_far"] == sm["monitor_satisfied_so_far"] is True
+
+
+def _random_mod(rng: random.Random, spec: str) -> str:
+    """One random online modification of the running spec (conjunction, disjunction, bound or predicate)."""
+    kind = rng.choice(["and-G", "and-F", "and-trig", "or-trig", "or-F", "bound", "bound", "pred"])
+    x, y = round(rng.uniform(1, 11), 1), round(rng.uniform(1, 7), 1)
+    T = rng.choice([5, 10, 20, 40, 80])
+    if kind == "and-G":
+        return f"& G[0,{T}](dist({x}, {y}) > {rng.choice([0.5, 1, 2])})"
+    if kind == "and-F":
+        return f"& F[0,{T}](dist({x}, {y}) < 1.5)"
+    if kind == "and-trig":
+        return f"& G(pick -> F[0,{T}](d_obj2 < 1))"
+    if kind == "or-trig":
+        return f"| G(pick -> F[0,{T}](dist({x}, {y}) < 1))"
+    if kind == "or-F":
+        return f"| F[0,{T}](dist({x}, {y}) < 1)"
+    bounds = list(re.finditer(r"\[(\d+(?:\.\d+)?),(\d+(?:\.\d+)?)\]", spec))
+    if kind == "bound" and bounds:
+        m = rng.choice(bounds)
+        lo = float(m.group(1))
+        return spec[: m.start()] + f"[{m.group(1)},{lo + rng.choice([3, 8, 15, 30, 60]):g}]" + spec[m.end():]
+    consts = list(re.finditer(r"([<>]) (\d+(?:\.\d+)?)\)", spec))
+    if consts:
+        m = rng.choice(consts)
+        return spec[: m.start(2)] + f"{float(m.group(2)) * rng.choice([0.5, 2.0]):g}" + spec[m.end(2):]
+    return f"& F[0,{T}](dist({x}, {y}) < 1.5)"
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_modifications_monitor_agrees_with_executor(lab, seed):
+    rng = random.Random(seed)
+    s, rec = _lab_session(lab, None)
+    times = sorted(round(rng.uniform(2, 30), 2) for _ in range(3))
+    pick = round(rng.uniform(0.5, 20), 2)
+    checks = []
+    for t_end in (10.0, 20.0, 30.0, 40.0):
+        while s.t < t_end - 1e-9:
+            if pick is not None and s.t >= pick:
+                s.event("pick")
+                pick = None
+            if times and s.t >= times[0]:
+                times.pop(0)
+                try:
+                    s.modify(_random_mod(rng, s.executor.spec_text))
+                except SpecError:
+                    pass  # e.g. a window emptied by a bound change: refused, nothing changes
+            s.step()
+        mon = check_records(rec.messages)
+        checks.append((s.t, mon.satisfied_so_far, s.last.satisfied_so_far))
+    hist = [(m["t"], m["text"][:60]) for m in s.modifications]
+    assert all(m == e for _, m, e in checks), (checks, hist, [o.to_dict() for o in mon.obligations])
+
+
+
+def test_change_inside_a_new_alternative_is_applied(lab):
+    """Found by the agreement test: props added by | took the running spec's places, so a later bound change
+    of the new alternative was answered "no longer relevant" (and not applied) while still pending."""
+    s, rec = _lab_session(lab, None)  # Ψ_collect: its 2nd conjunct's place (1, 0) is the new F's place
+    s.event("pick")
+    _run_to(s, 2.0)
+    s.modify("| G(pick -> F[0,40](dist(9, 1.5) < 1))")
+    _run_to(s, 3.0)
+    res = s.modify(s.executor.spec_text.replace("F[0,40]", "F[0,8]"))
+    assert res.kinds == ("timing",) and [f.kind for f in res.feedback] == ["applied"]
+    _run_to(s, 12.0)
+    (p,) = [p for p in s.last.props if "dist(9, 1.5)" in p.text]
+    assert p.window == pytest.approx((0.0, 8.0)) and p.violated
+    r = check_records(rec.messages)
+    assert r.satisfied_so_far == s.last.satisfied_so_far is True  # branch 0 is still alive
