@@ -8,7 +8,11 @@ no controlled proposition, so the product's best move is the tuple of the compon
 
 chooseProps (over the list B of automata from disjunctions): follow the automaton whose move is most
 robust; ``re-evaluate`` (default, the paper's second method) does so every step, ``commit`` keeps the
-first choice and drops the others.
+first choice and drops the others. Re-evaluating has hysteresis: the followed automaton is kept while it
+is progressing (its score did not fall, or it met an obligation in the last PROGRESS_S), and otherwise
+until another one is better by SWITCH_MARGIN. Without it a cheaper alternative offered while the robot
+was aligned took over for a few steps, the base turned away, and the followed branch, back again, closed
+the gripper on nothing (its align obligation already counted as met).
 """
 
 from __future__ import annotations
@@ -17,6 +21,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 BIG = 1e9
+SWITCH_MARGIN = 1.0
+"""How much better (in score units: seconds of slack, or robustness) another automaton must be to take over."""
+PROGRESS_S = 2.0
+"""An automaton that met an obligation this recently is progressing (its next one has just been armed)."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +81,21 @@ def pick_run(run_index: int, run, true_unc_of: Callable[[int], int], score: Call
     return RunChoice(run_index, tuple(moves), sc, cost, viable)
 
 
-def choose_props(choices: list[RunChoice]) -> RunChoice:
-    """Follow the most robust automaton: viable first, then highest score, then shortest, then oldest."""
-    return max(choices, key=lambda c: (c.viable, c.score, -c.cost, -c.run))
+def _rank(c: RunChoice) -> tuple:
+    return (c.viable, c.score, -c.cost, -c.run)
+
+
+def choose_props(choices: list[RunChoice], current: int | None = None, progressing: bool = False) -> RunChoice:
+    """Follow the most robust automaton: viable first, then highest score, then shortest, then oldest.
+
+    ``current`` (the automaton followed last step) is kept while ``progressing``, or while no other is
+    better by SWITCH_MARGIN; it is left at once when it is no longer viable or its deadline is lost."""
+    best = max(choices, key=_rank)
+    if current is None or not 0 <= current < len(choices) or best.run == current:
+        return best
+    cur = choices[current]
+    if best.viable and not cur.viable or cur.score <= -BIG:
+        return best
+    if progressing or best.score < cur.score + SWITCH_MARGIN:
+        return cur
+    return best

@@ -22,7 +22,7 @@ from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_
 from core.control import SLACK_TOL, BarrierQP, QPResult, generate_control
 from core.errors import RetaskError
 from core.model import Model, control_weights
-from core.pick import BIG, RunChoice, choose_props, pick_run
+from core.pick import BIG, PROGRESS_S, RunChoice, choose_props, pick_run
 from core.predicates import Scope
 from core.prefailure import Warning, WarningBoard, pre_failure
 from core.prep import ConjunctLTL, NameAllocator, Prepared, Proposition, event_ap, prep_spec
@@ -212,6 +212,7 @@ class Executor:
         self.obs_truth: dict[str, bool] = {}
         self.runs: list[Run] = []
         self.followed = 0
+        self._follow_h: tuple | None = None  # (run, required props, their summed h, score) last step
         self._committed = False
         prepared = prep_spec(spec.formula, self.scope, self._alloc)
         comps = self.translate_prepared(prepared)
@@ -418,7 +419,7 @@ class Executor:
             for comp in run.components:
                 unc_cache[id(comp)] = comp.mask(truth) & comp.unc_mask
         choices = [pick_run(i, run, true_unc, score) for i, run in enumerate(self.runs)]
-        best: RunChoice = choose_props(choices)
+        best: RunChoice = choose_props(choices, *self._progress(t, choices, rob))
         if self.options.disjunction == "commit" and len(self.runs) > 1 and not self._committed:
             self.runs = [self.runs[best.run]]
             best = replace(best, run=0)
@@ -527,6 +528,24 @@ class Executor:
         )
         self.last = res
         return res
+
+    def _progress(self, t: float, choices: list[RunChoice], rob: dict[str, float]) -> tuple[int | None, bool]:
+        """The automaton followed last step and whether it is progressing (chooseProps' hysteresis): the
+        robustness of what it requires rose or its score did not fall since last step, or it met an obligation
+        within PROGRESS_S."""
+        cur = self.followed if len(choices) > 1 and self.followed < len(choices) else None
+        if cur is None:
+            self._follow_h = None
+            return None, False
+        names = tuple(n for mv in choices[cur].moves for n in mv.required)
+        h, sc = sum(rob[n] for n in names), choices[cur].score
+        prev, self._follow_h = self._follow_h, (cur, names, h, sc)
+        # on track: getting closer (h rose), or not losing time (the score, its slack, did not fall)
+        progressing = prev is not None and prev[:2] == (cur, names) and (h > prev[2] + 1e-9 or sc >= prev[3] - 1e-9)
+        if not progressing:
+            progressing = any(self.pstate[n].met_at is not None and t - self.pstate[n].met_at <= PROGRESS_S
+                              for n in self.run_props(self.runs[cur]))
+        return cur, progressing
 
     def _statuses(self, t, rob, score, need, active_set) -> list[PropStatus]:
         """Status of every proposition. ``slack`` is always seconds: the time to spare of a pending

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from sim2d.mcap_log import read_log
+from sim2d.monitor import check_file
 from sim2d.runner import run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,7 +101,9 @@ def all_met(obls):
 def run_demo(tmp_path_factory, n, scenario=LAB):
     log = tmp_path_factory.mktemp(f"demo{n}") / "run.mcap"
     sm = run(scenario, script=SCRIPTS / f"demo{n}.toml", log_path=str(log))
-    return Run(sm, read_log(log))
+    r = Run(sm, read_log(log))
+    r.path = str(log)
+    return r
 
 
 @pytest.fixture(scope="module")
@@ -242,6 +245,16 @@ def test_demo4_object_delivered_to_a_depot(demo4):
     assert demo4.placed_on.get("obj1") in ("dep1", "dep2"), demo4.sm["world_events"]
     # depot 2 was moved close to the robot while it carried the object: that is where it should go
     assert demo4.placed_on.get("obj1") == "dep2"
+
+
+# ---------------------------------------------------------------- the verdict: monitor (from the log file) = executor
+
+
+def test_demo_verdicts_agree(demo0, demo1, demo2, demo3, demo4):
+    for d in (demo0, demo1, demo2, demo3, demo4):
+        mon = check_file(d.path)  # the log file alone
+        assert mon.satisfied == d.sm["satisfied"] == d.sm["executor"]["satisfied_so_far"] is True
+        assert mon.satisfied_so_far and [o.to_dict() for o in mon.obligations] == d.sm["obligations"]
 
 
 # ---------------------------------------------------------------- performance

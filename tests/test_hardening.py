@@ -12,6 +12,7 @@ the named pathological inputs of ``tests/_corpus.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import random
@@ -43,7 +44,9 @@ ROOT = Path(__file__).resolve().parents[1]
 LAB_TOML = ROOT / "static" / "scenarios" / "lab.toml"
 LAB_SC = load_scenario(LAB_TOML)
 LAB = LAB_SC.vocabulary
-VOCABS = {"lab": LAB, "point": POINT_ROBOT}
+# the corpus's triggers use the events pick, alarm and go: the fuzzed lab declares them (a scenario's events are
+# a closed list; an undeclared one is a located error, tests/test_parse.py)
+VOCABS = {"lab": dataclasses.replace(LAB, events=C.EVENTS), "point": POINT_ROBOT}
 SPECS = C.spec_texts()
 COLLECT = SPECS["collect.stl"]
 ALARM = SPECS["alarm.stl"]
@@ -839,7 +842,7 @@ def test_spot_over_budget_is_refused_while_the_session_keeps_stepping(text):
     assert s.t == pytest.approx(t + 0.25) and s.stopped is None
 
 
-@pytest.mark.parametrize("spec", ["G(go -> F[0,5](obj1.x > 100))", "G(go -> F[0,5](1 < 0))"])
+@pytest.mark.parametrize("spec", ["G(pick -> F[0,5](obj1.x > 100))", "G(pick -> F[0,5](1 < 0))"])
 def test_what_if_on_a_predicate_the_robot_cannot_change(spec):
     """Found by the modify fuzz: the what-if warning's suggested bound was ceil(inf) -> OverflowError out of
     Executor.step. Now: a warning without a suggestion, and the loop goes on."""

@@ -162,13 +162,6 @@ def test_warning_t_is_the_same_in_summary_and_log(tmp_path):
 # ---------------------------------------------------------------- agreement with the executor
 
 
-@pytest.mark.parametrize("n", range(5))
-def test_shipped_scripts_monitor_agrees_with_executor(n):
-    sc = ROOT / "static" / "scenarios" / ("lab_far.toml" if n == 1 else "lab.toml")
-    sm = run(sc, script=SCRIPTS / f"demo{n}.toml")
-    assert sm["satisfied"] == sm["executor"]["satisfied_so_far"] == sm["monitor_satisfied_so_far"] is True
-
-
 def _random_mod(rng: random.Random, spec: str) -> str:
     """One random online modification of the running spec (conjunction, disjunction, bound or predicate)."""
     kind = rng.choice(["and-G", "and-F", "and-trig", "or-trig", "or-F", "bound", "bound", "pred"])
