@@ -243,6 +243,7 @@ def run(
     warnings: list[dict] = []
     seen_warn: set = set()
     followed: list[dict] = []
+    world_warned: list[dict] = []
     try:
         s = Session(sc, dt=dt, log=log)
         ai = 0
@@ -279,6 +280,9 @@ def run(
                 if key not in seen_warn:
                     seen_warn.add(key)
                     warnings.append(warning_record(wn, r.t))
+            for wr in s.world_warnings[len(world_warned):]:
+                world_warned.append(wr)
+                warnings.append(dict(wr))
     finally:
         log.close()
     mon = check_records(log.messages)  # the independent check, from the log records alone
@@ -290,6 +294,7 @@ def run(
         "satisfied": bool(mon.satisfied and runstop is None),
         "monitor_satisfied_so_far": bool(mon.satisfied_so_far),
         "runstop": runstop,
+        "outcome": tel["outcome"],
         "obligations": [o.to_dict() for o in mon.obligations],
         "branches": [{"branch": b, "satisfied": ok} for b, ok in mon.branches],
         "warnings": warnings,
@@ -338,7 +343,7 @@ def _print_summary(sm: dict, out) -> None:
         f"scenario {sm['scenario']}: ran to t = {f['t']:.2f} s"
         + (f" (RUN-STOP: {sm['runstop']})" if sm["runstop"] else "")
     )
-    p(f"satisfied: {'yes' if sm['satisfied'] else 'NO'}")
+    p(f"satisfied: {'yes' if sm['satisfied'] else 'NO'}; world: {sm['outcome']['text']}")
     for o in sm["obligations"]:
         met = f"met at {o['met_at']:.2f}" if o["met_at"] is not None else o["status"]
         if o["status"] == "violated" and o["violated_at"] is not None:

@@ -117,6 +117,8 @@ class Session:
         self.event_log: list[dict] = BoundedList(LOG_LIMIT)
         self.moves: list[dict] = BoundedList(LOG_LIMIT)
         self.world_events: list[WorldEvent] = BoundedList(LOG_LIMIT)
+        self.world_warnings: list[dict] = BoundedList(LOG_LIMIT)
+        """Warnings about the world's outcome (``grasp-empty``), beside the executor's."""
         self.modifications: list[dict] = BoundedList(LOG_LIMIT)
         self.feedback: list[dict] = BoundedList(LOG_LIMIT)
         self.last: StepResult | None = None
@@ -193,6 +195,11 @@ class Session:
         if w.last_event is not None:
             self.world_events.append(WorldEvent(w.t, w.last_event))
             self._log("/world", w.t, {"text": w.last_event})
+            if w.last_event.startswith("grasp-empty"):
+                wr = {"t": w.t, "kind": "grasp-empty", "prop": None, "text": w.last_event, "suggestion": None,
+                      "raised_at": w.t}
+                self.world_warnings.append(wr)
+                self._log("/warning", w.t, wr)
         if self.log is not None:
             self._log_step(t, sample, r)
         return r
@@ -392,7 +399,9 @@ class Session:
                 },
                 "active": [p.to_dict() for p in r.active] if r else [],
                 "props": [p.to_dict() for p in r.props] if r else [],
-                "warnings": [wn.to_dict() for wn in r.warnings] if r else [],
+                "warnings": ([wn.to_dict() for wn in r.warnings] if r else [])
+                + [wr for wr in self.world_warnings[-5:] if w.t - wr["t"] <= WORLD_WARNING_S],
+                "outcome": outcome(w),
                 "barriers": [b.to_dict() for b in getattr(r, "barriers", ())] if r else [],
                 "followed": r.followed if r else 0,
                 "qp_status": r.qp_status if r else None,
@@ -420,6 +429,19 @@ def warning_record(wn, t_step: float) -> dict:
     """A warning as the log and the run summary carry it: ``t`` is when its condition began (the console's
     "since t = ..."), ``raised_at`` the control step that first reported it."""
     return _jsonable(wn.to_dict() | {"t": wn.t, "raised_at": t_step})
+
+
+WORLD_WARNING_S = 10.0
+"""How long telemetry shows a world warning (the run summary and the log keep all of them)."""
+
+
+def outcome(world) -> dict:
+    """The world's outcome beside the STL verdict: what is held, what was placed where, in words."""
+    placed = {n: e.placed_on for n, e in world.entities_.items() if e.placed_on is not None}
+    parts = [f"{n} on {p}" for n, p in sorted(placed.items())]
+    if world.held:
+        parts.insert(0, f"holding {world.held}")
+    return {"held": world.held, "placed_on": placed, "text": ", ".join(parts) or "nothing grasped or placed"}
 
 
 LOG_LIMIT = 10_000

@@ -292,6 +292,10 @@ class World:
                 best.held = True
                 best.placed_on = None
                 self.last_event = f"grasp {best.name}"
+            else:  # closed on nothing: say how far the nearest object was, the run's outcome depends on it
+                objs = [(math.hypot(e.x - tx, e.y - ty), e.name) for e in self.entities_.values() if e.kind == "object"]
+                near = f" (nearest: {min(objs)[1]}, {min(objs)[0]:.2f} m from the tip)" if objs else ""
+                self.last_event = f"grasp-empty: the gripper closed on nothing{near}"
         elif self.held is not None and beta0 <= L.release_beta < self.beta:
             e = self.entities_[self.held]
             self._follow_tip(e)

@@ -230,3 +230,57 @@ def test_change_inside_a_new_alternative_is_applied(lab):
     assert p.window == pytest.approx((0.0, 8.0)) and p.violated
     r = check_records(rec.messages)
     assert r.satisfied_so_far == s.last.satisfied_so_far is True  # branch 0 is still alive
+
+
+# ---------------------------------------------------------------- after a disjunction: hysteresis, the world's outcome
+
+OBJ2 = """
+G(pick -> F[0,30](d_obj2 < 1))
+& G(d_obj2 < 1 -> F[0,15](theta_obj2 < 0.1))
+& G((d_obj2 < 1 & theta_obj2 < 0.1) -> (F[0,10](abs(z - obj2.z) < 0.05 & abs(d - d_obj2) < 0.05) & F[10,15](beta < 1)))
+& G(beta < 1 -> ((beta < 1) U[0,25](d_dep < 1 & d < 0.2 & abs(z - dep1.z) < 0.1)))
+& G(d_dep < 1 -> (F[0,20](theta_dep < 0.1 & abs(d - d_dep) < 0.05) & F[20,25](beta > 3)))
+"""
+
+
+def test_cheaper_alternative_while_aligned_does_not_turn_the_robot_away(tmp_path):
+    # aligned with object 2 at 20.45 s; the alternative (reach and align with object 1) is cheaper
+    sm = run(LAB, script=_script(tmp_path, f'''until = 33.0
+spec = """{OBJ2}"""
+[[action]]
+t = 1.0
+event = "pick"
+[[action]]
+t = 20.45
+modify = "| G(pick -> F[0,30](d_obj < 1)) & G(d_obj < 1 -> F[0,15](theta_obj < 0.1))"
+'''))
+    assert sm["modifications"][0]["kinds"] == ["disjunction"]
+    assert [f["followed"] for f in sm["followed"]] == [0]  # the progressing branch is kept
+    assert [e["text"] for e in sm["world_events"]] == ["grasp obj2"]
+    assert sm["outcome"]["held"] == "obj2" and "holding obj2" in sm["outcome"]["text"]
+    assert not [w for w in sm["warnings"] if w["kind"] == "grasp-empty"]
+
+
+def test_grasp_on_nothing_is_a_warning_next_to_the_verdict(tmp_path):
+    sm = run(LAB, script=_script(tmp_path, 'until = 4.0\nspec = "F[0,5](beta < 1)"\n'))
+    assert sm["satisfied"]  # the STL task is met ...
+    (w,) = [w for w in sm["warnings"] if w["kind"] == "grasp-empty"]  # ... but nothing was grasped
+    assert "closed on nothing" in w["text"] and "nearest: obj" in w["text"] and 0 < w["t"] <= 4.0
+    assert sm["outcome"] == {"held": None, "placed_on": {}, "text": "nothing grasped or placed"}
+    assert any(e["text"].startswith("grasp-empty") for e in sm["world_events"])
+
+
+def test_choose_props_hysteresis():
+    from core.pick import SWITCH_MARGIN, RunChoice, choose_props
+
+    def c(i, score, viable=True):
+        return RunChoice(i, (), score, 1, viable)
+
+    near = [c(0, 1.0), c(1, 1.0 + 0.5 * SWITCH_MARGIN)]
+    assert choose_props(near).run == 1  # no history: the most robust
+    assert choose_props(near, current=0).run == 0  # better, but not by the margin
+    far = [c(0, 1.0), c(1, 1.0 + 2 * SWITCH_MARGIN)]
+    assert choose_props(far, current=0).run == 1
+    assert choose_props(far, current=0, progressing=True).run == 0  # never while the followed one progresses
+    assert choose_props([c(0, 5.0, viable=False), c(1, 0.0)], current=0, progressing=True).run == 1
+    assert choose_props([c(0, -1e9), c(1, -5.0)], current=0, progressing=True).run == 1  # its deadline is lost
