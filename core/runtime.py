@@ -346,7 +346,9 @@ class Executor:
             if p.kind == "U-hold" and self.pstate[p.partner].met_at is not None:
                 st.truth = True
                 continue
-            inside = w is not None and w[0] <= t <= w[1]
+            if p.kind == "G" and st.met_at is None and st.violated_at is None and w is not None and t > w[1]:
+                st.met_at = t  # held through its window: decided (a later bound change does not reopen it)
+            inside = st.met_at is None and w is not None and w[0] <= t <= w[1]
             st.truth = (not inside) or h >= 0.0
             if inside and h < 0.0 and st.violated_at is None:
                 st.violated_at = t
@@ -399,7 +401,8 @@ class Executor:
                 else:
                     s = w[1] - max(t + need(pname), w[0])
             else:
-                if w is None or t > w[1] or (p.kind == "U-hold" and self.pstate[p.partner].met_at is not None):
+                if w is None or t > w[1] or st.met_at is not None or (
+                        p.kind == "U-hold" and self.pstate[p.partner].met_at is not None):
                     s = BIG
                 elif h >= 0.0:
                     s = h
@@ -450,7 +453,7 @@ class Executor:
             w = self._window(p, st)
             if w is None or t > w[1]:
                 continue
-            if p.kind in ("F", "U-reach") and st.met_at is not None:
+            if p.kind in ("F", "U-reach", "G") and st.met_at is not None:
                 continue
             if p.kind == "U-hold" and self.pstate[p.partner].met_at is not None:
                 continue

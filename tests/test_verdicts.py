@@ -284,3 +284,15 @@ def test_choose_props_hysteresis():
     assert choose_props(far, current=0, progressing=True).run == 0  # never while the followed one progresses
     assert choose_props([c(0, 5.0, viable=False), c(1, 0.0)], current=0, progressing=True).run == 1
     assert choose_props([c(0, -1e9), c(1, -5.0)], current=0, progressing=True).run == 1  # its deadline is lost
+
+
+def test_bound_change_does_not_reopen_a_held_g(lab):
+    """G[0,10] held through its window is decided; extending it to G[0,40] at t = 15 applies to nothing (the
+    executor used to re-open it and find a violation the monitor, rightly, does not)."""
+    s, rec = _lab_session(lab, "F[0,60](d_obj < 1) & G[0,10](dist(11, 7) < 4)")
+    _run_to(s, 15.0)
+    s.modify("F[0,60](d_obj < 1) & G[0,40](dist(11, 7) < 4)")
+    _run_to(s, 30.0)  # the robot is more than 4 m from (11, 7) by then
+    g = check_records(rec.messages).obligations[1]
+    assert (g.status, g.met_at, g.window) == ("met", 10.0, (0.0, 10.0))
+    assert s.last.satisfied_so_far and not [p for p in s.last.props if p.violated]
