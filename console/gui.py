@@ -145,6 +145,15 @@ def event_names(snap: dict) -> tuple[str, ...]:
     return tuple(str(e) for e in ev or [])
 
 
+
+def _verdict(snap: dict) -> str:
+    """The task's word and the world's next to each other: "so far satisfied · world: holding obj1"."""
+    sat = snap.get("satisfied_so_far")
+    out = snap.get("outcome") if isinstance(snap.get("outcome"), dict) else {}
+    word = "" if sat is None else (" · task: so far satisfied" if sat else " · task: **NOT satisfied**")
+    world = f" · world: {html.escape(str(out['text']))}" if out.get("text") else ""
+    return word + world
+
 class ConsoleGui:
     def __init__(self, server: Any, app: Any):
         self.server = server
@@ -397,6 +406,7 @@ class ConsoleGui:
             f"(median {_num(med_ms)}, p99 {_num(p99_ms)} ms) · "
             f"{_num(rate, '{:.0f}')} of {_num(hz, '{:.0f}')} steps/s"
             + (f" · {con.get('overruns')} overruns" if con.get("overruns") else "")
+            + _verdict(snap)
         )
         spec = str(snap.get("spec") or "")
         if spec != self._last_spec:
@@ -412,7 +422,7 @@ class ConsoleGui:
 
     def _update_banner(self, snap: dict, con: dict, mode: str, warnings: list, active: list) -> None:
         fix = None
-        order = {"violation": 0, "solver": 1, "deadline": 2, "qp-slack": 3, "what-if": 4}
+        order = {"violation": 0, "solver": 1, "deadline": 2, "grasp-empty": 3, "qp-slack": 3, "what-if": 4}
         top = min(warnings, key=lambda w: order.get(w.get("kind"), 9), default=None)
         if snap.get("stopped"):
             html_ = _banner(
@@ -431,7 +441,7 @@ class ConsoleGui:
         elif top is not None and top.get("kind") in ("violation", "solver"):
             html_ = _banner("red", f"{top.get('kind').upper()}: {top.get('text')}", f"since t = {_num(top.get('t'))} s")
             fix = top.get("suggestion")
-        elif top is not None and top.get("kind") in ("deadline", "qp-slack"):
+        elif top is not None and top.get("kind") in ("deadline", "qp-slack", "grasp-empty"):
             html_ = _banner(
                 "orange",
                 f"WARNING: {top.get('text')}",
@@ -494,7 +504,8 @@ class ConsoleGui:
         if not warnings:
             self.warn_md.content = _p("No warnings.")
         else:
-            level = {"violation": "red", "solver": "red", "deadline": "orange", "qp-slack": "orange"}
+            level = {"violation": "red", "solver": "red", "deadline": "orange", "qp-slack": "orange",
+                     "grasp-empty": "orange"}
             items = [
                 f"<div style='margin:3px 0'>{_tag(str(w.get('kind')), level.get(w.get('kind'), 'yellow'))} "
                 f"{html.escape(str(w.get('text')))} <span style='color:#777'>(since t = {_num(w.get('t'))} s)"

@@ -296,3 +296,15 @@ def test_bound_change_does_not_reopen_a_held_g(lab):
     g = check_records(rec.messages).obligations[1]
     assert (g.status, g.met_at, g.window) == ("met", 10.0, (0.0, 10.0))
     assert s.last.satisfied_so_far and not [p for p in s.last.props if p.violated]
+
+
+def test_console_shows_grasp_empty_and_the_world_next_to_the_task(lab):
+    from console.gui import _verdict
+
+    s = Session(lab, "F[0,5](beta < 1)")
+    _run_to(s, 3.0)
+    tel = s.telemetry()
+    assert [w["kind"] for w in tel["warnings"]] == ["grasp-empty"]
+    assert _verdict(tel) == " · task: so far satisfied · world: nothing grasped or placed"
+    _run_to(s, 3.0 + 10.5)  # a world warning is shown for 10 s; the run summary and the log keep it
+    assert s.telemetry()["warnings"] == []
