@@ -9,7 +9,9 @@ samples (state and world at the instant the executor observed).
 
 Semantics (the executor's, written independently): a predicate holds iff h >= 0 (h = right - left for
 < and <=, left - right for > and >=). A trigger ``G(alpha -> Psi)`` arms an instance of Psi at every
-rising edge of alpha (alpha true at the first sample counts); every instance is checked on its own.
+rising edge of alpha (alpha true at the first sample counts); the next rising edge re-arms it, and an
+obligation of the previous instance still undecided then is ``superseded`` (the new instance carries it;
+one decided earlier keeps its outcome).
 With arming time t_e: ``F[a,b] phi`` is met at the first sample in [t_e+a, t_e+b] where phi holds, and
 violated at the first sample past t_e+b; ``G[a,b] phi`` is violated at the first sample in the window
 where phi fails, and held once past it; ``phi1 U[a,b] phi2`` is met at the first sample j in the window
@@ -47,6 +49,8 @@ from core.vocabulary import Vocabulary
 from sim2d.mcap_log import iter_log
 
 MET, VIOLATED, PENDING = "met", "violated", "pending"
+SUPERSEDED = "superseded"
+"""An instance's obligation still undecided when its trigger rose again: the new instance carries it."""
 
 
 @dataclass
@@ -453,9 +457,9 @@ class _Judge:
         self._series_cache[id(n)] = s
         return s
 
-    def judge(self, n: _Node, arm: tuple[float, int] | None) -> _Res:
-        """``arm``: (t_e, first sample) of the enclosing trigger instance; None at the top, where every
-        node is armed when it was added."""
+    def judge(self, n: _Node, arm: tuple[float, int, int] | None) -> _Res:
+        """``arm``: (t_e, first sample, end sample) of the enclosing trigger instance (it ends where the next
+        rising edge re-arms the body); None at the top, where every node is armed when it was added."""
         if n.kind in ("and", "or"):
             return _all([self.judge(c, arm) for c in n.children], any_=n.kind == "or")
         if n.kind == "trigger":
@@ -465,12 +469,12 @@ class _Judge:
                     r = self._memo[id(n)] = self._trigger(n, n.born)
                 return r
             return self._trigger(n, arm[0])
-        te, k = (n.born, self.idx(n.born)) if arm is None else arm
-        return self._leaf(n, te, k)
+        te, k, end = (n.born, self.idx(n.born), self.n) if arm is None else arm
+        return self._leaf(n, te, k, end)
 
     def _trigger(self, n: _Node, born: float) -> _Res:
-        """Every rising edge of the condition (true at the first sample counts) arms one instance of the body,
-        judged on its own."""
+        """Every rising edge of the condition (true at the first sample counts) arms an instance of the body;
+        the next rising edge re-arms it, superseding what the previous instance left undecided."""
         kb = self.idx(born)
         cond = self.series(n)[2]
         arms = []
@@ -484,8 +488,9 @@ class _Judge:
         arms += [(float(self.t[i]), int(i)) for i in rise]
         parts = []
         inst = []
-        for te, k in arms:
-            r = self.judge(n.children[0], (te, k))
+        ends = [k for _, k in arms[1:]] + [self.n]
+        for (te, k), end in zip(arms, ends):
+            r = self.judge(n.children[0], (te, k, end))
             parts.append(r)
             inst.append((te, r.decided))
         self._inst[id(n)] = inst
@@ -502,24 +507,24 @@ class _Judge:
                 return before[-1][0]
         return None
 
-    def _leaf(self, n: _Node, te: float, k: int) -> _Res:
+    def _leaf(self, n: _Node, te: float, k: int, end: int) -> _Res:
         lo, hi, p, q, since = self.series(n)
         f = n.versions[-1][1]
-        t = self.t[k:]
-        w0, w1 = te + lo[k:], te + hi[k:]
+        t = self.t[k:end]
+        w0, w1 = te + lo[k:end], te + hi[k:end]
         past = t > w1
         inside = (w0 <= t) & (t <= w1)
         if isinstance(f, A.Eventually):
-            kind, good, bad = "F", inside & p[k:], np.zeros(len(t), bool)
+            kind, good, bad = "F", inside & p[k:end], np.zeros(len(t), bool)
         elif isinstance(f, A.Always):
-            kind, good, bad = "G", np.zeros(len(t), bool), inside & ~p[k:]
+            kind, good, bad = "G", np.zeros(len(t), bool), inside & ~p[k:end]
         else:
-            good = inside & q[k:]
-            kind, bad = "U", (te <= t) & (t <= w1) & ~p[k:] & ~good
+            good = inside & q[k:end]
+            kind, bad = "U", (te <= t) & (t <= w1) & ~p[k:end] & ~good
         hit = np.flatnonzero(good | bad | past)
         met = vio = None
         if not hit.size:
-            st, j = PENDING, None
+            st, j = (PENDING, None) if end >= self.n else (SUPERSEDED, max(len(t) - 1, 0))
         else:
             j = int(hit[0])
             if good[j]:
@@ -535,7 +540,7 @@ class _Judge:
         window = (float(te + lo[g]), float(te + hi[g]))
         vf = self._version_at(n, float(self.t[g]) if self.n else te)
         ob = Obligation(format_formula(vf), kind, float(te), window, st, met, vio, self.labels[id(n)])
-        ok = st == MET or (kind == "G" and st == PENDING)
+        ok = st in (MET, SUPERSEDED) or (kind == "G" and st == PENDING)
         return _Res(ok, st != VIOLATED, None if j is None else k + j, (ob,))
 
     @staticmethod

@@ -189,18 +189,18 @@ def _random_mod(rng: random.Random, spec: str) -> str:
     return f"& F[0,{T}](dist({x}, {y}) < 1.5)"
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(8))
 def test_random_modifications_monitor_agrees_with_executor(lab, seed):
     rng = random.Random(seed)
     s, rec = _lab_session(lab, None)
     times = sorted(round(rng.uniform(2, 30), 2) for _ in range(3))
-    pick = round(rng.uniform(0.5, 20), 2)
+    picks = sorted(round(rng.uniform(0.5, 35), 2) for _ in range(1 + seed % 2))  # a second pick re-arms
     checks = []
     for t_end in (10.0, 20.0, 30.0, 40.0):
         while s.t < t_end - 1e-9:
-            if pick is not None and s.t >= pick:
+            if picks and s.t >= picks[0]:
                 s.event("pick")
-                pick = None
+                picks.pop(0)
             if times and s.t >= times[0]:
                 times.pop(0)
                 try:
@@ -308,3 +308,24 @@ def test_console_shows_grasp_empty_and_the_world_next_to_the_task(lab):
     assert _verdict(tel) == " · task: so far satisfied · world: nothing grasped or placed"
     _run_to(s, 3.0 + 10.5)  # a world warning is shown for 10 s; the run summary and the log keep it
     assert s.telemetry()["warnings"] == []
+
+
+def test_rearming_supersedes_what_the_previous_instance_left_undecided():
+    import numpy as np
+
+    from core.parse import parse
+    from core.vocabulary import Vocabulary
+    from sim2d.monitor import Trace, check
+
+    voc = Vocabulary(state=("x", "y"), events=("e",))
+    n = 12
+    xs = np.array([0, 0, 0, 0, 0, 0, 0, 0, 5, 5, 5, 5], float)
+    ev = np.zeros(n, bool)
+    ev[[1, 4]] = True
+    tr = Trace(np.arange(n) * 1.0, np.stack([xs, np.zeros(n)], 1), ("x", "y"), {}, {"e": ev})
+    r = check(parse("G(e -> F[0,5](x > 1) & F[0,2](x < 1))", voc), voc, tr)
+    # the pick at 4 re-arms: the first F (undecided at 4) is carried by the new instance, met at 8; the
+    # second one was met at 1 (decided before the re-arm) and keeps its outcome
+    assert [(o.armed_at, o.status) for o in r.obligations] == [
+        (1.0, "superseded"), (1.0, "met"), (4.0, "met"), (4.0, "met")]
+    assert r.satisfied
