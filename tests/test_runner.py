@@ -88,10 +88,12 @@ def test_json_summary_has_the_issue_keys(tmp_path, capsys):
     assert rc == 1  # 12 s is not enough for the pick obligation: pending -> not satisfied
     for k in ("satisfied", "obligations", "warnings", "feedback", "modifications", "step_ms", "final"):
         assert k in out
-    ob = out["obligations"][0]
+    ob, ob2 = out["obligations"]
     assert {"prop", "armed_at", "deadline", "met_at"} <= set(ob)
     assert ob["prop"] == "F[0,45](d_obj < 1)" and ob["armed_at"] == pytest.approx(1.0)
-    assert ob["deadline"] == pytest.approx(46.0) and ob["status"] == "pending"
+    # the latched pick at 4 s re-arms it (as the executor does): the first arming is superseded
+    assert ob["deadline"] == pytest.approx(46.0) and ob["status"] == "superseded"
+    assert ob2["armed_at"] == pytest.approx(4.0) and ob2["status"] == "pending"
     assert out["modifications"][0]["kinds"] == ["timing"] and "total" in out["modifications"][0]["ms"]
     assert out["feedback"][0]["kind"] == "applied"
     assert set(out["step_ms"]) >= {"median", "p99"} and out["step_ms"]["median"] > 0
