@@ -9,10 +9,10 @@ no controlled proposition, so the product's best move is the tuple of the compon
 chooseProps (over the list B of automata from disjunctions): follow the automaton whose move is most
 robust; ``re-evaluate`` (default, the paper's second method) does so every step, ``commit`` keeps the
 first choice and drops the others. Re-evaluating has hysteresis: the followed automaton is kept while it
-is progressing (its score did not fall, or it met an obligation in the last PROGRESS_S), and otherwise
-until another one is better by SWITCH_MARGIN. Without it a cheaper alternative offered while the robot
-was aligned took over for a few steps, the base turned away, and the followed branch, back again, closed
-the gripper on nothing (its align obligation already counted as met).
+is progressing on time (see ``Executor._progress``; a negative score, i.e. behind a deadline, is not on
+time), and otherwise until another one is better by SWITCH_MARGIN. Without it a cheaper alternative
+offered while the robot was aligned took over for a few steps, the base turned away, and the followed
+branch, back again, closed the gripper on nothing (its align obligation already counted as met).
 """
 
 from __future__ import annotations
@@ -88,14 +88,15 @@ def _rank(c: RunChoice) -> tuple:
 def choose_props(choices: list[RunChoice], current: int | None = None, progressing: bool = False) -> RunChoice:
     """Follow the most robust automaton: viable first, then highest score, then shortest, then oldest.
 
-    ``current`` (the automaton followed last step) is kept while ``progressing``, or while no other is
-    better by SWITCH_MARGIN; it is left at once when it is no longer viable or its deadline is lost."""
+    ``current`` (the automaton followed last step) is kept while ``progressing`` with a score >= 0 (not
+    behind its deadlines), or while no other is better by SWITCH_MARGIN; it is left at once when it is no
+    longer viable or its deadline is lost."""
     best = max(choices, key=_rank)
     if current is None or not 0 <= current < len(choices) or best.run == current:
         return best
     cur = choices[current]
     if best.viable and not cur.viable or cur.score <= -BIG:
         return best
-    if progressing or best.score < cur.score + SWITCH_MARGIN:
-        return cur
+    if (progressing and cur.score >= 0.0) or best.score < cur.score + SWITCH_MARGIN:
+        return cur  # on track (progressing, no time lost), or the other is not better by the margin
     return best
