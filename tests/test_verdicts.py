@@ -331,3 +331,30 @@ def test_rearming_supersedes_what_the_previous_instance_left_undecided():
     assert [(o.armed_at, o.status) for o in r.obligations] == [
         (1.0, "superseded"), (1.0, "met"), (4.0, "met"), (4.0, "met")]
     assert r.satisfied
+
+
+# ---------------------------------------------------------------- events are the scenario's vocabulary
+
+
+def test_unknown_event_is_a_located_error_with_a_suggestion(lab):
+    s = Session(lab)
+    with pytest.raises(SpecError) as e:
+        s.modify("& G(pik -> F[0,10](d_obj < 1))", dry_run=True)  # Validate
+    err = e.value
+    assert "unknown event 'pik'; did you mean 'pick'?" in err.message and (err.line, err.column) == (1, 5)
+    assert err.source_line.endswith("G(pik -> F[0,10](d_obj < 1))")
+    assert "pik" not in s.executor.spec_text
+    assert s.modify("& G(pick -> F[0,10](d_obj < 1))", dry_run=True).ok
+
+
+def test_events_closed_per_vocabulary():
+    from core.parse import parse
+    from core.vocabulary import POINT_ROBOT, Vocabulary
+
+    assert parse("G(alarm -> F[0,7](dist(3, 4) < 1))", POINT_ROBOT)  # no declared list: any event name
+    with pytest.raises(SpecError, match="unknown event 'alarm'; none is declared"):
+        parse("G(alarm -> F[0,7](x < 1))", Vocabulary(state=("x", "y"), events=()))
+    with pytest.raises(SpecError, match="unknown event 'zz'; events: go, pick"):
+        parse("G(zz -> F[0,7](x < 1))", Vocabulary(state=("x", "y"), events=("pick", "go")))
+    v = Vocabulary(state=("x", "y"), events=("pick",))
+    assert Vocabulary.from_dict(v.to_dict()) == v and Vocabulary.from_dict(POINT_ROBOT.to_dict()) == POINT_ROBOT
