@@ -9,7 +9,8 @@ samples (state and world at the instant the executor observed).
 
 Semantics (the executor's, written independently): a predicate holds iff h >= 0 (h = right - left for
 < and <=, left - right for > and >=). A trigger ``G(alpha -> Psi)`` arms an instance of Psi at every
-rising edge of alpha (alpha true at the first sample counts); the next rising edge re-arms it, and an
+rising edge of alpha (alpha true at the first sample counts; its predicates debounced, see
+``_Judge._condition``); the next rising edge re-arms it, and an
 obligation of the previous instance still undecided then is ``superseded`` (the new instance carries it;
 one decided earlier keeps its outcome).
 With arming time t_e: ``F[a,b] phi`` is met at the first sample in [t_e+a, t_e+b] where phi holds, and
@@ -228,32 +229,39 @@ class _Eval:
                 return np.maximum.reduce([np.broadcast_to(a, (self.tr.n,)) for a in args])
         raise RetaskError(f"monitor: unknown function {f!r}")
 
+    def h(self, p: A.Pred) -> np.ndarray:
+        """The predicate function h over the trace (h >= 0: the predicate holds)."""
+        left, right = self.expr(p.left), self.expr(p.right)
+        with np.errstate(all="ignore"):
+            h = right - left if p.op in ("<", "<=") else left - right
+        return np.broadcast_to(np.asarray(h, float), (self.tr.n,))
+
     def pred(self, p: A.Pred) -> np.ndarray:
         v = self._pred_cache.get(p)
         if v is None:
-            left, right = self.expr(p.left), self.expr(p.right)
-            h = right - left if p.op in ("<", "<=") else left - right
-            v = np.broadcast_to(np.asarray(h, float) >= 0.0, (self.tr.n,))
+            v = self.h(p) >= 0.0
             self._pred_cache[p] = v
         return v
 
-    def state(self, f) -> np.ndarray:
+    def state(self, f, preds=None) -> np.ndarray:
+        """A state formula's truth per sample; ``preds``: an iterator of per-occurrence truth arrays that
+        stand in for its predicates in pre-order (a trigger condition's debounced predicates)."""
         if isinstance(f, A.Pred):
-            return self.pred(f)
+            return self.pred(f) if preds is None else next(preds)
         if isinstance(f, A.Event):
             ev = self.tr.events.get(f.name)
             return ev if ev is not None else np.zeros(self.tr.n, bool)
         if isinstance(f, A.Not):
-            return ~self.state(f.arg)
+            return ~self.state(f.arg, preds)
         if isinstance(f, A.And):
             out = np.ones(self.tr.n, bool)
             for a in f.args:
-                out = out & self.state(a)
+                out = out & self.state(a, preds)
             return out
         if isinstance(f, A.Or):
             out = np.zeros(self.tr.n, bool)
             for a in f.args:
-                out = out | self.state(a)
+                out = out | self.state(a, preds)
             return out
         raise RetaskError(f"monitor: not a state formula: {type(f).__name__}")
 
@@ -306,6 +314,24 @@ def _shape(c):
     if isinstance(c, A.Not):
         return ("not", _shape(c.arg))
     return (type(c).__name__, tuple(_shape(a) for a in c.args))
+
+
+def _preds(c, out: list) -> list:
+    """The predicate occurrences of a state formula, in pre-order."""
+    if isinstance(c, A.Pred):
+        out.append(c)
+    elif isinstance(c, A.Not):
+        _preds(c.arg, out)
+    elif isinstance(c, (A.And, A.Or)):
+        for a in c.args:
+            _preds(a, out)
+    return out
+
+
+def _band(p: A.Pred) -> float:
+    """Debounce band of a trigger predicate: an eighth of its threshold constant (1 if none), clipped."""
+    const = p.right.value if isinstance(p.right, A.Num) else p.left.value if isinstance(p.left, A.Num) else 1.0
+    return 0.5 * min(max(0.25 * abs(const), 1e-3), 0.5)
 
 
 def _matches(n: _Node, f) -> bool:
@@ -444,9 +470,10 @@ class _Judge:
             return s
         lo, hi, since = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
         p, q = np.zeros(self.n, bool), np.zeros(self.n, bool)
+        if n.kind == "trigger":
+            p = self._condition(n)
         for f, tv, a, b in self._segments(n):
             if n.kind == "trigger":
-                p[a:b] = self.ev.state(f)[a:b]
                 continue
             lo[a:b], hi[a:b], since[a:b] = f.bound.lo, f.bound.hi, tv
             if isinstance(f, A.Until):
@@ -456,6 +483,33 @@ class _Judge:
         s = (lo, hi, p, q, since)
         self._series_cache[id(n)] = s
         return s
+
+    def _condition(self, n: _Node) -> np.ndarray:
+        """A trigger condition per sample, its predicates debounced: each occurrence turns true at h >= 0 and
+        false only below -band (an eighth of its threshold constant, in [5e-4, 0.25]), so a robot stopped on
+        the boundary does not re-arm the trigger every other step. The state carries over a predicate change."""
+        segs = self._segments(n)
+        per_seg = []
+        for f, _tv, a, b in segs:
+            preds: list = []
+            _preds(f, preds)
+            per_seg.append([(self.ev.h(p)[a:b], _band(p)) for p in preds])
+        kb = self.idx(n.born)  # the trigger's predicates start false when it is added
+        occ = []
+        for i in range(len(per_seg[0])):
+            v = np.zeros(self.n, bool)
+            prev = False
+            for (_f, _tv, a, _b), col in zip(segs, per_seg):
+                h, band = col[i]
+                for j, hj in enumerate(h.tolist(), a):
+                    if j >= kb:
+                        prev = hj >= (-band if prev else 0.0)
+                        v[j] = prev
+            occ.append(v)
+        out = np.zeros(self.n, bool)
+        for f, _tv, a, b in segs:
+            out[a:b] = self.ev.state(f, iter(occ))[a:b]
+        return out
 
     def judge(self, n: _Node, arm: tuple[float, int, int] | None) -> _Res:
         """``arm``: (t_e, first sample, end sample) of the enclosing trigger instance (it ends where the next

@@ -358,3 +358,20 @@ def test_events_closed_per_vocabulary():
         parse("G(zz -> F[0,7](x < 1))", Vocabulary(state=("x", "y"), events=("pick", "go")))
     v = Vocabulary(state=("x", "y"), events=("pick",))
     assert Vocabulary.from_dict(v.to_dict()) == v and Vocabulary.from_dict(POINT_ROBOT.to_dict()) == POINT_ROBOT
+
+
+def test_trigger_predicates_are_debounced_as_the_executor_does():
+    """A robot stopped on a trigger's boundary (h wobbling in (-band, 0]) arms it once, not every other step."""
+    import numpy as np
+
+    from core.parse import parse
+    from core.vocabulary import Vocabulary
+    from sim2d.monitor import Trace, check
+
+    voc = Vocabulary(state=("x", "y"), events=())
+    xs = np.array([0.0, 1.0] + [0.99, 1.0] * 5 + [0.5, 1.0], float)  # band of x > 1: 0.125
+    n = len(xs)
+    tr = Trace(np.arange(n) * 1.0, np.stack([xs, np.zeros(n)], 1), ("x", "y"), {}, {})
+    r = check(parse("G(x > 1 -> F[0,1](y > 5))", voc), voc, tr)
+    # armed at 1 (violated at 3), re-armed only after x fell below 1 - 0.125 (at 12) and rose (at 13)
+    assert [(o.armed_at, o.status) for o in r.obligations] == [(1.0, "violated"), (13.0, "pending")]
