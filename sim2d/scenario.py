@@ -9,6 +9,8 @@ Layout (see ``static/scenarios/lab.toml``)::
     [arena]            width = 16.0, height = 9.0                      (metres; walls all round)
     [[walls]]          a = [x, y], b = [x, y], thickness = 0.1          (interior walls)
     [robot]            x, y, theta (rad), d (m), z (m), beta (cm)       (see sim2d.stretch for units)
+    [[robot]]          name, x, y, theta, d, z, beta, spec | spec_file  (a fleet: one table per robot, instead
+                       of [robot]; a robot without a spec runs the scenario's; see ``Scenario.for_robot``)
     [entities.NAME]    kind = "object" | "depot" | "cone", x, y, z, radius, height
     [vocabulary]       events = ["pick"]
     [vocabulary.lets]  d_obj = "dist(obj1)", theta_obj = "bearing(obj1)", ...
@@ -23,7 +25,8 @@ import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from core.errors import RetaskError
+from core.errors import RetaskError, SpecError
+from core.parse import parse
 from core.vocabulary import Vocabulary
 from retask_static import hint
 
@@ -33,7 +36,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from sim2d.stretch import DEFAULT_LIMITS, STATE_NAMES, StretchLimits
-from sim2d.world import KINDS, RobotStart, Wall, World, _seg_point_dist
+from sim2d.world import KINDS, PEER, RobotStart, Wall, World, _seg_point_dist
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _MAX_EXTENDS = 8
@@ -54,6 +57,16 @@ class EntitySpec:
 
 
 @dataclass(frozen=True)
+class FleetRobot:
+    """One ``[[robot]]`` of a fleet scenario: its name, start and the task it starts with."""
+
+    name: str
+    start: RobotStart
+    spec_text: str | None = None
+    spec_path: str | None = None
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     path: str
@@ -67,6 +80,8 @@ class Scenario:
     spec_path: str | None = None
     description: str = ""
     limits: StretchLimits = DEFAULT_LIMITS
+    fleet: tuple[FleetRobot, ...] = ()
+    """The ``[[robot]]`` tables; empty for a single-robot scenario."""
     vocabulary: Vocabulary = field(default=None, compare=False)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
@@ -106,6 +121,38 @@ class Scenario:
 
     def with_spec(self, text: str, path: str | None = None) -> Scenario:
         return replace(self, spec_text=text, spec_path=path, vocabulary=self.vocabulary)
+
+    def fleet_robot(self, name: str) -> FleetRobot:
+        for fr in self.fleet:
+            if fr.name == name:
+                return fr
+        known = ", ".join(fr.name for fr in self.fleet) or "none: the scenario has no [[robot]] tables"
+        raise RetaskError(f"{self.path}: no robot {name!r} (its robots: {known})", kind="scenario")
+
+    def for_robot(self, name: str) -> Scenario:
+        """The scenario as robot ``name`` of the fleet sees it: its start and task, and every other robot as
+        a ``peer`` entity (x, y, z) at that robot's start, so predicates may say ``dist(r2)``."""
+        me = self.fleet_robot(name)
+        peers = tuple(
+            EntitySpec(fr.name, PEER, fr.start.x, fr.start.y, 0.0, self.limits.base_radius)
+            for fr in self.fleet
+            if fr.name != name
+        )
+        return Scenario(
+            name=self.name,
+            path=self.path,
+            arena=self.arena,
+            robot=me.start,
+            entities=self.entities + peers,
+            walls=self.walls,
+            lets=self.lets,
+            events=self.events,
+            spec_text=me.spec_text if me.spec_text is not None else self.spec_text,
+            spec_path=me.spec_path if me.spec_text is not None else self.spec_path,
+            description=self.description,
+            limits=self.limits,
+            fleet=self.fleet,
+        )
 
 
 # ---------------------------------------------------------------- loading
@@ -271,27 +318,16 @@ def load_scenario(path: str | Path) -> Scenario:
                 raise r.err(f"{key}.{nm}", f"{list(p)} is outside the arena {width:g} x {height:g}")
         walls.append(Wall(a, b, th))
 
-    rob = r.table(data, "robot")
-    r.unknown(rob, "robot", {"x", "y", "theta", "d", "z", "beta"})
-    L = DEFAULT_LIMITS
-    robot = RobotStart(
-        x=r.number(data, "robot.x"),
-        y=r.number(data, "robot.y"),
-        theta=r.number(data, "robot.theta", 0.0),
-        d=r.number(data, "robot.d", 0.1),
-        z=r.number(data, "robot.z", 0.5),
-        beta=r.number(data, "robot.beta", 6.0),
-    )
-    for k, (lo, hi) in zip(("d", "z", "beta"), L.ranges(), strict=True):
-        v = getattr(robot, k)
-        if not lo <= v <= hi:
-            raise r.err(f"robot.{k}", f"{v:g} is outside its range [{lo:g}, {hi:g}]")
-    rr = L.base_radius
-    if not (rr <= robot.x <= width - rr and rr <= robot.y <= height - rr):
-        raise r.err("robot", f"start ({robot.x:g}, {robot.y:g}) is outside the arena {width:g} x {height:g}")
-    for i, w in enumerate(walls):
-        if _seg_point_dist(w.a, w.b, (robot.x, robot.y)) < rr + w.thickness / 2:
-            raise r.err("robot", f"start ({robot.x:g}, {robot.y:g}) overlaps walls[{i}]")
+    raw_fleet = data.get("robot")
+    fleet_tables: list[dict] = []
+    if isinstance(raw_fleet, list):  # [[robot]]: a fleet; the first robot is the single-robot view's start
+        if not raw_fleet or not all(isinstance(t, dict) for t in raw_fleet):
+            raise r.err("robot", "expected [robot] or one or more [[robot]] tables")
+        fleet_tables = raw_fleet
+        robot = _robot_start(r, fleet_tables[0], "robot[0]", (width, height), walls, fleet=True)
+    else:
+        robot = _robot_start(r, r.table(data, "robot"), "robot", (width, height), walls)
+    rr = DEFAULT_LIMITS.base_radius
 
     ents = []
     raw_ents = r.table(data, "entities")
@@ -350,6 +386,7 @@ def load_scenario(path: str | Path) -> Scenario:
             raise r.err("spec_file", f"cannot read {sp}: {getattr(ex_, 'strerror', None) or ex_}") from None
         spec_path = str(sp)
 
+    fleet = _fleet(r, fleet_tables, (width, height), walls, spec_base)
     sc = Scenario(
         name=name,
         path=file,
@@ -362,9 +399,83 @@ def load_scenario(path: str | Path) -> Scenario:
         spec_text=spec_text,
         spec_path=spec_path,
         description=description,
+        fleet=fleet,
     )
     _check_lets(sc, r)
+    _check_fleet(sc, r)
     return sc
+
+
+_START_KEYS = {"x", "y", "theta", "d", "z", "beta"}
+
+
+def _robot_start(r: _Reader, tab: dict, key: str, arena, walls, *, fleet: bool = False) -> RobotStart:
+    """A robot start table (``[robot]`` or one ``[[robot]]``), every value checked against the lab."""
+    r.unknown(tab, key, _START_KEYS | ({"name", "spec", "spec_file"} if fleet else set()))
+    L = DEFAULT_LIMITS
+    robot = RobotStart(
+        x=r.number(tab, "x", prefix=key),
+        y=r.number(tab, "y", prefix=key),
+        theta=r.number(tab, "theta", 0.0, prefix=key),
+        d=r.number(tab, "d", 0.1, prefix=key),
+        z=r.number(tab, "z", 0.5, prefix=key),
+        beta=r.number(tab, "beta", 6.0, prefix=key),
+    )
+    for k, (lo, hi) in zip(("d", "z", "beta"), L.ranges(), strict=True):
+        v = getattr(robot, k)
+        if not lo <= v <= hi:
+            raise r.err(f"{key}.{k}", f"{v:g} is outside its range [{lo:g}, {hi:g}]")
+    rr, (width, height) = L.base_radius, arena
+    if not (rr <= robot.x <= width - rr and rr <= robot.y <= height - rr):
+        raise r.err(key, f"start ({robot.x:g}, {robot.y:g}) is outside the arena {width:g} x {height:g}")
+    for i, w in enumerate(walls):
+        if _seg_point_dist(w.a, w.b, (robot.x, robot.y)) < rr + w.thickness / 2:
+            raise r.err(key, f"start ({robot.x:g}, {robot.y:g}) overlaps walls[{i}]")
+    return robot
+
+
+def _fleet(r: _Reader, tables: list[dict], arena, walls, spec_base: str) -> tuple[FleetRobot, ...]:
+    out: list[FleetRobot] = []
+    for i, tab in enumerate(tables):
+        key = f"robot[{i}]"
+        start = _robot_start(r, tab, key, arena, walls, fleet=True)
+        name = r.string(tab, "name", prefix=key)
+        if not _NAME.match(name) or name in STATE_NAMES or name == "robot":
+            raise r.err(f"{key}.name", f"{name!r}: a robot name must be an identifier, not a state name or 'robot'")
+        if any(fr.name == name for fr in out):
+            raise r.err(f"{key}.name", f"robot {name!r} is declared twice")
+        for fr in out:
+            if math.hypot(fr.start.x - start.x, fr.start.y - start.y) < 2 * DEFAULT_LIMITS.base_radius:
+                raise r.err(key, f"start ({start.x:g}, {start.y:g}) overlaps robot {fr.name!r}")
+        text = path = None
+        if "spec" in tab and "spec_file" in tab:
+            raise r.err(f"{key}.spec", "give either spec or spec_file, not both")
+        if "spec" in tab:
+            text = r.string(tab, "spec", prefix=key)
+        elif "spec_file" in tab:
+            sp = Path(spec_base) / r.string(tab, "spec_file", prefix=key)
+            try:
+                text = sp.read_text(encoding="utf-8")
+            except (OSError, UnicodeDecodeError) as ex_:
+                raise r.err(f"{key}.spec_file", f"cannot read {sp}: {getattr(ex_, 'strerror', None) or ex_}") from None
+            path = str(sp)
+        out.append(FleetRobot(name, start, text, path))
+    return tuple(out)
+
+
+def _check_fleet(sc: Scenario, r: _Reader) -> None:
+    """Robot names must not clash with the lab's names; each robot's task must parse in its own vocabulary."""
+    taken = {e.name for e in sc.entities} | set(sc.events) | {n for n, _ in sc.lets}
+    for i, fr in enumerate(sc.fleet):
+        if fr.name in taken:
+            raise r.err(f"robot[{i}].name", f"{fr.name!r} is already an entity, event or let name")
+        mine = sc.for_robot(fr.name)
+        if mine.spec_text is None:
+            raise r.err(f"robot[{i}]", "no task: give spec or spec_file here or at the top of the scenario")
+        try:
+            parse(mine.spec_text, mine.vocabulary, source=mine.spec_path or f"{sc.path}:robot[{i}].spec")
+        except SpecError as e:
+            raise r.err(f"robot[{i}].spec", f"bad task: {e.format()}") from None
 
 
 def _check_lets(sc: Scenario, r: _Reader) -> None:

@@ -28,7 +28,10 @@ from core.errors import RetaskError
 from sim2d.stretch import DEFAULT_LIMITS, StretchLimits, arm_direction, wheel_command, wheel_speeds
 
 KINDS = ("object", "depot", "cone")
-CT_ROBOT, CT_WALL, CT_CONE = 1, 2, 3
+PEER = "peer"
+"""Kind of another fleet robot seen from this one: its position comes over the network (console.robot), it is
+not declared in a scenario's entities, and it is a physical obstacle only while its position is stale."""
+CT_ROBOT, CT_WALL, CT_CONE, CT_PEER = 1, 2, 3, 4
 _OUTSIDE_TOL = 0.5  # m the base may be outside the arena (numerically) before a runstop
 
 
@@ -150,11 +153,13 @@ class World:
 
         self.entities_: dict[str, Entity] = {}
         self._cone_bodies: dict[str, pymunk.Body] = {}
+        self._peer_bodies: dict[str, pymunk.Body] = {}
         for e in entities:
             self._add_entity(e)
 
         space.on_collision(CT_ROBOT, CT_WALL, begin=self._begin, separate=self._separate, data="wall")
         space.on_collision(CT_ROBOT, CT_CONE, begin=self._begin, separate=self._separate, data="cone")
+        space.on_collision(CT_ROBOT, CT_PEER, begin=self._begin, separate=self._separate, data="peer")
 
         self._cmd = np.zeros(6)
         self._v = 0.0
@@ -167,12 +172,13 @@ class World:
     # ------------------------------------------------------------ set-up
 
     def _add_entity(self, e: Entity) -> None:
-        if e.kind not in KINDS:
+        if e.kind not in KINDS and e.kind != PEER:
             raise RetaskError(f"entity {e.name!r}: unknown kind {e.kind!r} (expected one of {', '.join(KINDS)})")
         if e.name in self.entities_ or e.name == "robot":
             raise RetaskError(f"entity {e.name!r} defined twice")
         ent = Entity(e.name, e.kind, float(e.x), float(e.y), float(e.z), float(e.radius), getattr(e, "placed_on", None))
-        self._check_place(ent, ent.x, ent.y)
+        if e.kind != PEER:  # a peer is where the network says it is
+            self._check_place(ent, ent.x, ent.y)
         self.entities_[e.name] = ent
         if e.kind == "cone":
             body = pymunk.Body(body_type=pymunk.Body.STATIC)
@@ -228,7 +234,7 @@ class World:
         body.angular_velocity = self._w
 
     def _begin(self, arbiter, space, data) -> None:
-        self.contacts[data] += 1
+        self.contacts[data] = self.contacts.get(data, 0) + 1
         self.in_contact.add(data)
 
     def _separate(self, arbiter, space, data) -> None:
@@ -380,6 +386,8 @@ class World:
         if name == "robot":
             raise RetaskError("the robot cannot be moved; reset the session with another start instead")
         e = self.entity(name)
+        if e.kind == PEER:
+            raise RetaskError(f"{name} is another robot of the fleet; its position comes from that robot")
         try:
             x, y = float(x), float(y)
         except (TypeError, ValueError):
@@ -401,6 +409,40 @@ class World:
                 if o.placed_on == name:
                     o.x += dx
                     o.y += dy
+
+    def set_peer(self, name: str, x: float, y: float, *, obstacle: bool) -> bool:
+        """Place peer robot ``name`` at (x, y); ``obstacle`` makes it a static circle the base collides with.
+
+        Why an obstacle only when asked: a fresh peer drives in its own process and world, and a body here
+        moved from outside would shove this robot; a stale one stays put at its last known position, so
+        this robot must not drive through it. Returns whether it is an obstacle now (never while it
+        overlaps this robot's base: that would throw the base out of the overlap).
+        """
+        e = self.entity(name)
+        if e.kind != PEER:
+            raise RetaskError(f"{name} is not a peer robot")
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise RetaskError(f"{name}: peer position must be finite, got ({x!r}, {y!r})")
+        e.x, e.y = float(x), float(y)
+        body = self._peer_bodies.get(name)
+        rx, ry = self.body.position
+        if obstacle and math.hypot(rx - e.x, ry - e.y) < self.limits.base_radius + e.radius:
+            obstacle = False
+        if obstacle and body is None:
+            body = pymunk.Body(body_type=pymunk.Body.STATIC)
+            body.position = (e.x, e.y)
+            circ = pymunk.Circle(body, e.radius)
+            circ.collision_type = CT_PEER
+            circ.friction = circ.elasticity = 0.0
+            self.space.add(body, circ)
+            self._peer_bodies[name] = body
+        elif obstacle and body is not None and tuple(body.position) != (e.x, e.y):
+            body.position = (e.x, e.y)
+            self.space.reindex_shapes_for_body(body)
+        elif not obstacle and body is not None:
+            self.space.remove(body, *body.shapes)
+            del self._peer_bodies[name]
+        return obstacle
 
     def reset(self, robot: RobotStart | None = None, entities: Mapping[str, Entity] | None = None) -> None:
         """Back to a start: robot pose and joints, entity positions (from a scenario: a fresh World)."""
