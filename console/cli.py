@@ -1,10 +1,11 @@
-"""``retask`` command line: ``check`` (core), ``sim`` (sim2d headless runner), ``console`` (operator console)."""
+"""``retask`` command line: ``check`` (core), ``sim`` (sim2d headless runner), ``console`` (operator console;
+``--fleet NAME``: the fleet console), ``robot`` (one fleet robot on Zenoh), ``fleet`` (start a scenario's robots)."""
 
 from __future__ import annotations
 
 import sys
 
-USAGE = "usage: retask {check,sim,console} ...  (retask COMMAND --help for details)"
+USAGE = "usage: retask {check,sim,console,robot,fleet} ...  (retask COMMAND --help for details)"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -17,8 +18,14 @@ def main(argv: list[str] | None = None) -> int:
         from core.check import main as run
     elif cmd == "sim":
         from sim2d.runner import main as run
+    elif cmd == "console" and any(a == "--fleet" or a.startswith("--fleet=") for a in rest):
+        from console.fleet import main as run
     elif cmd == "console":
         from console.app import main as run
+    elif cmd == "robot":
+        from console.robot import main as run
+    elif cmd == "fleet":
+        from console.fleet import launch as run
     else:
         print(f"retask: unknown command {cmd!r}\n{USAGE}", file=sys.stderr)
         return 2

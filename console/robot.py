@@ -1,0 +1,601 @@
+"""``retask robot``: one robot of a fleet as a process — its Session and control loop, its MCAP log, Zenoh I/O.
+
+The robot runs exactly what the single-robot console runs: a ``sim2d.session.Session`` stepped by a
+``console.loop.ControlLoop`` at real time. Zenoh only carries requests in and state out (keys in
+``console.zlink``), so a modification sent over Zenoh goes through ``Session.modify`` — validated, switched
+in at a step boundary and written to the log — and the reply leaves only after that call has returned.
+
+Threads: the control loop; one thread per queryable (``cmd`` and ``stop``) draining Zenoh's channel, so a
+run-stop never queues behind anything; a modification worker (Spot can take seconds; events, moves and
+pause keep being served meanwhile); Zenoh's own threads for the peer subscriber.
+
+Peers: every other ``[[robot]]`` of the scenario is a ``peer`` entity of this robot's world, placed from
+its ``state`` messages before each control step. One silent for ``stale_s`` seconds is held at its last
+known position as an obstacle, and the robot warns (``peer-stale``) until it is heard again.
+
+The robot never needs a console: with no one connected it keeps executing its task. SIGUSR1 closes its
+Zenoh session (a network partition, for tests and drills), SIGUSR2 opens it again; SIGTERM/SIGINT end it
+cleanly (the MCAP log is finished).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from console import zlink
+from console.app import error_dict, jsonable
+from console.loop import ControlLoop, time_slack
+from core.errors import RetaskError
+from sim2d.mcap_log import McapLog
+from sim2d.scenario import Scenario, load_scenario
+from sim2d.session import Session
+from sim2d.world import PEER
+
+log = logging.getLogger("retask.robot")
+
+STALE_S = 1.0
+"""Seconds without a peer's state after which it is stale (an obstacle at its last position)."""
+STATUS_PERIOD_S = 0.25
+HEARTBEAT_S = 0.2
+"""Longest gap between two state messages while the loop is not stepping (paused, run-stopped)."""
+MAX_SPEC_CHARS = 100_000
+
+
+# ---------------------------------------------------------------------------------------------- peers
+
+
+@dataclass(frozen=True)
+class PeerFix:
+    """A peer's last position and when (this process's monotonic clock) it was heard."""
+
+    x: float
+    y: float
+    at: float
+
+
+class PeerTracker:
+    """Peer positions from the network, applied to the world before a step; staleness with warnings.
+
+    ``heard`` runs on Zenoh's threads, ``apply`` on the control thread under the session lock; a dict
+    assignment of an immutable ``PeerFix`` is the whole hand-over.
+    """
+
+    def __init__(self, names: Sequence[str], stale_s: float = STALE_S, clock: Callable[[], float] = time.monotonic):
+        self.names = tuple(names)
+        self.stale_s = float(stale_s)
+        self.clock = clock
+        self.started = clock()
+        self._fix: dict[str, PeerFix] = {}
+        self.stale: dict[str, str] = {}  # name -> warning text, while stale
+
+    def heard(self, name: str, x: float, y: float) -> None:
+        if name in self.names and math.isfinite(x) and math.isfinite(y):
+            self._fix[name] = PeerFix(x, y, self.clock())
+
+    def apply(self, world: Any, on_change: Callable[[str, str | None], None] | None = None) -> None:
+        """Place every peer; a stale one becomes an obstacle. ``on_change(name, text|None)`` on transitions."""
+        now = self.clock()
+        for name in self.names:
+            fix = self._fix.get(name)
+            age = now - (fix.at if fix else self.started)
+            stale = age > self.stale_s
+            e = world.entity(name)
+            x, y = (fix.x, fix.y) if fix else (e.x, e.y)
+            world.set_peer(name, x, y, obstacle=stale)
+            if stale and name not in self.stale:
+                where = "its last known position" if fix else "its scenario start (never heard)"
+                text = f"peer {name} silent for {age:.1f} s: held at ({x:.2f}, {y:.2f}), {where}, as an obstacle"
+                self.stale[name] = text
+                if on_change:
+                    on_change(name, text)
+            elif not stale and name in self.stale:
+                del self.stale[name]
+                if on_change:
+                    on_change(name, None)
+
+
+class FleetSession(Session):
+    """A Session whose every step first places the peers (under the session lock, at a step boundary)."""
+
+    peers: PeerTracker | None = None
+    on_peer_change: Callable[[str, str | None], None] | None = None
+
+    def step(self, n: int = 1):
+        with self.lock:
+            if self.peers is not None:
+                self.peers.apply(self.world, self.on_peer_change)
+            return super().step(n)
+
+
+# ---------------------------------------------------------------------------------------------- requests
+
+
+def _req_str(msg: dict, field: str, *, max_len: int = 128) -> str:
+    v = msg.get(field)
+    if not isinstance(v, str) or not v.strip():
+        raise zlink.bad_field(field, f"expected non-empty text, got {type(v).__name__} {v!r}"[:200])
+    if len(v) > max_len:
+        raise zlink.bad_field(field, f"too long ({len(v)} characters, at most {max_len})", "too_large")
+    return v
+
+
+def _req_num(msg: dict, field: str) -> float:
+    v = msg.get(field)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise zlink.bad_field(field, f"expected a finite number, got {v!r}"[:200])
+    return float(v)
+
+
+def _opt_bool(msg: dict, field: str) -> bool | None:
+    v = msg.get(field)
+    if v is not None and not isinstance(v, bool):
+        raise zlink.bad_field(field, f"expected true, false or null, got {v!r}"[:200])
+    return v
+
+
+# ---------------------------------------------------------------------------------------------- the node
+
+
+class RobotNode:
+    """One robot: ``start()`` opens Zenoh and starts the loop; ``close()``; ``partition()``/``rejoin()``."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        robot: str,
+        fleet: str,
+        *,
+        listen: Sequence[str] = (),
+        connect: Sequence[str] = (),
+        log_path: str | None = None,
+        dt: float = 0.05,
+        stale_s: float = STALE_S,
+        paused: bool = False,
+    ):
+        self.robot = zlink.check_name(robot, "robot")
+        self.fleet = zlink.check_name(fleet, "fleet")
+        self.scenario = scenario.for_robot(robot)
+        self.listen, self.connect = tuple(listen), tuple(connect)
+        zlink.config(self.listen, self.connect)  # endpoint errors now, not in a thread
+        self.incarnation = uuid.uuid4().hex[:12]
+        self.mcap = McapLog(log_path) if log_path else None
+        self.session = FleetSession(self.scenario, dt=dt, log=self.mcap)
+        peers = [e.name for e in self.scenario.entities if e.kind == PEER]
+        self.session.peers = PeerTracker(peers, stale_s)
+        self.session.on_peer_change = self._peer_changed
+        self.loop = ControlLoop(self.session, paused=paused, realtime=True, telemetry_hz=1.0 / dt)
+        self._modify_lock = threading.Lock()
+        self._modq: queue.Queue = queue.Queue()
+        self._z: zenoh.Session | None = None
+        self._zlock = threading.Lock()
+        self._decl: list[Any] = []
+        self._threads: list[threading.Thread] = []
+        self._seq = 0
+        self._published_at = 0.0
+        self._pub_lock = threading.Lock()
+        self._status_at = 0.0
+        self._status_key: tuple = ()
+        self.busy: str | None = None
+        self._closed = False
+        self.loop.add_listener(self._publish)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> RobotNode:
+        self.rejoin()
+        threading.Thread(target=self._modify_worker, name="retask-robot-modify", daemon=True).start()
+        threading.Thread(target=self._heartbeat, name="retask-robot-heartbeat", daemon=True).start()
+        self.loop.start()
+        return self
+
+    def _heartbeat(self) -> None:
+        """Paused or run-stopped, the loop takes no snapshot: publish anyway, so consoles see a stopped
+        robot as stopped and its peers do not take it for a stale one."""
+        while not self._closed:
+            time.sleep(HEARTBEAT_S / 2)
+            if self._z is not None and time.monotonic() - self._published_at > HEARTBEAT_S:
+                try:
+                    self.loop.refresh()
+                except Exception:
+                    log.exception("heartbeat refresh failed")
+
+    def close(self) -> None:
+        self._closed = True
+        self.loop.close()
+        self._modq.put(None)
+        self.partition()
+        if self.mcap is not None:
+            with self.session.lock:
+                self.mcap.close()
+
+    def rejoin(self) -> None:
+        """Open the Zenoh session and declare everything (start, or the end of a partition)."""
+        with self._zlock:
+            if self._z is not None:
+                return
+            z = zenoh.open(zlink.config(self.listen, self.connect))
+            k = lambda leaf: zlink.key(self.fleet, self.robot, leaf)  # noqa: E731
+            self._pub_state = z.declare_publisher(k(zlink.STATE), congestion_control=zenoh.CongestionControl.DROP)
+            self._pub_status = z.declare_publisher(k(zlink.STATUS))
+            cmd = z.declare_queryable(k(zlink.CMD))
+            stop = z.declare_queryable(k(zlink.STOP))
+            sub = z.declare_subscriber(f"{zlink.PREFIX}/{self.fleet}/*/{zlink.STATE}", self._peer_state)
+            token = z.liveliness().declare_token(k(zlink.ALIVE))
+            self._decl = [sub, token, cmd, stop]
+            self._z = z
+            for name, qable, fn in (("cmd", cmd, self._serve_cmd), ("stop", stop, self._serve_stop)):
+                th = threading.Thread(target=self._drain, args=(qable, fn), name=f"retask-robot-{name}", daemon=True)
+                th.start()
+            self._status_key = ()  # announce the full status at once
+        log.info("robot %s/%s on Zenoh (listen %s, connect %s)", self.fleet, self.robot, self.listen, self.connect)
+
+    def partition(self) -> None:
+        """Close the Zenoh session; the loop keeps executing the task (a partition, or part of close)."""
+        with self._zlock:
+            z, self._z = self._z, None
+            decl, self._decl = self._decl, []
+        if z is None:
+            return
+        for d in decl:
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        z.close()
+        if not self._closed:
+            log.warning("robot %s: Zenoh session closed (partition); still executing", self.robot)
+
+    @property
+    def connected(self) -> bool:
+        return self._z is not None
+
+    # ------------------------------------------------------------------ out: state and status
+
+    def _publish(self) -> None:
+        """Loop listener (every step's snapshot): state always, status when due or changed."""
+        if self._z is None:
+            return
+        with self._pub_lock:  # the loop thread and the heartbeat/operator threads both refresh
+            self._publish_locked()
+
+    def _publish_locked(self) -> None:
+        snap = self.loop.snapshot()
+        con = snap.get("console") or {}
+        st = snap.get("state") or {}
+        self._seq += 1
+        self._published_at = time.monotonic()
+        state = {
+            "robot": self.robot,
+            "inc": self.incarnation,
+            "seq": self._seq,
+            "t": snap.get("t"),
+            "wall": time.time(),
+            "mode": con.get("mode"),
+            "stopped": bool(snap.get("stopped")),
+            **{n: st.get(n) for n in ("x", "y", "theta", "d", "z", "beta")},
+        }
+        try:
+            self._pub_state.put(zlink.encode(zlink.finite(state)))
+            now = time.monotonic()
+            warn = tuple((w.get("kind"), w.get("prop")) for w in snap.get("warnings") or ())
+            skey = (state["mode"], snap.get("stopped"), warn, tuple(self.session.peers.stale), snap.get("spec"),
+                    len(snap.get("active") or ()), self.busy, str(snap.get("events")))
+            if skey != self._status_key or now - self._status_at >= STATUS_PERIOD_S:
+                self._status_key, self._status_at = skey, now
+                self._pub_status.put(zlink.encode(zlink.finite(self.status(snap))))
+        except zenoh.ZError:  # the session is being closed under us (partition)
+            pass
+
+    def status(self, snap: dict | None = None) -> dict:
+        """What a console lists for this robot: banner, phase, warnings, obligations, spec, events."""
+        snap = snap if snap is not None else self.loop.snapshot()
+        con = snap.get("console") or {}
+        warnings = [
+            {"kind": w.get("kind"), "text": w.get("text"), "t": w.get("t"), "suggestion": w.get("suggestion")}
+            for w in snap.get("warnings") or []
+        ]
+        peers = self.session.peers
+        warnings += [{"kind": "peer-stale", "text": text, "t": snap.get("t")} for text in peers.stale.values()]
+        active = [
+            {"name": p.get("name"), "text": p.get("text"), "slack": time_slack(p), "deadline": p.get("deadline")}
+            for p in snap.get("active") or []
+        ]
+        phase, banner = _phase(snap, con, warnings, active, self.busy)
+        last = snap.get("last_modification")
+        return {
+            "robot": self.robot,
+            "fleet": self.fleet,
+            "inc": self.incarnation,
+            "t": snap.get("t"),
+            "wall": time.time(),
+            "mode": con.get("mode"),
+            "run_stop_reason": con.get("run_stop_reason"),
+            "stopped": snap.get("stopped"),
+            "phase": phase,
+            "banner": banner,
+            "warnings": warnings,
+            "active": active,
+            "spec": snap.get("spec"),
+            "events": snap.get("events"),
+            "entities": {
+                n: {k: e.get(k) for k in ("kind", "x", "y", "z")} for n, e in (snap.get("entities") or {}).items()
+            },
+            "last_modification": {k: last.get(k) for k in ("t", "text", "ok", "kinds")} if last else None,
+            "modifications": len(snap.get("history") or []),
+            "step_ms_median": con.get("step_ms_median"),
+            "step_rate_hz": con.get("step_rate_hz"),
+            "overruns": con.get("overruns"),
+            "peers_stale": sorted(peers.stale),
+            "log": self.mcap.path if self.mcap else None,
+        }
+
+    def info(self) -> dict:
+        sc = self.scenario
+        w = self.session.world
+        return {
+            "robot": self.robot,
+            "fleet": self.fleet,
+            "inc": self.incarnation,
+            "scenario": sc.name,
+            "arena": list(sc.arena),
+            "walls": [{"a": list(x.a), "b": list(x.b), "thickness": x.thickness} for x in sc.walls],
+            "entities": w.entities(),
+            "robots": [f.name for f in sc.fleet],
+            "dt": self.session.dt,
+            "listen": list(self.listen),
+            "connect": list(self.connect),
+        }
+
+    # ------------------------------------------------------------------ in: peers
+
+    def _peer_state(self, sample: Any) -> None:
+        name = zlink.robot_of(sample.key_expr, self.fleet)
+        if name is None or name == self.robot:
+            return
+        try:
+            msg = zlink.decode_request(sample.payload)
+            self.session.peers.heard(name, float(msg["x"]), float(msg["y"]))
+        except (RetaskError, KeyError, TypeError, ValueError):
+            log.debug("ignoring a malformed state message from %s", name)
+
+    def _peer_changed(self, name: str, text: str | None) -> None:
+        """Called under the session lock when a peer turns stale (text) or is heard again (None)."""
+        if text is not None:
+            log.warning("robot %s: %s", self.robot, text)
+        if self.mcap is not None:
+            payload = {"kind": "peer-stale" if text else "peer-fresh", "prop": name, "suggestion": None}
+            payload["text"] = text or f"peer {name} heard again"
+            self.mcap.write("/warning", self.session.t, payload)
+
+    # ------------------------------------------------------------------ in: queries
+
+    def _drain(self, qable: Any, fn: Callable[[Any], None]) -> None:
+        while True:
+            try:
+                q = qable.recv()
+            except Exception:  # undeclared (partition or close): this thread ends, rejoin starts a new one
+                return
+            try:
+                fn(q)
+            except Exception:
+                log.exception("query handler failed")
+
+    def _reply(self, q: Any, op: Any, result: Any = None, error: BaseException | None = None) -> None:
+        body: dict = {"robot": self.robot, "op": op if isinstance(op, str) else None}
+        try:
+            if error is None:
+                body |= {"ok": True, "result": jsonable(result)}
+                q.reply(q.key_expr, zlink.encode(body))
+            else:
+                err = error_dict(error)
+                if getattr(error, "field", None):
+                    err["field"] = error.field  # type: ignore[attr-defined]
+                body |= {"ok": False, "error": err}
+                q.reply_err(zlink.encode(body))
+        except Exception:
+            log.exception("cannot send a reply")
+        finally:
+            q.drop()
+
+    def _serve_stop(self, q: Any) -> None:
+        try:
+            msg = zlink.decode_request(q.payload)
+            zlink.check_fields(msg, {"reason"})
+            reason = msg.get("reason", "operator pressed RUN-STOP (fleet console)")
+            if not isinstance(reason, str) or len(reason) > 500:
+                raise zlink.bad_field("reason", "expected text of at most 500 characters")
+        except RetaskError as e:
+            # a malformed stop request still stops: refusing a run-stop over a typo is the wrong way round
+            self.loop.run_stop("RUN-STOP (malformed request)")
+            self._reply(q, "run_stop", error=e)
+            return
+        self.loop.run_stop(reason)
+        self._reply(q, "run_stop", {"mode": self.loop.mode, "t": self.session.t, "reason": reason})
+
+    def _serve_cmd(self, q: Any) -> None:
+        op = None
+        try:
+            msg = zlink.decode_request(q.payload)
+            op = msg.get("op")
+            if op == "modify":
+                self._check_modify(msg)
+                self._modq.put((q, msg))  # the worker replies
+                return
+            result = self._do(op, msg)
+        except Exception as e:  # every failure is a reply; the robot carries on
+            self._reply(q, op, error=e)
+            return
+        self._reply(q, op, result)
+
+    def _do(self, op: Any, msg: dict) -> Any:
+        s = self.session
+        if op == "event":
+            zlink.check_fields(msg, {"name", "value"})
+            name, value = _req_str(msg, "name"), _opt_bool(msg, "value")
+            s.event(name, value)
+            self.loop.refresh()
+            return {"t": s.t, "event": name, "value": value}
+        if op == "move":
+            zlink.check_fields(msg, {"entity", "x", "y"})
+            ent, x, y = _req_str(msg, "entity"), _req_num(msg, "x"), _req_num(msg, "y")
+            s.move(ent, x, y)
+            self.loop.refresh()
+            return {"entity": ent, "x": x, "y": y}
+        if op == "pause":
+            zlink.check_fields(msg, ())
+            self.loop.pause()
+            return {"mode": self.loop.mode, "t": s.t}
+        if op == "resume":
+            zlink.check_fields(msg, ())
+            if s.stopped:
+                raise RetaskError(f"the simulator run-stopped ({s.stopped}); restart the robot", kind="state")
+            self.loop.resume()
+            return {"mode": self.loop.mode, "t": s.t}
+        if op == "info":
+            zlink.check_fields(msg, ())
+            return self.info()
+        if op == "status":
+            zlink.check_fields(msg, ())
+            return self.status()
+        if op is None:
+            raise zlink.bad_field("op", f"missing (expected one of {', '.join(zlink.CMD_OPS)})")
+        ops = ", ".join(zlink.CMD_OPS)
+        raise zlink.bad_field("op", f"unknown op {op!r} (expected one of {ops}; run-stop has its own key .../stop)")
+
+    def _check_modify(self, msg: dict) -> None:
+        zlink.check_fields(msg, {"spec", "dry_run"})
+        _req_str(msg, "spec", max_len=MAX_SPEC_CHARS)
+        if not isinstance(msg.get("dry_run", False), bool):
+            raise zlink.bad_field("dry_run", f"expected true or false, got {msg.get('dry_run')!r}"[:200])
+
+    def _modify_worker(self) -> None:
+        while True:
+            item = self._modq.get()
+            if item is None:
+                return
+            q, msg = item
+            try:
+                res = self.modify(msg["spec"], bool(msg.get("dry_run", False)))
+            except Exception as e:
+                self._reply(q, "modify", error=e)
+            else:
+                self._reply(q, "modify", res)
+
+    def modify(self, spec: str, dry_run: bool = False) -> dict:
+        """``Session.modify`` as the console does it; returns after the result is in the log (if applied)."""
+        with self._modify_lock:
+            self.busy = "validating a modification…" if dry_run else "applying a modification…"
+            t0 = time.perf_counter()
+            try:
+                r = self.session.modify(spec, dry_run=dry_run)
+            finally:
+                self.busy = None
+            res = jsonable(r)
+            if isinstance(res, dict):
+                res.setdefault("wall_ms", (time.perf_counter() - t0) * 1e3)
+        self.loop.refresh()
+        return res
+
+
+def _phase(snap: dict, con: dict, warnings: list, active: list, busy: str | None) -> tuple[str, dict]:
+    """One word for the robot's situation and the banner a console shows (most urgent first)."""
+    order = {"violation": 0, "solver": 1, "deadline": 2, "qp-slack": 3, "peer-stale": 4, "what-if": 5}
+    top = min(warnings, key=lambda w: order.get(w.get("kind"), 9), default=None)
+    mode = con.get("mode")
+    if snap.get("stopped"):
+        return "stopped", {"colour": "red", "title": f"SIMULATOR RUN-STOP: {snap.get('stopped')}"}
+    if mode == "run-stopped":
+        return "run-stopped", {"colour": "red", "title": f"RUN-STOP: {con.get('run_stop_reason') or ''}"}
+    if top is not None and top.get("kind") in ("violation", "solver"):
+        return "failing", {"colour": "red", "title": f"{top['kind'].upper()}: {top.get('text')}"}
+    if top is not None and top.get("kind") in ("deadline", "qp-slack", "peer-stale"):
+        return "warning", {"colour": "orange", "title": f"WARNING: {top.get('text')}"}
+    if busy:
+        return "modifying", {"colour": "blue", "title": busy}
+    if mode == "paused":
+        return "paused", {"colour": "grey", "title": f"Paused at t = {snap.get('t') or 0:.1f} s"}
+    if active:
+        n = len(active)
+        return "working", {"colour": "green", "title": f"On track: {n} active obligation{'s' * (n != 1)}"}
+    return "idle", {"colour": "green", "title": "Running: no active obligation, waiting for an event"}
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="retask robot", description="one robot of a fleet, on Zenoh")
+    p.add_argument("--scenario", required=True, help="a scenario with [[robot]] tables")
+    p.add_argument("--robot", required=True, help="which [[robot]] this process is")
+    p.add_argument("--fleet", help="fleet name (the Zenoh key prefix retask/<fleet>/); default: the scenario's name")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7450")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="e.g. tcp/10.0.0.2:7451")
+    p.add_argument("--log", help="MCAP run log to write")
+    p.add_argument("--dt", type=float, default=0.05, help="control period (s)")
+    p.add_argument("--stale", type=float, default=STALE_S, help="seconds after which a silent peer is stale")
+    p.add_argument("--paused", action="store_true", help="start paused")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def default_endpoints(sc: Scenario, robot: str) -> tuple[list[str], list[str]]:
+    """Robot i listens on 127.0.0.1:(7450 + i) and connects to every other robot's port."""
+    names = [f.name for f in sc.fleet]
+    i = names.index(robot)
+    return [zlink.default_endpoint(i)], [zlink.default_endpoint(j) for j in range(len(names)) if j != i]
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        sc = load_scenario(args.scenario)
+        sc.fleet_robot(args.robot)
+        listen, connect = args.listen, args.connect
+        if listen is None and connect is None:
+            listen, connect = default_endpoints(sc, args.robot)
+        if not (math.isfinite(args.stale) and args.stale > 0):
+            raise RetaskError(f"--stale must be a positive number of seconds, got {args.stale}")
+        node = RobotNode(sc, args.robot, args.fleet or sc.name, listen=listen or (), connect=connect or (),
+                         log_path=args.log, dt=args.dt, stale_s=args.stale, paused=args.paused)
+        node.start()
+    except RetaskError as e:
+        print(f"retask robot: {e}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as e:
+        print(f"retask robot: Zenoh: {e}", file=sys.stderr)
+        return 1
+    done = threading.Event()
+    _signals(node, done)
+    print(f"retask robot: {node.fleet}/{node.robot} running (listen {listen}, connect {connect})", flush=True)
+    while not done.wait(0.5):
+        pass
+    node.close()
+    print(f"retask robot: {node.robot} stopped", flush=True)
+    sys.stdout.flush()
+    os._exit(0)  # Zenoh's runtime threads must not keep a finished robot alive
+
+
+def _signals(node: RobotNode, done: threading.Event) -> None:
+    def later(fn):  # never run Zenoh calls inside a signal handler
+        return lambda *_: threading.Thread(target=fn, daemon=True).start()
+
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    signal.signal(signal.SIGINT, lambda *_: done.set())
+    signal.signal(signal.SIGUSR1, later(node.partition))
+    signal.signal(signal.SIGUSR2, later(node.rejoin))
