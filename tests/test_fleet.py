@@ -1,0 +1,260 @@
+"""A fleet on loopback Zenoh (issue 12): three ``retask robot`` processes and a console-side client.
+
+Explicit ``tcp/127.0.0.1:PORT`` endpoints on free ports, multicast scouting off. The tests run in file order
+on one module-scoped fleet; the run-stop test is last. Every wait is on a condition with a generous deadline.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT, free_port
+
+from console.fleet import FleetClient
+from sim2d.mcap_log import read_log
+
+NAMES = ("r1", "r2", "r3")
+WAIT = 60.0
+R1_SPEC = "G(alarm -> F[0,20](dist(3, 4) < 1)) & G[0,3600](dist(r2) > 0.5)"
+SCENARIO = f"""
+name = "tfleet"
+extends = "{ROOT / 'static' / 'scenarios' / 'lab.toml'}"
+[vocabulary]
+events = ["pick", "alarm"]
+[[robot]]
+name = "r1"
+x = 11.0
+y = 7.0
+spec = "{R1_SPEC}"
+[[robot]]
+name = "r2"
+x = 1.0
+y = 4.0
+spec = "G(alarm -> F[0,25](dist(3, 4) < 1)) & G[0,3600](dist(r1) > 0.8)"
+[[robot]]
+name = "r3"
+x = 10.5
+y = 1.0
+theta = 3.14159265
+spec = "G(alarm -> F[0,25](dist(9, 2) < 1))"
+"""
+
+
+class Fleet:
+    def __init__(self, tmp):
+        self.tmp = tmp
+        self.path = tmp / "fleet.toml"
+        self.path.write_text(SCENARIO)
+        self.ports = {n: free_port() for n in NAMES}
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.fleet = f"t{os.getpid()}"
+
+    def ep(self, name: str) -> str:
+        return f"tcp/127.0.0.1:{self.ports[name]}"
+
+    def start(self, name: str) -> None:
+        cmd = [sys.executable, "-m", "console.cli", "robot", "--scenario", str(self.path), "--robot", name,
+               "--fleet", self.fleet, "--listen", self.ep(name), "--log", str(self.log(name))]
+        for other in NAMES:
+            if other != name:
+                cmd += ["--connect", self.ep(other)]
+        out = open(self.tmp / f"{name}.out", "ab")  # noqa: SIM115 - the process owns it
+        self.procs[name] = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+
+    def log(self, name: str):
+        return self.tmp / f"{name}-{len([p for p in self.tmp.glob(name + '-*.mcap')])}.mcap"
+
+    def client(self) -> FleetClient:
+        return FleetClient(self.fleet, connect=[self.ep("r1")])
+
+    def stop_all(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _state(c: FleetClient, name: str) -> dict:
+    v = c.view(name)
+    return dict(v.state or {}) if v else {}
+
+
+def _status(c: FleetClient, name: str) -> dict:
+    v = c.view(name)
+    return dict(v.status or {}) if v else {}
+
+
+def _all_live(c: FleetClient) -> bool:
+    return all(c.condition(n) == "live" for n in NAMES)
+
+
+def _advanced(c: FleetClient, name: str, since: float, by: float = 0.25) -> bool:
+    t = _state(c, name).get("t")
+    return t is not None and t > since + by
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    f = Fleet(tmp_path_factory.mktemp("fleet"))
+    for n in NAMES:
+        f.start(n)
+    c = f.client()
+    try:
+        assert c.wait_for(_all_live, WAIT), f"not all robots came up: {c.overview()}"
+        assert c.wait_for(lambda c: all(_status(c, n).get("phase") for n in NAMES), WAIT)
+        f.c = c
+        yield f
+    finally:
+        c.close()
+        f.stop_all()
+
+
+def test_console_discovers_every_robot_with_its_status(fleet):
+    c = fleet.c
+    rows = {r["robot"]: r for r in c.overview()}
+    assert set(rows) == set(NAMES)
+    for n in NAMES:
+        assert rows[n]["condition"] == "live" and rows[n]["mode"] == "running"
+        assert rows[n]["banner"]["colour"] == "green"
+    # r1 and r2 keep away from a peer from t = 0 (an active G); r3 waits for its alarm
+    assert [rows[n]["phase"] for n in NAMES] == ["working", "working", "idle"]
+    info = c.request("r2", "info")
+    assert info.ok and info.result["robots"] == list(NAMES) and info.result["arena"] == [12.0, 8.0]
+    assert info.result["entities"]["r1"]["kind"] == "peer"
+
+
+def test_event_reaches_one_robot_and_the_others_go_on(fleet):
+    c = fleet.c
+    t1, t3 = _state(c, "r1")["t"], _state(c, "r3")["t"]
+    r = c.request("r2", "event", name="alarm")
+    assert r.ok and r.result["event"] == "alarm"
+    def armed(c, n):
+        return any("dist(3, 4)" in (p.get("text") or "") for p in _status(c, n).get("active") or ())
+
+    assert c.wait_for(lambda c: armed(c, "r2"), WAIT)
+    assert c.wait_for(lambda c: _advanced(c, "r1", t1) and _advanced(c, "r3", t3), WAIT)
+    assert not armed(c, "r1") and not _status(c, "r3").get("active")
+    x0 = _state(c, "r2")["x"]
+    assert c.wait_for(lambda c: _state(c, "r2")["x"] > x0 + 0.2, WAIT)  # driving towards (3, 4)
+
+
+def test_the_four_modifications_on_one_robot_while_the_others_go_on(fleet):
+    c = fleet.c
+    t2, t3 = _state(c, "r2")["t"], _state(c, "r3")["t"]
+    steps = [
+        (R1_SPEC.replace("F[0,20]", "F[0,30]"), "timing"),  # bound change
+        (R1_SPEC.replace("F[0,20]", "F[0,30]").replace("dist(3, 4)", "dist(3, 5)"), "predicate"),
+        ("& G[0,100](dist(cone1) > 0.3)", "conjunction"),
+        ("| G(alarm -> F[0,20](dist(9, 2) < 1))", "disjunction"),
+    ]
+    for text, kind in steps:
+        dry = c.request("r1", "modify", spec=text, dry_run=True)
+        assert dry.ok and dry.result["ok"] and kind in dry.result["kinds"], dry.body
+        r = c.request("r1", "modify", spec=text)
+        assert r.ok and r.result["ok"] and kind in r.result["kinds"], r.body
+        assert "wall_ms" in r.result and isinstance(r.result["feedback"], list)
+    assert c.wait_for(lambda c: "dist(9, 2)" in (_status(c, "r1").get("spec") or ""), WAIT)
+    st = _status(c, "r1")
+    assert "dist(3, 5)" in st["spec"] and "F[0,30]" in st["spec"] and "dist(cone1)" in st["spec"]
+    assert st["last_modification"]["kinds"] == ["disjunction"]
+    assert c.wait_for(lambda c: _advanced(c, "r2", t2) and _advanced(c, "r3", t3), WAIT)
+    # a refused modification changes nothing and says where
+    bad = c.request("r1", "modify", spec="& G[0,5](dist(nowhere) > 1)")
+    assert not bad.ok and bad.error["kind"] == "spec" and "nowhere" in bad.error["source_line"]
+    # the log has what the replies said, in order (written before the reply left)
+    want = [k for _, k in steps]
+    path = sorted(fleet.tmp.glob("r1-*.mcap"))[0]
+
+    def logged(_c) -> bool:
+        mods = read_log(path)["/modification"]
+        return [next((k for k in want if k in m["kinds"]), None) for m in mods] == want
+
+    assert c.wait_for(logged, WAIT)
+
+
+def test_bad_queries_get_errors_naming_the_field_and_the_robot_carries_on(fleet):
+    c = fleet.c
+    r = c.send_raw("r3", b"{not json")
+    assert r and not r[0].ok and r[0].error["kind"] == "bad_json"
+    cases = [
+        ({"op": "dance"}, "op"),
+        ({}, "op"),
+        ({"op": "move", "entity": "cone1", "x": "a", "y": 1}, "x"),
+        ({"op": "event", "name": 7}, "name"),
+        ({"op": "event", "name": "alarm", "value": "yes"}, "value"),
+        ({"op": "modify", "spec": "& G[0,5](x > 1)", "dry_run": "no"}, "dry_run"),
+        ({"op": "pause", "please": True}, "please"),
+    ]
+    for msg, field in cases:
+        op = msg.pop("op", None)
+        r = c.request("r3", op, **msg) if op else c.send_raw("r3", b"{}")[0]
+        assert not r.ok and r.error.get("field") == field, (msg, r.body)
+    r = c.request("r3", "event", name="no_such_event")
+    assert not r.ok and "no_such_event" in r.error["message"]
+    t3 = _state(c, "r3")["t"]
+    assert c.wait_for(lambda c: _advanced(c, "r3", t3), WAIT)
+    assert _status(c, "r3")["mode"] == "running"
+
+
+def test_partition_shows_stale_not_stopped_and_the_robot_keeps_executing(fleet):
+    c = fleet.c
+    t_before = _state(c, "r2")["t"]
+    fleet.procs["r2"].send_signal(signal.SIGUSR1)  # the robot closes its Zenoh session
+    assert c.wait_for(lambda c: c.condition("r2") == "stale", WAIT)
+    row = {r["robot"]: r for r in c.overview()}["r2"]
+    assert row["mode"] == "running"  # last word from it: running, never shown as stopped
+    # its peers notice too: r2 is held as an obstacle and they warn
+    assert c.wait_for(lambda c: "r2" in (_status(c, "r1").get("peers_stale") or ()), WAIT)
+    assert any(w["kind"] == "peer-stale" and "r2" in w["text"] for w in _status(c, "r1")["warnings"])
+    fleet.procs["r2"].send_signal(signal.SIGUSR2)  # the network heals
+    assert c.wait_for(lambda c: c.condition("r2") == "live", WAIT)
+    assert c.wait_for(lambda c: _advanced(c, "r2", t_before, by=0.5), WAIT)
+    assert c.view("r2").restarts == 0  # the same process all along
+    assert c.wait_for(lambda c: not _status(c, "r1").get("peers_stale"), WAIT)
+
+
+def test_killed_robot_reappears_after_restart_and_a_new_console_reattaches(fleet):
+    c = fleet.c
+    inc = c.view("r3").inc
+    fleet.procs["r3"].kill()
+    fleet.procs["r3"].wait(10)
+    assert c.wait_for(lambda c: c.condition("r3") == "stale", WAIT)
+    assert c.wait_for(lambda c: "r3" in (_status(c, "r2").get("peers_stale") or ()), WAIT)
+    fleet.start("r3")
+    assert c.wait_for(lambda c: c.condition("r3") == "live" and c.view("r3").inc != inc, WAIT)
+    assert c.view("r3").restarts == 1
+    c2 = fleet.client()  # a console started later finds the running robots
+    try:
+        assert c2.wait_for(_all_live, WAIT), c2.overview()
+        assert c2.request("r1", "status").ok
+    finally:
+        c2.close()
+
+
+def test_run_stop_reaches_every_robot(fleet):
+    c = fleet.c
+    out = c.run_stop_all("test: stop everything", timeout=10.0)
+    assert out["stopped"] == list(NAMES) and out["missing"] == []
+    assert c.wait_for(lambda c: all(_state(c, n).get("mode") == "run-stopped" for n in NAMES), WAIT)
+    # stopped robots keep reporting (so they do not look stale) and their time stands still
+    frozen = {n: (_state(c, n)["t"], _state(c, n)["seq"]) for n in NAMES}
+    assert c.wait_for(lambda c: all(_state(c, n)["seq"] >= frozen[n][1] + 3 for n in NAMES), WAIT)
+    assert all(_state(c, n)["t"] == frozen[n][0] for n in NAMES)
+    assert all(c.condition(n) == "live" for n in NAMES)
+    assert all(_status(c, n)["phase"] == "run-stopped" for n in NAMES)
+    assert "test: stop everything" in _status(c, "r1")["banner"]["title"]
+    # resume releases it on one robot only
+    r = c.request("r2", "resume")
+    assert r.ok and r.result["mode"] == "running"
+    t2 = _state(c, "r2")["t"]
+    assert c.wait_for(lambda c: _advanced(c, "r2", t2), WAIT)
+    assert _state(c, "r1")["mode"] == "run-stopped"
