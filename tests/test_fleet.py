@@ -10,12 +10,15 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 
 import pytest
 from conftest import ROOT, free_port
 
 from console.fleet import FleetClient
+from console.robot import RobotNode
 from sim2d.mcap_log import read_log
+from sim2d.scenario import load_scenario
 
 NAMES = ("r1", "r2", "r3")
 WAIT = 60.0
@@ -258,3 +261,41 @@ def test_run_stop_reaches_every_robot(fleet):
     t2 = _state(c, "r2")["t"]
     assert c.wait_for(lambda c: _advanced(c, "r2", t2), WAIT)
     assert _state(c, "r1")["mode"] == "run-stopped"
+
+
+def test_run_stop_and_pause_do_not_wait_behind_a_modification(tmp_path):
+    """In-process robot whose Session.modify blocks (a slow Spot call): stop and pause still answer."""
+    path = tmp_path / "fleet.toml"
+    path.write_text(SCENARIO)
+    port = free_port()
+    node = RobotNode(load_scenario(path), "r3", "tslow", listen=[f"tcp/127.0.0.1:{port}"]).start()
+    release, entered = threading.Event(), threading.Event()
+    real = node.session.modify
+
+    def slow_modify(text, dry_run=False, **kw):
+        entered.set()
+        assert release.wait(WAIT)
+        return real(text, dry_run=dry_run, **kw)
+
+    node.session.modify = slow_modify
+    c = FleetClient("tslow", connect=[f"tcp/127.0.0.1:{port}"])
+    try:
+        assert c.wait_for(lambda c: c.condition("r3") == "live", WAIT)
+        box = {}
+        spec = "& G[0,9](dist(cone1) > 0.2)"
+        th = threading.Thread(target=lambda: box.update(r=c.request("r3", "modify", spec=spec)))
+        th.start()
+        assert entered.wait(WAIT)
+        assert c.request("r3", "pause").result["mode"] == "paused"
+        assert c.request("r3", "event", name="alarm").ok
+        out = c.run_stop_all("stop while modifying", timeout=10.0)
+        assert out["stopped"] == ["r3"] and node.loop.mode == "run-stopped"
+        assert "r" not in box  # the modification is still being prepared
+        release.set()
+        th.join(WAIT)
+        assert box["r"].ok and box["r"].result["kinds"] == ["conjunction"]
+        assert "dist(cone1)" in node.session.executor.spec_text
+    finally:
+        release.set()
+        c.close()
+        node.close()
