@@ -177,7 +177,8 @@ class RobotNode:
         peers = [e.name for e in self.scenario.entities if e.kind == PEER]
         self.session.peers = PeerTracker(peers, stale_s)
         self.session.on_peer_change = self._peer_changed
-        self.loop = ControlLoop(self.session, paused=paused, realtime=True, telemetry_hz=1.0 / dt)
+        # a snapshot (and a state message) after every step: the loop throttles refreshes to telemetry_hz
+        self.loop = ControlLoop(self.session, paused=paused, realtime=True, telemetry_hz=2.0 / dt)
         self._modify_lock = threading.Lock()
         self._modq: queue.Queue = queue.Queue()
         self._z: zenoh.Session | None = None
@@ -337,6 +338,7 @@ class RobotNode:
             "last_modification": {k: last.get(k) for k in ("t", "text", "ok", "kinds")} if last else None,
             "modifications": len(snap.get("history") or []),
             "step_ms_median": con.get("step_ms_median"),
+            "step_ms_p99": (snap.get("step_ms") or {}).get("p99"),
             "step_rate_hz": con.get("step_rate_hz"),
             "overruns": con.get("overruns"),
             "peers_stale": sorted(peers.stale),
