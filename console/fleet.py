@@ -37,6 +37,7 @@ import viser
 import zenoh
 
 from console import zlink
+from console.app import is_loopback
 from core.errors import RetaskError
 from sim2d.scenario import load_scenario
 
@@ -71,8 +72,10 @@ class FleetClient:
         connect: Sequence[str] = (),
         listen: Sequence[str] = (),
         stale_s: float = STALE_S,
+        token: str | None = None,
     ):
         self.fleet = zlink.check_name(fleet, "fleet")
+        self.token = token
         self.stale_s = float(stale_s)
         self._lock = threading.Lock()
         self.robots: dict[str, RobotView] = {}
@@ -221,7 +224,7 @@ class FleetClient:
         """One robot's reply to ``op`` (raises RetaskError if it does not answer within ``timeout``)."""
         zlink.check_name(robot, "robot")
         timeout = timeout or (MODIFY_TIMEOUT_S if op == "modify" else QUERY_TIMEOUT_S)
-        replies = zlink.query(self.z, zlink.key(self.fleet, robot, zlink.CMD), {"op": op, **args}, timeout, self.fleet)
+        replies = zlink.query(self.z, zlink.key(self.fleet, robot, zlink.CMD), self._msg(op, args), timeout, self.fleet)
         if not replies:
             raise RetaskError(f"robot {robot} did not answer {op} within {timeout:g} s", kind="unreachable")
         return replies[0]
@@ -233,7 +236,10 @@ class FleetClient:
         """``op`` to every robot at once (one query on ``retask/<fleet>/*/cmd``): replies by robot."""
         timeout = timeout or (MODIFY_TIMEOUT_S if op == "modify" else QUERY_TIMEOUT_S)
         key_expr = zlink.key(self.fleet, "*", zlink.CMD)
-        return {r.robot: r for r in zlink.query(self.z, key_expr, {"op": op, **args}, timeout, self.fleet)}
+        return {r.robot: r for r in zlink.query(self.z, key_expr, self._msg(op, args), timeout, self.fleet)}
+
+    def _msg(self, op: str, args: dict) -> dict:
+        return {"op": op, **args, **({"token": self.token} if self.token else {})}
 
     def run_stop_all(self, reason: str = "operator pressed RUN-STOP (fleet console)", timeout: float = 2.0) -> dict:
         """Run-stop every robot with one query; ``{"stopped": [...], "missing": [...]}`` (missing: known
@@ -263,6 +269,9 @@ class FleetConsole:
         self.client = client
         self.period = 1.0 / hz
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server.gui.configure_theme(show_share_button=False)
+        # any page could ask viser for a public share tunnel (NOTES); this console never offers one
+        self.server._websock_server.unregister_handler(viser._messages.ShareUrlRequest)
         self._drawn: dict[str, dict] = {}
         self._layout_for: str | None = None
         self._closed = threading.Event()
@@ -452,6 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8090)
     p.add_argument("--stale", type=float, default=STALE_S, help="seconds of silence after which a robot is stale")
+    p.add_argument("--token", default=os.environ.get("RETASK_FLEET_TOKEN"),
+                   help="the robots' operator token (default $RETASK_FLEET_TOKEN)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -461,8 +472,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     connect = args.connect if args.connect is not None else [zlink.default_endpoint(0)]
+    if not is_loopback(args.host):
+        print(f"WARNING: the fleet console on {args.host} (not loopback): anyone who opens the page acts with "
+              "this console's rights on every robot", file=sys.stderr)
     try:
-        client = FleetClient(args.fleet, connect=connect, listen=args.listen, stale_s=args.stale)
+        client = FleetClient(args.fleet, connect=connect, listen=args.listen, stale_s=args.stale,
+                             token=args.token or None)
         con = FleetConsole(client, host=args.host, port=args.port).start()
     except (RetaskError, zenoh.ZError, OSError) as e:
         print(f"retask console: {e}", file=sys.stderr)
@@ -507,9 +522,11 @@ def launch(argv: list[str] | None = None) -> int:
         procs.append(subprocess.Popen(cmd))
     print(f"retask fleet: {fleet}: {', '.join(f.name for f in sc.fleet)} started; "
           f"console: retask console --fleet {fleet}", flush=True)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:
-        while all(pr.poll() is None for pr in procs):
-            time.sleep(0.5)
+        while not done.wait(0.5) and all(pr.poll() is None for pr in procs):
+            pass
     except KeyboardInterrupt:
         pass
     for pr in procs:

@@ -21,6 +21,7 @@ cleanly (the MCAP log is finished).
 from __future__ import annotations
 
 import argparse
+import hmac
 import logging
 import math
 import os
@@ -53,6 +54,7 @@ STATUS_PERIOD_S = 0.25
 HEARTBEAT_S = 0.2
 """Longest gap between two state messages while the loop is not stepping (paused, run-stopped)."""
 MAX_SPEC_CHARS = 100_000
+MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume"})
 
 
 # ---------------------------------------------------------------------------------------------- peers
@@ -165,8 +167,10 @@ class RobotNode:
         dt: float = 0.05,
         stale_s: float = STALE_S,
         paused: bool = False,
+        token: str | None = None,
     ):
         self.robot = zlink.check_name(robot, "robot")
+        self.token = token
         self.fleet = zlink.check_name(fleet, "fleet")
         self.scenario = scenario.for_robot(robot)
         self.listen, self.connect = tuple(listen), tuple(connect)
@@ -416,6 +420,7 @@ class RobotNode:
     def _serve_stop(self, q: Any) -> None:
         try:
             msg = zlink.decode_request(q.payload)
+            msg.pop("token", None)
             zlink.check_fields(msg, {"reason"})
             reason = msg.get("reason", "operator pressed RUN-STOP (fleet console)")
             if not isinstance(reason, str) or len(reason) > 500:
@@ -433,6 +438,7 @@ class RobotNode:
         try:
             msg = zlink.decode_request(q.payload)
             op = msg.get("op")
+            self._authorise(op, msg)
             if op == "modify":
                 self._check_modify(msg)
                 self._modq.put((q, msg))  # the worker replies
@@ -442,6 +448,15 @@ class RobotNode:
             self._reply(q, op, error=e)
             return
         self._reply(q, op, result)
+
+    def _authorise(self, op: Any, msg: dict) -> None:
+        """With a token, every op that changes the robot needs it (the console's API rule); reading and
+        run-stop never do — a stop is never refused."""
+        given = msg.pop("token", None)
+        if self.token is None or op not in MUTATING_OPS:
+            return
+        if not isinstance(given, str) or not hmac.compare_digest(given.encode(), self.token.encode()):
+            raise zlink.bad_field("token", f"{op} needs the operator token of this robot", "unauthorized")
 
     def _do(self, op: Any, msg: dict) -> Any:
         s = self.session
@@ -550,6 +565,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=float, default=0.05, help="control period (s)")
     p.add_argument("--stale", type=float, default=STALE_S, help="seconds after which a silent peer is stale")
     p.add_argument("--paused", action="store_true", help="start paused")
+    p.add_argument("--token", default=os.environ.get("RETASK_FLEET_TOKEN"),
+                   help="operator token that event/modify/move/pause/resume must carry (default $RETASK_FLEET_TOKEN)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -574,7 +591,8 @@ def main(argv: list[str] | None = None) -> int:
         if not (math.isfinite(args.stale) and args.stale > 0):
             raise RetaskError(f"--stale must be a positive number of seconds, got {args.stale}")
         node = RobotNode(sc, args.robot, args.fleet or sc.name, listen=listen or (), connect=connect or (),
-                         log_path=args.log, dt=args.dt, stale_s=args.stale, paused=args.paused)
+                         log_path=args.log, dt=args.dt, stale_s=args.stale, paused=args.paused,
+                         token=args.token or None)
         node.start()
     except RetaskError as e:
         print(f"retask robot: {e}", file=sys.stderr)

@@ -13,9 +13,10 @@ import sys
 import threading
 
 import pytest
+import viser
 from conftest import ROOT, free_port
 
-from console.fleet import FleetClient
+from console.fleet import ALL, FleetClient, FleetConsole
 from console.robot import RobotNode
 from sim2d.mcap_log import read_log
 from sim2d.scenario import load_scenario
@@ -243,6 +244,26 @@ def test_killed_robot_reappears_after_restart_and_a_new_console_reattaches(fleet
         c2.close()
 
 
+def test_fleet_console_page_lists_every_robot_and_addresses_one(fleet):
+    con = FleetConsole(fleet.c, port=free_port())  # not started: frames are drawn here, one at a time
+    try:
+        con._frame()
+        page = con.list_md.content
+        assert all(f"<b>{n}</b>" in page for n in NAMES) and "STALE" not in page
+        assert tuple(con.target.options) == (ALL, *NAMES)
+        assert con._layout_for is not None and set(con._drawn) == set(NAMES)
+        con.target.value = "r3"
+        con.ev_name.value = "no_such_event"
+        con._send("event", name=con.ev_name.value)
+        assert fleet.c.wait_for(lambda c: "r3" in con.result_md.content, WAIT)
+        assert "refused" in con.result_md.content and "no_such_event" in con.result_md.content
+        con.target.value = ALL
+        con._send("status")
+        assert fleet.c.wait_for(lambda c: all(f"**{n}**: ok" in con.result_md.content for n in NAMES), WAIT)
+    finally:
+        con.server.stop()
+
+
 def test_run_stop_reaches_every_robot(fleet):
     c = fleet.c
     out = c.run_stop_all("test: stop everything", timeout=10.0)
@@ -298,4 +319,38 @@ def test_run_stop_and_pause_do_not_wait_behind_a_modification(tmp_path):
     finally:
         release.set()
         c.close()
+        node.close()
+
+
+def test_fleet_console_offers_no_share_tunnel(fleet):
+    con = FleetConsole(fleet.c, port=free_port())
+    try:
+        assert viser._messages.ShareUrlRequest not in con.server._websock_server._incoming_handlers
+    finally:
+        con.server.stop()
+
+
+def test_a_robot_with_a_token_refuses_changes_without_it_but_never_a_stop(tmp_path):
+    path = tmp_path / "fleet.toml"
+    path.write_text(SCENARIO)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    node = RobotNode(load_scenario(path), "r1", "ttok", listen=[ep], token="s3cret").start()
+    anon, op = FleetClient("ttok", connect=[ep]), FleetClient("ttok", connect=[ep], token="s3cret")
+    try:
+        assert anon.wait_for(lambda c: c.condition("r1") == "live", WAIT)
+        for name, args in (("event", {"name": "alarm"}), ("modify", {"spec": "& G[0,5](x > 1)"}),
+                           ("move", {"entity": "cone1", "x": 2.0, "y": 2.0}), ("pause", {}), ("resume", {})):
+            r = anon.request("r1", name, **args)
+            assert not r.ok and r.error["kind"] == "unauthorized" and r.error["field"] == "token", r.body
+        bad = FleetClient("ttok", connect=[ep], token="guess")
+        try:
+            assert bad.request("r1", "event", name="alarm").error["kind"] == "unauthorized"
+        finally:
+            bad.close()
+        assert anon.request("r1", "status").ok and not node.session.event_log
+        assert op.request("r1", "event", name="alarm").ok and node.session.event_log[-1]["name"] == "alarm"
+        assert anon.run_stop_all("anyone may stop")["stopped"] == ["r1"] and node.loop.mode == "run-stopped"
+    finally:
+        anon.close()
+        op.close()
         node.close()
