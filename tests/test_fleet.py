@@ -115,6 +115,8 @@ def fleet(tmp_path_factory):
     try:
         assert c.wait_for(_all_live, WAIT), f"not all robots came up: {c.overview()}"
         assert c.wait_for(lambda c: all(_status(c, n).get("phase") for n in NAMES), WAIT)
+        # robots started one after another: each has heard every peer before the tests begin
+        assert c.wait_for(lambda c: not any(_status(c, n).get("peers_stale") for n in NAMES), WAIT)
         f.c = c
         yield f
     finally:

@@ -9,6 +9,7 @@ import pytest
 from conftest import ROOT
 
 from console import zlink
+from console.cli import main
 from console.robot import PeerTracker
 from core.errors import RetaskError
 from core.parse import parse
@@ -151,3 +152,12 @@ def test_requests_and_names():
         zlink.config(listen=["127.0.0.1:7447"])
     assert zlink.robot_of("retask/lab/r2/state", "lab") == "r2"
     assert zlink.robot_of("retask/other/r2/state", "lab") is None
+
+
+def test_cli_refuses_bad_robot_and_console_arguments_before_touching_the_network(capsys):
+    assert main(["robot", "--scenario", str(LAB), "--robot", "r1"]) == 2
+    assert "no robot 'r1'" in capsys.readouterr().err
+    assert main(["robot", "--scenario", str(FLEET), "--robot", "r1", "--listen", "localhost:1"]) == 2
+    assert "endpoint 'localhost:1'" in capsys.readouterr().err
+    assert main(["console", "--fleet", "a/b"]) == 2
+    assert "fleet must be an identifier" in capsys.readouterr().err
