@@ -162,29 +162,26 @@ def test_the_four_modifications_on_one_robot_while_the_others_go_on(fleet):
         ("& G[0,100](dist(cone1) > 0.3)", "conjunction"),
         ("| G(alarm -> F[0,20](dist(9, 2) < 1))", "disjunction"),
     ]
+    log = sorted(fleet.tmp.glob("r1-*.mcap"))[0]
     for text, kind in steps:
         dry = c.request("r1", "modify", spec=text, dry_run=True)
         assert dry.ok and dry.result["ok"] and kind in dry.result["kinds"], dry.body
         r = c.request("r1", "modify", spec=text)
         assert r.ok and r.result["ok"] and kind in r.result["kinds"], r.body
         assert "wall_ms" in r.result and isinstance(r.result["feedback"], list)
+        # the acceptance left the robot only after the record was on disk in its log
+        assert kind in read_log(log)["/modification"][-1]["kinds"]
     assert c.wait_for(lambda c: "dist(9, 2)" in (_status(c, "r1").get("spec") or ""), WAIT)
     st = _status(c, "r1")
     assert "dist(3, 5)" in st["spec"] and "F[0,30]" in st["spec"] and "dist(cone1)" in st["spec"]
     assert st["last_modification"]["kinds"] == ["disjunction"]
     assert c.wait_for(lambda c: _advanced(c, "r2", t2) and _advanced(c, "r3", t3), WAIT)
     # a refused modification changes nothing and says where
+    want = [k for _, k in steps]
     bad = c.request("r1", "modify", spec="& G[0,5](dist(nowhere) > 1)")
     assert not bad.ok and bad.error["kind"] == "spec" and "nowhere" in bad.error["source_line"]
-    # the log has what the replies said, in order (written before the reply left)
-    want = [k for _, k in steps]
-    path = sorted(fleet.tmp.glob("r1-*.mcap"))[0]
-
-    def logged(_c) -> bool:
-        mods = read_log(path)["/modification"]
-        return [next((k for k in want if k in m["kinds"]), None) for m in mods] == want
-
-    assert c.wait_for(logged, WAIT)
+    # the log has what the replies said, in order, and nothing of the refused one
+    assert [next((k for k in want if k in m["kinds"]), None) for m in read_log(log)["/modification"]] == want
 
 
 def test_bad_queries_get_errors_naming_the_field_and_the_robot_carries_on(fleet):
