@@ -39,6 +39,7 @@ import zenoh
 from console import zlink
 from console.app import is_loopback
 from core.errors import RetaskError
+from retask_static import resolve
 from sim2d.scenario import load_scenario
 
 log = logging.getLogger("retask.fleet")
@@ -503,6 +504,7 @@ def launch(argv: list[str] | None = None) -> int:
     p.add_argument("--fleet")
     p.add_argument("--logs", help="directory for one MCAP log per robot")
     args = p.parse_args(argv)
+    args.scenario = resolve("scenario", args.scenario)
     try:
         sc = load_scenario(args.scenario)
     except RetaskError as e:

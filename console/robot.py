@@ -41,6 +41,7 @@ from console import zlink
 from console.app import error_dict, jsonable
 from console.loop import ControlLoop, time_slack
 from core.errors import RetaskError
+from retask_static import resolve
 from sim2d.mcap_log import McapLog
 from sim2d.scenario import Scenario, load_scenario
 from sim2d.session import Session
@@ -556,7 +557,7 @@ def _phase(snap: dict, con: dict, warnings: list, active: list, busy: str | None
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="retask robot", description="one robot of a fleet, on Zenoh")
-    p.add_argument("--scenario", required=True, help="a scenario with [[robot]] tables")
+    p.add_argument("--scenario", required=True, help="a scenario with [[robot]] tables (or a built-in: lab_fleet)")
     p.add_argument("--robot", required=True, help="which [[robot]] this process is")
     p.add_argument("--fleet", help="fleet name (the Zenoh key prefix retask/<fleet>/); default: the scenario's name")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7450")
@@ -583,7 +584,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        sc = load_scenario(args.scenario)
+        sc = load_scenario(resolve("scenario", args.scenario))
         sc.fleet_robot(args.robot)
         listen, connect = args.listen, args.connect
         if listen is None and connect is None:

@@ -375,7 +375,7 @@ def _print_summary(sm: dict, out) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="retask sim", description="Run a scenario headless, faster than real time.")
-    ap.add_argument("scenario", help="scenario TOML, or a built-in name (lab, lab_far)")
+    ap.add_argument("scenario", help="scenario TOML, or a built-in name (lab, lab_far, lab_fleet)")
     ap.add_argument("--spec", help="spec file replacing the scenario's (and the script's), or a built-in name")
     ap.add_argument("--script", help="script TOML with [[action]] tables, or a built-in name (demo0 .. demo4)")
     ap.add_argument("--until", type=float, help=f"seconds to run (default: the script's, else {DEFAULT_UNTIL:g})")

@@ -13,6 +13,7 @@ from console.cli import main
 from console.robot import PeerTracker
 from core.errors import RetaskError
 from core.parse import parse
+from retask_static import resolve
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
 from sim2d.world import RobotStart, World
@@ -161,3 +162,7 @@ def test_cli_refuses_bad_robot_and_console_arguments_before_touching_the_network
     assert "endpoint 'localhost:1'" in capsys.readouterr().err
     assert main(["console", "--fleet", "a/b"]) == 2
     assert "fleet must be an identifier" in capsys.readouterr().err
+
+
+def test_the_fleet_scenario_ships_as_a_built_in_name():
+    assert load_scenario(resolve("scenario", "lab_fleet")).fleet == load_scenario(FLEET).fleet

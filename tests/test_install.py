@@ -82,7 +82,8 @@ def test_installed_sim_runs_a_shipped_demo_by_name_and_by_repo_path(installed):
     assert [m["kinds"] for m in res["modifications"] if m["ok"]] == [["timing"]], res["modifications"]
     # a name that ships nowhere is refused, naming what was typed and what is built in
     bad = subprocess.run([retask, "sim", "labb"], cwd=cwd, env=env, capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "labb: no such scenario file (built-in: lab, lab_far)" in bad.stderr, bad.stderr
+    want = "labb: no such scenario file (built-in: lab, lab_far, lab_fleet)"
+    assert bad.returncode == 2 and want in bad.stderr, bad.stderr
 
 
 def test_installed_check_finds_a_shipped_spec_and_its_declared_scenario(installed):
@@ -140,5 +141,5 @@ def test_resolve_prefers_an_existing_file_then_a_shipped_name(tmp_path, monkeypa
     # a file of that name in the working folder wins over the built-in
     (tmp_path / "lab").write_text("name = 'mine'\n")
     assert retask_static.resolve("scenario", "lab") == "lab"
-    assert retask_static.names("scenario") == ["lab", "lab_far"]
+    assert retask_static.names("scenario") == ["lab", "lab_far", "lab_fleet"]
     assert retask_static.hint("script") == " (built-in: demo0, demo1, demo2, demo3, demo4)"
