@@ -575,7 +575,8 @@ def test_budget_wait_does_not_block_other_threads():
     t = threading.Thread(target=spin)
     t.start()
     with pytest.raises(RetaskError):
-        A.translate_with_budget(huge, timeout_s=0.4)
+        A.translate_with_budget(huge, timeout_s=1.0)
     stop.set()
     t.join()
-    assert ticks > 100
+    # an in-process Spot call holds the GIL for the whole second (0 ticks); a loaded machine still gives dozens
+    assert ticks >= 5, ticks
