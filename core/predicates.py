@@ -3,11 +3,14 @@
 Why closures: they run about 20 times per control step, so each AST is compiled once into a tree of
 Python closures (no eval/exec, no code from user text): one value-only closure over Python floats and
 one value+gradient closure. Subtrees that do not depend on the robot state carry no gradient at all,
-and constants are folded. The gradient is a plain list of floats for small states and a small numpy
-array above ``LIST_MAX_N`` (measured; see ``python -m core.predicates``). Numeric edge cases
-never raise: 1/0 gives +-inf (nan for 0/0), sqrt of a negative number and sin(inf) give nan, and
-non-differentiable points (abs at 0, sqrt/hypot/dist at 0, min/max ties) get a zero or one-sided
-gradient, never nan from the guard itself.
+and constants are folded. ``let`` definitions form a DAG, compiled once per predicate in dependency order:
+a let used in one place is inlined, one used in several places is computed once per evaluation into a
+frame slot (after the env values), so a chain ``let a_i = a_{i-1} + a_{i-1}`` costs one evaluation per
+link, not 2^n (24 links took 12.4 s per control step when lets were expanded inline).
+The gradient is a plain list of floats for small states and a small numpy array above ``LIST_MAX_N``
+(measured; see ``python -m core.predicates``). Numeric edge cases never raise: 1/0 gives +-inf (nan for
+0/0), sqrt of a negative number and sin(inf) give nan, and non-differentiable points (abs at 0,
+sqrt/hypot/dist at 0, min/max ties) get a zero or one-sided gradient, never nan from the guard itself.
 
 h = right - left for < and <=, left - right for > and >=; mu holds iff h >= 0.
 ``dist(E)`` = hypot(x - E.x, y - E.y) over ``vocab.position``; ``dist(px, py)`` to a point;
@@ -59,7 +62,6 @@ class Scope:
 
     vocab: Vocabulary
     lets: Mapping[str, Expr]
-    _memo: dict = field(default_factory=dict, repr=False)  # let name -> compiled node (shared per scope)
 
     @classmethod
     def for_spec(cls, spec: Spec, vocab: Vocabulary) -> Scope:
@@ -214,7 +216,9 @@ class _Compiler:
         self.n = len(scope.vocab.state)
         self.G = (grad or _backend(self.n))(self.n)
         self.state = {s: i for i, s in enumerate(scope.vocab.state)}
-        self.active: set[str] = set()
+        self.lets: dict[str, _Node] = {}  # let name -> its node (inline or a frame-slot read)
+        self.prog: list[tuple[int, int, Callable, Callable | None]] = []  # (value slot, grad slot, f, fg)
+        self.nslot = 0
 
     def err(self, msg: str, node) -> SpecError:
         pos = getattr(node, "pos", None)
@@ -247,22 +251,113 @@ class _Compiler:
         if i is not None:
             unit = self.G.units[i]
             return _Node(lambda x, env: x[i], lambda x, env: (x[i], unit), frozenset((i,)), False)
-        memo = self.scope._memo
-        key = (type(self.G), e.name)
-        node = memo.get(key)
-        if node is not None:
-            return node
-        if e.name not in self.scope.lets:
+        node = self.lets.get(e.name)
+        if node is None:
             raise self.err(f"unknown name '{e.name}'", e)
-        if e.name in self.active:
-            raise self.err(f"let '{e.name}' refers to itself", e)
-        self.active.add(e.name)
-        try:
-            node = self.expr(self.scope.lets[e.name])
-        finally:
-            self.active.discard(e.name)
-        memo[key] = node
         return node
+
+    # -- lets: a DAG, each value computed once per evaluation
+
+    def let_refs(self, e, out: list[Name]) -> list[Name]:
+        """The let names ``e`` refers to (one entry per occurrence), as the compiler will resolve them."""
+        t = type(e)
+        if t is Name:
+            if e.name not in self.state and e.name in self.scope.lets:
+                out.append(e)
+        elif t is Neg:
+            self.let_refs(e.arg, out)
+        elif t is BinOp:
+            self.let_refs(e.left, out)
+            self.let_refs(e.right, out)
+        elif t is Call and not (e.func in ("dist", "bearing") and len(e.args) == 1):
+            for a in e.args:
+                self.let_refs(a, out)
+        return out
+
+    def let_order(self, roots: list) -> tuple[list[str], dict[str, int]]:
+        """The lets reachable from ``roots`` with dependencies first (iterative DFS: a chain of thousands of
+        lets must not hit the recursion limit), and how many places of the DAG refer to each."""
+        refs: dict[str, list[Name]] = {}
+        uses: dict[str, int] = {}
+
+        def refs_of(name: str) -> list[Name]:
+            r = refs.get(name)
+            if r is None:
+                r = refs[name] = self.let_refs(self.scope.lets[name], [])
+                for n in r:
+                    uses[n.name] = uses.get(n.name, 0) + 1
+            return r
+
+        order: list[str] = []
+        done: set[str] = set()
+        active: set[str] = set()
+        starts = [n for root in roots for n in self.let_refs(root, [])]
+        for n in starts:
+            uses[n.name] = uses.get(n.name, 0) + 1
+        for n0 in starts:
+            if n0.name in done:
+                continue
+            active.add(n0.name)
+            stack = [(n0.name, iter(refs_of(n0.name)))]
+            while stack:
+                name, it = stack[-1]
+                nxt = next(it, None)
+                if nxt is None:
+                    stack.pop()
+                    active.discard(name)
+                    done.add(name)
+                    order.append(name)
+                elif nxt.name in active:
+                    raise self.err(f"let '{nxt.name}' refers to itself", nxt)
+                elif nxt.name not in done:
+                    active.add(nxt.name)
+                    stack.append((nxt.name, iter(refs_of(nxt.name))))
+        return order, uses
+
+    def compile_lets(self, roots: list) -> None:
+        """Compile every let ``roots`` need, once, in dependency order. A let used in one place is inlined
+        there; one used in several places gets a slot in the evaluation frame (``framed``), so a chain
+        ``let a_i = a_{i-1} + a_{i-1}`` costs one evaluation per link instead of 2^n."""
+        order, uses = self.let_order(roots)
+        k = sum(1 for n in order if uses[n] > 1)
+        nslot = 0
+        for name in order:
+            node = self.expr(self.scope.lets[name])
+            if uses[name] > 1 and node.const is None:
+                vi, gi = nslot - 2 * k, nslot - k  # frame = env + k values + k gradients (negative index)
+                nslot += 1
+                self.prog.append((vi, gi, node.f, node.fg))
+                node = _slot_read(vi, gi, node)
+            self.lets[name] = node
+        self.nslot = k
+
+    def framed(self, root: _Node) -> tuple[Callable, Callable | None]:
+        """``root``'s value and value+gradient closures, computing the let slots first (if any)."""
+        if not self.prog:
+            return root.f, root.fg
+        prog = tuple(self.prog)
+        pad = [0.0] * (2 * self.nslot)
+        rf, rfg = root.f, root.fg
+
+        def f(x, env):
+            fr = pad.copy() if env is None else [*env, *pad]
+            for vi, _gi, lf, _lfg in prog:
+                fr[vi] = lf(x, fr)
+            return rf(x, fr)
+
+        if rfg is None:
+            return f, None
+
+        def fg(x, env):
+            fr = pad.copy() if env is None else [*env, *pad]
+            for vi, gi, lf, lfg in prog:
+                if lfg is None:
+                    fr[vi] = lf(x, fr)
+                else:
+                    fr[vi], fr[gi] = lfg(x, fr)
+            return rfg(x, fr)
+
+        return f, fg
 
     # -- arithmetic
 
@@ -689,6 +784,12 @@ class _Compiler:
         return _Node(f, fg, frozenset((ix, iy, ih)), True)
 
 
+def _slot_read(vi: int, gi: int, body: _Node) -> _Node:
+    """A let computed once into the frame: reading it is an index (value at ``vi``, gradient at ``gi``)."""
+    fg = (lambda x, e: (e[vi], e[gi])) if body.fg else None
+    return _Node(lambda x, e: e[vi], fg, body.deps, body.env)
+
+
 def _sq(v: float) -> float:
     try:
         return v * v
@@ -766,8 +867,10 @@ class CompiledPredicate(CompiledExpr):
 
 def compile_expr(expr: Expr, scope: Scope) -> CompiledExpr:
     """Compile an arithmetic expression (names resolve through ``scope``)."""
-    node = _Compiler(scope).expr(expr)
-    return CompiledExpr(expr, len(scope.vocab.state), node.deps, node.env, node.f, node.fg)
+    comp = _Compiler(scope)
+    comp.compile_lets([expr])
+    node = comp.expr(expr)
+    return CompiledExpr(expr, len(scope.vocab.state), node.deps, node.env, *comp.framed(node))
 
 
 def compile_predicate(pred: Pred, scope: Scope, *, _grad: type[_Grad] | None = None) -> CompiledPredicate:
@@ -775,6 +878,7 @@ def compile_predicate(pred: Pred, scope: Scope, *, _grad: type[_Grad] | None = N
     if not isinstance(pred, Pred):
         raise SpecError(f"not a predicate: {type(pred).__name__}", source="<predicate>")
     comp = _Compiler(scope, _grad)
+    comp.compile_lets([pred.left, pred.right])
     left, right = comp.expr(pred.left), comp.expr(pred.right)
     if pred.op in ("<", "<="):
         node = comp.binop("-", right, left, pred)
@@ -782,7 +886,7 @@ def compile_predicate(pred: Pred, scope: Scope, *, _grad: type[_Grad] | None = N
         node = comp.binop("-", left, right, pred)
     else:
         raise SpecError(f"unknown comparison '{pred.op}'", source="<predicate>")
-    return CompiledPredicate(pred, comp.n, node.deps, node.env, node.f, node.fg)
+    return CompiledPredicate(pred, comp.n, node.deps, node.env, *comp.framed(node))
 
 
 def _bench() -> None:  # pragma: no cover - measurement, run by hand: python -m core.predicates

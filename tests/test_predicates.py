@@ -314,3 +314,82 @@ def test_compiled_predicate_is_frozen():
 
 
 
+
+
+# ---------------------------------------------------------------- lets compile to a DAG (issue 10 section 3)
+
+
+class _CountingState(list):
+    """A state list that counts reads: every evaluation of a state leaf reads it once."""
+
+    reads = 0
+
+    def __getitem__(self, i):
+        self.reads += 1
+        return super().__getitem__(i)
+
+
+def _chain(n: int, link: str) -> str:
+    lines = ["let a0 = x + 0.5 * y"] + [f"let a{i} = {link.format(p=f'a{i - 1}')}" for i in range(1, n + 1)]
+    return "\n".join(lines) + f"\nF[0,1](a{n} > 1)"
+
+
+def _chain_pred(n: int, link: str) -> CompiledPredicate:
+    spec = parse(_chain(n, link), POINT_ROBOT)
+    return compile_predicate(spec.formula.body, Scope.for_spec(spec, POINT_ROBOT))
+
+
+def test_a_24_link_doubling_chain_has_its_closed_form_value_and_gradient():
+    p = _chain_pred(24, "{p} + {p}")  # a_24 = 2^24 * (x + y / 2)
+    x = np.array([0.3, 0.2])
+    v, g = p.value_grad(x)
+    assert v == 2.0**24 * 0.4 - 1.0
+    assert g.tolist() == [2.0**24, 2.0**23]
+    assert p.value(x) == v
+
+
+@pytest.mark.parametrize("n", [4, 8, 16, 24])
+def test_let_chain_evaluation_count_is_linear_in_its_length(n):
+    # a_i = 2 a_{i-1} + x reads x once per link: n + 1 reads when each let is computed once per evaluation
+    # (inlined, 2^(n+1) - 1 -- 33 million at n = 24)
+    p = _chain_pred(n, "{p} + {p} + x")
+    xs = _CountingState([0.25, 0.5])
+    v = p.value_lists(xs)
+    assert xs.reads == n + 2  # a0 reads x and y, each link reads x once
+    assert v == (2.0 ** (n + 1) - 1) * 0.25 + 2.0**n * 0.25 - 1.0
+    xs.reads = 0
+    v2, g = p.value_grad_lists(xs)
+    assert xs.reads == n + 2
+    assert v2 == v and g == [2.0 ** (n + 1) - 1.0, 2.0 ** (n - 1)]
+
+
+@pytest.mark.parametrize("grad", [_Grad, _NumpyGrad])
+def test_shared_lets_over_entities_match_finite_differences(grad):
+    # d_obj (an entity distance) is used four times; q twice: both are computed once into the frame
+    text = "let q = d_obj * d_obj - theta_obj\nG[0,1](q + max(q, d_obj) + d_obj / (1 + d_obj) < 2)"
+    spec = parse(text, LAB)
+    p = compile_predicate(spec.formula.body, Scope.for_spec(spec, LAB), _grad=grad)
+    x, e = state(0.4, -0.3, 0.7, 0.2, 0.5, 0.1), env(obj1=(1.5, 0.8, 0.6))
+
+    def h(xx):
+        dx, dy = xx[0] - 1.5, xx[1] - 0.8
+        d = math.hypot(dx, dy)
+        w = wrap_angle(xx[2] - math.atan2(-dy, -dx) + PI / 2)
+        q = d * d - abs(w)
+        return 2 - (q + max(q, d) + d / (1 + d))
+
+    v, g = p.value_grad(x, e)
+    assert v == pytest.approx(h(x), abs=1e-12)
+    num = [(h(x + 1e-6 * np.eye(6)[i]) - h(x - 1e-6 * np.eye(6)[i])) / 2e-6 for i in range(6)]
+    assert g == pytest.approx(num, abs=1e-6)
+    assert p.value(x, e) == v
+
+
+def test_a_let_cycle_deeper_than_the_recursion_limit_is_refused_cleanly():
+    names = [f"a{i}" for i in range(3000)]
+    lets = {n: Name(names[(i + 1) % len(names)]) for i, n in enumerate(names)}
+    with pytest.raises(SpecError, match="refers to itself"):
+        compile_predicate(Pred(Name("a0"), "<", Num(1.0)), Scope(POINT_ROBOT, lets))
+    lets[names[-1]] = Name("x")  # no cycle: a chain of 3000 lets compiles without recursing per link
+    p = compile_predicate(Pred(Name("a0"), "<", Num(1.0)), Scope(POINT_ROBOT, lets))
+    assert p.value(np.array([0.25, 0.0])) == 0.75
