@@ -60,6 +60,7 @@ __all__ = [
     "stop_budget_worker",
     "translate",
     "translate_with_budget",
+    "wait_warm",
 ]
 
 UNREACHABLE = 10**9
@@ -569,19 +570,60 @@ _lock = threading.Lock()
 _by_text: dict[str, Automaton] = {}
 _by_norm: dict[str, Automaton] = {}
 _inflight: dict[str, threading.Event] = {}
-_stats = {"hits": 0, "misses": 0}
+_stats = {"hits": 0, "misses": 0, "failure_hits": 0}
+
+
+class _Failure(NamedTuple):
+    """A budgeted translation that failed, so the same formula is refused at once the next time.
+
+    ``given_s``: the time it had when it ran out (a later attempt with clearly more time is tried again);
+    ``states``: its size over the cap (a later attempt with a cap at least that large is tried again)."""
+
+    kind: str
+    message: str
+    given_s: float | None = None
+    states: int | None = None
+
+    def applies(self, left_s: float, max_states: int | None) -> bool:
+        if self.given_s is not None and left_s > 1.1 * self.given_s:
+            return False
+        return self.states is None or (max_states is not None and self.states > max_states)
+
+
+_failed: dict[str, _Failure] = {}  # normalised formula -> its failure, oldest first
+FAILURE_CACHE_MAX = 1024
+"""Failed translations remembered (the oldest is forgotten first): a re-sent bomb costs nothing."""
 
 
 def clear_cache() -> None:
-    """Forget every cached translation (benchmarks use it to measure cold translation)."""
+    """Forget every cached translation and failure (benchmarks use it to measure cold translation)."""
     with _lock:
         _by_text.clear()
         _by_norm.clear()
+        _failed.clear()
 
 
 def cache_info() -> dict:
+    """Sizes (``texts``, ``formulas``, ``failures``) and counters (``hits``, ``misses``, ``failure_hits``)."""
     with _lock:
-        return {"texts": len(_by_text), "formulas": len(_by_norm), **_stats}
+        return {"texts": len(_by_text), "formulas": len(_by_norm), "failures": len(_failed), **_stats}
+
+
+def _known_failure(norm: str, left_s: float, max_states: int | None) -> _Failure | None:
+    with _lock:
+        f = _failed.get(norm)
+        if f is None or not f.applies(left_s, max_states):
+            return None
+        _stats["failure_hits"] += 1
+        return f
+
+
+def _remember_failure(norm: str, failure: _Failure) -> None:
+    with _lock:
+        _failed.pop(norm, None)
+        _failed[norm] = failure
+        while len(_failed) > FAILURE_CACHE_MAX:
+            del _failed[next(iter(_failed))]
 
 
 def _parse(ltl: str):
@@ -804,14 +846,47 @@ class _Worker:
 
 _worker_lock = threading.Lock()
 _worker: _Worker | None = None
+_warm = threading.Event()  # set once a helper has started and translated its warm-up formula
+WARM_LTL = "G(warm_e -> F warm_p) & G warm_q & (warm_r U warm_s)"
+"""Translated once by every new helper (and its HOA parsed here), so that the first modification of a run
+pays neither Spot's first translation in the helper nor the first HOA parse in this process."""
+
+
+def _start_worker() -> _Worker:
+    """A new helper, warmed up (call with ``_worker_lock`` held)."""
+    w = _Worker()
+    resp = w.request({"ltl": WARM_LTL, "opts": list(TRANSLATE_OPTIONS)}, time.monotonic() + 30.0)
+    if resp is not None and resp.get("ok"):
+        Automaton(spot.automaton(resp["hoa"]), ltl=WARM_LTL)  # not cached: the warm-up is no real formula
+        _warm.set()
+    return w
 
 
 def start_budget_worker() -> None:
-    """Start the helper process now (~0.1 s, importing Spot) so the first budgeted call does not pay it."""
+    """Start the helper process now and warm it up (~0.1-0.3 s, mostly importing Spot, in the helper), so the
+    first budgeted call pays for neither. :class:`core.runtime.Executor` calls it in a background thread."""
     global _worker
     with _worker_lock:
         if _worker is None or _worker.proc.poll() is not None:
-            _worker = _Worker()
+            _worker = _start_worker()
+
+
+def wait_warm(timeout_s: float) -> bool:
+    """Wait until a helper has started and warmed up (benchmarks: measure the first modification after it)."""
+    return _warm.wait(timeout_s)
+
+
+def _restart_in_background() -> None:
+    """After a kill, start the next helper at once, off the caller's thread, so that the next modification
+    does not pay for its start-up."""
+
+    def run() -> None:
+        try:
+            start_budget_worker()
+        except Exception:  # noqa: BLE001 - the next budgeted call starts one (and reports the failure)
+            pass
+
+    threading.Thread(target=run, name="spot-helper-restart", daemon=True).start()
 
 
 def stop_budget_worker() -> None:
@@ -825,58 +900,78 @@ def stop_budget_worker() -> None:
 atexit.register(stop_budget_worker)
 
 
-def translate_with_budget(ltl: str, timeout_s: float, max_states: int | None = None) -> Automaton:
+def translate_with_budget(ltl: str, timeout_s: float, max_states: int | None = None, *,
+                          deadline: float | None = None) -> Automaton:
     """Like :func:`translate` but gives up after ``timeout_s`` seconds or above ``max_states`` states.
 
-    Cached formulas return at once. Otherwise Spot runs in a helper process (see the module docstring for
-    why not a thread); on timeout the process is killed (a fresh one starts on the next call) and
-    RetaskError(kind="budget") is raised. Starting the helper the first time is not counted against the
-    timeout (call :func:`start_budget_worker` early). Safe to call from any thread; the wait releases the GIL.
+    ``deadline`` (``time.monotonic()``; default now + ``timeout_s``) is when the time runs out, so that
+    several translations share one budget (a modification's conjuncts: ``timeout_s`` is then that whole
+    budget, named in messages). Cached formulas return at once; so do formulas that failed before under
+    no more time and no larger cap (a re-sent bomb is refused without running Spot; ``cache_info()``
+    counts ``failure_hits``). Otherwise Spot runs in a helper process (see the module docstring for why not
+    a thread); on timeout the process is killed (a fresh one starts in the background) and
+    RetaskError(kind="budget") is raised. Starting the helper is not counted against the time (call
+    :func:`start_budget_worker` early). Safe to call from any thread; the wait releases the GIL.
     """
-    global _worker
     hit, norm, _f = _cached_or_claim(ltl, max_states, timeout_s)
     if hit is not None:
         return hit
     aut = None
     try:
-        deadline = time.monotonic() + timeout_s
-        if not _worker_lock.acquire(timeout=timeout_s):
-            raise RetaskError(f"translation of {ltl!r} did not start within {timeout_s:g} s: the Spot "
-                              "helper is busy with another translation", kind="budget")
-        try:
-            if _worker is None or _worker.proc.poll() is not None:
-                _worker = _Worker()
-                deadline = max(deadline, time.monotonic() + timeout_s)  # start-up is not counted
-            t0 = time.perf_counter()
-            resp = _worker.request({"ltl": norm, "opts": list(TRANSLATE_OPTIONS), "max_states": max_states},
-                                   deadline)
-            ms = (time.perf_counter() - t0) * 1e3
-            if resp is None:
-                died = _worker.proc.poll() is not None
-                _worker.kill()
-                _worker = None
-                if died:
-                    raise RetaskError(f"the Spot helper process died translating {ltl!r} after {ms:.0f} ms",
-                                      kind="budget")
-                raise RetaskError(
-                    f"translation of {ltl!r} did not finish within {timeout_s:g} s "
-                    f"(stopped after {ms:.0f} ms)",
-                    kind="budget",
-                )
-        finally:
-            _worker_lock.release()
-        if not resp["ok"]:
-            if resp["kind"] == "budget":
-                raise RetaskError(
-                    f"automaton for {ltl!r} has {resp['states']} states ({resp['edges']} edges) after "
-                    f"{resp['ms']:.1f} ms, over the cap of {max_states}",
-                    kind="budget",
-                )
-            raise RetaskError(f"Spot failed on {ltl!r}: {resp.get('error', '')}", kind="automaton")
-        aut = Automaton(spot.automaton(resp["hoa"]), ltl=ltl)
+        if deadline is None:
+            deadline = time.monotonic() + timeout_s
+        failed = _known_failure(norm, deadline - time.monotonic(), max_states)
+        if failed is not None:
+            raise RetaskError(f"{failed.message}; refused at once: the same formula failed before",
+                              kind=failed.kind)
+        aut = _translate_in_worker(ltl, norm, timeout_s, max_states, deadline)
     finally:
         _publish(ltl, norm, aut)
     return aut
+
+
+def _translate_in_worker(ltl: str, norm: str, timeout_s: float, max_states: int | None,
+                         deadline: float) -> Automaton:
+    global _worker
+    left = deadline - time.monotonic()
+    if left <= 0 or not _worker_lock.acquire(timeout=left):
+        raise RetaskError(f"translation of {ltl!r} did not start within {timeout_s:g} s: the Spot "
+                          "helper is busy with another translation" if left > 0 else
+                          f"translation of {ltl!r} did not start: the budget of {timeout_s:g} s is spent",
+                          kind="budget")
+    try:
+        if _worker is None or _worker.proc.poll() is not None:
+            t_start = time.monotonic()
+            _worker = _start_worker()
+            deadline += time.monotonic() - t_start  # start-up is not counted
+        given = deadline - time.monotonic()
+        t0 = time.perf_counter()
+        resp = _worker.request({"ltl": norm, "opts": list(TRANSLATE_OPTIONS), "max_states": max_states},
+                               deadline)
+        ms = (time.perf_counter() - t0) * 1e3
+        if resp is None:
+            died = _worker.proc.poll() is not None
+            _worker.kill()
+            _worker = None
+            _restart_in_background()
+            if died:  # not remembered: it may have been killed from outside
+                raise RetaskError(f"the Spot helper process died translating {ltl!r} after {ms:.0f} ms",
+                                  kind="budget")
+            msg = f"translation of {ltl!r} did not finish within {timeout_s:g} s (stopped after {ms:.0f} ms)"
+            _remember_failure(norm, _Failure("budget", msg, given_s=given))
+            raise RetaskError(msg, kind="budget")
+    finally:
+        _worker_lock.release()
+    if not resp["ok"]:
+        if resp["kind"] == "budget":
+            msg = (f"automaton for {ltl!r} has {resp['states']} states ({resp['edges']} edges) after "
+                   f"{resp['ms']:.1f} ms, over the cap of {max_states}")
+            _remember_failure(norm, _Failure("budget", msg, states=resp["states"]))
+            raise RetaskError(msg, kind="budget")
+        msg = f"Spot failed on {ltl!r}: {resp.get('error', '')}"
+        _remember_failure(norm, _Failure("automaton", msg))
+        raise RetaskError(msg, kind="automaton")
+    return Automaton(spot.automaton(resp["hoa"]), ltl=ltl)
 
 
 def exclusive_word_with_budget(a: list[list[str]], b: list[list[str]], timeout_s: float,
@@ -890,11 +985,12 @@ def exclusive_word_with_budget(a: list[list[str]], b: list[list[str]], timeout_s
     global _worker
     with _worker_lock:
         if _worker is None or _worker.proc.poll() is not None:
-            _worker = _Worker()
+            _worker = _start_worker()
         resp = _worker.request({"op": "xword", "a": a, "b": b, "mode": mode}, time.monotonic() + timeout_s)
         if resp is None:
             _worker.kill()
             _worker = None
+            _restart_in_background()
             raise RetaskError(f"language comparison did not finish within {timeout_s:g} s", kind="budget")
     if not resp["ok"]:
         raise RetaskError(f"Spot failed comparing languages: {resp.get('error', '')}", kind="automaton")

@@ -15,11 +15,13 @@ translates (it mutates nothing); ``apply`` switches at a step boundary, from the
 
 from __future__ import annotations
 
+import math
 import re
 import time
 from dataclasses import dataclass, field, replace
 
 from core import ast as A
+from core.automata import exclusive_word_with_budget
 from core.errors import RetaskError, SpecError
 from core.parse import parse
 from core.predicates import Scope
@@ -317,15 +319,17 @@ def prepare(ex, text: str, *, replace_spec: bool = False) -> PreparedModificatio
     if replace_spec:
         ms["find"] = (time.perf_counter() - t0) * 1e3
         prepared = prep_spec(new_spec.formula, scope, ex._alloc)
+        ex.check_size(len(prepared.props) + len(prepared.observations), 0)
         comps = ex.translate_prepared(prepared, ms, budgeted=True)
-        return PreparedModification(version, new_spec, scope, None, (), (), (prepared, comps), ms)
+        return _check_step(ex, PreparedModification(version, new_spec, scope, None, (), (), (prepared, comps), ms))
     mods = find_mods(cur.formula, new_spec.formula, text)
     ms["find"] = (time.perf_counter() - t0) * 1e3
-    additions = []
-    for add in mods.additions:
-        prepared = prep_spec(add.formula, scope, ex._alloc, base_path=add.path, split_or=add.op == "|")
-        comps = ex.translate_prepared(prepared, ms, budgeted=True)
-        additions.append((add, prepared, comps))
+    preps = [(add, prep_spec(add.formula, scope, ex._alloc, base_path=add.path, split_or=add.op == "|"))
+             for add in mods.additions]
+    ex.check_size(sum(len(p.props) + len(p.observations) for _, p in preps))
+    deadline = time.monotonic() + ex.options.translate_timeout_s  # one Spot budget for the whole modification
+    additions = tuple((add, prepared, ex.translate_prepared(prepared, ms, budgeted=True, deadline=deadline))
+                      for add, prepared in preps)
     changes = []
     for ch in mods.changes:
         if ch.target == "temporal":
@@ -337,7 +341,43 @@ def prepare(ex, text: str, *, replace_spec: bool = False) -> PreparedModificatio
             fn = state_function(ch.new, scope)
         changes.append((ch, fn))
     ms.setdefault("translate", 0.0)
-    return PreparedModification(version, new_spec, scope, mods, tuple(additions), tuple(changes), None, ms)
+    return _check_step(ex, PreparedModification(version, new_spec, scope, mods, additions, tuple(changes), None, ms))
+
+
+def _check_step(ex, pm: PreparedModification) -> PreparedModification:
+    """Refuse a modification whose control step would exceed ``step_budget_ms``: the modification is
+    switched into a copy of the executor (``Executor.dry_copy``), which steps once on the inputs of the
+    last step. Measured as this thread's CPU time, so neither a loaded machine nor the control loop
+    holding the GIL inflates it; a first figure over the budget is measured once more and the smaller
+    kept. Before the first step there is no state to measure on, and the check is skipped."""
+    budget = ex.options.step_budget_ms
+    if budget is None:
+        return pm
+    t0 = time.perf_counter()
+    with ex._lock:
+        last = ex._last_input
+        if last is None or ex.version != pm.version:  # a stale modification is refused by apply
+            return pm
+        twin = ex.dry_copy()
+    t, x, env, events = last
+    apply(twin, pm, t)
+    cpu = math.inf
+    try:
+        for _ in range(2):
+            c0 = time.thread_time()
+            twin.step(t, x, env, events)
+            cpu = min(cpu, (time.thread_time() - c0) * 1e3)
+            if cpu <= budget:
+                break
+    except Exception as exc:  # noqa: BLE001 - whatever breaks the step must not reach the control loop
+        raise RetaskError(f"refused: with this modification the control step fails on the current state "
+                          f"({type(exc).__name__}: {exc})", kind="budget") from None
+    pm.ms["step_check"] = (time.perf_counter() - t0) * 1e3
+    if cpu > budget:
+        raise RetaskError(f"refused: with this modification one control step takes {cpu:.1f} ms of CPU on the "
+                          f"current state, over the step budget of {budget:g} ms; simplify it or split the "
+                          "task", kind="budget")
+    return pm
 
 
 # ---------------------------------------------------------------- apply (at a step boundary)
@@ -441,8 +481,6 @@ def _readable_word(ex, word: str, props: dict, observations: dict, focus: set[st
 def explain(ex, pm: PreparedModification, timeout_s: float = 2.0) -> Feedback | None:
     """Spot's verdict on what an addition changes: a behaviour that the old spec and the new one disagree on
     (``exclusive_word``), computed in the helper process so it can neither stall nor outlast the budget."""
-    from core.automata import exclusive_word_with_budget
-
     if pm.replace_all is not None or not pm.additions:
         return None
     runs = [[c.conj.ltl for c in run.components] for run in ex.runs]

@@ -8,6 +8,7 @@ preFailure. Deterministic for equal inputs (no randomness, no wall-clock depende
 
 from __future__ import annotations
 
+import copy
 import math
 import threading
 import time
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from core import ast as A
+from core import modify as _modify  # imported here, not on the first modification (~11 ms cold)
 from core.automata import Automaton, start_budget_worker, translate, translate_with_budget
 from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_needed
 from core.control import SLACK_TOL, BarrierQP, QPResult, generate_control
@@ -35,10 +37,19 @@ SETTLE_S = 2.0
 
 @dataclass(frozen=True)
 class ExecutorOptions:
+    """``translate_timeout_s``: Spot time per modification (all its new conjuncts together, in the helper
+    process); ``max_states``: per translated conjunct. ``step_budget_ms``: CPU time one control step of a
+    modified task may take, measured on a copy at the current state before switching (None: not checked);
+    half the 50 ms control period leaves the rest to the simulator and the console. ``max_propositions``:
+    controlled plus observed propositions per task (each costs per-step work; 1,408 of them ran the loop at
+    3.3 Hz instead of 20 Hz)."""
+
     disjunction: str = "re-evaluate"  # or "commit" (the paper's two methods)
     translate_timeout_s: float = 5.0
     max_states: int = 20000
     history_limit: int = 1000
+    step_budget_ms: float | None = 25.0
+    max_propositions: int = 256
 
 
 @dataclass(frozen=True)
@@ -112,6 +123,15 @@ def _warm_budget_worker() -> None:
         start_budget_worker()
     except Exception:  # noqa: BLE001 - a failed start is retried (and reported) by the first budgeted call
         pass
+
+
+def _copy_containers(obj):
+    """A shallow copy of ``obj`` whose dict, list and set attributes are copies too."""
+    c = copy.copy(obj)
+    for k, v in vars(obj).items():
+        if isinstance(v, (dict, list, set)):
+            setattr(c, k, copy.copy(v))
+    return c
 
 
 class Component:
@@ -214,7 +234,9 @@ class Executor:
         self.followed = 0
         self._follow_h: tuple | None = None  # (run, required props, their summed h, score) last step
         self._committed = False
+        self._last_input: tuple | None = None  # (t, x, env, events) of the last step, for dry-run steps
         prepared = prep_spec(spec.formula, self.scope, self._alloc)
+        self.check_size(len(prepared.props) + len(prepared.observations), 0)
         comps = self.translate_prepared(prepared)
         self.register(prepared, t0)
         for i, d in enumerate(comps):
@@ -226,23 +248,28 @@ class Executor:
     # ------------------------------------------------------------ construction helpers
 
     def translate_prepared(self, prepared: Prepared, timings: dict | None = None,
-                           budgeted: bool = False) -> list[list[Component]]:
+                           budgeted: bool = False, deadline: float | None = None) -> list[list[Component]]:
         """Spot translation of each conjunct (cached by canonical LTL).
 
         With ``budgeted`` (a modification, while the task runs) every uncached conjunct goes to the helper
         process under the time and size budget, so a slow Spot call can neither stall the control loop
-        (Spot holds the GIL) nor run unbounded; ~1 ms more than in-process. The AP count does not bound
-        the cost: an 8-AP trigger with a disjunction of F's takes Spot ~14 s (tests/test_hardening.py).
-        Without ``budgeted`` (construction) conjuncts translate in-process.
+        (Spot holds the GIL) nor run unbounded; ~1 ms more than in-process. The time budget is one
+        ``deadline`` (``time.monotonic()``) for the whole modification, not one per conjunct (six conjuncts
+        just under a per-conjunct budget took 22 s). The AP count does not bound the cost: an 8-AP trigger
+        with a disjunction of F's takes Spot ~14 s (tests/test_hardening.py). Without ``budgeted``
+        (construction) conjuncts translate in-process.
         """
         t0 = time.perf_counter()
+        budget = self.options.translate_timeout_s
+        if budgeted and deadline is None:
+            deadline = time.monotonic() + budget
         out = []
         for disj in prepared.disjuncts:
             comps = []
             for conj in disj:
                 if budgeted:
-                    aut = translate_with_budget(conj.canonical, self.options.translate_timeout_s,
-                                                self.options.max_states)
+                    aut = translate_with_budget(conj.canonical, budget, self.options.max_states,
+                                                deadline=deadline)
                 else:
                     aut = translate(conj.canonical, max_states=self.options.max_states)
                 comps.append(Component(aut, conj))
@@ -250,6 +277,29 @@ class Executor:
         if timings is not None:
             timings["translate"] = timings.get("translate", 0.0) + (time.perf_counter() - t0) * 1e3
         return out
+
+    def check_size(self, new: int, kept: int | None = None) -> None:
+        """Refuse a task above ``max_propositions`` (``new`` propositions added to ``kept`` existing ones,
+        default all of this task's), before any Spot work is spent on it."""
+        kept = len(self.props) + len(self.observations) if kept is None else kept
+        cap = self.options.max_propositions
+        if kept + new > cap:
+            raise RetaskError(f"the task would have {kept + new} propositions ({new} new), over the cap of {cap} "
+                              "per task (each costs work in every control step); split it or replace the spec",
+                              kind="budget")
+
+    def dry_copy(self) -> Executor:
+        """A copy to try a modification and a step on without touching this executor (call with the lock
+        held). What a step or an apply mutates is copied; compiled propositions, automata and the model are
+        shared (immutable); the QP solvers are new (OSQP keeps warm-start state and is not thread-safe)."""
+        c = _copy_containers(self)
+        c._lock = threading.RLock()
+        c._qp = BarrierQP(self.u_min, self.u_max, self._w)
+        c.pstate = {n: replace(st, schedules=dict(st.schedules)) for n, st in self.pstate.items()}
+        c.tstate = {n: replace(ts) for n, ts in self.tstate.items()}
+        c.runs = [r.copy() for r in self.runs]
+        c.board = _copy_containers(self.board)
+        return c
 
     def register(self, prepared: Prepared, t: float) -> None:
         """Add prepared propositions, observations and triggers; top-level ones are armed now."""
@@ -277,7 +327,10 @@ class Executor:
 
     def step(self, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str] = ()) -> StepResult:
         with self._lock:
-            return self._step(t, np.asarray(x, float), np.asarray(env, float), frozenset(events))
+            x, env, events = np.array(x, float), np.array(env, float), frozenset(events)  # copies: kept
+            res = self._step(t, x, env, events)
+            self._last_input = (t, x, env, events)
+            return res
 
     def _window(self, p: Proposition, st: PropState) -> tuple[float, float] | None:
         if st.armed_at is None:
@@ -589,28 +642,22 @@ class Executor:
 
     def prepare(self, text: str, *, replace_spec: bool = False):
         """Parse, findMods and translate (mutates nothing; call it off the control loop)."""
-        from core.modify import prepare
-
-        return prepare(self, text, replace_spec=replace_spec)
+        return _modify.prepare(self, text, replace_spec=replace_spec)
 
     def apply(self, prepared, t: float | None = None):
-        from core.modify import apply
-
         with self._lock:
-            return apply(self, prepared, self.t if t is None else t)
+            return _modify.apply(self, prepared, self.t if t is None else t)
 
     def modify(self, text: str, t: float | None = None, dry_run: bool = False, replace_spec: bool = False):
         """Validate and (unless dry_run) apply a modification; raises SpecError and changes nothing
         on bad input."""
-        from core.modify import apply, explain, prepare
-
-        prepared = prepare(self, text, replace_spec=replace_spec)
+        prepared = _modify.prepare(self, text, replace_spec=replace_spec)
         if not dry_run:
             with self._lock:
-                return apply(self, prepared, self.t if t is None else t)
-        lang = explain(self, prepared)  # a dry run also asks Spot what the edit changes (off the lock)
+                return _modify.apply(self, prepared, self.t if t is None else t)
+        lang = _modify.explain(self, prepared)  # a dry run also asks Spot what the edit changes (off the lock)
         with self._lock:
-            res = apply(self, prepared, self.t if t is None else t, dry_run=True)
+            res = _modify.apply(self, prepared, self.t if t is None else t, dry_run=True)
         return res if lang is None else replace(res, feedback=res.feedback + (lang,))
 
     # ------------------------------------------------------------ reporting
