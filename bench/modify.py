@@ -1,13 +1,26 @@
 """Time of each of the paper's four modification kinds on Psi_collect, applied mid-run (after pick).
 Targets: timing and predicate <= 1 ms, conjunction of Psi_avoid <= 20 ms, disjunction of Psi_collect'
-<= 20 ms (<= 1 ms cached). The paper reports 5 / 9 / 230 / 3750 ms."""
+<= 20 ms (<= 1 ms cached). The paper reports 5 / 9 / 230 / 3750 ms.
+
+Warm rows: best of 5 in this process. Cold figures (``first_conjunction_cold_ms``,
+``first_disjunction_cold_ms``): the first modification of a fresh process (median of 3 processes; wall time
+of ``Executor.modify``, translation cache cleared), once Spot's helper, started with the executor, has
+warmed up (``automata.wait_warm``, as ``retask sim`` does before its first modification);
+``helper_warm_ms`` is how long that took after the executor was created.
+
+    python bench/modify.py [--json]
+"""
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
 import sys
+import time
 
 import numpy as np
-from _common import emit
+from _common import emit, median
 
 from core import automata
 from core.parse import parse
@@ -40,7 +53,34 @@ def timed_modify(text: str, clear: bool) -> dict:
     return res.ms
 
 
+def cold_child(kind: str) -> None:
+    """In a fresh process: the first modification of a run (its wall time, the Spot helper warmed)."""
+    t0 = time.perf_counter()
+    ex, x, env = fresh()
+    warm = automata.wait_warm(60)
+    warm_ms = (time.perf_counter() - t0) * 1e3
+    automata.clear_cache()
+    text = "& " + AVOID if kind == "conjunction" else "| " + COLLECT2
+    t1 = time.perf_counter()
+    res = ex.modify(text, 0.1)
+    wall = (time.perf_counter() - t1) * 1e3
+    print(json.dumps({"wall_ms": wall, "total_ms": res.ms["total"], "warm": warm, "helper_warm_ms": warm_ms}))
+
+
+def cold(kind: str, runs: int = 3) -> list[dict]:
+    here = os.path.abspath(__file__)
+    out = []
+    for _ in range(runs):
+        p = subprocess.run([sys.executable, here, "--cold-child", kind], capture_output=True, text=True, check=True,
+                           cwd=os.path.dirname(os.path.dirname(here)))
+        out.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    return out
+
+
 def main(argv: list[str]) -> None:
+    if "--cold-child" in argv:
+        cold_child(argv[argv.index("--cold-child") + 1])
+        return
     timing = COLLECT.replace("F[0,30]", "F[0,45]")
     assert timing != COLLECT
     predicate = COLLECT.replace("d_obj", "d_obj2").replace("theta_obj", "theta_obj2").replace("obj1.z", "obj2.z")
@@ -60,8 +100,16 @@ def main(argv: list[str]) -> None:
                 best = ms
         rows.append({"kind": name, "total_ms": best["total"], "find_ms": best.get("find", 0.0),
                      "translate_ms": best.get("translate", 0.0), "product_ms": best.get("product", 0.0),
-                     "apply_ms": best.get("apply", 0.0)})
+                     "apply_ms": best.get("apply", 0.0), "step_check_ms": best.get("step_check", 0.0)})
         figures[f"{name}_ms"] = best["total"]
+    warm_ms = []
+    for kind in ("conjunction", "disjunction"):
+        runs = cold(kind)
+        walls = [r["wall_ms"] for r in runs]
+        figures[f"first_{kind}_cold_ms"] = median(walls)
+        figures[f"first_{kind}_cold_max_ms"] = max(walls)
+        warm_ms += [r["helper_warm_ms"] for r in runs]
+    figures["helper_warm_ms"] = median(warm_ms)
     emit({"rows": rows, **figures}, argv, title="modification time by kind (best of 5, mid-run)")
 
 

@@ -847,6 +847,7 @@ class _Worker:
 _worker_lock = threading.Lock()
 _worker: _Worker | None = None
 _warm = threading.Event()  # set once a helper has started and translated its warm-up formula
+_tried = threading.Event()  # set once a start has been tried (whether or not it worked)
 WARM_LTL = "G(warm_e -> F warm_p) & G warm_q & (warm_r U warm_s)"
 """Translated once by every new helper (and its HOA parsed here), so that the first modification of a run
 pays neither Spot's first translation in the helper nor the first HOA parse in this process."""
@@ -866,14 +867,20 @@ def start_budget_worker() -> None:
     """Start the helper process now and warm it up (~0.1-0.3 s, mostly importing Spot, in the helper), so the
     first budgeted call pays for neither. :class:`core.runtime.Executor` calls it in a background thread."""
     global _worker
-    with _worker_lock:
-        if _worker is None or _worker.proc.poll() is not None:
-            _worker = _start_worker()
+    try:
+        with _worker_lock:
+            if _worker is None or _worker.proc.poll() is not None:
+                _worker = _start_worker()
+    finally:
+        _tried.set()
 
 
 def wait_warm(timeout_s: float) -> bool:
-    """Wait until a helper has started and warmed up (benchmarks: measure the first modification after it)."""
-    return _warm.wait(timeout_s)
+    """Wait (at most ``timeout_s``) until a helper has been started and warmed up; False if it is not (its start
+    failed, or none was started). ``retask sim`` calls it before its first modification, whose sim time does
+    not move meanwhile, so that the modification does not pay for the helper's start-up (~0.2 s)."""
+    _tried.wait(timeout_s)
+    return _warm.is_set()
 
 
 def _restart_in_background() -> None:

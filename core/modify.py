@@ -344,14 +344,21 @@ def prepare(ex, text: str, *, replace_spec: bool = False) -> PreparedModificatio
     return _check_step(ex, PreparedModification(version, new_spec, scope, mods, additions, tuple(changes), None, ms))
 
 
+def _bounds_only(pm: PreparedModification) -> bool:
+    """Only timing bounds change: every per-step computation stays what the running loop already does."""
+    return (pm.replace_all is None and not pm.additions
+            and all(ch.kinds == ("timing",) for ch, _fn in pm.changes))
+
+
 def _check_step(ex, pm: PreparedModification) -> PreparedModification:
     """Refuse a modification whose control step would exceed ``step_budget_ms``: the modification is
     switched into a copy of the executor (``Executor.dry_copy``), which steps once on the inputs of the
     last step. Measured as this thread's CPU time, so neither a loaded machine nor the control loop
     holding the GIL inflates it; a first figure over the budget is measured once more and the smaller
-    kept. Before the first step there is no state to measure on, and the check is skipped."""
+    kept. Before the first step there is no state to measure on, and the check is skipped; so it is for a
+    change of timing bounds only (the step does the same work as before)."""
     budget = ex.options.step_budget_ms
-    if budget is None:
+    if budget is None or _bounds_only(pm):
         return pm
     t0 = time.perf_counter()
     with ex._lock:
@@ -363,12 +370,13 @@ def _check_step(ex, pm: PreparedModification) -> PreparedModification:
     apply(twin, pm, t)
     cpu = math.inf
     try:
-        for _ in range(2):
-            c0 = time.thread_time()
-            twin.step(t, x, env, events)
-            cpu = min(cpu, (time.thread_time() - c0) * 1e3)
-            if cpu <= budget:
-                break
+        with ex.dry_lock:
+            for _ in range(2):
+                c0 = time.thread_time()
+                twin.step(t, x, env, events)
+                cpu = min(cpu, (time.thread_time() - c0) * 1e3)
+                if cpu <= budget:
+                    break
     except Exception as exc:  # noqa: BLE001 - whatever breaks the step must not reach the control loop
         raise RetaskError(f"refused: with this modification the control step fails on the current state "
                           f"({type(exc).__name__}: {exc})", kind="budget") from None

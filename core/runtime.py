@@ -212,6 +212,8 @@ class Executor:
         self._w = control_weights(model)
         self._winv = 1.0 / self._w
         self._qp = BarrierQP(self.u_min, self.u_max, self._w)
+        self._dry_qp = BarrierQP(self.u_min, self.u_max, self._w)  # dry-run steps only (see dry_copy)
+        self.dry_lock = threading.Lock()
         G0 = np.asarray(model.input_matrix(np.zeros(len(vocab.state))))
         ix, iy = (vocab.state_index(n) for n in vocab.position)
         self._planar_cols = (int(np.argmax(np.abs(G0[ix]))), int(np.argmax(np.abs(G0[iy]))))
@@ -291,10 +293,12 @@ class Executor:
     def dry_copy(self) -> Executor:
         """A copy to try a modification and a step on without touching this executor (call with the lock
         held). What a step or an apply mutates is copied; compiled propositions, automata and the model are
-        shared (immutable); the QP solvers are new (OSQP keeps warm-start state and is not thread-safe)."""
+        shared (immutable). Its QP solvers are the dry-run ones (OSQP keeps warm-start state, which must not
+        leak into the live loop, and is not thread-safe: step copies only while holding ``dry_lock``); kept
+        between modifications, so a dry-run step does not pay OSQP's set-up (~0.7 ms) every time."""
         c = _copy_containers(self)
         c._lock = threading.RLock()
-        c._qp = BarrierQP(self.u_min, self.u_max, self._w)
+        c._qp = self._dry_qp
         c.pstate = {n: replace(st, schedules=dict(st.schedules)) for n, st in self.pstate.items()}
         c.tstate = {n: replace(ts) for n, ts in self.tstate.items()}
         c.runs = [r.copy() for r in self.runs]

@@ -36,6 +36,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from core.automata import wait_warm
 from core.errors import RetaskError, SpecError
 from retask_static import resolve
 from sim2d.monitor import MONITOR_TOPICS, check_records
@@ -257,6 +258,7 @@ def run(
                     if a.kind == "event":
                         s.event(a.name, a.value)
                     elif a.kind == "modify":
+                        wait_warm(30.0)  # Spot's helper starts with the session; sim time waits, not the edit
                         s.modify(a.text)
                     else:
                         s.move(a.name, a.x, a.y)
