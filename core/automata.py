@@ -59,6 +59,7 @@ __all__ = [
     "start_budget_worker",
     "stop_budget_worker",
     "translate",
+    "translate_all_with_budget",
     "translate_with_budget",
     "wait_warm",
 ]
@@ -830,11 +831,17 @@ class _Worker:
         line, _, self.buf = self.buf.partition(b"\n")
         return line
 
-    def request(self, req: dict, deadline: float) -> dict | None:
+    def send(self, data: bytes) -> bool:
+        """Write request lines (the helper answers them in order); False if it died."""
         try:
-            self.proc.stdin.write((json.dumps(req) + "\n").encode())
+            self.proc.stdin.write(data)
             self.proc.stdin.flush()
         except OSError:  # the helper died (e.g. killed from outside)
+            return False
+        return True
+
+    def request(self, req: dict, deadline: float) -> dict | None:
+        if not self.send((json.dumps(req) + "\n").encode()):
             return None
         line = self.readline(deadline)
         return None if line is None else json.loads(line)
@@ -927,58 +934,140 @@ def translate_with_budget(ltl: str, timeout_s: float, max_states: int | None = N
     try:
         if deadline is None:
             deadline = time.monotonic() + timeout_s
-        failed = _known_failure(norm, deadline - time.monotonic(), max_states)
-        if failed is not None:
-            raise RetaskError(f"{failed.message}; refused at once: the same formula failed before",
-                              kind=failed.kind)
-        aut = _translate_in_worker(ltl, norm, timeout_s, max_states, deadline)
+        _refuse_known_failure(ltl, norm, deadline, max_states)
+        (aut,) = _translate_in_worker([(ltl, norm)], timeout_s, max_states, deadline)
+        if not isinstance(aut, Automaton):
+            raise aut
     finally:
-        _publish(ltl, norm, aut)
+        _publish(ltl, norm, aut if isinstance(aut, Automaton) else None)
     return aut
 
 
-def _translate_in_worker(ltl: str, norm: str, timeout_s: float, max_states: int | None,
-                         deadline: float) -> Automaton:
+def translate_all_with_budget(ltls: Sequence[str], timeout_s: float, max_states: int | None = None, *,
+                              deadline: float | None = None) -> list[Automaton]:
+    """:func:`translate_with_budget` for several formulas under one deadline. The uncached ones go to the
+    helper together and it translates them back to back, so a modification waits for one round trip to
+    the helper, not one per conjunct (each costs a wake-up of both processes on a loaded machine)."""
+    if deadline is None:
+        deadline = time.monotonic() + timeout_s
+    out: list[Automaton | None] = [None] * len(ltls)
+    mine: dict[str, list[int]] = {}  # normalised formula -> the indices this call translates it for
+    texts: dict[str, str] = {}
+    others: list[int] = []  # being translated by another thread: wait for it below
+    try:
+        for i, ltl in enumerate(ltls):
+            hit, norm, _f = _lookup(ltl)
+            if hit is None and norm in mine:
+                mine[norm].append(i)
+                continue
+            if hit is None:
+                hit, ev = _claim(ltl, norm)
+                if hit is None:
+                    if ev is None:
+                        mine[norm], texts[norm] = [i], ltl
+                    else:
+                        others.append(i)
+                    continue
+            _check_size(hit, ltl, max_states, None)
+            out[i] = hit
+        for norm, ltl in texts.items():
+            _refuse_known_failure(ltl, norm, deadline, max_states)
+        items = list(texts.items())
+        results = _translate_in_worker([(ltl, norm) for norm, ltl in items], timeout_s, max_states,
+                                       deadline) if items else []
+        for (norm, ltl), r in zip(items, results, strict=True):
+            if isinstance(r, Automaton):
+                _publish(ltl, norm, r)
+                del texts[norm]
+                for i in mine[norm]:
+                    out[i] = r
+        error = next((r for r in results if isinstance(r, RetaskError)), None)
+        if error is not None:
+            raise error
+    finally:
+        for norm, ltl in texts.items():  # failed or never sent: let waiting threads try themselves
+            _publish(ltl, norm, None)
+    for i in others:
+        out[i] = translate_with_budget(ltls[i], timeout_s, max_states, deadline=deadline)
+    return out  # type: ignore[return-value]
+
+
+def _refuse_known_failure(ltl: str, norm: str, deadline: float, max_states: int | None) -> None:
+    failed = _known_failure(norm, deadline - time.monotonic(), max_states)
+    if failed is not None:
+        raise RetaskError(f"{failed.message}; refused at once: the same formula failed before", kind=failed.kind)
+
+
+_PIPELINE_BYTES = 32 * 1024
+
+
+def _translate_in_worker(items: list[tuple[str, str]], timeout_s: float, max_states: int | None,
+                         deadline: float) -> list[Automaton | RetaskError | None]:
+    """Translate ``(ltl, normalised)`` pairs in the helper, pipelined; per item an Automaton, the error it
+    failed with (remembered in the failure cache), or None (not reached: an earlier one ran out of time)."""
     global _worker
+    ltl0 = items[0][0]
     left = deadline - time.monotonic()
     if left <= 0 or not _worker_lock.acquire(timeout=left):
-        raise RetaskError(f"translation of {ltl!r} did not start within {timeout_s:g} s: the Spot "
+        raise RetaskError(f"translation of {ltl0!r} did not start within {timeout_s:g} s: the Spot "
                           "helper is busy with another translation" if left > 0 else
-                          f"translation of {ltl!r} did not start: the budget of {timeout_s:g} s is spent",
-                          kind="budget")
+                          f"translation of {ltl0!r} did not start: its time budget of {timeout_s:g} s "
+                          "(shared with the translations before it) is spent", kind="budget")
+    resps: list[dict | None] = [None] * len(items)
     try:
         if _worker is None or _worker.proc.poll() is not None:
             t_start = time.monotonic()
             _worker = _start_worker()
             deadline += time.monotonic() - t_start  # start-up is not counted
-        given = deadline - time.monotonic()
-        t0 = time.perf_counter()
-        resp = _worker.request({"ltl": norm, "opts": list(TRANSLATE_OPTIONS), "max_states": max_states},
-                               deadline)
-        ms = (time.perf_counter() - t0) * 1e3
-        if resp is None:
+        reqs = [(json.dumps({"ltl": norm, "opts": list(TRANSLATE_OPTIONS), "max_states": max_states}) + "\n")
+                .encode() for _ltl, norm in items]
+        sent = inflight = 0
+        for k, (ltl, norm) in enumerate(items):
+            # unanswered requests stay under half a pipe buffer (at least one in flight), so writing never
+            # blocks while the helper is blocked writing an answer that this thread has not read yet
+            start = sent
+            while sent < len(reqs) and (sent == k or inflight + len(reqs[sent]) <= _PIPELINE_BYTES):
+                inflight += len(reqs[sent])
+                sent += 1
+            ok = start == sent or _worker.send(b"".join(reqs[start:sent]))
+            inflight -= len(reqs[k])
+            given = deadline - time.monotonic()
+            t0 = time.perf_counter()
+            line = _worker.readline(deadline) if ok else None
+            ms = (time.perf_counter() - t0) * 1e3
+            if line is not None:
+                resps[k] = json.loads(line)
+                continue
             died = _worker.proc.poll() is not None
             _worker.kill()
             _worker = None
             _restart_in_background()
             if died:  # not remembered: it may have been killed from outside
-                raise RetaskError(f"the Spot helper process died translating {ltl!r} after {ms:.0f} ms",
+                err = RetaskError(f"the Spot helper process died translating {ltl!r} after {ms:.0f} ms",
                                   kind="budget")
-            msg = f"translation of {ltl!r} did not finish within {timeout_s:g} s (stopped after {ms:.0f} ms)"
-            _remember_failure(norm, _Failure("budget", msg, given_s=given))
-            raise RetaskError(msg, kind="budget")
+            else:
+                msg = f"translation of {ltl!r} did not finish within {timeout_s:g} s (stopped after {ms:.0f} ms)"
+                _remember_failure(norm, _Failure("budget", msg, given_s=given))
+                err = RetaskError(msg, kind="budget")
+            return [_result(it, r, max_states) for it, r in zip(items[:k], resps[:k], strict=True)] + \
+                [err] + [None] * (len(items) - k - 1)
     finally:
         _worker_lock.release()
-    if not resp["ok"]:
-        if resp["kind"] == "budget":
-            msg = (f"automaton for {ltl!r} has {resp['states']} states ({resp['edges']} edges) after "
-                   f"{resp['ms']:.1f} ms, over the cap of {max_states}")
-            _remember_failure(norm, _Failure("budget", msg, states=resp["states"]))
-            raise RetaskError(msg, kind="budget")
-        msg = f"Spot failed on {ltl!r}: {resp.get('error', '')}"
-        _remember_failure(norm, _Failure("automaton", msg))
-        raise RetaskError(msg, kind="automaton")
-    return Automaton(spot.automaton(resp["hoa"]), ltl=ltl)
+    return [_result(it, r, max_states) for it, r in zip(items, resps, strict=True)]
+
+
+def _result(item: tuple[str, str], resp: dict, max_states: int | None) -> Automaton | RetaskError:
+    ltl, norm = item
+    if resp["ok"]:
+        return Automaton(spot.automaton(resp["hoa"]), ltl=ltl)
+    if resp["kind"] == "budget":
+        msg = (f"automaton for {ltl!r} has {resp['states']} states ({resp['edges']} edges) after "
+               f"{resp['ms']:.1f} ms, over the cap of {max_states}")
+        _remember_failure(norm, _Failure("budget", msg, states=resp["states"]))
+        return RetaskError(msg, kind="budget")
+    msg = f"Spot failed on {ltl!r}: {resp.get('error', '')}"
+    _remember_failure(norm, _Failure("automaton", msg))
+    return RetaskError(msg, kind="automaton")
 
 
 def exclusive_word_with_budget(a: list[list[str]], b: list[list[str]], timeout_s: float,

@@ -19,7 +19,7 @@ import numpy as np
 
 from core import ast as A
 from core import modify as _modify  # imported here, not on the first modification (~11 ms cold)
-from core.automata import Automaton, start_budget_worker, translate, translate_with_budget
+from core.automata import Automaton, start_budget_worker, translate, translate_all_with_budget
 from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_needed
 from core.control import SLACK_TOL, BarrierQP, QPResult, generate_control
 from core.errors import RetaskError
@@ -262,20 +262,13 @@ class Executor:
         (construction) conjuncts translate in-process.
         """
         t0 = time.perf_counter()
-        budget = self.options.translate_timeout_s
-        if budgeted and deadline is None:
-            deadline = time.monotonic() + budget
-        out = []
-        for disj in prepared.disjuncts:
-            comps = []
-            for conj in disj:
-                if budgeted:
-                    aut = translate_with_budget(conj.canonical, budget, self.options.max_states,
-                                                deadline=deadline)
-                else:
-                    aut = translate(conj.canonical, max_states=self.options.max_states)
-                comps.append(Component(aut, conj))
-            out.append(comps)
+        conjs = [conj for disj in prepared.disjuncts for conj in disj]
+        if budgeted:  # all at once: the helper translates them back to back (one round trip)
+            auts = iter(translate_all_with_budget([c.canonical for c in conjs], self.options.translate_timeout_s,
+                                                  self.options.max_states, deadline=deadline))
+        else:
+            auts = (translate(c.canonical, max_states=self.options.max_states) for c in conjs)
+        out = [[Component(next(auts), conj) for conj in disj] for disj in prepared.disjuncts]
         if timings is not None:
             timings["translate"] = timings.get("translate", 0.0) + (time.perf_counter() - t0) * 1e3
         return out

@@ -67,15 +67,15 @@ SIX = ["F[0,5](x > 1)", "G[0,5](x > -100)", "(x > -100) U[0,5] (y > 1)", "G(go -
 def test_the_spot_budget_is_one_deadline_for_the_whole_modification(monkeypatch):
     automata.start_budget_worker()
     automata.clear_cache()
-    real = R.translate_with_budget
+    real = automata.translate_all_with_budget
     deadlines = []
 
-    def slow(ltl, timeout_s, max_states=None, **kw):
+    def slow(ltls, timeout_s, max_states=None, **kw):
         time.sleep(0.3)  # each conjunct costs 0.3 s of "Spot": alone, well under the 1 s budget
         deadlines.append(kw.get("deadline"))
-        return real(ltl, timeout_s, max_states, **kw)
+        return real(ltls, timeout_s, max_states, **kw)
 
-    monkeypatch.setattr(R, "translate_with_budget", slow)
+    monkeypatch.setattr(R, "translate_all_with_budget", slow)
     ex = _executor(translate_timeout_s=1.0)
     before = copy.deepcopy(_fingerprint(ex))
     with pytest.raises(RetaskError) as ei:
@@ -228,3 +228,50 @@ def test_spot_helper_is_started_and_warmed_when_an_executor_is_created():
     """)
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_retask_sim_runs_its_first_modification_on_a_warm_helper(tmp_path):
+    script = tmp_path / "edit.toml"
+    script.write_text('until = 0.5\n\n[[action]]\nt = 0.05\nmodify = "& G[0,50](dist(cone1) > 0.3)"\n')
+    code = textwrap.dedent(f"""
+        from core import automata
+        from sim2d import runner, session
+        seen = []
+        real = session.Session.modify
+        def modify(self, text, *a, **k):
+            seen.append(automata._warm.is_set())
+            return real(self, text, *a, **k)
+        session.Session.modify = modify
+        out = runner.run("static/scenarios/lab.toml", script={str(script)!r})
+        assert not out["action_errors"] and len(out["modifications"]) == 1, out
+        assert seen == [True], seen
+        print("ok")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr
+
+
+def test_a_batch_goes_to_the_helper_at_once_and_each_formula_is_translated_once():
+    automata.start_budget_worker()
+    # distinct shapes, one given twice (as text and as an equal formula), one already cached, and enough
+    # long requests to need several pipelined writes (over half a pipe buffer in flight)
+    long = [f"G(bat{i}_{'q' * 1500} -> F bat{i}_r)" for i in range(50)]
+    ltls = ["G(bat_a -> F bat_b)", "G(bat_a->F bat_b)", "bat_c U bat_d", *long]
+    assert sum(map(len, ltls)) > 64 * 1024
+    cached = automata.translate("G(bat_x -> X bat_y)")
+    info = automata.cache_info()
+    auts = automata.translate_all_with_budget([*ltls, "G(bat_x -> X bat_y)"], 60)
+    assert auts[0] is auts[1] and auts[-1] is cached
+    assert [a.num_states for a in auts[:-1]] == [2] * (len(ltls))
+    assert [sorted(a.aps) for a in auts[3:-1]] == [sorted((f"bat{i}_{'q' * 1500}", f"bat{i}_r")) for i in range(50)]
+    assert sorted(auts[2].aps) == ["bat_c", "bat_d"]
+    assert automata.cache_info()["misses"] == info["misses"] + 2 + len(long)
+
+
+def test_a_batch_with_one_formula_over_the_cap_keeps_the_others():
+    ltls = ["G(bcap_a -> F bcap_b)", " & ".join(f"G(bcap_e{i} -> F bcap_p{i})" for i in range(3))]
+    info = automata.cache_info()
+    with pytest.raises(RetaskError, match="over the cap of 4"):
+        automata.translate_all_with_budget(ltls, 30, 4)
+    assert automata.cache_info()["misses"] == info["misses"] + 1  # the small one was kept
+    assert automata.translate_with_budget(ltls[0], 30, 4).num_states == 2
