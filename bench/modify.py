@@ -6,7 +6,8 @@ Warm rows: best of 5 in this process. Cold figures (``first_conjunction_cold_ms`
 ``first_disjunction_cold_ms``): the first modification of a fresh process (median of 3 processes; wall time
 of ``Executor.modify``, translation cache cleared), once Spot's helper, started with the executor, has
 warmed up (``automata.wait_warm``, as ``retask sim`` does before its first modification);
-``helper_warm_ms`` is how long that took after the executor was created.
+``helper_warm_ms`` is how long that took after the executor was created. ``first_*_cold_cpu_ms``: the CPU
+time of the modifying thread (Spot's work is in the helper), the figure a loaded machine does not inflate.
 
     python bench/modify.py [--json]
 """
@@ -61,10 +62,11 @@ def cold_child(kind: str) -> None:
     warm_ms = (time.perf_counter() - t0) * 1e3
     automata.clear_cache()
     text = "& " + AVOID if kind == "conjunction" else "| " + COLLECT2
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.thread_time()
     res = ex.modify(text, 0.1)
-    wall = (time.perf_counter() - t1) * 1e3
-    print(json.dumps({"wall_ms": wall, "total_ms": res.ms["total"], "warm": warm, "helper_warm_ms": warm_ms}))
+    wall, cpu = (time.perf_counter() - t1) * 1e3, (time.thread_time() - c1) * 1e3
+    print(json.dumps({"wall_ms": wall, "cpu_ms": cpu, "total_ms": res.ms["total"], "warm": warm,
+                      "helper_warm_ms": warm_ms}))
 
 
 def cold(kind: str, runs: int = 3) -> list[dict]:
@@ -108,6 +110,7 @@ def main(argv: list[str]) -> None:
         walls = [r["wall_ms"] for r in runs]
         figures[f"first_{kind}_cold_ms"] = median(walls)
         figures[f"first_{kind}_cold_max_ms"] = max(walls)
+        figures[f"first_{kind}_cold_cpu_ms"] = median([r["cpu_ms"] for r in runs])  # this process, not Spot's
         warm_ms += [r["helper_warm_ms"] for r in runs]
     figures["helper_warm_ms"] = median(warm_ms)
     emit({"rows": rows, **figures}, argv, title="modification time by kind (best of 5, mid-run)")
