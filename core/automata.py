@@ -1011,8 +1011,8 @@ def _translate_in_worker(items: list[tuple[str, str]], timeout_s: float, max_sta
     if left <= 0 or not _worker_lock.acquire(timeout=left):
         raise RetaskError(f"translation of {ltl0!r} did not start within {timeout_s:g} s: the Spot "
                           "helper is busy with another translation" if left > 0 else
-                          f"translation of {ltl0!r} did not start: its time budget of {timeout_s:g} s "
-                          "(shared with the translations before it) is spent", kind="budget")
+                          f"translation of {ltl0!r} did not start within {timeout_s:g} s: the time budget "
+                          "shared with the formulas translated before it is spent", kind="budget")
     resps: list[dict | None] = [None] * len(items)
     try:
         if _worker is None or _worker.proc.poll() is not None:
@@ -1046,7 +1046,9 @@ def _translate_in_worker(items: list[tuple[str, str]], timeout_s: float, max_sta
                 err = RetaskError(f"the Spot helper process died translating {ltl!r} after {ms:.0f} ms",
                                   kind="budget")
             else:
-                msg = f"translation of {ltl!r} did not finish within {timeout_s:g} s (stopped after {ms:.0f} ms)"
+                msg = (f"translation of {ltl!r} did not finish within {timeout_s:g} s (the time budget shared "
+                       f"with the formulas translated before it: {given * 1e3:.0f} ms were left; stopped after "
+                       f"{ms:.0f} ms)")
                 _remember_failure(norm, _Failure("budget", msg, given_s=given))
                 err = RetaskError(msg, kind="budget")
             return [_result(it, r, max_states) for it, r in zip(items[:k], resps[:k], strict=True)] + \

@@ -80,7 +80,8 @@ def test_the_spot_budget_is_one_deadline_for_the_whole_modification(monkeypatch)
     before = copy.deepcopy(_fingerprint(ex))
     with pytest.raises(RetaskError) as ei:
         ex.modify("& " + " & ".join(SIX), 0.05)
-    assert ei.value.kind == "budget" and "budget of 1 s" in ei.value.message, ei.value.message
+    msg = ei.value.message
+    assert ei.value.kind == "budget" and "within 1 s" in msg and "time budget shared" in msg, msg
     assert len(deadlines) <= 4  # 4 x 0.3 s > 1 s: the fourth conjunct at the latest finds the budget spent
     assert None not in deadlines and len(set(deadlines)) == 1  # one deadline, shared by every conjunct
     assert _fingerprint(ex) == before

@@ -28,7 +28,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from core.ast import Spec
-from core.automata import start_budget_worker
+from core.automata import clear_cache, start_budget_worker
 from core.errors import RetaskError, SpecError
 from core.model import PointRobot
 from core.parse import parse
@@ -804,6 +804,7 @@ def _eight_props_in_a_disjunction():
                          ids=["12 obligations", "8 props in a disjunction"])
 def test_spot_over_budget_is_refused_while_the_session_keeps_stepping(text):
     start_budget_worker()  # its start-up is not part of any budget
+    clear_cache()  # failed translations are remembered: an earlier test's equal formula must not answer this one
     timeout = 1.0
     s = Session(LAB_SC, options=ExecutorOptions(translate_timeout_s=timeout, max_states=20000))
     s.event("pick")
