@@ -3,7 +3,10 @@
 Runs a ``websockets`` server on its own thread and asyncio loop (viser has no hook for extra routes).
 Every request is validated before it reaches the Session; every failure is an error reply and the
 connection and the task carry on. Blocking operations (a modification's Spot work, ``step`` n) run on a
-small worker pool so that telemetry keeps streaming meanwhile.
+small worker pool so that telemetry keeps streaming meanwhile. A connection's requests are carried out one
+at a time, in order — except ``run_stop``, which is answered the moment its frame is read, ahead of that
+connection's queued requests, on this thread (it takes no lock and no pool; see ``ConsoleApp.op_run_stop``).
+It is not rate-limited.
 
 Limits: a frame above ``MAX_MESSAGE_BYTES`` gets a ``too_large`` error reply; one above
 ``MAX_FRAME_BYTES`` is refused by the websocket layer itself (close code 1009, that client only).
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import dataclasses
 import json
 import logging
 import math
@@ -37,6 +41,8 @@ MAX_MESSAGE_BYTES = 1 << 20
 """1 MiB: larger requests get an error reply (``too_large``)."""
 MAX_FRAME_BYTES = 4 << 20
 """4 MiB: larger frames close that client's connection (1009) before they are buffered."""
+MAX_PENDING = 16
+"""Requests one connection may have waiting behind the one being carried out (then reading pauses)."""
 RATE_PER_S = 1000.0
 """Requests per second per connection. A client that waits for each reply is throttled by the console
 itself (a tight ``step``/``state`` loop runs at several hundred a second); this stops pipelined floods."""
@@ -250,6 +256,8 @@ class ApiServer:
         self._stopped: asyncio.Event | None = None
         self._startup_error: BaseException | None = None
         self._pool = concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="retask-api")
+        # pause only: a pool that slow modifications or a step batch never occupy
+        self._control_pool = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="retask-api-control")
         self.connections = 0  # currently open
         self.total_connections = 0
         self._tel_cache: tuple[int, str] | None = None
@@ -275,6 +283,7 @@ class ApiServer:
             self._thread.join(timeout)
             self._thread = None
         self._pool.shutdown(wait=False, cancel_futures=True)
+        self._control_pool.shutdown(wait=False, cancel_futures=True)
 
     def _thread_main(self) -> None:
         loop = asyncio.new_event_loop()
@@ -324,14 +333,25 @@ class ApiServer:
         log.debug("api client connected: %s", peer)
         state = {"sub": None}
         bucket = _Bucket(RATE_PER_S, RATE_BURST)
+        queue: asyncio.Queue = asyncio.Queue(MAX_PENDING)
+        worker = asyncio.ensure_future(self._serve_queue(ws, queue, state, bucket))
         try:
             async for raw in ws:
-                reply = await self._handle_raw(ws, raw, state, bucket)
-                if reply is not None:
-                    await ws.send(reply)
+                if _is_run_stop(raw):  # the safety path: answered now, ahead of this client's queued requests
+                    await _send(ws, await self._handle_raw(ws, raw, state, None))
+                elif len(raw) > MAX_MESSAGE_BYTES:  # refused without keeping the frame while it waits its turn
+                    await queue.put(_Ready(await self._handle_raw(ws, raw, state, bucket)))
+                else:
+                    await queue.put(raw)
         except ConnectionClosed:
             pass
         finally:
+            try:
+                await queue.put(None)  # what the client sent before it left is still carried out, in order
+                await worker
+            except asyncio.CancelledError:
+                worker.cancel()
+                raise
             sub = state.get("sub")
             if sub is not None:
                 sub.cancel()
@@ -341,6 +361,17 @@ class ApiServer:
                     pass
             self.connections -= 1
             log.debug("api client left: %s", peer)
+
+    async def _serve_queue(self, ws: Any, queue: asyncio.Queue, state: dict, bucket: _Bucket) -> None:
+        """One connection's requests, one at a time and in order (replies in request order)."""
+        while True:
+            raw = await queue.get()
+            if raw is None:
+                return
+            if isinstance(raw, _Ready):
+                await _send(ws, raw.reply)
+            else:
+                await _send(ws, await self._handle_raw(ws, raw, state, bucket))
 
     async def _handle_raw(self, ws: Any, raw: Any, state: dict, bucket: _Bucket | None = None) -> str | None:
         req_id: Any = None
@@ -442,14 +473,14 @@ class ApiServer:
             return await loop.run_in_executor(self._pool, c.op_move, msg["entity"], msg["x"], msg["y"])
         if op == "step":
             return await loop.run_in_executor(self._pool, c.op_step, msg.get("n", 1))
-        if op == "pause":
-            return c.op_pause()
+        if op == "pause":  # waits at most one control period for the step in progress: not on this loop
+            return await loop.run_in_executor(self._control_pool, c.op_pause)
         if op == "resume":
             return c.op_resume()
         if op == "reset":
             return await loop.run_in_executor(self._pool, c.op_reset)
-        if op == "run_stop":
-            return await loop.run_in_executor(self._pool, c.op_run_stop, msg.get("reason"))
+        if op == "run_stop":  # never waits: no lock, no pool (see ConsoleApp.op_run_stop)
+            return c.op_run_stop(msg.get("reason"))
         raise ApiError("unknown_op", op)  # unreachable: ALL_OPS checked
 
     def _telemetry_text(self, seq: int) -> str:
@@ -512,6 +543,13 @@ class ApiServer:
         tick.set()
 
 
+@dataclasses.dataclass(frozen=True)
+class _Ready:
+    """A reply already made (an oversized frame's error), queued so that replies keep request order."""
+
+    reply: str | None
+
+
 class _NoFrameLogger(logging.LoggerAdapter):
     """websockets logs every frame at DEBUG — frames carry the token, so DEBUG is off for this logger."""
 
@@ -520,6 +558,32 @@ class _NoFrameLogger(logging.LoggerAdapter):
 
     def debug(self, *args: Any, **kwargs: Any) -> None:
         return None
+
+
+def _is_run_stop(raw: Any) -> bool:
+    """Is this frame a ``run_stop`` request? (Parsed here only when it mentions run_stop: cheap for the rest.)"""
+    if isinstance(raw, str):
+        if "run_stop" not in raw or len(raw) > MAX_MESSAGE_BYTES:
+            return False
+    elif not isinstance(raw, (bytes, bytearray, memoryview)) or b"run_stop" not in raw or len(raw) > MAX_MESSAGE_BYTES:
+        return False
+    try:
+        msg = json.loads(raw)
+    except (ValueError, RecursionError):
+        return False
+    return isinstance(msg, dict) and msg.get("op") == "run_stop"
+
+
+async def _send(ws: Any, reply: str | None) -> None:
+    """Send a reply; a client that has gone only misses it (its requests were still carried out)."""
+    from websockets.exceptions import ConnectionClosed
+
+    if reply is None:
+        return
+    try:
+        await ws.send(reply)
+    except ConnectionClosed:
+        pass
 
 
 def _reject_constant(name: str) -> Any:

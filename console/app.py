@@ -368,6 +368,7 @@ class ConsoleApp:
         return self._mode()
 
     def op_run_stop(self, reason: Any = None) -> dict:
+        """RUN-STOP: engages the Session's latch and returns at once (no lock, no pool, no Session call)."""
         if reason is None:
             reason = "operator pressed run-stop"
         reason = _req_str(reason, "reason", max_len=500)
@@ -377,12 +378,12 @@ class ConsoleApp:
     def op_step(self, n: Any = 1) -> dict:
         if isinstance(n, bool) or not isinstance(n, int):
             raise RetaskError(f"n must be an integer between 1 and {MAX_STEP_N}", kind="bad_request")
-        r = self.loop.step(n)
+        r, done = self.loop.step(n)
         snap = self.loop.snapshot()
-        out = {"t": jsonable(snap.get("t")), "steps": n, "mode": self.loop.mode}
+        out = {"t": jsonable(snap.get("t")), "steps": done, "mode": self.loop.mode}
         if r is not None:
             out["last"] = step_summary(r)
-        else:
+        if done < n:
             out["run_stop_reason"] = self.loop.run_stop_reason
         return out
 

@@ -260,9 +260,7 @@ class ConsoleGui:
         self.b_resume.on_click(lambda ev: self._run(ev, "Resume", self.app.op_resume))
         self.b_step.on_click(lambda ev: self._run(ev, "Step", self.app.op_step, 1))
         self.b_reset.on_click(self._on_reset)
-        self.b_stop.on_click(
-            lambda ev: self._run(ev, "Run-stop", self.app.op_run_stop, "operator pressed RUN-STOP in the console")
-        )
+        self.b_stop.on_click(self._on_run_stop)
 
         self.events_folder = g.add_folder("Events")
         with self.events_folder:
@@ -322,6 +320,11 @@ class ConsoleGui:
         )
 
     # ------------------------------------------------------------------ callbacks
+
+    async def _on_run_stop(self, ev: Any) -> None:
+        """A coroutine, so viser runs it on its event loop, not its thread pool: clicks waiting in that pool
+        (slow Applies) must not delay RUN-STOP. ``op_run_stop`` never blocks."""
+        self._run(ev, "Run-stop", self.app.op_run_stop, "operator pressed RUN-STOP in the console")
 
     def _on_reset(self, ev: Any) -> None:
         if self._run(ev, "Reset", self.app.op_reset) is not None:

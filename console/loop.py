@@ -5,6 +5,13 @@ may stall the controller. Everything that changes the world goes through the Ses
 loop adds only scheduling, the operator's mode (running / paused / run-stopped) and a cached telemetry
 snapshot that the scene, the GUI and API subscribers read without touching the Session lock.
 
+RUN-STOP has one owner, the Session's latch (``session.run_stop``): ``run_stop`` engages it and returns at
+once — it takes no lock that a step, a modification or a batch holds, and it does not refresh from the
+Session (that would wait for the session lock); it publishes the new mode in the cached snapshot and asks
+the loop thread for a full snapshot. The World applies u = 0 from the moment the latch is set, a ``step(n)``
+batch ends at the next step boundary, and the loop thread starts no step while it is engaged. ``pause``
+and ``resume`` do not wait on the Session either.
+
 Real time: step k is due at ``t0 + k * dt`` on the monotonic clock. When the loop falls more than
 ``max_lag_steps`` behind (a slow modification, a stalled machine) it does not sprint to catch up — it counts
 an overrun and re-anchors, so the simulated robot never moves faster than real time.
@@ -77,8 +84,9 @@ class ControlLoop:
         self.realtime = realtime
         self.telemetry_period = 1.0 / telemetry_hz
         self.max_lag_steps = max_lag_steps
-        self._mode = PAUSED if paused else RUNNING
-        self.run_stop_reason: str | None = None
+        self._mode = PAUSED if paused else RUNNING  # running / paused; run-stopped is the session's latch
+        self._latch = session.run_stop
+        self._refresh_wanted = False  # a full snapshot for the loop thread to take (after run-stop/pause)
         self._cv = threading.Condition()
         self._step_lock = threading.Lock()  # one stepper at a time: the thread or an explicit step(n)
         self._closed = False
@@ -121,54 +129,89 @@ class ControlLoop:
 
     @property
     def mode(self) -> str:
-        return self._mode
+        return RUN_STOPPED if self._latch.engaged else self._mode
 
-    def pause(self) -> None:
+    @property
+    def run_stop_reason(self) -> str | None:
+        return self._latch.reason if self._latch.engaged else None
+
+    def pause(self, wait_s: float | None = None) -> None:
+        """No new step starts. Waits for a step in progress (and its snapshot) at most ``wait_s`` (default
+        one control period) — a slow step is not waited for; it is published by the loop when it ends."""
         with self._cv:
             if self._mode == RUNNING:
                 self._mode = PAUSED
             self._cv.notify_all()
-        self._mark_changed()
+        if self._step_lock.acquire(timeout=self.dt if wait_s is None else wait_s):
+            self._step_lock.release()
+        self._publish_mode()
 
     def resume(self) -> None:
         """Run at real time again; also releases a run-stop (the operator's explicit decision)."""
+        reason = self.run_stop_reason
         with self._cv:
-            if self._mode == RUN_STOPPED:
-                log.warning("run-stop released by operator (was: %s)", self.run_stop_reason)
             self._mode = RUNNING
-            self.run_stop_reason = None
             self._cv.notify_all()
-        self._mark_changed()
+        if self._latch.release():
+            log.warning("run-stop released by operator (was: %s)", reason)
+        self._publish_mode()
 
     def run_stop(self, reason: str = "operator pressed run-stop") -> None:
-        """Stop the robot now and latch until ``resume``. Waits for an in-flight step to finish."""
-        with self._cv:
-            self._mode = RUN_STOPPED
-            self.run_stop_reason = reason
-            self._cv.notify_all()
-        log.warning("RUN-STOP: %s", reason)
-        with self._step_lock:  # the step in progress (if any) completes; no further step starts
-            pass
-        self._mark_changed()
+        """Stop the robot now and latch until ``resume``; returns at once, whatever is running or queued.
 
-    def step(self, n: int = 1) -> Any:
-        """Advance exactly n control steps; only while paused (deterministic tests, single-stepping)."""
+        The World applies u = 0 from now on (also inside a step being applied), a ``step(n)`` batch ends at
+        the next step boundary, and no new step starts.
+        """
+        if self._latch.engage(reason):
+            log.warning("RUN-STOP: %s", reason)
+        with self._cv:
+            self._cv.notify_all()
+        self._publish_mode()
+
+    def _publish_mode(self) -> None:
+        """Put the new mode into the cached snapshot now (no Session lock) and ask for a full snapshot."""
+        with self._cv:
+            snap = dict(self._snap)
+            con = self.loop_status()
+            con["wall"] = time.monotonic()
+            snap["console"] = con
+            self._snap = snap
+            self._version += 1
+            self._refresh_wanted = True
+            self._cv.notify_all()
+        self._notify_listeners()
+
+    def step(self, n: int = 1) -> tuple[Any, int]:
+        """Advance n control steps; only while paused (deterministic tests, single-stepping).
+
+        Returns (the last StepResult or None, steps done): fewer than n when RUN-STOP or a failure ended
+        the batch at a step boundary. Subscribers see a long batch at the telemetry rate.
+        """
         if isinstance(n, bool) or not isinstance(n, int):
             raise RetaskError("n must be an integer", kind="bad_request")
         if not 1 <= n <= MAX_STEP_N:
             raise RetaskError(f"n must be between 1 and {MAX_STEP_N}, got {n}", kind="bad_request")
-        if self._mode == RUNNING:
+        mode = self.mode
+        if mode == RUNNING:
             raise RetaskError("the loop is running: pause first, then step", kind="state")
-        if self._mode == RUN_STOPPED:
+        if mode == RUN_STOPPED:
             raise RetaskError(f"run-stop is engaged ({self.run_stop_reason}); resume to release it", kind="state")
-        result = None
+        result, done = None, 0
         with self._step_lock:
+            published = time.monotonic()
             for _ in range(n):
-                result = self._step_once()
-                if result is None:  # failed: run-stopped
+                if self._latch.engaged:  # RUN-STOP ends the batch at this step boundary
                     break
-        self.refresh()
-        return result
+                r = self._step_once()
+                if r is None:  # failed (now run-stopped) or run-stopped while it ran
+                    break
+                result = r
+                done += 1
+                if time.monotonic() - published >= self.telemetry_period:  # a long batch is watched live
+                    published = time.monotonic()
+                    self.refresh()
+            self.refresh()
+        return result, done
 
     def reset(self) -> None:
         """Back to the scenario's initial state and spec; the loop is left paused at t = 0."""
@@ -202,12 +245,15 @@ class ControlLoop:
             self._snap_at = time.monotonic()
             self._version += 1
             self._cv.notify_all()
+        self._notify_listeners()
+        return tel
+
+    def _notify_listeners(self) -> None:
         for fn in list(self._listeners):
             try:
                 fn()
             except Exception:
                 log.exception("snapshot listener failed")
-        return tel
 
     def add_listener(self, fn) -> None:
         """``fn()`` is called (on the refreshing thread; keep it short) after every new snapshot."""
@@ -216,9 +262,6 @@ class ControlLoop:
     def remove_listener(self, fn) -> None:
         if fn in self._listeners:
             self._listeners.remove(fn)
-
-    def _mark_changed(self) -> None:
-        self.refresh()
 
     def snapshot(self) -> dict:
         """The latest cached snapshot (at most one telemetry period old while running)."""
@@ -242,7 +285,7 @@ class ControlLoop:
             if span > 0:
                 rate = (len(self._rate_window) - 1) / span
         return {
-            "mode": self._mode,
+            "mode": self.mode,
             "run_stop_reason": self.run_stop_reason,
             "dt": self.dt,
             "steps": self.steps,
@@ -262,12 +305,11 @@ class ControlLoop:
         try:
             r = self.session.step(1)
         except Exception as e:
+            if self._latch.engaged and getattr(e, "kind", None) == "state":
+                return None  # run-stopped between our check and the Session's: not a failure
             self.errors += 1
             log.exception("control step failed")
-            reason = f"control step failed: {type(e).__name__}: {e}"
-            with self._cv:
-                self._mode = RUN_STOPPED
-                self.run_stop_reason = reason
+            self._latch.engage(f"control step failed: {type(e).__name__}: {e}")
             return None
         ms = (time.perf_counter() - t0) * 1e3
         self.steps += 1
@@ -295,26 +337,38 @@ class ControlLoop:
             for name in [n for n, dq in self.plot_props.items() if dq and dq[-1][0] < t_min]:
                 del self.plot_props[name]
 
+    def _take_refresh_request(self) -> bool:
+        with self._cv:
+            wanted, self._refresh_wanted = self._refresh_wanted, False
+            return wanted
+
     def _run(self) -> None:
         next_due = time.monotonic()
         while True:
+            if self._take_refresh_request():  # after run-stop / pause / resume: the Session's own view
+                self.refresh()
             with self._cv:
-                while self._mode != RUNNING and not self._closed:
-                    self._cv.wait(0.25)
-                    next_due = time.monotonic()
                 if self._closed:
                     return
+                if self.mode != RUNNING:
+                    self._cv.wait_for(lambda: self.mode == RUNNING or self._closed or self._refresh_wanted, 0.25)
+                    next_due = time.monotonic()
+                    continue
             if self.realtime:
                 delay = next_due - time.monotonic()
                 if delay > 0:
-                    with self._cv:  # interruptible sleep: pause/close take effect immediately
-                        self._cv.wait_for(lambda: self._mode != RUNNING or self._closed, delay)
-                        if self._mode != RUNNING or self._closed:
+                    with self._cv:  # interruptible sleep: pause/run-stop/close take effect immediately
+                        self._cv.wait_for(lambda: self.mode != RUNNING or self._closed, delay)
+                        if self.mode != RUNNING or self._closed:
                             continue
             with self._step_lock:
-                if self._mode != RUNNING:
+                if self.mode != RUNNING:
                     continue
                 self._step_once()
+                if self.mode != RUNNING:  # paused / stopped meanwhile: published before pause() returns
+                    self._step_snap_at = time.monotonic()
+                    self.refresh()
+                    continue
             if not self.realtime:
                 time.sleep(0)  # let an operator's modify/telemetry take the session lock between steps
             next_due += self.dt
@@ -326,6 +380,6 @@ class ControlLoop:
             # made by an operator action in between does not count, or the step's reaction would wait
             # a whole control period to be seen
             now = time.monotonic()
-            if now - self._step_snap_at >= self.telemetry_period * 0.9 or self._mode != RUNNING:
+            if now - self._step_snap_at >= self.telemetry_period * 0.9:
                 self._step_snap_at = now
                 self.refresh()

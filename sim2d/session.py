@@ -7,7 +7,11 @@ work (``Executor.prepare``) outside the session lock, then switches it in under 
 boundary; a spec error raises ``SpecError`` and nothing changes. ``reset`` restores the start pose,
 entities and the session's starting spec (the scenario's, or the ``spec_text`` given at construction).
 
-Every public method takes the session lock (an RLock), so console callbacks on other threads are safe.
+Every public method takes the session lock (an RLock), so console callbacks on other threads are safe —
+except RUN-STOP: ``session.run_stop`` (a :class:`RunStop` latch) is engaged from any thread without that
+lock. The World reads the latch at every physics substep and applies u = 0 while it is set; ``step(n)``
+checks it between the steps of a batch and refuses to start a step while it is set. So a run-stop takes
+effect at the next control-step boundary (or inside the step being applied) whatever holds the lock.
 
 The base is velocity-controlled, as the paper's control-affine model assumes; ``accel_limit=True`` adds
 the Stretch's 0.3 m/s^2 wheel acceleration limit as a disturbance the controller does not model.
@@ -93,6 +97,8 @@ class Session:
         self.accel_limit = accel_limit
         self.record = record
         self._lock = threading.RLock()
+        self.run_stop = RunStop()  # outlives reset(): an engaged run-stop stays engaged until released
+        self._run_stop_logged = 0
         self._start()
 
     # ------------------------------------------------------------ set-up
@@ -101,7 +107,7 @@ class Session:
         sc = self.scenario
         vocab = sc.vocabulary
         spec = parse(sc.spec_text, vocab, source=sc.spec_path or f"{sc.path}:spec")
-        world = sc.world(self.dt, accel_limit=self.accel_limit)
+        world = sc.world(self.dt, accel_limit=self.accel_limit, halt=self.run_stop.event)
         ex = Executor(spec, vocab, self.model, self.options, t0=0.0)
         layout = [None] * vocab.env_size
         for ent, attrs in vocab.entities:
@@ -150,14 +156,23 @@ class Session:
     # ------------------------------------------------------------ the loop
 
     def step(self, n: int = 1) -> StepResult:
-        """Advance n control steps (controller + physics). Returns the last StepResult."""
+        """Advance n control steps (controller + physics). Returns the last StepResult.
+
+        An engaged run-stop ends the batch at the next step boundary (the result is the last step done);
+        with no step done it is a ``state`` error.
+        """
         if not isinstance(n, int) or isinstance(n, bool) or n < 1:
             raise RetaskError(f"step count must be a positive integer, got {n!r}")
         with self._lock:
             r = None
             for _ in range(n):
+                if self.run_stop.engaged:
+                    break
                 r = self._step_once()
-            return r  # type: ignore[return-value]
+            self._note_run_stop()
+            if r is None:
+                raise RetaskError(f"run-stop engaged ({self.run_stop.reason}); release it first", kind="state")
+            return r
 
     def _step_once(self) -> StepResult:
         if self.stopped is not None:
@@ -226,7 +241,7 @@ class Session:
             "/control",
             t,
             {
-                "u": {n: float(val) for n, val in zip(CONTROL_NAMES, r.u, strict=True)},
+                "u": {n: float(val) for n, val in zip(CONTROL_NAMES, self.world.commanded(), strict=True)},
                 "v": v,
                 "w": om,
                 "followed": r.followed,
@@ -248,6 +263,15 @@ class Session:
         if self._scene is None or self._scene.log is not log:
             self._scene = FoxgloveScene(log, self.scenario)
         self._scene.write(self.world, r, self.executor.spec)
+
+    def _note_run_stop(self) -> None:
+        """Log an engaged run-stop once, at the first step boundary after it (the latch itself takes no lock)."""
+        rs = self.run_stop
+        gen = rs.generation
+        if rs.engaged and gen != self._run_stop_logged:
+            self._run_stop_logged = gen
+            text = rs.reason or "run-stop"
+            self._log("/warning", self.world.t, {"kind": "runstop", "prop": None, "text": text, "suggestion": None})
 
     def _log(self, topic: str, t: float, payload: dict) -> None:
         if self.log is not None:
@@ -372,6 +396,7 @@ class Session:
     def telemetry(self) -> dict:
         """Everything a console needs, JSON-able."""
         with self._lock:
+            self._note_run_stop()
             w = self.world
             ex = self.executor
             x = w.state()
@@ -387,7 +412,7 @@ class Session:
                 "scenario": self.scenario.name,
                 "state": {n: float(val) for n, val in zip(STATE_NAMES, x, strict=True)},
                 "tip": {"x": tip[0], "y": tip[1], "z": tip[2]},
-                "u": {n: float(val) for n, val in zip(CONTROL_NAMES, self.last_u, strict=True)},
+                "u": {n: float(val) for n, val in zip(CONTROL_NAMES, w.commanded(), strict=True)},
                 "base": {"v": v, "w": om, "wheels": list(w.wheel_speeds())},
                 "entities": w.entities(),
                 "arena": list(w.arena),
@@ -421,6 +446,7 @@ class Session:
                 "world_events": [{"t": e.t, "text": e.text} for e in self.world_events[-20:]],
                 "stopped": self.stopped,
                 "log": self.log.status() if self.log is not None else None,
+                "run_stop": self.run_stop.reason if self.run_stop.engaged else None,
             }
             return _jsonable(out)
 
@@ -442,6 +468,47 @@ def outcome(world) -> dict:
     if world.held:
         parts.insert(0, f"holding {world.held}")
     return {"held": world.held, "placed_on": placed, "text": ", ".join(parts) or "nothing grasped or placed"}
+
+
+class RunStop:
+    """The run-stop latch: engaged from any thread at once, released only by an explicit ``release``.
+
+    Why its own object and lock: RUN-STOP must never wait behind a control step, a modification, the
+    session lock or a worker pool. ``engage`` sets a ``threading.Event`` that the World polls at every
+    physics substep (u = 0 while set) and that ``Session.step`` checks between steps; ``_guard`` only
+    protects the reason and the generation counter for a few instructions and is never held while waiting.
+    """
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self._guard = threading.Lock()
+        self.reason: str | None = None
+        self.generation = 0  # engagements so far
+        self.engaged_at: float | None = None  # time.monotonic() of the current engagement
+
+    @property
+    def engaged(self) -> bool:
+        return self.event.is_set()
+
+    def engage(self, reason: str) -> bool:
+        """Stop now; True if this call engaged it (the first reason of an engagement is kept)."""
+        with self._guard:
+            if self.event.is_set():
+                return False
+            self.reason = str(reason)
+            self.generation += 1
+            self.engaged_at = time.monotonic()
+            self.event.set()
+            return True
+
+    def release(self) -> bool:
+        """The operator's explicit decision to move again; True if it was engaged."""
+        with self._guard:
+            was = self.event.is_set()
+            self.event.clear()
+            self.reason = None
+            self.engaged_at = None
+            return was
 
 
 LOG_LIMIT = 10_000

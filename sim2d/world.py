@@ -13,11 +13,15 @@
   ``placed_on`` records the depot) or onto the floor (z = 0, ``placed_on = "floor"``). Moving a depot carries
   the objects placed on it.
 - A non-finite control, a non-finite state or a base outside the arena raises ``RetaskError(kind="runstop")``.
+- ``halt`` (a ``threading.Event``, owned by the Session's run-stop latch): while it is set the world applies
+  u = 0 — checked at every physics substep, so a RUN-STOP pressed while a control step is being computed or
+  applied is obeyed without waiting for that step — and reports a zero command (``commanded``, ``unicycle``).
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -33,6 +37,8 @@ PEER = "peer"
 not declared in a scenario's entities, and it is a physical obstacle only while its position is stale."""
 CT_ROBOT, CT_WALL, CT_CONE, CT_PEER = 1, 2, 3, 4
 _OUTSIDE_TOL = 0.5  # m the base may be outside the arena (numerically) before a runstop
+_STILL = np.zeros(6)
+_STILL.setflags(write=False)
 
 
 @dataclass
@@ -104,6 +110,7 @@ class World:
         dt: float = 0.05,
         substep: float = 1 / 200,
         accel_limit: bool = False,
+        halt: threading.Event | None = None,
     ):
         if not (math.isfinite(dt) and dt > 0):
             raise RetaskError(f"dt must be a positive number of seconds, got {dt!r}")
@@ -113,6 +120,7 @@ class World:
         self.substeps = max(1, int(round(self.dt / substep)))
         self._h = self.dt / self.substeps
         self.accel_limit = accel_limit
+        self.halt = halt
         self.walls = tuple(walls)
         self.t = 0.0
         self.contacts = {"wall": 0, "cone": 0}
@@ -243,7 +251,7 @@ class World:
     # ------------------------------------------------------------ stepping
 
     def step(self, u) -> None:
-        """Apply control u = [vx, vy, omega, vd, vz, vbeta] for one control period ``dt``."""
+        """Apply control u = [vx, vy, omega, vd, vz, vbeta] for one control period ``dt`` (u = 0 while halted)."""
         u = np.asarray(u, dtype=float)
         if u.shape != (6,):
             raise RetaskError(f"control must have 6 components, got shape {u.shape}", kind="runstop")
@@ -251,6 +259,9 @@ class World:
             self._v = self._w = 0.0
             self._wheels = [0.0, 0.0]
             raise RetaskError(f"runstop: non-finite control {u.tolist()}", kind="runstop")
+        halt = self.halt
+        if halt is not None and halt.is_set():
+            u = _STILL
         L = self.limits
         h = self._h
         vx, vy, om = float(u[0]), float(u[1]), float(u[2])
@@ -261,6 +272,9 @@ class World:
         dw = L.base_accel * h
         beta0 = self.beta
         for _ in range(self.substeps):
+            if halt is not None and u is not _STILL and halt.is_set():  # engaged mid-step: still from here on
+                u = _STILL
+                vx = vy = om = vd = vz = vb = 0.0
             v, w = wheel_command(self.body.angle, vx, vy, om, L)
             if self.accel_limit:
                 lt, rt = v - w * half, v + w * half
@@ -348,12 +362,24 @@ class World:
         ax, ay = arm_direction(self.body.angle)
         return x + self.d * ax, y + self.d * ay, self.z
 
+    @property
+    def halted(self) -> bool:
+        """True while the run-stop latch is engaged: the world applies (and reports) u = 0."""
+        return self.halt is not None and self.halt.is_set()
+
+    def commanded(self) -> np.ndarray:
+        """The control the world applies now: the last step's u, or zero while halted (read-only array)."""
+        return _STILL if self.halted else self._cmd
+
     def unicycle(self) -> tuple[float, float]:
-        """The (v, w) applied in the last substep."""
+        """The (v, w) applied in the last substep; (0, 0) while halted (the base is commanded still)."""
+        if self.halted and not self.accel_limit:
+            return 0.0, 0.0
         return self._v, self._w
 
     def wheel_speeds(self) -> tuple[float, float]:
-        return wheel_speeds(self._v, self._w, self.limits)
+        v, w = self.unicycle()
+        return wheel_speeds(v, w, self.limits)
 
     def entities(self) -> dict[str, dict]:
         return {name: e.as_dict() for name, e in self.entities_.items()}
