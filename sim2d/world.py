@@ -262,6 +262,7 @@ class World:
         halt = self.halt
         if halt is not None and halt.is_set():
             u = _STILL
+            self._hold_still()
         L = self.limits
         h = self._h
         vx, vy, om = float(u[0]), float(u[1]), float(u[2])
@@ -275,6 +276,7 @@ class World:
             if halt is not None and u is not _STILL and halt.is_set():  # engaged mid-step: still from here on
                 u = _STILL
                 vx = vy = om = vd = vz = vb = 0.0
+                self._hold_still()
             v, w = wheel_command(self.body.angle, vx, vy, om, L)
             if self.accel_limit:
                 lt, rt = v - w * half, v + w * half
@@ -294,6 +296,14 @@ class World:
         if self.held is not None:
             self._follow_tip(self.entities_[self.held])
         self._check_state()
+
+    def _hold_still(self) -> None:
+        """Zero the base's velocity before the next substep (pymunk moves a body by the velocity it has
+        before ``velocity_func`` runs). With ``accel_limit`` the wheels ramp down at the limit instead."""
+        if not self.accel_limit:
+            self._v = self._w = 0.0
+            self.body.velocity = (0.0, 0.0)
+            self.body.angular_velocity = 0.0
 
     def _gripper(self, beta0: float) -> None:
         L = self.limits
