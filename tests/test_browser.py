@@ -279,3 +279,26 @@ def test_no_longer_relevant_feedback_with_one_click_suggestion(unlocked, api):
     wait_until(lambda: "conjunction" in api.ok("state")["history"][-1]["kinds"], what="the suggestion applied")
     assert api.ok("state")["history"][-1]["text"].lstrip().startswith("&")
     api.ok("reset")
+
+
+def test_run_stop_button_is_obeyed_while_visers_thread_pool_is_busy(unlocked, console, api):
+    """viser runs plain callbacks on its thread pool, which slow clicks (Apply, Reset) can fill; the
+    RUN-STOP button's callback runs on viser's event loop instead, so it is obeyed with the pool full."""
+    import threading
+
+    page = unlocked[0]
+    pool = console.server._thread_executor
+    release = threading.Event()
+    for _ in range(getattr(pool, "_max_workers", 32)):
+        pool.submit(release.wait, 60)
+    try:
+        page.get_by_role("button", name="RUN-STOP").click()
+        wait_until(lambda: api.ok("state")["console"]["mode"] == "run-stopped", timeout=20, what="run-stopped")
+        assert not release.is_set()
+        assert "RUN-STOP" in api.ok("state")["console"]["run_stop_reason"]
+    finally:
+        release.set()
+    wait_text(page, "RUN-STOP ENGAGED")
+    assert api.ok("resume")["mode"] == "running"
+    api.ok("pause")
+    api.ok("reset")
