@@ -373,7 +373,8 @@ class ConsoleApp:
             reason = "operator pressed run-stop"
         reason = _req_str(reason, "reason", max_len=500)
         self.loop.run_stop(reason)
-        return self._mode()
+        # t read without the session lock (a float attribute): the simulated time at the engagement
+        return {"mode": self.loop.mode, "run_stop_reason": self.loop.run_stop_reason, "t": jsonable(self.session.t)}
 
     def op_step(self, n: Any = 1) -> dict:
         if isinstance(n, bool) or not isinstance(n, int):
