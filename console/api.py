@@ -32,6 +32,7 @@ from typing import Any
 
 from console.app import COORD_LIMIT
 from console.loop import MAX_STEP_N
+from console.telemetry import DETAIL_WHAT, PAGE_LIMIT, page, summarize
 from core.errors import RetaskError
 from core.parse import MAX_BYTES as MAX_SPEC_BYTES
 
@@ -60,12 +61,13 @@ TELEMETRY_HZ_RANGE = (1.0, 60.0)
 MAX_PUSH_HZ = 100.0
 """Telemetry is pushed on every new snapshot, but never faster than this."""
 
-READ_OPS = frozenset({"state", "subscribe", "unsubscribe", "ping"})
+READ_OPS = frozenset({"state", "detail", "subscribe", "unsubscribe", "ping"})
 MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop"})
 ALL_OPS = READ_OPS | MUTATING_OPS
 # allowed keys per op (besides id, op, token)
 OP_FIELDS: dict[str, frozenset[str]] = {
     "state": frozenset(),
+    "detail": frozenset({"what", "offset", "limit"}),
     "ping": frozenset(),
     "subscribe": frozenset({"rate_hz"}),
     "unsubscribe": frozenset(),
@@ -79,6 +81,7 @@ OP_FIELDS: dict[str, frozenset[str]] = {
     "run_stop": frozenset({"reason"}),
 }
 REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
+    "detail": ("what",),
     "event": ("name",),
     "modify": ("spec",),
     "move": ("entity", "x", "y"),
@@ -153,8 +156,15 @@ def _flag(*, nullable: bool) -> Any:
     return check
 
 
+def _choice(options: tuple[str, ...]) -> Any:
+    def check(v: Any) -> str | None:
+        return None if isinstance(v, str) and v in options else f"must be one of: {', '.join(options)}"
+    return check
+
+
 FIELD_RULES: dict[str, dict[str, Any]] = {
     "subscribe": {"rate_hz": _number(*TELEMETRY_HZ_RANGE)},
+    "detail": {"what": _choice(DETAIL_WHAT), "offset": _integer(0, 2**53 - 1), "limit": _integer(1, PAGE_LIMIT)},
     "event": {"name": _text(MAX_ID_CHARS), "value": _flag(nullable=True)},
     "modify": {"spec": _spec, "dry_run": _flag(nullable=False)},
     "move": {"entity": _text(MAX_ID_CHARS), "x": _number(-COORD_LIMIT, COORD_LIMIT, closed=False),
@@ -262,6 +272,7 @@ class ApiServer:
         self.total_connections = 0
         self._tel_cache: tuple[int, str] | None = None
         self.refused_log = _RefusedLog()
+        self._json_cache: tuple[int, dict] | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -450,7 +461,9 @@ class ApiServer:
         if op == "ping":
             return {"pong": True}
         if op == "state":
-            return c.op_state()
+            return summarize(c.op_state())
+        if op == "detail":
+            return self._detail(msg)
         if op == "subscribe":
             rate = msg.get("rate_hz", TELEMETRY_HZ_DEFAULT)  # checked by validate_fields
             old = state.get("sub")
@@ -483,19 +496,32 @@ class ApiServer:
             return c.op_run_stop(msg.get("reason"))
         raise ApiError("unknown_op", op)  # unreachable: ALL_OPS checked
 
-    def _telemetry_text(self, seq: int) -> str:
-        """Encode the latest snapshot once per loop version, shared by all subscribers."""
+    def _json_snapshot(self) -> dict:
+        """The latest snapshot as JSON values, converted once per loop version (telemetry and detail share it)."""
         from console.app import jsonable
 
+        version = self.console.loop.version
+        cached = self._json_cache
+        if cached is None or cached[0] != version:
+            cached = (version, jsonable(self.console.loop.snapshot()))
+            self._json_cache = cached
+        return cached[1]
+
+    def _telemetry_text(self, seq: int) -> str:
+        """Encode the latest snapshot's summary once per loop version, shared by all subscribers."""
         version = self.console.loop.version
         cached = self._tel_cache
         if cached is None or cached[0] != version:
             # "type" and "seq" come first so the placeholder replaced below is always this one
-            body = {"type": "telemetry", "seq": -1, **jsonable(self.console.loop.snapshot())}
+            body = {"type": "telemetry", "seq": -1, **summarize(self._json_snapshot())}
             text = dumps(body)
             cached = (version, text)
             self._tel_cache = cached
         return cached[1].replace('"seq":-1', f'"seq":{seq}', 1)
+
+    def _detail(self, msg: dict) -> dict:
+        """One page of a list the telemetry summary cut (docs/api.md, "detail")."""
+        return page(self._json_snapshot(), msg["what"], msg.get("offset", 0), msg.get("limit", 100))  # validated
 
     async def _stream(self, ws: Any, rate_hz: float) -> None:
         """Push each new snapshot as soon as it exists (at most MAX_PUSH_HZ), and at least every 1/rate_hz
