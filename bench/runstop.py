@@ -6,8 +6,9 @@ measuring client sends ``run_stop``, times the reply, waits until the telemetry 
 still (mode run-stopped, u = 0, base v = 0), then ``resume``s for the next trial. Loads:
 
 - ``idle``: nothing else (the robot drives to obj1 after a ``pick``);
-- ``mods``: 8 clients keep a modification in flight all the time, each made to cost ``--modify-ms`` of CPU
-  on the console (a stand-in for a slow Spot translation; the API's 4 workers are always busy);
+- ``mods``: 8 clients keep a modification in flight all the time, each held ``--modify-ms`` in the
+  Session's modify (a stand-in for a slow Spot translation, which runs in Spot's helper process: the
+  worker waits and the GIL is free); the API's 4 workers and the modification lock are always busy;
 - ``batch``: paused, another connection runs ``step`` n = 5000 and the run-stop is sent while it runs;
 - ``subs``: 200 subscribers at 60 Hz (a separate process reading every telemetry message);
 - ``slow``: every control step costs ``--step-ms`` of CPU (a spec whose step is slow).
@@ -74,7 +75,7 @@ def serve(port: int, step_ms: float, modify_ms: float) -> None:
         real_modify = Session.modify
 
         def slow_modify(self, *a, **kw):
-            _spin(modify_ms)
+            time.sleep(modify_ms / 1e3)  # waiting on the Spot helper process
             return real_modify(self, *a, **kw)
 
         Session.modify = slow_modify
@@ -307,6 +308,7 @@ def main(argv: list[str]) -> int:
         return 2
     modify_ms = float(_opt(argv, "--modify-ms", 2000))
     step_ms = float(_opt(argv, "--step-ms", 500))
+    load0 = os.getloadavg()[0]
     rows = [measure(ld, trials, modify_ms, step_ms) for ld in loads]
     figures: dict = {"rows": rows} if "--json" not in argv else {}
     for r in rows:
@@ -317,6 +319,9 @@ def main(argv: list[str]) -> int:
     figures["slow_step_ms"] = step_ms
     figures["slow_modify_ms"] = modify_ms
     figures["p99_target_ms"] = 100.0
+    figures["load_avg_1min_start"] = load0  # other work on the machine: latency here is mostly scheduling
+    figures["load_avg_1min_end"] = os.getloadavg()[0]
+    figures["cpus"] = os.cpu_count()
     emit(figures, argv, title="RUN-STOP acknowledgement (send to reply, wall ms); bench/runstop.py")
     return 0
 
