@@ -136,14 +136,25 @@ class ControlLoop:
         return self._latch.reason if self._latch.engaged else None
 
     def pause(self, wait_s: float | None = None) -> None:
-        """No new step starts. Waits for a step in progress (and its snapshot) at most ``wait_s`` (default
-        one control period) — a slow step is not waited for; it is published by the loop when it ends."""
+        """No new step starts. Waits at most ``wait_s`` (default one control period) for a step in progress
+        and the session lock, then publishes the paused state; a slow step is not waited for (the loop
+        publishes it when it ends)."""
         with self._cv:
             if self._mode == RUNNING:
                 self._mode = PAUSED
             self._cv.notify_all()
-        if self._step_lock.acquire(timeout=self.dt if wait_s is None else wait_s):
-            self._step_lock.release()
+        wait = self.dt if wait_s is None else wait_s
+        if self._step_lock.acquire(timeout=wait):
+            try:
+                lock = self.session.lock
+                if lock.acquire(timeout=wait):
+                    try:
+                        self.refresh()  # the Session's own view, with the last step in it
+                        return
+                    finally:
+                        lock.release()
+            finally:
+                self._step_lock.release()
         self._publish_mode()
 
     def resume(self) -> None:
