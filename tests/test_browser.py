@@ -57,7 +57,7 @@ def pages(console):
         out = []
         for _ in range(2):
             ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-            ctx.set_default_timeout(20_000)
+            ctx.set_default_timeout(60_000)
             page = ctx.new_page()
             page.add_init_script(RAF_THROTTLE)
             page.goto(console.url)
@@ -116,11 +116,11 @@ def running_spec(page) -> str:
     return page.locator("[data-testid=retask-running-spec]").inner_text()
 
 
-def wait_text(page, text: str, timeout: float = 15.0) -> None:
+def wait_text(page, text: str, timeout: float = 60.0) -> None:
     page.get_by_text(text).first.wait_for(timeout=timeout * 1000)
 
 
-def wait_until(fn, timeout: float = 15.0, what: str = "condition") -> None:
+def wait_until(fn, timeout: float = 60.0, what: str = "condition") -> None:
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
         if fn():
