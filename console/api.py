@@ -30,7 +30,7 @@ import threading
 import time
 from typing import Any
 
-from console.app import COORD_LIMIT
+from console.app import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from console.loop import MAX_STEP_N
 from console.telemetry import DETAIL_WHAT, PAGE_LIMIT, page, summarize
 from core.errors import RetaskError
@@ -62,7 +62,7 @@ MAX_PUSH_HZ = 100.0
 """Telemetry is pushed on every new snapshot, but never faster than this."""
 
 READ_OPS = frozenset({"state", "detail", "subscribe", "unsubscribe", "ping"})
-MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop"})
+MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop", "speed"})
 ALL_OPS = READ_OPS | MUTATING_OPS
 # allowed keys per op (besides id, op, token)
 OP_FIELDS: dict[str, frozenset[str]] = {
@@ -79,12 +79,14 @@ OP_FIELDS: dict[str, frozenset[str]] = {
     "step": frozenset({"n"}),
     "reset": frozenset(),
     "run_stop": frozenset({"reason"}),
+    "speed": frozenset({"percent"}),
 }
 REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
     "detail": ("what",),
     "event": ("name",),
     "modify": ("spec",),
     "move": ("entity", "x", "y"),
+    "speed": ("percent",),
 }
 
 
@@ -171,6 +173,7 @@ FIELD_RULES: dict[str, dict[str, Any]] = {
              "y": _number(-COORD_LIMIT, COORD_LIMIT, closed=False)},
     "step": {"n": _integer(1, MAX_STEP_N)},
     "run_stop": {"reason": _text(MAX_REASON_CHARS, nullable=True)},
+    "speed": {"percent": _number(SPEED_PERCENT_MIN, SPEED_PERCENT_MAX)},
 }
 """Per op, per field: a check returning None or what is wrong (the op's handlers check again)."""
 
@@ -482,6 +485,8 @@ class ApiServer:
             return await loop.run_in_executor(self._pool, c.op_event, msg["name"], msg.get("value"))
         if op == "modify":
             return await loop.run_in_executor(self._pool, c.op_modify, msg["spec"], msg.get("dry_run", False))
+        if op == "speed":
+            return await loop.run_in_executor(self._pool, c.op_speed, msg["percent"])
         if op == "move":
             return await loop.run_in_executor(self._pool, c.op_move, msg["entity"], msg["x"], msg["y"])
         if op == "step":

@@ -40,6 +40,9 @@ MAX_SPEC_CHARS = 64 * 1024
 MAX_NAME_CHARS = 128
 COORD_LIMIT = 1e4
 """|x|, |y| of a move must be below this many metres (the Session checks the arena itself)."""
+SPEED_PERCENT_MIN = 10
+SPEED_PERCENT_MAX = 100
+"""The operator's speed limit, in percent of the model's velocity bounds (base and joints)."""
 
 
 # ---------------------------------------------------------------------------------------------- JSON
@@ -355,6 +358,18 @@ class ConsoleApp:
         self.session.move(entity, fx, fy)
         self.loop.refresh()
         return {"entity": entity, "x": fx, "y": fy}
+
+    def op_speed(self, percent: Any) -> dict:
+        """Speed limit: the QP's velocity bounds (base and joints) scaled to ``percent`` % (10–100)."""
+        p = _req_num(percent, "percent", limit=1e6)
+        if not SPEED_PERCENT_MIN <= p <= SPEED_PERCENT_MAX:
+            raise RetaskError(
+                f"percent must be between {SPEED_PERCENT_MIN} and {SPEED_PERCENT_MAX}, got {p:g}", kind="bad_request"
+            )
+        scale = self.session.set_speed(p / 100.0)
+        log.info("speed limit %.0f %%", p)
+        self.loop.refresh()
+        return {"speed_percent": round(scale * 100.0, 6), "speed_scale": scale}
 
     def op_pause(self) -> dict:
         self.loop.pause()

@@ -35,6 +35,10 @@ NOMINAL_GAIN = 1.0
 SETTLE_S = 2.0
 
 
+MIN_SPEED_SCALE = 0.1
+"""The lowest speed limit an operator may set (10 % of the model's velocity bounds)."""
+
+
 @dataclass(frozen=True)
 class ExecutorOptions:
     """``translate_timeout_s``: Spot time per modification (all its new conjuncts together, in the helper
@@ -50,6 +54,9 @@ class ExecutorOptions:
     history_limit: int = 1000
     step_budget_ms: float | None = 25.0
     max_propositions: int = 256
+    speed_scale: float = 1.0
+    """Fraction (0.1–1] of the model's velocity bounds the QP may use: the operator's speed limit. It scales
+    u_min/u_max themselves, so the deadline predictions (time needed) slow down with the robot."""
 
 
 @dataclass(frozen=True)
@@ -207,13 +214,13 @@ class Executor:
         self.vocab = vocab
         self.model = model
         self.options = options or ExecutorOptions()
-        self.u_min = np.asarray(model.u_min, float)
-        self.u_max = np.asarray(model.u_max, float)
         self._w = control_weights(model)
         self._winv = 1.0 / self._w
-        self._qp = BarrierQP(self.u_min, self.u_max, self._w)
-        self._dry_qp = BarrierQP(self.u_min, self.u_max, self._w)  # dry-run steps only (see dry_copy)
+        u_min, u_max = np.asarray(model.u_min, float), np.asarray(model.u_max, float)
+        self._qp = BarrierQP(u_min, u_max, self._w)
+        self._dry_qp = BarrierQP(u_min, u_max, self._w)  # dry-run steps only (see dry_copy)
         self.dry_lock = threading.Lock()
+        self.set_speed_scale(self.options.speed_scale)
         G0 = np.asarray(model.input_matrix(np.zeros(len(vocab.state))))
         ix, iy = (vocab.state_index(n) for n in vocab.position)
         self._planar_cols = (int(np.argmax(np.abs(G0[ix]))), int(np.argmax(np.abs(G0[iy]))))
@@ -246,6 +253,19 @@ class Executor:
         self.last: StepResult | None = None
         # start Spot's helper process now, in the background, so the first modification does not pay for it
         threading.Thread(target=_warm_budget_worker, name="spot-helper-start", daemon=True).start()
+
+    def set_speed_scale(self, scale: float) -> None:
+        """Scale the velocity bounds (base and joints) the QP and the time-needed estimates use; the caller
+        holds the session lock, so a step sees either the old bounds or the new ones."""
+        scale = float(scale)
+        if not (math.isfinite(scale) and MIN_SPEED_SCALE <= scale <= 1.0):
+            raise RetaskError(f"speed scale must be between {MIN_SPEED_SCALE:g} and 1, got {scale!r}",
+                              kind="bad_request")
+        self.speed_scale = scale
+        self.u_min = np.asarray(self.model.u_min, float) * scale
+        self.u_max = np.asarray(self.model.u_max, float) * scale
+        for qp in (self._qp, self._dry_qp):
+            qp.u_min, qp.u_max = self.u_min, self.u_max
 
     # ------------------------------------------------------------ construction helpers
 

@@ -112,6 +112,11 @@ SCHEMAS: dict[str, dict] = {
         "type": "object",
         "properties": {"t": _NUM, "text": {"type": "string"}},
     },
+    "/speed": {
+        "title": "retask.SpeedLimit",
+        "type": "object",
+        "properties": {"t": _NUM, "speed_scale": _NUM},
+    },
 }
 
 

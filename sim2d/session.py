@@ -25,7 +25,7 @@ import re
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -362,6 +362,16 @@ class Session:
             self.moves.append(rec)
             self._log("/move", self.world.t, rec)
 
+    def set_speed(self, scale: float) -> float:
+        """The operator's speed limit: a fraction (0.1–1) of the velocity bounds the QP may use. Kept in the
+        session's options, so a reset keeps it (a lowered limit is a safety choice, not task state)."""
+        with self._lock:
+            self.executor.set_speed_scale(scale)  # validates
+            self.options = replace(self.options, speed_scale=self.executor.speed_scale)
+            rec = {"t": self.world.t, "speed_scale": self.options.speed_scale}
+            self._log("/speed", self.world.t, rec)
+            return self.options.speed_scale
+
     def reset(self) -> None:
         """Back to the scenario's start and the session's starting spec; events, history cleared."""
         with self._lock:
@@ -445,6 +455,7 @@ class Session:
                 "contacts": dict(w.contacts),
                 "world_events": [{"t": e.t, "text": e.text} for e in self.world_events[-20:]],
                 "stopped": self.stopped,
+                "speed_scale": self.options.speed_scale,
                 "log": self.log.status() if self.log is not None else None,
                 "run_stop": self.run_stop.reason if self.run_stop.engaged else None,
             }

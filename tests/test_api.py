@@ -124,6 +124,41 @@ def test_event_arms_the_pick_obligation(c):
     assert not rep["ok"] and "no_such_event" in rep["error"]["message"]
 
 
+def test_speed_limit_scales_the_velocity_bounds_the_qp_uses(c):
+    """At 30 % the commanded base/joint velocities stay within 30 % of the model's bounds and the robot
+    covers less ground in the same steps; the limit survives a reset; bad values are refused by field."""
+    from sim2d.stretch import CONTROL_NAMES, StretchModel
+
+    def drive() -> tuple[float, float]:
+        c.ok("reset")
+        c.ok("event", name="pick")
+        top = 0.0
+        for _ in range(8):
+            c.ok("step", n=5)
+            st = c.ok("state")
+            top = max(top, max(abs(st["u"][n]) / b for n, b in bounds.items() if b > 0))
+        return st["state"]["x"], top
+
+    bounds = dict(zip(CONTROL_NAMES, StretchModel().u_max, strict=True))
+    try:
+        x0 = c.ok("state")["state"]["x"]
+        x_full, top_full = drive()
+        assert c.ok("speed", percent=30) == {"speed_percent": 30.0, "speed_scale": 0.3}
+        x_slow, top_slow = drive()  # drive() resets: the limit is kept
+        assert c.ok("state")["speed_scale"] == 0.3
+        assert top_full > 0.5, top_full
+        assert top_slow <= 0.3 + 1e-6, top_slow
+        assert abs(x_slow - x0) < abs(x_full - x0), (x0, x_slow, x_full)
+        for bad in (5, 101, "fast", None, True, -3):
+            rep = c.call("speed", percent=bad)
+            assert not rep["ok"] and "percent" in rep["error"]["message"], (bad, rep)
+        assert not c.call("speed")["ok"]
+        assert c.ok("state")["speed_scale"] == 0.3
+    finally:
+        c.ok("speed", percent=100)
+        c.ok("reset")
+
+
 def test_move(c):
     c.ok("reset")
     e0 = c.ok("state")["entities"]["dep2"]

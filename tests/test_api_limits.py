@@ -13,7 +13,7 @@ import pytest
 from conftest import LAB, ROOT
 
 from console import api
-from console.app import COORD_LIMIT
+from console.app import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from console.loop import MAX_STEP_N
 from core.parse import MAX_BYTES
 
@@ -142,6 +142,8 @@ def test_docs_state_the_limits_the_code_enforces():
     assert int(m[1]) * 1024 == _num(m[2]) == MAX_BYTES
     m = re.match(r"(\d+) MiB \(error reply\); frames above (\d+) MiB close", rows["request size"])
     assert m and (int(m[1]) << 20, int(m[2]) << 20) == (api.MAX_MESSAGE_BYTES, api.MAX_FRAME_BYTES)
+    m = re.fullmatch(r"(\d+) – (\d+)", rows["`speed` percent"])
+    assert m and (int(m[1]), int(m[2])) == (SPEED_PERCENT_MIN, SPEED_PERCENT_MAX)
     m = re.fullmatch(r"1 – (\d+) per request", rows["`step` n"])
     assert m and int(m[1]) == MAX_STEP_N
     m = re.search(r"\\\|y\\\| < ([\d ,]+) m", rows["`move` coordinates"])
