@@ -236,6 +236,8 @@ class ConsoleApp:
             self.api.stop()
         if self._render_thread is not None:
             self._render_thread.join(5)
+        if self.gui is not None:
+            self.gui.close()
         if self.server is not None:
             self.server.stop()
         self._started = False

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from console.actions import DONE, FAILED, QUEUED, REFUSED, Ack, ActionQueue
+from console.app import SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from console.loop import time_slack
 from core.errors import RetaskError
 
@@ -30,6 +32,62 @@ MAX_PLOT_SERIES = 4
 TIGHT_SLACK_S = 5.0
 """Time slack (s) below which an obligation is reported as tight (yellow)."""
 SPEC_LABEL = "Spec"
+T_FMT = "{:.2f}"
+"""Simulated time to the control step's resolution (dt = 0.05 s; see t_format for other steps)."""
+SHOWN_ACKS = 4
+
+
+def t_format(dt: float | None) -> str:
+    """A format for t with as many decimals as the control step has (0.05 s -> 2, 0.001 s -> 3)."""
+    if not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        return T_FMT
+    return "{:." + str(max(1, min(4, math.ceil(-math.log10(dt) - 1e-9)))) + "f}"
+
+
+def _mode_text(r: dict) -> str:
+    return f"{r.get('mode')} at t = {_num(r.get('t'), T_FMT)} s"
+
+
+def _step_text(r: dict) -> str:
+    return f"now t = {_num(r.get('t'), T_FMT)} s"
+
+
+_ACK_COLOURS = {QUEUED: "#616161", DONE: "#2e7d32", REFUSED: "#c62828", FAILED: "#c62828"}
+
+
+def _acks_html(acks: list[Ack]) -> str:
+    """The last few clicks with what became of each (newest first): nothing an operator does goes unanswered."""
+    rows = [
+        f"<div data-testid='retask-ack' data-status='{a.status}' data-seq='{a.seq}' style='margin:1px 0'>"
+        f"<span style='color:{_ACK_COLOURS.get(a.status, '#616161')};font-weight:bold'>#{a.seq} "
+        f"{html.escape(a.label)}: {html.escape(a.status)}</span>"
+        + (f" — {html.escape(a.detail)}" if a.detail else "")
+        + "</div>"
+        for a in acks
+    ]
+    body = "".join(rows) or "<div style='color:#777'>Your clicks and what became of them show here.</div>"
+    return f"<div data-testid='retask-acks' style='font-size:0.8em;font-family:sans-serif;padding:0 4px'>{body}</div>"
+
+
+def _pin_html(stop_uuid: str) -> str:
+    """CSS that pins the RUN-STOP button on screen (over the scene's top-left corner, outside the scrolling
+    panel) and a key binding: Esc anywhere, Space outside text boxes. viser renders this HTML with
+    innerHTML, so the binding is installed by an image's onerror handler (a ``<script>`` would not run)."""
+    sel = f"button[id='{stop_uuid}']"
+    css = (
+        f"<style>div:has(> {sel}){{position:fixed;top:10px;left:10px;z-index:1000;width:230px;"
+        "padding:0!important;margin:0!important}"
+        f"{sel}{{height:52px;font-size:18px;box-shadow:0 2px 8px rgba(0,0,0,.35)}}</style>"
+    )
+    js = (
+        "if(!window.__retaskStopKey){window.__retaskStopKey=1;"
+        "var typing=function(t){var n=(t&&t.tagName)||'';return n=='INPUT'||n=='TEXTAREA'||(t&&t.isContentEditable);};"
+        "document.addEventListener('keydown',function(e){"
+        "if(e.key=='Escape'||(e.key==' '&&!typing(e.target))){e.preventDefault();"
+        f"var b=document.getElementById('{stop_uuid}');if(b&&!e.repeat){{b.click();}}}}}},true);"
+        "document.addEventListener('keyup',function(e){if(e.key==' '&&!typing(e.target)){e.preventDefault();}},true);}"
+    )
+    return css + f"<img alt='' src='data:,' style='display:none' onerror=\"{js}\">"
 
 
 def _md_code(text: str) -> str:
@@ -170,6 +228,7 @@ class ConsoleGui:
         self._lock = threading.Lock()
         self._suggestion: str | None = None
         self._top_fix: str | None = None
+        self.actions = ActionQueue(on_change=self._show_acks)
         server.gui.configure_theme(
             control_layout="fixed",
             control_width="large",
@@ -241,26 +300,44 @@ class ConsoleGui:
     def _build(self) -> None:
         g = self.gui
         self.banner = g.add_html(_banner("grey", "Starting…"))
+        # pinned: fixed on screen over the scene's top-left corner, never scrolled away (see _pin_html)
+        self.b_stop = g.add_button(
+            "RUN-STOP  (Esc)", color="red", hint="stop the robot now (keys: Esc, or Space outside text boxes)"
+        )
+        self.b_stop.on_click(self._on_run_stop)
+        self.pin_html = g.add_html(_pin_html(self.b_stop._impl.uuid))
+        self.acks_html = g.add_html(_acks_html([]))
         self.fix_button = g.add_button(
             "Apply suggested fix",
             color="orange",
             visible=False,
             hint="apply the fix proposed for the warning above",
         )
-        self.fix_button.on_click(lambda ev: self._apply_text(ev, self._top_fix, "Suggested fix"))
+        self.fix_button.on_click(self._queued("Suggested fix", lambda ev: self._apply_text(ev, self._top_fix, "Fix")))
 
         with g.add_folder("Robot"):
             self.status = g.add_markdown("")
             self.b_pause = g.add_button("Pause", icon=None)
             self.b_resume = g.add_button("Resume", color="green")
             self.b_step = g.add_button("Step 1", hint="advance one control step (only while paused)")
-            self.b_reset = g.add_button("Reset", hint="back to the scenario start and spec; leaves it paused")
-            self.b_stop = g.add_button("RUN-STOP", color="red", hint="stop the robot now; Resume releases it")
-        self.b_pause.on_click(lambda ev: self._run(ev, "Pause", self.app.op_pause))
-        self.b_resume.on_click(lambda ev: self._run(ev, "Resume", self.app.op_resume))
-        self.b_step.on_click(lambda ev: self._run(ev, "Step", self.app.op_step, 1))
-        self.b_reset.on_click(self._on_reset)
-        self.b_stop.on_click(self._on_run_stop)
+            self.b_reset = g.add_button("Reset…", hint="back to the scenario start and spec (asks first)")
+            self.speed = g.add_slider(
+                "Speed limit [%]",
+                min=SPEED_PERCENT_MIN,
+                max=SPEED_PERCENT_MAX,
+                step=5,
+                initial_value=SPEED_PERCENT_MAX,
+                hint="share of the base and joint velocity bounds the controller may use",
+            )
+        self.b_pause.on_click(self._on_pause)
+        self.b_resume.on_click(self._queued("Resume", lambda ev: _mode_text(self.app.op_resume())))
+        self.b_step.on_click(self._queued("Step 1", lambda ev: _step_text(self.app.op_step(1))))
+        self.b_reset.on_click(self._on_reset_click)
+        self.speed.on_update(self._on_speed)
+
+        self.entities_folder = g.add_folder("Entities")
+        self._entity_inputs: dict[str, Any] = {}
+        self._entity_sent: dict[str, tuple[float, float]] = {}
 
         self.events_folder = g.add_folder("Events")
         with self.events_folder:
@@ -280,10 +357,12 @@ class ConsoleGui:
             self.b_load = g.add_button("Load running spec", hint="copy the running spec into the editor")
             self.result_md = g.add_markdown("")
             self.b_suggest = g.add_button("Apply suggestion", color="orange", visible=False)
-        self.b_validate.on_click(lambda ev: self._modify(ev, True))
-        self.b_apply.on_click(lambda ev: self._modify(ev, False))
+        self.b_validate.on_click(self._queued("Validate", lambda ev: self._modify(ev, True)))
+        self.b_apply.on_click(self._queued("Apply", lambda ev: self._modify(ev, False)))
         self.b_load.on_click(self._on_load)
-        self.b_suggest.on_click(lambda ev: self._apply_text(ev, self._suggestion, "Suggestion"))
+        self.b_suggest.on_click(
+            self._queued("Apply suggestion", lambda ev: self._apply_text(ev, self._suggestion, "Suggestion"))
+        )
 
         self.warn_folder = g.add_folder("Warnings")
         with self.warn_folder:
@@ -321,30 +400,122 @@ class ConsoleGui:
 
     # ------------------------------------------------------------------ callbacks
 
-    async def _on_run_stop(self, ev: Any) -> None:
-        """A coroutine, so viser runs it on its event loop, not its thread pool: clicks waiting in that pool
-        (slow Applies) must not delay RUN-STOP. ``op_run_stop`` never blocks."""
-        self._run(ev, "Run-stop", self.app.op_run_stop, "operator pressed RUN-STOP in the console")
+    def _queued(self, label: str, fn: Any) -> Any:
+        """A viser callback that queues ``fn(ev)`` (its return value is the acknowledgement's text).
 
-    def _on_reset(self, ev: Any) -> None:
-        if self._run(ev, "Reset", self.app.op_reset) is not None:
-            self.result_md.content = ""
-            self.b_suggest.visible = False
-            self._notify(ev, "Reset", "Back to the start; paused. Press Resume to run.", "blue")
+        A coroutine, so viser runs it on its event loop in message order: the queue order is the click
+        order. A locked browser's click is refused at the door (and acknowledged as such)."""
+
+        async def cb(ev: Any) -> None:
+            self._submit(ev, label, lambda: fn(ev))
+
+        return cb
+
+    def _submit(self, ev: Any, label: str, fn: Any) -> None:
+        cid = getattr(ev, "client_id", None)
+        if not self._allowed(ev):
+            self.actions.record(label, REFUSED, "locked: enter the operator token first", cid)
+            return
+        self.actions.submit(label, fn, cid)
+
+    async def _on_run_stop(self, ev: Any) -> None:
+        """Never queued (a safety path waits for nothing): engaged here, on viser's event loop."""
+        r = self._run(ev, "Run-stop", self.app.op_run_stop, "operator pressed RUN-STOP in the console")
+        if r is not None:
+            self.actions.record("RUN-STOP", DONE, f"engaged at t = {_num(r.get('t'), T_FMT)} s",
+                                getattr(ev, "client_id", None))
+        self.update(self.app.loop.snapshot())
+
+    async def _on_pause(self, ev: Any) -> None:
+        """Not queued either: pausing must not wait behind a Validate."""
+        r = self._run(ev, "Pause", self.app.op_pause)
+        if r is not None:
+            self.actions.record("Pause", DONE, _mode_text(r), getattr(ev, "client_id", None))
+
+    async def _on_reset_click(self, ev: Any) -> None:
+        """Reset asks first, in a dialog shown only to the browser that clicked."""
+        client = getattr(ev, "client", None)
+        if client is None or not self._allowed(ev):
+            return
+        modal = client.gui.add_modal("Reset the run?")
+        with modal:
+            client.gui.add_markdown(
+                "Back to the scenario's start and its starting spec: the robot, the entities, every "
+                "modification and event so far are discarded. A RUN-STOP stays engaged."
+            )
+            yes = client.gui.add_button("Reset now", color="red")
+            no = client.gui.add_button("Cancel")
+
+        async def confirm(e: Any) -> None:
+            modal.close()
+            self._submit(e, "Reset", lambda: self._do_reset(e))
+
+        async def cancel(e: Any) -> None:
+            modal.close()
+            self.actions.record("Reset", REFUSED, "cancelled", getattr(e, "client_id", None))
+
+        yes.on_click(confirm)
+        no.on_click(cancel)
+
+    def _do_reset(self, ev: Any) -> str:
+        r = self.app.op_reset()
+        self.result_md.content = ""
+        self.b_suggest.visible = False
+        if r.get("mode") == "run-stopped":
+            return "back to the start; RUN-STOP is still engaged (Resume releases it)"
+        return "back to the start; paused (Resume to run)"
+
+    async def _on_speed(self, ev: Any) -> None:
+        pct = float(self.speed.value)
+        self._submit(ev, f"Speed limit {pct:.0f} %", lambda: self._do_speed(pct))
+
+    def _do_speed(self, pct: float) -> str:
+        r = self.app.op_speed(pct)
+        return f"the controller may use {r['speed_percent']:.0f} % of the velocity bounds"
+
+    def _do_event(self, name: str) -> str:
+        """Send a one-step pulse, and say when it will take effect (or why it cannot)."""
+        stopped = getattr(self.app.session, "stopped", None)
+        if stopped:
+            raise RetaskError(f"not applied: the simulator run-stopped ({stopped}); Reset first", kind="state")
+        r = self.app.op_event(name)
+        mode = self.app.loop.mode
+        at = f"sent at t = {_num(r.get('t'), T_FMT)} s"
+        if mode == "run-stopped":
+            return f"{at}; held: true at the first step after the RUN-STOP is released"
+        if mode == "paused":
+            return f"{at}; paused: true at the next step (Resume or Step 1)"
+        return f"{at}; true for the next control step"
+
+    def _on_entity_xy(self, name: str, handle: Any) -> Any:
+        async def cb(ev: Any) -> None:
+            x, y = (float(v) for v in handle.value)
+            self._submit(ev, f"Move {name}", lambda: self._do_move(name, x, y))
+
+        return cb
+
+    def _do_move(self, name: str, x: float, y: float) -> str:
+        try:
+            self.app.op_move(name, x, y)
+        finally:  # refused (a wall, the arena): the field shows where the entity really is again
+            self._entity_sent.pop(name, None)
+        return f"to ({x:.2f}, {y:.2f}) m"
 
     def _on_load(self, ev: Any) -> None:
         snap = self.app.loop.snapshot()
         self.editor.value = str(snap.get("spec") or "")
 
-    def _modify(self, ev: Any, dry_run: bool) -> None:
-        self._apply_text(ev, self.editor.value, "Validate" if dry_run else "Apply", dry_run=dry_run)
+    def _modify(self, ev: Any, dry_run: bool) -> str:
+        return self._apply_text(ev, self.editor.value, "Validate" if dry_run else "Apply", dry_run=dry_run)
 
-    def _apply_text(self, ev: Any, text: str | None, what: str, dry_run: bool = False) -> None:
+    def _apply_text(self, ev: Any, text: str | None, what: str, dry_run: bool = False) -> str:
+        """Validate or apply (on the action queue's thread); the result shows in the panel, the short form
+        is the acknowledgement. A refusal is re-raised so the acknowledgement says refused."""
         if not self._allowed(ev):
-            return
+            raise RetaskError("locked: enter the operator token first", kind="unauthorized")
         if not text or not text.strip():
             self.result_md.content = "**Nothing to do:** type a new spec, or `& …` / `| …`, in the box above."
-            return
+            raise RetaskError("nothing to do: the editor is empty", kind="bad_request")
         busy = [self.b_validate, self.b_apply, self.b_suggest, self.fix_button]
         self.result_md.content = "_Validating…_" if dry_run else "_Applying…_"
         for b in busy:
@@ -356,11 +527,11 @@ class ConsoleGui:
 
             self.result_md.content = format_error(error_dict(e), text)
             self.b_suggest.visible = False
-            return
+            raise
         except Exception as e:
             log.exception("gui: modify failed")
             self.result_md.content = f"**Internal error:** {_md_inline(f'{type(e).__name__}: {e}')}"
-            return
+            raise
         finally:
             for b in busy:
                 b.disabled = False
@@ -372,13 +543,17 @@ class ConsoleGui:
             self.b_suggest.label = (
                 "Apply suggestion (add via conjunction)" if sugg.lstrip().startswith("&") else "Apply suggestion"
             )
-        if not dry_run:
-            self._notify(ev, what, f"applied ({', '.join(res.get('kinds') or [])})", "green")
         self.update(self.app.loop.snapshot())
+        kinds = ", ".join(res.get("kinds") or []) or "no change"
+        return f"valid ({kinds}); nothing changed yet" if dry_run else f"applied ({kinds})"
 
-    def _on_event(self, ev: Any, name: str) -> None:
-        if self._run(ev, f"Event {name}", self.app.op_event, name) is not None:
-            self._notify(ev, "Event sent", f"{name} at t = {_num(self.app.loop.snapshot().get('t'))} s", "blue")
+    def _show_acks(self) -> None:
+        acks_html = getattr(self, "acks_html", None)
+        if acks_html is not None:
+            acks_html.content = _acks_html(self.actions.recent(SHOWN_ACKS))
+
+    def close(self) -> None:
+        self.actions.close()
 
     # ------------------------------------------------------------------ periodic update
 
@@ -405,7 +580,7 @@ class ConsoleGui:
         p99_ms = sms.get("p99", con.get("step_ms_max"))
         hz = 1 / con["dt"] if con.get("dt") else None
         self.status.content = (
-            f"**t = {_num(snap.get('t'))} s** · **{mode}** · control step {_num(last_ms)} ms "
+            f"**t = {_num(snap.get('t'), t_format(con.get('dt')))} s** · **{mode}** · control step {_num(last_ms)} ms "
             f"(median {_num(med_ms)}, p99 {_num(p99_ms)} ms) · "
             f"{_num(rate, '{:.0f}')} of {_num(hz, '{:.0f}')} steps/s"
             + (f" · {con.get('overruns')} overruns" if con.get("overruns") else "")
@@ -418,6 +593,10 @@ class ConsoleGui:
                 self.editor.value = spec
             self._last_spec = spec
         self._update_events(snap)
+        self._update_entities(snap)
+        sp = snap.get("speed_scale")
+        if isinstance(sp, (int, float)) and abs(float(self.speed.value) - sp * 100.0) > 1e-6:
+            self.speed.value = round(sp * 100.0)  # another browser, the API, or a reset changed it
         self._update_warnings(warnings)
         self._update_props(snap, active)
         self._update_automata(snap, con)
@@ -458,7 +637,9 @@ class ConsoleGui:
             html_ = _banner("yellow", f"Note: {top.get('text')}", "nothing is failing now")
             fix = top.get("suggestion")
         elif mode == "paused":
-            html_ = _banner("grey", f"Paused at t = {_num(snap.get('t'))} s", "Press Resume to run.")
+            html_ = _banner(
+                "grey", f"Paused at t = {_num(snap.get('t'), t_format(con.get('dt')))} s", "Press Resume to run."
+            )
         elif active:
             timed = [(time_slack(p), p) for p in active if time_slack(p) is not None]
             n = f"{len(active)} active obligation{'s' * (len(active) != 1)}"
@@ -480,9 +661,40 @@ class ConsoleGui:
                 "Running — no active obligation",
                 f"waiting for an event{(': ' + evs) if evs else ''}",
             )
-        self.banner.content = html_
+        stop = "ENGAGED — Resume releases it" if mode == "run-stopped" else "off — Esc or Space stops the robot"
+        foot = (
+            "<div data-testid='retask-runstop-state' style='font-size:0.8em;margin-top:4px'>"
+            f"RUN-STOP: <b>{stop}</b></div>"
+        )
+        self.banner.content = html_[: -len("</div>")] + foot + "</div>"  # inside the banner's own box
         self._top_fix = fix
         self.fix_button.visible = fix is not None
+
+    def _update_entities(self, snap: dict) -> None:
+        """x/y fields per movable entity (beside the scene's drag handles); they follow the world unless a
+        move typed in one is still on its way."""
+        ents = snap.get("entities")
+        if not isinstance(ents, dict):
+            return
+        for name, e in ents.items():
+            if not isinstance(e, dict) or name == "robot" or not e.get("movable", True):
+                continue
+            try:
+                xy = (round(float(e["x"]), 3), round(float(e["y"]), 3))
+            except (KeyError, TypeError, ValueError):
+                continue
+            h = self._entity_inputs.get(name)
+            if h is None:
+                with self.entities_folder:
+                    h = self.gui.add_vector2(
+                        f"{name} x, y [m]", initial_value=xy, step=0.05, hint=f"type where {name} should be"
+                    )
+                h.on_update(self._on_entity_xy(name, h))
+                self._entity_inputs[name] = h
+                self._entity_sent[name] = xy
+            elif self._entity_sent.get(name) != xy:
+                h.value = xy
+                self._entity_sent[name] = xy
 
     def _update_events(self, snap: dict) -> None:
         events = event_names(snap)
@@ -494,7 +706,7 @@ class ConsoleGui:
         with self.events_folder:
             for name in events:
                 b = self.gui.add_button(name, color="violet", hint=f"send event '{name}' now")
-                b.on_click(lambda ev, name=name: self._on_event(ev, name))
+                b.on_click(self._queued(f"event {name}", lambda ev, name=name: self._do_event(name)))
                 self._event_buttons.append(b)
         self.events_help.content = (
             "Click to send an event to the running task (true for one step)."
@@ -530,7 +742,7 @@ class ConsoleGui:
                 b = self.gui.add_button(
                     f"Fix {kind}: {what}", color="orange", hint="applies the suggested modification"
                 )
-                b.on_click(lambda ev, s=sugg: self._apply_text(ev, s, "Fix"))
+                b.on_click(self._queued(f"Fix {kind}", lambda ev, s=sugg: self._apply_text(ev, s, "Fix")))
                 self._warn_buttons.append(b)
         self._warn_key = key
 

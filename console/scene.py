@@ -45,6 +45,8 @@ ENTITY_COLOURS = {
     "cone": [(250, 120, 20)],
 }
 CIRCLE_SEGMENTS = 72
+HANDLE_MIN_SCALE = 0.6
+"""Smallest drag handle (m): the old 0.35 m arrows were hard to grab beside a 0.1 m object."""
 STRETCH_URDF = "SE3/stretch_description_SE3_eoa_wrist_dw3_tool_sg3.urdf"
 
 
@@ -59,6 +61,11 @@ def slack_colour(slack: float | None, robustness: float | None) -> tuple[int, in
     if robustness is not None and math.isfinite(robustness):
         return GREEN if robustness >= 0 else RED
     return GREY
+
+
+def drag_readout(name: str, x: float, y: float) -> str:
+    """The label an entity carries while it is dragged: where it would go, in the arena's metres."""
+    return f"{name} ({x:.2f}, {y:.2f}) m"
 
 
 def yaw_wxyz(yaw: float) -> tuple[float, float, float, float]:
@@ -476,7 +483,7 @@ class SceneView:
         base = f"/entities/{name}"
         ctrl = s.add_transform_controls(
             base,
-            scale=max(0.35, 2.5 * r),
+            scale=max(HANDLE_MIN_SCALE, 3.5 * r),  # big enough to grab on a laptop screen
             active_axes=(True, True, False),
             disable_rotations=True,
             disable_sliders=False,
@@ -534,10 +541,13 @@ class SceneView:
         ent["drag_until"] = time.monotonic() + 1.0
         phase = getattr(event, "phase", "update")
         now = time.monotonic()
+        x, y = float(event.target.position[0]), float(event.target.position[1])
+        label = ent.get("label")
+        if label is not None:  # the coordinates under the handle while it moves; the plain name after
+            label.text = name if phase == "end" else drag_readout(name, x, y)
         if phase != "end" and now - ent["last_sent"] < 0.1:  # at most 10 moves a second while dragging
             return
         ent["last_sent"] = now
-        x, y = float(event.target.position[0]), float(event.target.position[1])
         if self.on_move is not None:
             self.on_move(name, x, y, getattr(event, "client", None))
         if phase == "end":

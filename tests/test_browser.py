@@ -160,7 +160,7 @@ def test_page_loads_with_scene_status_and_spec(pages, api):
     assert page.locator("[data-testid=retask-banner]").first.is_visible()
     assert page.get_by_role("button", name="Validate").is_visible()
     assert page.get_by_role("button", name="RUN-STOP").is_visible()
-    wait_text(page, "Paused at t = 0.0 s")
+    wait_text(page, "Paused at t = 0.00 s")  # t to the control step (0.05 s)
 
 
 def test_timing_modification_validate_then_apply_seen_by_both_pages(unlocked, api):

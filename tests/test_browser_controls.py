@@ -1,0 +1,194 @@
+"""The operator's controls in a real headless browser (issue 14 §4): clicks applied in order and
+acknowledged, RUN-STOP pinned and on a key, Reset that asks first, the speed limit, entity x/y fields.
+
+One console (no token, paused) and one page for the module, as in test_browser.py (software WebGL is slow:
+requestAnimationFrame throttled). Every wait is on a condition with a generous deadline.
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+from conftest import ARTIFACTS, LAB, ApiClient
+from test_browser import CHROMIUM_ARGS, RAF_THROTTLE, wait_ready, wait_until
+
+pytestmark = pytest.mark.browser
+
+WAIT = 45.0
+
+
+@pytest.fixture(scope="module")
+def console(make_console_module):
+    if shutil.which("chromium") is None:
+        pytest.skip("chromium is not installed (make browser)")
+    return make_console_module(LAB, paused=True, urdf=False)
+
+
+@pytest.fixture(scope="module")
+def api(console):
+    c = ApiClient(console.api_url)
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def page(console):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
+        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+        ctx.set_default_timeout(30_000)
+        pg = ctx.new_page()
+        pg.add_init_script(RAF_THROTTLE)
+        pg.goto(console.url)
+        try:
+            wait_ready(pg)
+        except Exception:
+            ARTIFACTS.mkdir(parents=True, exist_ok=True)
+            pg.screenshot(path=str(ARTIFACTS / "controls-setup.png"), full_page=True)
+            raise
+        yield pg
+        browser.close()
+
+
+@pytest.fixture(autouse=True)
+def _screenshot_on_failure(request):
+    yield
+    rep = getattr(request.node, "rep_call", None)
+    if rep is not None and rep.failed and "page" in request.fixturenames:
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        try:
+            request.getfixturevalue("page").screenshot(path=str(ARTIFACTS / f"{request.node.name}.png"))
+        except Exception:
+            pass
+
+
+def ack(page, label: str) -> dict | None:
+    """The newest acknowledgement in the page whose label starts with ``label``: {seq, status, text}."""
+    rows = page.locator("[data-testid=retask-ack]")
+    for i in range(rows.count()):
+        r = rows.nth(i)
+        text = r.inner_text()
+        if text.split(": ", 1)[0].split(" ", 1)[-1].startswith(label):
+            return {"seq": int(r.get_attribute("data-seq")), "status": r.get_attribute("data-status"), "text": text}
+    return None
+
+
+def wait_ack(page, label: str, after: int, status: str = "done") -> dict:
+    """Wait until an acknowledgement newer than ``after`` for ``label`` reaches ``status``."""
+    found: dict = {}
+
+    def check() -> bool:
+        a = ack(page, label)
+        if a is not None and a["seq"] > after and a["status"] == status:
+            found.update(a)
+            return True
+        return False
+
+    wait_until(check, WAIT, f"acknowledgement of {label} ({status})")
+    return found
+
+
+def last_seq(page) -> int:
+    rows = page.locator("[data-testid=retask-ack]")
+    return max((int(rows.nth(i).get_attribute("data-seq")) for i in range(rows.count())), default=0)
+
+
+def banner_runstop(page) -> str:
+    return page.locator("[data-testid=retask-runstop-state]").first.inner_text()
+
+
+def test_an_event_clicked_right_after_resume_is_applied_in_order_and_acknowledged(page, api):
+    """The field report: an event clicked right after Resume was dropped in 2 of 3 tries. Three tries here,
+    each click straight after the other: the event arms its obligation every time, and the page answers
+    each click in click order (Resume first, then the event, with when it took effect)."""
+    for _ in range(3):
+        api.ok("reset")
+        wait_until(lambda: "Paused at t = 0.00 s" in page.locator("[data-testid=retask-banner]").first.inner_text(),
+                   WAIT, "the page showing the reset")
+        before = last_seq(page)
+        page.get_by_role("button", name="Resume", exact=True).click()
+        page.get_by_role("button", name="pick", exact=True).click()
+        resumed = wait_ack(page, "Resume", before)
+        sent = wait_ack(page, "event pick", before)
+        assert resumed["seq"] < sent["seq"], (resumed, sent)  # answered in the order clicked
+        assert "running at t =" in resumed["text"] and "sent at t =" in sent["text"], (resumed, sent)
+        wait_until(
+            lambda: any("d_obj < 1" in p["text"] and p["armed_at"] is not None for p in api.ok("state")["props"]),
+            WAIT,
+            "pick armed its obligation",
+        )
+        api.ok("pause")
+    api.ok("reset")
+
+
+def test_run_stop_is_pinned_bound_to_escape_and_reset_asks_first(page, api):
+    api.ok("reset")
+    stop = page.get_by_role("button", name="RUN-STOP")
+    box0 = stop.bounding_box()
+    # scroll the control panel to its end: the pinned button does not move
+    page.get_by_text("History").last.scroll_into_view_if_needed()
+    assert stop.bounding_box() == box0 and box0["y"] < 100, (box0, stop.bounding_box())
+    wait_until(lambda: "off" in banner_runstop(page), WAIT, "the banner's RUN-STOP state (off)")
+    page.mouse.click(box0["x"] + 400, box0["y"] + 300)  # focus the scene, not a text box
+    page.keyboard.press("Escape")
+    wait_until(lambda: api.ok("state")["console"]["mode"] == "run-stopped", WAIT, "Esc engaged RUN-STOP")
+    wait_until(lambda: "ENGAGED" in banner_runstop(page), WAIT, "the banner's RUN-STOP state (engaged)")
+    assert "RUN-STOP ENGAGED" in page.locator("[data-testid=retask-banner]").first.inner_text()
+    # Reset asks first; Cancel changes nothing
+    api.ok("resume")
+    api.ok("pause")
+    api.ok("event", name="pick")
+    api.ok("step", n=10)
+    t_before = api.ok("state")["t"]
+    api.ok("run_stop")
+    page.get_by_role("button", name="Reset…").click()
+    page.get_by_text("Reset the run?").wait_for(timeout=WAIT * 1000)
+    before = last_seq(page)
+    page.get_by_role("button", name="Cancel").click()
+    wait_ack(page, "Reset", before, status="refused")
+    assert api.ok("state")["t"] == t_before
+    # confirmed while run-stopped: back to t = 0 and the banner still (truly) says RUN-STOP
+    page.get_by_role("button", name="Reset…").click()
+    before = last_seq(page)
+    page.get_by_role("button", name="Reset now").click()
+    done = wait_ack(page, "Reset", before)
+    assert "RUN-STOP is still engaged" in done["text"], done
+    st = api.ok("state")
+    assert st["t"] == 0.0 and st["console"]["mode"] == "run-stopped", st["console"]
+    wait_until(lambda: "ENGAGED" in banner_runstop(page), WAIT, "banner after reset")
+    assert "RUN-STOP ENGAGED" in page.locator("[data-testid=retask-banner]").first.inner_text()
+    api.ok("resume")
+    api.ok("pause")
+    api.ok("reset")
+
+
+def test_speed_limit_slider_and_entity_fields(page, api):
+    api.ok("reset")
+    slider = page.locator("div.mantine-Flex-root:has(label:text-is('Speed limit [%]')) [role=slider]").first
+    before = last_seq(page)
+    slider.focus()
+    page.keyboard.press("Home")  # keyboard: to the minimum, 10 %
+    wait_ack(page, "Speed limit 10", before)
+    wait_until(lambda: api.ok("state")["speed_scale"] == 0.1, WAIT, "speed 10 % in the session")
+    # an entity's numeric fields: type x, Enter
+    e0 = api.ok("state")["entities"]["dep2"]
+    x_box = page.locator("div.mantine-Flex-root:has(label:text-is('dep2 x, y [m]')) input").first
+    new_x = round(e0["x"] - 0.5, 2)
+    before = last_seq(page)
+    x_box.fill(str(new_x))
+    x_box.press("Enter")
+    wait_ack(page, "Move dep2", before)
+    wait_until(lambda: abs(api.ok("state")["entities"]["dep2"]["x"] - new_x) < 1e-6, WAIT, "dep2 moved")
+    assert api.ok("state")["entities"]["dep2"]["y"] == pytest.approx(e0["y"], abs=1e-3)
+    # a move the world refuses (outside the arena) is acknowledged as refused, and the field goes back
+    before = last_seq(page)
+    x_box.fill("-5")
+    x_box.press("Enter")
+    refused = wait_ack(page, "Move dep2", before, status="refused")
+    assert "dep2" in refused["text"].split(": refused", 1)[1], refused  # the world says why
+    wait_until(lambda: abs(float(x_box.input_value()) - new_x) < 1e-3, WAIT, "the field shows dep2 again")
+    api.ok("speed", percent=100)
+    api.ok("reset")
