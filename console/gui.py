@@ -71,13 +71,13 @@ def _acks_html(acks: list[Ack]) -> str:
 
 def _pin_html(stop_uuid: str) -> str:
     """CSS that pins the RUN-STOP button on screen (over the scene's top-left corner, outside the scrolling
-    panel) and a key binding: Esc anywhere, Space outside text boxes. viser renders this HTML with
+    panel, bottom-left: viser's notifications take the top-left) and a key binding: Esc anywhere, Space outside text boxes. viser renders this HTML with
     innerHTML, so the binding is installed by an image's onerror handler (a ``<script>`` would not run)."""
     sel = f"button[id='{stop_uuid}']"
     css = (
-        f"<style>div:has(> {sel}){{position:fixed;top:10px;left:10px;z-index:1000;width:230px;"
+        f"<style>div:has(> {sel}){{position:fixed;bottom:16px;left:16px;z-index:1000;width:230px;"
         "padding:0!important;margin:0!important}"
-        f"{sel}{{height:52px;font-size:18px;box-shadow:0 2px 8px rgba(0,0,0,.35)}}</style>"
+        f"{sel}{{--button-height:52px;height:52px;font-size:18px;box-shadow:0 2px 8px rgba(0,0,0,.35)}}</style>"
     )
     js = (
         "if(!window.__retaskStopKey){window.__retaskStopKey=1;"
@@ -95,8 +95,12 @@ def _md_code(text: str) -> str:
     return "```\n" + str(text).replace("`", "\u02cb") + "\n```"
 
 
-def _md_inline(text: str) -> str:
-    t = str(text).replace("`", "\u02cb").replace("|", "\u2223").replace("\n", " ")
+def _md_inline(text: str, table: bool = False) -> str:
+    """Inline code. In a table cell ``|`` is escaped the GFM way (``\\|``, shown as ``|``), never swapped
+    for a look-alike character an operator might copy back into a spec."""
+    t = str(text).replace("`", "\u02cb").replace("\n", " ")
+    if table:
+        t = t.replace("|", "\\|")
     return f"`{t}`"
 
 
@@ -191,8 +195,36 @@ def format_modify(res: dict, dry_run: bool) -> str:
     if ms:
         parts = " · ".join(f"{k} {_num(v, '{:.1f}')} ms" for k, v in ms.items() if k != "total")
         total = _num(ms.get("total"), "{:.1f}")
-        out.append(f"{'Estimated cost' if dry_run else 'Cost'}: **{total} ms** ({parts})")
+        # a paragraph of its own: on the next line it would run on as part of the last list item
+        out.append(f"\n{'Estimated cost' if dry_run else 'Cost'}: **{total} ms** ({parts})")
     return "\n".join(out)
+
+
+def _pending(active: list) -> list:
+    """Reach obligations (F, the reach side of U) not met yet: while there are none the task is complete."""
+    return [p for p in active if p.get("kind") in ("F", "U-reach") and p.get("met_at") is None]
+
+
+def obligation_tag(p: dict, t: float) -> tuple[str, str]:
+    """(label, colour) of one obligation: LATE only once its deadline has passed; a predicted miss (negative
+    time slack before the deadline) is AT RISK."""
+    kind, dl, sl = p.get("kind"), p.get("deadline"), time_slack(p)
+    reach = kind in ("F", "U-reach")
+    passed = isinstance(dl, (int, float)) and t > dl
+    if p.get("violated"):
+        return ("LATE", "red") if reach and (passed or dl is None) else ("VIOLATED", "red")
+    if p.get("met_at") is not None:
+        return "met", "green"
+    if sl is not None:
+        if passed:
+            return "LATE", "red"
+        if sl < 0:
+            return "AT RISK", "orange"
+        return ("tight", "yellow") if sl < TIGHT_SLACK_S else ("ok", "green")
+    rob = p.get("robustness")
+    if isinstance(rob, (int, float)) and rob < 0:
+        return "not holding", "red"
+    return "holds", "green"
 
 
 def event_names(snap: dict) -> tuple[str, ...]:
@@ -300,7 +332,7 @@ class ConsoleGui:
     def _build(self) -> None:
         g = self.gui
         self.banner = g.add_html(_banner("grey", "Starting…"))
-        # pinned: fixed on screen over the scene's top-left corner, never scrolled away (see _pin_html)
+        # pinned: fixed on screen over the scene's bottom-left corner, never scrolled away (see _pin_html)
         self.b_stop = g.add_button(
             "RUN-STOP  (Esc)", color="red", hint="stop the robot now (keys: Esc, or Space outside text boxes)"
         )
@@ -640,11 +672,28 @@ class ConsoleGui:
             html_ = _banner(
                 "grey", f"Paused at t = {_num(snap.get('t'), t_format(con.get('dt')))} s", "Press Resume to run."
             )
+        elif active and not _pending(active):
+            held = [p for p in active if p.get("kind") not in ("F", "U-reach")]
+            evs = ", ".join(event_names(snap))
+            html_ = _banner(
+                "green",
+                "Task complete",
+                "every deadline met"
+                + (f"; {len(held)} condition{'s' * (len(held) != 1)} still holding" if held else "")
+                + (f"; an event ({evs}) starts the next task" if evs else ""),
+            )
         elif active:
             timed = [(time_slack(p), p) for p in active if time_slack(p) is not None]
             n = f"{len(active)} active obligation{'s' * (len(active) != 1)}"
             worst = min(timed, key=lambda sp: sp[0], default=None)
-            if worst is not None and worst[0] < TIGHT_SLACK_S:
+            if worst is not None and worst[0] < 0:
+                sl, p = worst
+                html_ = _banner(
+                    "orange",
+                    f"AT RISK: {p.get('text')} is predicted to miss its deadline by {-sl:.1f} s",
+                    f"{n}; its deadline is t = {_num(p.get('deadline'))} s",
+                )
+            elif worst is not None and worst[0] < TIGHT_SLACK_S:
                 sl, p = worst
                 html_ = _banner(
                     "yellow",
@@ -757,21 +806,15 @@ class ConsoleGui:
                 rob = p.get("robustness")
                 kind = p.get("kind")
                 met = p.get("met_at")
+                tag = _tag(*obligation_tag(p, t))
                 if p.get("violated"):
-                    tag, spare = _tag("LATE" if kind in ("F", "U-reach") else "VIOLATED", "red"), "–"
+                    spare = "–"
                 elif met is not None:
-                    tag, spare = _tag("met", "green"), f"met at t = {_num(met)} s"
+                    spare = f"met at t = {_num(met, T_FMT)} s"
                 elif sl is not None:
-                    tag = (
-                        _tag("LATE", "red")
-                        if sl < 0
-                        else (_tag("tight", "yellow") if sl < TIGHT_SLACK_S else _tag("ok", "green"))
-                    )
-                    spare = f"{sl:.1f} s to spare"
-                elif isinstance(rob, (int, float)) and rob < 0:
-                    tag, spare = _tag("not holding", "red"), "–"
+                    spare = f"{sl:.1f} s to spare" if sl >= 0 else f"{-sl:.1f} s short (predicted)"
                 else:
-                    tag, spare = _tag("holds", "green"), "–"
+                    spare = "–"
                 dl = p.get("deadline")
                 if met is None and isinstance(dl, (int, float)):
                     dl_s = f"t = {_num(dl)} s<br><span style='color:#777'>in {_num(dl - t)} s</span>"
@@ -856,6 +899,6 @@ class ConsoleGui:
             text = str(h.get("text") or h.get("spec") or "")
             rows.append(
                 f"| {_num(h.get('t'))} | {', '.join(h.get('kinds') or [])} | {_num(ms.get('total'))} | "
-                f"{_md_inline(text[:80] + ('…' if len(text) > 80 else ''))} |"
+                f"{_md_inline(text[:80] + ('…' if len(text) > 80 else ''), table=True)} |"
             )
         self.history_md.content = "\n".join(rows)

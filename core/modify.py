@@ -266,7 +266,7 @@ def find_mods(old: A.Spec_, new: A.Spec_, source_text: str = "", source: str = "
         line_text = lines[pos.line - 1] if pos and 0 < pos.line <= len(lines) else None
         raise SpecError(
             f"the new spec does not contain the running spec: {msg}; "
-            "use 'replace' to restart with the new spec instead",
+            "keep the running spec in the edit (change its bounds or predicates, or add with '& …' / '| …')",
             line=pos.line if pos else None, column=pos.column if pos else None, source_line=line_text,
             source=source, kind="mismatch",
             expected="the running spec, possibly with changed predicates or bounds, combined with & or |",
@@ -673,7 +673,7 @@ def apply(ex, pm: PreparedModification, t: float, dry_run: bool = False) -> Modi
     ms["apply"] = (time.perf_counter() - t0) * 1e3 - ms["product"]
     ms["total"] = sum(v for k, v in ms.items() if k != "total")
     if not feedback:
-        feedback.append(Feedback("applied", "applied: " + ", ".join(kinds)))
+        feedback.append(Feedback("applied", ", ".join(kinds)))
     res = ModifyResult(True, tuple(kinds), mods, tuple(feedback), ms, new_text, t, False)
     _record(ex, res)
     return res

@@ -130,9 +130,9 @@ def test_run_stop_is_pinned_bound_to_escape_and_reset_asks_first(page, api):
     box0 = stop.bounding_box()
     # scroll the control panel to its end: the pinned button does not move
     page.get_by_text("History").last.scroll_into_view_if_needed()
-    assert stop.bounding_box() == box0 and box0["y"] < 100, (box0, stop.bounding_box())
+    assert stop.bounding_box() == box0 and box0["y"] > 700 and box0["x"] < 100, (box0, stop.bounding_box())
     wait_until(lambda: "off" in banner_runstop(page), WAIT, "the banner's RUN-STOP state (off)")
-    page.mouse.click(box0["x"] + 400, box0["y"] + 300)  # focus the scene, not a text box
+    page.mouse.click(box0["x"] + 400, box0["y"] - 300)  # focus the scene, not a text box
     page.keyboard.press("Escape")
     wait_until(lambda: api.ok("state")["console"]["mode"] == "run-stopped", WAIT, "Esc engaged RUN-STOP")
     wait_until(lambda: "ENGAGED" in banner_runstop(page), WAIT, "the banner's RUN-STOP state (engaged)")
@@ -191,4 +191,28 @@ def test_speed_limit_slider_and_entity_fields(page, api):
     assert "dep2" in refused["text"].split(": refused", 1)[1], refused  # the world says why
     wait_until(lambda: abs(float(x_box.input_value()) - new_x) < 1e-3, WAIT, "the field shows dep2 again")
     api.ok("speed", percent=100)
+    api.ok("reset")
+
+
+def test_drag_shows_the_coordinates_under_the_handle_then_the_name(console, api):
+    """While a handle moves, the entity's label reads where it would go (a scene update at 10 Hz at most
+    sends the move); at the end the plain name is back and the entity is there."""
+    from types import SimpleNamespace as NS
+
+    import numpy as np
+
+    from console.scene import HANDLE_MIN_SCALE, drag_readout
+
+    api.ok("reset")
+    e0 = api.ok("state")["entities"]["dep2"]
+    label = console.scene.entities["dep2"]["label"]
+    goal = np.array([e0["x"] - 0.4, e0["y"] + 0.3, 0.0])
+    console.scene._on_drag("dep2", NS(phase="update", client=None, target=NS(position=goal)))
+    assert label.text == drag_readout("dep2", goal[0], goal[1]) == f"dep2 ({goal[0]:.2f}, {goal[1]:.2f}) m"
+    client = next(iter(console.server.get_clients().values()))
+    console.scene._on_drag("dep2", NS(phase="end", client=client, target=NS(position=goal)))
+    assert label.text == "dep2"
+    e1 = api.ok("state")["entities"]["dep2"]
+    assert (round(e1["x"], 6), round(e1["y"], 6)) == (round(goal[0], 6), round(goal[1], 6))
+    assert console.scene.entities["dep2"]["ctrl"].scale >= HANDLE_MIN_SCALE
     api.ok("reset")
