@@ -70,9 +70,10 @@ def _acks_html(acks: list[Ack]) -> str:
 
 
 def _pin_html(stop_uuid: str) -> str:
-    """CSS that pins the RUN-STOP button on screen (over the scene's top-left corner, outside the scrolling
-    panel, bottom-left: viser's notifications take the top-left) and a key binding: Esc anywhere, Space outside text boxes. viser renders this HTML with
-    innerHTML, so the binding is installed by an image's onerror handler (a ``<script>`` would not run)."""
+    """CSS that pins the RUN-STOP button on screen (over the scene's bottom-left corner, outside the
+    scrolling panel; viser's notifications take the top-left) and a key binding: Esc anywhere, Space outside
+    text boxes. viser renders this HTML with innerHTML, so the binding is installed by an image's onerror
+    handler (a ``<script>`` would not run)."""
     sel = f"button[id='{stop_uuid}']"
     css = (
         f"<style>div:has(> {sel}){{position:fixed;bottom:16px;left:16px;z-index:1000;width:230px;"
