@@ -104,6 +104,29 @@ def error_dict(e: BaseException) -> dict:
     return {"kind": "internal", "message": f"{type(e).__name__}: {e}"}
 
 
+REPLACE_HINT = "use 'replace' to restart with the new spec instead"
+CONSOLE_HINT = (
+    "keep the running spec in the edit (change its bounds or predicates, or add with '& …' / '| …'); "
+    "Reset restarts with the scenario's spec"
+)
+
+
+def console_error(e: RetaskError) -> RetaskError:
+    """The core suggests its ``replace_spec`` for a spec that does not contain the running one; the console
+    and the API have no such way, so their operators are told what they can do instead."""
+    if not isinstance(e, SpecError) or REPLACE_HINT not in e.message:
+        return e
+    return SpecError(
+        e.message.replace(REPLACE_HINT, CONSOLE_HINT),
+        line=e.line,
+        column=e.column,
+        expected=e.expected,
+        source_line=e.source_line,
+        source=e.source,
+        kind=e.kind,
+    )
+
+
 # ---------------------------------------------------------------------------------------------- validation
 
 
@@ -339,9 +362,10 @@ class ConsoleApp:
             try:
                 r = self.session.modify(spec, dry_run=dry_run)
             except RetaskError as e:
+                e = console_error(e)
                 self.last_modify = {"ok": False, "dry_run": dry_run, "text": spec, "error": error_dict(e)}
                 log.info("modify%s refused: %s", " (dry run)" if dry_run else "", e.message)
-                raise
+                raise e from None
             finally:
                 self.busy = None
             wall_ms = (time.perf_counter() - t0) * 1e3

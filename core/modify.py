@@ -266,7 +266,7 @@ def find_mods(old: A.Spec_, new: A.Spec_, source_text: str = "", source: str = "
         line_text = lines[pos.line - 1] if pos and 0 < pos.line <= len(lines) else None
         raise SpecError(
             f"the new spec does not contain the running spec: {msg}; "
-            "keep the running spec in the edit (change its bounds or predicates, or add with '& …' / '| …')",
+            "use 'replace' to restart with the new spec instead",
             line=pos.line if pos else None, column=pos.column if pos else None, source_line=line_text,
             source=source, kind="mismatch",
             expected="the running spec, possibly with changed predicates or bounds, combined with & or |",

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 from _lab import LAB
 
+from console.app import REPLACE_HINT, console_error, error_dict
 from console.gui import _pending, format_error, format_modify, obligation_tag, t_format
 from core.errors import SpecError
 from core.modify import find_mods
@@ -51,15 +52,17 @@ def test_result_texts():
 
 
 def test_a_mismatch_error_does_not_point_at_a_replace_the_console_does_not_offer():
+    """The core's hint names its replace_spec; the console's operators get what they can do instead."""
     v = LAB
     old = parse("G(pick -> F[0,30](d_obj < 1))", v)
-    new = parse("G(pick -> F[0,30](d_dep < 1))", v)
     other = parse("F[0,30](d_obj < 1)", v)
     with pytest.raises(SpecError) as ei:
         find_mods(old.formula, other.formula)
-    assert "replace" not in ei.value.message and "&" in ei.value.message, ei.value.message
-    assert "replace" not in format_error(ei.value.to_dict())
-    find_mods(old.formula, new.formula)  # a predicate change is fine
+    assert REPLACE_HINT in ei.value.message  # the core's own callers do have replace_spec
+    e = console_error(ei.value)
+    assert "replace" not in e.message and "'& …'" in e.message, e.message
+    assert (e.line, e.column, e.kind) == (ei.value.line, ei.value.column, ei.value.kind)
+    assert "replace" not in format_error(error_dict(e))
 
 
 @pytest.mark.parametrize(("dt", "shown"), [(0.05, "1.25"), (0.001, "1.250"), (0.1, "1.2"), (None, "1.25")])
