@@ -24,6 +24,7 @@ import numpy as np
 from console.actions import DONE, FAILED, QUEUED, REFUSED, Ack, ActionQueue
 from console.app import SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from console.loop import time_slack
+from console.phases import build_lanes, lanes_html
 from core.errors import RetaskError
 
 log = logging.getLogger("retask.console.gui")
@@ -376,6 +377,16 @@ class ConsoleGui:
         with self.events_folder:
             self.events_help = g.add_markdown("Click to send an event to the running task (true for one step).")
 
+        with g.add_folder("Phases"):
+            self.phases_html = g.add_html("")
+            self.highlight = g.add_dropdown(
+                "Highlight", ("none",), initial_value="none", hint="show this obligation's rings in the scene"
+            )
+        self.highlight.on_update(self._on_highlight)
+        self._phase_spec: tuple[str, Any] | None = None
+        self._highlight_opts: tuple[str, ...] = ("none",)
+        self._highlight_names: dict[str, str] = {}
+
         with g.add_folder("Change the task"):
             g.add_markdown("**Running spec**")
             self.spec_md = g.add_html(_spec_html(""))
@@ -522,7 +533,11 @@ class ConsoleGui:
 
     def _on_entity_xy(self, name: str, handle: Any) -> Any:
         async def cb(ev: Any) -> None:
-            x, y = (float(v) for v in handle.value)
+            x, y = (round(float(v), 3) for v in handle.value)
+            shown = self._entity_sent.get(name)
+            if shown is not None and abs(shown[0] - x) < 1e-3 and abs(shown[1] - y) < 1e-3:
+                return  # the browser echoing the position the server showed it: not an operator's move
+            self._entity_sent[name] = (x, y)
             self._submit(ev, f"Move {name}", lambda: self._do_move(name, x, y))
 
         return cb
@@ -631,6 +646,7 @@ class ConsoleGui:
         if isinstance(sp, (int, float)) and abs(float(self.speed.value) - sp * 100.0) > 1e-6:
             self.speed.value = round(sp * 100.0)  # another browser, the API, or a reset changed it
         self._update_warnings(warnings)
+        self._update_phases(snap)
         self._update_props(snap, active)
         self._update_automata(snap, con)
         self._update_history(snap)
@@ -719,6 +735,45 @@ class ConsoleGui:
         self.banner.content = html_[: -len("</div>")] + foot + "</div>"  # inside the banner's own box
         self._top_fix = fix
         self.fix_button.visible = fix is not None
+
+    def _parsed(self, spec: str) -> Any:
+        """The running spec's AST (parsed once per spec text; None if it does not parse here)."""
+        if self._phase_spec is None or self._phase_spec[0] != spec:
+            from core.parse import parse
+
+            try:
+                tree = parse(spec, self.app.session.scenario.vocabulary).formula
+            except Exception:  # the phase view is a reading aid: a failure leaves it empty, never the panel
+                log.exception("phase view: cannot parse the running spec")
+                tree = None
+            self._phase_spec = (spec, tree)
+        return self._phase_spec[1]
+
+    def _update_phases(self, snap: dict) -> None:
+        tree = self._parsed(str(snap.get("spec") or ""))
+        if tree is None:
+            self.phases_html.content = _p("–")
+            return
+        props = [p for p in snap.get("props") or [] if isinstance(p, dict)]
+        lanes = build_lanes(tree, props, float(snap.get("t") or 0.0), obligation_tag)
+        hl = self._highlight_names.get(self.highlight.value)
+        self.phases_html.content = lanes_html(lanes, snap.get("followed"), None, hl)
+        opts = {"none": None}
+        for lane in lanes:
+            for n in lane.nodes:
+                if n.names:
+                    opts.setdefault(n.text[:60], n.names[-1])
+        if tuple(opts) != self._highlight_opts:
+            self._highlight_names = {k: v for k, v in opts.items() if v is not None}
+            self._highlight_opts = tuple(opts)
+            self.highlight.options = self._highlight_opts
+
+    async def _on_highlight(self, ev: Any) -> None:
+        """Only what this console shows (no state of the task): every browser may choose."""
+        name = self._highlight_names.get(self.highlight.value)
+        scene = getattr(self.app, "scene", None)
+        if scene is not None:
+            scene.highlight = name
 
     def _update_entities(self, snap: dict) -> None:
         """x/y fields per movable entity (beside the scene's drag handles); they follow the world unless a

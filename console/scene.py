@@ -36,6 +36,8 @@ AMBER = (235, 160, 20)
 RED = (215, 40, 40)
 GREY = (120, 120, 120)
 BLUE = (40, 110, 220)
+HIGHLIGHT = (200, 40, 200)
+"""The ring of the obligation chosen in the phase view."""
 SLACK_TIGHT_S = 5.0
 """Slack (seconds) below which a goal is drawn amber."""
 
@@ -405,6 +407,7 @@ class SceneView:
         )
         self._unit = _unit_circle()
         self.props: dict[str, dict] = {}
+        self.highlight: str | None = None  # a proposition's name chosen in the phase view: its rings in blue
         self._geom_key: Any = None
         self._geom: dict[str, tuple[list, list]] = {}
         self._poses: deque = deque(maxlen=4)  # (wall, t, state) for interpolation
@@ -725,7 +728,7 @@ class SceneView:
             name = str(p.get("name"))
             circles, gauges = geom.get(name, ([], []))
             slack, rob = time_slack(p), p.get("robustness")
-            colour = slack_colour(slack, rob)
+            colour = HIGHLIGHT if name == self.highlight else slack_colour(slack, rob)
             for i, c in enumerate(circles):
                 centre = self._centre(c["center"], ents)
                 if centre is None:
