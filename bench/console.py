@@ -15,7 +15,13 @@ updates either way). Measured:
   obligation is armed (median and max over ``--events`` trials, loop running at real time);
 - ``event_ack_ms``: from sending the event to its reply.
 
-Usage: ``python bench/console.py [--json] [--seconds S] [--events N] [--urdf] [--no-throttle]``.
+- ``{full,light}_page_fps``: frames the page drew per second (requestAnimationFrame callbacks, not
+  throttled by the benchmark) in the full render mode (``?render=full``) and in the light mode the page
+  picks itself on a software renderer (issue 14 §6; goal >= 10 fps);
+- ``{full,light}_click_update_ms``: from a click on the ``pick`` button to the page showing its
+  acknowledgement (median over ``--clicks`` clicks; goal in light mode <= 300 ms).
+
+Usage: ``python bench/console.py [--json] [--seconds S] [--events N] [--clicks N] [--urdf] [--no-throttle]``.
 """
 
 from __future__ import annotations
@@ -113,9 +119,62 @@ def event_latency(url: str, trials: int) -> tuple[list[float], list[float]]:
     return lat, ack
 
 
+FRAME_COUNTER = (
+    "(() => { window.__frames = 0; const f = () => { window.__frames++; requestAnimationFrame(f); }; f(); })()"
+)
+CLICK_TO_ACK = """async (n) => {
+  const find = () => Array.from(document.querySelectorAll('button')).find(b => b.textContent.trim() === 'pick');
+  const acks = () => document.querySelector('[data-testid=retask-acks]');
+  const out = [];
+  for (let i = 0; i < n; i++) {
+    const before = new Set(Array.from(document.querySelectorAll('[data-testid=retask-ack]')).map(e => e.dataset.seq));
+    const t0 = performance.now();
+    find().click();
+    await new Promise((resolve) => {
+      const check = () => Array.from(document.querySelectorAll('[data-testid=retask-ack][data-status=done]'))
+        .some(e => !before.has(e.dataset.seq) && e.textContent.includes('event pick'));
+      const obs = new MutationObserver(() => { if (check()) { obs.disconnect(); resolve(); } });
+      obs.observe(document.body, {subtree: true, childList: true, characterData: true, attributes: true});
+      setTimeout(() => { obs.disconnect(); resolve(); }, 10000);
+    });
+    out.push(performance.now() - t0);
+    await new Promise(r => setTimeout(r, 300));
+  }
+  return out;
+}"""
+
+
+def page_modes(browser, port: int, seconds: float, clicks: int) -> dict:
+    """Page frame rate and click -> acknowledgement latency, full render mode and light mode."""
+    out = {}
+    for mode, query in (("full", "?render=full"), ("light", "")):
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.add_init_script(FRAME_COUNTER)
+        page.goto(f"http://127.0.0.1:{port}/{query}")
+        page.get_by_text("Connecting...").wait_for(state="hidden", timeout=60_000)
+        page.locator("[data-testid=retask-acks]").wait_for(timeout=60_000)
+        page.wait_for_function("() => Array.from(document.querySelectorAll('button'))"
+                               ".some(b => b.textContent.trim() === 'pick')", timeout=60_000)
+        time.sleep(3.0)  # the light mode box is ticked within a second of the panel appearing
+        light = page.evaluate("() => !!window.__retaskLight")
+        f0, w0 = page.evaluate("() => window.__frames"), time.monotonic()
+        time.sleep(seconds)
+        f1, w1 = page.evaluate("() => window.__frames"), time.monotonic()
+        lat = page.evaluate(CLICK_TO_ACK, clicks)
+        out[f"{mode}_page_fps"] = (f1 - f0) / (w1 - w0)
+        out[f"{mode}_click_update_ms"] = median(lat)
+        out[f"{mode}_click_update_max_ms"] = max(lat)
+        out[f"{mode}_light_active"] = light
+        out["renderer"] = page.evaluate("() => window.__retaskRenderer || ''")
+        page.close()
+        time.sleep(1.0)
+    return out
+
+
 def main(argv: list[str]) -> int:
     seconds = float(argv[argv.index("--seconds") + 1]) if "--seconds" in argv else 10.0
     trials = int(argv[argv.index("--events") + 1]) if "--events" in argv else 10
+    clicks = int(argv[argv.index("--clicks") + 1]) if "--clicks" in argv else 5
     port, api_port = _free_port(), _free_port()
     cmd = [
         sys.executable,
@@ -167,6 +226,8 @@ def main(argv: list[str]) -> int:
             clients = st1["render"]["clients"]
             robot_model = st1["render"]["robot_model"]
             lat, ack = event_latency(url, trials)
+            page.close()
+            modes = page_modes(browser, port, min(seconds, 5.0), clicks)
             browser.close()
         span = w1 - w0
         figures = {
@@ -182,6 +243,7 @@ def main(argv: list[str]) -> int:
             "browser_clients": clients,
             "robot_model": robot_model,
             "raf_throttled": "--no-throttle" not in argv,
+            **modes,
         }
         figures["rows"] = [
             {
@@ -206,6 +268,17 @@ def main(argv: list[str]) -> int:
                 "target": "",
             },
             {"figure": "event ack", "value": f"{figures['event_ack_ms']:.1f} ms", "target": ""},
+            *(
+                row
+                for mode in ("full", "light")
+                for row in (
+                    {"figure": f"page frame rate ({mode} mode)", "value": f"{figures[mode + '_page_fps']:.1f} fps",
+                     "target": ">= 10 fps" if mode == "light" else ""},
+                    {"figure": f"click -> page update ({mode}, median)",
+                     "value": f"{figures[mode + '_click_update_ms']:.0f} ms",
+                     "target": "<= 300 ms" if mode == "light" else ""},
+                )
+            ),
         ]
         if "--json" in argv:
             figures.pop("rows")

@@ -40,6 +40,8 @@ MAX_SPEC_CHARS = 64 * 1024
 MAX_NAME_CHARS = 128
 COORD_LIMIT = 1e4
 """|x|, |y| of a move must be below this many metres (the Session checks the arena itself)."""
+LIGHT_SCENE_HZ = 10.0
+"""Scene updates per second while a browser asks for the light render mode (30 otherwise)."""
 SPEED_PERCENT_MIN = 10
 SPEED_PERCENT_MAX = 100
 """The operator's speed limit, in percent of the model's velocity bounds (base and joints)."""
@@ -271,18 +273,27 @@ class ConsoleApp:
     def __exit__(self, *exc) -> None:
         self.stop()
 
+    @property
+    def light(self) -> bool:
+        return bool(getattr(self.scene, "light", False))
+
+    def render_period(self) -> float:
+        """Seconds between scene updates: 1/scene_hz, or 1/LIGHT_SCENE_HZ while a browser is in light mode."""
+        return 1.0 / (min(self.scene_hz, LIGHT_SCENE_HZ) if self.light else self.scene_hz)
+
     def _render(self) -> None:
         """Scene at scene_hz (robot joints at <= 15 Hz inside SceneView), GUI text at gui_hz."""
-        period = 1.0 / self.scene_hz
         gui_every = max(1, int(round(self.scene_hz / self.gui_hz)))
         next_due = time.monotonic()
         k = 0
         while not self._stop.is_set():
+            period = self.render_period()
+            every = max(1, int(round(1.0 / (period * self.gui_hz)))) if self.light else gui_every
             snap = self.loop.snapshot()
             t0 = time.perf_counter()
             try:
                 self.scene.update(snap)
-                if k % gui_every == 0:
+                if k % every == 0:
                     self.gui.update(snap)
             except Exception:  # a rendering bug must not stop the console
                 log.exception("render failed")

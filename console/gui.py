@@ -36,6 +36,9 @@ SPEC_LABEL = "Spec"
 T_FMT = "{:.2f}"
 """Simulated time to the control step's resolution (dt = 0.05 s; see t_format for other steps)."""
 SHOWN_ACKS = 4
+LIGHT_LABEL = "Light render mode"
+LIGHT_FRAME_MS = 90
+"""In light mode the page draws a frame at most every this many ms (requestAnimationFrame deferred)."""
 
 
 def t_format(dt: float | None) -> str:
@@ -87,7 +90,21 @@ def _pin_html(stop_uuid: str) -> str:
         "document.addEventListener('keydown',function(e){"
         "if(e.key=='Escape'||(e.key==' '&&!typing(e.target))){e.preventDefault();"
         f"var b=document.getElementById('{stop_uuid}');if(b&&!e.repeat){{b.click();}}}}}},true);"
-        "document.addEventListener('keyup',function(e){if(e.key==' '&&!typing(e.target)){e.preventDefault();}},true);}"
+        "document.addEventListener('keyup',function(e){if(e.key==' '&&!typing(e.target)){e.preventDefault();}},true);"
+        # light render mode: tick this browser's box when WebGL is software (unless ?render=full), and
+        # while it is ticked draw at most one frame every LIGHT_FRAME_MS
+        "var raf0=window.requestAnimationFrame.bind(window);"
+        "window.requestAnimationFrame=function(cb){if(window.__retaskLight){"
+        f"return setTimeout(function(){{raf0(cb);}},{LIGHT_FRAME_MS});}}return raf0(cb);}};"
+        "var soft=false;try{var gl=document.createElement('canvas').getContext('webgl');"
+        "var ext=gl&&gl.getExtension('WEBGL_debug_renderer_info');"
+        "var r=ext?gl.getParameter(ext.UNMASKED_RENDERER_WEBGL):'';window.__retaskRenderer=r;"
+        "soft=/SwiftShader|llvmpipe|softpipe|software/i.test(r);}catch(e){}"
+        "var auto=soft&&!/render=full/.test(location.search);var done=false;"
+        "setInterval(function(){var f=Array.from(document.querySelectorAll('div.mantine-Flex-root')).find("
+        f"function(d){{var l=d.querySelector('label');return l&&l.textContent.trim()=='{LIGHT_LABEL}';}});"
+        "var b=f&&f.querySelector('input[type=checkbox]');if(!b){return;}"
+        "if(auto&&!done){done=true;if(!b.checked){b.click();}}window.__retaskLight=b.checked;},300);}"
     )
     return css + f"<img alt='' src='data:,' style='display:none' onerror=\"{js}\">"
 
@@ -275,6 +292,9 @@ class ConsoleGui:
             server.on_client_connect(self._add_token_box)
             server.on_client_disconnect(lambda c: self._unlocked.discard(c.client_id))
         self._build()
+        self._light_clients: set[int] = set()
+        server.on_client_connect(self._add_render_mode)
+        server.on_client_disconnect(self._drop_render_mode)
 
     # ------------------------------------------------------------------ access
 
@@ -594,6 +614,29 @@ class ConsoleGui:
         self.update(self.app.loop.snapshot())
         kinds = ", ".join(res.get("kinds") or []) or "no change"
         return f"valid ({kinds}); nothing changed yet" if dry_run else f"applied ({kinds})"
+
+    # ------------------------------------------------------------------ light render mode
+
+    def _add_render_mode(self, client: Any) -> None:
+        """Each browser's own "Light render mode" box; the page ticks it itself when WebGL reports a software
+        renderer (see _pin_html). Rendering only, no task state: not gated by the token."""
+        box = client.gui.add_checkbox(
+            LIGHT_LABEL, False, hint="for browsers without a GPU: simple robot, no shadows, fewer frames"
+        )
+
+        @box.on_update
+        async def _(ev: Any) -> None:
+            (self._light_clients.add if box.value else self._light_clients.discard)(client.client_id)
+            self._apply_light()
+
+    def _drop_render_mode(self, client: Any) -> None:
+        self._light_clients.discard(client.client_id)
+        self._apply_light()
+
+    def _apply_light(self) -> None:
+        scene = getattr(self.app, "scene", None)
+        if scene is not None:
+            scene.set_light(bool(self._light_clients))
 
     def _show_acks(self) -> None:
         acks_html = getattr(self, "acks_html", None)

@@ -399,6 +399,9 @@ class SceneView:
                     pass
         if self.robot is None:
             self.robot = PrimitiveRobot(server)
+        self._full_robot = self.robot if self.robot_kind == "urdf" else None
+        self._light_robot: PrimitiveRobot | None = None
+        self.light = False
         self.tip = server.scene.add_icosphere("/tip", radius=0.025, color=(250, 220, 0))
         self.gauge = server.scene.add_label("/robot_gauges", "", position=(0, 0, 1.7), font_screen_scale=0.8)
         self.trail_pts: deque[tuple[float, float]] = deque(maxlen=1500)
@@ -412,6 +415,28 @@ class SceneView:
         self._geom: dict[str, tuple[list, list]] = {}
         self._poses: deque = deque(maxlen=4)  # (wall, t, state) for interpolation
         self._last_t: float | None = None
+
+    def set_light(self, on: bool) -> None:
+        """Light render mode (issue 14 §6), for browsers without a GPU: no shadows from the default lights,
+        the robot from a few primitives instead of the URDF's meshes (and no URDF joint updates); the
+        console also lowers its scene rate (``ConsoleApp``). Off restores both."""
+        on = bool(on)
+        if on == self.light:
+            return
+        self.light = on
+        s = self.server.scene
+        s.configure_default_lights(enabled=True, cast_shadow=not on)
+        if self._full_robot is None:
+            return  # already primitives
+        if on and self._light_robot is None:
+            self._light_frame = s.add_frame("/robot/light", show_axes=False)
+            self._light_robot = PrimitiveRobot(self.server, root="/robot/light")
+        self._full_robot.vu.show_visual = not on
+        if self._light_robot is not None:
+            self._light_frame.visible = on
+        self.robot = self._light_robot if on else self._full_robot
+        self.robot_kind = "primitives (light mode)" if on else "urdf"
+        self._last_robot = -1.0
 
     # ------------------------------------------------------------------ static lab
 

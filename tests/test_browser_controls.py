@@ -41,6 +41,8 @@ def page(console):
         ctx = browser.new_context(viewport={"width": 1400, "height": 900})
         ctx.set_default_timeout(30_000)
         pg = ctx.new_page()
+        pg.console_lines = []  # every console message, for the clean-console check
+        pg.on("console", lambda m: pg.console_lines.append((m.type, m.text)))
         pg.add_init_script(RAF_THROTTLE)
         pg.goto(console.url)
         try:
@@ -65,14 +67,19 @@ def _screenshot_on_failure(request):
             pass
 
 
+def acks(page) -> list[dict]:
+    """The acknowledgements in the page, newest first, read in one go (the list re-renders as it changes)."""
+    rows = page.locator("[data-testid=retask-ack]").evaluate_all(
+        "els => els.map(e => [e.dataset.seq, e.dataset.status, e.innerText])"
+    )
+    return [{"seq": int(seq), "status": st, "text": text} for seq, st, text in rows]
+
+
 def ack(page, label: str) -> dict | None:
     """The newest acknowledgement in the page whose label starts with ``label``: {seq, status, text}."""
-    rows = page.locator("[data-testid=retask-ack]")
-    for i in range(rows.count()):
-        r = rows.nth(i)
-        text = r.inner_text()
-        if text.split(": ", 1)[0].split(" ", 1)[-1].startswith(label):
-            return {"seq": int(r.get_attribute("data-seq")), "status": r.get_attribute("data-status"), "text": text}
+    for a in acks(page):
+        if a["text"].split(": ", 1)[0].split(" ", 1)[-1].startswith(label):
+            return a
     return None
 
 
@@ -92,8 +99,7 @@ def wait_ack(page, label: str, after: int, status: str = "done") -> dict:
 
 
 def last_seq(page) -> int:
-    rows = page.locator("[data-testid=retask-ack]")
-    return max((int(rows.nth(i).get_attribute("data-seq")) for i in range(rows.count())), default=0)
+    return max((a["seq"] for a in acks(page)), default=0)
 
 
 def banner_runstop(page) -> str:
@@ -216,3 +222,47 @@ def test_drag_shows_the_coordinates_under_the_handle_then_the_name(console, api)
     assert (round(e1["x"], 6), round(e1["y"], 6)) == (round(goal[0], 6), round(goal[1], 6))
     assert console.scene.entities["dep2"]["ctrl"].scale >= HANDLE_MIN_SCALE
     api.ok("reset")
+
+
+def test_phase_view_follows_the_run_and_highlights_an_obligation(page, console, api):
+    api.ok("reset")
+    api.ok("event", name="pick")
+    api.ok("step", n=3)
+    lanes = page.locator("[data-testid=retask-lane]")
+    wait_until(lambda: lanes.count() == 5 and lanes.first.get_attribute("data-armed") == "true", WAIT,
+               "the first lane armed in the page")
+    assert lanes.nth(2).get_attribute("data-armed") == "false"
+    first = lanes.first.locator("[data-testid=retask-phase-node]").first
+    assert first.get_attribute("data-state") in ("ok", "tight", "AT RISK")
+    assert "F[0,30](d_obj < 1)" in first.inner_text()
+    name = first.get_attribute("data-names").split()[-1]
+    box = page.locator("div.mantine-Flex-root:has(label:text-is('Highlight')) input").first
+    box.click()
+    page.get_by_role("option", name="F[0,30](d_obj < 1)").click()
+    wait_until(lambda: console.scene.highlight == name, WAIT, "the scene highlighting the chosen obligation")
+    wait_until(lambda: "3px solid" in (first.get_attribute("style") or ""), WAIT, "the node outlined in the page")
+    api.ok("reset")
+
+
+def test_light_mode_is_chosen_on_a_software_renderer(page, console):
+    """Headless chromium renders WebGL in software: the page ticks its own "Light render mode" box, and the
+    console draws the robot from primitives without shadows at a lower scene rate; unticking restores it."""
+    import re
+
+    renderer = page.evaluate("() => window.__retaskRenderer || ''")
+    assert re.search(r"SwiftShader|llvmpipe|softpipe|software", renderer, re.I), renderer
+    wait_until(lambda: console.scene.light, WAIT, "the console in light mode")
+    assert page.evaluate("() => window.__retaskLight") is True
+    box = page.locator("div.mantine-Flex-root:has(label:text-is('Light render mode')) input[type=checkbox]").first
+    assert box.is_checked()
+    box.uncheck()
+    wait_until(lambda: not console.scene.light, WAIT, "full render mode again")
+    box.check()
+    wait_until(lambda: console.scene.light, WAIT, "light mode again")
+
+
+def test_the_browser_console_stayed_clean(page):
+    """Runs last: no "Tried to update non-existent component" (updates sent to removed GUI elements) and no
+    page errors in everything the tests above did."""
+    bad = [t for kind, t in page.console_lines if kind == "error" or "non-existent" in t]
+    assert not bad, bad[:5]
