@@ -29,6 +29,7 @@ import numpy as np
 
 from console.loop import MAX_STEP_N, ControlLoop
 from console.runlog import add_log_arguments, open_run_log
+from console.timeline import Timeline
 from core.errors import RetaskError, SpecError
 from retask_static import resolve
 
@@ -202,6 +203,8 @@ class ConsoleApp:
         self.scene_frame_ms: list[float] = []
         self._started = False
         self._notified: dict = {}
+        self.timeline = Timeline()  # events, modifications, run-stops, … with who made them (issue 14 §2)
+        self._actor = threading.local()
 
     # ------------------------------------------------------------------ token
 
@@ -334,6 +337,22 @@ class ConsoleApp:
 
     # ------------------------------------------------------------------ operations (GUI + API)
 
+    def acting(self, who: str, fn: Any) -> Any:
+        """Run ``fn()`` with ``who`` named as its author on the timeline (the GUI names the browser)."""
+        prev = getattr(self._actor, "who", None)
+        self._actor.who = who
+        try:
+            return fn()
+        finally:
+            self._actor.who = prev
+
+    @property
+    def who(self) -> str:
+        return getattr(self._actor, "who", None) or "API"
+
+    def _mark(self, kind: str, text: str) -> None:
+        self.timeline.add(float(self.session.t), kind, text, self.who)
+
     def op_state(self) -> dict:
         out = jsonable(self.loop.snapshot())
         out["render"] = self.render_stats()
@@ -359,6 +378,7 @@ class ConsoleApp:
             raise RetaskError("value must be true, false or null (null = a one-step pulse)", kind="bad_request")
         self.session.event(name, value)
         log.info("event %s%s", name, "" if value is None else f"={value}")
+        self._mark("event", name if value is None else f"{name} = {str(value).lower()}")
         snap = self.loop.refresh()
         return {"t": jsonable(snap.get("t")), "event": name, "value": value}
 
@@ -386,6 +406,7 @@ class ConsoleApp:
             self.last_modify = {"ok": True, "dry_run": dry_run, "text": spec, "result": res}
             if not dry_run:
                 log.info("modification applied: kinds=%s in %.1f ms", res.get("kinds"), wall_ms)
+                self._mark("modification", ", ".join(res.get("kinds") or []) or "applied")
         self.loop.refresh()
         return res
 
@@ -393,6 +414,7 @@ class ConsoleApp:
         entity = _req_str(entity, "entity")
         fx, fy = _req_num(x, "x"), _req_num(y, "y")
         self.session.move(entity, fx, fy)
+        self._mark("move", f"{entity} to ({fx:.2f}, {fy:.2f}) m")
         self.loop.refresh()
         return {"entity": entity, "x": fx, "y": fy}
 
@@ -405,6 +427,7 @@ class ConsoleApp:
             )
         scale = self.session.set_speed(p / 100.0)
         log.info("speed limit %.0f %%", p)
+        self._mark("speed", f"{p:.0f} %")
         self.loop.refresh()
         return {"speed_percent": round(scale * 100.0, 6), "speed_scale": scale}
 
@@ -425,6 +448,7 @@ class ConsoleApp:
             reason = "operator pressed run-stop"
         reason = _req_str(reason, "reason", max_len=500)
         self.loop.run_stop(reason)
+        self._mark("run-stop", reason)  # a deque append: nothing RUN-STOP could wait on
         # t read without the session lock (a float attribute): the simulated time at the engagement
         return {"mode": self.loop.mode, "run_stop_reason": self.loop.run_stop_reason, "t": jsonable(self.session.t)}
 
@@ -444,6 +468,8 @@ class ConsoleApp:
         with self._modify_lock:
             self.loop.reset()
         self.last_modify = None
+        self.timeline.clear()  # a new run: its own time axis from t = 0
+        self._mark("reset", "back to the start")
         return self._mode()
 
     def _mode(self) -> dict:

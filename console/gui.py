@@ -25,6 +25,7 @@ from console.actions import DONE, FAILED, QUEUED, REFUSED, Ack, ActionQueue
 from console.app import SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from console.loop import time_slack
 from console.phases import build_lanes, lanes_html
+from console.timeline import spec_diff, timeline_html
 from core.errors import RetaskError
 
 log = logging.getLogger("retask.console.gui")
@@ -437,6 +438,24 @@ class ConsoleGui:
             self.props_md = g.add_html("")
             self.plot = self._make_plot(())
 
+        with g.add_folder("Timeline"):
+            self.timeline_html = g.add_html("")
+            self.mod_pick = g.add_dropdown(
+                "Modification", ("none",), initial_value="none", hint="see what a modification changed"
+            )
+            self.mod_md = g.add_markdown("")
+            self.b_revert = g.add_button(
+                "Revert this modification",
+                color="orange",
+                visible=False,
+                hint="apply the spec from before it, through the same Apply path (a new modification)",
+            )
+        self.mod_pick.on_update(self._on_mod_pick)
+        self.b_revert.on_click(self._queued("Revert", self._revert))
+        self._mod_opts: tuple[str, ...] = ("none",)
+        self._warn_seen: set[tuple] = set()
+        self._phase_seen: dict[tuple, str] = {}
+
         with g.add_folder("Automata and timing", expand_by_default=False):
             self.automata_md = g.add_markdown("")
 
@@ -480,7 +499,7 @@ class ConsoleGui:
         if not self._allowed(ev):
             self.actions.record(label, REFUSED, "locked: enter the operator token first", cid)
             return
-        self.actions.submit(label, fn, cid)
+        self.actions.submit(label, lambda: self.app.acting(f"browser {cid}", fn), cid)
 
     async def _on_run_stop(self, ev: Any) -> None:
         """Never queued (a safety path waits for nothing): engaged here, on viser's event loop."""
@@ -693,6 +712,7 @@ class ConsoleGui:
         self._update_props(snap, active)
         self._update_automata(snap, con)
         self._update_history(snap)
+        self._update_timeline(snap)
 
     def _update_banner(self, snap: dict, con: dict, mode: str, warnings: list, active: list) -> None:
         fix = None
@@ -799,6 +819,7 @@ class ConsoleGui:
             return
         props = [p for p in snap.get("props") or [] if isinstance(p, dict)]
         lanes = build_lanes(tree, props, float(snap.get("t") or 0.0), obligation_tag)
+        self._phase_marks(lanes, float(snap.get("t") or 0.0))
         hl = self._highlight_names.get(self.highlight.value)
         self.phases_html.content = lanes_html(lanes, snap.get("followed"), None, hl)
         opts = {"none": None}
@@ -810,6 +831,18 @@ class ConsoleGui:
             self._highlight_names = {k: v for k, v in opts.items() if v is not None}
             self._highlight_opts = tuple(opts)
             self.highlight.options = self._highlight_opts
+
+    def _phase_marks(self, lanes: list, t: float) -> None:
+        """Phase changes on the timeline: an obligation armed, met, at risk, late or violated."""
+        if t == 0.0:
+            self._phase_seen.clear()
+        for i, lane in enumerate(lanes):
+            for n in lane.nodes:
+                key = (i, n.text)
+                coarse = "armed" if n.state in ("ok", "tight") else n.state
+                if self._phase_seen.get(key, "waiting") != coarse and coarse != "waiting":
+                    self.app.timeline.add(t, "phase", f"{n.text}: {coarse}")
+                self._phase_seen[key] = coarse
 
     async def _on_highlight(self, ev: Any) -> None:
         """Only what this console shows (no state of the task): every browser may choose."""
@@ -864,6 +897,11 @@ class ConsoleGui:
         self._events = events
 
     def _update_warnings(self, warnings: list) -> None:
+        for w in warnings:
+            key = (w.get("kind"), w.get("prop"), w.get("t"))
+            if key not in self._warn_seen and isinstance(w.get("t"), (int, float)):
+                self._warn_seen.add(key)
+                self.app.timeline.add(w["t"], "warning", f"{w.get('kind')}: {w.get('text')}")
         if not warnings:
             self.warn_md.content = _p("No warnings.")
         else:
@@ -986,6 +1024,51 @@ class ConsoleGui:
             f"{con.get('errors', 0)} errors"
         )
         self.automata_md.content = "\n".join(lines) or "–"
+
+    def _history(self, snap: dict) -> list[dict]:
+        return [h for h in snap.get("history") or [] if isinstance(h, dict)]
+
+    def _update_timeline(self, snap: dict) -> None:
+        t = float(snap.get("t") or 0.0)
+        ts = list(self.app.loop.plot_t)
+        t0, t1 = (ts[0], ts[-1]) if len(ts) >= 2 else (0.0, max(t, 1.0))
+        self.timeline_html.content = timeline_html(self.app.timeline.marks(), t0, max(t1, t0 + 1e-3))
+        hist = self._history(snap)
+        opts = ("none", *(self._mod_label(i, h) for i, h in enumerate(hist)))
+        if opts != self._mod_opts:
+            self._mod_opts = opts
+            self.mod_pick.options = opts
+
+    @staticmethod
+    def _mod_label(i: int, h: dict) -> str:
+        return f"#{i + 1} t = {_num(h.get('t'), T_FMT)} s: {', '.join(h.get('kinds') or [])}"
+
+    def _picked(self) -> tuple[str, str] | None:
+        """(spec before, spec after) of the modification chosen in the dropdown."""
+        label = self.mod_pick.value
+        hist = self._history(self.app.loop.snapshot())
+        for i, h in enumerate(hist):
+            if self._mod_label(i, h) == label:
+                before = str(hist[i - 1].get("spec") if i else self.app.session.scenario.spec_text)
+                return before, str(h.get("spec") or "")
+        return None
+
+    async def _on_mod_pick(self, ev: Any) -> None:
+        picked = self._picked()
+        if picked is None:
+            self.mod_md.content = ""
+            self.b_revert.visible = False
+            return
+        before, after = picked
+        self.mod_md.content = "What it changed (- before, + after):\n\n" + _md_code(spec_diff(before, after))
+        self.b_revert.visible = True
+
+    def _revert(self, ev: Any) -> str:
+        """Undo = a new modification back to the spec before the chosen one (findMods decides if it can)."""
+        picked = self._picked()
+        if picked is None:
+            raise RetaskError("choose a modification first", kind="bad_request")
+        return self._apply_text(ev, picked[0], "Revert")
 
     def _update_history(self, snap: dict) -> None:
         hist = [h for h in snap.get("history") or [] if isinstance(h, dict)]

@@ -185,14 +185,12 @@ def test_speed_limit_slider_and_entity_fields(page, api):
     new_x = round(e0["x"] - 0.5, 2)
     before = last_seq(page)
     x_box.fill(str(new_x))
-    x_box.press("Enter")
     wait_ack(page, "Move dep2", before)
     wait_until(lambda: abs(api.ok("state")["entities"]["dep2"]["x"] - new_x) < 1e-6, WAIT, "dep2 moved")
     assert api.ok("state")["entities"]["dep2"]["y"] == pytest.approx(e0["y"], abs=1e-3)
     # a move the world refuses (outside the arena) is acknowledged as refused, and the field goes back
     before = last_seq(page)
     x_box.fill("-5")
-    x_box.press("Enter")
     refused = wait_ack(page, "Move dep2", before, status="refused")
     assert "dep2" in refused["text"].split(": refused", 1)[1], refused  # the world says why
     wait_until(lambda: abs(float(x_box.input_value()) - new_x) < 1e-3, WAIT, "the field shows dep2 again")
