@@ -88,4 +88,5 @@ def timeline_html(marks: list[Mark], t0: float, t1: float, n_list: int = 8) -> s
 def spec_diff(before: str, after: str) -> str:
     """The running spec before and after a modification, line by line (what a revert would undo)."""
     lines = difflib.unified_diff(before.splitlines(), after.splitlines(), "before", "after", lineterm="", n=0)
-    return "\n".join(line for line in lines if not line.startswith(("---", "+++", "@@"))) or "(no textual change)"
+    out = [f"{line[0]} {line[1:]}" for line in lines if not line.startswith(("---", "+++", "@@"))]
+    return "\n".join(out) or "(no textual change)"
