@@ -164,7 +164,7 @@ def page_modes(browser, port: int, seconds: float, clicks: int) -> dict:
         out[f"{mode}_page_fps"] = (f1 - f0) / (w1 - w0)
         out[f"{mode}_click_update_ms"] = median(lat)
         out[f"{mode}_click_update_max_ms"] = max(lat)
-        out[f"{mode}_light_active"] = light
+        out[f"{mode}_page_light_mode"] = light
         out["renderer"] = page.evaluate("() => window.__retaskRenderer || ''")
         page.close()
         time.sleep(1.0)
