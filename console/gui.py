@@ -25,6 +25,12 @@ from console.actions import DONE, FAILED, QUEUED, REFUSED, Ack, ActionQueue
 from console.app import SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from console.loop import time_slack
 from console.phases import build_lanes, lanes_html
+from console.scene import AMBER as SCENE_AMBER
+from console.scene import BLUE as SCENE_BLUE
+from console.scene import GREEN as SCENE_GREEN
+from console.scene import GREY as SCENE_GREY
+from console.scene import HIGHLIGHT as SCENE_HIGHLIGHT
+from console.scene import RED as SCENE_RED
 from console.timeline import spec_diff, timeline_html
 from core.errors import RetaskError
 
@@ -47,6 +53,27 @@ def t_format(dt: float | None) -> str:
     if not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
         return T_FMT
     return "{:." + str(max(1, min(4, math.ceil(-math.log10(dt) - 1e-9)))) + "f}"
+
+
+def _swatch(rgb: tuple[int, int, int], text: str, thin: bool = False) -> str:
+    h = "2px" if thin else "5px"
+    return (
+        f"<span style='display:inline-block;width:18px;height:{h};background:rgb{rgb};vertical-align:middle;"
+        f"margin:0 3px 0 8px'></span>{html.escape(text)}"
+    )
+
+
+LEGEND_HTML = (
+    "<div data-testid='retask-legend' style='font-size:0.78em;line-height:1.6'><b>Scene:</b>"
+    + _swatch(SCENE_GREY, "goal ring: where h = 0 (the predicate's edge)", thin=True)
+    + _swatch(SCENE_GREEN, "barrier ring (safe set h ≥ γ(t)): on time")
+    + _swatch(SCENE_AMBER, "tight (< 5 s to spare)")
+    + _swatch(SCENE_RED, "at risk, late or not holding")
+    + _swatch(SCENE_HIGHLIGHT, "highlighted (Phases)")
+    + _swatch(SCENE_BLUE, "robot's trail", thin=True)
+    + "</div>"
+)
+"""What the scene's rings and colours mean (the same constants the scene draws with)."""
 
 
 def _mode_text(r: dict) -> str:
@@ -435,6 +462,7 @@ class ConsoleGui:
 
         self.props_folder = g.add_folder("Obligations")
         with self.props_folder:
+            self.legend = g.add_html(LEGEND_HTML)
             self.props_md = g.add_html("")
             self.plot = self._make_plot(())
 

@@ -47,6 +47,9 @@ ENTITY_COLOURS = {
     "cone": [(250, 120, 20)],
 }
 CIRCLE_SEGMENTS = 72
+LABEL_CLEARANCE_M = 1.2
+LABEL_STACK_M = 0.3
+"""Entity labels closer than LABEL_CLEARANCE_M on the floor are raised LABEL_STACK_M above each other."""
 HANDLE_MIN_SCALE = 0.6
 """Smallest drag handle (m): the old 0.35 m arrows were hard to grab beside a 0.1 m object."""
 STRETCH_URDF = "SE3/stretch_description_SE3_eoa_wrist_dw3_tool_sg3.urdf"
@@ -547,13 +550,25 @@ class SceneView:
         elif kind == "cone":
             verts, faces = _cone_mesh(r, height or 0.45)
             body = s.add_mesh_simple(f"{base}/body", verts, faces, color=colour)
-        label = s.add_label(f"{base}/label", name, position=(0, 0, max(z, height, 0.3) + 0.2), font_screen_scale=0.8)
+        # neighbours' labels stacked, not drawn over each other (cone1 and cone2 stand 0.6 m apart)
+        near = sum(
+            1
+            for v in self.entities.values()
+            if math.hypot(v["xy"][0] - float(e["x"]), v["xy"][1] - float(e["y"])) < LABEL_CLEARANCE_M
+        )
+        label = s.add_label(
+            f"{base}/label",
+            name,
+            position=(0, 0, max(z, height, 0.3) + 0.2 + LABEL_STACK_M * near),
+            font_screen_scale=0.8,
+        )
         self.entities[name] = {
             "kind": kind,
             "ctrl": ctrl,
             "body": body,
             "label": label,
             "drag_until": 0.0,
+            "xy": (float(e["x"]), float(e["y"])),
             "z": z,
             "last_sent": 0.0,
         }
@@ -782,7 +797,7 @@ class SceneView:
                     v["safe"]._rt_colour = colour
                 for h in (v["zero"], v["safe"]):
                     h.visible = True
-            if gauges and st is not None and slow:
+            if gauges and st is not None and slow and p.get("met_at") is None:  # only what is still to do
                 for g in gauges:
                     vals = ", ".join(f"{k} = {float(st.get(k, float('nan'))):.2f}" for k in g["vars"])
                     sl = f"{slack:.1f} s to spare" if slack is not None else ""

@@ -1,0 +1,66 @@
+"""Make docs/console.png: the console mid-task (phase view, timeline) in headless Debian chromium.
+
+The lab scenario, paused and stepped through the API so the picture is the same every time: ``pick``, a
+timing modification, 12 s of the task. Usage: ``python docs/make_screenshot.py [OUT.png]``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from console.app import ConsoleApp, make_session  # noqa: E402
+from retask_static import resolve  # noqa: E402
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"]
+
+
+def call(ws, op: str, **kw) -> dict:
+    ws.send(json.dumps({"id": 1, "op": op, **kw}))
+    while True:
+        m = json.loads(ws.recv(timeout=60))
+        if m.get("id") == 1:
+            if not m["ok"]:
+                raise RuntimeError(f"{op}: {m['error']}")
+            return m["result"]
+
+
+def main(out: str) -> int:
+    from playwright.sync_api import sync_playwright
+    from websockets.sync.client import connect
+
+    app = ConsoleApp(make_session(resolve("scenario", "lab")), port=18777, paused=True, urdf=True).start()
+    try:
+        with connect(app.api_url) as ws, sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1500, "height": 950})
+            page.goto(app.url)
+            page.get_by_text("Connecting...").wait_for(state="hidden", timeout=120_000)
+            page.locator("[data-testid=retask-phases]").wait_for(timeout=120_000)
+            spec = call(ws, "state")["spec"]
+            call(ws, "event", name="pick")
+            call(ws, "step", n=100)
+            call(ws, "modify", spec=re.sub(r"F\[0,\s*30\]\(d_obj < 1\)", "F[0,45](d_obj < 1)", spec, count=1))
+            call(ws, "step", n=140)
+            time.sleep(3.0)  # the page catches up (software WebGL)
+            for close in page.locator("button.mantine-Notification-closeButton").all():
+                close.click()  # the "software WebGL" notice
+            page.locator("[data-testid=retask-timeline]").scroll_into_view_if_needed()
+            time.sleep(1.0)
+            page.screenshot(path=out)
+            browser.close()
+    finally:
+        app.stop()
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1] if len(sys.argv) > 1 else str(ROOT / "docs" / "console.png")))
