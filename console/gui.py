@@ -76,6 +76,18 @@ LEGEND_HTML = (
 """What the scene's rings and colours mean (the same constants the scene draws with)."""
 
 
+def _plot_series(names: tuple[str, ...]) -> tuple:
+    """The slack plot's series: t, then always MAX_PLOT_SERIES lines (unused ones labelled '–')."""
+    from viser import uplot
+
+    palette = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]
+    series = [uplot.Series(label="t [s]")]
+    for i in range(MAX_PLOT_SERIES):
+        label = names[i][:40] if i < len(names) else ("no active obligation" if i == 0 else "–")
+        series.append(uplot.Series(label=label, stroke=palette[i % len(palette)], width=2))
+    return tuple(series)
+
+
 def _mode_text(r: dict) -> str:
     return f"{r.get('mode')} at t = {_num(r.get('t'), T_FMT)} s"
 
@@ -493,16 +505,10 @@ class ConsoleGui:
     def _make_plot(self, names: tuple[str, ...]) -> Any:
         from viser import uplot
 
-        n = max(1, len(names))
-        data = tuple(np.zeros(2) for _ in range(n + 1))
-        palette = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]
-        series = [uplot.Series(label="t [s]")]
-        for i in range(n):
-            label = names[i] if i < len(names) else "no active obligation"
-            series.append(uplot.Series(label=label[:40], stroke=palette[i % len(palette)], width=2))
+        data = tuple(np.zeros(2) for _ in range(MAX_PLOT_SERIES + 1))
         return self.gui.add_uplot(
             data,
-            tuple(series),
+            _plot_series(names),
             scales={"x": uplot.Scale(time=False), "y": uplot.Scale(auto=False, range=(-5.0, 30.0))},
             title="Time slack of active obligations [s] (below 0: deadline at risk)",
             aspect=2.0,
@@ -1010,18 +1016,17 @@ class ConsoleGui:
         names = tuple(sorted(timed, key=lambda n: props[n][-1][0], reverse=True)[:MAX_PLOT_SERIES])
         labels = tuple(loop.prop_text.get(n, n) for n in names)
         if labels != self._plot_names:
-            self.plot.remove()
-            with self.props_folder:
-                self.plot = self._make_plot(labels)
+            # relabel in place: a removed-and-rebuilt plot still received a buffered update ("Tried to
+            # update non-existent component" in the browser console); the column count never changes
+            self.plot.series = _plot_series(labels)
             self._plot_names = labels
-            self._plot_range = None
         step = max(1, len(ts) // 300)  # at most ~300 points per series
         t_arr = np.array(ts[::step], float)
         cols = [t_arr]
         for n in names:
             m = {round(tt, 6): sl for tt, sl, _ in props[n]}
             cols.append(np.array([_nan(m.get(round(tt, 6))) for tt in t_arr], float))
-        if not names:
+        while len(cols) < MAX_PLOT_SERIES + 1:
             cols.append(np.full(len(t_arr), np.nan))
         finite = np.concatenate([c[np.isfinite(c)] for c in cols[1:]])
         lo, hi = -5.0, 30.0

@@ -59,6 +59,8 @@ def pages(console):
             ctx = browser.new_context(viewport={"width": 1400, "height": 900})
             ctx.set_default_timeout(60_000)
             page = ctx.new_page()
+            page.console_lines = []  # every console message, for the clean-console check
+            page.on("console", lambda m, page=page: page.console_lines.append((m.type, m.text)))
             page.add_init_script(RAF_THROTTLE)
             page.goto(console.url)
             out.append(page)
@@ -302,3 +304,11 @@ def test_run_stop_button_is_obeyed_while_visers_thread_pool_is_busy(unlocked, co
     assert api.ok("resume")["mode"] == "running"
     api.ok("pause")
     api.ok("reset")
+
+
+def test_the_browser_console_stayed_clean(pages):
+    """Runs last: no "Tried to update non-existent component" (updates sent to removed GUI elements) and no
+    other console error on either page, after everything above (locked clicks, fixes, suggestions, resets)."""
+    for page in pages:
+        bad = [t for kind, t in page.console_lines if kind == "error" or "non-existent" in t]
+        assert not bad, bad[:5]

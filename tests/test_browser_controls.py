@@ -259,9 +259,21 @@ def test_light_mode_is_chosen_on_a_software_renderer(page, console):
     wait_until(lambda: console.scene.light, WAIT, "light mode again")
 
 
-def test_the_browser_console_stayed_clean(page):
+def test_the_browser_console_stayed_clean(page, api):
     """Runs last: no "Tried to update non-existent component" (updates sent to removed GUI elements) and no
-    page errors in everything the tests above did."""
+    page errors in everything the tests above did, nor while the task moves on to its next phase (the
+    slack plot's series change: main rebuilt the plot then, and a buffered update reached the removed one)."""
+    api.ok("reset")
+    api.ok("event", name="pick")
+    for _ in range(200):
+        api.ok("step", n=20)
+        props = api.ok("state")["props"]
+        if any("theta_obj < 0.1" in p["text"] and p["armed_at"] is not None for p in props):
+            break
+    legend = page.locator(".u-legend")
+    wait_until(lambda: "theta_obj < 0.1" in legend.first.inner_text(), WAIT, "the plot showing the next phase")
+    api.ok("step", n=20)
+    wait_until(lambda: "met" in page.locator("[data-testid=retask-phases]").inner_text(), WAIT, "phases caught up")
     bad = [t for kind, t in page.console_lines if kind == "error" or "non-existent" in t]
     assert not bad, bad[:5]
 
