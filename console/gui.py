@@ -444,6 +444,7 @@ class ConsoleGui:
             )
         self.highlight.on_update(self._on_highlight)
         self._phase_spec: tuple[str, Any] | None = None
+        self._followed: int | None = None
         self._highlight_opts: tuple[str, ...] = ("none",)
         self._highlight_names: dict[str, str] = {}
 
@@ -855,7 +856,12 @@ class ConsoleGui:
         lanes = build_lanes(tree, props, float(snap.get("t") or 0.0), obligation_tag)
         self._phase_marks(lanes, float(snap.get("t") or 0.0))
         hl = self._highlight_names.get(self.highlight.value)
-        self.phases_html.content = lanes_html(lanes, snap.get("followed"), None, hl)
+        scores = {i: v for i, v in enumerate(snap.get("run_scores") or []) if isinstance(v, (int, float))}
+        followed = snap.get("followed")
+        if len(scores) > 1 and followed != self._followed and self._followed is not None:
+            self.app.timeline.add(float(snap.get("t") or 0.0), "phase", f"now following alternative {followed + 1}")
+        self._followed = followed
+        self.phases_html.content = lanes_html(lanes, followed, scores, hl)
         opts = {"none": None}
         for lane in lanes:
             for n in lane.nodes:

@@ -241,6 +241,7 @@ class Executor:
         self.obs_truth: dict[str, bool] = {}
         self.runs: list[Run] = []
         self.followed = 0
+        self.run_scores: tuple[float, ...] = ()
         self._follow_h: tuple | None = None  # (run, required props, their summed h, score) last step
         self._committed = False
         self._last_input: tuple | None = None  # (t, x, env, events) of the last step, for dry-run steps
@@ -498,6 +499,7 @@ class Executor:
             best = replace(best, run=0)
             self._committed = True
         self.followed = best.run
+        self.run_scores = tuple(c.score for c in choices)  # each alternative's robustness, for the console
         active: list[str] = []
         for mv in best.moves:
             for pname in mv.required:
@@ -687,6 +689,7 @@ class Executor:
                 "spec": self.spec_text,
                 "events": list(self.events),
                 "followed": self.followed,
+                "run_scores": list(self.run_scores),
                 "automata": [
                     {"label": r.label,
                      "components": [{"states": c.aut.num_states, "edges": c.aut.num_edges,

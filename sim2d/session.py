@@ -445,6 +445,7 @@ class Session:
                 "last_modification": self.modifications[-1] if self.modifications else None,
                 "history": self.modifications[-50:],
                 "automata": snap.get("automata", []),
+                "run_scores": snap.get("run_scores", []),
                 # a recent window: telemetry runs at 20 Hz under the lock, and all of a long run is 200 000
                 # samples (step_stats() has those for the runner's summary)
                 "step_ms": _stats(_recent(self._step_ms)),

@@ -46,6 +46,12 @@ def test_a_disjunction_marks_the_followed_alternative():
     lanes, tel = _lanes(s)
     assert {lane.alt for lane in lanes} == {0, 1}
     assert lanes[-1].alt == 1 and lanes[-1].nodes[0].text == "F[0,60](d_obj2 < 1)"
-    page = lanes_html(lanes, followed=tel["followed"])
+    s.event("pick")
+    s.step(3)
+    lanes, tel = _lanes(s)
+    scores = dict(enumerate(tel["run_scores"]))
+    assert len(scores) == 2 and all(isinstance(v, float) for v in scores.values()), tel["run_scores"]
+    page = lanes_html(lanes, followed=tel["followed"], robustness=scores)
     assert page.count("data-testid='retask-alt'") == 2
     assert page.count("data-followed='true'") == 1
+    assert f"robustness {scores[tel['followed']]:.2f}" in page
