@@ -44,7 +44,7 @@ T_FMT = "{:.2f}"
 """Simulated time to the control step's resolution (dt = 0.05 s; see t_format for other steps)."""
 SHOWN_ACKS = 4
 LIGHT_LABEL = "Light render mode"
-LIGHT_FRAME_MS = 80
+LIGHT_FRAME_MS = 60
 """In light mode the page draws a frame at most every this many ms (requestAnimationFrame deferred)."""
 
 
