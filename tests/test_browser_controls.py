@@ -312,3 +312,20 @@ def test_timeline_shows_who_did_what_and_reverts_a_modification(page, console, a
     wait_until(lambda: f"(browser {cid})" in page.locator("[data-testid=retask-timeline]").inner_text(), WAIT,
                "the revert on the timeline, made by this browser")
     api.ok("reset")
+
+
+def test_an_event_says_when_it_takes_effect_or_why_it_cannot(console, api):
+    """The acknowledgement's text for an event: paused (next step), run-stopped (held until release), an
+    unknown name (refused, naming the known ones)."""
+    from core.errors import RetaskError
+
+    api.ok("reset")
+    assert "paused: true at the next step" in console.gui._do_event("pick")
+    api.ok("run_stop")
+    assert "held: true at the first step after the RUN-STOP is released" in console.gui._do_event("pick")
+    api.ok("resume")
+    api.ok("pause")
+    with pytest.raises(RetaskError) as ei:
+        console.gui._do_event("no_such_event")
+    assert "unknown event" in ei.value.message and "pick" in ei.value.message
+    api.ok("reset")
