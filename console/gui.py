@@ -536,14 +536,15 @@ class ConsoleGui:
             return
         self.actions.submit(label, lambda: self.app.acting(f"browser {cid}", fn), cid)
 
-    def _on_run_stop(self, ev: Any) -> None:
-        """Never queued (a safety path waits for nothing behind it). On viser's thread pool: today's
-        ``op_run_stop`` waits for a control step in progress, which must not hold up viser's event loop."""
+    async def _on_run_stop(self, ev: Any) -> None:
+        """Never queued: a coroutine, so viser runs it on its event loop, not its thread pool (clicks waiting
+        there must not delay RUN-STOP); ``op_run_stop`` never blocks. The banner follows at the next GUI
+        update; the acknowledgement now."""
         r = self._run(ev, "Run-stop", self.app.op_run_stop, "operator pressed RUN-STOP in the console")
         if r is not None:
-            self.actions.record("RUN-STOP", DONE, f"engaged at t = {_num(r.get('t'), T_FMT)} s",
-                                getattr(ev, "client_id", None))
-        self.update(self.app.loop.snapshot())
+            self.actions.record(
+                "RUN-STOP", DONE, f"engaged at t = {_num(r.get('t'), T_FMT)} s", getattr(ev, "client_id", None)
+            )
 
     def _on_pause(self, ev: Any) -> None:
         """Not queued either: pausing must not wait behind a Validate (thread pool, as RUN-STOP)."""
