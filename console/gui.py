@@ -547,7 +547,8 @@ class ConsoleGui:
             )
 
     def _on_pause(self, ev: Any) -> None:
-        """Not queued either: pausing must not wait behind a Validate (thread pool, as RUN-STOP)."""
+        """Not queued either: pausing must not wait behind a Validate (thread pool, as on main: it may wait
+        one control period for a step in progress, which viser's event loop must not)."""
         r = self._run(ev, "Pause", self.app.op_pause)
         if r is not None:
             self.actions.record("Pause", DONE, _mode_text(r), getattr(ev, "client_id", None))
