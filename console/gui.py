@@ -622,8 +622,13 @@ class ConsoleGui:
     def _do_move(self, name: str, x: float, y: float) -> str:
         try:
             self.app.op_move(name, x, y)
-        finally:  # refused (a wall, the arena): the field shows where the entity really is again
-            self._entity_sent.pop(name, None)
+        except RetaskError:  # refused (a wall, the arena): the field shows where the entity really is again
+            e = (self.app.loop.snapshot().get("entities") or {}).get(name) or {}
+            if isinstance(e.get("x"), (int, float)) and isinstance(e.get("y"), (int, float)):
+                xy = (round(float(e["x"]), 3), round(float(e["y"]), 3))
+                self._entity_sent[name] = xy  # before the value goes out: its echo is not a new move
+                self._entity_inputs[name].value = xy
+            raise
         return f"to ({x:.2f}, {y:.2f}) m"
 
     def _on_load(self, ev: Any) -> None:

@@ -88,10 +88,11 @@ def wait_ack(page, label: str, after: int, status: str = "done") -> dict:
     found: dict = {}
 
     def check() -> bool:
-        a = ack(page, label)
-        if a is not None and a["seq"] > after and a["status"] == status:
-            found.update(a)
-            return True
+        for a in acks(page):
+            name = a["text"].split(": ", 1)[0].split(" ", 1)[-1]
+            if name.startswith(label) and a["seq"] > after and a["status"] == status:
+                found.update(a)
+                return True
         return False
 
     wait_until(check, WAIT, f"acknowledgement of {label} ({status})")
