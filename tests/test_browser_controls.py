@@ -289,10 +289,8 @@ def test_timeline_shows_who_did_what_and_reverts_a_modification(page, console, a
     new = re.sub(r"F\[0,\s*30\]\(d_obj < 1\)", "F[0,45](d_obj < 1)", spec0, count=1)
     api.ok("modify", spec=new)
     api.ok("step", n=4)
-    marks = page.locator("[data-testid=retask-mark]")
-
-    def kinds() -> set:
-        return {marks.nth(i).get_attribute("data-kind") for i in range(marks.count())}
+    def kinds() -> set:  # read in one go: the list re-renders as marks arrive
+        return set(page.locator("[data-testid=retask-mark]").evaluate_all("els => els.map(e => e.dataset.kind)"))
 
     wait_until(lambda: {"reset", "event", "modification", "phase"} <= kinds(), WAIT, "the marks in the page")
     text = page.locator("[data-testid=retask-timeline]").inner_text()
