@@ -470,7 +470,7 @@ def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: 
     sc = load_scenario(scenario)
     if spec:
         sc = sc.with_spec(Path(spec).read_text(), path=str(spec))  # errors then name the spec file
-    return Session(sc, dt=dt, log=log)
+    return Session(sc, dt=dt, log=log, predict="thread")
 
 
 def main(argv: list[str] | None = None) -> int:

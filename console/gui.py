@@ -116,7 +116,11 @@ def format_error(err: dict, text: str | None = None) -> str:
 def format_modify(res: dict, dry_run: bool) -> str:
     """What findMods found (dry run) or what was applied, with feedback and cost."""
     kinds = ", ".join(res.get("kinds") or []) or "none"
-    head = "**Valid — nothing changed yet.** Apply would make" if dry_run else "**Applied**"
+    infeasible = any(f.get("kind") == "infeasible" for f in res.get("feedback") or [])
+    head = "**Applied**"
+    if dry_run:
+        head = ("**Valid but predicted infeasible — nothing changed yet** (Apply asks to confirm). Apply would make"
+                if infeasible else "**Valid — nothing changed yet.** Apply would make")
     t = _num(res.get("t"))
     out = [f"{head}: {kinds} modification (at t = {t} s)."]
     mods = res.get("mods") or {}
@@ -169,6 +173,8 @@ class ConsoleGui:
         self._last_spec: str | None = None
         self._lock = threading.Lock()
         self._suggestion: str | None = None
+        self._infeasible_text: str | None = None
+        """The text Validate last predicted infeasible: Apply of that text asks for confirmation once."""
         self._top_fix: str | None = None
         server.gui.configure_theme(
             control_layout="fixed",
@@ -345,6 +351,11 @@ class ConsoleGui:
         if not text or not text.strip():
             self.result_md.content = "**Nothing to do:** type a new spec, or `& …` / `| …`, in the box above."
             return
+        if not dry_run and text == self._infeasible_text:
+            self._infeasible_text = None  # asked once: the next Apply of the same text goes through
+            self.result_md.content = ("**Validate predicted this edit infeasible.** Press Apply again to apply it "
+                                      "anyway, or change it first.")
+            return
         busy = [self.b_validate, self.b_apply, self.b_suggest, self.fix_button]
         self.result_md.content = "_Validating…_" if dry_run else "_Applying…_"
         for b in busy:
@@ -365,6 +376,8 @@ class ConsoleGui:
             for b in busy:
                 b.disabled = False
         self.result_md.content = format_modify(res, dry_run)
+        infeasible = any(f.get("kind") == "infeasible" for f in res.get("feedback") or [])
+        self._infeasible_text = text if dry_run and infeasible else None
         sugg = next((f.get("suggestion") for f in res.get("feedback") or [] if f.get("suggestion")), None)
         self._suggestion = sugg
         self.b_suggest.visible = sugg is not None
@@ -425,7 +438,8 @@ class ConsoleGui:
 
     def _update_banner(self, snap: dict, con: dict, mode: str, warnings: list, active: list) -> None:
         fix = None
-        order = {"violation": 0, "solver": 1, "deadline": 2, "grasp-empty": 3, "qp-slack": 3, "what-if": 4}
+        order = {"violation": 0, "solver": 1, "impossible": 2, "conflict": 2, "deadline": 2, "predicted-miss": 3,
+                 "grasp-empty": 3, "qp-slack": 3, "what-if": 4}
         top = min(warnings, key=lambda w: order.get(w.get("kind"), 9), default=None)
         if snap.get("stopped"):
             html_ = _banner(
@@ -444,10 +458,12 @@ class ConsoleGui:
         elif top is not None and top.get("kind") in ("violation", "solver"):
             html_ = _banner("red", f"{top.get('kind').upper()}: {top.get('text')}", f"since t = {_num(top.get('t'))} s")
             fix = top.get("suggestion")
-        elif top is not None and top.get("kind") in ("deadline", "qp-slack", "grasp-empty"):
+        elif top is not None and top.get("kind") in ("deadline", "qp-slack", "grasp-empty", "impossible", "conflict",
+                                                        "predicted-miss"):
+            risk = top.get("kind") in ("deadline", "impossible", "conflict", "predicted-miss")
             html_ = _banner(
                 "orange",
-                f"WARNING: {top.get('text')}",
+                f"{'AT RISK' if risk else 'WARNING'}: {top.get('text')}",
                 f"raised at t = {_num(top.get('t'))} s"
                 + (" — 'Apply suggested fix' below applies the proposed bound." if top.get("suggestion") else ""),
             )

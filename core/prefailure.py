@@ -64,12 +64,13 @@ class WarningBoard:
         return tuple(self._current.values())
 
 
-def _fmt_bound(v: float) -> str:
+def fmt_bound(v: float) -> str:
     return str(int(v)) if float(v).is_integer() else f"{v:g}"
 
 
-def suggest_bound(ex, pname: str, extra: float) -> tuple[str | None, A.Bound | None]:
-    """The running spec with this proposition's upper bound raised by ``extra`` seconds (rounded up)."""
+def suggest_bound(ex, pname: str, extra: float, bound: A.Bound | None = None) -> tuple[str | None, A.Bound | None]:
+    """The running spec with this proposition's upper bound raised by ``extra`` seconds (rounded up), or
+    set to ``bound``."""
     p = ex.props[pname]
     try:
         node = node_at(ex.spec.formula, p.path)
@@ -77,12 +78,27 @@ def suggest_bound(ex, pname: str, extra: float) -> tuple[str | None, A.Bound | N
         return None, None
     if not isinstance(node, (A.Eventually, A.Always, A.Until)):
         return None, None
-    hi = node.bound.hi + 1.2 * extra + 1.0
+    hi = node.bound.hi + 1.2 * extra + 1.0 if bound is None else bound.hi
     if not math.isfinite(hi):  # unreachable (the control cannot change h) or unbounded: no bound helps
         return None, None
     new_bound = A.Bound(node.bound.lo, float(math.ceil(hi)))
     formula = replace_at(ex.spec.formula, p.path, with_bound(node, new_bound))
     return format_spec(A.Spec(ex.spec.lets, formula)), new_bound
+
+
+def _forecast_warnings(ex, fc) -> list[Warning]:
+    """The predictor's warnings that still apply: an obligation met or violated since is dropped (the
+    violation warning speaks for it), and so is one re-armed since the prediction."""
+    out = []
+    for w in fc.warnings:
+        st = ex.pstate.get(w.prop) if w.prop is not None else None
+        if st is None:
+            continue
+        if w.kind in ("deadline", "impossible") and (st.violated_at is not None or st.met_at is not None
+                                                     or st.armed_at is None):
+            continue
+        out.append(w)
+    return out
 
 
 def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_data,
@@ -92,6 +108,11 @@ def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_dat
         Warning("barrier", p, f"{ex.props[p].text} is not finite in this state (overflow, 0/0 or the like): "
                 "it cannot be enforced", None, t) for p in sorted(bad_rows)]
     followed_props = ex.run_props(ex.runs[ex.followed]) if ex.runs else set()
+    fc = ex.forecast
+    if fc is not None and fc.version != ex.version:
+        fc = None  # made before the latest modification: the first-order estimate speaks until the next one
+    if fc is not None:
+        raised.extend(_forecast_warnings(ex, fc))
     for s in statuses:
         p = ex.props[s.name]
         if s.violated:
@@ -103,10 +124,10 @@ def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_dat
             else:
                 raised.append(Warning("violation", s.name, f"{p.text} {what}", None, t))
             continue
-        if (s.active and p.kind in ("F", "U-reach") and s.met_at is None and s.slack is not None
+        if (fc is None and s.active and p.kind in ("F", "U-reach") and s.met_at is None and s.slack is not None
                 and s.slack < 0):
             sugg, nb = suggest_bound(ex, s.name, -s.slack)
-            tail = f"; suggest [{_fmt_bound(nb.lo)}, {_fmt_bound(nb.hi)}]" if nb else ""
+            tail = f"; suggest [{fmt_bound(nb.lo)}, {fmt_bound(nb.hi)}]" if nb else ""
             raised.append(Warning("deadline", s.name, f"{p.text} needs {-s.slack:.1f} s more{tail}", sugg, t))
     # what-if: event triggers that are not true now
     for tname, tr in ex.triggers.items():
@@ -122,11 +143,11 @@ def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_dat
                         for _, hv, a, dr in literal_data(pname)), default=0.0)
             if need > p.bound.hi:
                 sugg, nb = suggest_bound(ex, pname, need - p.bound.hi)
-                tail = f"; suggest [{_fmt_bound(nb.lo)}, {_fmt_bound(nb.hi)}]" if nb else ""
+                tail = f"; suggest [{fmt_bound(nb.lo)}, {fmt_bound(nb.hi)}]" if nb else ""
                 raised.append(Warning(
                     "what-if", pname,
                     f"if {tr.text} happened now, {p.text} would need {need:.1f} s "
-                    f"(window {_fmt_bound(p.bound.hi)} s){tail}", sugg, t))
+                    f"(window {fmt_bound(p.bound.hi)} s){tail}", sugg, t))
     worst: dict[str, float] = {}
     for pname, sl in slack_rows:
         worst[pname] = max(worst.get(pname, 0.0), sl)

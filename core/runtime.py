@@ -244,6 +244,10 @@ class Executor:
         for i, d in enumerate(comps):
             self.runs.append(Run(d, [frozenset([c.aut.initial]) for c in d], f"B{i}"))
         self.last: StepResult | None = None
+        self.forecast = None
+        """The latest ``core.predict.Forecast`` (set by the session, off the control loop); preFailure reads it."""
+        self.lost: dict[str, Proposition] = {}
+        """Obligations the predictor proved impossible: no barrier, no pull, ranked last by pickT."""
         # start Spot's helper process now, in the background, so the first modification does not pay for it
         threading.Thread(target=_warm_budget_worker, name="spot-helper-start", daemon=True).start()
 
@@ -441,7 +445,9 @@ class Executor:
             st = self.pstate[pname]
             w = self._window(p, st)
             h = rob[pname]
-            if p.kind in ("F", "U-reach"):
+            if self.lost.get(pname) is p and st.met_at is None:
+                s = -BIG
+            elif p.kind in ("F", "U-reach"):
                 if st.met_at is not None:
                     s = BIG
                 elif w is None or t > w[1]:
@@ -507,6 +513,8 @@ class Executor:
                 continue
             if p.kind == "U-hold" and self.pstate[p.partner].met_at is not None:
                 continue
+            if self.lost.get(pname) is p:
+                continue  # proved impossible: pulling toward it only costs the obligations that can be met
             for lit, hv, a, dr in literal_data(pname):
                 eps = 0.5 * lit.goal
                 key = id(lit)
@@ -634,6 +642,28 @@ class Executor:
                        for n in self.run_props(run)):
                 return True
         return False
+
+    def clone(self) -> Executor:
+        """A copy for look-ahead (core.predict) and dry runs: the same spec, automata, propositions and
+        controller, with its own obligation, trigger and automaton state, schedules, warnings and QP, so
+        stepping or modifying it never touches this executor. Taken under this executor's lock."""
+        with self._lock:
+            c = Executor.__new__(Executor)
+            c.__dict__.update(self.__dict__)
+            c._lock = threading.RLock()
+            c._qp = BarrierQP(self.u_min, self.u_max, self._w)
+            c.board = WarningBoard()
+            c.history = []
+            c.props = dict(self.props)
+            c.observations = dict(self.observations)
+            c.triggers = dict(self.triggers)
+            c.pstate = {n: replace(st, schedules=dict(st.schedules)) for n, st in self.pstate.items()}
+            c.tstate = {n: replace(ts) for n, ts in self.tstate.items()}
+            c.obs_truth = dict(self.obs_truth)
+            c.runs = [r.copy() for r in self.runs]
+            c.lost = dict(self.lost)
+            c.forecast = None
+            return c
 
     # ------------------------------------------------------------ modifications (core.modify)
 

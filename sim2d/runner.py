@@ -198,6 +198,10 @@ class _Records:
             self.log.close()
 
 
+RUNNER_PREDICT_PERIOD_S = 2.0
+"""Forecast period of scripted runs (the console's is 1 s): a 95 s demo costs ~3 s more instead of ~6 s."""
+
+
 def run(
     scenario_path: str | Path,
     *,
@@ -207,8 +211,12 @@ def run(
     dt: float = 0.05,
     log_path: str | None = None,
     progress=None,
+    predict: str = "sync",
 ) -> dict:
-    """Run; return the summary dict (the ``--json`` output). Raises RetaskError / SpecError on bad input."""
+    """Run; return the summary dict (the ``--json`` output). Raises RetaskError / SpecError on bad input.
+    ``predict="sync"``: the predictor's forecast is refreshed in-line every RUNNER_PREDICT_PERIOD_S simulated
+    seconds and right after every action, so a scripted run sees the warnings (and the lost obligations) a
+    console would, deterministically."""
     from sim2d.mcap_log import McapLog
     from sim2d.session import Session, _jsonable, warning_record
 
@@ -246,7 +254,7 @@ def run(
     followed: list[dict] = []
     world_warned: list[dict] = []
     try:
-        s = Session(sc, dt=dt, log=log)
+        s = Session(sc, dt=dt, log=log, predict=predict, predict_period_s=RUNNER_PREDICT_PERIOD_S)
         ai = 0
         eps = 1e-9
         n_steps = int(math.floor(horizon / s.dt + 1e-9)) + 1

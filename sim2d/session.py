@@ -24,20 +24,37 @@ import math
 import re
 import threading
 import time
+import weakref
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from core.errors import RetaskError
+from core.modify import Feedback
+from core.modify import apply as apply_modification
 from core.parse import parse
+from core.predict import Forecast, Predictor, PredictorConfig, feasibility
 from core.runtime import Executor, ExecutorOptions, StepResult
 from sim2d.foxglove_scene import FoxgloveScene
 from sim2d.scenario import Scenario
-from sim2d.stretch import CONTROL_NAMES, STATE_NAMES, StretchModel, tip_position
+from sim2d.stretch import (
+    CONTROL_NAMES,
+    LIMIT_WORDS,
+    STATE_NAMES,
+    StretchModel,
+    grasp_stepper,
+    kinematic_advance,
+    state_box,
+    tip_position,
+)
 
 _EVENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _STALE_RETRIES = 3
+PREDICT_PERIOD_S = 1.0
+"""How often (simulated seconds, or wall seconds for the background thread) the forecast is refreshed
+besides right after every event, modification, move and reset."""
+PREDICT_MODES = ("off", "sync", "thread")
 
 
 def _num(v):
@@ -81,6 +98,9 @@ class Session:
         log=None,
         accel_limit: bool = False,
         record: bool = False,
+        predict: str = "off",
+        predictor_config: PredictorConfig | None = None,
+        predict_period_s: float = PREDICT_PERIOD_S,
     ):
         if spec_text is not None:
             scenario = scenario.with_spec(spec_text)
@@ -96,10 +116,20 @@ class Session:
         self._scene: FoxgloveScene | None = None  # the log's 3-D scene for Foxglove, made with the log
         self.accel_limit = accel_limit
         self.record = record
+        if predict not in PREDICT_MODES:
+            raise RetaskError(f"predict must be one of {', '.join(PREDICT_MODES)}, got {predict!r}")
+        self.predict_mode = predict
+        self.predict_period_s = float(predict_period_s)
+        self._predictor_config = predictor_config
         self._lock = threading.RLock()
         self.run_stop = RunStop()  # outlives reset(): an engaged run-stop stays engaged until released
         self._run_stop_logged = 0
+        self._pred_wake = threading.Event()
+        self._pred_lock = threading.Lock()  # one forecast at a time (the thread and a Validate may overlap)
         self._start()
+        if predict == "thread":
+            threading.Thread(target=_predict_loop, args=(weakref.ref(self), self._pred_wake),
+                             name="retask-predictor", daemon=True).start()
 
     # ------------------------------------------------------------ set-up
 
@@ -142,6 +172,14 @@ class Session:
             "scenario": sc.name, "path": sc.path, "spec": sc.spec_text, "spec_source": sc.spec_path,
             "vocabulary": vocab.to_dict(), "dt": self.dt,
         })
+        box = state_box(self.model.limits, world.arena)
+        self.predictor = Predictor(box, kinematic_advance(self.model.limits, box), self._predictor_config,
+                                   LIMIT_WORDS, self._grasp_model)
+        self.forecast_: Forecast | None = None
+        self._pred_t = -math.inf
+        self._pred_steps = -1
+        self._pred_dirty = True
+        self._pred_wake.set()
 
     # ------------------------------------------------------------ properties
 
@@ -178,6 +216,11 @@ class Session:
         if self.stopped is not None:
             raise RetaskError(f"run-stopped: {self.stopped} (reset the session)", kind="runstop")
         w = self.world
+        if self.predict_mode == "sync" and (self._pred_dirty or w.t - self._pred_t >= self.predict_period_s - 1e-9):
+            try:  # before the step: its warnings already reflect the latest event, edit or move
+                self.refresh_forecast()
+            except Exception as e:  # noqa: BLE001 - a failed look-ahead must not stop the robot's loop
+                self._predictor_failed(e)
         t0 = time.perf_counter()
         t = w.t
         x = w.state()
@@ -306,6 +349,7 @@ class Session:
                 self._latched.discard(name)
                 self._pulses.discard(name)
             rec = {"t": self.world.t, "name": name, "value": value}
+            self._mark_dirty()
             self.event_log.append(rec)
             self._log("/event", self.world.t, rec)
 
@@ -320,7 +364,8 @@ class Session:
             with self._lock:
                 ex = self.executor
             if dry_run:
-                return ex.modify(text, dry_run=True, replace_spec=replace_spec)
+                res = ex.modify(text, dry_run=True, replace_spec=replace_spec)
+                return replace(res, feedback=res.feedback + (self._feasibility(ex, text, replace_spec),))
             pm = ex.prepare(text, replace_spec=replace_spec)
             with self._lock:
                 if self.executor is not ex:
@@ -332,6 +377,7 @@ class Session:
                         continue
                     raise
                 self._record_mod(text, res)
+                self._mark_dirty()
                 return res
         raise RetaskError("the running spec kept changing while this modification was prepared", kind="stale")
 
@@ -355,10 +401,71 @@ class Session:
             self._log("/feedback", t, f)
         self._sync_log()  # an accepted modification is on disk before modify() returns
 
+    # ------------------------------------------------------------ the predictor (core.predict)
+
+    def _mark_dirty(self) -> None:
+        self._pred_dirty = True
+        self._pred_wake.set()
+
+    def _grasp_model(self):
+        """The world's grasp rules over the env vector, from who holds what now (for one rollout)."""
+        vocab = self.scenario.vocabulary
+        idx = {n: tuple(vocab.env_index(n, a) for a in ("x", "y", "z")) for n, attrs in vocab.entities
+               if {"x", "y", "z"} <= set(attrs)}
+        ents = self.world.entities_
+        objects = {n: i for n, i in idx.items() if n in ents and ents[n].kind == "object"}
+        depots = {n: (*i, ents[n].radius) for n, i in idx.items() if n in ents and ents[n].kind == "depot"}
+        held = self.world.held if self.world.held in objects else None
+        return grasp_stepper(self.model.limits, objects, depots, held)
+
+    def _predict_inputs(self, ex: Executor | None = None) -> tuple:
+        """(executor, clone, t, x, env, events) taken together under the lock: what the next step would see."""
+        with self._lock:
+            ex = self.executor if ex is None else ex
+            return (ex, ex.clone(), self.world.t, self.world.state(), self._fill(self._env).copy(),
+                    frozenset(self._latched | self._pulses))
+
+    def refresh_forecast(self) -> Forecast | None:
+        """Roll the closed loop forward from now and hand the forecast to the executor. The rollout runs
+        outside the session lock (in ``thread`` mode the control loop keeps stepping); the result is
+        dropped if the spec changed meanwhile."""
+        with self._pred_lock:
+            ex, c, t, x, env, events = self._predict_inputs()
+            self._pred_dirty = False
+            self._pred_t, self._pred_steps = t, self.steps
+            fc = self.predictor.forecast(c, t, x, env, events)
+            with self._lock:
+                if self.executor is not ex or ex.version != fc.version:
+                    self._pred_dirty = True
+                    return None
+                ex.forecast = fc
+                ex.lost = dict(fc.lost)
+                self.forecast_ = fc  # its warnings reach the log through /warning, like every warning
+            return fc
+
+    def _predictor_failed(self, e: Exception) -> None:
+        self._pred_dirty = False
+        t = self.world.t
+        self._log("/warning", t, {"kind": "predictor", "prop": None, "suggestion": None, "t": t, "raised_at": t,
+                                  "text": f"prediction failed: {type(e).__name__}: {e}"})
+
+    def _feasibility(self, ex: Executor, text: str, replace_spec: bool) -> Feedback:
+        """Validate's look-ahead: the predictor on a copy of the task with the edit applied."""
+        pm = ex.prepare(text, replace_spec=replace_spec)  # translations are cached by the dry run
+        with self._pred_lock:
+            _, c, t, x, env, events = self._predict_inputs(ex)
+            try:
+                apply_modification(c, pm, t)
+                ok, msg, fix = feasibility(self.predictor, c, t, x, env, events)
+            except RetaskError as e:  # e.g. the copy was modified meanwhile, or its state left the model
+                return Feedback("feasibility", f"feasibility not checked: {e.message}")
+        return Feedback("feasible" if ok else "infeasible", msg, fix)
+
     def move(self, entity: str, x: float, y: float) -> None:
         with self._lock:
             self.world.move(entity, x, y)
             rec = {"t": self.world.t, "entity": entity, "x": float(x), "y": float(y)}
+            self._mark_dirty()
             self.moves.append(rec)
             self._log("/move", self.world.t, rec)
 
@@ -444,6 +551,7 @@ class Session:
                 "placed_on": placed,
                 "contacts": dict(w.contacts),
                 "world_events": [{"t": e.t, "text": e.text} for e in self.world_events[-20:]],
+                "forecast": self.forecast_.to_dict() if self.forecast_ is not None else None,
                 "stopped": self.stopped,
                 "log": self.log.status() if self.log is not None else None,
                 "run_stop": self.run_stop.reason if self.run_stop.engaged else None,
@@ -513,6 +621,26 @@ class RunStop:
 
 LOG_LIMIT = 10_000
 """Most recent entries the Session keeps of each of its event/move/modification/feedback lists."""
+
+
+def _predict_loop(ref: weakref.ref, wake: threading.Event) -> None:
+    """The background predictor: refresh about once a second while the session steps, and right after
+    every event, modification, move and reset; ends with the session (a weak reference)."""
+    while True:
+        s = ref()
+        period = PREDICT_PERIOD_S if s is None else s.predict_period_s
+        del s
+        wake.wait(period)
+        wake.clear()
+        s = ref()
+        if s is None or s.predict_mode != "thread":
+            return
+        try:
+            if s._pred_dirty or s.steps != s._pred_steps:
+                s.refresh_forecast()
+        except Exception as e:  # noqa: BLE001 - a failed forecast must not end the predictor
+            s._predictor_failed(e)
+        del s
 
 
 class BoundedList(list):

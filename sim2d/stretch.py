@@ -257,3 +257,71 @@ def clip_joint_rates(u, limits: StretchLimits = DEFAULT_LIMITS) -> tuple[float, 
             f = 0.0
         out.append(min(lim, max(-lim, f)))
     return out[0], out[1], out[2]
+
+
+LIMIT_WORDS = {"d": "m reach", "z": "m lift height", "beta": "cm gripper opening"}
+"""How the predictor names a joint limit in a warning: 'd > 1.5 is beyond the 1.1 m reach'."""
+
+
+def state_box(limits: StretchLimits, arena: tuple[float, float]) -> tuple[tuple[float, float], ...]:
+    """The state limits (lo, hi) per state variable: the arena for the base, the joint ranges, any heading."""
+    w, h = arena
+    return ((0.0, float(w)), (0.0, float(h)), (-math.inf, math.inf)) + limits.ranges()
+
+
+def kinematic_advance(limits: StretchLimits, box: tuple[tuple[float, float], ...], substep: float = 0.05):
+    """x after applying u for dt on the differential drive the simulator drives (``wheel_command``, no
+    collisions), joints clipped to their rates and ranges: the predictor's model of the Stretch. Why not
+    the controller's holonomic model: a diff drive turns before it drives sideways, and a prediction that
+    ignores that promises deadlines the robot then misses by seconds."""
+    lo = np.array([b[0] for b in box], float)
+    hi = np.array([b[1] for b in box], float)
+
+    def advance(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        n = max(1, int(math.ceil(dt / substep - 1e-9)))
+        hstep = dt / n
+        px, py, th = float(x[0]), float(x[1]), float(x[2])
+        vx, vy, om = float(u[0]), float(u[1]), float(u[2])
+        for _ in range(n):
+            v, w = wheel_command(th, vx, vy, om, limits)
+            px += hstep * v * math.cos(th)
+            py += hstep * v * math.sin(th)
+            th += hstep * w
+        vd, vz, vb = clip_joint_rates(u, limits)
+        out = np.array([px, py, th, x[3] + dt * vd, x[4] + dt * vz, x[5] + dt * vb], float)
+        return np.clip(out, lo, hi)
+
+    return advance
+
+
+def grasp_stepper(limits: StretchLimits, objects: dict, depots: dict, held: str | None):
+    """The world's grasp and release rules for the predictor, over the env vector: ``objects`` and ``depots``
+    map names to their (x, y, z) env indices. A held object follows the tip; closing below ``grasp_beta``
+    with the tip at an object grasps it; opening above ``release_beta`` puts it down (on a depot's top under
+    it, else the floor). Why: the spec's triggers read where the object is (``d_obj < 1 & theta_obj < 0.1``
+    stays true while it is carried), so a prediction with objects frozen in place re-arms what the run
+    does not."""
+    state = {"held": held}
+
+    def step(x0: np.ndarray, x1: np.ndarray, env: np.ndarray) -> np.ndarray:
+        tx, ty, tz = tip_position(x1)
+        h = state["held"]
+        if h is None and x0[5] >= limits.grasp_beta > x1[5]:
+            for name, (ix, iy, iz) in objects.items():
+                if (math.hypot(env[ix] - tx, env[iy] - ty) <= limits.grasp_planar_tol
+                        and abs(env[iz] - tz) <= limits.grasp_z_tol):
+                    state["held"] = h = name
+                    break
+        elif h is not None and x0[5] <= limits.release_beta < x1[5]:
+            ix, iy, iz = objects[h]
+            env[ix], env[iy] = tx, ty
+            env[iz] = next((env[dz] for dx, dy, dz, r in depots.values()
+                            if math.hypot(env[dx] - tx, env[dy] - ty) <= r), 0.0)
+            state["held"] = None
+            return env
+        if h is not None:
+            ix, iy, iz = objects[h]
+            env[ix], env[iy], env[iz] = tx, ty, tz
+        return env
+
+    return step

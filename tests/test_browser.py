@@ -221,7 +221,7 @@ def test_deadline_warning_with_one_click_fix(unlocked, api):
     st = api.ok("state")
     warn = [w for w in st["warnings"] if w["kind"] == "deadline"]
     assert warn and warn[0]["suggestion"], st["warnings"]
-    wait_text(page, "WARNING: F[0,30](d_obj < 1) needs")
+    wait_text(page, "AT RISK: F[0,30](d_obj < 1)", timeout=45)  # a deadline at risk (generous: a loaded box)
     m = re.search(r"suggest \[0, (\d+)\]", warn[0]["text"])
     assert m, warn[0]["text"]
     page.get_by_role("button", name="Apply suggested fix").click()
