@@ -229,6 +229,9 @@ class ConsoleApp:
     def stop(self) -> None:
         self._stop.set()
         self.loop.close()
+        close = getattr(self.session, "close", None)
+        if close is not None:
+            close()  # the background predictor ends before the process does
         if self.api is not None:  # stop the API before viser (NOTES)
             self.api.stop()
         if self._render_thread is not None:

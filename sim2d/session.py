@@ -127,9 +127,11 @@ class Session:
         self._pred_wake = threading.Event()
         self._pred_lock = threading.Lock()  # one forecast at a time (the thread and a Validate may overlap)
         self._start()
+        self._pred_thread: threading.Thread | None = None
         if predict == "thread":
-            threading.Thread(target=_predict_loop, args=(weakref.ref(self), self._pred_wake),
-                             name="retask-predictor", daemon=True).start()
+            self._pred_thread = threading.Thread(target=_predict_loop, args=(weakref.ref(self), self._pred_wake),
+                                                 name="retask-predictor", daemon=True)
+            self._pred_thread.start()
 
     # ------------------------------------------------------------ set-up
 
@@ -402,6 +404,15 @@ class Session:
         self._sync_log()  # an accepted modification is on disk before modify() returns
 
     # ------------------------------------------------------------ the predictor (core.predict)
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Stop the background predictor and wait for its forecast in progress (a thread still inside OSQP
+        while the interpreter exits aborts the process)."""
+        self.predict_mode = "off"
+        self._pred_wake.set()
+        th, self._pred_thread = self._pred_thread, None
+        if th is not None and th is not threading.current_thread():
+            th.join(timeout_s)
 
     def _mark_dirty(self) -> None:
         self._pred_dirty = True

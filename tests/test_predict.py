@@ -216,3 +216,13 @@ def test_the_api_returns_validates_verdict_in_the_feedback(make_console, api_cli
     assert c.ok("state")["spec"] == st["spec"]
     ok = c.ok("modify", spec=st["spec"].replace("F[0,30](d_obj < 1)", "F[0,50](d_obj < 1)"), dry_run=True)
     assert [f for f in ok["feedback"] if f["kind"] == "feasible"], ok["feedback"]
+
+
+def test_close_ends_the_background_predictor(lab):
+    s = Session(lab, predict="thread")
+    th = s._pred_thread
+    s.step(3)
+    s.event("pick")
+    s.close()
+    assert th is not None and not th.is_alive() and s._pred_thread is None
+    s.step(3)  # the session itself still steps; only the look-ahead stopped
