@@ -26,6 +26,7 @@ import dataclasses
 import json
 import logging
 import math
+import sys
 import threading
 import time
 from typing import Any
@@ -256,8 +257,11 @@ class _RefusedLog:
 class ApiServer:
     """The websocket endpoint around a ConsoleApp (``op_*`` methods, ``check_token``, ``loop``)."""
 
-    def __init__(self, console: Any, host: str = "127.0.0.1", port: int = 8081, *, workers: int = 4):
+    def __init__(
+        self, console: Any, host: str = "127.0.0.1", port: int = 8081, *, workers: int = 4, origins: Any = None
+    ):
         self.console = console
+        self.origins = origins  # None: any Origin (tests of the bare server); the console passes its policy
         self.host = host
         self.port = port
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -319,6 +323,7 @@ class ApiServer:
             self.port,
             max_size=MAX_FRAME_BYTES,
             max_queue=32,
+            origins=self.origins,  # a foreign web page's upgrade is refused (403) before any op
             compression=None,
             ping_interval=20,
             ping_timeout=20,
@@ -584,6 +589,16 @@ class _NoFrameLogger(logging.LoggerAdapter):
 
     def debug(self, *args: Any, **kwargs: Any) -> None:
         return None
+
+    def log(self, level: int, msg: Any, *args: Any, **kwargs: Any) -> None:
+        """A refused ``Origin`` is one warning line, not a traceback per attempt."""
+        from websockets.exceptions import InvalidOrigin
+
+        exc = sys.exc_info()[1] if kwargs.get("exc_info") else None
+        if isinstance(exc, InvalidOrigin):
+            self.logger.warning("api: refused a websocket from origin %r (--allow-origin URL accepts one)", exc.origin)
+            return
+        super().log(level, msg, *args, **kwargs)
 
 
 def _is_run_stop(raw: Any) -> bool:

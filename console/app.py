@@ -17,16 +17,19 @@ import gc
 import ipaddress
 import logging
 import math
+import os
 import signal
 import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from console.guard import STALL_S, OriginPolicy, guarded_viser, own_origins
 from console.loop import MAX_STEP_N, ControlLoop
 from console.runlog import add_log_arguments, open_run_log
 from core.errors import RetaskError, SpecError
@@ -38,6 +41,9 @@ MAX_SPEC_CHARS = 64 * 1024
 """Longest spec text accepted from the GUI or the API in characters; its UTF-8 is capped at the same
 64 KiB (the API checks it up front, the parser for every source: ``core.parse.MAX_BYTES``)."""
 MAX_NAME_CHARS = 128
+MAX_TOKEN_CHARS = 1024
+TOKEN_ENV = "RETASK_TOKEN"
+"""Environment variable the console reads the operator token from (not on the command line)."""
 COORD_LIMIT = 1e4
 """|x|, |y| of a move must be below this many metres (the Session checks the arena itself)."""
 
@@ -146,6 +152,8 @@ class ConsoleApp:
         gui_hz: float = 5.0,
         viser: bool = True,
         verbose: bool = False,
+        allow_origins: Sequence[str] = (),
+        client_stall_s: float = STALL_S,
     ):
         self.session = session
         self.host = host
@@ -154,6 +162,8 @@ class ConsoleApp:
         if token is not None and not isinstance(token, str):
             raise TypeError("token must be a string")
         self._token = token or None
+        self.origin_policy = OriginPolicy(allow_origins)  # raises ValueError on a malformed origin
+        self.client_stall_s = float(client_stall_s)
         self.use_urdf = urdf
         self.scene_hz = scene_hz
         self.gui_hz = gui_hz
@@ -206,20 +216,33 @@ class ConsoleApp:
         if self._started:
             return self
         self._started = True
-        self.api = ApiServer(self, host=self.host, port=self.api_port)
+        self.origin_policy.set_own(own_origins(self.host, self.port))
+        self.api = ApiServer(self, host=self.host, port=self.api_port, origins=self.origin_policy)
         self.api.start()
         if self.use_viser:
-            import viser
-
             from console.gui import ConsoleGui
             from console.scene import SceneView
 
-            self.server = viser.ViserServer(host=self.host, port=self.port, label="retask", verbose=self.verbose)
+            self.server = guarded_viser(
+                self.host,
+                self.port,
+                self.origin_policy,
+                stall_s=self.client_stall_s,
+                label="retask",
+                verbose=self.verbose,
+            )
             actual = self.server.get_port()
             if actual != self.port:  # viser moves to the next free port when the asked one is taken
                 log.warning("page port %d was taken; viser is serving on %d instead", self.port, actual)
                 self.port = actual
-            self.scene = SceneView(self.server, self.session, urdf=self.use_urdf, on_move=self._drag_move)
+                self.origin_policy.set_own(own_origins(self.host, self.port))
+            self.scene = SceneView(
+                self.server,
+                self.session,
+                urdf=self.use_urdf,
+                on_move=self._drag_move,
+                may_move=lambda client: self.gui is not None and self.gui.can_edit_client(client),
+            )
             self.gui = ConsoleGui(self.server, self)
             self._render_thread = threading.Thread(target=self._render, name="retask-render", daemon=True)
             self._render_thread.start()
@@ -456,13 +479,56 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="bind address for the page and the API (default %(default)s)")
     p.add_argument("--port", type=int, default=8080, help="viser page port (default %(default)s)")
     p.add_argument("--api-port", type=int, default=None, help="websocket API port (default: page port + 1)")
-    p.add_argument("--token", default=None, help="require this token for every mutating API op and GUI action")
+    tok = p.add_mutually_exclusive_group()
+    tok.add_argument(
+        "--token",
+        default=None,
+        help=f"require this token for every mutating API op and GUI action (visible to local users in "
+        f"/proc/PID/cmdline: prefer ${TOKEN_ENV} or --token-file)",
+    )
+    tok.add_argument("--token-file", default=None, metavar="PATH", help="read the token from this file (chmod 600)")
+    p.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="also accept browser pages from this origin (e.g. http://192.168.1.5:8080) on both websockets; "
+        "repeatable. Default: only the console's own page",
+    )
     p.add_argument("--dt", type=float, default=0.05, help="control step in seconds (default %(default)s)")
     p.add_argument("--no-urdf", action="store_true", help="draw the Stretch from primitives (faster start)")
     p.add_argument("--paused", action="store_true", help="start paused")
     p.add_argument("-v", "--verbose", action="store_true", help="log more")
     add_log_arguments(p)
     return p
+
+
+def resolve_token(args: argparse.Namespace, environ: Any) -> tuple[str | None, list[str]]:
+    """The operator token and the warnings to print: ``--token`` or ``--token-file`` (never both), else
+    ``$RETASK_TOKEN``. Raises ValueError (with the place) for an unreadable or empty token file."""
+    notes: list[str] = []
+    if args.token is not None:
+        notes.append(
+            "WARNING: --token is visible to every local user (ps, /proc/PID/cmdline); prefer "
+            f"{TOKEN_ENV}=... in the environment or --token-file PATH."
+        )
+        token = args.token
+    elif args.token_file is not None:
+        path = Path(args.token_file)
+        try:
+            token = path.read_text(encoding="utf-8").strip()
+            mode = path.stat().st_mode
+        except (OSError, UnicodeDecodeError) as e:
+            raise ValueError(f"--token-file {path}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
+        if not token:
+            raise ValueError(f"--token-file {path}: the file is empty")
+        if mode & 0o077:
+            notes.append(f"WARNING: --token-file {path} is readable by other users; chmod 600 it.")
+    else:
+        token = environ.get(TOKEN_ENV) or None
+    if token is not None and (len(token) > MAX_TOKEN_CHARS or any(c in token for c in "\r\n\0")):
+        raise ValueError(f"the token must be one line of at most {MAX_TOKEN_CHARS} characters")
+    return token, notes
 
 
 def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: Any = None) -> Any:
@@ -488,10 +554,19 @@ def main(argv: list[str] | None = None) -> int:
     if not (math.isfinite(args.dt) and 0.001 <= args.dt <= 1.0):
         print("retask console: --dt must be between 0.001 and 1 second", file=sys.stderr)
         return 2
-    if not is_loopback(args.host) and not args.token:
+    try:
+        token, notes = resolve_token(args, os.environ)
+        OriginPolicy(args.allow_origin)
+    except ValueError as e:
+        print(f"retask console: {e}", file=sys.stderr)
+        return 2
+    for note in notes:
+        print(note, file=sys.stderr)
+    if not is_loopback(args.host) and not token:
         print(
-            f"WARNING: binding to {args.host} (not loopback) without --token: anyone who can reach this "
-            "machine can change the robot's task. Pass --token T (and share T only with operators).",
+            f"WARNING: binding to {args.host} (not loopback) without a token: anyone who can reach this "
+            f"machine can change the robot's task. Set ${TOKEN_ENV} or pass --token-file PATH (and share the "
+            "token only with operators).",
             file=sys.stderr,
         )
     try:
@@ -515,8 +590,9 @@ def main(argv: list[str] | None = None) -> int:
         host=args.host,
         port=args.port,
         api_port=args.api_port,
-        token=args.token,
+        token=token,
         urdf=not args.no_urdf,
+        allow_origins=args.allow_origin,
         paused=args.paused,
         verbose=args.verbose,
     )
@@ -534,8 +610,11 @@ def main(argv: list[str] | None = None) -> int:
     gc.freeze()
     print(f"retask console: open {app.url}", flush=True)
     print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
-    if args.token:
-        print("retask console: mutating ops need the operator token (--token; not shown)", flush=True)
+    if token:
+        print("retask console: mutating ops need the operator token (not shown)", flush=True)
+    others = [o for o in app.origin_policy.browser_origins if o not in own_origins(app.host, app.port)]
+    if others:
+        print(f"retask console: also accepting pages from {', '.join(others)}", flush=True)
     if run_log is not None:
         print(f"retask console: run log {run_log.current} (--no-log to keep none)", flush=True)
     print("retask console: Ctrl-C to quit", flush=True)

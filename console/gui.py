@@ -5,9 +5,12 @@ violation, a deadline that will be missed — with a one-click fix — or "on tr
 one button per event, the spec editor (Validate = dry run, Apply), warnings with their fixes,
 obligations with deadlines and slack (table and live plot), automata and loop times, and the history.
 
-GUI elements are server-wide, so every browser sees the same state and the same editor text. Callbacks run
-on viser's thread pool and go through ``ConsoleApp.op_*`` (validation, the Session lock, one modification
-at a time). With ``--token`` each browser must unlock itself with the token before it may change anything.
+Status, banner, buttons and the running spec are server-wide: every browser sees the same. What a person
+types is not shared state: each browser gets its own draft editor (Validate, Apply, Load running spec and
+their result), built for it in ``on_client_connect`` with ``client.gui``. Callbacks go through
+``ConsoleApp.op_*`` (validation, the Session lock, one modification at a time). With a token, each browser
+must unlock itself before any input of it changes anything; console.guard keeps every other viser input
+(share tunnel, uploads, props other than a value) from arriving at all.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from console.app import MAX_SPEC_CHARS, MAX_TOKEN_CHARS, error_dict
 from console.loop import time_slack
 from core.errors import RetaskError
 
@@ -172,9 +176,6 @@ class ConsoleGui:
         self._plot_range: tuple[float, float] | None = None
         self._last_spec: str | None = None
         self._lock = threading.Lock()
-        self._suggestion: str | None = None
-        self._infeasible_text: str | None = None
-        """The text Validate last predicted infeasible: Apply of that text asks for confirmation once."""
         self._top_fix: str | None = None
         server.gui.configure_theme(
             control_layout="fixed",
@@ -184,19 +185,38 @@ class ConsoleGui:
             show_share_button=False,
         )
         server.gui.set_panel_label("retask operator console")
-        if app.token_required:
-            server.on_client_connect(self._add_token_box)
-            server.on_client_disconnect(lambda c: self._unlocked.discard(c.client_id))
+        self._drafts: dict[int, Draft] = {}
         self._build()
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
 
     # ------------------------------------------------------------------ access
+
+    def _on_connect(self, client: Any) -> None:
+        if self.app.token_required:
+            self._add_token_box(client)
+        with self.task_folder:
+            self._drafts[client.client_id] = Draft(self, client, str(self.app.loop.snapshot().get("spec") or ""))
+
+    def _on_disconnect(self, client: Any) -> None:
+        self._unlocked.discard(client.client_id)
+        self._drafts.pop(client.client_id, None)
+
+    def draft_of(self, client_id: Any) -> Draft | None:
+        return self._drafts.get(client_id)
 
     def _add_token_box(self, client: Any) -> None:
         with client.gui.add_folder("Operator access", order=-100):
             client.gui.add_markdown("This console needs the operator token before it accepts changes.")
-            box = client.gui.add_text("Token", "", hint="the token printed when the console started")
+            box = client.gui.add_text("Token", "", hint="the operator token you were given")
             btn = client.gui.add_button("Unlock")
             status = client.gui.add_markdown("Locked: you can watch, not change.")
+
+        @box.on_update
+        async def _(ev: Any) -> None:  # inline on viser's loop: in order with the next update
+            if len(box.value) > MAX_TOKEN_CHARS:
+                box.value = ""
+                status.content = f"**Too long** for a token (at most {MAX_TOKEN_CHARS} characters). Still locked."
 
         @btn.on_click
         def _(ev: Any) -> None:
@@ -272,24 +292,10 @@ class ConsoleGui:
         with self.events_folder:
             self.events_help = g.add_markdown("Click to send an event to the running task (true for one step).")
 
-        with g.add_folder("Change the task"):
+        self.task_folder = g.add_folder("Change the task")
+        with self.task_folder:  # each browser's own draft editor is added below these (Draft)
             g.add_markdown("**Running spec**")
             self.spec_md = g.add_html(_spec_html(""))
-            self.editor = g.add_text(
-                SPEC_LABEL,
-                "",
-                multiline=True,
-                hint="a full new spec, or '& …' to add by conjunction, '| …' to add by disjunction",
-            )
-            self.b_validate = g.add_button("Validate", hint="dry run: shows what would change; changes nothing")
-            self.b_apply = g.add_button("Apply", color="blue", hint="apply the edit to the running task")
-            self.b_load = g.add_button("Load running spec", hint="copy the running spec into the editor")
-            self.result_md = g.add_markdown("")
-            self.b_suggest = g.add_button("Apply suggestion", color="orange", visible=False)
-        self.b_validate.on_click(lambda ev: self._modify(ev, True))
-        self.b_apply.on_click(lambda ev: self._modify(ev, False))
-        self.b_load.on_click(self._on_load)
-        self.b_suggest.on_click(lambda ev: self._apply_text(ev, self._suggestion, "Suggestion"))
 
         self.warn_folder = g.add_folder("Warnings")
         with self.warn_folder:
@@ -334,57 +340,46 @@ class ConsoleGui:
 
     def _on_reset(self, ev: Any) -> None:
         if self._run(ev, "Reset", self.app.op_reset) is not None:
-            self.result_md.content = ""
-            self.b_suggest.visible = False
+            draft = self.draft_of(getattr(ev, "client_id", None))
+            if draft is not None:
+                draft.show("", None)
             self._notify(ev, "Reset", "Back to the start; paused. Press Resume to run.", "blue")
 
-    def _on_load(self, ev: Any) -> None:
-        snap = self.app.loop.snapshot()
-        self.editor.value = str(snap.get("spec") or "")
-
-    def _modify(self, ev: Any, dry_run: bool) -> None:
-        self._apply_text(ev, self.editor.value, "Validate" if dry_run else "Apply", dry_run=dry_run)
-
     def _apply_text(self, ev: Any, text: str | None, what: str, dry_run: bool = False) -> None:
+        """Validate or apply ``text`` for the browser that clicked; the result shows in its own draft."""
         if not self._allowed(ev):
             return
+        draft = self.draft_of(getattr(ev, "client_id", None))
+        show = draft.show if draft is not None else (lambda md, sugg: None)
         if not text or not text.strip():
-            self.result_md.content = "**Nothing to do:** type a new spec, or `& …` / `| …`, in the box above."
+            show("**Nothing to do:** type a new spec, or `& …` / `| …`, in the box above.", None)
             return
-        if not dry_run and text == self._infeasible_text:
-            self._infeasible_text = None  # asked once: the next Apply of the same text goes through
-            self.result_md.content = ("**Validate predicted this edit infeasible.** Press Apply again to apply it "
-                                      "anyway, or change it first.")
+        if not dry_run and draft is not None and text == draft.infeasible_text:
+            draft.infeasible_text = None  # asked once: the next Apply of the same text goes through
+            show("**Validate predicted this edit infeasible.** Press Apply again to apply it anyway, or change "
+                 "it first.", None)
             return
-        busy = [self.b_validate, self.b_apply, self.b_suggest, self.fix_button]
-        self.result_md.content = "_Validating…_" if dry_run else "_Applying…_"
+        show("_Validating…_" if dry_run else "_Applying…_", None)
+        busy = draft.buttons if draft is not None else []
         for b in busy:
             b.disabled = True
         try:
             res = self.app.op_modify(text, dry_run)
         except RetaskError as e:
-            from console.app import error_dict
-
-            self.result_md.content = format_error(error_dict(e), text)
-            self.b_suggest.visible = False
+            show(format_error(error_dict(e), text), None)
             return
         except Exception as e:
             log.exception("gui: modify failed")
-            self.result_md.content = f"**Internal error:** {_md_inline(f'{type(e).__name__}: {e}')}"
+            show(f"**Internal error:** {_md_inline(f'{type(e).__name__}: {e}')}", None)
             return
         finally:
             for b in busy:
                 b.disabled = False
-        self.result_md.content = format_modify(res, dry_run)
-        infeasible = any(f.get("kind") == "infeasible" for f in res.get("feedback") or [])
-        self._infeasible_text = text if dry_run and infeasible else None
+        if draft is not None:
+            infeasible = any(f.get("kind") == "infeasible" for f in res.get("feedback") or [])
+            draft.infeasible_text = text if dry_run and infeasible else None
         sugg = next((f.get("suggestion") for f in res.get("feedback") or [] if f.get("suggestion")), None)
-        self._suggestion = sugg
-        self.b_suggest.visible = sugg is not None
-        if sugg is not None:
-            self.b_suggest.label = (
-                "Apply suggestion (add via conjunction)" if sugg.lstrip().startswith("&") else "Apply suggestion"
-            )
+        show(format_modify(res, dry_run), sugg)
         if not dry_run:
             self._notify(ev, what, f"applied ({', '.join(res.get('kinds') or [])})", "green")
         self.update(self.app.loop.snapshot())
@@ -427,8 +422,6 @@ class ConsoleGui:
         spec = str(snap.get("spec") or "")
         if spec != self._last_spec:
             self.spec_md.content = _spec_html(spec)
-            if self._last_spec is None and not self.editor.value:
-                self.editor.value = spec
             self._last_spec = spec
         self._update_events(snap)
         self._update_warnings(warnings)
@@ -663,3 +656,62 @@ class ConsoleGui:
                 f"{_md_inline(text[:80] + ('…' if len(text) > 80 else ''))} |"
             )
         self.history_md.content = "\n".join(rows)
+
+
+class Draft:
+    """One browser's own spec editor (a draft is not shared state): its text box, Validate / Apply /
+    Load running spec, the result of its last action and a one-click suggestion. Built with
+    ``client.gui`` inside the shared "Change the task" folder, so only that browser has it."""
+
+    def __init__(self, gui: ConsoleGui, client: Any, spec: str):
+        self.gui = gui
+        self.client = client
+        self.suggestion: str | None = None
+        self.infeasible_text: str | None = None
+        """The text Validate last predicted infeasible here: its Apply asks for confirmation once."""
+        self._accepted = spec
+        g = client.gui
+        self.editor = g.add_text(
+            SPEC_LABEL,
+            spec,
+            multiline=True,
+            hint="a full new spec, or '& …' to add by conjunction, '| …' to add by disjunction",
+        )
+        self.b_validate = g.add_button("Validate", hint="dry run: shows what would change; changes nothing")
+        self.b_apply = g.add_button("Apply", color="blue", hint="apply the edit to the running task")
+        self.b_load = g.add_button("Load running spec", hint="copy the running spec into the editor")
+        self.result = g.add_markdown("")
+        self.b_suggest = g.add_button("Apply suggestion", color="orange", visible=False)
+        self.buttons = [self.b_validate, self.b_apply, self.b_suggest]
+        self.editor.on_update(self._on_edit)
+        self.b_validate.on_click(lambda ev: gui._apply_text(ev, self.editor.value, "Validate", dry_run=True))
+        self.b_apply.on_click(lambda ev: gui._apply_text(ev, self.editor.value, "Apply"))
+        self.b_load.on_click(self._on_load)
+        self.b_suggest.on_click(lambda ev: gui._apply_text(ev, self.suggestion, "Suggestion"))
+
+    async def _on_edit(self, ev: Any) -> None:
+        """Inline on viser's loop (in order with the next edit): a text over the spec limit is refused."""
+        text = self.editor.value
+        if len(text) <= MAX_SPEC_CHARS:
+            self._accepted = text
+            return
+        self.editor.value = self._accepted
+        self.result.content = (
+            f"**Refused:** the text has {len(text):,} characters; a spec has at most {MAX_SPEC_CHARS:,}. "
+            "The editor keeps its previous text."
+        )
+        self.gui._notify(ev, "Text too large", f"{len(text):,} characters (at most {MAX_SPEC_CHARS:,})", "red")
+
+    async def _on_load(self, ev: Any) -> None:
+        """Instant: this browser's editor only, straight from the latest snapshot."""
+        spec = str(self.gui.app.loop.snapshot().get("spec") or "")
+        self._accepted = spec
+        self.editor.value = spec
+
+    def show(self, markdown: str, suggestion: str | None) -> None:
+        self.result.content = markdown
+        self.suggestion = suggestion
+        self.b_suggest.visible = suggestion is not None
+        if suggestion is not None:
+            conj = suggestion.lstrip().startswith("&")
+            self.b_suggest.label = "Apply suggestion (add via conjunction)" if conj else "Apply suggestion"

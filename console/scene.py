@@ -16,6 +16,7 @@ listed in a label beside the robot with their current values.
 
 from __future__ import annotations
 
+import concurrent.futures
 import logging
 import math
 import re
@@ -350,11 +351,16 @@ class SceneView:
         urdf: bool = True,
         robot_hz: float = 15.0,
         on_move: Callable[[str, float, float, Any], None] | None = None,
+        may_move: Callable[[Any], bool] | None = None,
     ):
         self.server = server
         self.session = session
         self.robot_period = 0.95 / robot_hz  # a little under, so 30 Hz frames give 15 Hz (every other)
         self.on_move = on_move
+        self.may_move = may_move
+        self.refused_drags = 0
+        self._moves = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="retask-drag")  # in order
+        self._last_notice: dict[Any, float] = {}
         self._last_robot = -1.0
         self._last_slow = -1.0
         self.frames = 0
@@ -521,11 +527,40 @@ class SceneView:
             "drag_until": 0.0,
             "z": z,
             "last_sent": 0.0,
+            "x": float(e["x"]),
+            "y": float(e["y"]),
         }
 
         @ctrl.on_update
-        def _(event: Any, name: str = name) -> None:
-            self._on_drag(name, event)
+        async def _(event: Any, name: str = name) -> None:
+            self._gate_drag(name, event)
+
+    def _gate_drag(self, name: str, event: Any) -> None:
+        """On viser's loop, after viser applied a client's drag to the shared handle and before it is
+        broadcast to the other viewers: a client that may not move things gets the handle put back where
+        the Session has the entity (so the broadcast carries the true position); others' drags go on
+        to ``op_move`` in order on one worker thread."""
+        client = getattr(event, "client", None)
+        if self.may_move is None or self.may_move(client):
+            self._moves.submit(self._on_drag, name, event)
+            return
+        self.refused_drags += 1
+        ent = self.entities.get(name)
+        if ent is not None:
+            event.target.position = (ent["x"], ent["y"], 0.0)
+        key = getattr(client, "client_id", None)
+        now = time.monotonic()
+        if client is not None and now - self._last_notice.get(key, -1e9) > 2.0:
+            self._last_notice[key] = now
+            try:
+                client.add_notification(
+                    "Locked",
+                    "Enter the operator token under 'Operator access' first; nothing moved.",
+                    auto_close_seconds=5.0,
+                    color="red",
+                )
+            except Exception:
+                pass
 
     def _on_drag(self, name: str, event: Any) -> None:
         ent = self.entities.get(name)
@@ -658,11 +693,12 @@ class SceneView:
             v = self.entities.get(name)
             if v is None or not isinstance(e, dict):
                 continue
-            if now < v["drag_until"]:
-                continue
             try:
                 x, y = float(e["x"]), float(e["y"])
             except (KeyError, TypeError, ValueError):
+                continue
+            v["x"], v["y"] = x, y  # where the Session has it: what a refused drag is put back to
+            if now < v["drag_until"]:
                 continue
             v["ctrl"].position = (x, y, 0.0)
             if v["kind"] == "object" and v["body"] is not None:

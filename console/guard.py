@@ -1,0 +1,257 @@
+"""Who may talk to the console's two websockets, and what one client may cost.
+
+Both ports refuse a websocket upgrade whose ``Origin`` is not the console's own page (or an origin the
+operator allowed with ``--allow-origin``), before the upgrade: a web page the operator happens to visit
+cannot open either socket. A request without ``Origin`` (a script, not a browser) is let through; the
+token, when set, is what gates it.
+
+viser has no option for any of this, so the console reaches it through **one** documented ``websockets``
+hook: while :func:`guarded_viser` constructs the ``ViserServer``, the ``websockets.asyncio.server.serve``
+that viser calls gets three extra arguments — ``origins=`` (the live :class:`OriginPolicy`),
+``max_size=`` (inbound frames, viser's 50 MiB is 16× what a GUI needs) and ``create_connection=``
+(:class:`GuardedConnection`, a ``ServerConnection`` subclass, the customisation point websockets
+documents). The connection subclass
+
+- drops every inbound viser message except the few the stock page sends to use *this* console (camera,
+  a GUI value, a transform-control drag): viser's share-tunnel request, file uploads, forms, commands
+  and any prop other than ``value`` on a GUI element (``visible``, ``disabled``, ``label`` of a shared
+  button) never reach viser's handlers;
+- bounds what a client that does not read can hold: a send that has not drained within
+  ``stall_s`` aborts that client's connection, and viser's own teardown then frees its buffers.
+
+If viser stops calling ``serve`` that way, :func:`guarded_viser` raises instead of starting an
+unguarded server (fail closed); the tests exercise each guarantee on the real server.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections.abc
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+from urllib.parse import urlsplit
+
+import msgspec
+import websockets.asyncio.server as ws_server
+
+log = logging.getLogger("retask.console.guard")
+
+VISER_MAX_FRAME_BYTES = 4 << 20
+"""Largest inbound viser frame (4 MiB); larger ones close that client (1009). A spec is <= 100,000
+characters (at most 400 kB of UTF-8)."""
+STALL_S = 15.0
+"""A send to a viser client that has not drained within this many seconds disconnects the client."""
+INBOUND_ALLOWED = frozenset(
+    {
+        "ViewerCameraMessage",
+        "GuiUpdateMessage",
+        "TransformControlsUpdateMessage",
+        "TransformControlsDragStartMessage",
+        "TransformControlsDragEndMessage",
+    }
+)
+"""The viser client->server messages the console uses; every other kind is dropped unread."""
+
+
+# ---------------------------------------------------------------------------------------------- origins
+
+
+def normalise_origin(url: str) -> str:
+    """``scheme://host[:port]`` as a browser sends it in ``Origin`` (lower case, no path, no default port).
+
+    Raises ValueError for anything that is not an http(s) origin.
+    """
+    u = urlsplit(str(url).strip())
+    if u.scheme not in ("http", "https") or not u.hostname:
+        raise ValueError(f"not an http(s) origin: {url!r} (expected e.g. http://192.168.1.5:8080)")
+    if u.path not in ("", "/") or u.query or u.fragment or u.username or u.password:
+        raise ValueError(f"an origin is scheme://host[:port] only, got {url!r}")
+    host = u.hostname.lower()
+    host = f"[{host}]" if ":" in host else host
+    port = u.port
+    default = {"http": 80, "https": 443}[u.scheme]
+    return f"{u.scheme}://{host}" + ("" if port in (None, default) else f":{port}")
+
+
+def own_origins(host: str, port: int) -> tuple[str, ...]:
+    """The origins of the console's own page: loopback names and the bound host, on the page port."""
+    names = ["127.0.0.1", "localhost", "[::1]"]
+    if host not in ("", "0.0.0.0", "::"):
+        names.append(f"[{host}]" if ":" in host and not host.startswith("[") else host)
+    out: list[str] = []
+    for n in names:
+        o = normalise_origin(f"http://{n}:{port}")
+        if o not in out:
+            out.append(o)
+    return tuple(out)
+
+
+class OriginPolicy(collections.abc.Sequence):
+    """The ``origins`` websockets checks at every upgrade: own page origins, extra ones, and ``None``
+    (no ``Origin`` header: not a browser). Live: ``set_own`` after the page port is known."""
+
+    def __init__(self, extra: collections.abc.Iterable[str] = ()):
+        self._extra = tuple(normalise_origin(o) for o in extra)
+        self._own: tuple[str, ...] = ()
+        self._items: tuple[str | None, ...] = (None, *self._extra)
+
+    def set_own(self, origins: collections.abc.Iterable[str]) -> None:
+        self._own = tuple(origins)
+        self._items = (None, *self._own, *self._extra)
+
+    def allows(self, origin: str | None) -> bool:
+        return origin in self._items
+
+    @property
+    def browser_origins(self) -> tuple[str, ...]:
+        return tuple(o for o in self._items if o is not None)
+
+    def __getitem__(self, i: Any) -> Any:
+        return self._items[i]
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+# ---------------------------------------------------------------------------------------------- connection
+
+
+class GuardedConnection(ws_server.ServerConnection):
+    """viser's per-client websocket with an inbound allowlist and a bounded, timed outbound path."""
+
+    stall_s: float = STALL_S
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.inflight_bytes = 0  # frames handed to send() and not yet drained
+        self.dropped_inbound = 0
+        self.stalled = False
+        self._last_drop_log = 0.0
+
+    async def recv(self, decode: bool | None = None) -> Any:
+        while True:
+            raw = await super().recv(decode)
+            why = inbound_refusal(raw)
+            if why is None:
+                return raw
+            self.dropped_inbound += 1
+            now = time.monotonic()
+            if now - self._last_drop_log > 5.0:
+                self._last_drop_log = now
+                log.warning("viser client %s: dropped a message (%s)", _peer(self), why)
+
+    async def send(self, message: Any, text: bool | None = None) -> None:
+        size = len(message) if isinstance(message, (bytes, bytearray, memoryview, str)) else 0
+        self.inflight_bytes += size
+        try:
+            await asyncio.wait_for(super().send(message, text), self.stall_s)
+        except (TimeoutError, asyncio.TimeoutError):
+            self.stalled = True
+            log.warning(
+                "viser client %s: %d bytes not read within %.0f s; disconnecting it", _peer(self), size, self.stall_s
+            )
+            self.transport.abort()
+            await asyncio.shield(self.connection_lost_waiter)
+            raise self.protocol.close_exc from None
+        finally:
+            self.inflight_bytes -= size
+
+    def queued_bytes(self) -> int:
+        """Bytes this client has been sent but has not taken yet (in send() or the transport buffer)."""
+        return self.inflight_bytes + self.transport.get_write_buffer_size()
+
+
+def inbound_refusal(raw: Any) -> str | None:
+    """Why a viser client->server frame is dropped, or None when it may reach viser's handlers."""
+    if not isinstance(raw, (bytes, bytearray, memoryview)):
+        return "not a binary frame"
+    try:
+        msg = msgspec.msgpack.decode(raw)
+    except (msgspec.DecodeError, ValueError):
+        return "not msgpack"
+    if not isinstance(msg, dict):
+        return "not a message"
+    kind = msg.get("type")
+    if kind not in INBOUND_ALLOWED:
+        return f"{str(kind)[:40]!r} is not accepted by this console"
+    if kind == "GuiUpdateMessage":
+        updates = msg.get("updates")
+        if not isinstance(updates, dict) or set(updates) != {"value"}:
+            keys = sorted(updates)[:5] if isinstance(updates, dict) else updates
+            return f"a GUI update may set only its value, not {keys}"
+    return None
+
+
+def _peer(conn: Any) -> str:
+    try:
+        a = conn.remote_address
+        return f"{a[0]}:{a[1]}"
+    except Exception:
+        return "?"
+
+
+# ---------------------------------------------------------------------------------------------- viser
+
+_construct_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def _serve_with(overrides: dict, calls: list) -> Iterator[None]:
+    """Within this block, ``websockets.asyncio.server.serve`` (what viser's server thread calls at
+    start-up) gets ``overrides``; callers that pass those arguments themselves (the JSON API) are not
+    touched."""
+    original = ws_server.serve
+
+    def serve(*args: Any, **kwargs: Any) -> Any:
+        if "origins" not in kwargs:
+            kwargs.update(overrides)
+            calls.append(kwargs.get("port", args[2] if len(args) > 2 else None))
+        return original(*args, **kwargs)
+
+    ws_server.serve = serve
+    try:
+        yield
+    finally:
+        ws_server.serve = original
+
+
+def guarded_viser(host: str, port: int, policy: OriginPolicy, *, stall_s: float = STALL_S, **kw: Any) -> Any:
+    """A ``viser.ViserServer`` whose websocket checks ``Origin``, admits only the console's messages,
+    disconnects clients that stop reading, and can never open viser's share tunnel."""
+    import viser
+    from viser import _messages
+
+    connection = type("GuardedViserConnection", (GuardedConnection,), {"stall_s": float(stall_s)})
+    calls: list = []
+    overrides = {"origins": policy, "max_size": VISER_MAX_FRAME_BYTES, "create_connection": connection}
+    with _construct_lock, _serve_with(overrides, calls):
+        server = viser.ViserServer(host=host, port=port, **kw)
+    if not calls:
+        server.stop()
+        raise RuntimeError("viser did not start its websocket through websockets' serve(): refusing to run unguarded")
+    _close_share_tunnel(server, _messages)
+    return server
+
+
+def _close_share_tunnel(server: Any, messages: Any) -> None:
+    """The share request never arrives (not in INBOUND_ALLOWED); also take viser's handlers away and make
+    ``request_share_url`` a refusal, so nothing in this process can open the tunnel either."""
+    ws = server._websock_server
+    for cls in (messages.ShareUrlRequest, messages.ShareUrlDisconnect):
+        if cls in ws._incoming_handlers:
+            ws.unregister_handler(cls)
+
+    def refuse(*_a: Any, **_k: Any) -> None:
+        log.warning("viser's public tunnel was requested; this console never opens it")
+        return None
+
+    server.request_share_url = refuse
+
+
+def viser_connections(server: Any) -> dict[int, GuardedConnection]:
+    """{client id: connection} of the viser clients connected now (for status and tests)."""
+    return {cid: c for cid, c in dict(server._websock_server._live_connections).items()}
