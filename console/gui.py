@@ -186,6 +186,7 @@ class ConsoleGui:
         )
         server.gui.set_panel_label("retask operator console")
         self._drafts: dict[int, Draft] = {}
+        self._access: dict[int, tuple[Any, Any]] = {}  # client id -> (token box, Unlock button)
         self._build()
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -201,6 +202,7 @@ class ConsoleGui:
     def _on_disconnect(self, client: Any) -> None:
         self._unlocked.discard(client.client_id)
         self._drafts.pop(client.client_id, None)
+        self._access.pop(client.client_id, None)
 
     def draft_of(self, client_id: Any) -> Draft | None:
         return self._drafts.get(client_id)
@@ -211,6 +213,7 @@ class ConsoleGui:
             box = client.gui.add_text("Token", "", hint="the operator token you were given")
             btn = client.gui.add_button("Unlock")
             status = client.gui.add_markdown("Locked: you can watch, not change.")
+        self._access[client.client_id] = (box, btn)
 
         @box.on_update
         async def _(ev: Any) -> None:  # inline on viser's loop: in order with the next update
@@ -219,7 +222,7 @@ class ConsoleGui:
                 status.content = f"**Too long** for a token (at most {MAX_TOKEN_CHARS} characters). Still locked."
 
         @btn.on_click
-        def _(ev: Any) -> None:
+        async def _(ev: Any) -> None:  # inline too: checks the text typed before the click, not after
             if self.app.check_token(box.value):
                 self._unlocked.add(client.client_id)
                 status.content = "**Unlocked** for this browser."
