@@ -128,7 +128,7 @@ def test_default_binds_are_loopback():
     assert build_parser().parse_args([]).token is None
     # viser and the API both get the console's host (no second, hard-coded bind address)
     src = inspect.getsource(ConsoleApp.start)
-    assert re.search(r"ApiServer\(self, host=self\.host", src) and re.search(r"ViserServer\(\s*host=self\.host", src)
+    assert re.search(r"ApiServer\(self, host=self\.host", src) and re.search(r"guarded_viser\(\s*self\.host", src)
     assert "0.0.0.0" not in src and "share" not in src
     for h in ("127.0.0.1", "::1", "localhost", "127.0.0.2"):
         assert is_loopback(h), h
@@ -150,7 +150,7 @@ def test_non_loopback_bind_without_token_warns(capsys, tmp_path, args, warned):
     # a missing scenario makes main() return right after the checks, before anything binds
     assert main([*args, "--scenario", str(tmp_path / "missing.toml")]) == 2
     out = capsys.readouterr()
-    assert ("WARNING" in out.err and "--token" in out.err) == warned, out.err
+    assert ("WARNING" in out.err and "(not loopback) without a token" in out.err) == warned, out.err
     assert "s3cret-tok3n" not in out.out + out.err
 
 
