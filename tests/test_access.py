@@ -269,7 +269,8 @@ def test_unauthorised_drag_is_put_back_for_every_viewer_and_an_unlocked_one_move
     assert (st["x"], st["y"]) == (x0, y0)
 
     def poses():
-        return [tuple(m["position"][:2]) for m in viewer.seen("SetPositionMessage") if m.get("name") == "/entities/dep2"]
+        msgs = viewer.seen("SetPositionMessage")
+        return [tuple(m["position"][:2]) for m in msgs if m.get("name") == "/entities/dep2"]
 
     wait_until(lambda: any(np.allclose(p, (x0, y0)) for p in poses()), what="the viewer told the true pose")
     assert not any(np.allclose(p, fake, atol=1e-3) for p in poses()), poses()
