@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from console.guard import STALL_S, OriginPolicy, guarded_viser, own_origins
+from console.guard import HELLO_S, STALL_S, OriginPolicy, guarded_viser, own_origins
 from console.loop import MAX_STEP_N, ControlLoop
 from console.runlog import add_log_arguments, open_run_log
 from core.errors import RetaskError, SpecError
@@ -154,6 +154,7 @@ class ConsoleApp:
         verbose: bool = False,
         allow_origins: Sequence[str] = (),
         client_stall_s: float = STALL_S,
+        client_hello_s: float = HELLO_S,
     ):
         self.session = session
         self.host = host
@@ -163,7 +164,8 @@ class ConsoleApp:
             raise TypeError("token must be a string")
         self._token = token or None
         self.origin_policy = OriginPolicy(allow_origins)  # raises ValueError on a malformed origin
-        self.client_stall_s = float(client_stall_s)
+        self.client_stall_s = float(client_stall_s)  # console.guard: bounds per viser client
+        self.client_hello_s = float(client_hello_s)
         self.use_urdf = urdf
         self.scene_hz = scene_hz
         self.gui_hz = gui_hz
@@ -228,6 +230,7 @@ class ConsoleApp:
                 self.port,
                 self.origin_policy,
                 stall_s=self.client_stall_s,
+                hello_s=self.client_hello_s,
                 label="retask",
                 verbose=self.verbose,
             )

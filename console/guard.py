@@ -7,17 +7,20 @@ token, when set, is what gates it.
 
 viser has no option for any of this, so the console reaches it through **one** documented ``websockets``
 hook: while :func:`guarded_viser` constructs the ``ViserServer``, the ``websockets.asyncio.server.serve``
-that viser calls gets three extra arguments — ``origins=`` (the live :class:`OriginPolicy`),
-``max_size=`` (inbound frames, viser's 50 MiB is 16× what a GUI needs) and ``create_connection=``
-(:class:`GuardedConnection`, a ``ServerConnection`` subclass, the customisation point websockets
-documents). The connection subclass
+that viser calls gets four extra arguments — ``origins=`` (the live :class:`OriginPolicy`),
+``max_size=`` (inbound frames, viser's 50 MiB is 12× what a GUI needs), ``open_timeout=`` and
+``create_connection=`` (:class:`GuardedConnection`, a ``ServerConnection`` subclass, the customisation
+point websockets documents). The connection subclass
 
 - drops every inbound viser message except the few the stock page sends to use *this* console (camera,
   a GUI value, a transform-control drag): viser's share-tunnel request, file uploads, forms, commands
   and any prop other than ``value`` on a GUI element (``visible``, ``disabled``, ``label`` of a shared
   button) never reach viser's handlers;
-- bounds what a client that does not read can hold: a send that has not drained within
-  ``stall_s`` aborts that client's connection, and viser's own teardown then frees its buffers.
+- hands a client to viser only once it has sent its first frame (the stock page sends its camera at
+  once): a socket that connects and goes quiet never gets the scene replay built for it (the one big cost
+  of a client: the Stretch URDF's meshes are ~9 MB) and is closed after ``hello_s``;
+- bounds what a client that stops reading can hold: a send that has not drained within ``stall_s``
+  aborts that client's connection, and viser's own teardown then frees its buffers.
 
 If viser stops calling ``serve`` that way, :func:`guarded_viser` raises instead of starting an
 unguarded server (fail closed); the tests exercise each guarantee on the real server.
@@ -37,6 +40,8 @@ from urllib.parse import urlsplit
 
 import msgspec
 import websockets.asyncio.server as ws_server
+from websockets.exceptions import ConnectionClosed
+from websockets.protocol import State
 
 log = logging.getLogger("retask.console.guard")
 
@@ -45,6 +50,10 @@ VISER_MAX_FRAME_BYTES = 4 << 20
 characters (at most 400 kB of UTF-8)."""
 STALL_S = 15.0
 """A send to a viser client that has not drained within this many seconds disconnects the client."""
+HELLO_S = 30.0
+"""A viser client that has sent nothing this long after its upgrade is disconnected. viser's page sends its
+camera within a second of connecting; until a client has spoken, viser is not told about it at all, so a
+socket that connects and then neither reads nor writes costs only its connection object."""
 INBOUND_ALLOWED = frozenset(
     {
         "ViewerCameraMessage",
@@ -124,17 +133,36 @@ class GuardedConnection(ws_server.ServerConnection):
     """viser's per-client websocket with an inbound allowlist and a bounded, timed outbound path."""
 
     stall_s: float = STALL_S
+    hello_s: float = HELLO_S
 
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.inflight_bytes = 0  # frames handed to send() and not yet drained
         self.dropped_inbound = 0
         self.stalled = False
+        self.silent = False
+        self._first: list[Any] = []
         self._last_drop_log = 0.0
+
+    async def handshake(self, *args: Any, **kwargs: Any) -> None:
+        """The upgrade, then the client's first frame: viser's handler (and with it the scene replay, the
+        one big cost of a client) starts only for a client that speaks."""
+        await super().handshake(*args, **kwargs)
+        if self.protocol.state is not State.OPEN:
+            return
+        try:
+            self._first.append(await asyncio.wait_for(super().recv(), self.hello_s))
+        except (TimeoutError, asyncio.TimeoutError):
+            self.silent = True
+            log.info("viser client %s sent nothing in %.0f s; disconnected", _peer(self), self.hello_s)
+            self.transport.abort()
+            await asyncio.shield(self.connection_lost_waiter)
+        except ConnectionClosed:
+            pass
 
     async def recv(self, decode: bool | None = None) -> Any:
         while True:
-            raw = await super().recv(decode)
+            raw = self._first.pop() if self._first else await super().recv(decode)
             why = inbound_refusal(raw)
             if why is None:
                 return raw
@@ -219,15 +247,23 @@ def _serve_with(overrides: dict, calls: list) -> Iterator[None]:
         ws_server.serve = original
 
 
-def guarded_viser(host: str, port: int, policy: OriginPolicy, *, stall_s: float = STALL_S, **kw: Any) -> Any:
+def guarded_viser(
+    host: str, port: int, policy: OriginPolicy, *, stall_s: float = STALL_S, hello_s: float = HELLO_S, **kw: Any
+) -> Any:
     """A ``viser.ViserServer`` whose websocket checks ``Origin``, admits only the console's messages,
     disconnects clients that stop reading, and can never open viser's share tunnel."""
     import viser
     from viser import _messages
 
-    connection = type("GuardedViserConnection", (GuardedConnection,), {"stall_s": float(stall_s)})
+    bounds = {"stall_s": float(stall_s), "hello_s": float(hello_s)}
+    connection = type("GuardedViserConnection", (GuardedConnection,), bounds)
     calls: list = []
-    overrides = {"origins": policy, "max_size": VISER_MAX_FRAME_BYTES, "create_connection": connection}
+    overrides = {
+        "origins": policy,
+        "max_size": VISER_MAX_FRAME_BYTES,
+        "create_connection": connection,
+        "open_timeout": hello_s + 10.0,  # websockets' bound on the upgrade, which now includes the hello
+    }
     with _construct_lock, _serve_with(overrides, calls):
         server = viser.ViserServer(host=host, port=port, **kw)
     if not calls:
