@@ -1,18 +1,21 @@
 """What a viser client that never reads costs the console, and when it is let go (issue 10 §2).
 
 An in-process console on the lab scenario (URDF Stretch unless ``--no-urdf``, as ``make run`` draws it);
-``--clients`` raw sockets complete the viser upgrade and then never read a byte. Sampled every 50 ms:
+``--clients`` raw sockets complete the viser upgrade, send nothing (or, with ``--hello``, one camera
+message, as the page does) and never read a byte. Sampled every 50 ms:
 
 - ``queued_kib_max_per_client``: the most any one stalled client held in the console's send path (frames
   handed to websockets and not drained + the transport's write buffer), KiB;
 - ``rss_per_stalled_client_mb``: (peak RSS − RSS before they connected) / clients, MB;
-- ``seconds_to_drop_max``: from connecting to being disconnected, the slowest client (None: never);
-- ``clients_left``: stalled clients still connected at the end; ``rss_after_drop_mb``: RSS then (the
-  allocator keeps freed pages for reuse, so this does not fall back to the base).
+- ``seconds_to_drop_max``: from connecting until the console had closed every one of them (None: not
+  within ``--seconds``; counted from the console's side, /proc/net/tcp);
+- ``viser_clients_built``: how many of them viser built a client (and so a scene replay) for;
+- ``clients_left``: stalled clients still connected at the end; ``rss_after_each_wave_mb``: RSS after each
+  wave was dropped (the allocator keeps freed pages for reuse: flat across waves = nothing accumulates).
 
 ``--stall-s S`` sets the disconnect bound (default: the console's, console.guard.STALL_S); ``--stall-s 1e9``
 shows what an unbounded console does. Usage: ``python bench/stalled.py [--json] [--clients N]
-[--seconds S] [--stall-s S] [--no-urdf]``.
+[--seconds S] [--stall-s S] [--hello] [--waves N] [--no-urdf]``.
 """
 
 from __future__ import annotations
@@ -36,7 +39,10 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def _stalled(port: int, version: str) -> socket.socket:
+def _stalled(port: int, version: str, hello: bool) -> socket.socket:
+    """Upgrade to viser's websocket, send one camera message if ``hello``, then never read."""
+    import msgspec
+
     s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     s.connect(("127.0.0.1", port))
@@ -44,7 +50,30 @@ def _stalled(port: int, version: str) -> socket.socket:
     s.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
                f"Sec-WebSocket-Protocol: viser-v{version}\r\n\r\n").encode())
+    if hello:
+        payload = msgspec.msgpack.encode({"type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0),
+                                          "position": (3.0, 3.0, 3.0), "fov": 1.0, "near": 0.01, "far": 100.0,
+                                          "image_height": 600, "image_width": 800, "look_at": (0.0, 0.0, 0.0),
+                                          "up_direction": (0.0, 0.0, 1.0)})
+        mask = os.urandom(4)
+        body = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+        s.sendall(bytes([0x82, 0x80 | 126]) + len(payload).to_bytes(2, "big") + mask + body)
     return s
+
+
+def _server_side_open(port: int) -> int:
+    """ESTABLISHED TCP sockets whose local port is the page port (the console's ends), from /proc."""
+    n = 0
+    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = open(name).read().splitlines()[1:]
+        except OSError:
+            continue
+        for ln in lines:
+            f = ln.split()
+            if f[3] == "01" and int(f[1].rsplit(":", 1)[1], 16) == port:
+                n += 1
+    return n
 
 
 def main() -> None:
@@ -54,6 +83,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--stall-s", type=float, default=STALL_S)
     ap.add_argument("--no-urdf", action="store_true")
+    ap.add_argument("--hello", action="store_true", help="each client sends one camera message first")
+    ap.add_argument("--waves", type=int, default=1, help="connect --clients, wait for the drop, repeat")
     args = ap.parse_args()
 
     import viser
@@ -72,41 +103,42 @@ def main() -> None:
         time.sleep(2.0)
         base = _rss_mb()
         known = set(viser_connections(app.server))
-        t0 = time.monotonic()
-        socks = [_stalled(app.port, viser.__version__) for _ in range(args.clients)]
-        seen: dict[int, float] = {}
-        gone: dict[int, float] = {}
-        peak_q, peak_rss = 0, base
         conns: dict = {}
-        while time.monotonic() - t0 < args.seconds:
-            now = time.monotonic() - t0
-            live = viser_connections(app.server)
-            for cid, c in live.items():
-                if cid not in known and cid not in seen:
-                    seen[cid], conns[cid] = now, c
-            for cid in seen:
-                if cid not in live and cid not in gone:
-                    gone[cid] = now
-            peak_q = max([peak_q] + [c.queued_bytes() for cid, c in conns.items() if cid not in gone])
-            peak_rss = max(peak_rss, _rss_mb())
-            if len(seen) == args.clients and len(gone) == args.clients:
+        peak_q, peak_rss, left, drop_s, after = 0, base, args.clients, None, []
+        for _wave in range(args.waves):
+            t0 = time.monotonic()
+            socks = [_stalled(app.port, viser.__version__, args.hello) for _ in range(args.clients)]
+            while time.monotonic() - t0 < args.seconds:
+                for cid, c in viser_connections(app.server).items():
+                    if cid not in known:
+                        conns.setdefault(cid, c)
+                peak_q = max([peak_q] + [c.queued_bytes() for c in conns.values()])
+                peak_rss = max(peak_rss, _rss_mb())
+                left = _server_side_open(app.port) - len(known)
+                if left <= 0:
+                    drop_s = max(drop_s or 0.0, time.monotonic() - t0)
+                    break
+                time.sleep(0.05)
+            for s in socks:
+                s.close()
+            after.append(round(_rss_mb(), 1))
+            if left > 0:
+                drop_s = None
                 break
-            time.sleep(0.05)
-        drops = [gone[c] - seen[c] for c in gone]
         figures = {
             "clients": args.clients,
+            "hello": args.hello,
             "stall_s": args.stall_s,
             "urdf": not args.no_urdf,
+            "viser_clients_built": len(conns),
             "rss_base_mb": round(base, 1),
             "rss_peak_mb": round(peak_rss, 1),
             "rss_per_stalled_client_mb": round((peak_rss - base) / max(1, args.clients), 2),
             "queued_kib_max_per_client": round(peak_q / 1024, 1),
-            "seconds_to_drop_max": round(max(drops), 1) if len(drops) == args.clients else None,
-            "clients_left": args.clients - len(gone),
-            "rss_after_drop_mb": round(_rss_mb(), 1),
+            "seconds_to_drop_max": round(drop_s, 1) if drop_s is not None else None,
+            "clients_left": max(0, left),
+            "rss_after_each_wave_mb": after,
         }
-        for s in socks:
-            s.close()
     finally:
         app.stop()
     emit(figures, title="viser clients that never read")

@@ -150,15 +150,15 @@ class GuardedConnection(ws_server.ServerConnection):
         await super().handshake(*args, **kwargs)
         if self.protocol.state is not State.OPEN:
             return
+        timer = self.loop.call_later(self.hello_s, self._give_up, "silent", "sent nothing in %.0f s", self.hello_s)
         try:
-            self._first.append(await asyncio.wait_for(super().recv(), self.hello_s))
-        except (TimeoutError, asyncio.TimeoutError):
-            self.silent = True
-            log.info("viser client %s sent nothing in %.0f s; disconnected", _peer(self), self.hello_s)
-            self.transport.abort()
-            await asyncio.shield(self.connection_lost_waiter)
+            self._first.append(await super().recv())
         except ConnectionClosed:
             pass
+        finally:
+            timer.cancel()
+        if self.transport.is_closing():  # let websockets see the close before it would start the handler
+            await asyncio.shield(self.connection_lost_waiter)
 
     async def recv(self, decode: bool | None = None) -> Any:
         while True:
@@ -173,20 +173,27 @@ class GuardedConnection(ws_server.ServerConnection):
                 log.warning("viser client %s: dropped a message (%s)", _peer(self), why)
 
     async def send(self, message: Any, text: bool | None = None) -> None:
+        """websockets' send, with a deadline: past ``stall_s`` the transport is aborted, which fails the
+        pending drain (ConnectionClosed, viser's expected disconnect) — no task is cancelled, so nothing
+        can swallow it (asyncio.wait_for on 3.11 can)."""
         size = len(message) if isinstance(message, (bytes, bytearray, memoryview, str)) else 0
         self.inflight_bytes += size
+        timer = self.loop.call_later(
+            self.stall_s, self._give_up, "stalled", "did not read %d bytes in %.0f s", size, self.stall_s
+        )
         try:
-            await asyncio.wait_for(super().send(message, text), self.stall_s)
-        except (TimeoutError, asyncio.TimeoutError):
-            self.stalled = True
-            log.warning(
-                "viser client %s: %d bytes not read within %.0f s; disconnecting it", _peer(self), size, self.stall_s
-            )
-            self.transport.abort()
-            await asyncio.shield(self.connection_lost_waiter)
-            raise self.protocol.close_exc from None
+            await super().send(message, text)
         finally:
+            timer.cancel()
             self.inflight_bytes -= size
+
+    def _give_up(self, kind: str, why: str, *args: Any) -> None:
+        if self.transport.is_closing():
+            return
+        setattr(self, kind, True)
+        level = logging.WARNING if kind == "stalled" else logging.INFO
+        log.log(level, "viser client %s " + why + "; disconnecting it", _peer(self), *args)
+        self.transport.abort()
 
     def queued_bytes(self) -> int:
         """Bytes this client has been sent but has not taken yet (in send() or the transport buffer)."""

@@ -176,6 +176,7 @@ class ConsoleGui:
         self._plot_range: tuple[float, float] | None = None
         self._last_spec: str | None = None
         self._lock = threading.Lock()
+        self._connect_lock = threading.Lock()
         self._top_fix: str | None = None
         server.gui.configure_theme(
             control_layout="fixed",
@@ -194,10 +195,14 @@ class ConsoleGui:
     # ------------------------------------------------------------------ access
 
     def _on_connect(self, client: Any) -> None:
-        if self.app.token_required:
-            self._add_token_box(client)
-        with self.task_folder:
-            self._drafts[client.client_id] = Draft(self, client, str(self.app.loop.snapshot().get("spec") or ""))
+        """viser runs these concurrently for clients that connect together; a shared folder is entered
+        by one thread at a time."""
+        with self._connect_lock:
+            if self.app.token_required:
+                self._add_token_box(client)
+            with self.task_folder:
+                spec = str(self.app.loop.snapshot().get("spec") or "")
+                self._drafts[client.client_id] = Draft(self, client, spec)
 
     def _on_disconnect(self, client: Any) -> None:
         self._unlocked.discard(client.client_id)
