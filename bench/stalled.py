@@ -10,8 +10,8 @@ message, as the page does) and never read a byte. Sampled every 50 ms:
 - ``seconds_to_drop_max``: from connecting until the console had closed every one of them (None: not
   within ``--seconds``; counted from the console's side, /proc/net/tcp);
 - ``viser_clients_built``: how many of them viser built a client (and so a scene replay) for;
-- ``clients_left``: stalled clients still connected at the end; ``rss_after_each_wave_mb``: RSS after each
-  wave was dropped (the allocator keeps freed pages for reuse: flat across waves = nothing accumulates).
+- ``clients_left``: stalled clients still connected at the end; ``rss_after_each_wave_mb``: RSS a few
+  seconds after each wave was dropped (the console returns freed pages to the OS after a drop).
 
 ``--stall-s S`` sets the disconnect bound (default: the console's, console.guard.STALL_S); ``--stall-s 1e9``
 shows what an unbounded console does. Usage: ``python bench/stalled.py [--json] [--clients N]
@@ -28,7 +28,7 @@ import time
 
 from _common import emit  # _common also puts the repository on sys.path
 
-from console.guard import STALL_S, viser_connections
+from console.guard import STALL_S, TRIM_AFTER_S, viser_connections
 
 
 def _rss_mb() -> float:
@@ -121,6 +121,7 @@ def main() -> None:
                 time.sleep(0.05)
             for s in socks:
                 s.close()
+            time.sleep(TRIM_AFTER_S + 2.0)  # viser's teardown, then the console gives the pages back
             after.append(round(_rss_mb(), 1))
             if left > 0:
                 drop_s = None

@@ -31,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import collections.abc
 import contextlib
+import ctypes
 import logging
 import threading
 import time
@@ -50,6 +51,8 @@ VISER_MAX_FRAME_BYTES = 4 << 20
 characters (at most 400 kB of UTF-8)."""
 STALL_S = 15.0
 """A send to a viser client that has not drained within this many seconds disconnects the client."""
+TRIM_AFTER_S = 2.0
+"""After a stalled client is dropped, wait this long (viser's teardown) before giving memory back."""
 HELLO_S = 30.0
 """A viser client that has sent nothing this long after its upgrade is disconnected. viser's page sends its
 camera within a second of connecting; until a client has spoken, viser is not told about it at all, so a
@@ -194,10 +197,31 @@ class GuardedConnection(ws_server.ServerConnection):
         level = logging.WARNING if kind == "stalled" else logging.INFO
         log.log(level, "viser client %s " + why + "; disconnecting it", _peer(self), *args)
         self.transport.abort()
+        if kind == "stalled":  # once viser's teardown has dropped the frames, give the pages back
+            self.loop.call_later(TRIM_AFTER_S, lambda: self.loop.run_in_executor(None, release_freed_memory))
 
     def queued_bytes(self) -> int:
         """Bytes this client has been sent but has not taken yet (in send() or the transport buffer)."""
         return self.inflight_bytes + self.transport.get_write_buffer_size()
+
+
+_trim_lock = threading.Lock()
+_last_trim = [0.0]
+
+
+def release_freed_memory() -> bool:
+    """Return freed heap pages to the OS (glibc ``malloc_trim``; at most once a second). A stalled client's
+    frames are megabytes; freed, glibc keeps them mapped, so the process would not shrink back. False
+    where there is no glibc."""
+    with _trim_lock:
+        now = time.monotonic()
+        if now - _last_trim[0] < 1.0:
+            return False
+        _last_trim[0] = now
+    try:
+        return bool(ctypes.CDLL(None).malloc_trim(0))
+    except (OSError, AttributeError):
+        return False
 
 
 def inbound_refusal(raw: Any) -> str | None:
