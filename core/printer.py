@@ -147,14 +147,21 @@ def format_let(let: Let) -> str:
 
 
 def format_spec(spec: Spec) -> str:
-    """Lets one per line, then the formula; a long top-level &/| chain gets one operand per line."""
+    """Lets one per line, then the formula; a long top-level &/| chain gets one operand per line, and so
+    does a long conjunction under a top-level | (a task after a disjunction still reads one conjunct a
+    line). Only whitespace differs from the one-line form, so it parses to the same AST."""
     lines = [format_let(let) for let in spec.lets]
     f = spec.formula
     s = _text(f)
     if len(s) > WRAP and type(f) in (SpecAnd, SpecOr):
-        op = "&" if type(f) is SpecAnd else "|"
-        lvl = TEMP if op == "&" else AND
-        parts = [_fmt(a, lvl) for a in f.args]
-        s = parts[0] + "".join(f"\n{op} {p}" for p in parts[1:])
+        s = _wrapped(f)
     lines.append(s)
     return "\n".join(lines)
+
+
+def _wrapped(f) -> str:
+    if type(f) is SpecAnd:
+        return "\n& ".join(_fmt(a, TEMP) for a in f.args)
+    return "\n| ".join(
+        _wrapped(a) if type(a) is SpecAnd and len(_text(a)) > WRAP else _fmt(a, AND) for a in f.args
+    )

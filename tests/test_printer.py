@@ -137,6 +137,21 @@ def test_format_spec_lets_and_line_breaking():
     assert str(Spec((), long)) == text
 
 
+def test_a_disjunction_keeps_its_conjunction_one_conjunct_a_line():
+    """After a disjunction the running spec is (Ψ) | Ψ': the editor still shows Ψ one conjunct a line."""
+    conj = SpecAnd(tuple(Always(Bound(0, i), P(X, "<", N(i))) for i in range(1, 8)))
+    new = Eventually(Bound(0, 9), P(X, ">", N(3)))
+    f = SpecOr((conj, new))
+    text = format_spec(Spec((), f))
+    assert text.split("\n") == [
+        "G[0,1](x < 1)", *(f"& G[0,{i}](x < {i})" for i in range(2, 8)), "| F[0,9](x > 3)"
+    ]
+    assert parse(text).formula == f
+    both = SpecOr((conj, SpecAnd((new, new))))  # a short conjunction stays on its line
+    assert format_spec(Spec((), both)).split("\n")[-1] == "| F[0,9](x > 3) & F[0,9](x > 3)"
+    assert parse(format_spec(Spec((), both))).formula == both
+
+
 def test_spec_str_uses_printer():
     s = parse("G(alarm => F[0,7](dist(3,4)<1))")
     assert str(s) == "G(alarm -> F[0,7](dist(3, 4) < 1))"
