@@ -8,7 +8,7 @@ token, when set, is what gates it.
 viser has no option for any of this, so the console reaches it through **one** documented ``websockets``
 hook: while :func:`guarded_viser` constructs the ``ViserServer``, the ``websockets.asyncio.server.serve``
 that viser calls gets four extra arguments — ``origins=`` (the live :class:`OriginPolicy`),
-``max_size=`` (inbound frames, viser's 50 MiB is 12× what a GUI needs), ``open_timeout=`` and
+``max_size=`` (inbound frames: 4 MiB; viser asks for 50 MiB, a spec is at most 64 KiB), ``open_timeout=`` and
 ``create_connection=`` (:class:`GuardedConnection`, a ``ServerConnection`` subclass, the customisation
 point websockets documents). The connection subclass
 
@@ -47,8 +47,7 @@ from websockets.protocol import State
 log = logging.getLogger("retask.console.guard")
 
 VISER_MAX_FRAME_BYTES = 4 << 20
-"""Largest inbound viser frame (4 MiB); larger ones close that client (1009). A spec is <= 100,000
-characters (at most 400 kB of UTF-8)."""
+"""Largest inbound viser frame (4 MiB); larger ones close that client (1009). A spec is at most 64 KiB."""
 STALL_S = 15.0
 """A send to a viser client that has not drained within this many seconds disconnects the client."""
 TRIM_AFTER_S = 2.0

@@ -24,9 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from console.app import MAX_SPEC_CHARS, MAX_TOKEN_CHARS, error_dict
+from console.app import MAX_TOKEN_CHARS, error_dict
 from console.loop import time_slack
 from core.errors import RetaskError
+from core.parse import MAX_BYTES as MAX_SPEC_BYTES
 
 log = logging.getLogger("retask.console.gui")
 
@@ -700,15 +701,17 @@ class Draft:
     async def _on_edit(self, ev: Any) -> None:
         """Inline on viser's loop (in order with the next edit): a text over the spec limit is refused."""
         text = self.editor.value
-        if len(text) <= MAX_SPEC_CHARS:
+        size = len(text) if len(text) > MAX_SPEC_BYTES else len(text.encode("utf-8", "surrogatepass"))
+        if size <= MAX_SPEC_BYTES:
             self._accepted = text
             return
         self.editor.value = self._accepted
+        limit = f"{MAX_SPEC_BYTES:,} bytes ({MAX_SPEC_BYTES // 1024} KiB, as for the API)"
         self.result.content = (
-            f"**Refused:** the text has {len(text):,} characters; a spec has at most {MAX_SPEC_CHARS:,}. "
+            f"**Refused:** the text is at least {size:,} bytes of UTF-8; a spec has at most {limit}. "
             "The editor keeps its previous text."
         )
-        self.gui._notify(ev, "Text too large", f"{len(text):,} characters (at most {MAX_SPEC_CHARS:,})", "red")
+        self.gui._notify(ev, "Text too large", f"{size:,} bytes; a spec has at most {limit}", "red")
 
     async def _on_load(self, ev: Any) -> None:
         """Instant: this browser's editor only, straight from the latest snapshot."""

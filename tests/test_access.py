@@ -177,7 +177,8 @@ def test_each_client_has_its_own_draft_and_a_locked_one_cannot_touch_anothers(lo
 
 
 def test_too_large_gui_text_is_refused_with_a_message_and_oversized_frames_close_only_that_client(locked, probes):
-    from console.app import MAX_SPEC_CHARS
+    """The cap is the API's: core.parse.MAX_BYTES of UTF-8 (a multi-byte text is measured in bytes too)."""
+    from core.parse import MAX_BYTES
 
     app = locked
     a, a_id = _probe_with_id(app, probes)
@@ -186,12 +187,16 @@ def test_too_large_gui_text_is_refused_with_a_message_and_oversized_frames_close
     before_b = db.editor.value
     a.gui(da.editor._impl.uuid, value="& F[0,5](x > 1)")
     wait_until(lambda: da.editor.value == "& F[0,5](x > 1)", what="a small draft")
-    a.gui(da.editor._impl.uuid, value="x" * (MAX_SPEC_CHARS + 1))
+    a.gui(da.editor._impl.uuid, value="x" * (MAX_BYTES + 1))
     a.wait_for(lambda m: m.get("type") == "NotificationShowMessage" and "too large" in str(m).lower(),
                what="the refusal notification")
     assert da.editor.value == "& F[0,5](x > 1)"  # the draft keeps its previous text
-    assert "Refused" in da.result.content and f"{MAX_SPEC_CHARS + 1:,}" in da.result.content
+    assert "Refused" in da.result.content and f"{MAX_BYTES + 1:,}" in da.result.content
     assert db.editor.value == before_b
+    n = len(a.seen("NotificationShowMessage"))
+    a.gui(da.editor._impl.uuid, value="é" * (MAX_BYTES // 2 + 1))  # fewer characters than the cap, more bytes
+    wait_until(lambda: len(a.seen("NotificationShowMessage")) > n, what="the second refusal")
+    assert da.editor.value == "& F[0,5](x > 1)"
     # a frame above the viser inbound cap (4 MiB) closes that connection only
     a.gui(da.editor._impl.uuid, value="y" * (5 << 20))
     wait_until(lambda: a_id not in viser_connections(app.server), what="the oversized client dropped")
