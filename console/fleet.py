@@ -33,11 +33,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import viser
 import zenoh
 
 from console import zlink
 from console.app import is_loopback
+from console.guard import OriginPolicy, guarded_viser, own_origins
 from core.errors import RetaskError
 from retask_static import resolve
 from sim2d.scenario import load_scenario
@@ -266,13 +266,24 @@ ALL = "all robots"
 class FleetConsole:
     """The viser page: the lab, one marker per robot (greyed while stale), the list, edits, RUN-STOP ALL."""
 
-    def __init__(self, client: FleetClient, *, host: str = "127.0.0.1", port: int = 8090, hz: float = 10.0):
+    def __init__(
+        self,
+        client: FleetClient,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8090,
+        hz: float = 10.0,
+        allow_origins: Sequence[str] = (),
+    ):
         self.client = client
         self.period = 1.0 / hz
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        # as the single-robot console's page: only its own origin (or --allow-origin) may open the socket,
+        # only camera/value/drag messages arrive, stalled clients are let go, no share tunnel (console.guard)
+        self.origins = OriginPolicy(allow_origins)
+        self.origins.set_own(own_origins(host, port))
+        self.server = guarded_viser(host, port, self.origins, verbose=False)
+        self.origins.set_own(own_origins(host, self.server.get_port()))
         self.server.gui.configure_theme(show_share_button=False)
-        # any page could ask viser for a public share tunnel (NOTES); this console never offers one
-        self.server._websock_server.unregister_handler(viser._messages.ShareUrlRequest)
         self._drawn: dict[str, dict] = {}
         self._layout_for: str | None = None
         self._closed = threading.Event()
@@ -464,6 +475,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stale", type=float, default=STALE_S, help="seconds of silence after which a robot is stale")
     p.add_argument("--token", default=os.environ.get("RETASK_FLEET_TOKEN"),
                    help="the robots' operator token (default $RETASK_FLEET_TOKEN)")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                   help="also accept browser pages from this origin (default: only this console's page)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -479,8 +492,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         client = FleetClient(args.fleet, connect=connect, listen=args.listen, stale_s=args.stale,
                              token=args.token or None)
-        con = FleetConsole(client, host=args.host, port=args.port).start()
-    except (RetaskError, zenoh.ZError, OSError) as e:
+        con = FleetConsole(client, host=args.host, port=args.port, allow_origins=args.allow_origin).start()
+    except (RetaskError, zenoh.ZError, OSError, ValueError) as e:
         print(f"retask console: {e}", file=sys.stderr)
         return 2
     print(f"retask console: fleet {args.fleet} at http://{args.host}:{args.port} (Zenoh: connect {connect})",

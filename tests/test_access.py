@@ -492,3 +492,21 @@ def test_drag_gate_without_a_client_is_refused(locked):
     app.scene._gate_drag("dep1", SimpleNamespace(client=None, target=target, phase="end"))
     assert app.scene.refused_drags == n + 1
     assert tuple(target.position) == (ent["x"], ent["y"], 0.0)
+
+
+def test_the_fleet_console_page_is_guarded_the_same_way():
+    """`retask console --fleet` serves its own viser page: the same Origin check and inbound allowlist."""
+    from console.fleet import FleetConsole
+
+    port = free_port()
+    con = FleetConsole(SimpleNamespace(), port=port, allow_origins=["http://10.0.0.7:8090"])  # not started
+    try:
+        url = con.server.get_port()
+        page_ws = f"ws://127.0.0.1:{url}"
+        assert not _open(page_ws, FOREIGN, True)
+        assert _open(page_ws, f"http://127.0.0.1:{url}", True) and _open(page_ws, "http://10.0.0.7:8090", True)
+        assert _open(page_ws, None, True)
+        assert inbound_refusal(b"\x81\xa4type\xafShareUrlRequest") is not None
+        assert con.server.request_share_url() is None and con.server._share_tunnel is None
+    finally:
+        con.server.stop()
