@@ -19,8 +19,9 @@ point websockets documents). The connection subclass
 - hands a client to viser only once it has sent its first frame (the stock page sends its camera at
   once): a socket that connects and goes quiet never gets the scene replay built for it (the one big cost
   of a client: the Stretch URDF's meshes are ~9 MB) and is closed after ``hello_s``;
-- bounds what a client that stops reading can hold: a send that has not drained within ``stall_s``
-  aborts that client's connection, and viser's own teardown then frees its buffers.
+- bounds what a client that stops reading can hold: while a send waits, the unsent bytes must go down
+  every ``stall_s``; when they do not, that client's connection is aborted and viser's own teardown frees
+  its buffers (a slow reader that keeps reading is never dropped).
 
 If viser stops calling ``serve`` that way, :func:`guarded_viser` raises instead of starting an
 unguarded server (fail closed); the tests exercise each guarantee on the real server.
@@ -48,8 +49,9 @@ log = logging.getLogger("retask.console.guard")
 
 VISER_MAX_FRAME_BYTES = 4 << 20
 """Largest inbound viser frame (4 MiB); larger ones close that client (1009). A spec is at most 64 KiB."""
-STALL_S = 15.0
-"""A send to a viser client that has not drained within this many seconds disconnects the client."""
+STALL_S = 10.0
+"""A viser client whose unsent bytes have not gone down for this long (checked every STALL_S while a send
+waits; so 10-20 s after it stopped reading) is disconnected."""
 TRIM_AFTER_S = 2.0
 """After a stalled client is dropped, wait this long (viser's teardown) before giving memory back."""
 HELLO_S = 30.0
@@ -175,19 +177,26 @@ class GuardedConnection(ws_server.ServerConnection):
                 log.warning("viser client %s: dropped a message (%s)", _peer(self), why)
 
     async def send(self, message: Any, text: bool | None = None) -> None:
-        """websockets' send, with a deadline: past ``stall_s`` the transport is aborted, which fails the
-        pending drain (ConnectionClosed, viser's expected disconnect) — no task is cancelled, so nothing
-        can swallow it (asyncio.wait_for on 3.11 can)."""
+        """websockets' send, watched: every ``stall_s`` the transport's unsent bytes must have gone down;
+        if they have not, the client has stopped reading and the transport is aborted, which fails the
+        pending drain (ConnectionClosed, viser's expected disconnect). A slow reader that keeps reading is
+        never dropped. No task is cancelled, so nothing can swallow it (asyncio.wait_for on 3.11 can)."""
         size = len(message) if isinstance(message, (bytes, bytearray, memoryview, str)) else 0
         self.inflight_bytes += size
-        timer = self.loop.call_later(
-            self.stall_s, self._give_up, "stalled", "did not read %d bytes in %.0f s", size, self.stall_s
-        )
+        watch: list[Any] = []
+        watch.append(self.loop.call_later(self.stall_s, self._watch, watch, None, size))
         try:
             await super().send(message, text)
         finally:
-            timer.cancel()
+            watch[-1].cancel()
             self.inflight_bytes -= size
+
+    def _watch(self, watch: list, last: int | None, size: int) -> None:
+        unsent = self.transport.get_write_buffer_size()
+        if last is None or unsent == 0 or unsent < last:  # first look, or the client took some: wait on
+            watch[:] = [self.loop.call_later(self.stall_s, self._watch, watch, unsent, size)]
+            return
+        self._give_up("stalled", "took none of %d unsent bytes in %.0f s", unsent, self.stall_s)
 
     def _give_up(self, kind: str, why: str, *args: Any) -> None:
         if self.transport.is_closing():
