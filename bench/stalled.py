@@ -90,14 +90,16 @@ def main() -> None:
     import viser
 
     from console.app import DEFAULT_SCENARIO, ConsoleApp, make_session
+    from retask_static import resolve
 
     def free() -> int:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             return s.getsockname()[1]
 
-    app = ConsoleApp(make_session(str(DEFAULT_SCENARIO)), port=free(), api_port=free(), urdf=not args.no_urdf,
-                     paused=False, client_stall_s=args.stall_s)
+    session = make_session(resolve("scenario", DEFAULT_SCENARIO))
+    app = ConsoleApp(session, port=free(), api_port=free(), urdf=not args.no_urdf, paused=False,
+                     client_stall_s=args.stall_s)
     app.start()
     try:
         time.sleep(2.0)
