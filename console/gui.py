@@ -5,9 +5,12 @@ violation, a deadline that will be missed — with a one-click fix — or "on tr
 one button per event, the spec editor (Validate = dry run, Apply), warnings with their fixes,
 obligations with deadlines and slack (table and live plot), automata and loop times, and the history.
 
-GUI elements are server-wide, so every browser sees the same state and the same editor text. Callbacks run
-on viser's thread pool and go through ``ConsoleApp.op_*`` (validation, the Session lock, one modification
-at a time). With ``--token`` each browser must unlock itself with the token before it may change anything.
+Status, banner, buttons and the running spec are server-wide: every browser sees the same. What a person
+types is not shared state: each browser gets its own draft editor (Validate, Apply, Load running spec and
+their result), built for it in ``on_client_connect`` with ``client.gui``. Callbacks go through
+``ConsoleApp.op_*`` (validation, the Session lock, one modification at a time). With a token, each browser
+must unlock itself before any input of it changes anything; console.guard keeps every other viser input
+(share tunnel, uploads, props other than a value) from arriving at all.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from console.actions import DONE, FAILED, QUEUED, REFUSED, Ack, ActionQueue
-from console.app import SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
+from console.app import MAX_TOKEN_CHARS, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN, error_dict
 from console.loop import time_slack
 from console.phases import build_lanes, lanes_html
 from console.scene import AMBER as SCENE_AMBER
@@ -33,6 +36,7 @@ from console.scene import HIGHLIGHT as SCENE_HIGHLIGHT
 from console.scene import RED as SCENE_RED
 from console.timeline import spec_diff, timeline_html
 from core.errors import RetaskError
+from core.parse import MAX_BYTES as MAX_SPEC_BYTES
 
 log = logging.getLogger("retask.console.gui")
 
@@ -237,7 +241,11 @@ def format_error(err: dict, text: str | None = None) -> str:
 def format_modify(res: dict, dry_run: bool) -> str:
     """What findMods found (dry run) or what was applied, with feedback and cost."""
     kinds = ", ".join(res.get("kinds") or []) or "none"
-    head = "**Valid — nothing changed yet.** Apply would make" if dry_run else "**Applied**"
+    infeasible = any(f.get("kind") == "infeasible" for f in res.get("feedback") or [])
+    head = "**Applied**"
+    if dry_run:
+        head = ("**Valid but predicted infeasible — nothing changed yet** (Apply asks to confirm). Apply would make"
+                if infeasible else "**Valid — nothing changed yet.** Apply would make")
     t = _num(res.get("t"))
     out = [f"{head}: {kinds} modification (at t = {t} s)."]
     mods = res.get("mods") or {}
@@ -317,7 +325,7 @@ class ConsoleGui:
         self._plot_range: tuple[float, float] | None = None
         self._last_spec: str | None = None
         self._lock = threading.Lock()
-        self._suggestion: str | None = None
+        self._connect_lock = threading.Lock()
         self._top_fix: str | None = None
         self.actions = ActionQueue(on_change=self._show_acks)
         server.gui.configure_theme(
@@ -328,25 +336,51 @@ class ConsoleGui:
             show_share_button=False,
         )
         server.gui.set_panel_label("retask operator console")
-        if app.token_required:
-            server.on_client_connect(self._add_token_box)
-            server.on_client_disconnect(lambda c: self._unlocked.discard(c.client_id))
+        self._drafts: dict[int, Draft] = {}
+        self._access: dict[int, tuple[Any, Any]] = {}  # client id -> (token box, Unlock button)
         self._build()
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
         self._light_clients: set[int] = set()
         server.on_client_connect(self._add_render_mode)
         server.on_client_disconnect(self._drop_render_mode)
 
     # ------------------------------------------------------------------ access
 
+    def _on_connect(self, client: Any) -> None:
+        """viser runs these concurrently for clients that connect together; a shared folder is entered
+        by one thread at a time."""
+        with self._connect_lock:
+            if self.app.token_required:
+                self._add_token_box(client)
+            with self.task_folder:
+                spec = str(self.app.loop.snapshot().get("spec") or "")
+                self._drafts[client.client_id] = Draft(self, client, spec)
+
+    def _on_disconnect(self, client: Any) -> None:
+        self._unlocked.discard(client.client_id)
+        self._drafts.pop(client.client_id, None)
+        self._access.pop(client.client_id, None)
+
+    def draft_of(self, client_id: Any) -> Draft | None:
+        return self._drafts.get(client_id)
+
     def _add_token_box(self, client: Any) -> None:
         with client.gui.add_folder("Operator access", order=-100):
             client.gui.add_markdown("This console needs the operator token before it accepts changes.")
-            box = client.gui.add_text("Token", "", hint="the token printed when the console started")
+            box = client.gui.add_text("Token", "", hint="the operator token you were given")
             btn = client.gui.add_button("Unlock")
             status = client.gui.add_markdown("Locked: you can watch, not change.")
+        self._access[client.client_id] = (box, btn)
+
+        @box.on_update
+        async def _(ev: Any) -> None:  # inline on viser's loop: in order with the next update
+            if len(box.value) > MAX_TOKEN_CHARS:
+                box.value = ""
+                status.content = f"**Too long** for a token (at most {MAX_TOKEN_CHARS} characters). Still locked."
 
         @btn.on_click
-        def _(ev: Any) -> None:
+        async def _(ev: Any) -> None:  # inline too: checks the text typed before the click, not after
             if self.app.check_token(box.value):
                 self._unlocked.add(client.client_id)
                 status.content = "**Unlocked** for this browser."
@@ -448,26 +482,10 @@ class ConsoleGui:
         self._highlight_opts: tuple[str, ...] = ("none",)
         self._highlight_names: dict[str, str] = {}
 
-        with g.add_folder("Change the task"):
+        self.task_folder = g.add_folder("Change the task")
+        with self.task_folder:  # each browser's own draft editor is added below these (Draft)
             g.add_markdown("**Running spec**")
             self.spec_md = g.add_html(_spec_html(""))
-            self.editor = g.add_text(
-                SPEC_LABEL,
-                "",
-                multiline=True,
-                hint="a full new spec, or '& …' to add by conjunction, '| …' to add by disjunction",
-            )
-            self.b_validate = g.add_button("Validate", hint="dry run: shows what would change; changes nothing")
-            self.b_apply = g.add_button("Apply", color="blue", hint="apply the edit to the running task")
-            self.b_load = g.add_button("Load running spec", hint="copy the running spec into the editor")
-            self.result_md = g.add_markdown("")
-            self.b_suggest = g.add_button("Apply suggestion", color="orange", visible=False)
-        self.b_validate.on_click(self._queued("Validate", lambda ev: self._modify(ev, True)))
-        self.b_apply.on_click(self._queued("Apply", lambda ev: self._modify(ev, False)))
-        self.b_load.on_click(self._on_load)
-        self.b_suggest.on_click(
-            self._queued("Apply suggestion", lambda ev: self._apply_text(ev, self._suggestion, "Suggestion"))
-        )
 
         self.warn_folder = g.add_folder("Warnings")
         with self.warn_folder:
@@ -580,8 +598,9 @@ class ConsoleGui:
 
     def _do_reset(self, ev: Any) -> str:
         r = self.app.op_reset()
-        self.result_md.content = ""
-        self.b_suggest.visible = False
+        draft = self.draft_of(getattr(ev, "client_id", None))
+        if draft is not None:
+            draft.show("", None)
         if r.get("mode") == "run-stopped":
             return "back to the start; RUN-STOP is still engaged (Resume releases it)"
         return "back to the start; paused (Resume to run)"
@@ -631,48 +650,44 @@ class ConsoleGui:
             raise
         return f"to ({x:.2f}, {y:.2f}) m"
 
-    def _on_load(self, ev: Any) -> None:
-        snap = self.app.loop.snapshot()
-        self.editor.value = str(snap.get("spec") or "")
-
-    def _modify(self, ev: Any, dry_run: bool) -> str:
-        return self._apply_text(ev, self.editor.value, "Validate" if dry_run else "Apply", dry_run=dry_run)
-
     def _apply_text(self, ev: Any, text: str | None, what: str, dry_run: bool = False) -> str:
-        """Validate or apply (on the action queue's thread); the result shows in the panel, the short form
-        is the acknowledgement. A refusal is re-raised so the acknowledgement says refused."""
+        """Validate or apply ``text`` for the browser that clicked (on the action queue's thread); the result
+        shows in its own draft, the short form is the acknowledgement. A refusal is re-raised so the
+        acknowledgement says refused."""
         if not self._allowed(ev):
             raise RetaskError("locked: enter the operator token first", kind="unauthorized")
+        draft = self.draft_of(getattr(ev, "client_id", None))
+        show = draft.show if draft is not None else (lambda md, sugg: None)
         if not text or not text.strip():
-            self.result_md.content = "**Nothing to do:** type a new spec, or `& …` / `| …`, in the box above."
+            show("**Nothing to do:** type a new spec, or `& …` / `| …`, in the box above.", None)
             raise RetaskError("nothing to do: the editor is empty", kind="bad_request")
-        busy = [self.b_validate, self.b_apply, self.b_suggest, self.fix_button]
-        self.result_md.content = "_Validating…_" if dry_run else "_Applying…_"
+        if not dry_run and draft is not None and text == draft.infeasible_text:
+            draft.infeasible_text = None  # asked once: the next Apply of the same text goes through
+            show("**Validate predicted this edit infeasible.** Press Apply again to apply it anyway, or change "
+                 "it first.", None)
+            raise RetaskError("Validate predicted this edit infeasible: press Apply again to apply it anyway",
+                              kind="state")
+        show("_Validating…_" if dry_run else "_Applying…_", None)
+        busy = draft.buttons if draft is not None else []
         for b in busy:
             b.disabled = True
         try:
             res = self.app.op_modify(text, dry_run)
         except RetaskError as e:
-            from console.app import error_dict
-
-            self.result_md.content = format_error(error_dict(e), text)
-            self.b_suggest.visible = False
+            show(format_error(error_dict(e), text), None)
             raise
         except Exception as e:
             log.exception("gui: modify failed")
-            self.result_md.content = f"**Internal error:** {_md_inline(f'{type(e).__name__}: {e}')}"
+            show(f"**Internal error:** {_md_inline(f'{type(e).__name__}: {e}')}", None)
             raise
         finally:
             for b in busy:
                 b.disabled = False
-        self.result_md.content = format_modify(res, dry_run)
+        if draft is not None:
+            infeasible = any(f.get("kind") == "infeasible" for f in res.get("feedback") or [])
+            draft.infeasible_text = text if dry_run and infeasible else None
         sugg = next((f.get("suggestion") for f in res.get("feedback") or [] if f.get("suggestion")), None)
-        self._suggestion = sugg
-        self.b_suggest.visible = sugg is not None
-        if sugg is not None:
-            self.b_suggest.label = (
-                "Apply suggestion (add via conjunction)" if sugg.lstrip().startswith("&") else "Apply suggestion"
-            )
+        show(format_modify(res, dry_run), sugg)
         self.update(self.app.loop.snapshot())
         kinds = ", ".join(res.get("kinds") or []) or "no change"
         return f"valid ({kinds}); nothing changed yet" if dry_run else f"applied ({kinds})"
@@ -742,8 +757,6 @@ class ConsoleGui:
         spec = str(snap.get("spec") or "")
         if spec != self._last_spec:
             self.spec_md.content = _spec_html(spec)
-            if self._last_spec is None and not self.editor.value:
-                self.editor.value = spec
             self._last_spec = spec
         self._update_events(snap)
         self._update_entities(snap)
@@ -759,7 +772,8 @@ class ConsoleGui:
 
     def _update_banner(self, snap: dict, con: dict, mode: str, warnings: list, active: list) -> None:
         fix = None
-        order = {"violation": 0, "solver": 1, "deadline": 2, "grasp-empty": 3, "qp-slack": 3, "what-if": 4}
+        order = {"violation": 0, "solver": 1, "impossible": 2, "conflict": 2, "deadline": 2, "predicted-miss": 3,
+                 "grasp-empty": 3, "qp-slack": 3, "what-if": 4}
         top = min(warnings, key=lambda w: order.get(w.get("kind"), 9), default=None)
         if snap.get("stopped"):
             html_ = _banner(
@@ -778,10 +792,12 @@ class ConsoleGui:
         elif top is not None and top.get("kind") in ("violation", "solver"):
             html_ = _banner("red", f"{top.get('kind').upper()}: {top.get('text')}", f"since t = {_num(top.get('t'))} s")
             fix = top.get("suggestion")
-        elif top is not None and top.get("kind") in ("deadline", "qp-slack", "grasp-empty"):
+        elif top is not None and top.get("kind") in ("deadline", "qp-slack", "grasp-empty", "impossible", "conflict",
+                                                        "predicted-miss"):
+            risk = top.get("kind") in ("deadline", "impossible", "conflict", "predicted-miss")
             html_ = _banner(
                 "orange",
-                f"WARNING: {top.get('text')}",
+                f"{'AT RISK' if risk else 'WARNING'}: {top.get('text')}",
                 f"raised at t = {_num(top.get('t'))} s"
                 + (" — 'Apply suggested fix' below applies the proposed bound." if top.get("suggestion") else ""),
             )
@@ -1131,3 +1147,69 @@ class ConsoleGui:
                 f"{_md_inline(text[:80] + ('…' if len(text) > 80 else ''), table=True)} |"
             )
         self.history_md.content = "\n".join(rows)
+
+
+class Draft:
+    """One browser's own spec editor (a draft is not shared state): its text box, Validate / Apply /
+    Load running spec, the result of its last action and a one-click suggestion. Built with
+    ``client.gui`` inside the shared "Change the task" folder, so only that browser has it."""
+
+    def __init__(self, gui: ConsoleGui, client: Any, spec: str):
+        self.gui = gui
+        self.client = client
+        self.suggestion: str | None = None
+        self.infeasible_text: str | None = None
+        """The text Validate last predicted infeasible here: its Apply asks for confirmation once."""
+        self._accepted = spec
+        g = client.gui
+        self.editor = g.add_text(
+            SPEC_LABEL,
+            spec,
+            multiline=True,
+            hint="a full new spec, or '& …' to add by conjunction, '| …' to add by disjunction",
+        )
+        self.b_validate = g.add_button("Validate", hint="dry run: shows what would change; changes nothing")
+        self.b_apply = g.add_button("Apply", color="blue", hint="apply the edit to the running task")
+        self.b_load = g.add_button("Load running spec", hint="copy the running spec into the editor")
+        self.result = g.add_markdown("")
+        self.b_suggest = g.add_button("Apply suggestion", color="orange", visible=False)
+        self.buttons = [self.b_validate, self.b_apply, self.b_suggest]
+        self.editor.on_update(self._on_edit)
+        # through the GUI's action queue: in click order with every other click, each acknowledged
+        self.b_validate.on_click(
+            gui._queued("Validate", lambda ev: gui._apply_text(ev, self.editor.value, "Validate", dry_run=True))
+        )
+        self.b_apply.on_click(gui._queued("Apply", lambda ev: gui._apply_text(ev, self.editor.value, "Apply")))
+        self.b_load.on_click(self._on_load)
+        self.b_suggest.on_click(
+            gui._queued("Apply suggestion", lambda ev: gui._apply_text(ev, self.suggestion, "Suggestion"))
+        )
+
+    async def _on_edit(self, ev: Any) -> None:
+        """Inline on viser's loop (in order with the next edit): a text over the spec limit is refused."""
+        text = self.editor.value
+        size = len(text) if len(text) > MAX_SPEC_BYTES else len(text.encode("utf-8", "surrogatepass"))
+        if size <= MAX_SPEC_BYTES:
+            self._accepted = text
+            return
+        self.editor.value = self._accepted
+        limit = f"{MAX_SPEC_BYTES:,} bytes ({MAX_SPEC_BYTES // 1024} KiB, as for the API)"
+        self.result.content = (
+            f"**Refused:** the text is at least {size:,} bytes of UTF-8; a spec has at most {limit}. "
+            "The editor keeps its previous text."
+        )
+        self.gui._notify(ev, "Text too large", f"{size:,} bytes; a spec has at most {limit}", "red")
+
+    async def _on_load(self, ev: Any) -> None:
+        """Instant: this browser's editor only, straight from the latest snapshot."""
+        spec = str(self.gui.app.loop.snapshot().get("spec") or "")
+        self._accepted = spec
+        self.editor.value = spec
+
+    def show(self, markdown: str, suggestion: str | None) -> None:
+        self.result.content = markdown
+        self.suggestion = suggestion
+        self.b_suggest.visible = suggestion is not None
+        if suggestion is not None:
+            conj = suggestion.lstrip().startswith("&")
+            self.b_suggest.label = "Apply suggestion (add via conjunction)" if conj else "Apply suggestion"
