@@ -171,7 +171,8 @@ def test_each_client_has_its_own_draft_and_a_locked_one_cannot_touch_anothers(lo
     b.click(db.b_apply._impl.uuid)
     wait_until(lambda: "F[0,45](d_obj < 1)" in api.ok("state")["spec"], what="B's edit applied")
     assert "dist(cone1) > 100" not in api.ok("state")["spec"]
-    assert "Applied" in db.result.content and da.result.content != db.result.content
+    wait_until(lambda: "Applied" in db.result.content, what="B's result shown (after the apply, on the GUI's queue)")
+    assert da.result.content != db.result.content
     api.ok("reset")
     api.close()
 
