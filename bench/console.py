@@ -30,12 +30,11 @@ import json
 import os
 import random
 import shutil
-import socket
 import subprocess
 import sys
 import time
 
-from _common import _ROOT, emit, median  # _common also puts the repository on sys.path
+from _common import _ROOT, cpu_seconds, emit, free_port, median  # _common also puts the repository on sys.path
 
 CHROMIUM_ARGS = [
     "--no-sandbox",
@@ -49,19 +48,6 @@ RAF_THROTTLE = (
     "(() => { const raf = window.requestAnimationFrame.bind(window);"
     " window.requestAnimationFrame = cb => setTimeout(() => raf(cb), 200); })()"
 )
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    utime, stime = int(fields[11]), int(fields[12])
-    return (utime + stime) / os.sysconf("SC_CLK_TCK")
 
 
 class Client:
@@ -175,7 +161,7 @@ def main(argv: list[str]) -> int:
     seconds = float(argv[argv.index("--seconds") + 1]) if "--seconds" in argv else 10.0
     trials = int(argv[argv.index("--events") + 1]) if "--events" in argv else 10
     clicks = int(argv[argv.index("--clicks") + 1]) if "--clicks" in argv else 5
-    port, api_port = _free_port(), _free_port()
+    port, api_port = free_port(), free_port()
     cmd = [
         sys.executable,
         os.path.join(_ROOT, "run_console.py"),
@@ -212,7 +198,7 @@ def main(argv: list[str]) -> int:
             f0, b0, c0, w0 = (
                 st0["render"]["scene_frames"],
                 st0["render"]["robot_updates"],
-                _cpu_seconds(proc.pid),
+                cpu_seconds(proc.pid),
                 time.monotonic(),
             )
             time.sleep(seconds)
@@ -220,7 +206,7 @@ def main(argv: list[str]) -> int:
             f1, b1, c1, w1 = (
                 st1["render"]["scene_frames"],
                 st1["render"]["robot_updates"],
-                _cpu_seconds(proc.pid),
+                cpu_seconds(proc.pid),
                 time.monotonic(),
             )
             clients = st1["render"]["clients"]

@@ -27,28 +27,22 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from _common import _ROOT, emit, median, percentile  # _common also puts the repository on sys.path
+from _common import (  # _common also puts the repository on sys.path
+    _ROOT,
+    cpu_seconds,
+    emit,
+    free_port,
+    median,
+    percentile,
+)
 
 from console.fleet import FleetClient
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _scenario(n: int, path: Path) -> list[str]:
@@ -68,7 +62,7 @@ def _scenario(n: int, path: Path) -> list[str]:
 def run(n: int, seconds: float, stops: int, tmp: Path) -> dict:
     scen = tmp / f"fleet{n}.toml"
     names = _scenario(n, scen)
-    ports = [_free_port() for _ in names]
+    ports = [free_port() for _ in names]
     eps = [f"tcp/127.0.0.1:{p}" for p in ports]
     procs = []
     for i, name in enumerate(names):
@@ -76,7 +70,7 @@ def run(n: int, seconds: float, stops: int, tmp: Path) -> dict:
                "--fleet", f"bench{n}", "--listen", eps[i]] + [a for j in range(i) for a in ("--connect", eps[j])]
         procs.append(subprocess.Popen(cmd, cwd=_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     con = subprocess.Popen([sys.executable, "-m", "console.cli", "console", "--fleet", f"bench{n}", "--connect",
-                            eps[0], "--port", str(_free_port())], cwd=_ROOT,
+                            eps[0], "--port", str(free_port())], cwd=_ROOT,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     c = FleetClient(f"bench{n}", connect=[eps[0]])
     try:
@@ -97,9 +91,9 @@ def run(n: int, seconds: float, stops: int, tmp: Path) -> dict:
             v.latency_ms.clear()
         seq0 = {x: c.view(x).state["seq"] for x in names}
         t0s = {x: c.view(x).state["t"] for x in names}
-        cpu0, w0 = _cpu_seconds(con.pid), time.monotonic()
+        cpu0, w0 = cpu_seconds(con.pid), time.monotonic()
         time.sleep(seconds)
-        cpu1, w1 = _cpu_seconds(con.pid), time.monotonic()
+        cpu1, w1 = cpu_seconds(con.pid), time.monotonic()
         hz = [(c.view(x).state["seq"] - seq0[x]) / (w1 - w0) for x in names]
         dt = 0.05
         step_hz = [(c.view(x).state["t"] - t0s[x]) / dt / (w1 - w0) for x in names]

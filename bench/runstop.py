@@ -27,21 +27,14 @@ from __future__ import annotations
 import json
 import os
 import random
-import socket
 import subprocess
 import sys
 import time
 
-from _common import _ROOT, emit, median, percentile  # _common also puts the repository on sys.path
+from _common import _ROOT, emit, free_port, median, percentile  # _common also puts the repository on sys.path
 
 LOADS = ("idle", "mods", "batch", "subs", "slow")
 SCENARIO = os.path.join(_ROOT, "static", "scenarios", "lab.toml")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _spin(ms: float) -> None:
@@ -79,7 +72,7 @@ def serve(port: int, step_ms: float, modify_ms: float) -> None:
             return real_modify(self, *a, **kw)
 
         Session.modify = slow_modify
-    app = ConsoleApp(make_session(SCENARIO), port=_free_port(), api_port=port, viser=False, paused=True)
+    app = ConsoleApp(make_session(SCENARIO), port=free_port(), api_port=port, viser=False, paused=True)
     app.start()
     print("ready", flush=True)
     sys.stdin.read()  # until the bench closes our stdin
@@ -225,7 +218,7 @@ def _stop(p: subprocess.Popen) -> None:
 
 
 def measure(load: str, trials: int, modify_ms: float, step_ms: float) -> dict:
-    port = _free_port()
+    port = free_port()
     url = f"ws://127.0.0.1:{port}"
     me = [sys.executable, os.path.abspath(__file__)]
     slow = step_ms if load == "slow" else 0.0

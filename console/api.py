@@ -32,6 +32,7 @@ import time
 from typing import Any
 
 from console.app import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
+from console.guard import peer as peer_name
 from console.loop import MAX_STEP_N
 from console.telemetry import DETAIL_WHAT, PAGE_LIMIT, page, summarize
 from core.errors import RetaskError
@@ -348,7 +349,7 @@ class ApiServer:
 
         self.connections += 1
         self.total_connections += 1
-        peer = _peer(ws)
+        peer = peer_name(ws)
         log.debug("api client connected: %s", peer)
         state = {"sub": None}
         bucket = _Bucket(RATE_PER_S, RATE_BURST)
@@ -442,7 +443,7 @@ class ApiServer:
                     raise ApiError("bad_request", f'{op} needs "{f}"')
             if op in MUTATING_OPS and not self.console.check_token(msg.get("token")):
                 self.refused_log.note(
-                    logging.WARNING, "api: %s refused (missing or wrong token) from %s", op, _peer(ws)
+                    logging.WARNING, "api: %s refused (missing or wrong token) from %s", op, peer_name(ws)
                 )
                 raise ApiError("unauthorized", f'{op} needs the operator token ("token" field)')
             validate_fields(op, msg)
@@ -643,10 +644,3 @@ def _valid_id(v: Any) -> bool:
         return abs(v) < 2**53
     return isinstance(v, str) and len(v) <= MAX_ID_CHARS
 
-
-def _peer(ws: Any) -> str:
-    try:
-        a = ws.remote_address
-        return f"{a[0]}:{a[1]}"
-    except Exception:
-        return "?"

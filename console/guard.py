@@ -174,7 +174,7 @@ class GuardedConnection(ws_server.ServerConnection):
             now = time.monotonic()
             if now - self._last_drop_log > 5.0:
                 self._last_drop_log = now
-                log.warning("viser client %s: dropped a message (%s)", _peer(self), why)
+                log.warning("viser client %s: dropped a message (%s)", peer(self), why)
 
     async def send(self, message: Any, text: bool | None = None) -> None:
         """websockets' send, watched: every ``stall_s`` the transport's unsent bytes must have gone down;
@@ -203,7 +203,7 @@ class GuardedConnection(ws_server.ServerConnection):
             return
         setattr(self, kind, True)
         level = logging.WARNING if kind == "stalled" else logging.INFO
-        log.log(level, "viser client %s " + why + "; disconnecting it", _peer(self), *args)
+        log.log(level, "viser client %s " + why + "; disconnecting it", peer(self), *args)
         self.transport.abort()
         if kind == "stalled":  # once viser's teardown has dropped the frames, give the pages back
             self.loop.call_later(TRIM_AFTER_S, lambda: self.loop.run_in_executor(None, release_freed_memory))
@@ -253,7 +253,8 @@ def inbound_refusal(raw: Any) -> str | None:
     return None
 
 
-def _peer(conn: Any) -> str:
+def peer(conn: Any) -> str:
+    """'host:port' of a websocket connection's remote end, for log lines ('?' once it is gone)."""
     try:
         a = conn.remote_address
         return f"{a[0]}:{a[1]}"
