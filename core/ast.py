@@ -14,6 +14,7 @@ Three layers, as in the paper:
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 
@@ -204,6 +205,104 @@ class Let:
     pos: Pos | None = _pos()
 
 
+# ---------------------------------------------------------------- walking the tree
+#
+# One way through the tree for every module: ``children`` knows each node's fields, ``walk`` visits a
+# subtree in source order, and the queries below are what parse, prep, modify, the monitor and the
+# console keep asking. A *path* addresses a node of the temporal skeleton only (``spec_children``):
+# the i-th operand of a spec-level &/|, and 0 for a trigger's body. That is where propositions,
+# triggers and suggested modifications live (core.prep, core.modify, core.prefailure).
+
+Path = tuple[int, ...]
+
+
+def children(node: Node) -> tuple[Node, ...]:
+    """The direct sub-nodes of ``node`` in source order; bounds are values of their operator, not nodes."""
+    t = type(node)
+    if t is Neg or t is Not:
+        return (node.arg,)
+    if t is BinOp or t is Pred or t is Until:
+        return (node.left, node.right)
+    if t is Call or t is And or t is Or or t is SpecAnd or t is SpecOr:
+        return node.args
+    if t is Always or t is Eventually:
+        return (node.body,)
+    if t is Trigger:
+        return (node.cond, node.body)
+    if t is Let:
+        return (node.expr,)
+    if t is Spec:
+        return (*node.lets, node.formula)
+    return ()
+
+
+def walk(node: Node) -> Iterator[Node]:
+    """Every node of the subtree, pre-order, left to right; iterative, so deep chains never recurse."""
+    stack = [node]
+    while stack:
+        n = stack.pop()
+        yield n
+        stack.extend(reversed(children(n)))
+
+
+def predicates(node: Node) -> tuple[Pred, ...]:
+    """The predicate occurrences below ``node`` in source order (repeats kept: each is its own mu)."""
+    return tuple(n for n in walk(node) if type(n) is Pred)
+
+
+def events(node: Node) -> frozenset[str]:
+    """The names of the events used below ``node``."""
+    return frozenset(n.name for n in walk(node) if type(n) is Event)
+
+
+def trigger_events(node: Node) -> frozenset[str]:
+    """The events of the trigger conditions below ``node`` (the only place a valid spec has events)."""
+    return frozenset(e for n in walk(node) if type(n) is Trigger for e in events(n.cond))
+
+
+def spec_children(node: Spec_) -> tuple[Spec_, ...]:
+    """The temporal skeleton's children: the operands of &/|, a trigger's body; F/G/U are its leaves."""
+    t = type(node)
+    if t is SpecAnd or t is SpecOr:
+        return node.args
+    if t is Trigger:
+        return (node.body,)
+    return ()
+
+
+def node_at(formula: Spec_, path: Path) -> Spec_:
+    """The node of the temporal skeleton at ``path`` (IndexError if there is none)."""
+    node = formula
+    for i in path:
+        node = spec_children(node)[i]
+    return node
+
+
+def replace_at(formula: Spec_, path: Path, new: Spec_) -> Spec_:
+    """A copy of ``formula`` with the node at ``path`` replaced (for suggested modifications)."""
+    if not path:
+        return new
+    i, rest = path[0], path[1:]
+    if isinstance(formula, (SpecAnd, SpecOr)):
+        args = list(formula.args)
+        args[i] = replace_at(args[i], rest, new)
+        return type(formula)(tuple(args), formula.pos)
+    if isinstance(formula, Trigger):
+        return Trigger(formula.cond, replace_at(formula.body, rest, new), formula.pos)
+    raise IndexError(path)
+
+
+def with_bound(node: Spec_, bound: Bound) -> Spec_:
+    """``node`` (F, G or U) with another timing window."""
+    if isinstance(node, Eventually):
+        return Eventually(bound, node.body, node.pos)
+    if isinstance(node, Always):
+        return Always(bound, node.body, node.pos)
+    if isinstance(node, Until):
+        return Until(bound, node.left, node.right, node.pos)
+    raise TypeError(node)
+
+
 @dataclass(frozen=True)
 class Spec:
     """A whole parsed specification: ``let`` definitions followed by one temporal formula."""
@@ -217,8 +316,6 @@ class Spec:
 
         return format_spec(self)
 
-    def resolved_lets(self, vocab) -> dict[str, Expr]:
-        """Every let in force: the vocabulary's defaults overridden by this spec's own ``lets``."""
-        from core.parse import resolved_lets
 
-        return resolved_lets(self, vocab)
+Node = Expr | StateFormula | Spec_ | Let | Spec
+"""Any node ``children`` and ``walk`` accept."""

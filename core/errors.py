@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 
 class RetaskError(Exception):
     """Base class: a bad input or a refused operation. ``kind`` is a short machine-readable word."""
@@ -18,12 +16,6 @@ class RetaskError(Exception):
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "message": self.message}
-
-
-@dataclass
-class _Loc:
-    line: int | None = None
-    column: int | None = None
 
 
 class SpecError(RetaskError):

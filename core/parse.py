@@ -39,12 +39,12 @@ from core.ast import (
     Pos,
     Pred,
     Spec,
-    Spec_,
     SpecAnd,
     SpecOr,
-    StateFormula,
     Trigger,
     Until,
+    children,
+    trigger_events,
 )
 from core.errors import SpecError
 from core.vocabulary import POINT_ROBOT, Vocabulary
@@ -659,27 +659,6 @@ def _precheck(text: str, source: str) -> None:
             depth -= 1
 
 
-def _children(n) -> tuple:
-    t = type(n)
-    if t in (Num, Name, Attr, Event, Bound):
-        return ()
-    if t is Neg or t is Not:
-        return (n.arg,)
-    if t is BinOp or t is Pred:
-        return (n.left, n.right)
-    if t is Call or t is And or t is Or or t is SpecAnd or t is SpecOr:
-        return n.args
-    if t is Always or t is Eventually:
-        return (n.body,)
-    if t is Until:
-        return (n.left, n.right)
-    if t is Trigger:
-        return (n.cond, n.body)
-    if t is Let:
-        return (n.expr,)
-    return ()
-
-
 def _check_depth(roots: Iterable) -> None:
     """Iterative, so a pathological chain (x+x+...+x, !!!...) is refused before anything recurses."""
     stack = [(r, 1) for r in roots]
@@ -687,7 +666,7 @@ def _check_depth(roots: Iterable) -> None:
         n, d = stack.pop()
         if d > MAX_DEPTH:
             raise _Err(f"formula nested deeper than {MAX_DEPTH} levels", getattr(n, "pos", None))
-        for c in _children(n):
+        for c in children(n):
             stack.append((c, d + 1))
 
 
@@ -831,27 +810,6 @@ class _Names:
                 self.spec(a)
 
 
-def _collect_events(s, out: set[str]) -> None:
-    t = type(s)
-    if t is Trigger:
-        _collect_state_events(s.cond, out)
-        _collect_events(s.body, out)
-    elif t is SpecAnd or t is SpecOr:
-        for a in s.args:
-            _collect_events(a, out)
-
-
-def _collect_state_events(f, out: set[str]) -> None:
-    t = type(f)
-    if t is Event:
-        out.add(f.name)
-    elif t is Not:
-        _collect_state_events(f.arg, out)
-    elif t is And or t is Or:
-        for a in f.args:
-            _collect_state_events(a, out)
-
-
 def _let_deps(e, lets, state) -> list[Name]:
     out: list[Name] = []
     stack = [e]
@@ -863,7 +821,7 @@ def _let_deps(e, lets, state) -> list[Name]:
         elif type(n) is Call and n.func in ("dist", "bearing") and len(n.args) == 1:
             continue  # entity argument, not a value
         else:
-            stack.extend(_children(n))
+            stack.extend(children(n))
     return out
 
 
@@ -981,9 +939,7 @@ def _parse(text: str, vocab: Vocabulary, source: str) -> Spec:
                 what = "a state variable" if let.name in state else "an entity or a reserved word"
                 raise _Err(f"let '{let.name}' would shadow {what}", let.pos, "another name")
         base = vocab_lets(vocab)
-        events: set[str] = set()
-        _collect_events(formula, events)
-        names = _Names(vocab, [*base, *own], events)
+        names = _Names(vocab, [*base, *own], trigger_events(formula))
         for let in lets:
             names.expr(let.expr)
         merged = dict(base)
@@ -1011,8 +967,3 @@ def parse_expr(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<ex
     except _Err as err:
         raise _located(err.message, err.pos, text, source, err.expected) from None
     return e
-
-
-def parse_formula(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>") -> Spec_ | StateFormula:
-    """Parse a spec and return just its formula (convenience for tests and the console)."""
-    return parse(text, vocab, source=source).formula

@@ -27,13 +27,14 @@ from __future__ import annotations
 
 import itertools
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from core import ast as A
 from core.predicates import CompiledPredicate, Scope, compile_predicate
 from core.printer import format_formula
 
-Path = tuple[int, ...]
+Path = A.Path
 
 
 @dataclass(frozen=True)
@@ -202,27 +203,17 @@ def state_function(phi: A.StateFormula, scope: Scope) -> StateFunction:
     return StateFunction(phi, tuple(clauses))
 
 
-def _ltl_state(f: A.StateFormula, preds: list[A.Pred], obs_names: list[str], events: set[str]) -> str:
+def _ltl_state(f: A.StateFormula, obs_names: Iterator[str]) -> str:
+    """A trigger condition as LTL: events keep their name, each predicate occurrence takes the next
+    observed proposition (in ``A.predicates`` order)."""
     if isinstance(f, A.Event):
-        events.add(f.name)
         return event_ap(f.name)
     if isinstance(f, A.Pred):
-        preds.append(f)
-        return obs_names[len(preds) - 1]
+        return next(obs_names)
     if isinstance(f, A.Not):
-        return "!(" + _ltl_state(f.arg, preds, obs_names, events) + ")"
+        return "!(" + _ltl_state(f.arg, obs_names) + ")"
     op = " & " if isinstance(f, A.And) else " | "
-    return "(" + op.join(_ltl_state(a, preds, obs_names, events) for a in f.args) + ")"
-
-
-def _count_preds(f: A.StateFormula) -> int:
-    if isinstance(f, A.Pred):
-        return 1
-    if isinstance(f, A.Event):
-        return 0
-    if isinstance(f, A.Not):
-        return _count_preds(f.arg)
-    return sum(_count_preds(a) for a in f.args)
+    return "(" + op.join(_ltl_state(a, obs_names) for a in f.args) + ")"
 
 
 _AP_RE = re.compile(r"\b(?:e_[A-Za-z0-9_]+|[po]\d+)\b")
@@ -272,11 +263,10 @@ def prep_spec(formula: A.Spec_, scope: Scope, alloc: NameAllocator, base_path: P
             return f"({qn} U {rn})"
         if isinstance(node, A.Trigger):
             tname = alloc.trig()
-            n = _count_preds(node.cond)
-            obs_names = [alloc.obs() for _ in range(n)]
-            preds: list[A.Pred] = []
-            evs: set[str] = set()
-            cond_ltl = _ltl_state(node.cond, preds, obs_names, evs)
+            preds = A.predicates(node.cond)
+            obs_names = [alloc.obs() for _ in preds]
+            evs = A.events(node.cond)
+            cond_ltl = _ltl_state(node.cond, iter(obs_names))
             events.update(evs)
             for name, pred in zip(obs_names, preds):
                 observations.append(
@@ -315,43 +305,8 @@ def prep_spec(formula: A.Spec_, scope: Scope, alloc: NameAllocator, base_path: P
                     tuple(sorted(events)), ltl)
 
 
-# ---------------------------------------------------------------- paths into the AST
+# ---------------------------------------------------------------- paths into the AST (kept here for callers)
 
-
-def children(node: A.Spec_) -> tuple[A.Spec_, ...]:
-    if isinstance(node, (A.SpecAnd, A.SpecOr)):
-        return node.args
-    if isinstance(node, A.Trigger):
-        return (node.body,)
-    return ()
-
-
-def node_at(formula: A.Spec_, path: Path) -> A.Spec_:
-    node = formula
-    for i in path:
-        node = children(node)[i]
-    return node
-
-
-def replace_at(formula: A.Spec_, path: Path, new: A.Spec_) -> A.Spec_:
-    """A copy of ``formula`` with the node at ``path`` replaced (for suggested modifications)."""
-    if not path:
-        return new
-    i, rest = path[0], path[1:]
-    if isinstance(formula, (A.SpecAnd, A.SpecOr)):
-        args = list(formula.args)
-        args[i] = replace_at(args[i], rest, new)
-        return type(formula)(tuple(args), formula.pos)
-    if isinstance(formula, A.Trigger):
-        return A.Trigger(formula.cond, replace_at(formula.body, rest, new), formula.pos)
-    raise IndexError(path)
-
-
-def with_bound(node: A.Spec_, bound: A.Bound) -> A.Spec_:
-    if isinstance(node, A.Eventually):
-        return A.Eventually(bound, node.body, node.pos)
-    if isinstance(node, A.Always):
-        return A.Always(bound, node.body, node.pos)
-    if isinstance(node, A.Until):
-        return A.Until(bound, node.left, node.right, node.pos)
-    raise TypeError(node)
+node_at = A.node_at
+replace_at = A.replace_at
+with_bound = A.with_bound

@@ -316,18 +316,6 @@ def _shape(c):
     return (type(c).__name__, tuple(_shape(a) for a in c.args))
 
 
-def _preds(c, out: list) -> list:
-    """The predicate occurrences of a state formula, in pre-order."""
-    if isinstance(c, A.Pred):
-        out.append(c)
-    elif isinstance(c, A.Not):
-        _preds(c.arg, out)
-    elif isinstance(c, (A.And, A.Or)):
-        for a in c.args:
-            _preds(a, out)
-    return out
-
-
 def _band(p: A.Pred) -> float:
     """Debounce band of a trigger predicate: an eighth of its threshold constant (1 if none), clipped."""
     const = p.right.value if isinstance(p.right, A.Num) else p.left.value if isinstance(p.left, A.Num) else 1.0
@@ -491,9 +479,7 @@ class _Judge:
         segs = self._segments(n)
         per_seg = []
         for f, _tv, a, b in segs:
-            preds: list = []
-            _preds(f, preds)
-            per_seg.append([(self.ev.h(p)[a:b], _band(p)) for p in preds])
+            per_seg.append([(self.ev.h(p)[a:b], _band(p)) for p in A.predicates(f)])
         kb = self.idx(n.born)  # the trigger's predicates start false when it is added
         occ = []
         for i in range(len(per_seg[0])):

@@ -244,10 +244,6 @@ def wheel_speeds(v: float, w: float, limits: StretchLimits = DEFAULT_LIMITS) -> 
     return v - h, v + h
 
 
-def unicycle_from_wheels(left: float, right: float, limits: StretchLimits = DEFAULT_LIMITS) -> tuple[float, float]:
-    return (left + right) / 2, (right - left) / limits.track
-
-
 def clip_joint_rates(u, limits: StretchLimits = DEFAULT_LIMITS) -> tuple[float, float, float]:
     """(v_d, v_z, v_beta) clipped to their speed limits (NaN -> 0)."""
     out = []

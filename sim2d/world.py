@@ -2,7 +2,7 @@
 
 - The base is a dynamic circle driven through ``body.velocity_func`` with the unicycle command from
   :func:`sim2d.stretch.wheel_command`, recomputed every substep (setting ``body.velocity`` from outside the
-  step lets the body sink into and tunnel through obstacles; see NOTES). Walls (segments) and cones (static
+  step lets the body sink into and tunnel through obstacles). Walls (segments) and cones (static
   circles) collide physically; every contact that begins is counted in ``World.contacts``.
 - Arm extension d, lift z and gripper aperture beta are kinematic joints: rates clipped to their speed limits,
   positions clipped to their ranges.
@@ -399,10 +399,6 @@ class World:
             return self.entities_[name]
         except KeyError:
             raise RetaskError(f"unknown entity {name!r} (known: {', '.join(self.entities_) or 'none'})") from None
-
-    def env_values(self) -> dict[str, dict[str, float]]:
-        """``{name: {"x", "y", "z"}}`` for ``Vocabulary.env_vector``."""
-        return {n: {"x": e.x, "y": e.y, "z": e.z} for n, e in self.entities_.items()}
 
     def env_filler(self, layout: Iterable[tuple[str, str]]):
         """A fast function writing entity attributes into a preallocated env vector laid out as ``layout``."""

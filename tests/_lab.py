@@ -1,22 +1,10 @@
-"""The lab vocabulary the language tests use (state, entities, lets and events of
-static/scenarios/lab.toml), written out so these tests do not depend on the scenario loader."""
+"""The lab vocabulary the language tests use: read from static/scenarios/lab.toml, so it cannot drift
+from the scenario the console runs (a hand-written copy once lacked z_obj, z_obj2, z_dep, z_dep2)."""
 
-from core.vocabulary import Vocabulary
+from pathlib import Path
 
-ENTS = ("obj1", "obj2", "dep1", "dep2", "cone1", "cone2")
-LAB = Vocabulary(
-    state=("x", "y", "theta", "d", "z", "beta"),
-    heading="theta",
-    entities=tuple((e, ("x", "y", "z")) for e in ENTS),
-    lets=(
-        ("d_obj", "dist(obj1)"),
-        ("theta_obj", "bearing(obj1)"),
-        ("d_dep", "dist(dep1)"),
-        ("theta_dep", "bearing(dep1)"),
-        ("d_obj2", "dist(obj2)"),
-        ("theta_obj2", "bearing(obj2)"),
-        ("d_dep2", "dist(dep2)"),
-        ("theta_dep2", "bearing(dep2)"),
-    ),
-    events=("pick",),
-)
+from sim2d.scenario import load_scenario
+
+LAB_TOML = Path(__file__).resolve().parent.parent / "static" / "scenarios" / "lab.toml"
+LAB = load_scenario(LAB_TOML).vocabulary
+ENTS = LAB.entity_names

@@ -1,7 +1,7 @@
 """The operator's page in a real headless browser (Debian chromium through Playwright), on the real Session.
 
 One console and two pages for the whole module (software WebGL is slow; requestAnimationFrame is throttled
-to 5 Hz, as NOTES says). The console runs with ``--token``, so each page starts locked and is unlocked with
+to 5 Hz in headless chromium). The console runs with ``--token``, so each page starts locked and is unlocked with
 the token (the first test checks that). The loop is paused so every check is deterministic: the API steps
 the robot. A failing test saves a screenshot of each page under tests/artifacts/.
 """

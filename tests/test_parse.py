@@ -268,7 +268,6 @@ def test_lets_are_the_specs_own_and_resolved_lets_merge():
     assert merged["d_obj"] == Call("dist", (Name("obj2"),))
     assert merged["theta_obj"] == Call("bearing", (Name("obj1"),))
     assert "d_dep2" in merged
-    assert lab.resolved_lets(LAB) == merged
     assert "d_obj" in vocab_lets(LAB) and vocab_lets(LAB)["d_obj"].expr == Call("dist", (Name("obj1"),))
 
 
