@@ -1,0 +1,31 @@
+"""Dependencies point one way, core <- sim2d <- console: importing a layer never loads a layer above it."""
+
+from __future__ import annotations
+
+import json
+import pkgutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+ABOVE = {"core": ("sim2d", "console", "retask_static"), "sim2d": ("console",)}
+
+
+def _loaded_above(package: str) -> list[str]:
+    mods = [f"{package}.{m.name}" for m in pkgutil.iter_modules([str(ROOT / package)])]
+    code = (
+        "import importlib, json, sys\n"
+        f"for m in {mods!r}: importlib.import_module(m)\n"
+        f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {ABOVE[package]!r})))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("package", sorted(ABOVE))
+def test_a_layer_loads_nothing_above_it(package):
+    assert _loaded_above(package) == []
