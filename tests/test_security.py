@@ -17,6 +17,8 @@ from pathlib import Path
 import pytest
 from conftest import free_port
 
+from core.errors import RetaskError
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE_FILES = sorted(
     [p for d in ("core", "sim2d", "console") for p in (ROOT / d).rglob("*.py")] + [ROOT / "run_console.py"]
@@ -105,14 +107,16 @@ def test_text_grep_agrees_with_the_ast_scan():
     assert hits == [], "\n".join(hits)
 
 
-def test_the_spot_helper_gets_data_not_code():
-    """The one subprocess runs a constant program; requests to it are JSON (a formula string), never code."""
-    import core.automata as A
+def test_the_spot_helper_treats_a_formula_as_data(tmp_path):
+    """Python in a formula sent to the Spot helper is refused as a bad formula and never runs."""
+    from core.automata import translate_with_budget
 
-    src = inspect.getsource(A._Worker.__init__)
-    assert "_WORKER_CODE" in src and "shell" not in src
-    assert isinstance(A._WORKER_CODE, str) and "json.loads" in A._WORKER_CODE
-    assert "eval(" not in A._WORKER_CODE and "exec(" not in A._WORKER_CODE and "pickle" not in A._WORKER_CODE
+    marker = tmp_path / "ran"
+    for text in (f"__import__('pathlib').Path({str(marker)!r}).touch()",
+                 f"F a & exec(\"open({str(marker)!r}, 'w')\")"):
+        with pytest.raises(RetaskError):
+            translate_with_budget(text, timeout_s=30.0)
+    assert not marker.exists()
 
 
 # ---------------------------------------------------------------- binds
@@ -126,10 +130,8 @@ def test_default_binds_are_loopback():
     assert inspect.signature(ApiServer.__init__).parameters["host"].default == "127.0.0.1"
     assert build_parser().parse_args([]).host == "127.0.0.1"
     assert build_parser().parse_args([]).token is None
-    # viser and the API both get the console's host (no second, hard-coded bind address)
-    src = inspect.getsource(ConsoleApp.start)
-    assert re.search(r"ApiServer\(self, host=self\.host", src) and re.search(r"guarded_viser\(\s*self\.host", src)
-    assert "0.0.0.0" not in src and "share" not in src
+    # that viser and the API bind the console's host only: test_console_process_binds_loopback_only_...;
+    # that no share tunnel opens: tests/test_access.py::test_share_request_never_opens_the_tunnel
     for h in ("127.0.0.1", "::1", "localhost", "127.0.0.2"):
         assert is_loopback(h), h
     for h in ("0.0.0.0", "::", "", "192.168.1.2", "example.org", "10.0.0.1"):
