@@ -493,10 +493,14 @@ def test_fuzz_only_spec_errors_escape(text):
 @settings(max_examples=200, deadline=None)
 @given(st.text(max_size=60))
 def test_fuzz_arbitrary_unicode(text):
+    """Any text is a spec that prints back to itself or a located SpecError."""
     try:
-        parse(text, LAB)
-    except SpecError:
-        pass
+        spec = parse(text, LAB)
+    except SpecError as e:
+        assert e.message.strip()
+        assert e.line is not None and 1 <= e.line <= text.count("\n") + 1 and e.column >= 1, (e.line, text)
+        return
+    assert parse(format_spec(spec), LAB) == spec
 
 
 # ---------------------------------------------------------------- the fast driver is lark, faster

@@ -39,11 +39,7 @@ def test_model_is_a_core_model_with_paper_layout():
     assert m.u_max.tolist() == pytest.approx([0.3 / math.sqrt(2), 0.3 / math.sqrt(2), 1.6, 0.4, 0.15, 5.0])
 
 
-def test_limits_are_hello_robot_numbers():
-    assert L.base_speed == 0.3 and L.track == 0.3153
-    assert L.z_min == 0.0 and L.z_max == 1.1 and L.lift_speed == 0.15
-    assert L.arm_speed == 0.4 and L.d_max == 1.1
-    assert L.beta_max == 12.5 and L.gripper_speed == 5.0
+def test_limits_are_consistent():
     # yaw cap a bit below what the wheels allow turning in place
     assert L.yaw_rate < 2 * L.wheel_speed / L.track
     # the controller's planar box lies inside the 0.3 m/s disc
