@@ -47,6 +47,7 @@ from core.ast import (
     trigger_events,
 )
 from core.errors import SpecError
+from core.printer import format_formula
 from core.vocabulary import POINT_ROBOT, Vocabulary
 
 __all__ = [
@@ -97,8 +98,6 @@ def _tpos(tok: Token) -> Pos:
 
 
 def _snippet(node) -> str:
-    from core.printer import format_formula
-
     try:
         s = format_formula(node)
     except Exception:  # the snippet is decoration only

@@ -39,8 +39,10 @@ from pathlib import Path
 from core.automata import wait_warm
 from core.errors import RetaskError, SpecError
 from retask_static import resolve
+from sim2d.mcap_log import McapLog
 from sim2d.monitor import MONITOR_TOPICS, check_records
 from sim2d.scenario import load_scenario, read_toml
+from sim2d.session import Session, _jsonable, warning_record
 
 DEFAULT_UNTIL = 100.0
 MAX_UNTIL = 24 * 3600.0
@@ -217,9 +219,6 @@ def run(
     ``predict="sync"``: the predictor's forecast is refreshed in-line every RUNNER_PREDICT_PERIOD_S simulated
     seconds and right after every action, so a scripted run sees the warnings (and the lost obligations) a
     console would, deterministically."""
-    from sim2d.mcap_log import McapLog
-    from sim2d.session import Session, _jsonable, warning_record
-
     sc = load_scenario(scenario_path)
     if script is not None and not isinstance(script, Script):
         script = load_script(script)
