@@ -236,28 +236,35 @@ def children(node: Node) -> tuple[Node, ...]:
     return ()
 
 
-def walk(node: Node) -> Iterator[Node]:
-    """Every node of the subtree, pre-order, left to right; iterative, so deep chains never recurse."""
+def walk(node: Node, stop: tuple[type, ...] = ()) -> Iterator[Node]:
+    """Every node of the subtree, pre-order, left to right; iterative, so deep chains never recurse.
+
+    Nodes of a type in ``stop`` are yielded but not entered (``stop=(Pred,)``: a state formula's own
+    nodes, not the expressions inside its predicates)."""
     stack = [node]
     while stack:
         n = stack.pop()
         yield n
-        stack.extend(reversed(children(n)))
+        if type(n) not in stop:
+            stack.extend(reversed(children(n)))
+
+
+_EXPRESSIONS = (Pred, Let)  # below these only expressions: no predicate, no event
 
 
 def predicates(node: Node) -> tuple[Pred, ...]:
     """The predicate occurrences below ``node`` in source order (repeats kept: each is its own mu)."""
-    return tuple(n for n in walk(node) if type(n) is Pred)
+    return tuple(n for n in walk(node, _EXPRESSIONS) if type(n) is Pred)
 
 
 def events(node: Node) -> frozenset[str]:
     """The names of the events used below ``node``."""
-    return frozenset(n.name for n in walk(node) if type(n) is Event)
+    return frozenset(n.name for n in walk(node, _EXPRESSIONS) if type(n) is Event)
 
 
-def trigger_events(node: Node) -> frozenset[str]:
+def trigger_events(node: Spec_) -> frozenset[str]:
     """The events of the trigger conditions below ``node`` (the only place a valid spec has events)."""
-    return frozenset(e for n in walk(node) if type(n) is Trigger for e in events(n.cond))
+    return frozenset(e for n in skeleton(node) if type(n) is Trigger for e in events(n.cond))
 
 
 def spec_children(node: Spec_) -> tuple[Spec_, ...]:
@@ -268,6 +275,29 @@ def spec_children(node: Spec_) -> tuple[Spec_, ...]:
     if t is Trigger:
         return (node.body,)
     return ()
+
+
+def skeleton(node: Spec_) -> Iterator[Spec_]:
+    """The temporal skeleton below ``node``, pre-order (state formulas not entered)."""
+    stack = [node]
+    while stack:
+        n = stack.pop()
+        yield n
+        t = type(n)
+        if t is SpecAnd or t is SpecOr:
+            stack.extend(reversed(n.args))
+        elif t is Trigger:
+            stack.append(n.body)
+
+
+def paths(node: Spec_, base: Path = ()) -> Iterator[tuple[Path, Spec_]]:
+    """``skeleton`` with each node's path (``node`` itself is at ``base``)."""
+    stack = [(base, node)]
+    while stack:
+        p, n = stack.pop()
+        yield p, n
+        kids = spec_children(n)
+        stack.extend((p + (i,), kids[i]) for i in range(len(kids) - 1, -1, -1))
 
 
 def node_at(formula: Spec_, path: Path) -> Spec_:

@@ -44,7 +44,9 @@ from core.ast import (
     Trigger,
     Until,
     children,
+    skeleton,
     trigger_events,
+    walk,
 )
 from core.errors import SpecError
 from core.printer import format_formula
@@ -79,6 +81,7 @@ FUNCTIONS: dict[str, tuple[int, int | None]] = {
 KEYWORDS = frozenset({"G", "F", "U", "let", "inf"})
 
 _EXPR_T = (Num, Name, Attr, Neg, BinOp, Call)
+_PRED = (Pred,)
 _STATE_T = (Pred, Event, Not, And, Or)
 _EXAMPLE = "e.g. G[0,10](x < 1) or G(alarm -> F[0,5](x > 2))"
 
@@ -774,39 +777,32 @@ class _Names:
 
     def state_formula(self, f, where: str | None) -> None:
         """Check a phi (where = operator name: events refused) or an alpha (where None)."""
-        t = type(f)
-        if t is Pred:
-            self.expr(f.left)
-            self.expr(f.right)
-        elif t is Event:
-            self.event(f)
-            if where is not None:
-                raise _Err(
-                    f"event '{f.name}' cannot appear in {where}; events are uncontrolled and belong in "
-                    f"a trigger condition, G({f.name} -> ...)",
-                    f.pos,
-                )
-        elif t is Not:
-            self.state_formula(f.arg, where)
-        else:
-            for a in f.args:
-                self.state_formula(a, where)
+        for n in walk(f, _PRED):
+            t = type(n)
+            if t is Pred:
+                self.expr(n.left)
+                self.expr(n.right)
+            elif t is Event:
+                self.event(n)
+                if where is not None:
+                    raise _Err(
+                        f"event '{n.name}' cannot appear in {where}; events are uncontrolled and belong in "
+                        f"a trigger condition, G({n.name} -> ...)",
+                        n.pos,
+                    )
 
     def spec(self, s) -> None:
-        t = type(s)
-        if t is Eventually:
-            self.state_formula(s.body, "the body of F")
-        elif t is Always:
-            self.state_formula(s.body, "the body of G")
-        elif t is Until:
-            self.state_formula(s.left, "an operand of U")
-            self.state_formula(s.right, "an operand of U")
-        elif t is Trigger:
-            self.state_formula(s.cond, None)
-            self.spec(s.body)
-        else:
-            for a in s.args:
-                self.spec(a)
+        for n in skeleton(s):
+            t = type(n)
+            if t is Eventually:
+                self.state_formula(n.body, "the body of F")
+            elif t is Always:
+                self.state_formula(n.body, "the body of G")
+            elif t is Until:
+                self.state_formula(n.left, "an operand of U")
+                self.state_formula(n.right, "an operand of U")
+            elif t is Trigger:
+                self.state_formula(n.cond, None)
 
 
 def _let_deps(e, lets, state) -> list[Name]:

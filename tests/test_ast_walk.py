@@ -98,3 +98,13 @@ def test_walk_covers_every_name_the_lab_spec_uses():
     names = {n.name for n in A.walk(spec) if type(n) is A.Name}
     attrs = {(n.entity, n.attr) for n in A.walk(spec) if type(n) is A.Attr}
     assert names == {"g", "d_obj2", "z_dep2", "dep1"} and attrs == {("obj1", "z")}
+
+
+def test_skeleton_and_paths_yield_every_temporal_node():
+    f = parse(f"{ALARM} & (F[0,1](x < 1) | G[0,2](y < 2 & x > 0))").formula
+    got = [(p, type(n).__name__) for p, n in A.paths(f)]
+    assert got == [((), "SpecAnd"), ((0,), "Trigger"), ((0, 0), "Eventually"), ((1,), "SpecOr"),
+                   ((1, 0), "Eventually"), ((1, 1), "Always")]
+    assert all(A.node_at(f, p) is n for p, n in A.paths(f))
+    assert [p for p, _ in A.paths(f.args[1], (1,))] == [(1,), (1, 0), (1, 1)]
+    assert list(A.skeleton(f)) == [n for _, n in A.paths(f)]
