@@ -1,5 +1,5 @@
-"""``retask`` command line: ``check`` (core), ``sim`` (sim2d headless runner), ``console`` (operator console;
-``--fleet NAME``: the fleet console), ``robot`` (one fleet robot on Zenoh), ``fleet`` (start a scenario's robots)."""
+"""``retask`` command line: ``check`` (parse, abstract, translate), ``sim`` (sim2d headless runner),
+``console`` (operator console; ``--fleet NAME``: the fleet console), ``robot`` (one fleet robot on Zenoh), ``fleet`` (start a scenario's robots)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
     if cmd == "check":
-        from core.check import main as run
+        from sim2d.checkcli import main as run
     elif cmd == "sim":
         from sim2d.runner import main as run
     elif cmd == "console" and any(a == "--fleet" or a.startswith("--fleet=") for a in rest):

@@ -36,10 +36,3 @@ def check_text(text: str, vocab: Vocabulary, source: str = "<spec>") -> dict:
     return {"ok": True, "spec": format_spec(spec), "ltl": prepared.ltl, "propositions": props,
             "events": list(prepared.events), "automata": automata, "prep_ms": round(prep_ms, 3)}
 
-
-def main(argv: list[str] | None = None) -> int:
-    """Transitional alias for ``sim2d.checkcli.main`` while console/cli.py still imports it from here;
-    goes once console/cli.py imports ``sim2d.checkcli``."""
-    from sim2d.checkcli import main as run
-
-    return run(argv)

@@ -283,7 +283,7 @@ class Executor:
         (Spot holds the GIL) nor run unbounded; ~1 ms more than in-process. The time budget is one
         ``deadline`` (``time.monotonic()``) for the whole modification, not one per conjunct (six conjuncts
         just under a per-conjunct budget took 22 s). The AP count does not bound the cost: an 8-AP trigger
-        with a disjunction of F's takes Spot ~14 s (tests/test_hardening.py). Without ``budgeted``
+        with a disjunction of F's takes Spot ~14 s (tests/test_budget.py). Without ``budgeted``
         (construction) conjuncts translate in-process.
         """
         t0 = time.perf_counter()
