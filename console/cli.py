@@ -1,5 +1,6 @@
 """``retask`` command line: ``check`` (parse, abstract, translate), ``sim`` (sim2d headless runner),
-``console`` (operator console; ``--fleet NAME``: the fleet console), ``robot`` (one fleet robot on Zenoh), ``fleet`` (start a scenario's robots)."""
+``console`` (operator console; ``--fleet NAME``: the fleet console), ``robot`` (one fleet robot on Zenoh),
+``fleet`` (start a scenario's robots)."""
 
 from __future__ import annotations
 
