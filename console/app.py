@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
+import hmac
 import ipaddress
 import logging
 import math
@@ -163,6 +164,15 @@ def _req_num(v: Any, field: str, limit: float = COORD_LIMIT) -> float:
 # ---------------------------------------------------------------------------------------------- app
 
 
+def token_matches(token: str | None, given: Any) -> bool:
+    """Does ``given`` equal the operator ``token`` (constant time; True when no token is set)?"""
+    if token is None:
+        return True
+    if not isinstance(given, str):
+        return False
+    return hmac.compare_digest(given.encode("utf-8", "replace"), token.encode("utf-8"))
+
+
 class ConsoleApp:
     """The console around one Session: ``start()`` brings up viser, the API and the loop; ``stop()``."""
 
@@ -225,13 +235,7 @@ class ConsoleApp:
         return self._token is not None
 
     def check_token(self, given: Any) -> bool:
-        if self._token is None:
-            return True
-        if not isinstance(given, str):
-            return False
-        import hmac
-
-        return hmac.compare_digest(given.encode("utf-8", "replace"), self._token.encode("utf-8"))
+        return token_matches(self._token, given)
 
     # ------------------------------------------------------------------ lifecycle
 

@@ -36,8 +36,9 @@ from typing import Any
 import zenoh
 
 from console import zlink
-from console.app import is_loopback
+from console.app import TOKEN_ENV, is_loopback, resolve_token, token_matches
 from console.guard import OriginPolicy, guarded_viser, own_origins
+from console.gui import OperatorAccess, notify, oversize, oversize_message
 from core.errors import RetaskError
 from retask_static import resolve
 from sim2d.scenario import load_scenario
@@ -276,6 +277,12 @@ class FleetConsole:
         allow_origins: Sequence[str] = (),
     ):
         self.client = client
+        # rights as on the single-robot page (console.gui.OperatorAccess): with a token (the one this
+        # console sends to the robots), a browser acts only once it has unlocked itself with it
+        self.access = OperatorAccess(bool(client.token), lambda given: token_matches(client.token or None, given))
+        self.drafts: dict[int, FleetDraft] = {}
+        self._options: tuple[str, ...] = (ALL,)
+        self._drafts_lock = threading.Lock()
         self.period = 1.0 / hz
         # as the single-robot console's page: only its own origin (or --allow-origin) may open the socket,
         # only camera/value/drag messages arrive, stalled clients are let go, no share tunnel (console.guard)
@@ -302,39 +309,49 @@ class FleetConsole:
     # ------------------------------------------------------------------ GUI
 
     def _build_gui(self) -> None:
+        """Shared: RUN-STOP ALL and the list. Each browser's own (``FleetDraft``, built when it connects):
+        the target, the event and modification texts, their buttons and their results."""
         g = self.server.gui
         self.b_stop = g.add_button("RUN-STOP ALL ROBOTS", color="red")
-        self.b_stop.on_click(lambda _: self._act("run-stop", lambda: self.client.run_stop_all()))
+        self.b_stop.on_click(self._on_run_stop)
         self.list_md = g.add_html("<p>looking for robots…</p>")
-        self.target = g.add_dropdown("Send to", options=(ALL,), initial_value=ALL)
-        self.ev_name = g.add_text("Event", initial_value="")
-        b_pulse = g.add_button("Pulse event")
-        b_pulse.on_click(lambda _: self._send("event", name=self.ev_name.value))
-        self.editor = g.add_text("Modification", initial_value="", multiline=True)
-        b_dry = g.add_button("Validate (dry run)")
-        b_dry.on_click(lambda _: self._send("modify", spec=self.editor.value, dry_run=True))
-        b_apply = g.add_button("Apply")
-        b_apply.on_click(lambda _: self._send("modify", spec=self.editor.value, dry_run=False))
-        b_pause = g.add_button("Pause")
-        b_pause.on_click(lambda _: self._send("pause"))
-        b_resume = g.add_button("Resume (releases run-stop)")
-        b_resume.on_click(lambda _: self._send("resume"))
-        self.result_md = g.add_markdown("")
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
 
-    def _act(self, what: str, fn) -> None:
-        try:
-            out = fn()
-        except RetaskError as e:
-            self.result_md.content = f"**{what} failed:** {html.escape(e.message)}"
-            return
-        if what == "run-stop":
-            miss = out["missing"]
-            self.result_md.content = f"**RUN-STOP** confirmed by {', '.join(out['stopped']) or 'no robot'}" + (
-                f"; **not confirmed: {', '.join(miss)}**" if miss else ""
-            )
+    def _on_connect(self, client: Any) -> None:
+        with self._drafts_lock:
+            self.access.on_connect(client)
+            self.drafts[client.client_id] = FleetDraft(self, client, self._options)
 
-    def _send(self, op: str, **args: Any) -> None:
-        target = self.target.value
+    def _on_disconnect(self, client: Any) -> None:
+        self.access.on_disconnect(client)
+        with self._drafts_lock:
+            self.drafts.pop(client.client_id, None)
+
+    async def _on_run_stop(self, ev: Any) -> None:
+        """Gated like the single-robot console's RUN-STOP button (ConsoleGui._on_run_stop: a locked browser
+        is told so); the robots' own ``stop`` queryable needs no token. A coroutine on viser's loop that
+        only starts a thread, so it never waits behind clicks queued in viser's pool."""
+        if self.access.allowed(ev):
+            threading.Thread(target=self._run_stop, args=(ev,), name="retask-fleet-runstop", daemon=True).start()
+
+    def _run_stop(self, ev: Any) -> None:
+        out = self.client.run_stop_all()
+        miss = out["missing"]
+        text = f"**RUN-STOP** confirmed by {', '.join(out['stopped']) or 'no robot'}" + (
+            f"; **not confirmed: {', '.join(miss)}**" if miss else ""
+        )
+        draft = self.drafts.get(getattr(ev, "client_id", None))
+        if draft is not None:
+            draft.result.content = text
+        notify(ev, "RUN-STOP", text.replace("**", ""), "red" if miss else "blue")
+
+    def send(self, ev: Any, draft: FleetDraft, op: str, **args: Any) -> threading.Thread | None:
+        """``op`` to the draft's target, for the browser behind ``ev`` (refused while it is locked); the
+        replies show in that browser's result. Runs on its own thread: a modification may take seconds."""
+        if not self.access.allowed(ev):
+            return None
+        target = draft.target.value
 
         def go() -> None:
             try:
@@ -343,20 +360,13 @@ class FleetConsole:
                 else:
                     replies = {target: self.client.request(target, op, **args)}
             except RetaskError as e:
-                self.result_md.content = f"**{op}:** {html.escape(e.message)}"
+                draft.result.content = f"**{op}:** {html.escape(e.message)}"
                 return
-            lines = []
-            for name, r in sorted(replies.items()):
-                if r.ok:
-                    res = r.result if isinstance(r.result, dict) else {}
-                    extra = f" kinds {', '.join(res.get('kinds') or [])}" if op == "modify" else ""
-                    lines.append(f"- **{name}**: ok{extra}")
-                else:
-                    where = f" ({r.error.get('field')})" if r.error.get("field") else ""
-                    lines.append(f"- **{name}**: refused{where}: {r.error.get('message')}")
-            self.result_md.content = f"**{op}**\n" + ("\n".join(lines) or "no robot answered")
+            draft.result.content = f"**{op}**\n" + (_replies_md(op, replies) or "no robot answered")
 
-        threading.Thread(target=go, daemon=True).start()  # a modification may take seconds; never on viser's pool
+        th = threading.Thread(target=go, daemon=True)  # never on viser's pool
+        th.start()
+        return th
 
     # ------------------------------------------------------------------ scene
 
@@ -371,8 +381,11 @@ class FleetConsole:
         rows = self.client.overview()
         names = [r["robot"] for r in rows]
         opts = (ALL, *names)
-        if tuple(self.target.options) != opts:
-            self.target.options = opts
+        if opts != self._options:
+            with self._drafts_lock:
+                self._options = opts
+                for d in list(self.drafts.values()):
+                    d.target.options = opts
         if rows and self._layout_for is None:
             self._draw_layout(rows[0]["robot"])
         for i, r in enumerate(rows):
@@ -431,6 +444,62 @@ class FleetConsole:
             d["tag"] = tag
 
 
+class FleetDraft:
+    """One browser's own controls on the fleet page (not shared state, as ``console.gui.Draft``): where to
+    send, the event name, the modification text (capped as the single console's editor), the buttons and
+    the result of its last action."""
+
+    def __init__(self, console: FleetConsole, client: Any, options: tuple[str, ...]):
+        g = client.gui
+        self.client = client
+        self.target = g.add_dropdown("Send to", options=options, initial_value=ALL)
+        self.ev_name = g.add_text("Event", initial_value="")
+        self.b_pulse = g.add_button("Pulse event")
+        self.editor = g.add_text("Modification", initial_value="", multiline=True)
+        self.b_dry = g.add_button("Validate (dry run)")
+        self.b_apply = g.add_button("Apply")
+        self.b_pause = g.add_button("Pause")
+        self.b_resume = g.add_button("Resume (releases run-stop)")
+        self.result = g.add_markdown("")
+        for box in (self.ev_name, self.editor):
+            self._cap(box)
+        send = console.send
+        self.b_pulse.on_click(lambda ev: send(ev, self, "event", name=self.ev_name.value))
+        self.b_dry.on_click(lambda ev: send(ev, self, "modify", spec=self.editor.value, dry_run=True))
+        self.b_apply.on_click(lambda ev: send(ev, self, "modify", spec=self.editor.value, dry_run=False))
+        self.b_pause.on_click(lambda ev: send(ev, self, "pause"))
+        self.b_resume.on_click(lambda ev: send(ev, self, "resume"))
+
+    def _cap(self, box: Any) -> None:
+        """A text over the spec limit is put back to its previous value, with a message (inline on viser's
+        loop, in order with the next edit, as ``console.gui.Draft._on_edit``)."""
+        accepted = [box.value]
+
+        async def on_edit(ev: Any) -> None:
+            size = oversize(box.value)
+            if size is None:
+                accepted[0] = box.value
+                return
+            box.value = accepted[0]
+            self.result.content = f"**Refused:** {oversize_message(size)}. The box keeps its previous text."
+            notify(ev, "Text too large", oversize_message(size), "red")
+
+        box.on_update(on_edit)
+
+
+def _replies_md(op: str, replies: dict[str, zlink.Reply]) -> str:
+    lines = []
+    for name, r in sorted(replies.items()):
+        if r.ok:
+            res = r.result if isinstance(r.result, dict) else {}
+            extra = f" kinds {', '.join(res.get('kinds') or [])}" if op == "modify" else ""
+            lines.append(f"- **{name}**: ok{extra}")
+        else:
+            where = f" ({r.error.get('field')})" if r.error.get("field") else ""
+            lines.append(f"- **{name}**: refused{where}: {html.escape(str(r.error.get('message')))}")
+    return "\n".join(lines)
+
+
 def _yaw(a: float) -> tuple[float, float, float, float]:
     return (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))
 
@@ -473,8 +542,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8090)
     p.add_argument("--stale", type=float, default=STALE_S, help="seconds of silence after which a robot is stale")
-    p.add_argument("--token", default=os.environ.get("RETASK_FLEET_TOKEN"),
-                   help="the robots' operator token (default $RETASK_FLEET_TOKEN)")
+    tok = p.add_mutually_exclusive_group()
+    tok.add_argument("--token", default=None,
+                     help="the robots' operator token; the page then asks each browser for it before it acts "
+                     f"(default $RETASK_FLEET_TOKEN, else ${TOKEN_ENV}; prefer those or --token-file)")
+    tok.add_argument("--token-file", default=None, metavar="PATH", help="read the token from this file (chmod 600)")
     p.add_argument("--allow-origin", action="append", default=[], metavar="URL",
                    help="also accept browser pages from this origin (default: only this console's page)")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -486,12 +558,19 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     connect = args.connect if args.connect is not None else [zlink.default_endpoint(0)]
-    if not is_loopback(args.host):
-        print(f"WARNING: the fleet console on {args.host} (not loopback): anyone who opens the page acts with "
-              "this console's rights on every robot", file=sys.stderr)
+    env = {TOKEN_ENV: os.environ.get("RETASK_FLEET_TOKEN") or os.environ.get(TOKEN_ENV) or ""}
     try:
-        client = FleetClient(args.fleet, connect=connect, listen=args.listen, stale_s=args.stale,
-                             token=args.token or None)
+        token, notes = resolve_token(args, env)
+    except ValueError as e:
+        print(f"retask console: {e}", file=sys.stderr)
+        return 2
+    for note in notes:
+        print(note, file=sys.stderr)
+    if not is_loopback(args.host) and not token:
+        print(f"WARNING: the fleet console on {args.host} (not loopback) without a token: anyone who opens the "
+              "page acts on every robot", file=sys.stderr)
+    try:
+        client = FleetClient(args.fleet, connect=connect, listen=args.listen, stale_s=args.stale, token=token)
         con = FleetConsole(client, host=args.host, port=args.port, allow_origins=args.allow_origin).start()
     except (RetaskError, zenoh.ZError, OSError, ValueError) as e:
         print(f"retask console: {e}", file=sys.stderr)

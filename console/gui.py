@@ -20,6 +20,7 @@ import logging
 import math
 import re
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -311,12 +312,91 @@ def _verdict(snap: dict) -> str:
     world = f" · world: {html.escape(str(out['text']))}" if out.get("text") else ""
     return word + world
 
+def oversize(text: str) -> int | None:
+    """The UTF-8 size of a GUI text over the spec limit (the API's ``core.parse.MAX_BYTES``), else None.
+    A text with more characters than the limit is over it without encoding it."""
+    size = len(text) if len(text) > MAX_SPEC_BYTES else len(text.encode("utf-8", "surrogatepass"))
+    return size if size > MAX_SPEC_BYTES else None
+
+
+def oversize_message(size: int) -> str:
+    limit = f"{MAX_SPEC_BYTES:,} bytes ({MAX_SPEC_BYTES // 1024} KiB, as for the API)"
+    return f"the text is at least {size:,} bytes of UTF-8; a spec has at most {limit}"
+
+
+def notify(ev: Any, title: str, body: str, colour: str = "blue") -> None:
+    """A notification to the browser behind a GUI event (none for events without a client)."""
+    client = getattr(ev, "client", None)
+    if client is None:
+        return
+    try:
+        client.add_notification(title, body, auto_close_seconds=6.0, color=colour)
+    except Exception:
+        pass
+
+
+class OperatorAccess:
+    """Per-browser rights on a viser page (the single-robot console and the fleet page share it): with a
+    token, each browser gets an "Operator access" box and must unlock itself before any of its inputs
+    change anything; without one every browser may act. Callbacks ask ``allowed(ev)`` first."""
+
+    def __init__(self, required: bool, check_token: Callable[[Any], bool]):
+        self.required = bool(required)
+        self.check_token = check_token
+        self.unlocked: set[int] = set()
+        self.boxes: dict[int, tuple[Any, Any]] = {}  # client id -> (token box, Unlock button)
+
+    def on_connect(self, client: Any) -> None:
+        if self.required:
+            self._add_token_box(client)
+
+    def on_disconnect(self, client: Any) -> None:
+        self.unlocked.discard(client.client_id)
+        self.boxes.pop(client.client_id, None)
+
+    def _add_token_box(self, client: Any) -> None:
+        with client.gui.add_folder("Operator access", order=-100):
+            client.gui.add_markdown("This console needs the operator token before it accepts changes.")
+            box = client.gui.add_text("Token", "", hint="the operator token you were given")
+            btn = client.gui.add_button("Unlock")
+            status = client.gui.add_markdown("Locked: you can watch, not change.")
+        self.boxes[client.client_id] = (box, btn)
+
+        @box.on_update
+        async def _(ev: Any) -> None:  # inline on viser's loop: in order with the next update
+            if len(box.value) > MAX_TOKEN_CHARS:
+                box.value = ""
+                status.content = f"**Too long** for a token (at most {MAX_TOKEN_CHARS} characters). Still locked."
+
+        @btn.on_click
+        async def _(ev: Any) -> None:  # inline too: checks the text typed before the click, not after
+            if self.check_token(box.value):
+                self.unlocked.add(client.client_id)
+                status.content = "**Unlocked** for this browser."
+                box.value = ""
+            else:
+                status.content = "**Wrong token.** Still locked."
+                log.warning("gui: wrong token from client %s", client.client_id)
+
+    def can_edit_client(self, client: Any) -> bool:
+        return not self.required or getattr(client, "client_id", None) in self.unlocked
+
+    def allowed(self, ev: Any) -> bool:
+        """May the browser behind ``ev`` act? If not, it is told so (a notification) and nothing runs."""
+        if not self.required or getattr(ev, "client_id", None) in self.unlocked:
+            return True
+        notify(ev, "Locked", "Enter the operator token under 'Operator access' first.", "red")
+        return False
+
+
 class ConsoleGui:
     def __init__(self, server: Any, app: Any):
         self.server = server
         self.app = app
         self.gui = server.gui
-        self._unlocked: set[int] = set()
+        self.access = OperatorAccess(app.token_required, app.check_token)
+        self._unlocked = self.access.unlocked  # the same objects, for status and tests
+        self._access = self.access.boxes
         self._events: tuple[str, ...] = ()
         self._event_buttons: list[Any] = []
         self._warn_key: Any = None
@@ -337,7 +417,6 @@ class ConsoleGui:
         )
         server.gui.set_panel_label("retask operator console")
         self._drafts: dict[int, Draft] = {}
-        self._access: dict[int, tuple[Any, Any]] = {}  # client id -> (token box, Unlock button)
         self._build()
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -351,64 +430,26 @@ class ConsoleGui:
         """viser runs these concurrently for clients that connect together; a shared folder is entered
         by one thread at a time."""
         with self._connect_lock:
-            if self.app.token_required:
-                self._add_token_box(client)
+            self.access.on_connect(client)
             with self.task_folder:
                 spec = str(self.app.loop.snapshot().get("spec") or "")
                 self._drafts[client.client_id] = Draft(self, client, spec)
 
     def _on_disconnect(self, client: Any) -> None:
-        self._unlocked.discard(client.client_id)
+        self.access.on_disconnect(client)
         self._drafts.pop(client.client_id, None)
-        self._access.pop(client.client_id, None)
 
     def draft_of(self, client_id: Any) -> Draft | None:
         return self._drafts.get(client_id)
 
-    def _add_token_box(self, client: Any) -> None:
-        with client.gui.add_folder("Operator access", order=-100):
-            client.gui.add_markdown("This console needs the operator token before it accepts changes.")
-            box = client.gui.add_text("Token", "", hint="the operator token you were given")
-            btn = client.gui.add_button("Unlock")
-            status = client.gui.add_markdown("Locked: you can watch, not change.")
-        self._access[client.client_id] = (box, btn)
-
-        @box.on_update
-        async def _(ev: Any) -> None:  # inline on viser's loop: in order with the next update
-            if len(box.value) > MAX_TOKEN_CHARS:
-                box.value = ""
-                status.content = f"**Too long** for a token (at most {MAX_TOKEN_CHARS} characters). Still locked."
-
-        @btn.on_click
-        async def _(ev: Any) -> None:  # inline too: checks the text typed before the click, not after
-            if self.app.check_token(box.value):
-                self._unlocked.add(client.client_id)
-                status.content = "**Unlocked** for this browser."
-                box.value = ""
-            else:
-                status.content = "**Wrong token.** Still locked."
-                log.warning("gui: wrong token from client %s", client.client_id)
-
     def _allowed(self, ev: Any) -> bool:
-        if not self.app.token_required:
-            return True
-        cid = getattr(ev, "client_id", None)
-        if cid in self._unlocked:
-            return True
-        self._notify(ev, "Locked", "Enter the operator token under 'Operator access' first.", "red")
-        return False
+        return self.access.allowed(ev)
 
     def can_edit_client(self, client: Any) -> bool:
-        return not self.app.token_required or getattr(client, "client_id", None) in self._unlocked
+        return self.access.can_edit_client(client)
 
     def _notify(self, ev: Any, title: str, body: str, colour: str = "blue") -> None:
-        client = getattr(ev, "client", None)
-        if client is None:
-            return
-        try:
-            client.add_notification(title, body, auto_close_seconds=6.0, color=colour)
-        except Exception:
-            pass
+        notify(ev, title, body, colour)
 
     def _run(self, ev: Any, what: str, fn: Any, *args: Any) -> Any:
         """Run an op for a GUI callback: errors become a notification, never an exception in viser."""
@@ -1188,17 +1229,13 @@ class Draft:
     async def _on_edit(self, ev: Any) -> None:
         """Inline on viser's loop (in order with the next edit): a text over the spec limit is refused."""
         text = self.editor.value
-        size = len(text) if len(text) > MAX_SPEC_BYTES else len(text.encode("utf-8", "surrogatepass"))
-        if size <= MAX_SPEC_BYTES:
+        size = oversize(text)
+        if size is None:
             self._accepted = text
             return
         self.editor.value = self._accepted
-        limit = f"{MAX_SPEC_BYTES:,} bytes ({MAX_SPEC_BYTES // 1024} KiB, as for the API)"
-        self.result.content = (
-            f"**Refused:** the text is at least {size:,} bytes of UTF-8; a spec has at most {limit}. "
-            "The editor keeps its previous text."
-        )
-        self.gui._notify(ev, "Text too large", f"{size:,} bytes; a spec has at most {limit}", "red")
+        self.result.content = f"**Refused:** {oversize_message(size)}. The editor keeps its previous text."
+        notify(ev, "Text too large", oversize_message(size), "red")
 
     async def _on_load(self, ev: Any) -> None:
         """Instant: this browser's editor only, straight from the latest snapshot."""

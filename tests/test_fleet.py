@@ -14,6 +14,7 @@ import threading
 
 import pytest
 import viser
+from _viser_probe import ViserProbe, wait_until
 from conftest import ROOT, free_port
 
 from console.fleet import ALL, FleetClient, FleetConsole
@@ -141,15 +142,21 @@ def test_console_discovers_every_robot_with_its_status(fleet):
 def test_event_reaches_one_robot_and_the_others_go_on(fleet):
     c = fleet.c
     t1, t3 = _state(c, "r1")["t"], _state(c, "r3")["t"]
-    r = c.request("r2", "event", name="alarm")
+    # r2 waits at x = 1 for its alarm; its x before the event is the reference (read after the event, r2
+    # could already be near (3, 4), its obligation met and the robot still: the old flake under load)
+    x0 = _state(c, "r2")["x"]
+    r = c.request("r2", "event", name="alarm", timeout=WAIT)  # a loaded box can take longer than 5 s
     assert r.ok and r.result["event"] == "alarm"
+
     def armed(c, n):
         return any("dist(3, 4)" in (p.get("text") or "") for p in _status(c, n).get("active") or ())
 
-    assert c.wait_for(lambda c: armed(c, "r2"), WAIT)
+    def went(c):  # armed now, or already on its way / there: the event reached r2
+        return armed(c, "r2") or _state(c, "r2")["x"] > x0 + 0.2
+
+    assert c.wait_for(went, WAIT)
     assert c.wait_for(lambda c: _advanced(c, "r1", t1) and _advanced(c, "r3", t3), WAIT)
     assert not armed(c, "r1") and not _status(c, "r3").get("active")
-    x0 = _state(c, "r2")["x"]
     assert c.wait_for(lambda c: _state(c, "r2")["x"] > x0 + 0.2, WAIT)  # driving towards (3, 4)
 
 
@@ -243,24 +250,125 @@ def test_killed_robot_reappears_after_restart_and_a_new_console_reattaches(fleet
         c2.close()
 
 
+def _page(con: FleetConsole) -> str:
+    return f"http://127.0.0.1:{con.server.get_port()}"
+
+
+def _probe(con: FleetConsole, made: list) -> tuple[ViserProbe, int]:
+    """A browser on the fleet page (viser's wire protocol from Python) and its own draft's client id."""
+    before = set(con.drafts)
+    p = ViserProbe(_page(con))
+    made.append(p)
+    p.camera()
+    wait_until(lambda: set(con.drafts) - before, WAIT, "the probe's draft")
+    return p, max(set(con.drafts) - before)
+
+
+def _notified(p: ViserProbe, word: str) -> None:
+    p.wait_for(lambda m: m.get("type") == "NotificationShowMessage" and word in str(m), WAIT, f"'{word}'")
+
+
 def test_fleet_console_page_lists_every_robot_and_addresses_one(fleet):
     con = FleetConsole(fleet.c, port=free_port())  # not started: frames are drawn here, one at a time
+    made: list = []
     try:
         con._frame()
         page = con.list_md.content
         assert all(f"<b>{n}</b>" in page for n in NAMES) and "STALE" not in page
-        assert tuple(con.target.options) == (ALL, *NAMES)
         assert con._layout_for is not None and set(con._drawn) == set(NAMES)
-        con.target.value = "r3"
-        con.ev_name.value = "no_such_event"
-        con._send("event", name=con.ev_name.value)
-        assert fleet.c.wait_for(lambda c: "r3" in con.result_md.content, WAIT)
-        assert "refused" in con.result_md.content and "no_such_event" in con.result_md.content
-        con.target.value = ALL
-        con._send("status")
-        assert fleet.c.wait_for(lambda c: all(f"**{n}**: ok" in con.result_md.content for n in NAMES), WAIT)
+        p, cid = _probe(con, made)
+        d = con.drafts[cid]
+        assert tuple(d.target.options) == (ALL, *NAMES)  # no token: this browser may act at once
+        p.gui(d.target._impl.uuid, value="r3")
+        p.gui(d.ev_name._impl.uuid, value="no_such_event")
+        wait_until(lambda: d.target.value == "r3" and d.ev_name.value == "no_such_event", WAIT, "typed")
+        p.click(d.b_pulse._impl.uuid)
+        wait_until(lambda: "r3" in d.result.content, WAIT, "r3's reply")
+        assert "refused" in d.result.content and "no_such_event" in d.result.content
+        p.gui(d.target._impl.uuid, value=ALL)
+        p.gui(d.editor._impl.uuid, value="& F[0,50](dist(cone1) > 0.1)")
+        wait_until(lambda: d.target.value == ALL and d.editor.value.startswith("&"), WAIT, "typed")
+        p.click(d.b_dry._impl.uuid)
+        wait_until(lambda: all(f"**{n}**: ok kinds conjunction" in d.result.content for n in NAMES), WAIT,
+                   f"every robot's dry run: {d.result.content}")
     finally:
+        for p in made:
+            p.close()
         con.server.stop()
+
+
+def test_a_locked_fleet_page_changes_nothing_and_an_unlocked_one_acts(fleet):
+    """Rights as on the single-robot page: with a token, each browser unlocks itself before any of its
+    buttons reach a robot (RUN-STOP too, as there); drafts are per browser and capped at 64 KiB."""
+    from core.parse import MAX_BYTES
+
+    token = "fleet-page-token-77"
+    c = FleetClient(fleet.fleet, connect=[fleet.ep("r1")], token=token)
+    con = FleetConsole(c, port=free_port())
+    made: list = []
+    try:
+        assert c.wait_for(_all_live, WAIT)
+        con._frame()
+        a, a_id = _probe(con, made)
+        b, b_id = _probe(con, made)
+        da, db = con.drafts[a_id], con.drafts[b_id]
+        assert da.editor._impl.uuid != db.editor._impl.uuid and set(con.access.boxes) == {a_id, b_id}
+        # A (locked) picks r3, types an event and a modification, presses every button
+        a.gui(da.target._impl.uuid, value="r3")
+        a.gui(da.ev_name._impl.uuid, value="alarm")
+        a.gui(da.editor._impl.uuid, value="& G[0,100](dist(cone1) > 0.3)")
+        wait_until(lambda: da.target.value == "r3" and da.editor.value.startswith("&"), WAIT, "A typed")
+        seq = _state(c, "r3")["seq"]
+        for btn in (da.b_pulse, da.b_dry, da.b_apply, da.b_pause, da.b_resume):
+            a.click(btn._impl.uuid)
+        a.click(con.b_stop._impl.uuid)
+        wait_until(lambda: len([m for m in a.seen("NotificationShowMessage") if "Locked" in str(m)]) >= 6, WAIT,
+                   "six 'Locked' notifications")
+        # nothing reached r3: still running, no modification, no alarm obligation, no reply shown
+        assert c.wait_for(lambda c: _state(c, "r3")["seq"] > seq + 3, WAIT)
+        st = _status(c, "r3")
+        assert st["mode"] == "running" and "dist(cone1)" not in st["spec"] and not st.get("active")
+        assert all(_state(c, n)["mode"] == "running" for n in NAMES)
+        assert da.result.content == ""
+        # A cannot write into B's draft; B's text over the cap is put back
+        a.gui(db.editor._impl.uuid, value="G(dist(cone1) > 100)")
+        b.gui(db.editor._impl.uuid, value="& F[0,5](x > 1)")
+        wait_until(lambda: db.editor.value == "& F[0,5](x > 1)", WAIT, "B's draft")
+        b.gui(db.editor._impl.uuid, value="x" * (MAX_BYTES + 1))
+        _notified(b, "too large")
+        assert db.editor.value == "& F[0,5](x > 1)" and "Refused" in db.result.content
+        assert da.editor.value.startswith("& G[0,100]")  # and A's own draft is its own
+        # a wrong token leaves A locked; the right one unlocks A only
+        box, unlock = con.access.boxes[a_id]
+        a.gui(box._impl.uuid, value="wrong")
+        wait_until(lambda: box.value == "wrong", WAIT, "typed")
+        a.click(unlock._impl.uuid)
+        a.gui(box._impl.uuid, value=token)
+        wait_until(lambda: box.value == token, WAIT, "typed")
+        a.click(unlock._impl.uuid)
+        wait_until(lambda: a_id in con.access.unlocked, WAIT, "A unlocked")
+        assert b_id not in con.access.unlocked
+        a.click(da.b_pause._impl.uuid)
+        assert c.wait_for(lambda c: _state(c, "r3")["mode"] == "paused", WAIT)
+        assert all(_state(c, n)["mode"] == "running" for n in ("r1", "r2"))
+        a.click(da.b_resume._impl.uuid)
+        assert c.wait_for(lambda c: _state(c, "r3")["mode"] == "running", WAIT)
+        a.click(da.b_dry._impl.uuid)
+        wait_until(lambda: "**r3**: ok kinds conjunction" in da.result.content, WAIT, "A's dry run")
+        assert db.result.content.startswith("**Refused")  # A's result went to A only
+        b.click(db.b_pause._impl.uuid)  # B is still locked
+        _notified(b, "Locked")
+        a.click(con.b_stop._impl.uuid)  # unlocked: RUN-STOP ALL reaches every robot
+        wait_until(lambda: "RUN-STOP" in da.result.content, WAIT, "A's run-stop result")
+        assert c.wait_for(lambda c: all(_state(c, n)["mode"] == "run-stopped" for n in NAMES), WAIT)
+        assert "not confirmed" not in da.result.content
+    finally:
+        for p in made:
+            p.close()
+        con.server.stop()
+        c.request_all("resume", timeout=WAIT)
+        c.close()
+    assert fleet.c.wait_for(lambda c: all(_state(c, n)["mode"] == "running" for n in NAMES), WAIT)
 
 
 def test_run_stop_reaches_every_robot(fleet):
