@@ -461,3 +461,34 @@ def test_a_robot_with_a_token_refuses_changes_without_it_but_never_a_stop(tmp_pa
         anon.close()
         op.close()
         node.close()
+
+
+def test_fleet_console_takes_its_token_from_a_file_or_the_environment(tmp_path, monkeypatch, capsys):
+    from console import fleet as fleet_mod
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_client(fleet, **kw):  # the token the console would use, without opening Zenoh
+        seen.append(kw["token"])
+        raise Stop
+
+    monkeypatch.setattr(fleet_mod, "FleetClient", fake_client)
+    monkeypatch.delenv("RETASK_FLEET_TOKEN", raising=False)
+    monkeypatch.delenv("RETASK_TOKEN", raising=False)
+    f = tmp_path / "tok"
+    f.write_text("from-a-file\n")
+    f.chmod(0o600)
+    for argv, env in ((["--token-file", str(f)], {}), ([], {"RETASK_TOKEN": "t-env"}),
+                      ([], {"RETASK_FLEET_TOKEN": "t-fleet", "RETASK_TOKEN": "t-env"}), ([], {})):
+        for k, v in env.items():
+            monkeypatch.setenv(k, v)
+        with pytest.raises(Stop):
+            fleet_mod.main(["--fleet", "x", *argv])
+        for k in env:
+            monkeypatch.delenv(k)
+    assert seen == ["from-a-file", "t-env", "t-fleet", None]
+    assert fleet_mod.main(["--fleet", "x", "--token-file", str(tmp_path / "missing")]) == 2
+    assert "--token-file" in capsys.readouterr().err
