@@ -58,9 +58,10 @@ def probes(locked):
         p = ViserProbe(locked.url, origin)
         made.append(p)
         if camera:
-            n = len(locked.server.get_clients())
+            # a new client id, not a larger count: the previous test's probes may leave meanwhile
+            before = set(locked.server.get_clients())
             p.camera()
-            wait_until(lambda: len(locked.server.get_clients()) > n, what="the probe registered by viser")
+            wait_until(lambda: set(locked.server.get_clients()) - before, what="the probe registered by viser")
         return p
 
     yield make
@@ -500,7 +501,7 @@ def test_the_fleet_console_page_is_guarded_the_same_way():
     from console.fleet import FleetConsole
 
     port = free_port()
-    con = FleetConsole(SimpleNamespace(), port=port, allow_origins=["http://10.0.0.7:8090"])  # not started
+    con = FleetConsole(SimpleNamespace(token=None), port=port, allow_origins=["http://10.0.0.7:8090"])  # not started
     try:
         url = con.server.get_port()
         page_ws = f"ws://127.0.0.1:{url}"
