@@ -107,6 +107,23 @@ def _advanced(c: FleetClient, name: str, since: float, by: float = 0.25) -> bool
     return t is not None and t > since + by
 
 
+def _settler(names, beats: int = 2):
+    """A predicate for ``wait_for``: has each robot reported one ``t`` over at least ``beats`` state
+    messages (seq numbers) in a row, as seen by the calls so far?"""
+    hist: dict[str, list] = {n: [] for n in names}
+
+    def settled(c: FleetClient) -> bool:
+        for n, h in hist.items():
+            st = _state(c, n)
+            if not h or h[-1][0] != st.get("seq"):
+                h.append((st.get("seq"), st.get("t")))
+                del h[:-beats - 1]
+        return all(len(h) > beats and len({t for _, t in h}) == 1 and h[-1][0] - h[0][0] >= beats
+                   for h in hist.values())
+
+    return settled
+
+
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory):
     f = Fleet(tmp_path_factory.mktemp("fleet"))
@@ -376,12 +393,15 @@ def test_run_stop_reaches_every_robot(fleet):
     out = c.run_stop_all("test: stop everything", timeout=10.0)
     assert out["stopped"] == list(NAMES) and out["missing"] == []
     assert c.wait_for(lambda c: all(_state(c, n).get("mode") == "run-stopped" for n in NAMES), WAIT)
-    # stopped robots keep reporting (so they do not look stale) and their time stands still
+    # stopped robots keep reporting (so they do not look stale) and their time stands still. The mode says
+    # run-stopped at once while a step in progress may still finish (one dt later), and on a loaded box a
+    # single look can land in a >1 s gap: wait for a settled time, then it must stay for 3 heartbeats
+    assert c.wait_for(_settler(NAMES), WAIT)
     frozen = {n: (_state(c, n)["t"], _state(c, n)["seq"]) for n in NAMES}
     assert c.wait_for(lambda c: all(_state(c, n)["seq"] >= frozen[n][1] + 3 for n in NAMES), WAIT)
     assert all(_state(c, n)["t"] == frozen[n][0] for n in NAMES)
-    assert all(c.condition(n) == "live" for n in NAMES)
-    assert all(_status(c, n)["phase"] == "run-stopped" for n in NAMES)
+    assert c.wait_for(lambda c: all(c.condition(n) == "live" for n in NAMES), WAIT)
+    assert c.wait_for(lambda c: all(_status(c, n)["phase"] == "run-stopped" for n in NAMES), WAIT)  # status lags state
     assert "test: stop everything" in _status(c, "r1")["banner"]["title"]
     # resume releases it on one robot only
     r = c.request("r2", "resume")
