@@ -64,7 +64,8 @@ MAX_PUSH_HZ = 100.0
 """Telemetry is pushed on every new snapshot, but never faster than this."""
 
 READ_OPS = frozenset({"state", "detail", "subscribe", "unsubscribe", "ping"})
-MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop", "speed"})
+MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop", "speed",
+                          "seek", "replay_speed"})
 ALL_OPS = READ_OPS | MUTATING_OPS
 # allowed keys per op (besides id, op, token)
 OP_FIELDS: dict[str, frozenset[str]] = {
@@ -82,6 +83,8 @@ OP_FIELDS: dict[str, frozenset[str]] = {
     "reset": frozenset(),
     "run_stop": frozenset({"reason"}),
     "speed": frozenset({"percent"}),
+    "seek": frozenset({"t"}),
+    "replay_speed": frozenset({"speed"}),
 }
 REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
     "detail": ("what",),
@@ -89,6 +92,8 @@ REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
     "modify": ("spec",),
     "move": ("entity", "x", "y"),
     "speed": ("percent",),
+    "seek": ("t",),
+    "replay_speed": ("speed",),
 }
 
 
@@ -503,6 +508,10 @@ class ApiServer:
             return c.op_resume()
         if op == "reset":
             return await loop.run_in_executor(self._pool, c.op_reset)
+        if op == "seek":  # replay only (console.replay): no Session, nothing to wait on
+            return c.op_seek(msg["t"])
+        if op == "replay_speed":
+            return c.op_replay_speed(msg["speed"])
         if op == "run_stop":  # never waits: no lock, no pool (see ConsoleApp.op_run_stop)
             return c.op_run_stop(msg.get("reason"))
         raise ApiError("unknown_op", op)  # unreachable: ALL_OPS checked

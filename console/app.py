@@ -32,6 +32,7 @@ import numpy as np
 
 from console.guard import HELLO_S, STALL_S, OriginPolicy, guarded_viser, own_origins
 from console.loop import MAX_STEP_N, ControlLoop
+from console.replay import ReplayLoop, ReplaySource
 from console.runlog import add_log_arguments, open_run_log
 from console.timeline import Timeline
 from core.errors import RetaskError, SpecError
@@ -194,8 +195,11 @@ class ConsoleApp:
         allow_origins: Sequence[str] = (),
         client_stall_s: float = STALL_S,
         client_hello_s: float = HELLO_S,
+        replay: ReplaySource | None = None,
     ):
         self.session = session
+        self.replay = replay
+        """A recorded run played instead of the live loop: the Session only draws the lab, nothing steps it."""
         self.host = host
         self.port = int(port)
         self.api_port = int(api_port) if api_port is not None else self.port + 1
@@ -210,7 +214,9 @@ class ConsoleApp:
         self.gui_hz = gui_hz
         self.use_viser = viser
         self.verbose = verbose
-        self.loop = ControlLoop(session, paused=paused, realtime=realtime)
+        self.loop: Any = ReplayLoop(replay, paused=paused) if replay is not None else ControlLoop(
+            session, paused=paused, realtime=realtime
+        )
         self._modify_lock = threading.Lock()  # edits are serialised: one modification at a time
         self.busy: str | None = None  # what the console is doing right now ("validating…"), for the GUI
         self.last_modify: dict | None = None  # the last modify/dry-run result (or error) for the GUI
@@ -227,6 +233,9 @@ class ConsoleApp:
         self._notified: dict = {}
         self.timeline = Timeline()  # events, modifications, run-stops, … with who made them (issue 14 §2)
         self._actor = threading.local()
+        if replay is not None:
+            for t, kind, text in replay.marks:
+                self.timeline.add(t, kind, text, "log")
 
     # ------------------------------------------------------------------ token
 
@@ -349,6 +358,9 @@ class ConsoleApp:
 
     def _drag_move(self, entity: str, x: float, y: float, client: Any) -> None:
         """An entity dragged in the scene (viser thread pool): same checks as the API's move."""
+        if self.replay is not None:
+            self._notify_once(client, "Replay", "This is a replay of a log: entities cannot be moved.")
+            return
         if self.gui is not None and not self.gui.can_edit_client(client):
             self._notify_once(client, "Locked", "Enter the operator token under 'Operator access' first.")
             return
@@ -386,6 +398,49 @@ class ConsoleApp:
     def _mark(self, kind: str, text: str) -> None:
         self.timeline.add(float(self.session.t), kind, text, self.who)
 
+    def _refuse_in_replay(self, what: str) -> None:
+        """Every op that would change a robot's task or world is refused while a log is replayed."""
+        if self.replay is not None:
+            raise RetaskError(
+                f"{what} refused: this console replays the log {self.replay.path}; nothing is sent to a robot",
+                kind="replay",
+            )
+
+    def _replay_loop(self) -> ReplayLoop:
+        if self.replay is None:
+            raise RetaskError("not replaying a log: start the console with --replay run.mcap", kind="state")
+        return self.loop
+
+    def op_seek(self, t: Any) -> dict:
+        """Replay only: show the logged run at sim time ``t`` (clamped to the run)."""
+        shown = self._replay_loop().seek(_req_num(t, "t", limit=1e9))
+        return {**self.loop.replay_status(), "t": shown}
+
+    def op_open_log(self, path: Any) -> dict:
+        """Replay only: play another log of the same scenario (the scene shows this scenario's lab)."""
+        loop = self._replay_loop()
+        path = _req_str(path, "path", max_len=4096)
+        src = ReplaySource(path)  # RetaskError naming the file when it is not a run log
+        have, got = (self.replay.run or {}).get("scenario"), (src.run or {}).get("scenario")
+        if got != have:
+            raise RetaskError(
+                f"{path}: a run of scenario {got!r}, this console shows {have!r}; start "
+                f"`retask console --replay {path}` for it",
+                kind="bad_request",
+            )
+        self.replay = src
+        self.timeline.clear()
+        for t, kind, text in src.marks:
+            self.timeline.add(t, kind, text, "log")
+        loop.load(src)
+        return loop.replay_status()
+
+    def op_replay_speed(self, speed: Any) -> dict:
+        """Replay only: playback speed, x real time (one of console.replay.SPEEDS)."""
+        loop = self._replay_loop()
+        loop.set_speed(_req_num(speed, "speed", limit=1e3))
+        return loop.replay_status()
+
     def op_state(self) -> dict:
         out = jsonable(self.loop.snapshot())
         out["render"] = self.render_stats()
@@ -406,6 +461,7 @@ class ConsoleApp:
         }
 
     def op_event(self, name: Any, value: Any = None) -> dict:
+        self._refuse_in_replay("event")
         name = _req_str(name, "name")
         if value is not None and not isinstance(value, bool):
             raise RetaskError("value must be true, false or null (null = a one-step pulse)", kind="bad_request")
@@ -416,6 +472,7 @@ class ConsoleApp:
         return {"t": jsonable(snap.get("t")), "event": name, "value": value}
 
     def op_modify(self, spec: Any, dry_run: Any = False) -> dict:
+        self._refuse_in_replay("modification")
         spec = _req_str(spec, "spec", max_len=MAX_SPEC_CHARS)
         if not isinstance(dry_run, bool):
             raise RetaskError("dry_run must be true or false", kind="bad_request")
@@ -444,6 +501,7 @@ class ConsoleApp:
         return res
 
     def op_move(self, entity: Any, x: Any, y: Any) -> dict:
+        self._refuse_in_replay("move")
         entity = _req_str(entity, "entity")
         fx, fy = _req_num(x, "x"), _req_num(y, "y")
         self.session.move(entity, fx, fy)
@@ -453,6 +511,7 @@ class ConsoleApp:
 
     def op_speed(self, percent: Any) -> dict:
         """Speed limit: the QP's velocity bounds (base and joints) scaled to ``percent`` % (10–100)."""
+        self._refuse_in_replay("speed limit")
         p = _req_num(percent, "percent", limit=1e6)
         if not SPEED_PERCENT_MIN <= p <= SPEED_PERCENT_MAX:
             raise RetaskError(
@@ -470,7 +529,7 @@ class ConsoleApp:
 
     def op_resume(self) -> dict:
         stopped = getattr(self.session, "stopped", None)
-        if stopped:
+        if stopped and self.replay is None:
             raise RetaskError(f"the simulator run-stopped ({stopped}); press Reset to restart", kind="state")
         self.loop.resume()
         return self._mode()
@@ -481,11 +540,14 @@ class ConsoleApp:
             reason = "operator pressed run-stop"
         reason = _req_str(reason, "reason", max_len=500)
         self.loop.run_stop(reason)
+        if self.replay is not None:  # no robot: the playback pauses, the log's timeline is left as recorded
+            return {"mode": self.loop.mode, "run_stop_reason": None, "t": jsonable(self.loop.t), "replay": True}
         self._mark("run-stop", reason)  # a deque append: nothing RUN-STOP could wait on
         # t read without the session lock (a float attribute): the simulated time at the engagement
         return {"mode": self.loop.mode, "run_stop_reason": self.loop.run_stop_reason, "t": jsonable(self.session.t)}
 
     def op_step(self, n: Any = 1) -> dict:
+        self._refuse_in_replay("step")
         if isinstance(n, bool) or not isinstance(n, int):
             raise RetaskError(f"n must be an integer between 1 and {MAX_STEP_N}", kind="bad_request")
         r, done = self.loop.step(n)
@@ -498,6 +560,7 @@ class ConsoleApp:
         return out
 
     def op_reset(self) -> dict:
+        self._refuse_in_replay("reset")
         with self._modify_lock:
             self.loop.reset()
         self.last_modify = None
@@ -584,6 +647,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-urdf", action="store_true", help="draw the Stretch from primitives (faster start)")
     p.add_argument("--paused", action="store_true", help="start paused")
     p.add_argument("-v", "--verbose", action="store_true", help="log more")
+    p.add_argument(
+        "--replay",
+        metavar="RUN.mcap",
+        default=None,
+        help="play a recorded run (retask sim --log or a console's log) instead of driving a robot; "
+        "nothing is sent to a robot and no log is written",
+    )
     add_log_arguments(p)
     return p
 
@@ -627,6 +697,24 @@ def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: 
     return Session(sc, dt=dt, log=log, predict="thread")
 
 
+def replay_session(source: ReplaySource) -> Any:
+    """A Session that only draws the logged run's lab: its scenario file when it is still there, else the
+    built-in scenario of that name, with the log's initial spec. It is never stepped."""
+    from sim2d.scenario import load_scenario
+    from sim2d.session import Session
+
+    run = source.run or {}
+    path = run.get("path")
+    try:
+        sc = load_scenario(path if path and Path(path).is_file() else resolve("scenario", str(run.get("scenario"))))
+    except (RetaskError, OSError) as e:
+        msg = e.message if isinstance(e, RetaskError) else str(e)
+        raise RetaskError(f"{source.path}: cannot load the run's scenario {run.get('scenario')!r}: {msg}") from None
+    if run.get("spec"):
+        sc = sc.with_spec(str(run["spec"]), path=f"{source.path} /run")
+    return Session(sc, dt=source.dt)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(
@@ -654,6 +742,15 @@ def main(argv: list[str] | None = None) -> int:
             "token only with operators).",
             file=sys.stderr,
         )
+    replay = None
+    if args.replay is not None:
+        args.no_log = True  # a replay writes no log of its own
+        try:
+            replay = ReplaySource(args.replay)
+            session = replay_session(replay)
+        except RetaskError as e:
+            print(f"retask console: --replay {e.message}", file=sys.stderr)
+            return 2
     try:
         run_log = open_run_log(args)
     except RetaskError as e:
@@ -661,7 +758,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         spec = args.spec and resolve("spec", args.spec)
-        session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log)
+        if replay is None:
+            session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log)
     except (RetaskError, OSError) as e:
         if run_log is not None:
             run_log.discard()  # nothing ran: no log file
@@ -678,8 +776,9 @@ def main(argv: list[str] | None = None) -> int:
         token=token,
         urdf=not args.no_urdf,
         allow_origins=args.allow_origin,
-        paused=args.paused,
+        paused=args.paused or replay is not None,
         verbose=args.verbose,
+        replay=replay,
     )
     try:
         app.start()
@@ -694,6 +793,9 @@ def main(argv: list[str] | None = None) -> int:
     gc.collect()
     gc.freeze()
     print(f"retask console: open {app.url}", flush=True)
+    if replay is not None:
+        print(f"retask console: replaying {replay.path} (t = {replay.t_start:.2f} to {replay.t_end:.2f} s); "
+              "nothing is sent to a robot", flush=True)
     print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
     if token:
         print("retask console: mutating ops need the operator token (not shown)", flush=True)

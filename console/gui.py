@@ -484,6 +484,10 @@ class ConsoleGui:
         )
         self.fix_button.on_click(self._queued("Suggested fix", lambda ev: self._apply_text(ev, self._top_fix, "Fix")))
 
+        self.replay_md = None
+        if self.app.replay is not None:
+            self._build_replay()
+
         with g.add_folder("Robot"):
             self.status = g.add_markdown("")
             self.b_pause = g.add_button("Pause", icon=None)
@@ -561,6 +565,70 @@ class ConsoleGui:
 
         with g.add_folder("History", expand_by_default=False):
             self.history_md = g.add_markdown("No modifications yet.")
+
+    def _build_replay(self) -> None:
+        """Replay (issue 14 §3): where the log is, Play / Pause (the Robot folder's Resume / Pause), a time
+        slider, the playback speed and Open log (another log of the same scenario)."""
+        from console.replay import SPEEDS
+
+        g, src = self.gui, self.app.replay
+        with g.add_folder("Replay"):
+            self.replay_md = g.add_html("")
+            self.replay_t = g.add_slider(
+                "Replay t [s]", min=src.t_start, max=max(src.t_end, src.t_start + src.dt), step=src.dt,
+                initial_value=src.t_start, hint="drag (or arrow keys) to show the logged run at this time",
+            )
+            self.replay_speed = g.add_dropdown(
+                "Replay speed", tuple(f"{x:g}x" for x in SPEEDS), initial_value="1x", hint="x real time"
+            )
+            self.replay_path = g.add_text("Log file", src.path, hint="an MCAP run log of the same scenario")
+            self.b_open_log = g.add_button("Open log", hint="replay this log instead")
+        self._replay_shown: float | None = None
+        self.replay_t.on_update(self._on_replay_t)
+        self.replay_speed.on_update(self._on_replay_speed)
+        self.b_open_log.on_click(self._queued("Open log", lambda ev: self._open_log(self.replay_path.value)))
+
+    async def _on_replay_t(self, ev: Any) -> None:
+        if ev.client is None:  # our own update from the playback, not a browser's drag
+            return
+        self._submit(ev, f"Seek t = {float(self.replay_t.value):.2f} s",
+                     lambda: f"showing t = {self.app.op_seek(float(self.replay_t.value))['t']:.2f} s")
+
+    async def _on_replay_speed(self, ev: Any) -> None:
+        if ev.client is None:
+            return
+        x = float(str(self.replay_speed.value).rstrip("x"))
+        self._submit(ev, f"Replay speed {x:g}x", lambda: f"{self.app.op_replay_speed(x)['speed']:g}x real time")
+
+    def _open_log(self, path: str) -> str:
+        r = self.app.op_open_log(path)
+        self.replay_t.min, self.replay_t.max = r["t_start"], max(r["t_end"], r["t_start"] + self.app.replay.dt)
+        return f"replaying {r['path']}"
+
+    def _update_replay(self, snap: dict) -> None:
+        r = snap.get("replay") or {}
+        if self.replay_md is None or not r:
+            return
+        t = float(r.get("t") or 0.0)
+        self.replay_md.content = (
+            f"<div data-testid='retask-replay' style='font-size:0.85em'><b>Replay</b> of "
+            f"{html.escape(str(r.get('path')))}: nothing is sent to a robot.<br>"
+            f"<span data-testid='retask-replay-t'>t = {float(snap.get('t') or 0.0):.2f} s</span> of "
+            f"{float(r.get('t_start') or 0):.2f}–{float(r.get('t_end') or 0):.2f} s · "
+            f"{'playing' if r.get('playing') else 'paused'} at {float(r.get('speed') or 1):g}x"
+            + (f" · this log holds {r['runs']} runs (after Resets); the first is shown" if r.get("runs", 1) > 1
+               else "") + "</div>"
+        )
+        if self._replay_shown is None or abs(t - self._replay_shown) > 1e-9:
+            self._replay_shown = t
+            self.replay_t.value = min(max(t, self.replay_t.min), self.replay_t.max)
+        # a replay changes nothing: every control that would is off (the ops refuse them too)
+        for b in (self.b_step, self.b_reset, self.speed, self.fix_button, self.b_revert, *self._event_buttons):
+            b.disabled = True
+        for d in list(self._drafts.values()):
+            for b in d.buttons:
+                b.disabled = True
+        self.b_resume.label = "Play"
 
     def _make_plot(self, names: tuple[str, ...]) -> Any:
         from viser import uplot
@@ -810,6 +878,7 @@ class ConsoleGui:
         self._update_automata(snap, con)
         self._update_history(snap)
         self._update_timeline(snap)
+        self._update_replay(snap)
 
     def _update_banner(self, snap: dict, con: dict, mode: str, warnings: list, active: list) -> None:
         fix = None

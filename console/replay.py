@@ -1,0 +1,364 @@
+"""Replay (issue 14 §3): a recorded run played back in the console's own scene, panels and timeline.
+
+Why a source with the loop's face: the scene, the GUI and the API read the console through
+``app.loop`` (``snapshot()``, ``mode``, ``plot_t``/``plot_props``, listeners). ``ReplaySource`` turns an
+MCAP run log (``sim2d.mcap_log``, written by ``retask sim --log`` or by the console) into the same snapshot
+dicts the live ControlLoop publishes, indexed by the logged control steps; ``ReplayLoop`` plays them at
+``speed`` x real time with play / pause / seek. Nothing reaches a Session: there is no stepping, and the
+console refuses every mutating op while it replays (``ConsoleApp.replay``).
+
+Only the first run of a log is played (a console's Reset starts a new ``/run`` record; later runs are
+counted in ``ReplaySource.runs``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from console.loop import PAUSED, RUNNING, time_slack
+from core.errors import RetaskError
+from sim2d.mcap_log import iter_log
+
+SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+"""Playback speeds offered (x real time)."""
+WARNING_SHOW_S = 10.0
+"""A logged warning is shown for this long after it was raised (as telemetry shows world warnings)."""
+HISTORY_S = 60.0
+
+
+def _mark_text(topic: str, m: dict) -> tuple[str, str] | None:
+    """(timeline kind, text) of a logged record, or None for records the timeline does not show."""
+    if topic == "/event":
+        v = m.get("value")
+        return "event", str(m.get("name")) + ("" if v is None else f" = {str(v).lower()}")
+    if topic == "/modification" and m.get("ok", True):
+        return "modification", ", ".join(m.get("kinds") or []) or "applied"
+    if topic == "/warning":
+        return ("run-stop" if m.get("kind") == "runstop" else "warning"), str(m.get("text") or m.get("kind"))
+    if topic == "/move":
+        return "move", f"{m.get('entity')} to ({m.get('x', 0):.2f}, {m.get('y', 0):.2f}) m"
+    if topic == "/speed":
+        return "speed", f"{100 * float(m.get('speed_scale') or 0):.0f} %"
+    return None
+
+
+class ReplaySource:
+    """The snapshots of one logged run, by control step. Raises RetaskError naming the file if it holds none."""
+
+    def __init__(self, path: str | Path):
+        self.path = str(path)
+        if not Path(self.path).is_file():
+            raise RetaskError(f"{self.path}: no such log file")
+        self.run: dict | None = None
+        self.runs = 0
+        rec: dict[str, list[dict]] = {}
+        for topic, _ns, msg in iter_log(self.path):
+            if topic == "/run":
+                self.runs += 1
+                if self.run is None:
+                    self.run = msg
+                continue
+            if self.runs > 1 or not isinstance(msg, dict):
+                continue  # a later run (after a Reset) has its own time axis
+            rec.setdefault(topic, []).append(msg)
+        states = rec.get("/state", [])
+        if self.run is None or not states:
+            raise RetaskError(f"{self.path}: not a retask run log (no /run record or no /state records)")
+        self.times = [float(s["t"]) for s in states]
+        self.states = states
+        self.control = self._by_step(rec.get("/control", []))
+        self.obligations = self._by_step(rec.get("/obligations", []))
+        self.events = rec.get("/event", [])
+        self.modifications = [m for m in rec.get("/modification", []) if m.get("ok", True)]
+        self.warnings = rec.get("/warning", [])
+        self.feedback = rec.get("/feedback", [])
+        self.speeds = rec.get("/speed", [])
+        self.dt = float(self.run.get("dt") or 0.05)
+        self.marks: list[tuple[float, str, str]] = sorted(
+            (float(m.get("t", 0.0)), *kt)
+            for topic in ("/event", "/modification", "/warning", "/move", "/speed")
+            for m in rec.get(topic, [])
+            if (kt := _mark_text(topic, m)) is not None
+        )
+
+    def _by_step(self, msgs: list[dict]) -> list[dict | None]:
+        """Records aligned with ``states`` (same t), None where a step has none."""
+        at = {round(float(m["t"]), 9): m for m in msgs if "t" in m}
+        return [at.get(round(t, 9)) for t in self.times]
+
+    @property
+    def t_start(self) -> float:
+        return self.times[0]
+
+    @property
+    def t_end(self) -> float:
+        return self.times[-1]
+
+    def index(self, t: float) -> int:
+        """The last logged step at or before ``t`` (the first one before the start)."""
+        return max(0, bisect.bisect_right(self.times, float(t)) - 1)
+
+    def spec_at(self, t: float) -> str:
+        spec = str(self.run.get("spec") or "")
+        for m in self.modifications:
+            if float(m["t"]) <= t and m.get("spec"):
+                spec = str(m["spec"])
+        return spec
+
+    def snapshot(self, i: int) -> dict:
+        """Step ``i`` as a telemetry snapshot (the keys Session.telemetry gives that the console reads)."""
+        s = self.states[i]
+        t = self.times[i]
+        c = self.control[i] or {}
+        ob = self.obligations[i] or {}
+        vocab = self.run.get("vocabulary") or {}
+        latched: dict[str, bool] = {}
+        for e in self.events:
+            if float(e["t"]) <= t and e.get("value") is not None:
+                latched[str(e["name"])] = bool(e["value"])
+        declared = sorted({str(e["name"]) for e in self.events} | set(vocab.get("events") or ()))
+        hist = [m for m in self.modifications if float(m["t"]) <= t]
+        speed = 1.0
+        for m in self.speeds:
+            if float(m["t"]) <= t:
+                speed = float(m.get("speed_scale") or 1.0)
+        held = s.get("held")
+        return {
+            "t": t,
+            "dt": self.dt,
+            "steps": i,
+            "scenario": self.run.get("scenario"),
+            "state": s.get("state") or {},
+            "tip": s.get("tip") or {},
+            "u": c.get("u") or {},
+            "base": {"v": c.get("v"), "w": c.get("w")},
+            # as World.entities() has them; not movable: a replay has no entity fields to type into
+            "entities": {n: {"name": n, "x": p[0], "y": p[1], "z": p[2], "movable": False}
+                         for n, p in (s.get("entities") or {}).items()},
+            "spec": self.spec_at(t),
+            "events": {"declared": declared, "latched": sorted(n for n, v in latched.items() if v), "pending": []},
+            "active": list(ob.get("active") or []),
+            "props": [],
+            "warnings": [w for w in self.warnings if 0.0 <= t - float(w.get("raised_at", w["t"])) <= WARNING_SHOW_S],
+            "outcome": {"held": held, "placed_on": {}, "text": f"holding {held}" if held else "nothing grasped"},
+            "barriers": [],
+            "followed": c.get("followed", 0),
+            "qp_status": c.get("qp_status"),
+            "satisfied_so_far": c.get("satisfied_so_far", True),
+            "feedback": [f for f in self.feedback if float(f["t"]) <= t][-10:],
+            "last_modification": hist[-1] if hist else None,
+            "history": hist[-50:],
+            "automata": [],
+            "run_scores": [],
+            "step_ms": {"last": c.get("step_ms")},
+            "held": held,
+            "attached": held,
+            "placed_on": {},
+            "contacts": {},
+            "forecast": None,
+            "stopped": None,
+            "speed_scale": speed,
+            "log": None,
+            "run_stop": None,
+        }
+
+
+class ReplayLoop:
+    """Plays a ReplaySource with the ControlLoop's reading interface; never touches a Session.
+
+    ``resume`` plays, ``pause`` pauses, ``seek(t)`` jumps, ``set_speed(x)`` sets x real time. ``step``
+    and ``reset`` refuse (a replay sends nothing to a robot); ``run_stop`` pauses the playback."""
+
+    def __init__(self, source: ReplaySource, *, paused: bool = True, telemetry_hz: float = 30.0):
+        self.source = source
+        self.dt = source.dt
+        self.telemetry_period = 1.0 / telemetry_hz
+        self.speed = 1.0
+        self._playing = not paused
+        self._t = source.t_start
+        self._anchor = (time.monotonic(), self._t)  # (wall, replay t) playback is measured from
+        self._cv = threading.Condition()
+        self._closed = False
+        self._thread: threading.Thread | None = None
+        self._snap: dict = {}
+        self._version = 0
+        self._listeners: list = []
+        self.steps = 0
+        self.overruns = 0
+        self.errors = 0
+        self.run_stop_reason: str | None = None
+        n_hist = max(10, int(HISTORY_S / self.dt))
+        self.plot_t: deque[float] = deque(maxlen=n_hist)
+        self.plot_props: dict[str, deque] = {}
+        self.prop_text: dict[str, str] = {}
+        self.trail: deque = deque(maxlen=3000)
+        self.refresh()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> ReplayLoop:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="retask-replay", daemon=True)
+            self._thread.start()
+        return self
+
+    def close(self, timeout: float = 5.0) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    # ------------------------------------------------------------------ playback
+
+    @property
+    def mode(self) -> str:
+        return RUNNING if self._playing else PAUSED
+
+    @property
+    def t(self) -> float:
+        return self._t
+
+    def pause(self, wait_s: float | None = None) -> None:
+        with self._cv:
+            self._playing = False
+        self.refresh()
+
+    def resume(self) -> None:
+        with self._cv:
+            if self._t >= self.source.t_end:  # played to the end: Play starts again
+                self._t = self.source.t_start
+            self._anchor = (time.monotonic(), self._t)
+            self._playing = True
+            self._cv.notify_all()
+        self.refresh()
+
+    def run_stop(self, reason: str = "") -> None:
+        """Nothing to stop in a replay: RUN-STOP pauses the playback (and never waits)."""
+        with self._cv:
+            self._playing = False
+        self.refresh()
+
+    def seek(self, t: float) -> float:
+        """Jump to sim time ``t`` (clamped to the run); returns the time of the step shown."""
+        src = self.source
+        t = min(max(float(t), src.t_start), src.t_end)
+        with self._cv:
+            self._t = t
+            self._anchor = (time.monotonic(), t)
+        return float(self.refresh().get("t"))
+
+    def set_speed(self, speed: float) -> float:
+        if speed not in SPEEDS:
+            raise RetaskError(f"replay speed must be one of {', '.join(f'{s:g}' for s in SPEEDS)}, got {speed!r}",
+                              kind="bad_request")
+        with self._cv:
+            self._anchor = (time.monotonic(), self._t)
+            self.speed = float(speed)
+        return self.speed
+
+    def load(self, source: ReplaySource) -> None:
+        """Play another log from its start (paused)."""
+        with self._cv:
+            self.source = source
+            self.dt = source.dt
+            self._playing = False
+            self._t = source.t_start
+            self._anchor = (time.monotonic(), self._t)
+            self.prop_text.clear()
+        self.refresh()
+
+    def step(self, n: int = 1) -> tuple[Any, int]:
+        raise RetaskError("replay: there is no robot to step (use the replay time slider)", kind="state")
+
+    def reset(self) -> None:
+        raise RetaskError("replay: there is no robot to reset (seek to the start instead)", kind="state")
+
+    # ------------------------------------------------------------------ snapshots
+
+    def refresh(self) -> dict:
+        src = self.source
+        i = src.index(self._t)
+        snap = src.snapshot(i)
+        self._fill_plot(i)
+        snap["console"] = self.loop_status()
+        snap["console"]["wall"] = time.monotonic()
+        snap["replay"] = self.replay_status()
+        with self._cv:
+            self._snap = snap
+            self._version += 1
+            self._cv.notify_all()
+        for fn in list(self._listeners):
+            try:
+                fn()
+            except Exception:  # a listener's bug must not stop the playback
+                pass
+        return snap
+
+    def _fill_plot(self, i: int) -> None:
+        """The slack plot's window (the last HISTORY_S seconds up to step i), rebuilt from the log."""
+        src = self.source
+        lo = max(0, i + 1 - self.plot_t.maxlen)
+        self.plot_t.clear()
+        props: dict[str, deque] = {}
+        for k in range(lo, i + 1):
+            t = src.times[k]
+            self.plot_t.append(t)
+            for p in (src.obligations[k] or {}).get("active") or ():
+                name = str(p.get("name", "?"))
+                props.setdefault(name, deque(maxlen=self.plot_t.maxlen)).append((t, time_slack(p), p.get("robustness")))
+                self.prop_text.setdefault(name, str(p.get("text", name)))
+        self.plot_props = props
+
+    def replay_status(self) -> dict:
+        src = self.source
+        return {"path": src.path, "t": self._t, "t_start": src.t_start, "t_end": src.t_end, "speed": self.speed,
+                "playing": self._playing, "runs": src.runs}
+
+    def add_listener(self, fn) -> None:
+        self._listeners.append(fn)
+
+    def remove_listener(self, fn) -> None:
+        if fn in self._listeners:
+            self._listeners.remove(fn)
+
+    def snapshot(self) -> dict:
+        with self._cv:
+            return self._snap
+
+    @property
+    def version(self) -> int:
+        return self._version
+
+    def wait_newer(self, version: int, timeout: float) -> tuple[int, dict]:
+        with self._cv:
+            self._cv.wait_for(lambda: self._version != version or self._closed, timeout)
+            return self._version, self._snap
+
+    def loop_status(self) -> dict:
+        return {"mode": self.mode, "run_stop_reason": None, "dt": self.dt, "steps": self.source.index(self._t),
+                "overruns": 0, "errors": 0, "step_ms_last": None, "step_ms_median": None, "step_ms_max": None,
+                "step_rate_hz": None, "replay": True}
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                if self._closed:
+                    return
+                if not self._playing:
+                    self._cv.wait_for(lambda: self._playing or self._closed, 0.25)
+                    continue
+                self._cv.wait_for(lambda: self._closed or not self._playing, self.telemetry_period)
+                if self._closed or not self._playing:
+                    continue
+                wall0, t0 = self._anchor
+                self._t = min(t0 + (time.monotonic() - wall0) * self.speed, self.source.t_end)
+                if self._t >= self.source.t_end:
+                    self._playing = False
+            self.refresh()

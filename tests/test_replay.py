@@ -1,0 +1,171 @@
+"""Replay (issue 14 §3): a ``retask sim --log`` run played in the console reproduces the logged states at
+any seek time, its modifications and events, and every op that would reach a robot is refused.
+
+The run is demo1 cut to 6 s (lab_far: pick at t = 1 s, a timing modification at t = 3 s), ~1 s in process.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+from conftest import ROOT, free_port
+
+from console.app import ConsoleApp, main, replay_session
+from console.cli import main as retask
+from console.replay import ReplayLoop, ReplaySource
+from core.errors import RetaskError
+from sim2d.mcap_log import McapLog, read_log
+
+LAB_FAR = ROOT / "static" / "scenarios" / "lab_far.toml"
+DEMO1 = ROOT / "static" / "scripts" / "demo1.toml"
+UNTIL = 6.0
+
+
+def sim_log(tmp: Path) -> Path:
+    """``retask sim lab_far.toml --script demo1 (until 6 s) --log run.mcap``; returns the log."""
+    script = tmp / "demo1_short.toml"
+    text = DEMO1.read_text(encoding="utf-8").replace("until = 95.0", f"until = {UNTIL:g}")
+    assert f"until = {UNTIL:g}" in text
+    script.write_text(text, encoding="utf-8")
+    log = tmp / "run.mcap"
+    assert retask(["sim", str(LAB_FAR), "--script", str(script), "--log", str(log)]) in (0, 1)
+    return log
+
+
+@pytest.fixture(scope="module")
+def run_log(tmp_path_factory) -> Path:
+    return sim_log(tmp_path_factory.mktemp("replay"))
+
+
+def test_seeking_reproduces_the_logged_states_spec_and_events(run_log):
+    logged = read_log(run_log)
+    states = logged["/state"]
+    mod = next(m for m in logged["/modification"] if m["ok"])
+    loop = ReplayLoop(ReplaySource(run_log))
+    assert loop.mode == "paused" and loop.snapshot()["t"] == states[0]["t"]
+    for k in (0, 7, len(states) // 2, len(states) - 1):
+        for t in (states[k]["t"], states[k]["t"] + 0.4 * (states[1]["t"] - states[0]["t"])):  # on and between steps
+            shown = loop.seek(t)
+            snap = loop.snapshot()
+            assert shown == states[k]["t"] == snap["t"]
+            assert snap["state"] == states[k]["state"]
+            assert snap["tip"] == states[k]["tip"]
+            for name, (x, y, z) in states[k]["entities"].items():
+                assert (snap["entities"][name]["x"], snap["entities"][name]["y"], snap["entities"][name]["z"]) == (
+                    x, y, z)
+            assert snap["replay"]["t"] == pytest.approx(min(t, states[-1]["t"]))  # clamped to the run
+    run_spec = logged["/run"][0]["spec"]
+    loop.seek(mod["t"] - 0.5)
+    assert loop.snapshot()["spec"] == run_spec and loop.snapshot()["history"] == []
+    loop.seek(mod["t"] + 0.5)
+    snap = loop.snapshot()
+    assert snap["spec"] == mod["spec"] != run_spec
+    assert [h["kinds"] for h in snap["history"]] == [mod["kinds"]]
+    assert "pick" in snap["events"]["declared"]
+    # the slack plot's window ends at the time shown, with the logged obligations in it
+    assert loop.plot_t[-1] == snap["t"] and len(loop.plot_t) == loop.source.index(snap["t"]) + 1
+    names = {p["name"] for p in logged["/obligations"][len(loop.plot_t) - 1]["active"]}
+    assert names and names <= set(loop.plot_props)
+    loop.seek(-100.0)
+    assert loop.snapshot()["t"] == states[0]["t"]  # clamped to the run
+    loop.seek(1e6)
+    assert loop.snapshot()["t"] == states[-1]["t"]
+
+
+def test_playback_advances_and_stops_at_the_end(run_log):
+    loop = ReplayLoop(ReplaySource(run_log)).start()
+    try:
+        loop.set_speed(8.0)
+        with pytest.raises(RetaskError, match="replay speed must be one of"):
+            loop.set_speed(3.0)
+        loop.seek(4.0)
+        loop.resume()
+        deadline = time.monotonic() + 60
+        while loop.mode == "running" and time.monotonic() < deadline:
+            loop.wait_newer(loop.version, 1.0)
+        assert loop.mode == "paused"
+        assert loop.snapshot()["t"] == loop.source.t_end
+        loop.resume()  # Play at the end starts again from the beginning
+        assert loop.snapshot()["t"] == loop.source.t_start
+        loop.pause()
+        with pytest.raises(RetaskError, match="no robot to step"):
+            loop.step(1)
+        with pytest.raises(RetaskError, match="no robot to reset"):
+            loop.reset()
+    finally:
+        loop.close()
+
+
+@pytest.fixture
+def replay_app(run_log):
+    src = ReplaySource(run_log)
+    app = ConsoleApp(replay_session(src), port=free_port(), api_port=free_port(), viser=False, paused=True,
+                     replay=src)
+    app.start()
+    yield app
+    app.stop()
+
+
+def test_api_replays_and_refuses_every_op_that_would_reach_a_robot(replay_app, api_client, run_log):
+    api = api_client(replay_app)
+    states = read_log(run_log)["/state"]
+    r = api.ok("seek", t=2.0)
+    k = max(i for i, s in enumerate(states) if s["t"] <= 2.0)
+    assert r["t"] == states[k]["t"] and r["path"] == str(run_log)
+    st = api.ok("state")
+    assert st["t"] == states[k]["t"] and st["state"] == states[k]["state"]
+    ops = {
+        "event": {"name": "pick"},
+        "modify": {"spec": "& F[0,10](d_obj < 1)", "dry_run": True},
+        "move": {"entity": "dep2", "x": 1.0, "y": 1.0},
+        "speed": {"percent": 50},
+        "step": {"n": 1},
+        "reset": {},
+    }
+    for op, fields in ops.items():
+        rep = api.call(op, **fields)
+        assert rep["ok"] is False, (op, rep)
+        assert rep["error"]["kind"] == "replay", (op, rep)
+        assert str(run_log) in rep["error"]["message"] and "nothing is sent to a robot" in rep["error"]["message"]
+    assert api.ok("state")["t"] == states[k]["t"]  # nothing moved
+    # play, run-stop (pauses the playback), and the Session is never stepped
+    assert api.ok("replay_speed", speed=4)["speed"] == 4.0
+    api.ok("resume")
+    deadline = time.monotonic() + 60
+    while api.ok("state")["t"] <= states[k]["t"] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert api.ok("state")["t"] > states[k]["t"]
+    assert api.ok("run_stop")["mode"] == "paused"
+    assert replay_app.session.steps == 0 and replay_app.session.t == 0.0
+    kinds = {m.kind for m in replay_app.timeline.marks()}
+    assert {"event", "modification", "warning"} <= kinds  # the log's timeline
+
+
+def test_open_log_takes_a_log_of_the_same_scenario_only(replay_app, run_log, tmp_path):
+    other = tmp_path / "other.mcap"
+    with McapLog(other) as lg:
+        lg.write("/run", 0.0, {"scenario": "lab", "spec": "F[0,5](d_obj < 1)", "dt": 0.05})
+        lg.write("/state", 0.0, {"state": {}, "tip": {}, "entities": {}, "held": None})
+    with pytest.raises(RetaskError, match="a run of scenario 'lab', this console shows 'lab_far'"):
+        replay_app.op_open_log(str(other))
+    with pytest.raises(RetaskError, match="no such log file"):
+        replay_app.op_open_log(str(tmp_path / "missing.mcap"))
+    replay_app.op_seek(3.5)
+    assert replay_app.op_open_log(str(run_log))["t"] == replay_app.replay.t_start
+
+
+def test_cli_replay_of_a_missing_or_foreign_file_says_which(tmp_path, capsys):
+    assert main(["--replay", str(tmp_path / "nope.mcap"), "--no-urdf"]) == 2
+    assert f"--replay {tmp_path / 'nope.mcap'}: no such log file" in capsys.readouterr().err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file")
+    assert main(["--replay", str(junk), "--no-urdf"]) == 2
+    assert "not a retask run log" in capsys.readouterr().err
+
+
+def test_live_console_has_no_seek(make_console):
+    app = make_console(viser=False)
+    with pytest.raises(RetaskError, match="not replaying a log"):
+        app.op_seek(1.0)
