@@ -1,0 +1,94 @@
+"""Replay in a real headless browser (issue 14 §3): the page shows the replayed time, the time slider moves
+it, Play plays, and the controls that would reach a robot are disabled.
+
+One replaying console (a 6 s ``retask sim --log`` run of demo1) and one page for the module, as in
+test_browser_controls.py. Every wait is on a condition with a generous deadline.
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+from conftest import ARTIFACTS, ApiClient
+from test_browser import CHROMIUM_ARGS, RAF_THROTTLE, wait_ready, wait_until
+from test_replay import LAB_FAR, sim_log
+
+from console.app import replay_session
+from console.replay import ReplaySource
+
+pytestmark = pytest.mark.browser
+
+WAIT = 45.0
+SLIDER = "div.mantine-Flex-root:has(label:text-is('Replay t [s]')) [role=slider]"
+
+
+@pytest.fixture(scope="module")
+def console(make_console_module, tmp_path_factory):
+    if shutil.which("chromium") is None:
+        pytest.skip("chromium is not installed (make browser)")
+    src = ReplaySource(sim_log(tmp_path_factory.mktemp("browser_replay")))
+    return make_console_module(LAB_FAR, session=replay_session(src), replay=src, paused=True, urdf=False)
+
+
+@pytest.fixture(scope="module")
+def api(console):
+    c = ApiClient(console.api_url)
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def page(console):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
+        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+        ctx.set_default_timeout(30_000)
+        pg = ctx.new_page()
+        pg.add_init_script(RAF_THROTTLE)
+        pg.goto(console.url)
+        try:
+            wait_ready(pg)
+            pg.locator("[data-testid=retask-replay-t]").wait_for(timeout=60_000)
+        except Exception:
+            ARTIFACTS.mkdir(parents=True, exist_ok=True)
+            pg.screenshot(path=str(ARTIFACTS / "replay-setup.png"), full_page=True)
+            raise
+        yield pg
+        browser.close()
+
+
+def shown_t(page) -> str:
+    return page.locator("[data-testid=retask-replay-t]").first.inner_text()
+
+
+def test_page_shows_the_replayed_time_and_scrubbing_moves_it(page, api, console):
+    src = console.replay
+    assert shown_t(page) == f"t = {src.t_start:.2f} s"
+    slider = page.locator(SLIDER).first
+    slider.focus()
+    page.keyboard.press("End")  # keyboard scrubbing: to the end of the run
+    end = f"t = {src.t_end:.2f} s"
+    wait_until(lambda: shown_t(page) == end, WAIT, f"the page showing {end}")
+    assert api.ok("state")["t"] == src.t_end
+    page.keyboard.press("Home")
+    start = f"t = {src.t_start:.2f} s"
+    wait_until(lambda: shown_t(page) == start, WAIT, f"the page showing {start}")
+    assert api.ok("state")["t"] == src.t_start
+    # the status line and banner carry the same time as the replay's own line
+    wait_until(lambda: f"t = {src.t_start:.2f} s" in page.get_by_text("control step").first.inner_text(), WAIT,
+               "the status line at the start")
+
+
+def test_play_advances_the_page_and_robot_controls_are_disabled(page, api, console):
+    for name in ("pick", "Apply", "Validate", "Step 1", "Reset…"):
+        assert page.get_by_role("button", name=name, exact=True).first.is_disabled(), name
+    api.ok("seek", t=0.0)
+    wait_until(lambda: shown_t(page) == "t = 0.00 s", WAIT, "the page at t = 0")
+    page.get_by_role("button", name="Play", exact=True).click()
+    wait_until(lambda: shown_t(page) != "t = 0.00 s", WAIT, "the page's time advancing")
+    api.ok("pause")
+    assert api.ok("state")["console"]["mode"] == "paused"
+    assert console.session.steps == 0  # nothing stepped a Session
