@@ -169,3 +169,29 @@ def test_live_console_has_no_seek(make_console):
     app = make_console(viser=False)
     with pytest.raises(RetaskError, match="not replaying a log"):
         app.op_seek(1.0)
+
+
+def test_a_console_log_replays_its_first_run(make_console, tmp_path):
+    """The console's own log (same Session logging, plus a /run record per Reset) opens too."""
+    from sim2d.scenario import load_scenario
+    from sim2d.session import Session
+
+    path = tmp_path / "console.mcap"
+    lg = McapLog(path)
+    app = make_console(session=Session(load_scenario(LAB_FAR), log=lg), viser=False)
+    app.op_step(10)
+    app.op_event("pick")
+    app.op_step(10)
+    app.op_reset()
+    app.op_step(5)
+    app.stop()
+    lg.close()
+    logged = read_log(path)
+    assert len(logged["/run"]) == 2
+    src = ReplaySource(path)
+    assert src.runs == 2 and len(src.times) == 20  # the first run's 20 steps; the second has its own axis
+    loop = ReplayLoop(src)
+    loop.seek(src.times[12])
+    assert loop.snapshot()["state"] == logged["/state"][12]["state"]
+    assert "pick" in loop.snapshot()["events"]["declared"]
+    assert [k for _, k, _ in src.marks].count("event") == 1
