@@ -32,7 +32,7 @@ import numpy as np
 
 from console.guard import HELLO_S, STALL_S, OriginPolicy, guarded_viser, own_origins
 from console.loop import MAX_STEP_N, ControlLoop
-from console.replay import ReplayLoop, ReplaySource
+from console.replay import ReplayLoop, ReplaySource, ReplayTask
 from console.runlog import add_log_arguments, open_run_log
 from console.timeline import Timeline
 from core.errors import RetaskError, SpecError
@@ -290,6 +290,8 @@ class ConsoleApp:
                 on_move=self._drag_move,
                 may_move=lambda client: self.gui is not None and self.gui.can_edit_client(client),
             )
+            if self.replay is not None:  # the rings of the spec running at the replayed time
+                self.scene.session = ReplayTask(self.session, self.loop)
             self.gui = ConsoleGui(self.server, self)
             self._render_thread = threading.Thread(target=self._render, name="retask-render", daemon=True)
             self._render_thread.start()

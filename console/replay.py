@@ -22,6 +22,8 @@ from typing import Any
 
 from console.loop import PAUSED, RUNNING, time_slack
 from core.errors import RetaskError
+from core.parse import parse
+from core.runtime import Executor
 from sim2d.mcap_log import iter_log
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
@@ -166,6 +168,34 @@ class ReplaySource:
             "log": None,
             "run_stop": None,
         }
+
+
+class ReplayTask:
+    """What the scene asks a Session for (``world``, ``scenario``, ``executor``) with the executor of the
+    spec running at the replayed time, so the rings follow the logged modifications. The executors are
+    built once per spec (parsing and translation, never stepped); a spec that does not build falls back to
+    the Session's own."""
+
+    def __init__(self, session: Any, loop: ReplayLoop):
+        self._session = session
+        self._loop = loop
+        self._built: dict[str, Any] = {}
+        self.world = session.world
+        self.scenario = session.scenario
+
+    @property
+    def executor(self) -> Any:
+        spec = str(self._loop.snapshot().get("spec") or "")
+        ex = self._built.get(spec)
+        if ex is None:
+            s = self._session
+            try:
+                vocab = s.scenario.vocabulary
+                ex = Executor(parse(spec, vocab, source="replayed spec"), vocab, s.model, s.options, t0=0.0)
+            except Exception:
+                ex = s.executor  # e.g. a spec of an older vocabulary: the initial rings
+            self._built[spec] = ex
+        return ex
 
 
 class ReplayLoop:

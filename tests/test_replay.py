@@ -195,3 +195,24 @@ def test_a_console_log_replays_its_first_run(make_console, tmp_path):
     assert loop.snapshot()["state"] == logged["/state"][12]["state"]
     assert "pick" in loop.snapshot()["events"]["declared"]
     assert [k for _, k, _ in src.marks].count("event") == 1
+
+
+def test_the_scene_draws_the_rings_of_the_spec_running_at_the_replayed_time(run_log):
+    from console.replay import ReplayTask
+    from core.printer import format_spec
+
+    logged = read_log(run_log)
+    mod = next(m for m in logged["/modification"] if m["ok"])
+    src = ReplaySource(run_log)
+    session = replay_session(src)
+    loop = ReplayLoop(src)
+    task = ReplayTask(session, loop)
+    loop.seek(mod["t"] - 0.5)
+    before = task.executor
+    assert before.spec_text == session.executor.spec_text
+    loop.seek(mod["t"] + 0.5)
+    after = task.executor
+    assert after is not before
+    assert "F[0,45](d_obj < 1)" in format_spec(after.spec) and "F[0,45]" not in format_spec(before.spec)
+    assert task.executor is after  # built once per spec
+    assert session.steps == 0
