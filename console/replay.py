@@ -112,6 +112,17 @@ class ReplaySource:
                 spec = str(m["spec"])
         return spec
 
+    def _warnings_at(self, t: float, hist: list[dict]) -> list[dict]:
+        """Warnings raised in the last WARNING_SHOW_S seconds and not followed by a modification (the log
+        records when a warning appears, not when it clears; a modification re-plans the task)."""
+        since = max((float(m["t"]) for m in hist), default=-1.0)
+        out = []
+        for w in self.warnings:
+            raised = float(w.get("raised_at", w["t"]))
+            if raised > since and 0.0 <= t - raised <= WARNING_SHOW_S:
+                out.append(w)
+        return out
+
     def snapshot(self, i: int) -> dict:
         """Step ``i`` as a telemetry snapshot (the keys Session.telemetry gives that the console reads)."""
         s = self.states[i]
@@ -146,7 +157,7 @@ class ReplaySource:
             "events": {"declared": declared, "latched": sorted(n for n, v in latched.items() if v), "pending": []},
             "active": list(ob.get("active") or []),
             "props": [],
-            "warnings": [w for w in self.warnings if 0.0 <= t - float(w.get("raised_at", w["t"])) <= WARNING_SHOW_S],
+            "warnings": self._warnings_at(t, hist),
             "outcome": {"held": held, "placed_on": {}, "text": f"holding {held}" if held else "nothing grasped"},
             "barriers": [],
             "followed": c.get("followed", 0),

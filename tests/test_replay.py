@@ -216,3 +216,16 @@ def test_the_scene_draws_the_rings_of_the_spec_running_at_the_replayed_time(run_
     assert "F[0,45](d_obj < 1)" in format_spec(after.spec) and "F[0,45]" not in format_spec(before.spec)
     assert task.executor is after  # built once per spec
     assert session.steps == 0
+
+
+def test_a_warning_shows_from_when_it_was_raised_until_a_modification(run_log):
+    logged = read_log(run_log)
+    mod = next(m for m in logged["/modification"] if m["ok"])
+    warn = next(w for w in logged["/warning"] if 0.5 < w["raised_at"] < mod["t"])
+    loop = ReplayLoop(ReplaySource(run_log))
+    loop.seek(warn["raised_at"] - 0.2)
+    assert warn not in loop.snapshot()["warnings"]
+    loop.seek(warn["raised_at"] + 0.1)
+    assert warn in loop.snapshot()["warnings"]
+    loop.seek(mod["t"] + 0.1)
+    assert warn not in loop.snapshot()["warnings"]
