@@ -623,12 +623,11 @@ class ConsoleGui:
             self._replay_shown = t
             self.replay_t.value = min(max(t, self.replay_t.min), self.replay_t.max)
         # a replay changes nothing: every control that would is off (the ops refuse them too)
-        for b in (self.b_step, self.b_reset, self.speed, self.fix_button, self.b_revert, *self._event_buttons):
+        for b in (self.b_reset, self.speed, self.fix_button, self.b_revert, *self._event_buttons):
             b.disabled = True
         for d in list(self._drafts.values()):
             for b in d.buttons:
                 b.disabled = True
-        self.b_resume.label = "Play"
 
     def _make_plot(self, names: tuple[str, ...]) -> Any:
         from viser import uplot
@@ -848,8 +847,11 @@ class ConsoleGui:
         self._update_banner(snap, con, mode, warnings, active)
         self.b_pause.disabled = mode != "running"
         self.b_resume.disabled = mode == "running"
-        self.b_step.disabled = mode != "paused"
-        self.b_resume.label = "Release run-stop and resume" if mode == "run-stopped" else "Resume"
+        self.b_step.disabled = mode != "paused" or self.app.replay is not None
+        self.b_resume.label = (
+            "Play" if self.app.replay is not None
+            else "Release run-stop and resume" if mode == "run-stopped" else "Resume"
+        )
         rate = con.get("step_rate_hz")
         sms = snap.get("step_ms") if isinstance(snap.get("step_ms"), dict) else {}
         last_ms = sms.get("last", con.get("step_ms_last"))

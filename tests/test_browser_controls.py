@@ -199,9 +199,10 @@ def test_speed_limit_slider_and_entity_fields(page, api):
     api.ok("reset")
 
 
-def test_drag_shows_the_coordinates_under_the_handle_then_the_name(console, api):
+def test_drag_shows_the_coordinates_under_the_handle_then_the_name(page, console, api):
     """While a handle moves, the entity's label reads where it would go (a scene update at 10 Hz at most
-    sends the move); at the end the plain name is back and the entity is there."""
+    sends the move); at the end the plain name is back and the entity is there. ``page``: the drag's end
+    needs a connected browser (pytest may otherwise order this test after the module's page is gone)."""
     from types import SimpleNamespace as NS
 
     import numpy as np
