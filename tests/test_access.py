@@ -474,6 +474,7 @@ def test_gui_unlock_takes_the_token_and_caps_its_box(locked, probes):
     a, a_id = _probe_with_id(app, probes)
     box, btn = app.gui._access[a_id]
     a.gui(box._impl.uuid, value="z" * 5000)
+    a.wait_for(lambda m: "Too long" in str(m), what="'Too long'")  # the box was "" before it, too
     wait_until(lambda: box.value == "", what="the over-long token cleared")
     a.click(btn._impl.uuid)
     a.gui(box._impl.uuid, value="wrong")
