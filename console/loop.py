@@ -66,8 +66,39 @@ def _get(obj: Any, name: str, default: Any = None) -> Any:
     return getattr(obj, name, default)
 
 
-class ControlLoop:
+class LoopThread:
+    """The thread lifecycle the live ControlLoop and the ReplayLoop share: ``start`` runs ``self._run`` on a
+    daemon thread once; ``close`` sets ``_closed``, wakes ``_cv`` and joins. Subclasses define ``_run``."""
+
+    _thread_name = "retask-loop"
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition()
+        self._closed = False
+        self._thread: threading.Thread | None = None
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def start(self):
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name=self._thread_name, daemon=True)
+            self._thread.start()
+        return self
+
+    def close(self, timeout: float = 5.0) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+
+class ControlLoop(LoopThread):
     """Owns the stepping thread. All public methods are thread-safe."""
+
+    _thread_name = "retask-control-loop"
 
     def __init__(
         self,
@@ -79,6 +110,7 @@ class ControlLoop:
         max_lag_steps: int = 5,
         history_s: float = 60.0,
     ):
+        super().__init__()
         self.session = session
         self.dt = float(getattr(session, "dt", 0.05) or 0.05)
         self.realtime = realtime
@@ -87,10 +119,7 @@ class ControlLoop:
         self._mode = PAUSED if paused else RUNNING  # running / paused; run-stopped is the session's latch
         self._latch = session.run_stop
         self._refresh_wanted = False  # a full snapshot for the loop thread to take (after run-stop/pause)
-        self._cv = threading.Condition()
         self._step_lock = threading.Lock()  # one stepper at a time: the thread or an explicit step(n)
-        self._closed = False
-        self._thread: threading.Thread | None = None
         self._snap: dict = {}
         self._snap_at = 0.0
         self._step_snap_at = 0.0
@@ -108,22 +137,6 @@ class ControlLoop:
         self._rate_window: deque[float] = deque(maxlen=64)
         self._listeners: list = []
         self.refresh()
-
-    # ------------------------------------------------------------------ lifecycle
-
-    def start(self) -> ControlLoop:
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="retask-control-loop", daemon=True)
-            self._thread.start()
-        return self
-
-    def close(self, timeout: float = 5.0) -> None:
-        with self._cv:
-            self._closed = True
-            self._cv.notify_all()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
 
     # ------------------------------------------------------------------ operator mode
 

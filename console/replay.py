@@ -14,13 +14,12 @@ counted in ``ReplaySource.runs``).
 from __future__ import annotations
 
 import bisect
-import threading
 import time
 from collections import deque
 from pathlib import Path
 from typing import Any
 
-from console.loop import PAUSED, RUNNING, time_slack
+from console.loop import PAUSED, RUNNING, LoopThread, time_slack
 from core.errors import RetaskError
 from core.parse import parse
 from core.runtime import Executor
@@ -209,13 +208,16 @@ class ReplayTask:
         return ex
 
 
-class ReplayLoop:
+class ReplayLoop(LoopThread):
     """Plays a ReplaySource with the ControlLoop's reading interface; never touches a Session.
 
     ``resume`` plays, ``pause`` pauses, ``seek(t)`` jumps, ``set_speed(x)`` sets x real time. ``step``
     and ``reset`` refuse (a replay sends nothing to a robot); ``run_stop`` pauses the playback."""
 
+    _thread_name = "retask-replay"
+
     def __init__(self, source: ReplaySource, *, paused: bool = True, telemetry_hz: float = 30.0):
+        super().__init__()
         self.source = source
         self.dt = source.dt
         self.telemetry_period = 1.0 / telemetry_hz
@@ -223,9 +225,6 @@ class ReplayLoop:
         self._playing = not paused
         self._t = source.t_start
         self._anchor = (time.monotonic(), self._t)  # (wall, replay t) playback is measured from
-        self._cv = threading.Condition()
-        self._closed = False
-        self._thread: threading.Thread | None = None
         self._snap: dict = {}
         self._version = 0
         self._listeners: list = []
@@ -239,22 +238,6 @@ class ReplayLoop:
         self.prop_text: dict[str, str] = {}
         self.trail: deque = deque(maxlen=3000)
         self.refresh()
-
-    # ------------------------------------------------------------------ lifecycle
-
-    def start(self) -> ReplayLoop:
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="retask-replay", daemon=True)
-            self._thread.start()
-        return self
-
-    def close(self, timeout: float = 5.0) -> None:
-        with self._cv:
-            self._closed = True
-            self._cv.notify_all()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
 
     # ------------------------------------------------------------------ playback
 
