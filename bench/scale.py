@@ -1,6 +1,6 @@
 """Scale of the automaton layer: k independent obligations G(e_i -> F p_i), k = 2, 4, ..., 20.
 
-prep: translate every conjunct cold (cache cleared) and build the ImplicitProduct (median of 5).
+prep: translate every conjunct cold (cache cleared), the components of one implicit product (median of 5).
 executor_*: the same k obligations as Event-based STL on the point robot, through the whole Executor.
 step: what the runtime does per control step on the automata -- component masks from the observed events,
 the edges consistent with them (what each still needs from the controlled p_i), one full valuation,
@@ -26,15 +26,14 @@ from core.runtime import Executor
 from core.vocabulary import POINT_ROBOT
 
 
-def prep(k: int) -> A.ImplicitProduct:
+def prep(k: int) -> tuple[A.Automaton, ...]:
     A.clear_cache()
-    return A.ImplicitProduct(tuple(A.translate(f"G(e{i} -> F p{i})") for i in range(k)))
+    return tuple(A.translate(f"G(e{i} -> F p{i})") for i in range(k))
 
 
 def run(k: int, steps: int, rng: random.Random) -> dict:
     prep_ms = median(timed(lambda: prep(k), 5))
-    ip = prep(k)
-    comps = ip.components
+    comps = prep(k)
     events = [f"e{i}" for i in range(k)]
     # observed bits per component: the events are known, the p_i are the controller's to choose
     known = tuple(c.mask(events) for c in comps)
@@ -43,20 +42,19 @@ def run(k: int, steps: int, rng: random.Random) -> dict:
         on = {e for e in events if rng.random() < 0.1}
         want = {f"p{i}" for i in range(k) if rng.random() < 0.3}
         frames.append((on, on | want))
-    state = [ip.initial]
+    state = [tuple(frozenset((c.initial,)) for c in comps)]
     it = iter(frames)
 
     def one_step():
         on, full = next(it)
-        obs = ip.masks(on)
         cur = state[0]
         options = 0
-        for c, states, kn, ob in zip(comps, cur, known, obs, strict=True):
+        for c, states, kn in zip(comps, cur, known, strict=True):
+            ob = c.mask(on)
             for s in states:
                 options += len(c.consistent(s, kn, ob))
-        masks = ip.masks(full)
-        nxt = ip.step(cur, masks)
-        ip.distance(nxt)
+        nxt = tuple(c.step(s, c.mask(full)) for c, s in zip(comps, cur, strict=True))
+        sum(c.min_distance(s) for c, s in zip(comps, nxt, strict=True))
         state[0] = nxt
         return options
 

@@ -13,7 +13,8 @@ states (1215 states / 155 k edges at k = 7, 2 s) instead of 2^k (128 / 16 k, 4 m
 ``distance(s)`` = sum over acceptance sets j of d_j(s), where d_j(s) is the number of edges to take from
 ``s`` until an edge carrying set j inside an accepting SCC (one whose internal edges meet every set) has
 been traversed. For Büchi that is exactly "edges until an accepting edge that lies on a cycle", and for a
-product of independent components it is the sum of the component distances, as in :class:`ImplicitProduct`.
+product of independent components it is the sum of the component distances, which is what the runtime
+adds up over a run's components (core/runtime keeps the product implicit: one state set per component).
 Other conditions (Fin, Inf-disjunctions) are brought to this form with Spot on construction.
 
 Timeouts: Spot's Python binding holds the GIL for the whole of a C++ call (measured: a 1 s ``translate`` in a
@@ -40,13 +41,13 @@ from typing import NamedTuple
 import spot
 from spot import buddy  # spot's bundled buddy (a bare `import buddy` only works after `import spot`)
 
+from core._spot_worker import TRANSLATE_OPTIONS
 from core.errors import RetaskError
 
 __all__ = [
     "UNREACHABLE",
     "Automaton",
     "Edge",
-    "ImplicitProduct",
     "are_equivalent",
     "cache_info",
     "clear_cache",
@@ -54,8 +55,6 @@ __all__ = [
     "exclusive_word_with_budget",
     "from_hoa",
     "product",
-    "product_all",
-    "product_or",
     "start_budget_worker",
     "stop_budget_worker",
     "translate",
@@ -67,9 +66,6 @@ __all__ = [
 UNREACHABLE = 10**9
 """``distance`` of a state from which no accepting cycle is reachable."""
 
-TRANSLATE_OPTIONS: tuple[str, ...] = ("Buchi", "deterministic", "high")
-"""Transition-based Büchi, deterministic when Spot can. 'high' costs ~0.1 ms more than 'low' per small
-response formula and gives the smallest automata, so it is kept."""
 
 
 class Edge(NamedTuple):
@@ -108,75 +104,28 @@ class Automaton:
     __slots__ = (
         "_twa", "_aps", "_bit", "_initial", "_n", "_num_edges", "_num_sets", "_out", "_fast", "_dist",
         "_dset", "_scc", "_acc_scc", "_reach_bits", "_reach_pos", "_reach_neg", "_ltl", "_pairs", "_hoa",
-        "_build_ms",
     )
 
     def __init__(self, twa, *, ltl: str | None = None, pairs: Sequence[tuple[int, ...]] | None = None):
-        t0 = time.perf_counter()
         twa, pairs = _to_gba(twa, pairs)
-        acc = twa.acc()
-        if acc.is_t():
-            num_sets, full, always = 1, 1, True  # every edge accepting: one virtual set on all edges
-        elif acc.is_f():
-            num_sets, full, always = 1, 1, False  # never accepting: no edge carries the set
-        else:
-            num_sets, full, always = twa.num_sets(), (1 << twa.num_sets()) - 1, None
-        d = twa.get_dict()
+        num_sets, full, always = _acceptance(twa)
         aps = tuple(str(ap) for ap in twa.ap())
-        var_bit = {d.varnum(ap): 1 << i for i, ap in enumerate(twa.ap())}
-        n = twa.num_states()
-        # Spot prints a whole ISOP in one call ("<a:1, b:0><c:1>"); parsing that is ~2x faster than
-        # walking each cube's BDD through the binding. Names that would confuse the parse use the walk.
         name_bit = {name: 1 << i for i, name in enumerate(aps)}
-        if all(_PLAIN_AP.match(a) for a in aps):
-            def cubes_of(cond):
-                return _cubes_fmt(d, cond, name_bit)
-        else:
-            def cubes_of(cond):
-                return _cubes(cond, var_bit)
-        cube_cache: dict[int, tuple[tuple[int, int], ...]] = {}
-        mark_cache: dict[int, int] = {}
-        out: list[tuple[Edge, ...]] = []
-        num_edges = 0
-        for s in range(n):
-            row: list[Edge] = []
-            for e in twa.out(s):
-                num_edges += 1
-                cond = e.cond
-                key = cond.id()
-                cubes = cube_cache.get(key)
-                if cubes is None:
-                    cubes = cubes_of(cond)
-                    cube_cache[key] = cubes
-                if always is None:
-                    m = e.acc
-                    h = m.hash()
-                    marks = mark_cache.get(h)
-                    if marks is None:
-                        marks = sum(1 << j for j in m.sets())
-                        mark_cache[h] = marks
-                else:
-                    marks = full if always else 0
-                a = marks == full
-                dst = e.dst
-                for pos, neg in cubes:
-                    row.append(Edge(s, dst, pos, neg, a, marks))
-            out.append(tuple(row))
+        out, num_edges = _compile_edges(twa, _cube_reader(twa, aps, name_bit), full, always)
         setattr_ = object.__setattr__
         setattr_(self, "_twa", twa)
         setattr_(self, "_aps", aps)
         setattr_(self, "_bit", name_bit)
         setattr_(self, "_initial", twa.get_init_state_number())
-        setattr_(self, "_n", n)
+        setattr_(self, "_n", len(out))
         setattr_(self, "_num_edges", num_edges)
         setattr_(self, "_num_sets", num_sets)
-        setattr_(self, "_out", tuple(out))
+        setattr_(self, "_out", out)
         setattr_(self, "_fast", tuple(tuple((e.pos, e.neg, e.dst) for e in row) for row in out))
         setattr_(self, "_ltl", ltl)
         setattr_(self, "_pairs", None if pairs is None else tuple(tuple(p) for p in pairs))
         setattr_(self, "_hoa", None)
         self._analyse(full)
-        setattr_(self, "_build_ms", (time.perf_counter() - t0) * 1e3)
 
     def __setattr__(self, name, value):
         raise AttributeError("Automaton is immutable")
@@ -191,113 +140,24 @@ class Automaton:
         """SCCs (Tarjan, iterative), per-set distances (backward BFS), reachability DP over SCCs."""
         n, out = self._n, self._out
         succ = [sorted({e.dst for e in row}) for row in out]
-        index = [-1] * n
-        low = [0] * n
-        on_stack = [False] * n
-        scc = [-1] * n
-        stack: list[int] = []
-        sccs: list[list[int]] = []  # in reverse topological order (sinks first)
-        counter = 0
-        for root in range(n):
-            if index[root] != -1:
-                continue
-            work = [(root, 0)]
-            index[root] = low[root] = counter
-            counter += 1
-            stack.append(root)
-            on_stack[root] = True
-            while work:
-                v, i = work[-1]
-                sv = succ[v]
-                if i < len(sv):
-                    work[-1] = (v, i + 1)
-                    w = sv[i]
-                    if index[w] == -1:
-                        index[w] = low[w] = counter
-                        counter += 1
-                        stack.append(w)
-                        on_stack[w] = True
-                        work.append((w, 0))
-                    elif on_stack[w] and index[w] < low[v]:
-                        low[v] = index[w]
-                else:
-                    work.pop()
-                    if work:
-                        u = work[-1][0]
-                        if low[v] < low[u]:
-                            low[u] = low[v]
-                    if low[v] == index[v]:
-                        comp = []
-                        while True:
-                            w = stack.pop()
-                            on_stack[w] = False
-                            scc[w] = len(sccs)
-                            comp.append(w)
-                            if w == v:
-                                break
-                        sccs.append(comp)
-        # accepting SCCs: their internal edges meet every set (a Büchi SCC with an accepting edge on a cycle)
-        inner = [0] * len(sccs)
-        for row in out:
-            for e in row:
-                if e.marks and scc[e.src] == scc[e.dst]:
-                    inner[scc[e.src]] |= e.marks
-        acc_scc = tuple(full != 0 and m & full == full for m in inner)
+        scc, sccs = _tarjan(succ)
+        acc_scc = _accepting_sccs(out, scc, len(sccs), full)
         pred: list[list[int]] = [[] for _ in range(n)]
         for s in range(n):
             for d in succ[s]:
                 pred[d].append(s)
-        src_marks = [0] * n  # sets for which some edge out of s is progress
-        for s, row in enumerate(out):
-            c = scc[s]
-            if acc_scc[c]:
-                for e in row:
-                    if e.marks and scc[e.dst] == c:
-                        src_marks[s] |= e.marks
-        dsets = []
-        for j in range(self._num_sets):
-            bit = 1 << j
-            dist = [UNREACHABLE] * n
-            frontier = [s for s in range(n) if src_marks[s] & bit]
-            for s in frontier:
-                dist[s] = 1
-            level = 1
-            while frontier:
-                level += 1
-                nxt = []
-                for v in frontier:
-                    for u in pred[v]:
-                        if dist[u] == UNREACHABLE:
-                            dist[u] = level
-                            nxt.append(u)
-                frontier = nxt
-            dsets.append(tuple(dist))
+        progress = _progress_marks(out, scc, acc_scc)
+        dsets = tuple(_set_distance(1 << j, progress, pred) for j in range(self._num_sets))
         if len(dsets) == 1:
             total = dsets[0]
         else:
             total = tuple(UNREACHABLE if max(ds) >= UNREACHABLE else sum(ds)
                           for ds in zip(*dsets, strict=True))
-        # forward reachability, and literals on reachable edges, per SCC (sinks come first)
-        c_bits = [0] * len(sccs)
-        c_pos = [0] * len(sccs)
-        c_neg = [0] * len(sccs)
-        for c, comp in enumerate(sccs):
-            bits = pos = neg = 0
-            for s in comp:
-                bits |= 1 << s
-                for e in out[s]:
-                    pos |= e.pos
-                    neg |= e.neg
-                    dc = scc[e.dst]
-                    if dc != c:
-                        bits |= c_bits[dc]
-                        pos |= c_pos[dc]
-                        neg |= c_neg[dc]
-            c_bits[c], c_pos[c], c_neg[c] = bits, pos, neg
+        c_bits, c_pos, c_neg = _reach_per_scc(out, scc, sccs)
         setattr_ = object.__setattr__
         setattr_(self, "_scc", tuple(scc))
         setattr_(self, "_acc_scc", acc_scc)
-        setattr_(self, "_dset", tuple(dsets))
+        setattr_(self, "_dset", dsets)
         setattr_(self, "_dist", total)
         setattr_(self, "_reach_bits", tuple(c_bits[scc[s]] for s in range(n)))
         setattr_(self, "_reach_pos", tuple(c_pos[scc[s]] for s in range(n)))
@@ -336,11 +196,6 @@ class Automaton:
     def pairs(self) -> tuple[tuple[int, ...], ...] | None:
         """For a product: ``pairs[s] = (left_state, right_state)``; None otherwise."""
         return self._pairs
-
-    @property
-    def build_ms(self) -> float:
-        """Time spent compiling the Spot automaton into this object (not the translation)."""
-        return self._build_ms
 
     def hoa(self) -> str:
         """The automaton in HOA format (computed once)."""
@@ -477,13 +332,6 @@ class Automaton:
             neg |= rn[s]
         return self.names(pos) | frozenset("!" + a for a in self.names(neg))
 
-    def _replace_pairs(self, pairs: Sequence[tuple[int, ...]]) -> Automaton:
-        new = object.__new__(Automaton)
-        for slot in Automaton.__slots__:
-            object.__setattr__(new, slot, getattr(self, slot))
-        object.__setattr__(new, "_pairs", tuple(tuple(p) for p in pairs))
-        return new
-
     def rerooted(self, s: int) -> Automaton:
         """The same automaton started in state ``s`` (state numbers unchanged)."""
         twa = spot.make_twa_graph(self._twa, spot.twa_prop_set.all())
@@ -550,6 +398,178 @@ def _cubes_fmt(d, cond, name_bit: Mapping[str, int]) -> tuple[tuple[int, int], .
     return tuple(out)
 
 
+# -- construction steps (module functions: each reads plain lists, none touches an Automaton) -------------
+def _acceptance(twa) -> tuple[int, int, bool | None]:
+    """(number of sets, the mask of all sets, True/False when every/no edge is accepting, else None)."""
+    acc = twa.acc()
+    if acc.is_t():
+        return 1, 1, True  # every edge accepting: one virtual set on all edges
+    if acc.is_f():
+        return 1, 1, False  # never accepting: no edge carries the set
+    return twa.num_sets(), (1 << twa.num_sets()) - 1, None
+
+
+def _cube_reader(twa, aps: tuple[str, ...], name_bit: Mapping[str, int]):
+    """The function from an edge label (BDD) to its cubes for this automaton's propositions.
+
+    Spot prints a whole ISOP in one call ("<a:1, b:0><c:1>"); parsing that is ~2x faster than walking
+    each cube's BDD through the binding. Names that would confuse the parse use the walk."""
+    d = twa.get_dict()
+    if all(_PLAIN_AP.match(a) for a in aps):
+        return lambda cond: _cubes_fmt(d, cond, name_bit)
+    var_bit = {d.varnum(ap): 1 << i for i, ap in enumerate(twa.ap())}
+    return lambda cond: _cubes(cond, var_bit)
+
+
+def _compile_edges(twa, cubes_of, full: int, always: bool | None) -> tuple[tuple[tuple[Edge, ...], ...], int]:
+    """Per state, its Edges (one per cube of each Spot edge), and the number of Spot edges. Labels and
+    acceptance marks repeat across edges, so each distinct one is converted once."""
+    cube_cache: dict[int, tuple[tuple[int, int], ...]] = {}
+    mark_cache: dict[int, int] = {}
+    out: list[tuple[Edge, ...]] = []
+    num_edges = 0
+    for s in range(twa.num_states()):
+        row: list[Edge] = []
+        for e in twa.out(s):
+            num_edges += 1
+            cond = e.cond
+            key = cond.id()
+            cubes = cube_cache.get(key)
+            if cubes is None:
+                cubes = cube_cache[key] = cubes_of(cond)
+            if always is None:
+                m = e.acc
+                h = m.hash()
+                marks = mark_cache.get(h)
+                if marks is None:
+                    marks = mark_cache[h] = sum(1 << j for j in m.sets())
+            else:
+                marks = full if always else 0
+            a = marks == full
+            dst = e.dst
+            for pos, neg in cubes:
+                row.append(Edge(s, dst, pos, neg, a, marks))
+        out.append(tuple(row))
+    return tuple(out), num_edges
+
+
+def _tarjan(succ: Sequence[Sequence[int]]) -> tuple[list[int], list[list[int]]]:
+    """Strongly connected components, iterative Tarjan: (component of each state, the components in
+    reverse topological order, sinks first)."""
+    n = len(succ)
+    index = [-1] * n
+    low = [0] * n
+    on_stack = [False] * n
+    scc = [-1] * n
+    stack: list[int] = []
+    sccs: list[list[int]] = []
+    counter = 0
+    for root in range(n):
+        if index[root] != -1:
+            continue
+        work = [(root, 0)]
+        index[root] = low[root] = counter
+        counter += 1
+        stack.append(root)
+        on_stack[root] = True
+        while work:
+            v, i = work[-1]
+            sv = succ[v]
+            if i < len(sv):
+                work[-1] = (v, i + 1)
+                w = sv[i]
+                if index[w] == -1:
+                    index[w] = low[w] = counter
+                    counter += 1
+                    stack.append(w)
+                    on_stack[w] = True
+                    work.append((w, 0))
+                elif on_stack[w] and index[w] < low[v]:
+                    low[v] = index[w]
+                continue
+            work.pop()
+            if work:
+                u = work[-1][0]
+                if low[v] < low[u]:
+                    low[u] = low[v]
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    w = stack.pop()
+                    on_stack[w] = False
+                    scc[w] = len(sccs)
+                    comp.append(w)
+                    if w == v:
+                        break
+                sccs.append(comp)
+    return scc, sccs
+
+
+def _accepting_sccs(out, scc: list[int], nsccs: int, full: int) -> tuple[bool, ...]:
+    """Per SCC: its internal edges meet every set (for Büchi: an accepting edge on a cycle)."""
+    inner = [0] * nsccs
+    for row in out:
+        for e in row:
+            if e.marks and scc[e.src] == scc[e.dst]:
+                inner[scc[e.src]] |= e.marks
+    return tuple(full != 0 and m & full == full for m in inner)
+
+
+def _progress_marks(out, scc: list[int], acc_scc: tuple[bool, ...]) -> list[int]:
+    """Per state, the sets for which some edge out of it is progress (carried, inside an accepting SCC)."""
+    marks = [0] * len(out)
+    for s, row in enumerate(out):
+        c = scc[s]
+        if acc_scc[c]:
+            for e in row:
+                if e.marks and scc[e.dst] == c:
+                    marks[s] |= e.marks
+    return marks
+
+
+def _set_distance(bit: int, progress: list[int], pred: list[list[int]]) -> tuple[int, ...]:
+    """d_j per state by backward BFS (``bit`` = 1 << j): 1 where an edge out of the state is progress for
+    set j, else 1 + the least d_j of a successor (UNREACHABLE: none)."""
+    n = len(progress)
+    dist = [UNREACHABLE] * n
+    frontier = [s for s in range(n) if progress[s] & bit]
+    for s in frontier:
+        dist[s] = 1
+    level = 1
+    while frontier:
+        level += 1
+        nxt = []
+        for v in frontier:
+            for u in pred[v]:
+                if dist[u] == UNREACHABLE:
+                    dist[u] = level
+                    nxt.append(u)
+        frontier = nxt
+    return tuple(dist)
+
+
+def _reach_per_scc(out, scc: list[int], sccs: list[list[int]]) -> tuple[list[int], list[int], list[int]]:
+    """Per SCC: the states reachable from it (bits), and the positive and negative literals on the edges
+    out of those states; one pass, since sinks come first."""
+    c_bits = [0] * len(sccs)
+    c_pos = [0] * len(sccs)
+    c_neg = [0] * len(sccs)
+    for c, comp in enumerate(sccs):
+        bits = pos = neg = 0
+        for s in comp:
+            bits |= 1 << s
+            for e in out[s]:
+                pos |= e.pos
+                neg |= e.neg
+                dc = scc[e.dst]
+                if dc != c:
+                    bits |= c_bits[dc]
+                    pos |= c_pos[dc]
+                    neg |= c_neg[dc]
+        c_bits[c], c_pos[c], c_neg[c] = bits, pos, neg
+    return c_bits, c_pos, c_neg
+
+
 def _to_gba(twa, pairs):
     """Bring any acceptance to generalised Büchi (or t/f), keeping product pairs where possible."""
     acc = twa.acc()
@@ -557,7 +577,7 @@ def _to_gba(twa, pairs):
         return twa, pairs
     code = twa.get_acceptance()
     if code.used_inf_fin_sets()[1] == 0 and all(d.used_sets().count() == 1 for d in code.top_disjuncts()):
-        # Inf(0) | Inf(1) | ... (e.g. product_or): one edge mark decides, so rename every mark to set 0
+        # Inf(0) | Inf(1) | ... (e.g. Spot's product_or): one edge mark decides, so rename every mark to set 0
         twa = spot.make_twa_graph(twa, spot.twa_prop_set.all())
         for e in twa.edges():
             e.acc = spot.mark_t([0]) if e.acc else spot.mark_t([])
@@ -742,71 +762,27 @@ def from_hoa(text: str, *, ltl: str | None = None) -> Automaton:
 
 
 # -- budgeted translation in a helper process ----------------------------------------------------------
-_WORKER_CODE = r"""
-import json, sys, time
-import spot
-out = sys.stdout
-out.write('{"ready": true}\n'); out.flush()
-for line in sys.stdin:
-    req = json.loads(line)
-    t0 = time.perf_counter()
-    if req.get("op") == "xword":
-        def build(runs):
-            # a disjunction (list) of conjunctions (lists) of small formulas: translate each piece and
-            # combine with products, far faster than one monolithic translation
-            total = None
-            for run in runs:
-                acc = None
-                for f in run:
-                    a = spot.translate(f, "Buchi", "deterministic", "high")
-                    acc = a if acc is None else spot.product(acc, a)
-                total = acc if total is None else spot.product_or(total, acc)
-            return total
-        try:
-            mode = req.get("mode")
-            a = build(req["a"])
-            b = None if mode == "minus_conj" else build(req["b"])
-            if mode == "minus":  # a word of a that b rejects: complement only b (small, usually deterministic)
-                w = a.intersecting_word(spot.complement(b))
-            elif mode == "minus_conj":  # b is one conjunction: not-b is "some conjunct fails", and each
-                w = None                # conjunct is small, so complement them one at a time
-                keep = []               # the word's letters use these automata's BDD variables: keep them
-                for f in req["b"][0]:
-                    keep.append(spot.complement(spot.translate(f, "Buchi", "deterministic", "high")))
-                    w = a.intersecting_word(keep[-1])
-                    if w is not None:
-                        break
-            else:
-                w = a.exclusive_word(b)
-            if w is not None:
-                w.simplify()
-            resp = {"ok": True, "word": None if w is None else str(w), "ms": (time.perf_counter() - t0) * 1e3}
-        except Exception as exc:
-            resp = {"ok": False, "kind": "automaton", "error": str(exc)}
-        out.write(json.dumps(resp) + "\n"); out.flush()
-        continue
-    try:
-        aut = spot.translate(req["ltl"], *req["opts"])
-        ms = (time.perf_counter() - t0) * 1e3
-        n, m = aut.num_states(), aut.num_edges()
-        cap = req.get("max_states")
-        if cap is not None and n > cap:
-            resp = {"ok": False, "kind": "budget", "states": n, "edges": m, "ms": ms}
-        else:
-            resp = {"ok": True, "hoa": aut.to_str("hoa"), "states": n, "edges": m, "ms": ms}
-    except Exception as exc:
-        resp = {"ok": False, "kind": "automaton", "error": str(exc)}
-    out.write(json.dumps(resp) + "\n"); out.flush()
-"""
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _worker_env() -> dict[str, str]:
+    """This process's environment with the directory holding ``core`` first on the helper's path.
+
+    Why: ``python -m core._spot_worker`` resolves ``core`` from the helper's own path, which starts at its
+    working directory; a console started from elsewhere without an installed package would fail there."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (_ROOT, env.get("PYTHONPATH")) if p)
+    return env
 
 
 class _Worker:
-    """One helper process that translates LTL and answers with HOA text, one JSON line per request."""
+    """One helper process (core/_spot_worker.py) that translates LTL and answers with HOA text, one JSON
+    line per request."""
 
     def __init__(self) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", _WORKER_CODE],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, bufsize=0,
+            [sys.executable, "-m", "core._spot_worker"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, bufsize=0, env=_worker_env(),
         )
         self.buf = b""
         line = self.readline(time.monotonic() + 30.0)
@@ -1110,41 +1086,6 @@ def product(a: Automaton, b: Automaton, a_state: int | None = None, b_state: int
     return Automaton(twa, pairs=list(twa.get_product_states()))
 
 
-def product_all(automata: Sequence[Automaton], states: Sequence[int | None] | None = None) -> Automaton:
-    """The explicit product of several automata, from chosen states, compiled once at the end.
-
-    ``.pairs[s]`` is the k-tuple of component states. Its size is the product of the sizes (and the cube
-    count of its labels multiplies too): keep independent components in an :class:`ImplicitProduct`.
-    """
-    if not automata:
-        return translate("true")
-    starts = [a.initial if st is None else st
-              for a, st in zip(automata, states or [None] * len(automata), strict=True)]
-    for a, st in zip(automata, starts, strict=True):
-        _check_state(a, st)
-    first = automata[0]
-    if len(automata) == 1:
-        return first if starts[0] == first.initial else first.rerooted(starts[0])
-    twa = first.twa
-    flat: list[tuple[int, ...]] = [(st,) for st in range(first.num_states)]
-    for i, (a, st) in enumerate(zip(automata[1:], starts[1:], strict=True)):
-        twa = spot.product(twa, a.twa, starts[0] if i == 0 else twa.get_init_state_number(), st)
-        flat = [(*flat[left], right) for left, right in twa.get_product_states()]
-    return Automaton(twa, pairs=flat)
-
-
-def product_or(
-    a: Automaton, b: Automaton, a_state: int | None = None, b_state: int | None = None
-) -> Automaton:
-    """Explicit product for the union of the languages (either run accepting), from chosen states."""
-    ls = a.initial if a_state is None else a_state
-    rs = b.initial if b_state is None else b_state
-    _check_state(a, ls)
-    _check_state(b, rs)
-    twa = spot.product_or(a.twa, b.twa, ls, rs)
-    return Automaton(twa, pairs=list(twa.get_product_states()))
-
-
 def _check_state(a: Automaton, s: int) -> None:
     if not 0 <= s < a.num_states:
         raise RetaskError(f"state {s} is not in an automaton with {a.num_states} states", kind="automaton")
@@ -1162,88 +1103,3 @@ def exclusive_word(a: Automaton, b: Automaton) -> str | None:
         return None
     w.simplify()
     return str(w)
-
-
-# -- implicit product ----------------------------------------------------------------------------------
-class ImplicitProduct:
-    """The product of independent components, run without building it: the state is one state set per
-    component. Per-step work is linear in the number of components. ``distance`` is the sum of the
-    component distances (each component must still meet its own accepting cycle)."""
-
-    __slots__ = ("components", "aps", "_where")
-
-    def __init__(self, components: Sequence[Automaton]):
-        object.__setattr__(self, "components", tuple(components))
-        where: dict[str, list[tuple[int, int]]] = {}
-        for i, c in enumerate(self.components):
-            for j, name in enumerate(c.aps):
-                where.setdefault(name, []).append((i, 1 << j))
-        object.__setattr__(self, "aps", tuple(where))
-        object.__setattr__(self, "_where", {k: tuple(v) for k, v in where.items()})
-
-    def __setattr__(self, name, value):
-        raise AttributeError("ImplicitProduct is immutable")
-
-    def __len__(self) -> int:
-        return len(self.components)
-
-    @property
-    def initial(self) -> tuple[frozenset[int], ...]:
-        return tuple(frozenset((c.initial,)) for c in self.components)
-
-    def masks(self, valuation: Iterable[str] | Mapping[str, bool]) -> tuple[int, ...]:
-        """One mask per component from the set of true names (or a name -> bool mapping)."""
-        masks = [0] * len(self.components)
-        where = self._where
-        names = (k for k, v in valuation.items() if v) if isinstance(valuation, Mapping) else valuation
-        for name in names:
-            for i, bit in where.get(name, ()):
-                masks[i] |= bit
-        return tuple(masks)
-
-    def step(self, state: Sequence[frozenset[int]], valuation) -> tuple[frozenset[int], ...]:
-        """Advance every component; ``valuation`` is a masks tuple from :meth:`masks` or true names."""
-        if not (isinstance(valuation, tuple) and (not valuation or isinstance(valuation[0], int))):
-            valuation = self.masks(valuation)
-        return tuple(c.step(s, m) for c, s, m in zip(self.components, state, valuation, strict=True))
-
-    def distance(self, state: Sequence[frozenset[int]]) -> int:
-        total = 0
-        for c, s in zip(self.components, state, strict=True):
-            d = c.min_distance(s)
-            if d >= UNREACHABLE:
-                return UNREACHABLE
-            total += d
-        return total
-
-    def enabled(self, state: Sequence[frozenset[int]], masks: Sequence[int]) -> tuple[tuple[Edge, ...], ...]:
-        """Per component, the edges enabled from its current states."""
-        out = []
-        for c, states, m in zip(self.components, state, masks, strict=True):
-            if len(states) == 1:
-                (s,) = states
-                out.append(c.enabled(s, m))
-            else:
-                out.append(tuple(e for s in states for e in c.enabled(s, m)))
-        return tuple(out)
-
-    def reachable_aps(self, state: Sequence[frozenset[int]]) -> frozenset[str]:
-        out: frozenset[str] = frozenset()
-        for c, s in zip(self.components, state, strict=True):
-            out |= c.reachable_aps(s)
-        return out
-
-    def explicit(self, state: Sequence[frozenset[int]] | None = None) -> Automaton:
-        """The explicit product (tests, small cases), from ``state`` (singleton sets) or the initials.
-
-        Its ``.pairs[s]`` is the k-tuple of component states of product state ``s``.
-        """
-        starts = None if state is None else [_single(s) for s in state]
-        return product_all(self.components, starts)
-
-
-def _single(states: frozenset[int]) -> int:
-    if len(states) != 1:
-        raise RetaskError("explicit(): every component must be in exactly one state", kind="automaton")
-    (s,) = states
-    return s

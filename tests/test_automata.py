@@ -1,6 +1,6 @@
 """core.automata against Spot itself: cube compilation vs BDD evaluation, hand-checked distances and
-reachability, product languages vs direct translation, the implicit product vs the explicit one, cache and
-budget behaviour."""
+reachability, product languages vs direct translation, components stepped in lock step (the runtime's implicit
+product) vs Spot's explicit product, cache and budget behaviour."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import spot
 from spot import buddy
 
 from core import automata as A
-from core.automata import UNREACHABLE, Automaton, ImplicitProduct, RetaskError
+from core.automata import UNREACHABLE, Automaton, RetaskError
 
 FORMULAS = [
     "G(a -> F p)",
@@ -235,8 +235,9 @@ def test_product_language_is_conjunction(f, g):
     assert set(p.aps) == set(a.aps) | set(b.aps)
     assert p.pairs is not None and len(p.pairs) == p.num_states
     assert p.pairs[p.initial] == (a.initial, b.initial)
-    o = A.product_or(a, b)
-    assert A.are_equivalent(o, A.translate(f"({f}) | ({g})"))
+    # Spot's union product has Inf(0) | Inf(1) acceptance, which the Automaton brings to one Büchi set
+    o = Automaton(spot.product_or(a.twa, b.twa))
+    assert o.num_sets == 1 and A.are_equivalent(o, A.translate(f"({f}) | ({g})"))
 
 
 @pytest.mark.parametrize(("f", "g"), PAIRS[:5])
@@ -341,16 +342,6 @@ State: 2
     assert not any(aut.is_accepting_cycle_edge(e) for e in aut.edges())  # no single edge carries both
 
 
-def test_product_all_flattens_pairs():
-    comps = [A.translate(f"G(pa_e{i} -> F pa_p{i})") for i in range(3)]
-    waiting = next(iter(comps[1].step({comps[1].initial}, comps[1].mask({"pa_e1"}))))
-    p = A.product_all(comps, [None, waiting, None])
-    assert p.pairs[p.initial] == (comps[0].initial, waiting, comps[2].initial)
-    assert len(set(p.pairs)) == p.num_states == 8
-    assert A.are_equivalent(p, A.translate("G(pa_e0 -> F pa_p0) & F pa_p1 & G(pa_e1 -> F pa_p1) & "
-                                           "G(pa_e2 -> F pa_p2)"))
-
-
 def test_t_acceptance_and_fin_acceptance():
     t_hoa = """HOA: v1
 States: 2
@@ -392,13 +383,31 @@ def test_hoa_round_trip():
         A.from_hoa("HOA: v1\nnonsense")
 
 
-# -- implicit product ------------------------------------------------------------------------------------
-def _lasso_accepts_implicit(ip: ImplicitProduct, prefix, cycle) -> bool:
+# -- components in lock step (the runtime's implicit product) -------------------------------------------
+def _lock_step(comps, state, true) -> tuple[frozenset[int], ...]:
+    return tuple(c.step(s, c.mask(true)) for c, s in zip(comps, state, strict=True))
+
+
+def _lock_distance(comps, state) -> int:
+    ds = [c.min_distance(s) for c, s in zip(comps, state, strict=True)]
+    return UNREACHABLE if max(ds) >= UNREACHABLE else sum(ds)
+
+
+def _explicit(comps) -> tuple[Automaton, list[tuple[int, ...]]]:
+    """Spot's explicit product of the components, with each state's k-tuple of component states."""
+    p, flat = comps[0], [(s,) for s in range(comps[0].num_states)]
+    for c in comps[1:]:
+        p = A.product(p, c)
+        flat = [(*flat[left], right) for left, right in p.pairs]
+    return p, flat
+
+
+def _lasso_accepts_lock_step(comps, prefix, cycle) -> bool:
     """Acceptance of prefix.cycle^ω by deterministic components run separately."""
-    state = ip.initial
+    state = tuple(frozenset((c.initial,)) for c in comps)
     for true in prefix:
-        state = ip.step(state, ip.masks(true))
-    for c, s in zip(ip.components, state, strict=True):
+        state = _lock_step(comps, state, true)
+    for c, s in zip(comps, state, strict=True):
         if not s:
             return False
         (s,) = s
@@ -432,52 +441,40 @@ def _word_text(valuations, names) -> str:
         ("GF a", "G(b -> F c)", "F(p & F q)"),
     ],
 )
-def test_implicit_product_matches_explicit(ltls):
+def test_lock_step_components_match_explicit_product(ltls):
     comps = tuple(A.translate(f) for f in ltls)
     assert all(c.twa.is_deterministic() for c in comps)
-    ip = ImplicitProduct(comps)
-    ex = ip.explicit()
+    ex, flat = _explicit(comps)
     assert A.are_equivalent(ex, A.translate(" & ".join(f"({f})" for f in ltls)))
-    names = list(ip.aps)
+    names = sorted(set().union(*(c.aps for c in comps)))
     assert set(names) == set(ex.aps)
+    initial = tuple(frozenset((c.initial,)) for c in comps)
+    assert flat[ex.initial] == tuple(c.initial for c in comps)
     rng = random.Random(3)
-    # 1. lock-step state evolution: the explicit state's pair tuple is the implicit state
+    # 1. lock-step state evolution: the explicit state's tuple is the components' states
     for _ in range(30):
-        state, es = ip.initial, frozenset({ex.initial})
+        state, es = initial, frozenset({ex.initial})
         for _ in range(20):
             true = {n for n in names if rng.random() < 0.4}
-            state, es = ip.step(state, true), ex.step(es, ex.mask(true))
+            state, es = _lock_step(comps, state, true), ex.step(es, ex.mask(true))
             if not all(state):  # a component blocked (q U r violated): the explicit product blocks too
                 assert not es
                 break
             assert len(es) == 1
-            assert ex.pairs[next(iter(es))] == tuple(next(iter(s)) for s in state)
-            assert (ip.distance(state) == UNREACHABLE) == (ex.min_distance(es) == UNREACHABLE)
+            assert flat[next(iter(es))] == tuple(next(iter(s)) for s in state)
+            assert (_lock_distance(comps, state) == UNREACHABLE) == (ex.min_distance(es) == UNREACHABLE)
     # distance: with one acceptance set per component, the explicit product's sum of per-set distances is
-    # the implicit sum of component distances, state by state
+    # the sum of component distances, state by state
     if ex.num_sets == len(comps):
         for s in range(ex.num_states):
-            assert ex.distance(s) == ip.distance(tuple(frozenset({x}) for x in ex.pairs[s])), s
+            assert ex.distance(s) == _lock_distance(comps, tuple(frozenset({x}) for x in flat[s])), s
     # 2. acceptance of random lasso words agrees with Spot on the explicit product
     for _ in range(60):
         prefix = [{n for n in names if rng.random() < 0.4} for _ in range(rng.randint(0, 4))]
         cycle = [{n for n in names if rng.random() < 0.4} for _ in range(rng.randint(1, 4))]
         text = "".join(_word_text([v], names) + "; " for v in prefix) + f"cycle{{{_word_text(cycle, names)}}}"
         word = spot.parse_word(text, ex.twa.get_dict()).as_automaton()
-        assert _lasso_accepts_implicit(ip, prefix, cycle) == ex.twa.intersects(word), text
-
-
-def test_implicit_masks_enabled_and_distance():
-    comps = (A.translate("G(e1 -> F p1)"), A.translate("G(e2 -> F p2)"), A.translate("F(p1 & F q)"))
-    ip = ImplicitProduct(comps)
-    assert ip.masks({"e1", "p1"}) == ip.masks({"e1": True, "p1": True, "q": False})
-    masks = ip.masks({"e1", "e2"})
-    assert masks == tuple(c.mask({"e1", "e2"}) for c in comps)
-    st = ip.step(ip.initial, masks)
-    assert ip.distance(st) == sum(c.min_distance(s) for c, s in zip(comps, st, strict=True))
-    en = ip.enabled(st, ip.masks({"p1"}))
-    assert [frozenset(e.dst for e in row) for row in en] == list(ip.step(st, {"p1"}))
-    assert ip.reachable_aps(st) == {"e1", "p1", "e2", "p2", "q"}
+        assert _lasso_accepts_lock_step(comps, prefix, cycle) == ex.twa.intersects(word), text
 
 
 # -- cache and budget ----------------------------------------------------------------------------------
