@@ -3,7 +3,8 @@
 Why frozen dataclasses: specs are compared structurally (findMods aligns two ASTs), hashed (automaton
 caches) and shared between threads (console callbacks), so nodes must never change after parsing.
 Source positions are carried for error messages but excluded from equality, so that
-``parse(format_spec(s)) == s`` holds.
+``parse(format_spec(s)) == s`` holds. Text comes from ``core.printer`` (this module imports nothing of the
+project, so a node has no ``__str__`` of its own: ``format_spec(spec)``, ``format_formula(node)``).
 
 Three layers, as in the paper:
 - expressions (numbers, names, arithmetic, calls) and predicates ``mu ::= expr < expr`` etc.;
@@ -262,6 +263,26 @@ def events(node: Node) -> frozenset[str]:
     return frozenset(n.name for n in walk(node, _EXPRESSIONS) if type(n) is Event)
 
 
+ENTITY_FUNCTIONS = ("dist", "bearing")
+"""With one argument, the argument of these names an entity (``dist(obj1)``), not a value."""
+
+
+def is_entity_call(node: Node) -> bool:
+    """``dist(E)`` / ``bearing(E)``: a call whose single argument is an entity, not a value."""
+    return type(node) is Call and node.func in ENTITY_FUNCTIONS and len(node.args) == 1
+
+
+def value_nodes(node: Node) -> Iterator[Node]:
+    """``walk`` for the value side of expressions: the argument of ``dist(E)``/``bearing(E)`` is not
+    entered, so every ``Name`` yielded names a value (a state variable or a let), never an entity."""
+    stack = [node]
+    while stack:
+        n = stack.pop()
+        yield n
+        if not is_entity_call(n):
+            stack.extend(reversed(children(n)))
+
+
 def trigger_events(node: Spec_) -> frozenset[str]:
     """The events of the trigger conditions below ``node`` (the only place a valid spec has events)."""
     return frozenset(e for n in skeleton(node) if type(n) is Trigger for e in events(n.cond))
@@ -340,11 +361,6 @@ class Spec:
     lets: tuple[Let, ...]
     formula: Spec_
     source: str = field(default="", compare=False, repr=False, hash=False)
-
-    def __str__(self) -> str:
-        from core.printer import format_spec
-
-        return format_spec(self)
 
 
 Node = Expr | StateFormula | Spec_ | Let | Spec

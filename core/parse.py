@@ -12,6 +12,7 @@ from __future__ import annotations
 import difflib
 import math
 import re
+import unicodedata
 from collections.abc import Iterable
 from functools import lru_cache
 from pathlib import Path
@@ -19,7 +20,13 @@ from pathlib import Path
 from lark import Lark, Token, Transformer
 from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedInput, UnexpectedToken
 
+try:  # lark's internals, for the fast driver below (lark's own loop is used without them)
+    from lark.parsers.lalr_analysis import Shift
+except ImportError:  # pragma: no cover - another lark version
+    Shift = None
+
 from core.ast import (
+    ENTITY_FUNCTIONS,
     TEMPORAL,
     Always,
     And,
@@ -44,8 +51,10 @@ from core.ast import (
     Trigger,
     Until,
     children,
+    is_entity_call,
     skeleton,
     trigger_events,
+    value_nodes,
     walk,
 )
 from core.errors import SpecError
@@ -320,16 +329,20 @@ class _Fast:
     SHIFT, UNIT, PICK, CALL, SPLICE = range(5)
 
     def __init__(self, lark: Lark, build: Transformer):
-        from lark.parsers.lalr_analysis import Shift
-
-        inner = lark.parser.parser.parser
-        table = inner.parse_table
+        if Shift is None:  # pragma: no cover
+            raise RuntimeError("lark's LALR internals are not where this driver expects them")
+        table = lark.parser.parser.parser.parse_table
         self.start_states = {str(k): v for k, v in table.start_states.items()}
         self.end_states = {str(k): v for k, v in table.end_states.items()}
+        self._lexer(lark)
+        self.units: dict[tuple[int, int, str], int] = {}
+        self._tables(table, self._rules(lark, build), {t.name for t in lark.terminals} | {"$END"})
+
+    def _lexer(self, lark: Lark) -> None:
+        """One master regex over the terminals; keywords are NAMEs looked up afterwards."""
         name_re = next(t for t in lark.terminals if t.name == "NAME").pattern.to_regexp()
         self.keywords: dict[str, str] = {}
         parts = []
-        ignore = set(lark.ignore_tokens)
         terms = sorted(lark.terminals, key=lambda t: (-t.priority, -t.pattern.max_width, t.name))
         for t in terms:
             if t.pattern.type == "str" and re.fullmatch(name_re, t.pattern.value):
@@ -338,10 +351,11 @@ class _Fast:
             parts.append(f"(?P<{t.name}>{t.pattern.to_regexp()})")
         # Blanks before a token are skipped inside the match; newlines go through the ignore terminal.
         self.master = re.compile(r"[ \t\f\r]*(?:" + "|".join(parts) + ")")
-        self.units: dict[tuple[int, int, str], int] = {}
-        self.skip = frozenset(ignore)
-        keep_terms = {t.name for t in lark.terminals if not t.name.startswith("_")}
-        self.keep_terms = frozenset(keep_terms)
+        self.skip = frozenset(lark.ignore_tokens)
+        self.keep_terms = frozenset(t.name for t in lark.terminals if not t.name.startswith("_"))
+
+    def _rules(self, lark: Lark, build: Transformer) -> dict:
+        """Per grammar rule, how a reduction builds its value: (kind, arguments)."""
         rule_info = {}
         for r in lark.rules:
             keep = []
@@ -364,7 +378,10 @@ class _Fast:
                     rule_info[r] = (self.SPLICE, (size, tuple(keep), fn, origin))
                 else:  # children by negative index into the value stack
                     rule_info[r] = (self.CALL, (size, tuple(i - size for i, _ in keep), fn, origin))
-        term_names = {t.name for t in lark.terminals} | {"$END"}
+        return rule_info
+
+    def _tables(self, table, rule_info: dict, term_names: set[str]) -> None:
+        """lark's parse table as plain dicts: actions on terminals, gotos on rules."""
         self.actions: dict[int, dict[str, tuple]] = {}
         self.goto: dict[int, dict[str, int]] = {}
         for st, acts in table.states.items():
@@ -382,42 +399,50 @@ class _Fast:
             self.actions[st] = a
             self.goto[st] = g
 
+    def lex(self, text: str) -> list[tuple[str, _Tok | None]] | None:
+        """(terminal type, token or None for filtered terminals), ending with ("$END", None); None if a
+        character matches no terminal."""
+        keywords, keep_terms, match, skip = self.keywords, self.keep_terms, self.master.match, self.skip
+        out: list[tuple[str, _Tok | None]] = []
+        line, line_start, pos, n = 1, 0, 0, len(text)
+        while pos < n:
+            m = match(text, pos)
+            if m is None:
+                if text[pos:].isspace():
+                    break
+                return None
+            g = tt = m.lastgroup
+            pos = m.end()
+            if tt in skip:
+                val = m.group(g)
+                c = val.count("\n")
+                if c:
+                    line += c
+                    line_start = m.start(g) + val.rindex("\n") + 1
+                continue
+            if tt == "NAME":
+                tt = keywords.get(m.group(g), "NAME")
+            if tt in keep_terms:
+                tok = _Tok(m.group(g))
+                tok.type = tt
+                tok.line = line
+                tok.column = m.start(g) - line_start + 1
+                out.append((tt, tok))
+            else:
+                out.append((tt, None))
+        out.append(("$END", None))
+        return out
+
     def parse(self, text: str, start: str):
-        actions, goto, keywords, keep_terms = self.actions, self.goto, self.keywords, self.keep_terms
+        tokens = self.lex(text)
+        if tokens is None:
+            return None
+        actions, goto, units = self.actions, self.goto, self.units
         SHIFT, UNIT, PICK, CALL = self.SHIFT, self.UNIT, self.PICK, self.CALL
-        units = self.units
         ss = [self.start_states[start]]
         vs: list = []
         end = self.end_states[start]
-        match = self.master.match
-        skip = self.skip
-        line, line_start, pos, n = 1, 0, 0, len(text)
-        while True:
-            m = match(text, pos) if pos < n else None
-            if m is not None:
-                g = tt = m.lastgroup
-                pos = m.end()
-                if tt in skip:
-                    val = m.group(g)
-                    c = val.count("\n")
-                    if c:
-                        line += c
-                        line_start = m.start(g) + val.rindex("\n") + 1
-                    continue
-                if tt == "NAME":
-                    tt = keywords.get(m.group(g), "NAME")
-                if tt in keep_terms:
-                    tok = _Tok(m.group(g))
-                    tok.type = tt
-                    tok.line = line
-                    tok.column = m.start(g) - line_start + 1
-                else:
-                    tok = None
-            elif pos < n and not text[pos:].isspace():
-                return None
-            else:
-                tt = "$END"
-                tok = None
+        for tt, tok in tokens:
             while True:
                 top = ss[-1]
                 a = actions[top].get(tt)
@@ -432,13 +457,7 @@ class _Fast:
                     key = (ss[-2], top, tt)
                     new = units.get(key)
                     if new is None:
-                        new = goto[ss[-2]][arg]
-                        while True:
-                            b = actions[new].get(tt)
-                            if b is None or b[0] is not UNIT or (tt == "$END" and new == end):
-                                break
-                            new = goto[ss[-2]][b[1]]
-                        units[key] = new
+                        new = units[key] = self._unit_chain(ss[-2], arg, tt, end)
                     ss[-1] = new
                     if tt == "$END" and new == end:
                         return vs[-1]
@@ -450,21 +469,37 @@ class _Fast:
                     size, idx, origin = arg
                     v = vs[idx - size]
                 else:
-                    size, keep, fn, origin = arg
-                    base = len(vs) - size
-                    ch: list = []
-                    for i, splice in keep:
-                        if splice:
-                            ch.extend(vs[base + i])
-                        else:
-                            ch.append(vs[base + i])
-                    v = ch if fn is None else fn(ch)
+                    size, v, origin = _splice(arg, vs)
                 del ss[-size:]
                 del vs[-size:]
                 ss.append(goto[ss[-1]][origin])
                 vs.append(v)
                 if tt == "$END" and ss[-1] == end:
                     return v
+        return None  # pragma: no cover - "$END" always ends the loop above
+
+    def _unit_chain(self, below: int, origin: str, tt: str, end: int) -> int:
+        """The state a chain of unit reductions from ``below`` ends in, under lookahead ``tt``."""
+        actions, goto = self.actions, self.goto
+        new = goto[below][origin]
+        while True:
+            b = actions[new].get(tt)
+            if b is None or b[0] is not self.UNIT or (tt == "$END" and new == end):
+                return new
+            new = goto[below][b[1]]
+
+
+def _splice(arg: tuple, vs: list) -> tuple[int, object, str]:
+    """A reduction whose children include EBNF helpers' lists, spliced in: (size, value, rule name)."""
+    size, keep, fn, origin = arg
+    base = len(vs) - size
+    ch: list = []
+    for i, splice in keep:
+        if splice:
+            ch.extend(vs[base + i])
+        else:
+            ch.append(vs[base + i])
+    return size, (ch if fn is None else fn(ch)), origin
 
 
 try:
@@ -608,8 +643,6 @@ def _lookalike(ch: str) -> str | None:
     Cyrillic/Greek look-alike letters."""
     if ch in _CONFUSABLE:
         return _CONFUSABLE[ch]
-    import unicodedata
-
     nf = unicodedata.normalize("NFKC", ch)
     return nf if nf != ch and nf.isascii() and nf.isprintable() else None
 
@@ -690,70 +723,65 @@ class _Names:
         return sorted(self.state | self.lets)
 
     def expr(self, e) -> None:
-        t = type(e)
-        if t is Num:
+        """Check every name, attribute and call of an expression (the first problem in source order)."""
+        for n in value_nodes(e):
+            t = type(n)
+            if t is Name:
+                self._name(n)
+            elif t is Attr:
+                self._attr(n)
+            elif t is Call:
+                self._call(n)
+
+    def _name(self, e: Name) -> None:
+        n = e.name
+        if n in self.state or n in self.lets:
             return
-        if t is Name:
-            n = e.name
-            if n in self.state or n in self.lets:
-                return
-            if n in self.events:
-                raise _Err(
-                    f"event '{n}' cannot be used inside a predicate; events are true/false, "
-                    f"use them in a trigger G({n} -> ...)",
-                    e.pos,
-                )
-            if n in self.entities:
-                raise _Err(f"'{n}' is an entity, not a number; use {n}.x, dist({n}) or bearing({n})", e.pos)
-            if n.lower() in ("inf", "nan", "infinity"):
-                raise _Err(f"non-finite number '{n}' is not allowed here", e.pos, "a finite number")
-            known = self.known()
-            hint = _did_you_mean(n, known)
-            if not hint and len(known) <= 12:
-                hint = f"; known names: {', '.join(known)}"
-            raise _Err(f"unknown name '{n}'{hint}", e.pos, "a state variable or a let name")
-        if t is Attr:
-            attrs = self.entities.get(e.entity)
-            if attrs is None:
-                hint = _did_you_mean(e.entity, self.entities) or (
-                    f"; entities: {', '.join(self.entities)}" if self.entities else "; there are no entities"
-                )
-                raise _Err(f"unknown entity '{e.entity}'{hint}", e.pos, "an entity name")
-            if e.attr not in attrs:
-                raise _Err(
-                    f"entity '{e.entity}' has no attribute '{e.attr}' (it has {', '.join(sorted(attrs))})",
-                    e.pos,
-                    "an attribute name",
-                )
-            return
-        if t is Neg:
-            self.expr(e.arg)
-            return
-        if t is BinOp:
-            self.expr(e.left)
-            self.expr(e.right)
-            return
-        if t is Call:
-            if e.func in ("dist", "bearing"):
-                px, py = self.vocab.position
-                if px not in self.state or py not in self.state:
-                    raise _Err(f"{e.func}() needs the robot position, which this vocabulary lacks", e.pos)
-            if e.func == "bearing":
-                h = self.vocab.heading
-                if h is None or h not in self.state:
-                    raise _Err("bearing() needs a robot heading, which this vocabulary does not have", e.pos)
-            if e.func in ("dist", "bearing") and len(e.args) == 1:
-                a = e.args[0]
-                if type(a) is not Name or a.name not in self.entities:
-                    ents = ", ".join(self.entities) or "none in this vocabulary"
-                    raise _Err(
-                        f"{e.func}(E) takes an entity name (entities: {ents})",
-                        a.pos,
-                        "an entity name",
-                    )
-                return
-            for a in e.args:
-                self.expr(a)
+        if n in self.events:
+            raise _Err(
+                f"event '{n}' cannot be used inside a predicate; events are true/false, "
+                f"use them in a trigger G({n} -> ...)",
+                e.pos,
+            )
+        if n in self.entities:
+            raise _Err(f"'{n}' is an entity, not a number; use {n}.x, dist({n}) or bearing({n})", e.pos)
+        if n.lower() in ("inf", "nan", "infinity"):
+            raise _Err(f"non-finite number '{n}' is not allowed here", e.pos, "a finite number")
+        known = self.known()
+        hint = _did_you_mean(n, known)
+        if not hint and len(known) <= 12:
+            hint = f"; known names: {', '.join(known)}"
+        raise _Err(f"unknown name '{n}'{hint}", e.pos, "a state variable or a let name")
+
+    def _attr(self, e: Attr) -> None:
+        attrs = self.entities.get(e.entity)
+        if attrs is None:
+            hint = _did_you_mean(e.entity, self.entities) or (
+                f"; entities: {', '.join(self.entities)}" if self.entities else "; there are no entities"
+            )
+            raise _Err(f"unknown entity '{e.entity}'{hint}", e.pos, "an entity name")
+        if e.attr not in attrs:
+            raise _Err(
+                f"entity '{e.entity}' has no attribute '{e.attr}' (it has {', '.join(sorted(attrs))})",
+                e.pos,
+                "an attribute name",
+            )
+
+    def _call(self, e: Call) -> None:
+        """What a call needs of the vocabulary; its value arguments are checked by ``expr``'s walk."""
+        if e.func in ENTITY_FUNCTIONS:
+            px, py = self.vocab.position
+            if px not in self.state or py not in self.state:
+                raise _Err(f"{e.func}() needs the robot position, which this vocabulary lacks", e.pos)
+        if e.func == "bearing":
+            h = self.vocab.heading
+            if h is None or h not in self.state:
+                raise _Err("bearing() needs a robot heading, which this vocabulary does not have", e.pos)
+        if is_entity_call(e):
+            a = e.args[0]
+            if type(a) is not Name or a.name not in self.entities:
+                ents = ", ".join(self.entities) or "none in this vocabulary"
+                raise _Err(f"{e.func}(E) takes an entity name (entities: {ents})", a.pos, "an entity name")
 
     def event(self, ev: Event) -> None:
         n = ev.name
@@ -806,18 +834,8 @@ class _Names:
 
 
 def _let_deps(e, lets, state) -> list[Name]:
-    out: list[Name] = []
-    stack = [e]
-    while stack:
-        n = stack.pop()
-        if type(n) is Name:
-            if n.name in lets and n.name not in state:
-                out.append(n)
-        elif type(n) is Call and n.func in ("dist", "bearing") and len(n.args) == 1:
-            continue  # entity argument, not a value
-        else:
-            stack.extend(children(n))
-    return out
+    """The let names ``e`` refers to, last first (the order the cycle search visits them)."""
+    return [n for n in value_nodes(e) if type(n) is Name and n.name in lets and n.name not in state][::-1]
 
 
 def _check_cycles(lets: dict[str, Let], state: frozenset[str]) -> None:

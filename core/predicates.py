@@ -8,7 +8,7 @@ a let used in one place is inlined, one used in several places is computed once 
 frame slot (after the env values), so a chain ``let a_i = a_{i-1} + a_{i-1}`` costs one evaluation per
 link, not 2^n (24 links took 12.4 s per control step when lets were expanded inline).
 The gradient is a plain list of floats for small states and a small numpy array above ``LIST_MAX_N``
-(measured; see ``python -m core.predicates``). Numeric edge cases never raise: 1/0 gives +-inf (nan for
+(measured; see ``bench/gradients.py``). Numeric edge cases never raise: 1/0 gives +-inf (nan for
 0/0), sqrt of a negative number and sin(inf) give nan, and non-differentiable points (abs at 0,
 sqrt/hypot/dist at 0, min/max ties) get a zero or one-sided gradient, never nan from the guard itself.
 
@@ -201,7 +201,7 @@ def _finite(d: float) -> float:
 
 
 def _backend(n: int) -> type[_Grad]:
-    """Measured (python -m core.predicates, Psi_collect's 17 predicates): lists win at n = 2, small
+    """Measured (bench/gradients.py, and Psi_collect's 17 predicates): lists win at n = 2, small
     numpy arrays at n = 6 (about 1.0 vs 1.2 us and 1.8 vs 1.6 us per value_grad)."""
     return _Grad if n <= LIST_MAX_N else _NumpyGrad
 
@@ -376,139 +376,12 @@ class _Compiler:
         if a.const is not None and b.const is not None:
             return _const(_BINOPS[op](a.const, b.const))
         deps, env = a.deps | b.deps, a.env or b.env
-        af, bf, ag, bg = a.f, b.f, a.fg, b.fg
-        G = self.G
-        ca, cb = a.const, b.const
-        if op == "+":
-            if cb is not None:
-                f = lambda x, e: af(x, e) + cb  # noqa: E731
-            elif ca is not None:
-                f = lambda x, e: ca + bf(x, e)  # noqa: E731
-            else:
-                f = lambda x, e: af(x, e) + bf(x, e)  # noqa: E731
-            if ag and bg:
-                add = G.add
-
-                def fg(x, e):
-                    va, ga = ag(x, e)
-                    vb, gb = bg(x, e)
-                    return va + vb, add(ga, gb)
-
-            elif ag:
-
-                def fg(x, e):
-                    va, ga = ag(x, e)
-                    return va + bf(x, e), ga
-
-            elif bg:
-
-                def fg(x, e):
-                    vb, gb = bg(x, e)
-                    return af(x, e) + vb, gb
-
-            else:
-                fg = None
-            return _Node(f, fg, deps, env)
-        if op == "-":
-            if cb is not None:
-                f = lambda x, e: af(x, e) - cb  # noqa: E731
-            elif ca is not None:
-                f = lambda x, e: ca - bf(x, e)  # noqa: E731
-            else:
-                f = lambda x, e: af(x, e) - bf(x, e)  # noqa: E731
-            if ag and bg:
-                sub = G.sub
-
-                def fg(x, e):
-                    va, ga = ag(x, e)
-                    vb, gb = bg(x, e)
-                    return va - vb, sub(ga, gb)
-
-            elif ag:
-
-                def fg(x, e):
-                    va, ga = ag(x, e)
-                    return va - bf(x, e), ga
-
-            elif bg:
-                neg = G.neg
-
-                def fg(x, e):
-                    vb, gb = bg(x, e)
-                    return af(x, e) - vb, neg(gb)
-
-            else:
-                fg = None
-            return _Node(f, fg, deps, env)
-        if op == "*":
-            if cb is not None:
-                f = lambda x, e: af(x, e) * cb  # noqa: E731
-            elif ca is not None:
-                f = lambda x, e: ca * bf(x, e)  # noqa: E731
-            else:
-                f = lambda x, e: af(x, e) * bf(x, e)  # noqa: E731
-            scale = G.scale
-            if ag and bg:
-                axpy = G.axpy
-
-                def fg(x, e):
-                    va, ga = ag(x, e)
-                    vb, gb = bg(x, e)
-                    return va * vb, axpy(vb, ga, va, gb)
-
-            elif ag:
-
-                def fg(x, e):
-                    va, ga = ag(x, e)
-                    vb = bf(x, e)
-                    return va * vb, scale(vb, ga)
-
-            elif bg:
-
-                def fg(x, e):
-                    vb, gb = bg(x, e)
-                    va = af(x, e)
-                    return va * vb, scale(va, gb)
-
-            else:
-                fg = None
-            return _Node(f, fg, deps, env)
-        if op == "/":
-            f = lambda x, e: _div(af(x, e), bf(x, e))  # noqa: E731
-            scale, axpy, zero = G.scale, G.axpy, G.zero
-            if ag and bg:
-
-                def fg(x, e):
-                    va, ga = ag(x, e)
-                    vb, gb = bg(x, e)
-                    if vb == 0.0:
-                        return _div(va, vb), zero
-                    return va / vb, axpy(1.0 / vb, ga, -va / (vb * vb), gb)
-
-            elif ag:
-
-                def fg(x, e):
-                    va, ga = ag(x, e)
-                    vb = bf(x, e)
-                    if vb == 0.0:
-                        return _div(va, vb), zero
-                    return va / vb, scale(1.0 / vb, ga)
-
-            elif bg:
-
-                def fg(x, e):
-                    vb, gb = bg(x, e)
-                    va = af(x, e)
-                    if vb == 0.0:
-                        return _div(va, vb), zero
-                    return va / vb, scale(-va / (vb * vb), gb)
-
-            else:
-                fg = None
-            return _Node(f, fg, deps, env)
         if op == "^":
             return self.power(a, b, deps, env)
-        raise self.err(f"unknown operator '{op}'", where)
+        build = _ARITH.get(op)
+        if build is None:
+            raise self.err(f"unknown operator '{op}'", where)
+        return _Node(*build(a, b, self.G), deps, env)
 
     def power(self, a: _Node, b: _Node, deps, env) -> _Node:
         af, bf, ag, bg = a.f, b.f, a.fg, b.fg
@@ -784,6 +657,142 @@ class _Compiler:
         return _Node(f, fg, frozenset((ix, iy, ih)), True)
 
 
+# ---------------------------------------------------------------- arithmetic: (value, value+gradient) closures
+#
+# Each builder returns ``(f, fg)`` for two operands that are not both constant. The value closure is
+# specialised for a constant side, and the gradient closure for a side without gradient (it depends on the
+# state through the other side only): that saves a call and a vector operation per node and evaluation.
+
+
+def _add(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
+    af, bf, ag, bg, ca, cb = a.f, b.f, a.fg, b.fg, a.const, b.const
+    if cb is not None:
+        f = lambda x, e: af(x, e) + cb  # noqa: E731
+    elif ca is not None:
+        f = lambda x, e: ca + bf(x, e)  # noqa: E731
+    else:
+        f = lambda x, e: af(x, e) + bf(x, e)  # noqa: E731
+    if ag and bg:
+        add = G.add
+
+        def fg(x, e):
+            va, ga = ag(x, e)
+            vb, gb = bg(x, e)
+            return va + vb, add(ga, gb)
+
+    elif ag:
+
+        def fg(x, e):
+            va, ga = ag(x, e)
+            return va + bf(x, e), ga
+
+    elif bg:
+
+        def fg(x, e):
+            vb, gb = bg(x, e)
+            return af(x, e) + vb, gb
+
+    else:
+        fg = None
+    return f, fg
+
+
+def _sub(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
+    af, bf, ag, bg, ca, cb = a.f, b.f, a.fg, b.fg, a.const, b.const
+    if cb is not None:
+        f = lambda x, e: af(x, e) - cb  # noqa: E731
+    elif ca is not None:
+        f = lambda x, e: ca - bf(x, e)  # noqa: E731
+    else:
+        f = lambda x, e: af(x, e) - bf(x, e)  # noqa: E731
+    if ag and bg:
+        sub = G.sub
+
+        def fg(x, e):
+            va, ga = ag(x, e)
+            vb, gb = bg(x, e)
+            return va - vb, sub(ga, gb)
+
+    elif ag:
+
+        def fg(x, e):
+            va, ga = ag(x, e)
+            return va - bf(x, e), ga
+
+    elif bg:
+        neg = G.neg
+
+        def fg(x, e):
+            vb, gb = bg(x, e)
+            return af(x, e) - vb, neg(gb)
+
+    else:
+        fg = None
+    return f, fg
+
+
+def _mul(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
+    af, bf, ag, bg, ca, cb = a.f, b.f, a.fg, b.fg, a.const, b.const
+    if cb is not None:
+        f = lambda x, e: af(x, e) * cb  # noqa: E731
+    elif ca is not None:
+        f = lambda x, e: ca * bf(x, e)  # noqa: E731
+    else:
+        f = lambda x, e: af(x, e) * bf(x, e)  # noqa: E731
+    if ag and bg:
+        axpy = G.axpy
+
+        def fg(x, e):
+            va, ga = ag(x, e)
+            vb, gb = bg(x, e)
+            return va * vb, axpy(vb, ga, va, gb)
+
+    elif ag or bg:  # d(u * c) = c du, whichever side u is
+        one, other, scale = (ag, bf, G.scale) if ag else (bg, af, G.scale)
+
+        def fg(x, e):
+            vu, gu = one(x, e)
+            vc = other(x, e)
+            return vu * vc, scale(vc, gu)
+
+    else:
+        fg = None
+    return f, fg
+
+
+def _divide(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
+    af, bf, ag, bg = a.f, b.f, a.fg, b.fg
+    f = lambda x, e: _div(af(x, e), bf(x, e))  # noqa: E731
+    zero = G.zero
+    if ag and not bg:  # u / c, the usual case (c constant): d = du / c
+        scale = G.scale
+
+        def fg(x, e):
+            va, ga = ag(x, e)
+            vb = bf(x, e)
+            if vb == 0.0:
+                return _div(va, vb), zero
+            return va / vb, scale(1.0 / vb, ga)
+
+        return f, fg
+    if not bg:
+        return f, None
+    ag = ag or _lift(af, zero)  # c / u and u / v: d = du / v - u dv / v^2
+    axpy = G.axpy
+
+    def fg(x, e):
+        va, ga = ag(x, e)
+        vb, gb = bg(x, e)
+        if vb == 0.0:
+            return _div(va, vb), zero
+        return va / vb, axpy(1.0 / vb, ga, -va / (vb * vb), gb)
+
+    return f, fg
+
+
+_ARITH = {"+": _add, "-": _sub, "*": _mul, "/": _divide}
+
+
 def _slot_read(vi: int, gi: int, body: _Node) -> _Node:
     """A let computed once into the frame: reading it is an index (value at ``vi``, gradient at ``gi``)."""
     fg = (lambda x, e: (e[vi], e[gi])) if body.fg else None
@@ -887,33 +896,3 @@ def compile_predicate(pred: Pred, scope: Scope, *, _grad: type[_Grad] | None = N
     else:
         raise SpecError(f"unknown comparison '{pred.op}'", source="<predicate>")
     return CompiledPredicate(pred, comp.n, node.deps, node.env, *comp.framed(node))
-
-
-def _bench() -> None:  # pragma: no cover - measurement, run by hand: python -m core.predicates
-    import timeit
-
-    from core.parse import parse
-    from core.printer import format_formula
-
-    for n, state, heading in ((2, ("x", "y"), None), (6, ("x", "y", "theta", "d", "z", "beta"), "theta")):
-        vocab = Vocabulary(
-            state=state,
-            heading=heading,
-            entities=(("obj1", ("x", "y", "z")),),
-            lets=(("d_obj", "dist(obj1)"),),
-        )
-        other = "d" if "d" in state else "y"
-        spec = parse(f"G[0,1](abs({other} - d_obj) < 0.05)", vocab)
-        x = np.linspace(0.1, 0.9, n)
-        env = vocab.env_vector({"obj1": {"x": 1.5, "y": 0.8, "z": 0.6}})
-        for name, grad in (("list", _Grad), ("numpy", _NumpyGrad)):
-            p = compile_predicate(spec.formula.body, Scope.for_spec(spec, vocab), _grad=grad)
-            k = 20000
-            tv = min(timeit.repeat(lambda p=p, x=x, env=env: p.value(x, env), number=k, repeat=5)) / k * 1e6
-            tg = min(timeit.repeat(lambda p=p, x=x, env=env: p.value_grad(x, env), number=k, repeat=5)) / k * 1e6
-            what = format_formula(spec.formula.body)
-            print(f"n={n} {name:5s} value {tv:5.2f} us  value_grad {tg:5.2f} us  ({what})")
-
-
-if __name__ == "__main__":  # pragma: no cover
-    _bench()

@@ -134,7 +134,6 @@ def test_format_spec_lets_and_line_breaking():
     text = format_spec(Spec((), long))
     assert text.split("\n")[1] == "& G[0,2](x < 2)"
     assert parse(text).formula == long
-    assert str(Spec((), long)) == text
 
 
 def test_a_disjunction_keeps_its_conjunction_one_conjunct_a_line():
@@ -152,9 +151,11 @@ def test_a_disjunction_keeps_its_conjunction_one_conjunct_a_line():
     assert parse(format_spec(Spec((), both))).formula == both
 
 
-def test_spec_str_uses_printer():
+def test_a_spec_prints_through_the_printer_only():
+    """core.ast imports nothing of the project: a Spec has no text of its own (format_spec gives it)."""
     s = parse("G(alarm => F[0,7](dist(3,4)<1))")
-    assert str(s) == "G(alarm -> F[0,7](dist(3, 4) < 1))"
+    assert format_spec(s) == "G(alarm -> F[0,7](dist(3, 4) < 1))"
+    assert str(s) != format_spec(s)
 
 
 def test_unknown_node_is_a_type_error():
