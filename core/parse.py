@@ -25,38 +25,7 @@ try:  # lark's internals, for the fast driver below (lark's own loop is used wit
 except ImportError:  # pragma: no cover - another lark version
     Shift = None
 
-from core.ast import (
-    ENTITY_FUNCTIONS,
-    TEMPORAL,
-    Always,
-    And,
-    Attr,
-    BinOp,
-    Bound,
-    Call,
-    Event,
-    Eventually,
-    Expr,
-    Let,
-    Name,
-    Neg,
-    Not,
-    Num,
-    Or,
-    Pos,
-    Pred,
-    Spec,
-    SpecAnd,
-    SpecOr,
-    Trigger,
-    Until,
-    children,
-    is_entity_call,
-    skeleton,
-    trigger_events,
-    value_nodes,
-    walk,
-)
+from core import ast as A
 from core.errors import SpecError
 from core.printer import format_formula
 from core.vocabulary import POINT_ROBOT, Vocabulary
@@ -89,24 +58,24 @@ FUNCTIONS: dict[str, tuple[int, int | None]] = {
 """Function name -> (min, max) argument count (max None: any number)."""
 KEYWORDS = frozenset({"G", "F", "U", "let", "inf"})
 
-_EXPR_T = (Num, Name, Attr, Neg, BinOp, Call)
-_PRED = (Pred,)
-_STATE_T = (Pred, Event, Not, And, Or)
+_EXPR_T = (A.Num, A.Name, A.Attr, A.Neg, A.BinOp, A.Call)
+_PRED = (A.Pred,)
+_STATE_T = (A.Pred, A.Event, A.Not, A.And, A.Or)
 _EXAMPLE = "e.g. G[0,10](x < 1) or G(alarm -> F[0,5](x > 2))"
 
 
 class _Err(Exception):
     """A located error raised inside the transformer/validator; parse() adds text and source."""
 
-    def __init__(self, message: str, pos: Pos | None, expected: str | None = None):
+    def __init__(self, message: str, pos: A.Pos | None, expected: str | None = None):
         super().__init__(message)
         self.message = message
         self.pos = pos
         self.expected = expected
 
 
-def _tpos(tok: Token) -> Pos:
-    return Pos(tok.line, tok.column)
+def _tpos(tok: Token) -> A.Pos:
+    return A.Pos(tok.line, tok.column)
 
 
 def _snippet(node) -> str:
@@ -118,9 +87,9 @@ def _snippet(node) -> str:
 
 
 def _layer(node) -> str:
-    if isinstance(node, TEMPORAL):
+    if isinstance(node, A.TEMPORAL):
         return "temporal formula"
-    if isinstance(node, Pred):
+    if isinstance(node, A.Pred):
         return "comparison"
     if isinstance(node, _STATE_T):
         return "state formula"
@@ -138,9 +107,9 @@ def _state(node, where: str):
     t = type(node)
     if t in _STATE_T:
         return node
-    if t is Name:
-        return Event(node.name, node.pos)
-    if isinstance(node, TEMPORAL):
+    if t is A.Name:
+        return A.Event(node.name, node.pos)
+    if isinstance(node, A.TEMPORAL):
         raise _Err(
             f"{where} must be a state formula (comparisons joined by !, &, |), not a temporal formula",
             node.pos,
@@ -153,9 +122,9 @@ def _state(node, where: str):
 
 
 def _spec(node, where: str):
-    if isinstance(node, TEMPORAL):
+    if isinstance(node, A.TEMPORAL):
         return node
-    if isinstance(node, _STATE_T) or type(node) is Name:
+    if isinstance(node, _STATE_T) or type(node) is A.Name:
         raise _Err(
             f"{where} must be a temporal formula (F[a,b] ..., G[a,b] ..., ... U[a,b] ..., G(... -> ...)); "
             f"wrap the state formula{_snippet(node)} in F[a,b](...) or G[a,b](...)",
@@ -165,7 +134,7 @@ def _spec(node, where: str):
 
 
 def _junction(ch: list, state_cls, spec_cls, op: str):
-    temporal = [isinstance(c, TEMPORAL) for c in ch]
+    temporal = [isinstance(c, A.TEMPORAL) for c in ch]
     if any(temporal):
         for c, t in zip(ch, temporal, strict=True):
             if not t:
@@ -199,39 +168,39 @@ class _Build(Transformer):
 
     def let_def(self, ch):
         name = ch[0]
-        return Let(str(name), _expr(ch[1], f"in 'let {name}'"), _tpos(name))
+        return A.Let(str(name), _expr(ch[1], f"in 'let {name}'"), _tpos(name))
 
     def or_(self, ch):
-        return _junction(ch, Or, SpecOr, "|")
+        return _junction(ch, A.Or, A.SpecOr, "|")
 
     def and_(self, ch):
-        return _junction(ch, And, SpecAnd, "&")
+        return _junction(ch, A.And, A.SpecAnd, "&")
 
     def until(self, ch):
         left, bound, right = ch
-        return Until(bound, _state(left, "the left side of U"), _state(right, "the right side of U"), left.pos)
+        return A.Until(bound, _state(left, "the left side of U"), _state(right, "the right side of U"), left.pos)
 
     def always(self, ch):
         g, bound, body = ch
-        return Always(bound, _state(body, "the body of G[a,b]"), _tpos(g))
+        return A.Always(bound, _state(body, "the body of G[a,b]"), _tpos(g))
 
     def eventually(self, ch):
         f, bound, body = ch
-        return Eventually(bound, _state(body, "the body of F[a,b]"), _tpos(f))
+        return A.Eventually(bound, _state(body, "the body of F[a,b]"), _tpos(f))
 
     def trigger(self, ch):
         g, cond, body = ch
-        return Trigger(_state(cond, "a trigger condition"), _spec(body, "the body of a trigger"), _tpos(g))
+        return A.Trigger(_state(cond, "a trigger condition"), _spec(body, "the body of a trigger"), _tpos(g))
 
     def not_(self, ch):
         tok, arg = ch
-        if isinstance(arg, TEMPORAL):
+        if isinstance(arg, A.TEMPORAL):
             raise _Err("'!' cannot negate a temporal formula, only a state formula", _tpos(tok))
-        return Not(_state(arg, "the operand of '!'"), _tpos(tok))
+        return A.Not(_state(arg, "the operand of '!'"), _tpos(tok))
 
     def pred(self, ch):
         left, op, right = ch
-        return Pred(_expr(left, f"left of '{op}'"), str(op), _expr(right, f"right of '{op}'"), left.pos)
+        return A.Pred(_expr(left, f"left of '{op}'"), str(op), _expr(right, f"right of '{op}'"), left.pos)
 
     def bound(self, ch):
         tok, (lo, lo_pos), (hi, hi_pos) = ch
@@ -241,7 +210,7 @@ class _Build(Transformer):
                 lo_pos,
                 expected=f"a lower end <= {_fmt(hi)}",
             )
-        return Bound(lo, hi, _tpos(tok))
+        return A.Bound(lo, hi, _tpos(tok))
 
     def bnum(self, ch):
         return _number(ch[0]), _tpos(ch[0])
@@ -258,24 +227,24 @@ class _Build(Transformer):
 
     def binop(self, ch):
         left, op, right = ch
-        return BinOp(str(op), _expr(left, f"left of '{op}'"), _expr(right, f"right of '{op}'"), left.pos)
+        return A.BinOp(str(op), _expr(left, f"left of '{op}'"), _expr(right, f"right of '{op}'"), left.pos)
 
     def neg(self, ch):
         tok, arg = ch
         arg = _expr(arg, "after '-'")
-        if type(arg) is Num:  # canonical form: -3 is Num(-3.0), not Neg(Num(3.0))
-            return Num(-arg.value, _tpos(tok))
-        return Neg(arg, _tpos(tok))
+        if type(arg) is A.Num:  # canonical form: -3 is Num(-3.0), not Neg(Num(3.0))
+            return A.Num(-arg.value, _tpos(tok))
+        return A.Neg(arg, _tpos(tok))
 
     def num(self, ch):
-        return Num(_number(ch[0]), _tpos(ch[0]))
+        return A.Num(_number(ch[0]), _tpos(ch[0]))
 
     def name(self, ch):
-        return Name(str(ch[0]), _tpos(ch[0]))
+        return A.Name(str(ch[0]), _tpos(ch[0]))
 
     def attr(self, ch):
         ent, att = ch
-        return Attr(str(ent), str(att), _tpos(ent))
+        return A.Attr(str(ent), str(att), _tpos(ent))
 
     def call(self, ch):
         func = str(ch[0])
@@ -288,7 +257,7 @@ class _Build(Transformer):
                 _tpos(ch[0]),
                 expected=f"{want} argument{'s' if want != '1' else ''}",
             )
-        return Call(func, args, _tpos(ch[0]))
+        return A.Call(func, args, _tpos(ch[0]))
 
 
 def _fmt(v: float) -> str:
@@ -571,14 +540,14 @@ def expected_words(names: Iterable[str]) -> str:
     return _join(words)
 
 
-def _end_pos(text: str) -> Pos:
+def _end_pos(text: str) -> A.Pos:
     """Just after the last character that is not blank or comment (where 'end of input' happens)."""
     lines = text.split("\n")
     for i in range(len(lines) - 1, -1, -1):
         s = lines[i].split("#", 1)[0].rstrip()
         if s:
-            return Pos(i + 1, len(s) + 1)
-    return Pos(1, 1)
+            return A.Pos(i + 1, len(s) + 1)
+    return A.Pos(1, 1)
 
 
 _IDENT_BEFORE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)\s*$")
@@ -592,7 +561,7 @@ def _syntax_error(e: UnexpectedInput, text: str, source: str) -> SpecError:
             pos = _end_pos(text)
             found = "end of the spec"
         else:
-            pos = Pos(tok.line, tok.column)
+            pos = A.Pos(tok.line, tok.column)
             found = f"'{tok}'"
         msg = f"unexpected {found}"
         extra = None
@@ -602,12 +571,12 @@ def _syntax_error(e: UnexpectedInput, text: str, source: str) -> SpecError:
             m = _IDENT_BEFORE.search(before)
             if m and m.group(1) not in KEYWORDS:
                 msg = f"unknown function '{m.group(1)}'{_did_you_mean(m.group(1), FUNCTIONS)}"
-                pos = Pos(pos.line, m.start(1) + 1)
+                pos = A.Pos(pos.line, m.start(1) + 1)
                 exp = set()
                 extra = "a function: " + ", ".join(FUNCTIONS)
         elif tok.type in ("G", "F") and re.search(r"!\s*$", before):
             msg = "'!' cannot negate a temporal formula, only a state formula"
-            pos = Pos(pos.line, before.rindex("!") + 1)
+            pos = A.Pos(pos.line, before.rindex("!") + 1)
         elif tok.type == "CMP":
             msg += "; comparisons cannot be chained (write a < b & b < c)"
         elif tok.type == "_ARROW":
@@ -620,7 +589,7 @@ def _syntax_error(e: UnexpectedInput, text: str, source: str) -> SpecError:
             msg += "; 'inf' is only allowed as the upper end of a bound"
         return _located(msg, pos, text, source, extra or expected_words(exp) or None)
     if isinstance(e, UnexpectedCharacters):
-        pos = Pos(e.line, e.column)
+        pos = A.Pos(e.line, e.column)
         ch = text[e.pos_in_stream] if 0 <= e.pos_in_stream < len(text) else "?"
         hint = _lookalike(ch)
         msg = f"unexpected character {ch!r}" + (f"; did you mean {hint!r}? (specs are plain ASCII)" if hint else "")
@@ -647,7 +616,7 @@ def _lookalike(ch: str) -> str | None:
     return nf if nf != ch and nf.isascii() and nf.isprintable() else None
 
 
-def _located(msg: str, pos: Pos | None, text: str, source: str, expected: str | None) -> SpecError:
+def _located(msg: str, pos: A.Pos | None, text: str, source: str, expected: str | None) -> SpecError:
     line = col = src = None
     if pos is not None:
         line, col = pos.line, pos.column
@@ -677,7 +646,7 @@ def _precheck(text: str, source: str) -> None:
         ln, col = text.count("\n", 0, p) + 1, p - (text.rfind("\n", 0, p) + 1) + 1
         raise SpecError(f"spec text is over {MAX_BYTES // 1024} KiB", line=ln, column=col, source=source, kind="spec")
     if _BLANK.fullmatch(text):
-        raise _located("empty spec", Pos(1, 1), text, source, f"a temporal formula, {_EXAMPLE}")
+        raise _located("empty spec", A.Pos(1, 1), text, source, f"a temporal formula, {_EXAMPLE}")
     if text.count("(") + text.count("[") <= MAX_DEPTH:
         return  # cannot nest deeper than the limit
     depth = 0
@@ -689,7 +658,7 @@ def _precheck(text: str, source: str) -> None:
                 p = m.start()
                 ln = text.count("\n", 0, p) + 1
                 col = p - (text.rfind("\n", 0, p) + 1) + 1
-                raise _located(f"brackets nested deeper than {MAX_DEPTH} levels", Pos(ln, col), text, source, None)
+                raise _located(f"brackets nested deeper than {MAX_DEPTH} levels", A.Pos(ln, col), text, source, None)
         elif c == ")" or c == "]":
             depth -= 1
 
@@ -701,7 +670,7 @@ def _check_depth(roots: Iterable) -> None:
         n, d = stack.pop()
         if d > MAX_DEPTH:
             raise _Err(f"formula nested deeper than {MAX_DEPTH} levels", getattr(n, "pos", None))
-        for c in children(n):
+        for c in A.children(n):
             stack.append((c, d + 1))
 
 
@@ -724,16 +693,16 @@ class _Names:
 
     def expr(self, e) -> None:
         """Check every name, attribute and call of an expression (the first problem in source order)."""
-        for n in value_nodes(e):
+        for n in A.value_nodes(e):
             t = type(n)
-            if t is Name:
+            if t is A.Name:
                 self._name(n)
-            elif t is Attr:
+            elif t is A.Attr:
                 self._attr(n)
-            elif t is Call:
+            elif t is A.Call:
                 self._call(n)
 
-    def _name(self, e: Name) -> None:
+    def _name(self, e: A.Name) -> None:
         n = e.name
         if n in self.state or n in self.lets:
             return
@@ -753,7 +722,7 @@ class _Names:
             hint = f"; known names: {', '.join(known)}"
         raise _Err(f"unknown name '{n}'{hint}", e.pos, "a state variable or a let name")
 
-    def _attr(self, e: Attr) -> None:
+    def _attr(self, e: A.Attr) -> None:
         attrs = self.entities.get(e.entity)
         if attrs is None:
             hint = _did_you_mean(e.entity, self.entities) or (
@@ -767,9 +736,9 @@ class _Names:
                 "an attribute name",
             )
 
-    def _call(self, e: Call) -> None:
+    def _call(self, e: A.Call) -> None:
         """What a call needs of the vocabulary; its value arguments are checked by ``expr``'s walk."""
-        if e.func in ENTITY_FUNCTIONS:
+        if e.func in A.ENTITY_FUNCTIONS:
             px, py = self.vocab.position
             if px not in self.state or py not in self.state:
                 raise _Err(f"{e.func}() needs the robot position, which this vocabulary lacks", e.pos)
@@ -777,13 +746,13 @@ class _Names:
             h = self.vocab.heading
             if h is None or h not in self.state:
                 raise _Err("bearing() needs a robot heading, which this vocabulary does not have", e.pos)
-        if is_entity_call(e):
+        if A.is_entity_call(e):
             a = e.args[0]
-            if type(a) is not Name or a.name not in self.entities:
+            if type(a) is not A.Name or a.name not in self.entities:
                 ents = ", ".join(self.entities) or "none in this vocabulary"
                 raise _Err(f"{e.func}(E) takes an entity name (entities: {ents})", a.pos, "an entity name")
 
-    def event(self, ev: Event) -> None:
+    def event(self, ev: A.Event) -> None:
         n = ev.name
         if n in self.state:
             kind = "a state variable"
@@ -805,12 +774,12 @@ class _Names:
 
     def state_formula(self, f, where: str | None) -> None:
         """Check a phi (where = operator name: events refused) or an alpha (where None)."""
-        for n in walk(f, _PRED):
+        for n in A.walk(f, _PRED):
             t = type(n)
-            if t is Pred:
+            if t is A.Pred:
                 self.expr(n.left)
                 self.expr(n.right)
-            elif t is Event:
+            elif t is A.Event:
                 self.event(n)
                 if where is not None:
                     raise _Err(
@@ -820,25 +789,25 @@ class _Names:
                     )
 
     def spec(self, s) -> None:
-        for n in skeleton(s):
+        for n in A.skeleton(s):
             t = type(n)
-            if t is Eventually:
+            if t is A.Eventually:
                 self.state_formula(n.body, "the body of F")
-            elif t is Always:
+            elif t is A.Always:
                 self.state_formula(n.body, "the body of G")
-            elif t is Until:
+            elif t is A.Until:
                 self.state_formula(n.left, "an operand of U")
                 self.state_formula(n.right, "an operand of U")
-            elif t is Trigger:
+            elif t is A.Trigger:
                 self.state_formula(n.cond, None)
 
 
-def _let_deps(e, lets, state) -> list[Name]:
+def _let_deps(e, lets, state) -> list[A.Name]:
     """The let names ``e`` refers to, last first (the order the cycle search visits them)."""
-    return [n for n in value_nodes(e) if type(n) is Name and n.name in lets and n.name not in state][::-1]
+    return [n for n in A.value_nodes(e) if type(n) is A.Name and n.name in lets and n.name not in state][::-1]
 
 
-def _check_cycles(lets: dict[str, Let], state: frozenset[str]) -> None:
+def _check_cycles(lets: dict[str, A.Let], state: frozenset[str]) -> None:
     """Refuse let definitions that refer to themselves, directly or through other lets (iterative DFS)."""
     done: set[str] = set()
     for root in lets:
@@ -861,9 +830,9 @@ def _check_cycles(lets: dict[str, Let], state: frozenset[str]) -> None:
 
 
 @lru_cache(maxsize=64)
-def vocab_lets(vocab: Vocabulary) -> dict[str, Let]:
+def vocab_lets(vocab: Vocabulary) -> dict[str, A.Let]:
     """The vocabulary's default lets, parsed and checked once per vocabulary (do not mutate the result)."""
-    out: dict[str, Let] = {}
+    out: dict[str, A.Let] = {}
     names = [n for n, _ in vocab.lets]
     checker = _Names(vocab, names)
     for name, text in vocab.lets:
@@ -876,7 +845,7 @@ def vocab_lets(vocab: Vocabulary) -> dict[str, Let]:
             checker.expr(e)
         except _Err as err:
             raise _located(err.message, err.pos, text, src, err.expected) from None
-        out[name] = Let(name, e, None)
+        out[name] = A.Let(name, e, None)
     try:
         _check_cycles(out, checker.state)
     except _Err as err:
@@ -884,7 +853,7 @@ def vocab_lets(vocab: Vocabulary) -> dict[str, Let]:
     return out
 
 
-def resolved_lets(spec: Spec, vocab: Vocabulary) -> dict[str, Expr]:
+def resolved_lets(spec: A.Spec, vocab: Vocabulary) -> dict[str, A.Expr]:
     """All let definitions in force for ``spec``: the vocabulary's, overridden by the spec's own."""
     lets = dict(vocab_lets(vocab))
     for let in spec.lets:
@@ -916,7 +885,7 @@ def _run(text: str, start: str, source: str):
         raise SpecError(f"cannot parse spec: {type(e).__name__}: {e}", source=source) from None
 
 
-def parse(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>") -> Spec:
+def parse(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>") -> A.Spec:
     """Parse and validate a whole spec (``let`` lines then one temporal formula) against ``vocab``.
 
     ``Spec.lets`` holds the spec's own ``let`` lines; ``resolved_lets`` adds the vocabulary's defaults.
@@ -931,11 +900,11 @@ def parse(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>")
 
 
 @lru_cache(maxsize=64)
-def _parse_cached(text: str, vocab: Vocabulary, source: str) -> Spec:
+def _parse_cached(text: str, vocab: Vocabulary, source: str) -> A.Spec:
     return _parse(text, vocab, source)
 
 
-def _parse(text: str, vocab: Vocabulary, source: str) -> Spec:
+def _parse(text: str, vocab: Vocabulary, source: str) -> A.Spec:
     _precheck(text, source)
     lets, formula = _run(text, "start", source)
     try:
@@ -952,7 +921,7 @@ def _parse(text: str, vocab: Vocabulary, source: str) -> Spec:
                 what = "a state variable" if let.name in state else "an entity or a reserved word"
                 raise _Err(f"let '{let.name}' would shadow {what}", let.pos, "another name")
         base = vocab_lets(vocab)
-        names = _Names(vocab, [*base, *own], trigger_events(formula))
+        names = _Names(vocab, [*base, *own], A.trigger_events(formula))
         for let in lets:
             names.expr(let.expr)
         merged = dict(base)
@@ -966,10 +935,10 @@ def _parse(text: str, vocab: Vocabulary, source: str) -> Spec:
     except (RecursionError, ValueError, OverflowError, TypeError, KeyError, IndexError, AttributeError) as e:
         # a safety net for the contract (only SpecError escapes); the fuzz tests never reach it
         raise SpecError(f"cannot check spec: {type(e).__name__}: {e}", source=source) from None
-    return Spec(lets, formula, source=text)
+    return A.Spec(lets, formula, source=text)
 
 
-def parse_expr(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<expr>", _check: bool = True) -> Expr:
+def parse_expr(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<expr>", _check: bool = True) -> A.Expr:
     """Parse one arithmetic expression (e.g. a vocabulary let's text), checking names against ``vocab``."""
     _precheck(text, source)
     e = _run(text, "expr_start", source)

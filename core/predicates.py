@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from core.ast import Attr, BinOp, Call, Expr, Name, Neg, Num, Pred, Spec
+from core.ast import Attr, BinOp, Call, Expr, Name, Neg, Num, Pred, Spec, value_nodes
 from core.errors import SpecError
 from core.parse import resolved_lets, vocab_lets
 from core.vocabulary import Vocabulary
@@ -260,18 +260,8 @@ class _Compiler:
 
     def let_refs(self, e, out: list[Name]) -> list[Name]:
         """The let names ``e`` refers to (one entry per occurrence), as the compiler will resolve them."""
-        t = type(e)
-        if t is Name:
-            if e.name not in self.state and e.name in self.scope.lets:
-                out.append(e)
-        elif t is Neg:
-            self.let_refs(e.arg, out)
-        elif t is BinOp:
-            self.let_refs(e.left, out)
-            self.let_refs(e.right, out)
-        elif t is Call and not (e.func in ("dist", "bearing") and len(e.args) == 1):
-            for a in e.args:
-                self.let_refs(a, out)
+        state, lets = self.state, self.scope.lets
+        out.extend(n for n in value_nodes(e) if type(n) is Name and n.name not in state and n.name in lets)
         return out
 
     def let_order(self, roots: list) -> tuple[list[str], dict[str, int]]:

@@ -135,33 +135,23 @@ def _reason(ex, b: Bounder, pred: A.Pred, sign: int, box, words: Mapping[str, st
 
 def _names_in(ex, pred: A.Pred) -> set[str]:
     """State variables a predicate reads (through lets and dist/bearing)."""
+    vocab, lets = ex.vocab, ex.scope.lets
     out: set[str] = set()
     seen: set[str] = set()
-
-    def walk(e) -> None:
-        t = type(e)
-        if t is A.Name:
-            if e.name in ex.vocab.state:
-                out.add(e.name)
-            elif e.name in ex.scope.lets and e.name not in seen:
-                seen.add(e.name)
-                walk(ex.scope.lets[e.name])
-        elif t is A.Neg:
-            walk(e.arg)
-        elif t is A.BinOp:
-            walk(e.left)
-            walk(e.right)
-        elif t is A.Call:
-            if e.func in ("dist", "bearing"):
-                out.update(ex.vocab.position)
-                if e.func == "bearing" and ex.vocab.heading:
-                    out.add(ex.vocab.heading)
-            for a in e.args:
-                if not (e.func in ("dist", "bearing") and type(a) is A.Name and a.name in ex.vocab.entity_names):
-                    walk(a)
-
-    walk(pred.left)
-    walk(pred.right)
+    todo: list[A.Node] = [pred]
+    while todo:
+        for n in A.value_nodes(todo.pop()):
+            t = type(n)
+            if t is A.Name:
+                if n.name in vocab.state:
+                    out.add(n.name)
+                elif n.name in lets and n.name not in seen:
+                    seen.add(n.name)
+                    todo.append(lets[n.name])
+            elif t is A.Call and n.func in A.ENTITY_FUNCTIONS:
+                out.update(vocab.position)
+                if n.func == "bearing" and vocab.heading:
+                    out.add(vocab.heading)
     return out
 
 

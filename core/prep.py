@@ -233,6 +233,71 @@ def canonicalise(ltl: str) -> tuple[str, tuple[str, ...]]:
     return canon, tuple(names)
 
 
+class _Abstraction:
+    """prepSpec's walk over the temporal skeleton: each F/G/U becomes propositions, each trigger an LTL
+    condition over events and observed predicates; what it makes is collected on the way."""
+
+    def __init__(self, scope: Scope, alloc: NameAllocator):
+        self.scope, self.alloc = scope, alloc
+        self.props: list[Proposition] = []
+        self.observations: list[Observation] = []
+        self.triggers: list[TriggerDef] = []
+        self.events: set[str] = set()
+
+    def ltl(self, node: A.Spec_, path: Path, trig: str | None) -> str:
+        """The LTL of ``node`` (at ``path``, inside trigger ``trig`` or None) over the propositions it adds."""
+        t = type(node)
+        if t is A.Eventually or t is A.Always:
+            kind = "F" if t is A.Eventually else "G"
+            p = Proposition(self.alloc.prop(), kind, node.bound, state_function(node.body, self.scope), trig,
+                            path, format_formula(node))
+            self.props.append(p)
+            return f"{kind} {p.name}"
+        if t is A.Until:
+            return self.until(node, path, trig)
+        if t is A.Trigger:
+            return self.trigger(node, path)
+        if t is A.SpecAnd or t is A.SpecOr:
+            op = " & " if t is A.SpecAnd else " | "
+            return "(" + op.join(self.ltl(a, path + (i,), trig) for i, a in enumerate(node.args)) + ")"
+        raise TypeError(f"not a temporal spec node: {node!r}")
+
+    def until(self, node: A.Until, path: Path, trig: str | None) -> str:
+        text = format_formula(node)
+        qn, rn = self.alloc.prop(), self.alloc.prop()
+        q = Proposition(qn, "U-hold", node.bound, state_function(node.left, self.scope), trig, path, text, rn)
+        r = Proposition(rn, "U-reach", node.bound, state_function(node.right, self.scope), trig, path, text, qn)
+        self.props.extend((q, r))
+        return f"({qn} U {rn})"
+
+    def trigger(self, node: A.Trigger, path: Path) -> str:
+        tname = self.alloc.trig()
+        preds = A.predicates(node.cond)
+        obs_names = [self.alloc.obs() for _ in preds]
+        evs = A.events(node.cond)
+        cond_ltl = _ltl_state(node.cond, iter(obs_names))
+        self.events.update(evs)
+        for name, pred in zip(obs_names, preds, strict=True):
+            self.observations.append(
+                Observation(name, state_function(pred, self.scope), format_formula(pred), tname, path))
+        self.triggers.append(TriggerDef(tname, node.cond, path, format_formula(node.cond), tuple(sorted(evs)),
+                                        tuple(obs_names)))
+        body = self.ltl(node.body, path + (0,), tname)
+        return f"G({cond_ltl} -> ({body}))"
+
+    def conjuncts(self, node: A.Spec_, path: Path) -> tuple[ConjunctLTL, ...]:
+        """One ConjunctLTL per top-level operand of ``node``'s conjunction (``node`` itself if it is none)."""
+        split = type(node) is A.SpecAnd
+        parts = node.args if split else (node,)
+        paths = [path + (i,) for i in range(len(parts))] if split else [path]
+        out = []
+        for part, p in zip(parts, paths, strict=True):
+            ltl = self.ltl(part, p, None)
+            canon, names = canonicalise(ltl)
+            out.append(ConjunctLTL(ltl, canon, names, p))
+        return tuple(out)
+
+
 def prep_spec(formula: A.Spec_, scope: Scope, alloc: NameAllocator, base_path: Path = (),
               split_or: bool = True) -> Prepared:
     """The paper's prepSpec: abstraction + per-conjunct LTL (translation happens in core.automata).
@@ -240,69 +305,16 @@ def prep_spec(formula: A.Spec_, scope: Scope, alloc: NameAllocator, base_path: P
     ``split_or``: a top-level disjunction becomes several automata run in parallel (the paper's list B);
     without it (a spec added by conjunction) it stays one automaton.
     """
-    props: list[Proposition] = []
-    observations: list[Observation] = []
-    triggers: list[TriggerDef] = []
-    events: set[str] = set()
-
-    def walk(node: A.Spec_, path: Path, trig: str | None) -> str:
-        if isinstance(node, (A.Eventually, A.Always)):
-            kind = "F" if isinstance(node, A.Eventually) else "G"
-            p = Proposition(
-                alloc.prop(), kind, node.bound, state_function(node.body, scope), trig, path,
-                format_formula(node),
-            )
-            props.append(p)
-            return f"F {p.name}" if kind == "F" else f"G {p.name}"
-        if isinstance(node, A.Until):
-            text = format_formula(node)
-            qn, rn = alloc.prop(), alloc.prop()
-            q = Proposition(qn, "U-hold", node.bound, state_function(node.left, scope), trig, path, text, rn)
-            r = Proposition(rn, "U-reach", node.bound, state_function(node.right, scope), trig, path, text, qn)
-            props.extend((q, r))
-            return f"({qn} U {rn})"
-        if isinstance(node, A.Trigger):
-            tname = alloc.trig()
-            preds = A.predicates(node.cond)
-            obs_names = [alloc.obs() for _ in preds]
-            evs = A.events(node.cond)
-            cond_ltl = _ltl_state(node.cond, iter(obs_names))
-            events.update(evs)
-            for name, pred in zip(obs_names, preds):
-                observations.append(
-                    Observation(name, state_function(pred, scope), format_formula(pred), tname, path)
-                )
-            triggers.append(
-                TriggerDef(tname, node.cond, path, format_formula(node.cond), tuple(sorted(evs)),
-                           tuple(obs_names))
-            )
-            body = walk(node.body, path + (0,), tname)
-            return f"G({cond_ltl} -> ({body}))"
-        if isinstance(node, (A.SpecAnd, A.SpecOr)):
-            op = " & " if isinstance(node, A.SpecAnd) else " | "
-            return "(" + op.join(walk(a, path + (i,), trig) for i, a in enumerate(node.args)) + ")"
-        raise TypeError(f"not a temporal spec node: {node!r}")
-
-    def conjuncts(node: A.Spec_, path: Path) -> tuple[ConjunctLTL, ...]:
-        split = isinstance(node, A.SpecAnd)
-        parts = node.args if split else (node,)
-        paths = [path + (i,) for i in range(len(parts))] if split else [path]
-        out = []
-        for part, p in zip(parts, paths):
-            ltl = walk(part, p, None)
-            canon, names = canonicalise(ltl)
-            out.append(ConjunctLTL(ltl, canon, names, p))
-        return tuple(out)
-
-    if isinstance(formula, A.SpecOr) and split_or:
-        disjuncts = tuple(conjuncts(a, base_path + (i,)) for i, a in enumerate(formula.args))
+    ab = _Abstraction(scope, alloc)
+    if type(formula) is A.SpecOr and split_or:
+        disjuncts = tuple(ab.conjuncts(a, base_path + (i,)) for i, a in enumerate(formula.args))
     else:
-        disjuncts = (conjuncts(formula, base_path),)
+        disjuncts = (ab.conjuncts(formula, base_path),)
     ltl = " | ".join(
         "(" + " & ".join("(" + c.ltl + ")" for c in d) + ")" for d in disjuncts
     )
-    return Prepared(formula, tuple(props), tuple(observations), tuple(triggers), disjuncts,
-                    tuple(sorted(events)), ltl)
+    return Prepared(formula, tuple(ab.props), tuple(ab.observations), tuple(ab.triggers), disjuncts,
+                    tuple(sorted(ab.events)), ltl)
 
 
 # ---------------------------------------------------------------- paths into the AST (kept here for callers)

@@ -13,28 +13,7 @@ from __future__ import annotations
 
 import math
 
-from core.ast import (
-    Always,
-    And,
-    Attr,
-    BinOp,
-    Bound,
-    Call,
-    Event,
-    Eventually,
-    Let,
-    Name,
-    Neg,
-    Not,
-    Num,
-    Or,
-    Pred,
-    Spec,
-    SpecAnd,
-    SpecOr,
-    Trigger,
-    Until,
-)
+from core import ast as A
 
 __all__ = ["format_bound", "format_expr", "format_formula", "format_let", "format_number", "format_spec"]
 
@@ -56,27 +35,27 @@ def format_number(v: float) -> str:
     return repr(v)
 
 
-def format_bound(b: Bound) -> str:
+def format_bound(b: A.Bound) -> str:
     return f"[{format_number(b.lo)},{format_number(b.hi)}]"
 
 
 def _level(n) -> int:
     t = type(n)
-    if t is Num:
+    if t is A.Num:
         return UNARY if n.value < 0 else ATOM
-    if t is Name or t is Attr or t is Call or t is Event:
+    if t is A.Name or t is A.Attr or t is A.Call or t is A.Event:
         return ATOM
-    if t is Neg:
+    if t is A.Neg:
         return UNARY
-    if t is BinOp:
+    if t is A.BinOp:
         return _BIN_LEVEL[n.op]
-    if t is Pred:
+    if t is A.Pred:
         return CMP
-    if t is Not:
+    if t is A.Not:
         return NOT
-    if t is And or t is SpecAnd:
+    if t is A.And or t is A.SpecAnd:
         return AND
-    if t is Or or t is SpecOr:
+    if t is A.Or or t is A.SpecOr:
         return OR
     return TEMP  # Always, Eventually, Until, Trigger
 
@@ -88,46 +67,46 @@ def _fmt(n, min_level: int) -> str:
 
 def _text(n) -> str:
     t = type(n)
-    if t is Num:
+    if t is A.Num:
         return format_number(n.value)
-    if t is Name or t is Event:
+    if t is A.Name or t is A.Event:
         return n.name
-    if t is Attr:
+    if t is A.Attr:
         return f"{n.entity}.{n.attr}"
-    if t is Call:
+    if t is A.Call:
         return f"{n.func}({', '.join(_fmt(a, SUM) for a in n.args)})"
-    if t is Neg:
+    if t is A.Neg:
         return "-" + _fmt(n.arg, UNARY)
-    if t is BinOp:
+    if t is A.BinOp:
         lvl = _BIN_LEVEL[n.op]
         if n.op == "^":
             return f"{_fmt(n.left, ATOM)}^{_fmt(n.right, UNARY)}"
         right_min = lvl + 1 if lvl == SUM else UNARY
         return f"{_fmt(n.left, lvl)} {n.op} {_fmt(n.right, right_min)}"
-    if t is Pred:
+    if t is A.Pred:
         return f"{_fmt(n.left, SUM)} {n.op} {_fmt(n.right, SUM)}"
-    if t is Not:
+    if t is A.Not:
         a = n.arg
-        if type(a) is Event or type(a) is Not:
+        if type(a) is A.Event or type(a) is A.Not:
             return "!" + _text(a)
         return f"!({_text(a)})"
-    if t is And or t is SpecAnd:
+    if t is A.And or t is A.SpecAnd:
         return " & ".join(_fmt(a, TEMP) for a in n.args)
-    if t is Or or t is SpecOr:
+    if t is A.Or or t is A.SpecOr:
         return " | ".join(_fmt(a, AND) for a in n.args)
-    if t is Always:
+    if t is A.Always:
         return f"G{format_bound(n.bound)}({_text(n.body)})"
-    if t is Eventually:
+    if t is A.Eventually:
         return f"F{format_bound(n.bound)}({_text(n.body)})"
-    if t is Until:
+    if t is A.Until:
         return f"({_text(n.left)}) U{format_bound(n.bound)} ({_text(n.right)})"
-    if t is Trigger:
+    if t is A.Trigger:
         return f"G({_text(n.cond)} -> {_text(n.body)})"
-    if t is Bound:
+    if t is A.Bound:
         return format_bound(n)
-    if t is Let:
+    if t is A.Let:
         return format_let(n)
-    if t is Spec:
+    if t is A.Spec:
         return format_spec(n)
     raise TypeError(f"not an Event-based STL node: {n!r}")
 
@@ -142,26 +121,26 @@ def format_formula(node) -> str:
     return _text(node)
 
 
-def format_let(let: Let) -> str:
+def format_let(let: A.Let) -> str:
     return f"let {let.name} = {_text(let.expr)}"
 
 
-def format_spec(spec: Spec) -> str:
+def format_spec(spec: A.Spec) -> str:
     """Lets one per line, then the formula; a long top-level &/| chain gets one operand per line, and so
     does a long conjunction under a top-level | (a task after a disjunction still reads one conjunct a
     line). Only whitespace differs from the one-line form, so it parses to the same AST."""
     lines = [format_let(let) for let in spec.lets]
     f = spec.formula
     s = _text(f)
-    if len(s) > WRAP and type(f) in (SpecAnd, SpecOr):
+    if len(s) > WRAP and type(f) in (A.SpecAnd, A.SpecOr):
         s = _wrapped(f)
     lines.append(s)
     return "\n".join(lines)
 
 
 def _wrapped(f) -> str:
-    if type(f) is SpecAnd:
+    if type(f) is A.SpecAnd:
         return "\n& ".join(_fmt(a, TEMP) for a in f.args)
     return "\n| ".join(
-        _wrapped(a) if type(a) is SpecAnd and len(_text(a)) > WRAP else _fmt(a, AND) for a in f.args
+        _wrapped(a) if type(a) is A.SpecAnd and len(_text(a)) > WRAP else _fmt(a, AND) for a in f.args
     )
