@@ -27,57 +27,55 @@ class Pos:
     column: int
 
 
-def _pos() -> Pos | None:
-    return field(default=None, compare=False, repr=False, hash=False)  # type: ignore[return-value]
+def _node(cls: type) -> type:
+    """A frozen dataclass of an AST node, with a last field ``pos: Pos | None = None`` (where the node
+    starts in the source) that equality, hashing and repr leave out."""
+    cls.__annotations__["pos"] = "Pos | None"
+    cls.pos = field(default=None, compare=False, repr=False, hash=False)
+    return dataclass(frozen=True)(cls)
 
 
 # ---------------------------------------------------------------- expressions
 
 
-@dataclass(frozen=True)
+@_node
 class Num:
     value: float
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Name:
     """A state variable (``x``), a ``let`` name (``d_obj``) or, as a call argument, an entity (``obj1``)."""
 
     name: str
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Attr:
     """``entity.attr``, e.g. ``obj1.z``."""
 
     entity: str
     attr: str
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Neg:
     arg: Expr
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class BinOp:
     op: str  # one of + - * / ^
     left: Expr
     right: Expr
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Call:
     """``abs sqrt min max hypot atan2 sin cos dist bearing``; ``dist(E)`` / ``bearing(E)`` take an entity Name."""
 
     func: str
     args: tuple[Expr, ...]
-    pos: Pos | None = _pos()
 
 
 Expr = Num | Name | Attr | Neg | BinOp | Call
@@ -86,7 +84,7 @@ Expr = Num | Name | Attr | Neg | BinOp | Call
 # ---------------------------------------------------------------- predicates and state formulas
 
 
-@dataclass(frozen=True)
+@_node
 class Pred:
     """``left op right`` with op in < <= > >=.
 
@@ -97,35 +95,30 @@ class Pred:
     left: Expr
     op: str
     right: Expr
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Event:
     """An uncontrolled environment event (Boolean proposition), e.g. ``alarm``."""
 
     name: str
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Not:
     arg: StateFormula
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class And:
     """Conjunction of state formulas (predicates/events), n-ary and flattened."""
 
     args: tuple[StateFormula, ...]
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Or:
     args: tuple[StateFormula, ...]
-    pos: Pos | None = _pos()
 
 
 StateFormula = Pred | Event | Not | And | Or
@@ -134,13 +127,12 @@ StateFormula = Pred | Event | Not | And | Or
 # ---------------------------------------------------------------- temporal specs
 
 
-@dataclass(frozen=True)
+@_node
 class Bound:
     """A timing window [lo, hi] relative to the arming time; hi may be math.inf."""
 
     lo: float
     hi: float
-    pos: Pos | None = _pos()
 
     @property
     def unbounded(self) -> bool:
@@ -150,60 +142,53 @@ class Bound:
 UNBOUNDED = Bound(0.0, math.inf)
 
 
-@dataclass(frozen=True)
+@_node
 class Eventually:
     bound: Bound
     body: StateFormula
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Always:
     bound: Bound
     body: StateFormula
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Until:
     bound: Bound
     left: StateFormula
     right: StateFormula
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class Trigger:
     """``G(alpha -> Psi)``: every rising edge of alpha (re-)arms the obligations of body."""
 
     cond: StateFormula
     body: Spec_
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class SpecAnd:
     """Spec-level conjunction, n-ary and flattened (``Psi_1 & Psi_2 & ...``)."""
 
     args: tuple[Spec_, ...]
-    pos: Pos | None = _pos()
 
 
-@dataclass(frozen=True)
+@_node
 class SpecOr:
     args: tuple[Spec_, ...]
-    pos: Pos | None = _pos()
 
 
 Spec_ = Eventually | Always | Until | Trigger | SpecAnd | SpecOr
 TEMPORAL = (Eventually, Always, Until, Trigger, SpecAnd, SpecOr)
 
 
-@dataclass(frozen=True)
+@_node
 class Let:
     name: str
     expr: Expr
-    pos: Pos | None = _pos()
 
 
 # ---------------------------------------------------------------- walking the tree

@@ -368,10 +368,10 @@ class _Compiler:
         deps, env = a.deps | b.deps, a.env or b.env
         if op == "^":
             return self.power(a, b, deps, env)
-        build = _ARITH.get(op)
-        if build is None:
+        grad = _ARITH_GRAD.get(op)
+        if grad is None:
             raise self.err(f"unknown operator '{op}'", where)
-        return _Node(*build(a, b, self.G), deps, env)
+        return _Node(_arith_value(op, a, b), grad(a.f, b.f, a.fg, b.fg, self.G), deps, env)
 
     def power(self, a: _Node, b: _Node, deps, env) -> _Node:
         af, bf, ag, bg = a.f, b.f, a.fg, b.fg
@@ -649,19 +649,30 @@ class _Compiler:
 
 # ---------------------------------------------------------------- arithmetic: (value, value+gradient) closures
 #
-# Each builder returns ``(f, fg)`` for two operands that are not both constant. The value closure is
-# specialised for a constant side, and the gradient closure for a side without gradient (it depends on the
-# state through the other side only): that saves a call and a vector operation per node and evaluation.
+# For two operands that are not both constant. The value closure is specialised for a constant side, and
+# the gradient closure for a side without gradient (it depends on the state through the other side only):
+# that saves a call and a vector operation per node and evaluation. A gradient builder returns None when
+# neither side depends on the state.
 
 
-def _add(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
-    af, bf, ag, bg, ca, cb = a.f, b.f, a.fg, b.fg, a.const, b.const
+def _arith_value(op: str, a: _Node, b: _Node) -> Callable:
+    af, bf, ca, cb = a.f, b.f, a.const, b.const
+    if op == "/":
+        return lambda x, e: _div(af(x, e), bf(x, e))
+    if op == "+":
+        if cb is not None:
+            return lambda x, e: af(x, e) + cb
+        return (lambda x, e: ca + bf(x, e)) if ca is not None else (lambda x, e: af(x, e) + bf(x, e))
+    if op == "-":
+        if cb is not None:
+            return lambda x, e: af(x, e) - cb
+        return (lambda x, e: ca - bf(x, e)) if ca is not None else (lambda x, e: af(x, e) - bf(x, e))
     if cb is not None:
-        f = lambda x, e: af(x, e) + cb  # noqa: E731
-    elif ca is not None:
-        f = lambda x, e: ca + bf(x, e)  # noqa: E731
-    else:
-        f = lambda x, e: af(x, e) + bf(x, e)  # noqa: E731
+        return lambda x, e: af(x, e) * cb
+    return (lambda x, e: ca * bf(x, e)) if ca is not None else (lambda x, e: af(x, e) * bf(x, e))
+
+
+def _add_grad(af, bf, ag, bg, G: _Grad) -> Callable | None:
     if ag and bg:
         add = G.add
 
@@ -683,19 +694,19 @@ def _add(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
             return af(x, e) + vb, gb
 
     else:
-        fg = None
-    return f, fg
+        return None
+    return fg
 
 
-def _sub(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
-    af, bf, ag, bg, ca, cb = a.f, b.f, a.fg, b.fg, a.const, b.const
-    if cb is not None:
-        f = lambda x, e: af(x, e) - cb  # noqa: E731
-    elif ca is not None:
-        f = lambda x, e: ca - bf(x, e)  # noqa: E731
-    else:
-        f = lambda x, e: af(x, e) - bf(x, e)  # noqa: E731
-    if ag and bg:
+def _sub_grad(af, bf, ag, bg, G: _Grad) -> Callable | None:
+    if bg and not ag:  # c - v: d = -dv
+        neg = G.neg
+
+        def fg(x, e):
+            vb, gb = bg(x, e)
+            return af(x, e) - vb, neg(gb)
+
+    elif bg:
         sub = G.sub
 
         def fg(x, e):
@@ -709,35 +720,15 @@ def _sub(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
             va, ga = ag(x, e)
             return va - bf(x, e), ga
 
-    elif bg:
-        neg = G.neg
-
-        def fg(x, e):
-            vb, gb = bg(x, e)
-            return af(x, e) - vb, neg(gb)
-
     else:
-        fg = None
-    return f, fg
+        return None
+    return fg
 
 
-def _mul(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
-    af, bf, ag, bg, ca, cb = a.f, b.f, a.fg, b.fg, a.const, b.const
-    if cb is not None:
-        f = lambda x, e: af(x, e) * cb  # noqa: E731
-    elif ca is not None:
-        f = lambda x, e: ca * bf(x, e)  # noqa: E731
-    else:
-        f = lambda x, e: af(x, e) * bf(x, e)  # noqa: E731
-    if ag and bg:
-        axpy = G.axpy
-
-        def fg(x, e):
-            va, ga = ag(x, e)
-            vb, gb = bg(x, e)
-            return va * vb, axpy(vb, ga, va, gb)
-
-    elif ag or bg:  # d(u * c) = c du, whichever side u is
+def _mul_grad(af, bf, ag, bg, G: _Grad) -> Callable | None:
+    if not (ag and bg):  # u * c or c * u, the usual case (c constant): d = c du
+        if not (ag or bg):
+            return None
         one, other, scale = (ag, bf, G.scale) if ag else (bg, af, G.scale)
 
         def fg(x, e):
@@ -745,14 +736,18 @@ def _mul(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
             vc = other(x, e)
             return vu * vc, scale(vc, gu)
 
-    else:
-        fg = None
-    return f, fg
+        return fg
+    axpy = G.axpy
+
+    def fg(x, e):  # d(u v) = v du + u dv
+        va, ga = ag(x, e)
+        vb, gb = bg(x, e)
+        return va * vb, axpy(vb, ga, va, gb)
+
+    return fg
 
 
-def _divide(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
-    af, bf, ag, bg = a.f, b.f, a.fg, b.fg
-    f = lambda x, e: _div(af(x, e), bf(x, e))  # noqa: E731
+def _div_grad(af, bf, ag, bg, G: _Grad) -> Callable | None:
     zero = G.zero
     if ag and not bg:  # u / c, the usual case (c constant): d = du / c
         scale = G.scale
@@ -764,9 +759,9 @@ def _divide(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
                 return _div(va, vb), zero
             return va / vb, scale(1.0 / vb, ga)
 
-        return f, fg
+        return fg
     if not bg:
-        return f, None
+        return None
     ag = ag or _lift(af, zero)  # c / u and u / v: d = du / v - u dv / v^2
     axpy = G.axpy
 
@@ -777,10 +772,10 @@ def _divide(a: _Node, b: _Node, G: _Grad) -> tuple[Callable, Callable | None]:
             return _div(va, vb), zero
         return va / vb, axpy(1.0 / vb, ga, -va / (vb * vb), gb)
 
-    return f, fg
+    return fg
 
 
-_ARITH = {"+": _add, "-": _sub, "*": _mul, "/": _divide}
+_ARITH_GRAD = {"+": _add_grad, "-": _sub_grad, "*": _mul_grad, "/": _div_grad}
 
 
 def _slot_read(vi: int, gi: int, body: _Node) -> _Node:
