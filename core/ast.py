@@ -139,8 +139,6 @@ class Bound:
         return math.isinf(self.hi)
 
 
-UNBOUNDED = Bound(0.0, math.inf)
-
 
 @_node
 class Eventually:

@@ -332,26 +332,6 @@ class Automaton:
             neg |= rn[s]
         return self.names(pos) | frozenset("!" + a for a in self.names(neg))
 
-    def rerooted(self, s: int) -> Automaton:
-        """The same automaton started in state ``s`` (state numbers unchanged)."""
-        twa = spot.make_twa_graph(self._twa, spot.twa_prop_set.all())
-        twa.set_init_state(s)
-        return Automaton(twa, ltl=None, pairs=self._pairs)
-
-    def degeneralized(self) -> Automaton:
-        """A one-set Büchi equivalent (Spot's ``degeneralize_tba``); ``pairs`` follow the original states.
-        Grows the state count (a level per set); not needed for ``distance``."""
-        if self._num_sets <= 1:
-            return self
-        deg = spot.degeneralize_tba(self._twa)
-        pairs = None
-        if self._pairs is not None:
-            orig = deg.get_original_states()
-            if orig is not None and len(orig) == deg.num_states():
-                pairs = [self._pairs[o] for o in orig]
-        return Automaton(deg, ltl=self._ltl, pairs=pairs)
-
-
 _PLAIN_AP = re.compile(r"^[^<>:,\s](?:[^<>:,]*[^<>:,\s])?$")
 
 

@@ -10,7 +10,7 @@ wrongly; "possible" may be, which only means no warning. Entity attributes are t
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from core import ast as A
@@ -243,15 +243,3 @@ def clause_blocker(b: Bounder, literals: Sequence[tuple[A.Pred, int, frozenset[i
         if literal_bounds(b, pred, sign).hi < 0.0:
             return pred, sign
     return None
-
-
-def describe_limits(names: Sequence[str], box: Sequence[tuple[float, float]], deps: frozenset[int],
-                    words: Mapping[str, str]) -> str:
-    """'the 1.1 m reach (d in [0, 1.1])' for the state variables a predicate depends on."""
-    parts = []
-    for i in sorted(deps):
-        lo, hi = box[i]
-        if not (math.isfinite(lo) or math.isfinite(hi)):
-            continue
-        parts.append(f"{names[i]} in [{lo:g}, {hi:g}]" + (f", {words[names[i]]}" if names[i] in words else ""))
-    return "; ".join(parts)

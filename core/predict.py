@@ -98,17 +98,6 @@ class Forecast:
                 "conflicts": [c.text for c in self.conflicts], "ms": round(self.ms, 1)}
 
 
-def euler_advance(model, box: Sequence[tuple[float, float]]) -> Advance:
-    """x + dt (drift + input_matrix u), clipped to the model's state limits."""
-    lo = np.array([b[0] for b in box], float)
-    hi = np.array([b[1] for b in box], float)
-
-    def advance(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-        return np.clip(x + dt * (model.drift(x) + model.input_matrix(x) @ u), lo, hi)
-
-    return advance
-
-
 # ---------------------------------------------------------------- static checks
 
 
