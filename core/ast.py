@@ -257,12 +257,25 @@ def is_entity_call(node: Node) -> bool:
 
 def value_nodes(node: Node) -> Iterator[Node]:
     """``walk`` for the value side of expressions: the argument of ``dist(E)``/``bearing(E)`` is not
-    entered, so every ``Name`` yielded names a value (a state variable or a let), never an entity."""
+    entered, so every ``Name`` yielded names a value (a state variable or a let), never an entity.
+
+    Why the expression cases are written out: parse checks every name of every spec with it, and going
+    through ``children`` for each leaf doubled the time of those checks."""
     stack = [node]
+    pop, push = stack.pop, stack.append
     while stack:
-        n = stack.pop()
+        n = pop()
         yield n
-        if not is_entity_call(n):
+        t = type(n)
+        if t is BinOp or t is Pred:
+            push(n.right)
+            push(n.left)
+        elif t is Call:
+            if not (n.func in ENTITY_FUNCTIONS and len(n.args) == 1):
+                stack.extend(reversed(n.args))
+        elif t is Neg:
+            push(n.arg)
+        elif t is not Num and t is not Name and t is not Attr:
             stack.extend(reversed(children(n)))
 
 

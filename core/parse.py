@@ -692,20 +692,32 @@ class _Names:
         return sorted(self.state | self.lets)
 
     def expr(self, e) -> None:
-        """Check every name, attribute and call of an expression (the first problem in source order)."""
-        for n in A.value_nodes(e):
-            t = type(n)
-            if t is A.Name:
-                self._name(n)
-            elif t is A.Attr:
-                self._attr(n)
-            elif t is A.Call:
-                self._call(n)
+        """Check every name, attribute and call of an expression (the first problem in source order).
 
-    def _name(self, e: A.Name) -> None:
-        n = e.name
-        if n in self.state or n in self.lets:
+        Why recursion over the types here, not ``A.value_nodes``: every parse checks every expression,
+        and the generator doubled the time of these checks (16 -> 33 us for Psi_collect)."""
+        t = type(e)
+        if t is A.Num:
             return
+        if t is A.Name:
+            if e.name not in self.state and e.name not in self.lets:
+                self._unknown_name(e)
+        elif t is A.Attr:
+            self._attr(e)
+        elif t is A.Neg:
+            self.expr(e.arg)
+        elif t is A.BinOp:
+            self.expr(e.left)
+            self.expr(e.right)
+        elif t is A.Call:
+            self._call(e)
+            if not A.is_entity_call(e):
+                for a in e.args:
+                    self.expr(a)
+
+    def _unknown_name(self, e: A.Name) -> None:
+        """Raise the error for a name that is neither a state variable nor a let."""
+        n = e.name
         if n in self.events:
             raise _Err(
                 f"event '{n}' cannot be used inside a predicate; events are true/false, "
@@ -737,7 +749,7 @@ class _Names:
             )
 
     def _call(self, e: A.Call) -> None:
-        """What a call needs of the vocabulary; its value arguments are checked by ``expr``'s walk."""
+        """What a call needs of the vocabulary (its value arguments are checked by ``expr``)."""
         if e.func in A.ENTITY_FUNCTIONS:
             px, py = self.vocab.position
             if px not in self.state or py not in self.state:

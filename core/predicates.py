@@ -589,31 +589,20 @@ class _Compiler:
         pf, qf, cp, cq = px.f, py.f, px.const, py.const
         zero = self.G.zero
         hypot = math.hypot
-        if cp is not None and cq is not None:
+        if cp is not None and cq is not None:  # the value (truth, every step) is specialised; the gradient not
             f = lambda x, e: hypot(x[ix] - cp, x[iy] - cq)  # noqa: E731
-
-            def fg(x, e):
-                dx = x[ix] - cp
-                dy = x[iy] - cq
-                r = hypot(dx, dy)
-                g = zero.copy()
-                if r > 0.0:
-                    g[ix] = dx / r
-                    g[iy] = dy / r
-                return r, g
-
         else:
             f = lambda x, e: hypot(x[ix] - pf(x, e), x[iy] - qf(x, e))  # noqa: E731
 
-            def fg(x, e):
-                dx = x[ix] - pf(x, e)
-                dy = x[iy] - qf(x, e)
-                r = hypot(dx, dy)
-                g = zero.copy()
-                if r > 0.0:
-                    g[ix] = dx / r
-                    g[iy] = dy / r
-                return r, g
+        def fg(x, e):
+            dx = x[ix] - pf(x, e)
+            dy = x[iy] - qf(x, e)
+            r = hypot(dx, dy)
+            g = zero.copy()
+            if r > 0.0:
+                g[ix] = dx / r
+                g[iy] = dy / r
+            return r, g
 
         return _Node(f, fg, frozenset((ix, iy)), px.env or py.env)
 
