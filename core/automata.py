@@ -20,8 +20,9 @@ Other conditions (Fin, Inf-disjunctions) are brought to this form with Spot on c
 Timeouts: Spot's Python binding holds the GIL for the whole of a C++ call (measured: a 1 s ``translate`` in a
 worker thread stops every other Python thread for that second), so neither a thread with a deadline nor
 ``join(timeout)`` can bound it, and a background translation stalls the control loop. A budgeted translation
-(:func:`translate_with_budget`) therefore runs in a helper **process** (started on demand, reused, killed on
-timeout) and comes back as HOA text; waiting on the pipe releases the GIL, so the loop keeps running.
+(:func:`translate_with_budget`) therefore runs in a helper **process**, ``python -m core._spot_worker`` (started
+on demand, reused, killed on timeout), and comes back as HOA text; waiting on the pipe releases the GIL, so the
+loop keeps running.
 """
 
 from __future__ import annotations
