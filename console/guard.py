@@ -13,9 +13,9 @@ that viser calls gets four extra arguments — ``origins=`` (the live :class:`Or
 point websockets documents). The connection subclass
 
 - drops every inbound viser message except the few the stock page sends to use *this* console (camera,
-  a GUI value, a transform-control drag): viser's share-tunnel request, file uploads, forms, commands
-  and any prop other than ``value`` on a GUI element (``visible``, ``disabled``, ``label`` of a shared
-  button) never reach viser's handlers;
+  a GUI value, a transform-control drag, a click on a scene node): viser's share-tunnel request, file
+  uploads, forms, commands and any prop other than ``value`` on a GUI element (``visible``, ``disabled``,
+  ``label`` of a shared button) never reach viser's handlers;
 - hands a client to viser only once it has sent its first frame (the stock page sends its camera at
   once): a socket that connects and goes quiet never gets the scene replay built for it (the one big cost
   of a client: the Stretch URDF's meshes are ~9 MB) and is closed after ``hello_s``;
@@ -65,6 +65,7 @@ INBOUND_ALLOWED = frozenset(
         "TransformControlsUpdateMessage",
         "TransformControlsDragStartMessage",
         "TransformControlsDragEndMessage",
+        "SceneNodeClickMessage",  # a ring or an entity clicked: selects its obligation row (display only)
     }
 )
 """The viser client->server messages the console uses; every other kind is dropped unread."""

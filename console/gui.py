@@ -74,7 +74,7 @@ LEGEND_HTML = (
     + _swatch(SCENE_GREEN, "barrier ring (safe set h ≥ γ(t)): on time")
     + _swatch(SCENE_AMBER, "tight (< 5 s to spare)")
     + _swatch(SCENE_RED, "at risk, late or not holding")
-    + _swatch(SCENE_HIGHLIGHT, "highlighted (Phases)")
+    + _swatch(SCENE_HIGHLIGHT, "selected (click or hover a row; click a ring or an entity in the scene)")
     + _swatch(SCENE_BLUE, "robot's trail", thin=True)
     + "</div>"
 )
@@ -150,6 +150,40 @@ def _pin_html(stop_uuid: str) -> str:
         f"function(d){{var l=d.querySelector('label');return l&&l.textContent.trim()=='{LIGHT_LABEL}';}});"
         "var b=f&&f.querySelector('input[type=checkbox]');if(!b){return;}"
         "if(auto&&!done){done=true;if(!b.checked){b.click();}}window.__retaskLight=b.checked;},300);}"
+    )
+    return css + f"<img alt='' src='data:,' style='display:none' onerror=\"{js}\">"
+
+
+PICK_LABEL = "retask-link"
+"""The hidden text box through which the page tells the console which obligation row is hovered or clicked."""
+MAX_PICK_CHARS = 200
+
+
+def _link_html(pick_uuid: str) -> str:
+    """Rows and phase nodes linked to the scene (issue 14 §1). viser's GUI runs on the server: HTML in the
+    panel sends nothing back and its elements have no hover callback. So this page script (installed like
+    the RUN-STOP key, by an image's onerror handler) writes "hover:NAME" / "click:NAME" into one hidden viser
+    text box when the pointer enters or clicks an element carrying ``data-retask-ob``; the box's on_update
+    on the server highlights that obligation's ring and entity. It also scrolls the selected row into view
+    when a click in the scene selected it (the table's ``data-select-seq`` changes)."""
+    box = f"label[for='{pick_uuid}']"
+    css = (
+        f"<style>div:has(> .mantine-Flex-root {box}){{display:none!important}}"
+        "[data-retask-ob]{cursor:pointer}[data-retask-ob]:hover{background:#f6e3f6}</style>"
+    )
+    js = (
+        "if(!window.__retaskLinks){window.__retaskLinks=1;var n=0,hov='',seq='';"
+        f"var send=function(v){{var l=document.querySelector('label[for=\\'{pick_uuid}\\']');"
+        "var i=l&&l.closest('.mantine-Flex-root').querySelector('input');if(!i){return;}"
+        "Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set.call(i,v+'#'+(++n));"
+        "i.dispatchEvent(new Event('input',{bubbles:true}));};"
+        "var ob=function(t){var e=t&&t.closest&&t.closest('[data-retask-ob]');return e?e.dataset.retaskOb:'';};"
+        "document.addEventListener('click',function(e){var o=ob(e.target);if(o){send('click:'+o);}},true);"
+        "document.addEventListener('mouseover',function(e){var o=ob(e.target);"
+        "if(o!=hov){hov=o;send('hover:'+o);}},true);"
+        "setInterval(function(){var t=document.querySelector('[data-testid=retask-obligations]');"
+        "var s=t?t.dataset.selectSeq:'';if(s&&s!=seq){seq=s;var r=t.querySelector('tr[data-selected=true]');"
+        "if(r){r.scrollIntoView({block:'nearest'});}}},300);}"
     )
     return css + f"<img alt='' src='data:,' style='display:none' onerror=\"{js}\">"
 
@@ -476,6 +510,10 @@ class ConsoleGui:
         self.b_stop.on_click(self._on_run_stop)
         self.pin_html = g.add_html(_pin_html(self.b_stop._impl.uuid))
         self.acks_html = g.add_html(_acks_html([]))
+        # top level, so it is mounted whichever folders are collapsed; hidden by _link_html's CSS
+        self.pick_box = g.add_text(PICK_LABEL, "", hint="set by the page: the obligation row hovered or clicked")
+        self.pick_box.on_update(self._on_pick_box)
+        self.link_html = g.add_html(_link_html(self.pick_box._impl.uuid))
         self.fix_button = g.add_button(
             "Apply suggested fix",
             color="orange",
@@ -519,13 +557,23 @@ class ConsoleGui:
         with g.add_folder("Phases"):
             self.phases_html = g.add_html("")
             self.highlight = g.add_dropdown(
-                "Highlight", ("none",), initial_value="none", hint="show this obligation's rings in the scene"
+                "Highlight", ("none",), initial_value="none",
+                hint="show this obligation's ring and entity in the scene (or click its row, or click it there)",
             )
         self.highlight.on_update(self._on_highlight)
         self._phase_spec: tuple[str, Any] | None = None
         self._followed: int | None = None
+        self._switched_at: float | None = None
         self._highlight_opts: tuple[str, ...] = ("none",)
         self._highlight_names: dict[str, str] = {}
+        self._label_of: dict[str, str] = {}  # proposition name -> its Highlight option
+        self.selected: str | None = None
+        """The proposition selected (a row clicked, the dropdown, or its ring or entity clicked in the scene)."""
+        self.hovered: str | None = None
+        self._select_seq = 0  # bumped by a scene click: the page scrolls the selected row into view
+        scene = getattr(self.app, "scene", None)
+        if scene is not None:
+            scene.on_pick = self._on_scene_pick
 
         self.task_folder = g.add_folder("Change the task")
         with self.task_folder:  # each browser's own draft editor is added below these (Draft)
@@ -991,18 +1039,26 @@ class ConsoleGui:
         props = [p for p in snap.get("props") or [] if isinstance(p, dict)]
         lanes = build_lanes(tree, props, float(snap.get("t") or 0.0), obligation_tag)
         self._phase_marks(lanes, float(snap.get("t") or 0.0))
-        hl = self._highlight_names.get(self.highlight.value)
+        hl = self.hovered or self.selected
         scores = {i: v for i, v in enumerate(snap.get("run_scores") or []) if isinstance(v, (int, float))}
         followed = snap.get("followed")
+        t = float(snap.get("t") or 0.0)
         if len(scores) > 1 and followed != self._followed and self._followed is not None:
-            self.app.timeline.add(float(snap.get("t") or 0.0), "phase", f"now following alternative {followed + 1}")
+            self.app.timeline.add(t, "phase", f"now following alternative {followed + 1}")
+            self._switched_at = t
+        if len(scores) < 2 or t == 0.0:
+            self._switched_at = None
         self._followed = followed
-        self.phases_html.content = lanes_html(lanes, followed, scores, hl)
+        self.phases_html.content = lanes_html(lanes, followed, scores, hl, self._switched_at)
         opts = {"none": None}
+        label_of: dict[str, str] = {}
         for lane in lanes:
             for n in lane.nodes:
                 if n.names:
                     opts.setdefault(n.text[:60], n.names[-1])
+                    for m in n.names:
+                        label_of.setdefault(m, n.text[:60])
+        self._label_of = label_of
         if tuple(opts) != self._highlight_opts:
             self._highlight_names = {k: v for k, v in opts.items() if v is not None}
             self._highlight_opts = tuple(opts)
@@ -1023,9 +1079,67 @@ class ConsoleGui:
     async def _on_highlight(self, ev: Any) -> None:
         """Only what this console shows (no state of the task): every browser may choose."""
         name = self._highlight_names.get(self.highlight.value)
+        if ev.client is not None or name != self.selected:  # not the echo of our own select()
+            self.select(name)
+
+    def _known(self, name: str) -> bool:
+        return any(str(p.get("name")) == name for p in self.app.loop.snapshot().get("props") or []
+                   if isinstance(p, dict))
+
+    async def _on_pick_box(self, ev: Any) -> None:
+        """The page's "hover:NAME#n" / "click:NAME#n" (see _link_html). Anything else, or a name that is not a
+        proposition of the running task, is ignored: the box is hidden and only the page script writes it."""
+        raw = str(self.pick_box.value)[:MAX_PICK_CHARS]
+        what, _, rest = raw.partition(":")
+        name = rest.rsplit("#", 1)[0]
+        if what not in ("hover", "click") or (name and not self._known(name)):
+            return
+        if what == "hover":
+            self.hovered = name or None
+            self._show_highlight()
+        elif name:
+            self.select(None if name == self.selected else name)  # a second click on the row deselects
+
+    def _on_scene_pick(self, entity: str | None, prop: str | None, client: Any) -> None:
+        """A click on a ring (its obligation) or on an entity (the obligations whose rings are drawn around it,
+        the next one on each click) selects the obligation: its row and phase node are marked, the
+        dropdown shows it, the page scrolls its row into view and the browser that clicked is told."""
+        scene = self.app.scene
+        names = [prop] if prop else scene.props_at(entity) if entity else []
+        if not names:
+            if client is not None:
+                client.add_notification(f"{entity}", "No active obligation has a ring around it.",
+                                        auto_close_seconds=4.0, color="gray")
+            return
+        nxt = names[(names.index(self.selected) + 1) % len(names)] if self.selected in names else names[0]
+        self._select_seq += 1
+        self.select(nxt)
+        if client is not None:
+            text = self.app.loop.prop_text.get(nxt, nxt)
+            where = f" (around {entity}; click again for the next of {len(names)})" if len(names) > 1 else ""
+            client.add_notification("Selected obligation", f"{text}{where}", auto_close_seconds=4.0,
+                                    color="grape")
+
+    def select(self, name: str | None) -> None:
+        """Select an obligation (None: none) everywhere it is shown: scene, dropdown, rows and phase nodes."""
+        self.selected = name
+        label = self._label_of.get(name, "none") if name else "none"
+        if label in self._highlight_opts and self.highlight.value != label:
+            self.highlight.value = label
+        self._show_highlight()
+
+    def _show_highlight(self) -> None:
         scene = getattr(self.app, "scene", None)
         if scene is not None:
-            scene.highlight = name
+            scene.highlight = self.hovered or self.selected
+        if self._lock.acquire(blocking=False):  # the next periodic update redraws them otherwise
+            try:
+                snap = self.app.loop.snapshot()
+                if snap:
+                    self._update_phases(snap)
+                    self._obligations_table(snap, [p for p in snap.get("active") or [] if isinstance(p, dict)])
+            finally:
+                self._lock.release()
 
     def _update_entities(self, snap: dict) -> None:
         """x/y fields per movable entity (beside the scene's drag handles); they follow the world unless a
@@ -1109,6 +1223,10 @@ class ConsoleGui:
         self._warn_key = key
 
     def _update_props(self, snap: dict, active: list) -> None:
+        self._obligations_table(snap, active)
+        self._update_plot()
+
+    def _obligations_table(self, snap: dict, active: list) -> None:
         t = snap.get("t") or 0.0
         if not active:
             self.props_md.content = _p("No active obligations.")
@@ -1133,17 +1251,22 @@ class ConsoleGui:
                     dl_s = f"t = {_num(dl)} s<br><span style='color:#777'>in {_num(dl - t)} s</span>"
                 else:
                     dl_s = "–" if met is not None or not isinstance(dl, (int, float)) else f"t = {_num(dl)} s"
+                name = str(p.get("name"))
+                sel = name == (self.hovered or self.selected)
+                mark = " style='background:#f6e3f6;outline:2px solid #c828c8'" if sel else ""
                 rows.append(
-                    f"<tr><td>{tag}</td><td><code>{html.escape(str(p.get('text')))}</code> "
+                    f"<tr data-retask-ob='{html.escape(name)}' data-selected='{str(sel).lower()}'{mark}>"
+                    f"<td>{tag}</td><td><code>{html.escape(str(p.get('text')))}</code> "
                     f"<span style='color:#777'>({html.escape(str(kind))})</span></td><td>{dl_s}</td>"
                     f"<td>{spare}</td><td>{_num(rob, '{:.2f}')}</td></tr>"
                 )
             self.props_md.content = (
-                "<table data-testid='retask-obligations' style='font-size:0.8em;border-collapse:collapse;"
+                f"<table data-testid='retask-obligations' data-select-seq='{self._select_seq}' "
+                "title='hover or click a row: its ring and entity in the scene' "
+                "style='font-size:0.8em;border-collapse:collapse;"
                 "width:100%'><tr style='text-align:left'><th></th><th>obligation</th><th>deadline</th>"
                 "<th>time</th><th>h(x)</th></tr>" + "".join(rows) + "</table>"
             )
-        self._update_plot()
 
     def _update_plot(self) -> None:
         """Time slack of the (up to 4) most recent obligations that had one; gaps where it is not a time."""

@@ -112,13 +112,17 @@ def build_lanes(spec: Any, props: list[dict], t: float, tag: Any) -> list[Lane]:
 
 
 def lanes_html(lanes: list[Lane], followed: int | None = None, robustness: dict | None = None,
-               highlight: str | None = None) -> str:
-    """The phase view as HTML: one row per lane, its obligations as small boxes in spec order."""
+               highlight: str | None = None, switched_at: float | None = None) -> str:
+    """The phase view as HTML: one row per lane, its obligations as small boxes in spec order; a disjunction's
+    followed alternative says since when (``switched_at``: the last switch, None: followed from the start)."""
     rows = []
     last_alt = None
     for i, lane in enumerate(lanes):
         if lane.alt is not None and lane.alt != last_alt:
-            mark = "followed" if lane.alt == followed else "not followed"
+            mark = "not followed"
+            if lane.alt == followed:
+                mark = "followed" + (f" since t = {switched_at:.2f} s (switched)" if switched_at is not None
+                                     else " (no switch so far)")
             rob = (robustness or {}).get(lane.alt)
             rob_s = f", robustness {rob:.2f}" if isinstance(rob, (int, float)) else ""
             rows.append(
@@ -134,8 +138,9 @@ def lanes_html(lanes: list[Lane], followed: int | None = None, robustness: dict 
             dl = f" · due t = {n.deadline:.1f} s" if n.deadline is not None and n.state != "met" else ""
             hl = highlight is not None and highlight in n.names
             border = "3px solid #c828c8" if hl else f"1px solid {colour}"
+            ob = f"data-retask-ob='{html.escape(n.names[-1])}' " if n.names else ""  # linked to its ring
             boxes.append(
-                f"<span data-testid='retask-phase-node' data-state='{html.escape(n.state)}' "
+                f"<span data-testid='retask-phase-node' {ob}data-state='{html.escape(n.state)}' "
                 f"data-names='{html.escape(' '.join(n.names))}' style='display:inline-block;margin:2px;"
                 f"padding:1px 4px;border:{border};border-radius:4px;font-size:0.95em'>"
                 f"<span style='color:{colour};font-weight:bold'>{html.escape(n.state)}</span> "

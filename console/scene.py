@@ -32,13 +32,21 @@ from console.loop import time_slack
 
 log = logging.getLogger("retask.console.scene")
 
-GREEN = (40, 170, 70)
-AMBER = (235, 160, 20)
-RED = (215, 40, 40)
-GREY = (120, 120, 120)
+FLOOR = (235, 235, 230)
+"""The floor's colour: every ring colour keeps a contrast of at least RING_CONTRAST_MIN against it."""
+RING_CONTRAST_MIN = 3.0
+"""WCAG 2's minimum for graphics (1.4.11). Why: the old green (2.5:1) and amber (1.8:1) rings nearly
+vanished on the light floor, so a ring that turned from red to amber or green after a fix looked gone."""
+GREEN = (20, 130, 50)
+AMBER = (180, 100, 0)
+RED = (200, 30, 30)
+GREY = (110, 110, 110)
 BLUE = (40, 110, 220)
 HIGHLIGHT = (200, 40, 200)
-"""The ring of the obligation chosen in the phase view."""
+"""The ring (and entity) of the obligation selected in the panel, or clicked in the scene."""
+RING_HIT = (0.85, 1.15)
+"""Inner and outer radius (a share of the ring's) of the clickable band under each barrier ring: viser's
+line segments take no clicks, a mesh does."""
 SLACK_TIGHT_S = 5.0
 """Slack (seconds) below which a goal is drawn amber."""
 
@@ -56,6 +64,18 @@ HANDLE_MIN_SCALE = 0.6
 STRETCH_URDF = "SE3/stretch_description_SE3_eoa_wrist_dw3_tool_sg3.urdf"
 
 
+def contrast_ratio(a: tuple[int, int, int], b: tuple[int, int, int]) -> float:
+    """WCAG 2 contrast ratio of two sRGB colours (1 = the same, 21 = black on white)."""
+
+    def lum(c: tuple[int, int, int]) -> float:
+        ch = [v / 255 for v in c]
+        lin = [v / 12.92 if v <= 0.04045 else ((v + 0.055) / 1.055) ** 2.4 for v in ch]
+        return 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+
+    hi, lo = sorted((lum(a), lum(b)), reverse=True)
+    return (hi + 0.05) / (lo + 0.05)
+
+
 def slack_colour(slack: float | None, robustness: float | None) -> tuple[int, int, int]:
     """Green / amber / red for an obligation: by time slack when known, else by the sign of h."""
     if slack is not None and math.isfinite(slack):
@@ -67,6 +87,13 @@ def slack_colour(slack: float | None, robustness: float | None) -> tuple[int, in
     if robustness is not None and math.isfinite(robustness):
         return GREEN if robustness >= 0 else RED
     return GREY
+
+
+def _paint(lines: Any, colour: tuple[int, int, int]) -> None:
+    """Recolour line segments with one (3,) uint8 colour, never per vertex. Why: viser's page draws
+    per-vertex uint8 colours unnormalised, i.e. white, so a ring recoloured per vertex (red -> amber after a
+    fix) vanished on the light floor while the panel said amber."""
+    lines.colors = np.array(colour, np.uint8)
 
 
 def drag_readout(name: str, x: float, y: float) -> str:
@@ -82,6 +109,17 @@ def _unit_circle(n: int = CIRCLE_SEGMENTS) -> np.ndarray:
     a = np.linspace(0, 2 * math.pi, n + 1)
     pts = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)
     return np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+
+
+def _annulus(inner: float, outer: float, n: int = CIRCLE_SEGMENTS) -> tuple[np.ndarray, np.ndarray]:
+    """A flat ring mesh (unit scale) in the floor plane, both faces."""
+    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    c, s = np.cos(a), np.sin(a)
+    verts = np.concatenate([np.stack([inner * c, inner * s, 0 * a], 1), np.stack([outer * c, outer * s, 0 * a], 1)])
+    i = np.arange(n)
+    j = (i + 1) % n
+    faces = np.concatenate([np.stack([i, n + i, n + j], 1), np.stack([i, n + j, j], 1)])
+    return verts.astype(np.float32), faces.astype(np.uint32)
 
 
 def _cone_mesh(radius: float, height: float, n: int = 24) -> tuple[np.ndarray, np.ndarray]:
@@ -415,11 +453,16 @@ class SceneView:
         self.gauge = server.scene.add_label("/robot_gauges", "", position=(0, 0, 1.7), font_screen_scale=0.8)
         self.trail_pts: deque[tuple[float, float]] = deque(maxlen=1500)
         self.trail = server.scene.add_line_segments(
-            "/trail", np.zeros((1, 2, 3), np.float32), (60, 110, 230), thickness=2.0, thickness_units="screen"
+            "/trail", np.zeros((1, 2, 3), np.float32), BLUE, thickness=2.0, thickness_units="screen"
         )
         self._unit = _unit_circle()
         self.props: dict[str, dict] = {}
-        self.highlight: str | None = None  # a proposition's name chosen in the phase view: its rings in blue
+        self.highlight: str | None = None  # a proposition's name selected in the panel: rings and entity magenta
+        self.on_pick: Callable[[str | None, str | None, Any], None] | None = None
+        """(entity, proposition, client) of a click on an entity or a ring in the scene (ConsoleGui sets it)."""
+        self._entity_props: dict[str, list[str]] = {}
+        self._marked: str | None = None  # the entity drawn HIGHLIGHT now
+        self._band = _annulus(*RING_HIT)
         self._geom_key: Any = None
         self._geom: dict[str, tuple[list, list]] = {}
         self._poses: deque = deque(maxlen=4)  # (wall, t, state) for interpolation
@@ -527,9 +570,9 @@ class SceneView:
             depth_test=False,
             position=(float(e["x"]), float(e["y"]), 0.0),
         )
-        body = None
+        body = disc = None
         if kind in ("object", "cone"):  # a floor disc, so that small things are visible from afar
-            s.add_cylinder(
+            disc = s.add_cylinder(
                 f"{base}/disc",
                 radius=max(0.15, 1.5 * r),
                 height=0.006,
@@ -568,10 +611,14 @@ class SceneView:
             position=(0, 0, max(z, height, 0.3) + 0.2 + LABEL_STACK_M * near),
             font_screen_scale=0.8,
         )
+        mark = disc if disc is not None else body  # what turns HIGHLIGHT when its obligation is selected
         self.entities[name] = {
             "kind": kind,
             "ctrl": ctrl,
             "body": body,
+            "mark": mark,
+            "mark_colour": colour,
+            "mark_opacity": getattr(mark, "opacity", None),
             "label": label,
             "drag_until": 0.0,
             "xy": (float(e["x"]), float(e["y"])),
@@ -584,6 +631,24 @@ class SceneView:
         @ctrl.on_update
         async def _(event: Any, name: str = name) -> None:
             self._gate_drag(name, event)
+
+        for h in (disc, body):
+            if h is not None:
+                h.on_click(self._clicked(entity=name))
+
+    def _clicked(self, entity: str | None = None, prop: str | None = None) -> Callable[[Any], Any]:
+        """A scene node's click callback: tells ``on_pick`` which entity or obligation was clicked (on viser's
+        loop, in click order)."""
+
+        async def cb(event: Any) -> None:
+            if self.on_pick is not None:
+                self.on_pick(entity, prop, getattr(event, "client", None))
+
+        return cb
+
+    def props_at(self, entity: str) -> list[str]:
+        """Active propositions whose rings are drawn around ``entity`` (spec order), for a click on it."""
+        return list(self._entity_props.get(entity, ()))
 
     def _gate_drag(self, name: str, event: Any) -> None:
         """On viser's loop, after viser applied a client's drag to the shared handle and before it is
@@ -769,7 +834,7 @@ class SceneView:
         seg[:, 1, :2] = arr[1:]
         seg[:, :, 2] = 0.01
         self.trail.points = seg
-        self.trail.colors = np.broadcast_to(np.array(BLUE, np.uint8), seg.shape).copy()
+        _paint(self.trail, BLUE)
         self.trail.visible = True
 
     def _centre(self, c: tuple, ents: dict) -> tuple[float, float] | None:
@@ -790,6 +855,64 @@ class SceneView:
         h._rt_colour = colour
         return h
 
+    def _ring(self, key: str, name: str, colour: tuple) -> dict:
+        """The two circles of a planar predicate (zero level set, barrier) and the clickable band under the
+        barrier ring (a click on it selects the obligation in the panel)."""
+        band = self.server.scene.add_mesh_simple(
+            f"/levelsets/{key}/hit", *self._band, color=colour, opacity=0.18, side="double",
+            cast_shadow=False, receive_shadow=False,
+        )
+        band.on_click(self._clicked(prop=name))
+        return {"zero": self._circle(f"{key}/zero", GREY, 1.5), "safe": self._circle(f"{key}/safe", colour, 3.5),
+                "hit": band}
+
+    def _draw_rings(self, name: str, circles: list, colour: tuple, ents: dict, t: float, seen: set,
+                    at: dict[str, list[str]]) -> None:
+        thick = 6.0 if colour == HIGHLIGHT else 3.5  # the selected obligation's ring stands out by width too
+        for i, c in enumerate(circles):
+            centre = self._centre(c["center"], ents)
+            if centre is None:
+                continue
+            key = f"{name}_{i}"
+            seen.add(key)
+            v = self.props.get(key)
+            if v is None:
+                v = self.props[key] = self._ring(key, name, colour)
+            r = c["r"]
+            gamma = self._gamma(name, t, c["pred"])
+            r_safe = r
+            if gamma is not None and math.isfinite(gamma):
+                r_safe = r - gamma if c["inside"] else r + gamma
+            r_safe = max(0.01, min(r_safe, 100.0))
+            cx, cy = centre
+            v["zero"].position = (cx, cy, 0.015)
+            v["zero"].scale = (max(r, 0.01), max(r, 0.01), 1.0)
+            v["safe"].position = v["hit"].position = (cx, cy, 0.02)
+            v["safe"].scale = v["hit"].scale = (r_safe, r_safe, 1.0)
+            v["safe"].thickness = thick
+            if v["safe"]._rt_colour != colour:
+                _paint(v["safe"], colour)
+                v["hit"].color = colour
+                v["safe"]._rt_colour = colour
+            for h in v.values():
+                h.visible = True
+            if c["center"][0] == "entity" and name not in at.setdefault(c["center"][1], []):
+                at[c["center"][1]].append(name)
+
+    def _mark_entity(self) -> None:
+        """The entity around which the selected obligation's ring is drawn turns HIGHLIGHT (one at a time)."""
+        want = next((e for e, names in self._entity_props.items() if self.highlight in names), None)
+        if want == self._marked:
+            return
+        for name, on in ((self._marked, False), (want, True)):
+            v = self.entities.get(name) if name is not None else None
+            if v is None or v["mark"] is None:
+                continue
+            v["mark"].color = HIGHLIGHT if on else v["mark_colour"]
+            if v["mark_opacity"] is not None:
+                v["mark"].opacity = 0.9 if on else v["mark_opacity"]
+        self._marked = want
+
     def _update_props(self, snap: dict, st: dict | None, slow: bool) -> None:
         from core.printer import format_formula
 
@@ -798,6 +921,7 @@ class SceneView:
         t = float(snap.get("t") or 0.0)
         seen: set[str] = set()
         gauge_lines: list[str] = []
+        at: dict[str, list[str]] = {}  # entity -> propositions with a ring around it
         for p in snap.get("active") or snap.get("active_props") or []:
             if not isinstance(p, dict):
                 continue
@@ -805,35 +929,9 @@ class SceneView:
             circles, gauges = geom.get(name, ([], []))
             slack, rob = time_slack(p), p.get("robustness")
             colour = HIGHLIGHT if name == self.highlight else slack_colour(slack, rob)
-            for i, c in enumerate(circles):
-                centre = self._centre(c["center"], ents)
-                if centre is None:
-                    continue
-                key = f"{name}_{i}"
-                seen.add(key)
-                v = self.props.get(key)
-                if v is None:
-                    v = self.props[key] = {
-                        "zero": self._circle(f"{key}/zero", GREY, 1.5),
-                        "safe": self._circle(f"{key}/safe", colour, 3.5),
-                    }
-                r = c["r"]
-                gamma = self._gamma(name, t, c["pred"])
-                r_safe = r
-                if gamma is not None and math.isfinite(gamma):
-                    r_safe = r - gamma if c["inside"] else r + gamma
-                r_safe = max(0.01, min(r_safe, 100.0))
-                cx, cy = centre
-                v["zero"].position = (cx, cy, 0.015)
-                v["zero"].scale = (max(r, 0.01), max(r, 0.01), 1.0)
-                v["safe"].position = (cx, cy, 0.02)
-                v["safe"].scale = (r_safe, r_safe, 1.0)
-                if v["safe"]._rt_colour != colour:
-                    v["safe"].colors = np.broadcast_to(np.array(colour, np.uint8), self._unit.shape).copy()
-                    v["safe"]._rt_colour = colour
-                for h in (v["zero"], v["safe"]):
-                    h.visible = True
-            if gauges and st is not None and slow and p.get("met_at") is None:  # only what is still to do
+            self._draw_rings(name, circles, colour, ents, t, seen, at)
+            # the label beside the robot: only what is still to do (not met, not already violated)
+            if gauges and st is not None and slow and p.get("met_at") is None and not p.get("violated"):
                 for g in gauges:
                     vals = ", ".join(f"{k} = {float(st.get(k, float('nan'))):.2f}" for k in g["vars"])
                     sl = f"{slack:.1f} s to spare" if slack is not None else ""
@@ -842,8 +940,10 @@ class SceneView:
                     gauge_lines.append(f"{format_formula(g['pred'])}   {extra}")
         for key, v in self.props.items():
             if key not in seen:
-                for h in (v["zero"], v["safe"]):
+                for h in v.values():
                     h.visible = False
+        self._entity_props = at  # one assignment: a click on viser's loop reads a whole map
+        self._mark_entity()
         if slow and st is not None:
             head = (
                 f"d {float(st.get('d', 0)):.2f} m | z {float(st.get('z', 0)):.2f} m | "

@@ -1,0 +1,252 @@
+"""Rows and scene linked both ways, the phase view, and what the panel says (issue 14 §1, §5), in a real
+headless browser on the real Session.
+
+One console (no token, paused) and one page for the module, as in test_browser_controls.py; the API steps the
+robot. Every wait is on a condition with a generous deadline.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import shutil
+
+import numpy as np
+import pytest
+from conftest import ARTIFACTS, LAB, ApiClient
+from test_browser import CHROMIUM_ARGS, RAF_THROTTLE, wait_ready, wait_until
+
+from console.scene import AMBER, GREEN, HIGHLIGHT, RED, RING_CONTRAST_MIN, contrast_ratio
+
+pytestmark = pytest.mark.browser
+
+WAIT = 60.0
+CONE = "G[0,100](dist(cone1) > 0.3)"
+
+
+@pytest.fixture(scope="module")
+def console(make_console_module):
+    if shutil.which("chromium") is None:
+        pytest.skip("chromium is not installed (make browser)")
+    return make_console_module(LAB, paused=True, urdf=False)
+
+
+@pytest.fixture(scope="module")
+def api(console):
+    c = ApiClient(console.api_url)
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def page(console):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
+        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+        ctx.set_default_timeout(60_000)
+        pg = ctx.new_page()
+        pg.console_lines = []
+        pg.on("console", lambda m: pg.console_lines.append((m.type, m.text)))
+        pg.add_init_script(RAF_THROTTLE)
+        pg.goto(console.url)
+        try:
+            wait_ready(pg)
+        except Exception:
+            ARTIFACTS.mkdir(parents=True, exist_ok=True)
+            pg.screenshot(path=str(ARTIFACTS / "links-setup.png"), full_page=True)
+            raise
+        yield pg
+        browser.close()
+
+
+@pytest.fixture(autouse=True)
+def _screenshot_on_failure(request):
+    yield
+    rep = getattr(request.node, "rep_call", None)
+    if rep is not None and rep.failed and "page" in request.fixturenames:
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        try:
+            request.getfixturevalue("page").screenshot(path=str(ARTIFACTS / f"{request.node.name}.png"))
+        except Exception:
+            pass
+
+
+def _prop(api, text: str) -> dict:
+    return next(p for p in api.ok("state")["props"] if p["text"] == text)
+
+
+def _two_rings(console, api) -> tuple[str, str]:
+    """pick sent and a keep-out around cone1 added: two active obligations, each with a ring."""
+    api.ok("reset")
+    api.ok("modify", spec=f"& {CONE}")
+    api.ok("event", name="pick")
+    api.ok("step", n=3)
+    reach, cone = _prop(api, "F[0,30](d_obj < 1)")["name"], _prop(api, CONE)["name"]
+    wait_until(lambda: {f"{reach}_0", f"{cone}_0"} <= set(console.scene.props), WAIT, "both rings drawn")
+    return reach, cone
+
+
+def _row(page, name: str):
+    return page.locator(f"[data-testid=retask-obligations] tr[data-retask-ob='{name}']")
+
+
+def _marked(console, entity: str) -> bool:
+    return tuple(console.scene.entities[entity]["mark"].color) == HIGHLIGHT
+
+
+def _ring_colour(console, name: str) -> tuple | None:
+    v = console.scene.props.get(f"{name}_0")
+    return None if v is None else v["safe"]._rt_colour
+
+
+def test_a_row_hovered_or_clicked_highlights_its_ring_and_entity(page, console, api):
+    reach, cone = _two_rings(console, api)
+    _row(page, reach).wait_for(timeout=WAIT * 1000)
+    _row(page, reach).click()
+    wait_until(lambda: console.scene.highlight == reach, WAIT, "the clicked row's obligation highlighted")
+    wait_until(lambda: _ring_colour(console, reach) == HIGHLIGHT and _marked(console, "obj1"), WAIT,
+               "its ring and obj1 magenta")
+    assert _ring_colour(console, cone) != HIGHLIGHT and not _marked(console, "cone1")
+    wait_until(lambda: _row(page, reach).get_attribute("data-selected") == "true", WAIT, "the row marked")
+    dropdown = page.locator("div.mantine-Flex-root:has(label:text-is('Highlight')) input").first
+    wait_until(lambda: dropdown.input_value() == "F[0,30](d_obj < 1)", WAIT, "the dropdown showing it")
+    # hover another row: its ring and entity while the pointer is there, the selection again after
+    _row(page, cone).hover()
+    wait_until(lambda: console.scene.highlight == cone, WAIT, "the hovered row's obligation highlighted")
+    wait_until(lambda: _ring_colour(console, cone) == HIGHLIGHT and _marked(console, "cone1"), WAIT,
+               "cone1's ring and cone1 magenta")
+    assert not _marked(console, "obj1")
+    page.mouse.move(700, 450)  # over the scene: no row under the pointer
+    wait_until(lambda: console.scene.highlight == reach and _marked(console, "obj1"), WAIT, "back to the selection")
+    # the phase view's node is linked too; a second click on the selected row deselects
+    node = page.locator(f"[data-testid=retask-phase-node][data-retask-ob='{reach}']")
+    wait_until(lambda: "3px solid" in (node.get_attribute("style") or ""), WAIT, "the phase node outlined")
+    _row(page, reach).click()
+    wait_until(lambda: console.gui.selected is None, WAIT, "deselected (still hovered)")
+    page.mouse.move(700, 450)  # over the scene: no row under the pointer
+    wait_until(lambda: console.scene.highlight is None and not _marked(console, "obj1"), WAIT, "nothing highlighted")
+    assert _ring_colour(console, reach) != HIGHLIGHT
+
+
+def _screen(page, console, xyz) -> tuple[float, float]:
+    """Where a world point is drawn in the page (the client's camera: OpenCV convention, vertical fov)."""
+    from viser import transforms as tf
+
+    cam = next(iter(console.server.get_clients().values())).camera
+    box = page.locator("canvas").first.bounding_box()
+    p = tf.SO3(np.asarray(cam.wxyz)).inverse() @ (np.asarray(xyz, float) - np.asarray(cam.position))
+    f = (box["height"] / 2) / math.tan(cam.fov / 2)
+    return box["x"] + box["width"] / 2 + f * p[0] / p[2], box["y"] + box["height"] / 2 + f * p[1] / p[2]
+
+
+def _ring_points(page, console, api, name: str, scale: float = 1.0) -> list[tuple[float, float, float]]:
+    """Points of the obligation's ring (at ``scale`` times its radius) on the canvas, each with its distance
+    from the robot (m), farthest first."""
+    v = console.scene.props[f"{name}_0"]["safe"]
+    (cx, cy, _), r = v.position, float(v.scale[0]) * scale
+    st = api.ok("state")["state"]
+    box = page.locator("canvas").first.bounding_box()
+    out = []
+    for a in np.linspace(0, 2 * math.pi, 24, endpoint=False):
+        wx, wy = cx + r * math.cos(a), cy + r * math.sin(a)
+        sx, sy = _screen(page, console, (wx, wy, 0.02))
+        if box["x"] + 20 < sx < box["x"] + box["width"] - 20 and box["y"] + 60 < sy < box["y"] + box["height"] - 140:
+            out.append((math.hypot(wx - st["x"], wy - st["y"]), sx, sy))
+    return sorted(out, reverse=True)
+
+
+def _ring_point(page, console, api, name: str) -> tuple[float, float]:
+    """A point of the obligation's clickable band, on the screen, away from the robot and the panel."""
+    pts = _ring_points(page, console, api, name)
+    assert pts and pts[0][0] > 0.5, "no point of the ring on screen away from the robot"
+    return pts[0][1], pts[0][2]
+
+
+def test_clicking_a_ring_or_an_entity_in_the_scene_selects_its_row(page, console, api):
+    reach, cone = _two_rings(console, api)
+    _row(page, reach).wait_for(timeout=WAIT * 1000)
+    page.get_by_text("History").last.scroll_into_view_if_needed()  # the rows out of view first
+    sx, sy = _ring_point(page, console, api, reach)
+    page.mouse.click(sx, sy)
+    wait_until(lambda: console.gui.selected == reach, WAIT, "the clicked ring's obligation selected")
+    wait_until(lambda: _row(page, reach).get_attribute("data-selected") == "true", WAIT, "its row marked")
+    wait_until(lambda: _row(page, reach).is_visible() and _in_view(page, _row(page, reach)), WAIT,
+               "its row scrolled into view")
+    page.get_by_text("Selected obligation").first.wait_for(timeout=WAIT * 1000)
+    assert _marked(console, "obj1")
+    # the entity itself: cone1's body selects the keep-out whose ring is around it
+    c = api.ok("state")["entities"]["cone1"]
+    sx, sy = _screen(page, console, (c["x"], c["y"], 0.2))
+    page.mouse.click(sx, sy)
+    wait_until(lambda: console.gui.selected == cone, WAIT, "cone1 clicked: its keep-out selected")
+    wait_until(lambda: _row(page, cone).get_attribute("data-selected") == "true", WAIT, "the keep-out row marked")
+    assert _marked(console, "cone1") and not _marked(console, "obj1")
+    console.gui.select(None)
+
+
+def _in_view(page, loc) -> bool:
+    b = loc.bounding_box()
+    return b is not None and 0 <= b["y"] and b["y"] + b["height"] <= page.viewport_size["height"]
+
+
+def _pixels(page) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"), dtype=float)
+
+
+def _patch(img: np.ndarray, x: float, y: float, half: int) -> np.ndarray:
+    xi, yi = int(round(x)), int(round(y))
+    return img[yi - half: yi + half + 1, xi - half: xi + half + 1].reshape(-1, 3)
+
+
+def _ring_contrast(page, console, api, name: str, colour: tuple) -> tuple[float, float] | None:
+    """(contrast of the drawn ring against the floor just outside it, distance of the drawn ring's colour from
+    ``colour``) measured on a screenshot: at each ring point the pixel nearest ``colour`` in a 7x7 patch, the
+    floor as the median of a patch at 1.35 times the radius (outside the clickable band). None: not visible."""
+    img = _pixels(page)
+    ring = _ring_points(page, console, api, name)
+    floor = _ring_points(page, console, api, name, scale=1.35)
+    if len(ring) < 4 or len(floor) < 4:
+        return None
+    want = np.asarray(colour, float)
+    drawn = []
+    for _, x, y in ring[:8]:
+        px = _patch(img, x, y, 3)
+        drawn.append(px[np.argmin(np.linalg.norm(px - want, axis=1))])
+    ring_rgb = np.median(np.asarray(drawn), axis=0)
+    floor_rgb = np.median(np.concatenate([_patch(img, x, y, 4) for _, x, y in floor[:8]]), axis=0)
+    as_int = tuple(int(round(v)) for v in ring_rgb)
+    return contrast_ratio(as_int, tuple(int(round(v)) for v in floor_rgb)), float(np.linalg.norm(ring_rgb - want))
+
+
+def test_the_ring_after_a_fix_stands_out_from_the_floor(page, console, api):
+    """A deadline at risk (red ring), the suggested fix applied in the page: the ring turns amber or green and,
+    as drawn in the browser, keeps at least RING_CONTRAST_MIN (WCAG's 3:1 for graphics) against the floor."""
+    api.ok("reset")
+    far = api.ok("state")["entities"]["dep1"]
+    api.ok("move", entity="obj1", x=far["x"] - 1.0, y=far["y"] + 3.0)
+    api.ok("event", name="pick")
+    api.ok("step", n=5)
+    name = _prop(api, "F[0,30](d_obj < 1)")["name"]
+    wait_until(lambda: _ring_colour(console, name) == RED, WAIT, "the ring red: the deadline at risk")
+    page.get_by_role("button", name="Apply suggested fix").click()
+    wait_until(lambda: "F[0,30](d_obj < 1)" not in api.ok("state")["spec"], WAIT, "the fix applied")
+    api.ok("step", n=5)
+    wait_until(lambda: _ring_colour(console, name) in (GREEN, AMBER), WAIT, "the ring amber or green after the fix")
+    colour = _ring_colour(console, name)
+    found: dict = {}
+
+    def drawn() -> bool:
+        m = _ring_contrast(page, console, api, name, colour)
+        found["m"] = m
+        return m is not None and m[1] < 40  # the page has drawn the new colour
+    try:
+        wait_until(drawn, WAIT, f"the ring drawn in {colour}")
+    except AssertionError as e:
+        raise AssertionError(f"{e}; last measured (contrast, colour distance): {found.get('m')}") from None
+    ratio, _ = found["m"]
+    assert ratio >= RING_CONTRAST_MIN, (colour, found)
+    api.ok("reset")
