@@ -968,8 +968,9 @@ class ConsoleGui:
             html_ = _banner("yellow", f"Note: {top.get('text')}", "nothing is failing now")
             fix = top.get("suggestion")
         elif mode == "paused":
+            done = "Task complete — p" if active and not _pending(active) else "P"  # the news first
             html_ = _banner(
-                "grey", f"Paused at t = {_num(snap.get('t'), t_format(con.get('dt')))} s", "Press Resume to run."
+                "grey", f"{done}aused at t = {_num(snap.get('t'), t_format(con.get('dt')))} s", "Press Resume to run."
             )
         elif active and not _pending(active):
             held = [p for p in active if p.get("kind") not in ("F", "U-reach")]

@@ -250,3 +250,73 @@ def test_the_ring_after_a_fix_stands_out_from_the_floor(page, console, api):
     ratio, _ = found["m"]
     assert ratio >= RING_CONTRAST_MIN, (colour, found)
     api.ok("reset")
+
+
+def _alts(page) -> list[dict]:
+    return page.locator("[data-testid=retask-alt]").evaluate_all(
+        "els => els.map(e => ({followed: e.dataset.followed, text: e.innerText}))"
+    )
+
+
+def test_the_phase_view_shows_the_alternative_followed_its_robustness_and_when_it_switched(page, console, api):
+    import re
+
+    api.ok("reset")
+    api.ok("modify", spec="| G(pick -> F[0,60](d_obj2 < 1))")
+    api.ok("event", name="pick")
+    api.ok("step", n=3)
+    st = api.ok("state")
+    first = st["followed"]
+    wait_until(lambda: len(_alts(page)) == 2 and sum(a["followed"] == "true" for a in _alts(page)) == 1, WAIT,
+               "two alternatives, one followed, in the page")
+    shown = next(a for a in _alts(page) if a["followed"] == "true")
+    m = re.match(rf"alternative {first + 1}: followed (\(no switch so far\)|since t = (\d+\.\d\d) s \(switched\))"
+                 r", robustness -?\d+\.\d\d$", shown["text"])
+    assert m, shown
+    t_before = float(m.group(2) or 0.0)  # pick may already have made the new alternative the better one
+    # make the other alternative the better one: its object next to the robot, the followed one's far away
+    robot = st["state"]
+    near, far = ("obj1", "obj2") if first == 1 else ("obj2", "obj1")
+    api.ok("move", entity=near, x=robot["x"] - 1.0, y=robot["y"] - 1.0)
+    api.ok("move", entity=far, x=1.0, y=1.0)
+    for _ in range(60):
+        api.ok("step", n=5)
+        st = api.ok("state")
+        if st["followed"] != first:
+            break
+    assert st["followed"] != first, st["run_scores"]
+
+    def switched() -> bool:
+        now = next((a for a in _alts(page) if a["followed"] == "true"), None)
+        return now is not None and now["text"].startswith(f"alternative {st['followed'] + 1}: followed since t = ")
+    wait_until(switched, WAIT, "the page showing the switch and when")
+    now = next(a for a in _alts(page) if a["followed"] == "true")
+    t_sw = float(re.search(r"since t = (\d+\.\d\d) s \(switched\)", now["text"]).group(1))
+    assert t_before < t_sw <= st["t"] + 1e-9, (shown, now, st["t"])
+    timeline = page.locator("[data-testid=retask-timeline]").inner_text()
+    assert f"now following alternative {st['followed'] + 1}" in timeline
+    api.ok("reset")
+
+
+def test_late_only_once_the_deadline_passed_and_task_complete_when_nothing_is_pending(page, console, api):
+    api.ok("reset")
+    api.ok("move", entity="obj1", x=1.0, y=1.0)  # across the arena: 30 s is not enough
+    api.ok("event", name="pick")
+    api.ok("step", n=5)
+    row = page.locator("[data-testid=retask-obligations] tr[data-retask-ob]").first
+    wait_until(lambda: row.inner_text().startswith("AT RISK"), WAIT, "AT RISK before the deadline")
+    api.ok("step", n=600)  # t = 30.3 s: the deadline (t = 30 s) has passed
+    wait_until(lambda: row.inner_text().startswith("LATE"), WAIT, "LATE after the deadline")
+    # the whole task on the lab as built: every reach obligation met -> "Task complete", no LATE anywhere
+    api.ok("reset")
+    api.ok("event", name="pick")
+    for _ in range(300):
+        api.ok("step", n=20)
+        st = api.ok("state")
+        if st["active"] and all(p["met_at"] is not None for p in st["active"] if p["kind"] in ("F", "U-reach")):
+            break
+    banner = page.locator("[data-testid=retask-banner]").first
+    wait_until(lambda: banner.inner_text().startswith("Task complete"), WAIT, "the banner saying Task complete")
+    states = page.locator("[data-testid=retask-phase-node]").evaluate_all("els => els.map(e => e.dataset.state)")
+    assert "LATE" not in states and "AT RISK" not in states and "met" in states, states
+    api.ok("reset")
