@@ -448,10 +448,12 @@ _LIT = re.compile(r"(!?)\b(e_[A-Za-z0-9_]+|[po]\d+)\b")
 
 def _readable_word(ex, word: str, props: dict, observations: dict, focus: set[str] | None = None,
                    tag: set[str] | None = None) -> str:
-    """Spot's ``prefix; cycle{...}`` word over abstract APs, in the operator's terms; with ``focus``, only the
-    literals over those APs (the added part's), the rest being whatever the running spec does."""
+    """Spot's ``prefix; cycle{...}`` word over abstract APs, in the operator's terms: "first …; then …; from
+    then on, at every step: …" (with a cycle of several letters: "repeating: …"). Inside the repeating part
+    a reach obligation not met is *never* met. With ``focus``, only the literals over those APs (the added
+    part's), the rest being whatever the running spec does."""
 
-    def lit(m: re.Match) -> str:
+    def lit(m: re.Match, forever: bool) -> str:
         neg, name = m.group(1) == "!", m.group(2)
         if name.startswith("e_"):
             return f"no {name[2:]}" if neg else name[2:]
@@ -462,27 +464,28 @@ def _readable_word(ex, word: str, props: dict, observations: dict, focus: set[st
             return ("!" if neg else "") + name
         text = p.text + (" (new alternative)" if tag and name in tag else "")
         if p.kind in ("F", "U-reach"):
-            return f"{text} {'not yet met' if neg else 'met'}"
+            return f"{text} {('never met' if forever else 'not yet met') if neg else 'met'}"
         return f"{text} {'broken' if neg else 'holds'}"
 
-    def letter(part: str) -> str:
+    def letter(part: str, forever: bool = False) -> str:
         seen: list[str] = []
         for lt in part.split(" & "):
             m = _LIT.search(lt)
             if focus is not None and m is not None and m.group(2) not in focus:
                 continue
-            r = _LIT.sub(lit, lt.strip())
+            r = _LIT.sub(lambda mm: lit(mm, forever), lt.strip())
             if r not in seen:
                 seen.append(r)
         return ", ".join(seen) or "anything"
 
-    out = []
-    for step in word.split(";"):
-        step = step.strip()
-        if step.startswith("cycle{") and step.endswith("}"):
-            out.append("then forever {" + "; ".join(letter(p) for p in step[6:-1].split(";")) + "}")
-        elif step:
-            out.append(letter(step))
+    prefix, _, cycle = word.partition("cycle{")  # the cycle's letters are ";"-separated too
+    out = [("first: " if not i else "then: ") + letter(step)
+           for i, step in enumerate(s for s in (x.strip() for x in prefix.split(";")) if s)]
+    parts = [letter(p, forever=True) for p in cycle.rstrip().removesuffix("}").split(";") if p.strip()]
+    if len(parts) == 1:
+        out.append(f"{'from then on, at every step' if out else 'at every step'}: {parts[0]}")
+    elif parts:
+        out.append(f"{'from then on, ' if out else ''}repeating: " + "; ".join(parts))
     return "; ".join(out)
 
 
@@ -528,15 +531,27 @@ def explain(ex, pm: PreparedModification, timeout_s: float = 2.0) -> Feedback | 
             word = exclusive_word_with_budget(runs, new, timeout_s)
     except RetaskError as e:
         return Feedback("language", f"language comparison skipped: {e.message}")
-    if word is None:
-        return Feedback("language", "Spot: the new spec accepts exactly the same behaviours (at the level of "
-                                    "its propositions) as the running one")
-    head = ("now rejected (the running spec accepted it)" if ops == {"&"} else
-            "now also accepted" if ops == {"|"} else "accepted by exactly one of the old and the new spec")
-    if ops == {"&"}:  # the running spec's literals are noise here: it accepted the word either way
-        return Feedback("language", f"Spot: {head}: {_readable_word(ex, word, props, observations, focus)}, "
-                                    "whatever the running spec's own obligations do")
-    return Feedback("language", f"Spot: {head}: {_readable_word(ex, word, props, observations, tag=focus)}")
+    run = None
+    if word is not None:
+        run = (_readable_word(ex, word, props, observations, focus) if ops == {"&"}
+               else _readable_word(ex, word, props, observations, tag=focus))
+    return Feedback("language", verdict_text(ops, run))
+
+
+def verdict_text(ops: set[str], run: str | None) -> str:
+    """Spot's language verdict in the operator's words: what the edit does to the set of behaviours the task
+    accepts, and one run (``run``, a readable lasso word; None: the languages are equal) that shows it."""
+    if run is None:
+        return ("Spot: the new task accepts exactly the same behaviours as the running one (judged on its "
+                "propositions): the edit changes no run's verdict")
+    if ops == {"&"}:  # the running spec's literals are noise here: it accepted the run either way
+        return ("Spot: the new task is stricter: it rejects some behaviours the running one accepted, for "
+                f"example a run where {run}, whatever the running task's own obligations do")
+    if ops == {"|"}:  # new = old | added: everything the old accepted stays accepted
+        return ("Spot: the new task allows strictly more behaviours: it accepts everything the running one "
+                f"did, and also runs it rejected, for example one where {run}")
+    return ("Spot: the new task and the running one disagree on some behaviours, for example a run where "
+            f"{run}: one of them accepts it, the other does not")
 
 
 def inherit_pending(ex, prepared: Prepared, run, old_triggers: dict) -> list[str]:

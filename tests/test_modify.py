@@ -250,13 +250,14 @@ def test_validate_asks_spot_what_the_edit_changes():
     ex.step(0.0, np.zeros(2), ENV, set())
     conj = ex.modify("& G[0,50](dist(1,1) > 0.5)", 0.05, dry_run=True)
     lang = [f for f in conj.feedback if f.kind == "language"]
-    assert len(lang) == 1 and "now rejected" in lang[0].text
+    assert len(lang) == 1 and "the new task is stricter: it rejects some behaviours" in lang[0].text
     assert "G[0,50](dist(1, 1) > 0.5) broken" in lang[0].text  # the behaviour the conjunction forbids
     disj = ex.modify("| G(alarm -> F[0,15](dist(0,4) < 1))", 0.05, dry_run=True)
     lang = [f for f in disj.feedback if f.kind == "language"]
-    assert "now also accepted" in lang[0].text and "alarm" in lang[0].text
+    assert "allows strictly more behaviours: it accepts everything the running one did" in lang[0].text
+    assert "alarm" in lang[0].text and "cycle" not in lang[0].text  # no Spot syntax
     assert "F[0,15](dist(0, 4) < 1) (new alternative) met" in lang[0].text
-    assert "F[0,7](dist(3, 4) < 1) not yet met" in lang[0].text
+    assert "F[0,7](dist(3, 4) < 1) never met" in lang[0].text  # inside the repeating part: never
     timing = ex.modify("G(alarm -> F[0,9](dist(3,4) < 1))", 0.05, dry_run=True)
     assert not any(f.kind == "language" for f in timing.feedback)  # same LTL: nothing to compare
     assert len(ex.runs) == 1 and ex.spec == parse(ALARM)  # dry runs changed nothing
@@ -274,5 +275,20 @@ def test_validate_compares_a_disjunction_against_a_large_running_spec():
     ex.step(0.0, x, env, set())
     res = ex.modify("| " + open("static/specs/collect_dep2.stl").read(), dry_run=True)
     lang = [f for f in res.feedback if f.kind == "language"]
-    assert lang and "now also accepted" in lang[0].text  # five components: compared conjunct by conjunct
+    assert lang and "allows strictly more behaviours" in lang[0].text  # five components: compared conjunct by conjunct
     assert "(new alternative)" in lang[0].text
+
+
+def test_spots_word_reads_as_first_then_forever():
+    """A lasso word with a prefix and a repeating part of two letters, in the operator's words: a reach
+    obligation not met in the repeating part is never met; before it, only not yet met."""
+    from types import SimpleNamespace as NS
+
+    from core.modify import _readable_word
+
+    props = {"p0": NS(text="F[0,30](d_obj < 1)", kind="F"), "p1": NS(text="G(d_cone > 0.5)", kind="G")}
+    text = _readable_word(None, "e_pick & !p0; !p0; cycle{!p0 & p1; !p1}", props, {})
+    assert text == ("first: pick, F[0,30](d_obj < 1) not yet met; then: F[0,30](d_obj < 1) not yet met; "
+                    "from then on, repeating: F[0,30](d_obj < 1) never met, G(d_cone > 0.5) holds; "
+                    "G(d_cone > 0.5) broken")
+    assert _readable_word(None, "cycle{p0}", props, {}) == "at every step: F[0,30](d_obj < 1) met"
