@@ -172,7 +172,7 @@ def _link_html(pick_uuid: str) -> str:
         "[data-retask-ob]{cursor:pointer}[data-retask-ob]:hover{background:#f6e3f6}</style>"
     )
     js = (
-        "if(!window.__retaskLinks){window.__retaskLinks=1;var n=0,hov='',seq='';"
+        "if(!window.__retaskLinks){window.__retaskLinks=1;var n=0,hov='';"
         f"var send=function(v){{var l=document.querySelector('label[for=\\'{pick_uuid}\\']');"
         "var i=l&&l.closest('.mantine-Flex-root').querySelector('input');if(!i){return;}"
         "Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set.call(i,v+'#'+(++n));"
@@ -181,9 +181,11 @@ def _link_html(pick_uuid: str) -> str:
         "document.addEventListener('click',function(e){var o=ob(e.target);if(o){send('click:'+o);}},true);"
         "document.addEventListener('mouseover',function(e){var o=ob(e.target);"
         "if(o!=hov){hov=o;send('hover:'+o);}},true);"
-        "setInterval(function(){var t=document.querySelector('[data-testid=retask-obligations]');"
-        "var s=t?t.dataset.selectSeq:'';if(s&&s!=seq){seq=s;var r=t.querySelector('tr[data-selected=true]');"
-        "if(r){r.scrollIntoView({block:'nearest'});}}},300);}"
+        "var seen=function(sel,key,f){var t=document.querySelector(sel);var s=t?t.dataset[key]:'';"
+        "if(s&&s!=(window['__rs'+sel]||'')){window['__rs'+sel]=s;f(t);}};"
+        "setInterval(function(){seen('[data-testid=retask-obligations]','selectSeq',function(t){"
+        "var r=t.querySelector('tr[data-selected=true]');if(r){r.scrollIntoView({block:'nearest'});}});"
+        "seen('[data-testid=retask-result-end]','seq',function(t){t.scrollIntoView({block:'nearest'});});},300);}"
     )
     return css + f"<img alt='' src='data:,' style='display:none' onerror=\"{js}\">"
 
@@ -300,6 +302,31 @@ def format_modify(res: dict, dry_run: bool) -> str:
         # a paragraph of its own: on the next line it would run on as part of the last list item
         out.append(f"\n{'Estimated cost' if dry_run else 'Cost'}: **{total} ms** ({parts})")
     return "\n".join(out)
+
+
+NOTE_CHARS = 300
+"""A result notification's body is cut here (the full result is under the editor)."""
+
+
+def error_note(err: dict) -> str:
+    """A located error in one line, for a notification: "line 2, column 7: expected ')'"."""
+    where = f"line {err['line']}" if err.get("line") is not None else ""
+    if where and err.get("column") is not None:
+        where += f", column {err['column']}"
+    text = (f"{where}: " if where else "") + str(err.get("message", "error"))
+    return text[:NOTE_CHARS] + " — the running task is unchanged."
+
+
+def result_note(res: dict, what: str, dry_run: bool) -> tuple[str, str, str]:
+    """(title, body, colour) of the notification that repeats Validate's or Apply's result where the operator
+    is looking (the full result stays under the editor)."""
+    kinds = ", ".join(res.get("kinds") or []) or "no change"
+    fb = {f.get("kind"): str(f.get("text")) for f in res.get("feedback") or []}
+    infeasible = "infeasible" in fb
+    title = f"{what}: {'valid — nothing changed yet' if dry_run else 'applied'} ({kinds})"
+    body = fb.get("infeasible") or fb.get("language") or fb.get("feasible") or f"{kinds} modification"
+    body = body if len(body) <= NOTE_CHARS else body[: NOTE_CHARS - 1] + "…"
+    return title, body, "orange" if infeasible else ("blue" if dry_run else "green")
 
 
 def _pending(active: list) -> list:
@@ -831,6 +858,7 @@ class ConsoleGui:
             res = self.app.op_modify(text, dry_run)
         except RetaskError as e:
             show(format_error(error_dict(e), text), None)
+            notify(ev, f"{what}: refused", error_note(error_dict(e)), "red")
             raise
         except Exception as e:
             log.exception("gui: modify failed")
@@ -844,6 +872,7 @@ class ConsoleGui:
             draft.infeasible_text = text if dry_run and infeasible else None
         sugg = next((f.get("suggestion") for f in res.get("feedback") or [] if f.get("suggestion")), None)
         show(format_modify(res, dry_run), sugg)
+        notify(ev, *result_note(res, what, dry_run))
         self.update(self.app.loop.snapshot())
         kinds = ", ".join(res.get("kinds") or []) or "no change"
         return f"valid ({kinds}); nothing changed yet" if dry_run else f"applied ({kinds})"
@@ -1409,6 +1438,8 @@ class Draft:
         self.b_load = g.add_button("Load running spec", hint="copy the running spec into the editor")
         self.result = g.add_markdown("")
         self.b_suggest = g.add_button("Apply suggestion", color="orange", visible=False)
+        self.anchor = g.add_html("")  # a new result bumps its data-seq: the page scrolls it into view
+        self._shown = 0
         self.buttons = [self.b_validate, self.b_apply, self.b_suggest]
         self.editor.on_update(self._on_edit)
         # through the GUI's action queue: in click order with every other click, each acknowledged
@@ -1439,7 +1470,12 @@ class Draft:
         self.editor.value = spec
 
     def show(self, markdown: str, suggestion: str | None) -> None:
+        """The result under this browser's editor; a final one (not "_Validating…_", not cleared) is scrolled
+        into view by the page script (_link_html) when it ends below the fold."""
         self.result.content = markdown
+        if markdown and not markdown.startswith("_"):
+            self._shown += 1
+            self.anchor.content = f"<div data-testid='retask-result-end' data-seq='{self._shown}'></div>"
         self.suggestion = suggestion
         self.b_suggest.visible = suggestion is not None
         if suggestion is not None:

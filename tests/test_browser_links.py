@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import io
 import math
+import re
 import shutil
 
 import numpy as np
 import pytest
 from conftest import ARTIFACTS, LAB, ApiClient
-from test_browser import CHROMIUM_ARGS, RAF_THROTTLE, wait_ready, wait_until
+from test_browser import CHROMIUM_ARGS, RAF_THROTTLE, SPEC_BOX, wait_ready, wait_until
 
 from console.scene import AMBER, GREEN, HIGHLIGHT, RED, RING_CONTRAST_MIN, contrast_ratio
 
@@ -259,8 +260,6 @@ def _alts(page) -> list[dict]:
 
 
 def test_the_phase_view_shows_the_alternative_followed_its_robustness_and_when_it_switched(page, console, api):
-    import re
-
     api.ok("reset")
     api.ok("modify", spec="| G(pick -> F[0,60](d_obj2 < 1))")
     api.ok("event", name="pick")
@@ -319,4 +318,62 @@ def test_late_only_once_the_deadline_passed_and_task_complete_when_nothing_is_pe
     wait_until(lambda: banner.inner_text().startswith("Task complete"), WAIT, "the banner saying Task complete")
     states = page.locator("[data-testid=retask-phase-node]").evaluate_all("els => els.map(e => e.dataset.state)")
     assert "LATE" not in states and "AT RISK" not in states and "met" in states, states
+    api.ok("reset")
+
+
+
+def _result_text(page) -> str:
+    """This browser's draft result (the markdown right under the editor's buttons)."""
+    return page.locator("div:has(> [data-testid=retask-result-end])").evaluate(
+        "e => { let p = e.parentElement; let out = ''; for (const c of p.children) { out += c.innerText + '\\n'; }"
+        " return out; }"
+    )
+
+
+def _validate_at_the_bottom(page, text: str, button: str = "Validate") -> None:
+    """Type ``text`` and click ``button`` while it is the last thing in view (the result would be below it)."""
+    page.locator(SPEC_BOX).fill(text)
+    b = page.get_by_role("button", name=button, exact=True)
+    b.evaluate("e => e.scrollIntoView({block: 'end'})")
+    box = b.bounding_box()
+    assert box["y"] + box["height"] > page.viewport_size["height"] - 60, box  # the button at the bottom edge
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+
+
+def _visible_note(page, title: str):
+    note = page.locator(".mantine-Notification-root", has_text=title).last
+    note.wait_for(timeout=WAIT * 1000)
+    return note
+
+
+def test_validate_and_apply_results_show_where_the_operator_looks_in_plain_words(page, console, api):
+    api.ok("reset")
+    wait_until(lambda: page.locator(SPEC_BOX).input_value().startswith("#") or "G(pick" in
+               page.locator(SPEC_BOX).input_value(), WAIT, "the editor filled")
+    # a disjunction: Validate at the bottom of the view -> the result is scrolled into view and notified
+    _validate_at_the_bottom(page, "| G(pick -> F[0,60](d_obj2 < 1))")
+    res = page.get_by_text(re.compile("Valid — nothing changed yet")).first  # the result, not the notification
+    res.wait_for(timeout=WAIT * 1000)
+    wait_until(lambda: _in_view(page, res), WAIT, "the result scrolled into view")
+    note = _visible_note(page, "Validate: valid — nothing changed yet (disjunction)")
+    assert "allows strictly more behaviours: it accepts everything the running one did" in note.inner_text()
+    text = _result_text(page)
+    assert "adds by disjunction (|): G(pick -> F[0,60](d_obj2 < 1))" in text, text  # '|', not U+2223
+    assert "\u2223" not in text and "cycle{" not in text, text
+    assert "Spot: the new task allows strictly more behaviours" in text, text
+    assert re.search(r"\n\s*Estimated cost: [\d.]+ ms \(", text), text  # its own line, not run on
+    # Apply: "applied" once, the cost line, and a notification
+    _validate_at_the_bottom(page, "| G(pick -> F[0,60](d_obj2 < 1))", button="Apply")
+    _visible_note(page, "Apply: applied (disjunction)")
+    wait_until(lambda: "Applied: disjunction modification" in _result_text(page), WAIT, "the Apply result")
+    text = _result_text(page)
+    assert "applied: applied" not in text.lower() and "applied: disjunction" in text, text
+    assert re.search(r"\n\s*Cost: [\d.]+ ms \(", text), text
+    # a spec that drops the running one: the error names what the operator can do (no 'replace')
+    api.ok("reset")
+    _validate_at_the_bottom(page, "F[0,30](d_obj < 1)")
+    note = _visible_note(page, "Validate: refused")
+    wait_until(lambda: "Error" in _result_text(page), WAIT, "the located error")
+    for shown in (note.inner_text(), _result_text(page)):
+        assert "replace" not in shown and "'& …'" in shown, shown
     api.ok("reset")
