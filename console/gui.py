@@ -275,7 +275,7 @@ def format_error(err: dict, text: str | None = None) -> str:
     return "\n\n".join(out)
 
 
-def format_modify(res: dict, dry_run: bool) -> str:
+def format_modify(res: dict, dry_run: bool, t_fmt: str = T_FMT) -> str:
     """What findMods found (dry run) or what was applied, with feedback and cost."""
     kinds = ", ".join(res.get("kinds") or []) or "none"
     infeasible = any(f.get("kind") == "infeasible" for f in res.get("feedback") or [])
@@ -283,7 +283,7 @@ def format_modify(res: dict, dry_run: bool) -> str:
     if dry_run:
         head = ("**Valid but predicted infeasible — nothing changed yet** (Apply asks to confirm). Apply would make"
                 if infeasible else "**Valid — nothing changed yet.** Apply would make")
-    t = _num(res.get("t"))
+    t = _num(res.get("t"), t_fmt)
     out = [f"{head}: {kinds} modification (at t = {t} s)."]
     mods = res.get("mods") or {}
     for a in mods.get("additions") or []:
@@ -468,6 +468,7 @@ class ConsoleGui:
         self._lock = threading.Lock()
         self._connect_lock = threading.Lock()
         self._top_fix: str | None = None
+        self.t_fmt = T_FMT
         self.actions = ActionQueue(on_change=self._show_acks)
         server.gui.configure_theme(
             control_layout="fixed",
@@ -871,7 +872,7 @@ class ConsoleGui:
             infeasible = any(f.get("kind") == "infeasible" for f in res.get("feedback") or [])
             draft.infeasible_text = text if dry_run and infeasible else None
         sugg = next((f.get("suggestion") for f in res.get("feedback") or [] if f.get("suggestion")), None)
-        show(format_modify(res, dry_run), sugg)
+        show(format_modify(res, dry_run, self.t_fmt), sugg)
         notify(ev, *result_note(res, what, dry_run))
         self.update(self.app.loop.snapshot())
         kinds = ", ".join(res.get("kinds") or []) or "no change"
@@ -918,6 +919,7 @@ class ConsoleGui:
 
     def _update(self, snap: dict) -> None:
         con = snap.get("console") or {}
+        self.t_fmt = t_format(con.get("dt"))  # every t an operator reads, to the control step's resolution
         mode = con.get("mode", "?")
         warnings = [w for w in snap.get("warnings") or [] if isinstance(w, dict)]
         active = [p for p in snap.get("active") or [] if isinstance(p, dict)]
@@ -979,7 +981,8 @@ class ConsoleGui:
         elif snap.get("telemetry_error"):
             html_ = _banner("red", "Telemetry error", str(snap["telemetry_error"]))
         elif top is not None and top.get("kind") in ("violation", "solver"):
-            html_ = _banner("red", f"{top.get('kind').upper()}: {top.get('text')}", f"since t = {_num(top.get('t'))} s")
+            html_ = _banner("red", f"{top.get('kind').upper()}: {top.get('text')}",
+                            f"since t = {_num(top.get('t'), self.t_fmt)} s")
             fix = top.get("suggestion")
         elif top is not None and top.get("kind") in ("deadline", "qp-slack", "grasp-empty", "impossible", "conflict",
                                                         "predicted-miss"):
@@ -987,7 +990,7 @@ class ConsoleGui:
             html_ = _banner(
                 "orange",
                 f"{'AT RISK' if risk else 'WARNING'}: {top.get('text')}",
-                f"raised at t = {_num(top.get('t'))} s"
+                f"raised at t = {_num(top.get('t'), self.t_fmt)} s"
                 + (" — 'Apply suggested fix' below applies the proposed bound." if top.get("suggestion") else ""),
             )
             fix = top.get("suggestion")
@@ -1229,8 +1232,8 @@ class ConsoleGui:
                      "grasp-empty": "orange"}
             items = [
                 f"<div style='margin:3px 0'>{_tag(str(w.get('kind')), level.get(w.get('kind'), 'yellow'))} "
-                f"{html.escape(str(w.get('text')))} <span style='color:#777'>(since t = {_num(w.get('t'))} s)"
-                "</span></div>"
+                f"{html.escape(str(w.get('text')))} <span style='color:#777'>"
+                f"(since t = {_num(w.get('t'), self.t_fmt)} s)</span></div>"
                 for w in warnings
             ]
             self.warn_md.content = "<div style='font-size:0.85em'>" + "".join(items) + "</div>"
@@ -1408,7 +1411,7 @@ class ConsoleGui:
             ms = h.get("ms") or {}
             text = str(h.get("text") or h.get("spec") or "")
             rows.append(
-                f"| {_num(h.get('t'))} | {', '.join(h.get('kinds') or [])} | {_num(ms.get('total'))} | "
+                f"| {_num(h.get('t'), self.t_fmt)} | {', '.join(h.get('kinds') or [])} | {_num(ms.get('total'))} | "
                 f"{_md_inline(text[:80] + ('…' if len(text) > 80 else ''), table=True)} |"
             )
         self.history_md.content = "\n".join(rows)

@@ -599,18 +599,8 @@ class SceneView:
         elif kind == "cone":
             verts, faces = _cone_mesh(r, height or 0.45)
             body = s.add_mesh_simple(f"{base}/body", verts, faces, color=colour)
-        # neighbours' labels stacked, not drawn over each other (cone1 and cone2 stand 0.6 m apart)
-        near = sum(
-            1
-            for v in self.entities.values()
-            if math.hypot(v["xy"][0] - float(e["x"]), v["xy"][1] - float(e["y"])) < LABEL_CLEARANCE_M
-        )
-        label = s.add_label(
-            f"{base}/label",
-            name,
-            position=(0, 0, max(z, height, 0.3) + 0.2 + LABEL_STACK_M * near),
-            font_screen_scale=0.8,
-        )
+        label_z0 = max(z, height, 0.3) + 0.2
+        label = s.add_label(f"{base}/label", name, position=(0, 0, label_z0), font_screen_scale=0.8)
         mark = disc if disc is not None else body  # what turns HIGHLIGHT when its obligation is selected
         self.entities[name] = {
             "kind": kind,
@@ -621,12 +611,15 @@ class SceneView:
             "mark_opacity": getattr(mark, "opacity", None),
             "label": label,
             "drag_until": 0.0,
-            "xy": (float(e["x"]), float(e["y"])),
+            "label_z0": label_z0,
+            "level": 0,
             "z": z,
             "last_sent": 0.0,
             "x": float(e["x"]),
             "y": float(e["y"]),
         }
+
+        self._stack_labels()
 
         @ctrl.on_update
         async def _(event: Any, name: str = name) -> None:
@@ -635,6 +628,20 @@ class SceneView:
         for h in (disc, body):
             if h is not None:
                 h.on_click(self._clicked(entity=name))
+
+    def _stack_labels(self) -> None:
+        """Neighbours' labels stacked, not drawn over each other (cone1 and cone2 stand 0.6 m apart; a moved
+        entity may land beside another): in creation order, each label takes the lowest level that no earlier
+        entity within LABEL_CLEARANCE_M holds."""
+        placed: list[dict] = []
+        for v in self.entities.values():
+            taken = {u["level"] for u in placed
+                     if math.hypot(u["x"] - v["x"], u["y"] - v["y"]) < LABEL_CLEARANCE_M}
+            level = next(k for k in range(len(taken) + 1) if k not in taken)
+            if level != v["level"]:
+                v["label"].position = (0.0, 0.0, v["label_z0"] + LABEL_STACK_M * level)
+            v["level"] = level
+            placed.append(v)
 
     def _clicked(self, entity: str | None = None, prop: str | None = None) -> Callable[[Any], Any]:
         """A scene node's click callback: tells ``on_pick`` which entity or obligation was clicked (on viser's
@@ -807,6 +814,7 @@ class SceneView:
         ents = snap.get("entities")
         if not isinstance(ents, dict):
             return
+        moved = False
         for name, e in ents.items():
             v = self.entities.get(name)
             if v is None or not isinstance(e, dict):
@@ -815,6 +823,7 @@ class SceneView:
                 x, y = float(e["x"]), float(e["y"])
             except (KeyError, TypeError, ValueError):
                 continue
+            moved = moved or (x, y) != (v["x"], v["y"])
             v["x"], v["y"] = x, y  # where the Session has it: what a refused drag is put back to
             if now < v["drag_until"]:
                 continue
@@ -822,6 +831,8 @@ class SceneView:
             if v["kind"] == "object" and v["body"] is not None:
                 z = float(e.get("z", v["z"]) or 0.0)
                 v["body"].position = (0.0, 0.0, z)
+        if moved:
+            self._stack_labels()
 
     def _update_trail(self) -> None:
         pts = list(self.trail_pts)

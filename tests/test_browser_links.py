@@ -377,3 +377,57 @@ def test_validate_and_apply_results_show_where_the_operator_looks_in_plain_words
     for shown in (note.inner_text(), _result_text(page)):
         assert "replace" not in shown and "'& …'" in shown, shown
     api.ok("reset")
+
+
+def _label_boxes(console) -> dict[str, tuple[float, float, float]]:
+    """(x, y, z) of each entity's label in the world (its handle's position plus the label's own offset)."""
+    out = {}
+    for name, v in console.scene.entities.items():
+        x, y, _ = v["ctrl"].position
+        out[name] = (float(x), float(y), float(v["label"].position[2]))
+    return out
+
+
+def test_entity_labels_never_overlap_after_a_move_and_the_robot_label_shows_only_what_is_pending(
+        page, console, api):
+    """viser draws labels in WebGL (no DOM to measure): the check is on what the scene sends the page."""
+    from console.scene import LABEL_CLEARANCE_M, LABEL_STACK_M
+
+    api.ok("reset")
+    o1 = api.ok("state")["entities"]["obj1"]
+    api.ok("move", entity="obj2", x=o1["x"] + 0.3, y=o1["y"])  # right beside obj1
+    api.ok("move", entity="dep2", x=o1["x"], y=o1["y"] + 0.4)  # and a third one
+
+    def apart() -> bool:
+        boxes = _label_boxes(console)
+        near = [(a, b) for a in boxes for b in boxes if a < b
+                and math.hypot(boxes[a][0] - boxes[b][0], boxes[a][1] - boxes[b][1]) < LABEL_CLEARANCE_M]
+        return bool(near) and all(abs(boxes[a][2] - boxes[b][2]) >= LABEL_STACK_M - 1e-9 for a, b in near)
+    wait_until(apart, WAIT, "neighbouring labels stacked apart")
+    api.ok("reset")  # back where they were: the levels follow
+    wait_until(lambda: _label_boxes(console)["obj2"][2] == console.scene.entities["obj2"]["label_z0"], WAIT,
+               "obj2's label back at its own height")
+    # the label beside the robot: the pending obligations' gauges only, none once met
+    api.ok("event", name="pick")
+    for _ in range(200):
+        api.ok("step", n=10)
+        align = _prop(api, "F[0,15](theta_obj < 0.1)")
+        if align["armed_at"] is not None:
+            break
+    wait_until(lambda: "theta_obj < 0.1" in console.scene.gauge.text, WAIT, "the armed alignment on the label")
+    for _ in range(200):
+        api.ok("step", n=10)
+        if _prop(api, "F[0,15](theta_obj < 0.1)")["met_at"] is not None:
+            break
+    pending = [p for p in api.ok("state")["active"] if p["met_at"] is None and not p["violated"]]
+    wait_until(lambda: "theta_obj < 0.1" not in console.scene.gauge.text, WAIT, "the met alignment gone")
+    lines = console.scene.gauge.text.split("\n")[1:]
+    assert lines and all(any(ln.split("   ")[0] in p["text"] for p in pending) for ln in lines), (lines, pending)
+    api.ok("reset")
+
+
+def test_the_browser_console_stayed_clean(page, api):
+    """Runs last: nothing this module did (hovering, clicking rows, rings and entities, Validate, Apply, a
+    disjunction's switch, the whole task) left an error or a "Tried to update non-existent component"."""
+    bad = [t for kind, t in page.console_lines if kind == "error" or "non-existent" in t]
+    assert not bad, bad[:5]
