@@ -109,7 +109,7 @@ def test_a_row_hovered_or_clicked_highlights_its_ring_and_entity(page, console, 
     wait_until(lambda: console.scene.highlight == reach, WAIT, "the clicked row's obligation highlighted")
     wait_until(lambda: _ring_colour(console, reach) == HIGHLIGHT and _marked(console, "obj1"), WAIT,
                "its ring and obj1 magenta")
-    assert _ring_colour(console, cone) != HIGHLIGHT and not _marked(console, "cone1")
+    assert _ring_colour(console, cone) != HIGHLIGHT and not _marked(console, "cone1")  # drawn in the same frame
     wait_until(lambda: _row(page, reach).get_attribute("data-selected") == "true", WAIT, "the row marked")
     dropdown = page.locator("div.mantine-Flex-root:has(label:text-is('Highlight')) input").first
     wait_until(lambda: dropdown.input_value() == "F[0,30](d_obj < 1)", WAIT, "the dropdown showing it")
@@ -128,7 +128,7 @@ def test_a_row_hovered_or_clicked_highlights_its_ring_and_entity(page, console, 
     wait_until(lambda: console.gui.selected is None, WAIT, "deselected (still hovered)")
     page.mouse.move(700, 450)  # over the scene: no row under the pointer
     wait_until(lambda: console.scene.highlight is None and not _marked(console, "obj1"), WAIT, "nothing highlighted")
-    assert _ring_colour(console, reach) != HIGHLIGHT
+    wait_until(lambda: _ring_colour(console, reach) != HIGHLIGHT, WAIT, "its ring in its own colour again")
 
 
 def _screen(page, console, xyz) -> tuple[float, float]:
@@ -176,14 +176,14 @@ def test_clicking_a_ring_or_an_entity_in_the_scene_selects_its_row(page, console
     wait_until(lambda: _row(page, reach).is_visible() and _in_view(page, _row(page, reach)), WAIT,
                "its row scrolled into view")
     page.get_by_text("Selected obligation").first.wait_for(timeout=WAIT * 1000)
-    assert _marked(console, "obj1")
+    wait_until(lambda: _marked(console, "obj1"), WAIT, "obj1 magenta")
     # the entity itself: cone1's body selects the keep-out whose ring is around it
     c = api.ok("state")["entities"]["cone1"]
     sx, sy = _screen(page, console, (c["x"], c["y"], 0.2))
     page.mouse.click(sx, sy)
     wait_until(lambda: console.gui.selected == cone, WAIT, "cone1 clicked: its keep-out selected")
     wait_until(lambda: _row(page, cone).get_attribute("data-selected") == "true", WAIT, "the keep-out row marked")
-    assert _marked(console, "cone1") and not _marked(console, "obj1")
+    wait_until(lambda: _marked(console, "cone1") and not _marked(console, "obj1"), WAIT, "cone1 magenta, obj1 not")
     console.gui.select(None)
 
 
