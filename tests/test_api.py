@@ -578,3 +578,20 @@ def test_a_failing_step_run_stops_with_the_reason(make_console, api_client):
     assert c.ok("resume")["mode"] == "running"  # the operator releases it
     c.ok("pause")
     assert c.ok("ping")["pong"]
+
+
+def test_a_disjunctions_dry_run_gives_spots_verdict_in_plain_words(c):
+    """The API's modify dry run carries the same language verdict as the page: what the disjunction does to
+    the accepted behaviours, with a run that shows it in the spec's own terms (no Spot syntax)."""
+    c.ok("reset")
+    r = c.ok("modify", spec="| G(pick -> F[0,60](d_obj2 < 1))", dry_run=True)
+    lang = [f["text"] for f in r["feedback"] if f["kind"] == "language"]
+    assert len(lang) == 1, r["feedback"]
+    assert lang[0].startswith("Spot: the new task allows strictly more behaviours: it accepts everything the "
+                              "running one did"), lang
+    assert "F[0,60](d_obj2 < 1) (new alternative) met" in lang[0] and "cycle{" not in lang[0], lang
+    r = c.ok("modify", spec="& G[0,100](dist(cone1) > 0.3)", dry_run=True)
+    lang = [f["text"] for f in r["feedback"] if f["kind"] == "language"]
+    assert lang[0].startswith("Spot: the new task is stricter: it rejects some behaviours"), lang
+    assert "G[0,100](dist(cone1) > 0.3) broken" in lang[0], lang
+    assert c.ok("state")["history"] == []  # dry runs changed nothing
