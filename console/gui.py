@@ -1116,8 +1116,7 @@ class ConsoleGui:
             self.select(name)
 
     def _known(self, name: str) -> bool:
-        return any(str(p.get("name")) == name for p in self.app.loop.snapshot().get("props") or []
-                   if isinstance(p, dict))
+        return name in self.app.loop.prop_text  # a proposition the task has had (no lock taken)
 
     async def _on_pick_box(self, ev: Any) -> None:
         """The page's "hover:NAME#n" / "click:NAME#n" (see _link_html). Anything else, or a name that is not a
@@ -1162,17 +1161,11 @@ class ConsoleGui:
         self._show_highlight()
 
     def _show_highlight(self) -> None:
+        """The scene draws it at its next frame, the rows and phase nodes at the next panel update. Why not
+        redraw them here: this runs on viser's event loop, where RUN-STOP must never wait behind a render."""
         scene = getattr(self.app, "scene", None)
         if scene is not None:
             scene.highlight = self.hovered or self.selected
-        if self._lock.acquire(blocking=False):  # the next periodic update redraws them otherwise
-            try:
-                snap = self.app.loop.snapshot()
-                if snap:
-                    self._update_phases(snap)
-                    self._obligations_table(snap, [p for p in snap.get("active") or [] if isinstance(p, dict)])
-            finally:
-                self._lock.release()
 
     def _update_entities(self, snap: dict) -> None:
         """x/y fields per movable entity (beside the scene's drag handles); they follow the world unless a

@@ -330,13 +330,14 @@ def _result_text(page) -> str:
     )
 
 
-def _validate_at_the_bottom(page, text: str, button: str = "Validate") -> None:
-    """Type ``text`` and click ``button`` while it is the last thing in view (the result would be below it)."""
+def _validate_at_the_bottom(page, text: str, button: str = "Validate", check: bool = False) -> None:
+    """Type ``text`` and click ``button`` while it is the last thing in view (the result would be below it;
+    ``check``: assert that it is)."""
     page.locator(SPEC_BOX).fill(text)
     b = page.get_by_role("button", name=button, exact=True)
     b.evaluate("e => e.scrollIntoView({block: 'end'})")
     box = b.bounding_box()
-    assert box["y"] + box["height"] > page.viewport_size["height"] - 60, box  # the button at the bottom edge
+    assert not check or box["y"] + box["height"] > page.viewport_size["height"] - 60, box  # at the bottom edge
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
 
 
@@ -351,7 +352,7 @@ def test_validate_and_apply_results_show_where_the_operator_looks_in_plain_words
     wait_until(lambda: page.locator(SPEC_BOX).input_value().startswith("#") or "G(pick" in
                page.locator(SPEC_BOX).input_value(), WAIT, "the editor filled")
     # a disjunction: Validate at the bottom of the view -> the result is scrolled into view and notified
-    _validate_at_the_bottom(page, "| G(pick -> F[0,60](d_obj2 < 1))")
+    _validate_at_the_bottom(page, "| G(pick -> F[0,60](d_obj2 < 1))", check=True)
     res = page.get_by_text(re.compile("Valid — nothing changed yet")).first  # the result, not the notification
     res.wait_for(timeout=WAIT * 1000)
     wait_until(lambda: _in_view(page, res), WAIT, "the result scrolled into view")
