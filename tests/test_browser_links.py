@@ -1,8 +1,8 @@
 """Rows and scene linked both ways, the phase view, and what the panel says (issue 14 §1, §5), in a real
 headless browser on the real Session.
 
-One console (no token, paused) and one page for the module, as in test_browser_controls.py; the API steps the
-robot. Every wait is on a condition with a generous deadline.
+One console (no token, paused) and one page for the module, from test_browser_controls.py's fixtures; the
+API steps the robot. Every wait is on a condition with a generous deadline.
 """
 
 from __future__ import annotations
@@ -10,68 +10,21 @@ from __future__ import annotations
 import io
 import math
 import re
-import shutil
 
 import numpy as np
 import pytest
-from conftest import ARTIFACTS, LAB, ApiClient
-from test_browser import CHROMIUM_ARGS, RAF_THROTTLE, SPEC_BOX, wait_ready, wait_until
+import test_browser_controls as _controls
+from test_browser import SPEC_BOX, wait_until
 
 from console.scene import AMBER, GREEN, HIGHLIGHT, RED, RING_CONTRAST_MIN, contrast_ratio
 
 pytestmark = pytest.mark.browser
 
+# test_browser_controls.py's fixtures (module-scoped: this module gets its own console and page)
+console, api, page, _screenshot_on_failure = (
+    _controls.console, _controls.api, _controls.page, _controls._screenshot_on_failure)
 WAIT = 60.0
 CONE = "G[0,100](dist(cone1) > 0.3)"
-
-
-@pytest.fixture(scope="module")
-def console(make_console_module):
-    if shutil.which("chromium") is None:
-        pytest.skip("chromium is not installed (make browser)")
-    return make_console_module(LAB, paused=True, urdf=False)
-
-
-@pytest.fixture(scope="module")
-def api(console):
-    c = ApiClient(console.api_url)
-    yield c
-    c.close()
-
-
-@pytest.fixture(scope="module")
-def page(console):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
-        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-        ctx.set_default_timeout(60_000)
-        pg = ctx.new_page()
-        pg.console_lines = []
-        pg.on("console", lambda m: pg.console_lines.append((m.type, m.text)))
-        pg.add_init_script(RAF_THROTTLE)
-        pg.goto(console.url)
-        try:
-            wait_ready(pg)
-        except Exception:
-            ARTIFACTS.mkdir(parents=True, exist_ok=True)
-            pg.screenshot(path=str(ARTIFACTS / "links-setup.png"), full_page=True)
-            raise
-        yield pg
-        browser.close()
-
-
-@pytest.fixture(autouse=True)
-def _screenshot_on_failure(request):
-    yield
-    rep = getattr(request.node, "rep_call", None)
-    if rep is not None and rep.failed and "page" in request.fixturenames:
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        try:
-            request.getfixturevalue("page").screenshot(path=str(ARTIFACTS / f"{request.node.name}.png"))
-        except Exception:
-            pass
 
 
 def _prop(api, text: str) -> dict:
