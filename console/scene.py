@@ -44,7 +44,7 @@ GREY = (110, 110, 110)
 BLUE = (40, 110, 220)
 HIGHLIGHT = (200, 40, 200)
 """The ring (and entity) of the obligation selected in the panel, or clicked in the scene."""
-RING_HIT = (0.85, 1.15)
+RING_HIT = (0.9, 1.1)
 """Inner and outer radius (a share of the ring's) of the clickable band under each barrier ring: viser's
 line segments take no clicks, a mesh does."""
 SLACK_TIGHT_S = 5.0
@@ -870,7 +870,7 @@ class SceneView:
         """The two circles of a planar predicate (zero level set, barrier) and the clickable band under the
         barrier ring (a click on it selects the obligation in the panel)."""
         band = self.server.scene.add_mesh_simple(
-            f"/levelsets/{key}/hit", *self._band, color=colour, opacity=0.18, side="double",
+            f"/levelsets/{key}/hit", *self._band, color=colour, opacity=0.1, side="double",
             cast_shadow=False, receive_shadow=False,
         )
         band.on_click(self._clicked(prop=name))
