@@ -186,6 +186,9 @@ def test_the_ring_after_a_fix_stands_out_from_the_floor(page, console, api):
     api.ok("step", n=5)
     name = _prop(api, "F[0,30](d_obj < 1)")["name"]
     wait_until(lambda: _ring_colour(console, name) == RED, WAIT, "the ring red: the deadline at risk")
+    banner = page.locator("[data-testid=retask-banner]").first
+    wait_until(lambda: "AT RISK" in banner.inner_text(), WAIT, "the banner at risk")
+    assert re.search(r"raised at t = \d+\.\d\d s", banner.inner_text())  # to the control step (0.05 s)
     page.get_by_role("button", name="Apply suggested fix").click()
     wait_until(lambda: "F[0,30](d_obj < 1)" not in api.ok("state")["spec"], WAIT, "the fix applied")
     api.ok("step", n=5)

@@ -55,3 +55,9 @@ def test_a_disjunction_marks_the_followed_alternative():
     assert page.count("data-testid='retask-alt'") == 2
     assert page.count("data-followed='true'") == 1
     assert f"robustness {scores[tel['followed']]:.2f}" in page
+    assert "followed (no switch so far)" in page and "since t =" not in page
+    page = lanes_html(lanes, followed=tel["followed"], robustness=scores, switched_at=2.5)
+    assert "followed since t = 2.50 s (switched)" in page
+    # each armed node names its proposition for the page script that links it to its ring (_link_html)
+    named = [n for lane in lanes for n in lane.nodes if n.names]
+    assert named and all(f"data-retask-ob='{n.names[-1]}'" in page for n in named)
