@@ -24,7 +24,7 @@ import numpy as np
 
 from core import ast as A
 from core.intervals import Bounder, Iv, clause_blocker
-from core.prefailure import Warning, fmt_bound, suggest_bound
+from core.prefailure import TaskWarning, fmt_bound, suggest_bound
 from core.printer import format_formula
 
 Advance = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
@@ -83,7 +83,7 @@ class Forecast:
     outcomes: tuple[Outcome, ...]
     impossible: Mapping[str, str]
     conflicts: tuple[Conflict, ...]
-    warnings: tuple[Warning, ...]
+    warnings: tuple[TaskWarning, ...]
     lost: Mapping[str, object] = field(default_factory=dict)
     """Proposition name -> the Proposition object judged impossible (a modification replaces the object,
     so a changed predicate is pursued again until the next forecast)."""
@@ -334,18 +334,18 @@ class Predictor:
     def _env_step(self) -> EnvStep | None:
         return None if self.env_model is None else self.env_model()
 
-    def _warnings(self, ex, t, x, env, events, outcomes, imp, con) -> list[Warning]:
-        out: list[Warning] = []
+    def _warnings(self, ex, t, x, env, events, outcomes, imp, con) -> list[TaskWarning]:
+        out: list[TaskWarning] = []
         for name, why in imp.items():
             p = ex.props[name]
             st = ex.pstate[name]
             if st.violated_at is not None or (p.kind in REACH and st.met_at is not None):
                 continue
-            out.append(Warning("impossible", name, f"{p.text} cannot be met: {why}; reported as lost (the "
+            out.append(TaskWarning("impossible", name, f"{p.text} cannot be met: {why}; reported as lost (the "
                                "controller no longer pursues it); no bound helps", None, t))
         blocked: dict[str, str] = {}
         for c in con:
-            out.append(Warning("conflict", c.a, c.text, None, t))
+            out.append(TaskWarning("conflict", c.a, c.text, None, t))
             for n, other in ((c.a, c.b), (c.b, c.a)):
                 blocked.setdefault(n, f"it conflicts with {ex.props[other].text} until t = {c.end:.1f} s")
         for o in outcomes:
@@ -367,7 +367,7 @@ class Predictor:
                 sugg, why = self._fix(ex, o, t, x, env, events)
             elif not why:
                 why = "a longer window does not help an invariant that breaks"
-            out.append(Warning(kind, o.name, f"{p.text} {when}; {why}", sugg, t))
+            out.append(TaskWarning(kind, o.name, f"{p.text} {when}; {why}", sugg, t))
         return out
 
     def _fix(self, ex, o: Outcome, t, x, env, events) -> tuple[str | None, str]:

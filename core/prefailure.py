@@ -13,19 +13,21 @@ holds), ``barrier`` (a predicate is not finite in this state, so it is left out 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Protocol
 
 from core import ast as A
-from core.barriers import time_needed
-from core.prep import node_at, replace_at, with_bound
+from core.prep import Proposition, node_at, replace_at, with_bound
 from core.printer import format_spec
+from core.taskstate import PropStatus, TaskState
 
 SLACK_WARN = 0.05
 SLACK_PERSIST_S = 0.5
 
 
 @dataclass(frozen=True)
-class Warning:
+class TaskWarning:
     kind: str
     prop: str | None
     text: str
@@ -37,16 +39,49 @@ class Warning:
                 "t": round(self.t, 6)}
 
 
+class SpecHolder(Protocol):
+    """What a suggested bound is computed from: the running spec and its propositions (the task state, or
+    an executor, which exposes its task's)."""
+
+    @property
+    def spec(self) -> A.Spec: ...
+
+    @property
+    def props(self) -> Mapping[str, Proposition]: ...
+
+
+@dataclass(frozen=True)
+class StepView:
+    """What preFailure reads of one control step: the task after the step, the statuses the step reported,
+    the QP's outcome, and the forecast in force. ``need(p)`` is the first-order time p's predicates need to
+    hold from the current state at full control (inf: the control cannot change them)."""
+
+    t: float
+    task: TaskState
+    statuses: tuple[PropStatus, ...]
+    slack_rows: tuple[tuple[str, float], ...]
+    """(proposition, slack) of each barrier row whose QP slack was used."""
+    qp_ok: bool
+    qp_status: str
+    bad_rows: frozenset[str]
+    """Propositions left out of the QP because a predicate is not finite in this state."""
+    satisfied: bool
+    followed_props: frozenset[str]
+    forecast: object | None
+    """The latest ``core.predict.Forecast`` (any version; preFailure checks it against the task's)."""
+    need: Callable[[str], float]
+
+
 class WarningBoard:
     """Current warnings keyed by (kind, prop): first-seen time kept, cleared when no longer raised."""
 
     def __init__(self) -> None:
-        self._current: dict[tuple[str, str | None], Warning] = {}
-        self.log: list[Warning] = []
+        self._current: dict[tuple[str, str | None], TaskWarning] = {}
+        self.log: list[TaskWarning] = []
         self.slack_since: dict[str, float] = {}
 
-    def update(self, raised: list[Warning]) -> tuple[Warning, ...]:
-        new: dict[tuple[str, str | None], Warning] = {}
+    def update(self, raised: list[TaskWarning]) -> tuple[TaskWarning, ...]:
+        new: dict[tuple[str, str | None], TaskWarning] = {}
         for w in raised:
             key = (w.kind, w.prop)
             old = self._current.get(key)
@@ -56,11 +91,11 @@ class WarningBoard:
                     del self.log[:1000]
                 new[key] = w
             else:
-                new[key] = Warning(w.kind, w.prop, w.text, w.suggestion, old.t)
+                new[key] = TaskWarning(w.kind, w.prop, w.text, w.suggestion, old.t)
         self._current = new
         return tuple(new.values())
 
-    def current(self) -> tuple[Warning, ...]:
+    def current(self) -> tuple[TaskWarning, ...]:
         return tuple(self._current.values())
 
 
@@ -68,12 +103,13 @@ def fmt_bound(v: float) -> str:
     return str(int(v)) if float(v).is_integer() else f"{v:g}"
 
 
-def suggest_bound(ex, pname: str, extra: float, bound: A.Bound | None = None) -> tuple[str | None, A.Bound | None]:
+def suggest_bound(task: SpecHolder, pname: str, extra: float, bound: A.Bound | None = None
+                  ) -> tuple[str | None, A.Bound | None]:
     """The running spec with this proposition's upper bound raised by ``extra`` seconds (rounded up), or
     set to ``bound``."""
-    p = ex.props[pname]
+    p = task.props[pname]
     try:
-        node = node_at(ex.spec.formula, p.path)
+        node = node_at(task.spec.formula, p.path)
     except (IndexError, TypeError):
         return None, None
     if not isinstance(node, (A.Eventually, A.Always, A.Until)):
@@ -82,16 +118,16 @@ def suggest_bound(ex, pname: str, extra: float, bound: A.Bound | None = None) ->
     if not math.isfinite(hi):  # unreachable (the control cannot change h) or unbounded: no bound helps
         return None, None
     new_bound = A.Bound(node.bound.lo, float(math.ceil(hi)))
-    formula = replace_at(ex.spec.formula, p.path, with_bound(node, new_bound))
-    return format_spec(A.Spec(ex.spec.lets, formula)), new_bound
+    formula = replace_at(task.spec.formula, p.path, with_bound(node, new_bound))
+    return format_spec(A.Spec(task.spec.lets, formula)), new_bound
 
 
-def _forecast_warnings(ex, fc) -> list[Warning]:
+def _forecast_warnings(task: TaskState, fc) -> list[TaskWarning]:
     """The predictor's warnings that still apply: an obligation met or violated since is dropped (the
     violation warning speaks for it), and so is one re-armed since the prediction."""
     out = []
     for w in fc.warnings:
-        st = ex.pstate.get(w.prop) if w.prop is not None else None
+        st = task.pstate.get(w.prop) if w.prop is not None else None
         if st is None:
             continue
         if w.kind in ("deadline", "impossible") and (st.violated_at is not None or st.met_at is not None
@@ -101,68 +137,89 @@ def _forecast_warnings(ex, fc) -> list[Warning]:
     return out
 
 
-def pre_failure(ex, t, x, env, statuses, slack_rows, qp, active_set, literal_data,
-                bad_rows=frozenset(), satisfied: bool = True) -> tuple[Warning, ...]:
-    """The paper's preFailure; returns the current (deduplicated) warnings."""
-    raised: list[Warning] = [
-        Warning("barrier", p, f"{ex.props[p].text} is not finite in this state (overflow, 0/0 or the like): "
-                "it cannot be enforced", None, t) for p in sorted(bad_rows)]
-    followed_props = ex.run_props(ex.runs[ex.followed]) if ex.runs else set()
-    fc = ex.forecast
-    if fc is not None and fc.version != ex.version:
-        fc = None  # made before the latest modification: the first-order estimate speaks until the next one
-    if fc is not None:
-        raised.extend(_forecast_warnings(ex, fc))
-    for s in statuses:
-        p = ex.props[s.name]
+def _status_warnings(v: StepView, first_order: bool) -> list[TaskWarning]:
+    """Violations (``branch`` in an alternative no longer needed) and, without a forecast, deadlines an
+    active obligation is behind on."""
+    out: list[TaskWarning] = []
+    t = v.t
+    for s in v.statuses:
+        p = v.task.props[s.name]
         if s.violated:
             what = "missed its deadline" if p.kind in ("F", "U-reach") else "was violated"
-            if s.name not in followed_props and satisfied:
+            if s.name not in v.followed_props and v.satisfied:
                 # a disjunction's alternative that is no longer needed: say so, but it is no failure
-                raised.append(Warning("branch", s.name, f"alternative not taken: {p.text} {what}; the task "
-                                      "continues on the other alternative", None, t))
+                out.append(TaskWarning("branch", s.name, f"alternative not taken: {p.text} {what}; the task "
+                                       "continues on the other alternative", None, t))
             else:
-                raised.append(Warning("violation", s.name, f"{p.text} {what}", None, t))
+                out.append(TaskWarning("violation", s.name, f"{p.text} {what}", None, t))
             continue
-        if (fc is None and s.active and p.kind in ("F", "U-reach") and s.met_at is None and s.slack is not None
+        if (first_order and s.active and p.kind in ("F", "U-reach") and s.met_at is None and s.slack is not None
                 and s.slack < 0):
-            sugg, nb = suggest_bound(ex, s.name, -s.slack)
+            sugg, nb = suggest_bound(v.task, s.name, -s.slack)
             tail = f"; suggest [{fmt_bound(nb.lo)}, {fmt_bound(nb.hi)}]" if nb else ""
-            raised.append(Warning("deadline", s.name, f"{p.text} needs {-s.slack:.1f} s more{tail}", sugg, t))
-    # what-if: event triggers that are not true now
-    for tname, tr in ex.triggers.items():
-        if ex.tstate[tname].prev or tr.observations or not tr.events:
+            out.append(TaskWarning("deadline", s.name, f"{p.text} needs {-s.slack:.1f} s more{tail}", sugg, t))
+    return out
+
+
+def _what_if(v: StepView) -> list[TaskWarning]:
+    """Event triggers that are not true now: would an obligation they arm be met if they fired now?"""
+    out: list[TaskWarning] = []
+    task = v.task
+    for tname, tr in task.triggers.items():
+        if task.tstate[tname].prev or tr.observations or not tr.events:
             continue
-        for pname, p in ex.props.items():
+        for pname, p in task.props.items():
             if p.trigger != tname or p.kind not in ("F", "U-reach"):
                 continue
-            st = ex.pstate[pname]
+            st = task.pstate[pname]
             if st.armed_at is not None and st.met_at is None and st.violated_at is None:
                 continue  # armed and pending: its own deadline warning speaks for it
-            need = max((time_needed(hv, 0.0, a, dr, ex.u_min, ex.u_max)
-                        for _, hv, a, dr in literal_data(pname)), default=0.0)
+            need = v.need(pname)
             if need > p.bound.hi:
-                sugg, nb = suggest_bound(ex, pname, need - p.bound.hi)
+                sugg, nb = suggest_bound(task, pname, need - p.bound.hi)
                 tail = f"; suggest [{fmt_bound(nb.lo)}, {fmt_bound(nb.hi)}]" if nb else ""
-                raised.append(Warning(
+                out.append(TaskWarning(
                     "what-if", pname,
                     f"if {tr.text} happened now, {p.text} would need {need:.1f} s "
-                    f"(window {fmt_bound(p.bound.hi)} s){tail}", sugg, t))
+                    f"(window {fmt_bound(p.bound.hi)} s){tail}", sugg, v.t))
+    return out
+
+
+def _slack_warnings(v: StepView, since: dict[str, float]) -> list[TaskWarning]:
+    """Barriers that have needed the QP's slack for SLACK_PERSIST_S (``since``: when each started to)."""
     worst: dict[str, float] = {}
-    for pname, sl in slack_rows:
+    for pname, sl in v.slack_rows:
         worst[pname] = max(worst.get(pname, 0.0), sl)
-    since = ex.board.slack_since
     for pname in list(since):
         if worst.get(pname, 0.0) <= SLACK_WARN:
             del since[pname]
+    out: list[TaskWarning] = []
+    t = v.t
     for pname, sl in worst.items():
         if sl <= SLACK_WARN:
             continue
         first = since.setdefault(pname, t)
         if t - first >= SLACK_PERSIST_S:  # a barrier re-initialised mid-motion may need slack for a step or two
-            raised.append(Warning("qp-slack", pname,
-                                  f"barrier of {ex.props[pname].text} has needed QP slack for {t - first:.1f} s "
-                                  f"(now {sl:.2f}): the bounded control cannot follow it", None, first))
-    if not qp.ok:
-        raised.append(Warning("solver", None, f"QP failed ({qp.status}); holding still", None, t))
-    return ex.board.update(raised)
+            out.append(TaskWarning("qp-slack", pname,
+                                   f"barrier of {v.task.props[pname].text} has needed QP slack for {t - first:.1f} s "
+                                   f"(now {sl:.2f}): the bounded control cannot follow it", None, first))
+    return out
+
+
+def pre_failure(v: StepView, board: WarningBoard) -> tuple[TaskWarning, ...]:
+    """The paper's preFailure on one step; returns the current (deduplicated) warnings of ``board``."""
+    task = v.task
+    raised: list[TaskWarning] = [
+        TaskWarning("barrier", p, f"{task.props[p].text} is not finite in this state (overflow, 0/0 or the like): "
+                    "it cannot be enforced", None, v.t) for p in sorted(v.bad_rows)]
+    fc = v.forecast
+    if fc is not None and fc.version != task.version:
+        fc = None  # made before the latest modification: the first-order estimate speaks until the next one
+    if fc is not None:
+        raised.extend(_forecast_warnings(task, fc))
+    raised.extend(_status_warnings(v, fc is None))
+    raised.extend(_what_if(v))
+    raised.extend(_slack_warnings(v, board.slack_since))
+    if not v.qp_ok:
+        raised.append(TaskWarning("solver", None, f"QP failed ({v.qp_status}); holding still", None, v.t))
+    return board.update(raised)

@@ -1,8 +1,12 @@
 """The paper's Algo. 1: one ``Executor.step`` per control step, with online modifications between steps.
 
-Per step: observe events and trigger predicates; arm obligations on rising edges; evaluate every
+The executor composes: the running task's state lives in core.taskstate (one owner), findMods in
+core.findmods, modify in core.modify, pickT/chooseProps in core.pick, the barriers in core.barriers, the
+QP in core.control and preFailure in core.prefailure. Per step (``Executor._step``, each a named method
+below): observe events and trigger predicates and arm obligations on rising edges; evaluate every
 controlled proposition (window semantics); advance every automaton on the actual valuation; pickT per
-automaton, chooseProps across the list B; generateControl from the chosen propositions' CBFs; and
+automaton, chooseProps across the list B (scored by ``_Scores``); build the chosen propositions' barrier
+rows and the nominal control, settle just-met obligations; generateControl (the QP); status and
 preFailure. Deterministic for equal inputs (no randomness, no wall-clock dependence except step_ms).
 """
 
@@ -13,22 +17,23 @@ import math
 import threading
 import time
 from collections.abc import Collection
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from core import ast as A
-from core import modify as _modify  # imported here, not on the first modification (~11 ms cold)
-from core.automata import Automaton, start_budget_worker, translate, translate_all_with_budget
+from core import modify as _modify
+from core.automata import start_budget_worker, translate, translate_all_with_budget
 from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_needed
-from core.control import SLACK_TOL, BarrierQP, QPResult, generate_control
+from core.control import SLACK_TOL, BarrierQP, QPResult, Row, generate_control
 from core.errors import RetaskError
 from core.model import Model, control_weights
 from core.pick import BIG, PROGRESS_S, RunChoice, choose_props, pick_run
 from core.predicates import Scope
-from core.prefailure import Warning, WarningBoard, pre_failure
-from core.prep import ConjunctLTL, NameAllocator, Prepared, Proposition, event_ap, prep_spec
-from core.printer import format_spec
+from core.prefailure import StepView, TaskWarning, WarningBoard, pre_failure
+from core.prep import Literal, Prepared, Proposition, event_ap, prep_spec
+from core.printer import format_formula, format_spec
+from core.taskstate import Component, PropState, PropStatus, Run, TaskState, window
 from core.vocabulary import Vocabulary
 
 NOMINAL_GAIN = 1.0
@@ -60,38 +65,6 @@ class ExecutorOptions:
 
 
 @dataclass(frozen=True)
-class PropStatus:
-    name: str
-    text: str
-    kind: str
-    armed_at: float | None
-    window: tuple[float, float] | None
-    deadline: float | None
-    robustness: float
-    slack: float | None
-    active: bool
-    met_at: float | None
-    truth: bool
-    violated: bool
-    score: float | None = None
-    """The robustness pickT ranks by: h for a proposition that holds, else its time slack (None: unbounded)."""
-
-    def to_dict(self) -> dict:
-        def f(v):
-            if v is None:
-                return None
-            return None if not math.isfinite(v) else round(v, 6)
-
-        return {
-            "name": self.name, "text": self.text, "kind": self.kind, "armed_at": f(self.armed_at),
-            "window": None if self.window is None else [f(self.window[0]), f(self.window[1])],
-            "deadline": f(self.deadline), "robustness": f(self.robustness), "slack": f(self.slack),
-            "active": self.active, "met_at": f(self.met_at), "truth": self.truth, "violated": self.violated,
-            "score": f(self.score),
-        }
-
-
-@dataclass(frozen=True)
 class BarrierStatus:
     """One barrier row of this step's QP: b = h - gamma(t) >= 0 for one literal of an active proposition.
     For a planar predicate, {x : h(x) >= gamma} is the current time-varying safe set the console draws."""
@@ -104,8 +77,6 @@ class BarrierStatus:
     qp_slack: float
 
     def to_dict(self) -> dict:
-        from core.printer import format_formula
-
         return {"prop": self.prop, "pred": format_formula(self.pred), "sign": self.sign,
                 "h": round(self.h, 6), "gamma": round(self.gamma, 6), "qp_slack": round(self.qp_slack, 6)}
 
@@ -117,7 +88,7 @@ class StepResult:
     followed: int
     active: tuple[PropStatus, ...]
     props: tuple[PropStatus, ...]
-    warnings: tuple[Warning, ...]
+    warnings: tuple[TaskWarning, ...]
     qp_status: str
     step_ms: float
     satisfied_so_far: bool
@@ -141,69 +112,114 @@ def _copy_containers(obj):
     return c
 
 
-class Component:
-    """One translated conjunct: a canonical Spot automaton plus the real names of its APs."""
-
-    def __init__(self, aut: Automaton, conj: ConjunctLTL):
-        self.aut = aut
-        self.conj = conj
-        real = {f"c{i}": n for i, n in enumerate(conj.names)}
-        self.names = tuple(real[a] for a in aut.aps)
-        self._real = dict(zip(aut.aps, self.names))
-        self.bits = tuple((1 << i, n) for i, n in enumerate(self.names))
-        self.unc_mask = sum(b for b, n in self.bits if not n.startswith("p"))
-        self.props = tuple(n for n in self.names if n.startswith("p"))
-        self._required: dict[tuple[int, int], tuple[str, ...]] = {}
-
-    def mask(self, truth: dict[str, bool]) -> int:
-        m = 0
-        for b, n in self.bits:
-            if truth.get(n, False):
-                m |= b
-        return m
-
-    def required(self, e) -> tuple[str, ...]:
-        key = (e.pos, e.neg)
-        r = self._required.get(key)
-        if r is None:
-            ctrl = e.pos & ~self.unc_mask
-            r = tuple(n for b, n in self.bits if ctrl & b)
-            self._required[key] = r
-        return r
-
-    def reachable_names(self, states: frozenset[int]) -> frozenset[str]:
-        """Real names of APs that appear (with either sign) on an edge reachable from ``states``."""
-        return frozenset(self._real[lit.lstrip("!")] for lit in self.aut.reachable_literals(states))
 
 
-@dataclass
-class Run:
-    """One automaton of the paper's list B: an implicit product of components with current states."""
+class _Scores:
+    """pickT's view of one step, computed lazily and once per proposition: the literals of the clause its
+    robustness came from with h, dh/dx g and dh/dx f at this state; the time they need at full control;
+    and the score pickT ranks by (h for a proposition that holds, else its time slack)."""
 
-    components: list[Component]
-    states: list[frozenset[int]]
-    label: str
+    __slots__ = ("task", "lost", "t", "x", "env", "rob", "clauses", "u_min", "u_max", "drift", "G", "_lits",
+                 "_scores")
 
-    def copy(self) -> Run:
-        return Run(list(self.components), list(self.states), self.label)
+    def __init__(self, ex: Executor, t: float, x: np.ndarray, env: np.ndarray, rob: dict[str, float],
+                 clauses: dict[str, tuple]):
+        self.task, self.lost, self.t, self.x, self.env = ex.task, ex.lost, t, x, env
+        self.rob, self.clauses, self.u_min, self.u_max = rob, clauses, ex.u_min, ex.u_max
+        self.drift = ex.model.drift(x)
+        self.G = ex.model.input_matrix(x)
+        self._lits: dict[str, list] = {}
+        self._scores: dict[str, float] = {}
+
+    def literals(self, pname: str) -> list[tuple[Literal, float, np.ndarray, float]]:
+        d = self._lits.get(pname)
+        if d is None:
+            d = []
+            for lit in self.clauses[pname]:  # the clause the robustness came from, evaluated once this step
+                hv, gr = lit.pred.value_grad(self.x, self.env)
+                hv *= lit.sign
+                gr = gr * lit.sign
+                d.append((lit, hv, gr @ self.G, float(gr @ self.drift)))
+            self._lits[pname] = d
+        return d
+
+    def need(self, pname: str) -> float:
+        return max((time_needed(hv, 0.0, a, dr, self.u_min, self.u_max)
+                    for lit, hv, a, dr in self.literals(pname)), default=0.0)
+
+    def score(self, pname: str) -> float:
+        s = self._scores.get(pname)
+        if s is None:
+            s = self._scores[pname] = self._score(pname)
+        return s
+
+    def _score(self, pname: str) -> float:
+        t, task = self.t, self.task
+        p = task.props[pname]
+        st = task.pstate[pname]
+        w = window(p, st)
+        h = self.rob[pname]
+        if self.lost.get(pname) is p and st.met_at is None:
+            return -BIG
+        if p.kind in ("F", "U-reach"):
+            if st.met_at is not None:
+                return BIG
+            if w is None or t > w[1]:
+                return -BIG
+            if h >= 0.0 and t >= w[0]:
+                return h
+            return w[1] - max(t + self.need(pname), w[0])
+        if w is None or t > w[1] or st.met_at is not None or (
+                p.kind == "U-hold" and task.pstate[p.partner].met_at is not None):
+            return BIG
+        if h >= 0.0:
+            return h
+        if t < w[0]:
+            return w[0] - t - self.need(pname)
+        return h
 
 
-@dataclass
-class PropState:
-    armed_at: float | None = None
-    met_at: float | None = None
-    violated_at: float | None = None
-    truth: bool = False
-    active: bool = False
-    schedules: dict = field(default_factory=dict)
-    violations: int = 0
-    """Violations of earlier armings (a re-arm starts a fresh obligation but the record stays)."""
+@dataclass(frozen=True)
+class _Barrier:
+    """One QP row with what it came from."""
+
+    row: Row
+    lit: Literal
+    h: float
+    gamma: float
 
 
-@dataclass
-class TriggerState:
-    prev: bool = False
-    last_rise: float | None = None
+@dataclass(frozen=True)
+class QPRows:
+    """This step's barrier rows, each carrying its metadata; rows of a proposition with a predicate that
+    is not finite here (``bad``) are left out (OSQP would refuse the whole problem)."""
+
+    barriers: tuple[_Barrier, ...]
+    bad: frozenset[str]
+
+    @property
+    def rows(self) -> list[Row]:
+        return [b.row for b in self.barriers]
+
+
+class _RowBuilder:
+    """Collects barrier rows (with metadata) and the safety barriers the robot is near (for circulate)."""
+
+    __slots__ = ("_barriers", "near")
+
+    def __init__(self) -> None:
+        self._barriers: list[_Barrier] = []
+        self.near: list[np.ndarray] = []
+
+    def add(self, row: Row, lit: Literal, h: float, gamma: float) -> None:
+        self._barriers.append(_Barrier(row, lit, h, gamma))
+
+    def build(self) -> QPRows:
+        bs = self._barriers
+        bad = frozenset(b.row.prop for b in bs if not (math.isfinite(b.row.rhs) and np.all(np.isfinite(b.row.a))))
+        if bad:
+            bs = [b for b in bs if b.row.prop not in bad]
+        return QPRows(tuple(bs), bad)
 
 
 class Executor:
@@ -224,33 +240,22 @@ class Executor:
         G0 = np.asarray(model.input_matrix(np.zeros(len(vocab.state))))
         ix, iy = (vocab.state_index(n) for n in vocab.position)
         self._planar_cols = (int(np.argmax(np.abs(G0[ix]))), int(np.argmax(np.abs(G0[iy]))))
-        self._alloc = NameAllocator()
         self._lock = threading.RLock()
-        self.version = 0
         self.history: list = []
         self.board = WarningBoard()
         self.t = t0
         self._t_start = t0
-        self.spec = spec
-        self.scope = Scope.for_spec(spec, vocab)
-        self.props: dict[str, Proposition] = {}
-        self.pstate: dict[str, PropState] = {}
-        self.observations: dict = {}
-        self.triggers: dict = {}
-        self.tstate: dict[str, TriggerState] = {}
-        self.obs_truth: dict[str, bool] = {}
-        self.runs: list[Run] = []
+        self.task = TaskState(spec, Scope.for_spec(spec, vocab))
+        """The running task's state (core.taskstate): stepped here, changed by core.modify."""
         self.followed = 0
         self.run_scores: tuple[float, ...] = ()
         self._follow_h: tuple | None = None  # (run, required props, their summed h, score) last step
-        self._committed = False
         self._last_input: tuple | None = None  # (t, x, env, events) of the last step, for dry-run steps
-        prepared = prep_spec(spec.formula, self.scope, self._alloc)
-        self.check_size(len(prepared.props) + len(prepared.observations), 0)
+        prepared = prep_spec(spec.formula, self.task.scope, self.task.alloc)
+        self.task.check_size(len(prepared.props) + len(prepared.observations), self.options.max_propositions, 0)
         comps = self.translate_prepared(prepared)
-        self.register(prepared, t0)
-        for i, d in enumerate(comps):
-            self.runs.append(Run(d, [frozenset([c.aut.initial]) for c in d], f"B{i}"))
+        self.task.register(prepared, t0)
+        self.task.start(comps)
         self.last: StepResult | None = None
         self.forecast = None
         """The latest ``core.predict.Forecast`` (set by the session, off the control loop); preFailure reads it."""
@@ -271,6 +276,34 @@ class Executor:
         self.u_max = np.asarray(self.model.u_max, float) * scale
         for qp in (self._qp, self._dry_qp):
             qp.u_min, qp.u_max = self.u_min, self.u_max
+
+    # ------------------------------------------------------------ the task's state (read-only views)
+
+    spec = property(lambda self: self.task.spec, doc="The running spec (core.taskstate).")
+    scope = property(lambda self: self.task.scope)
+    version = property(lambda self: self.task.version, doc="Goes up by one with every change of the spec.")
+    props = property(lambda self: self.task.props)
+    pstate = property(lambda self: self.task.pstate)
+    observations = property(lambda self: self.task.observations)
+    triggers = property(lambda self: self.task.triggers)
+    tstate = property(lambda self: self.task.tstate)
+    obs_truth = property(lambda self: self.task.obs_truth)
+    runs = property(lambda self: self.task.runs, doc="The paper's list B.")
+    _window = staticmethod(window)
+
+    @property
+    def spec_text(self) -> str:
+        return format_spec(self.task.spec)
+
+    @property
+    def events(self) -> tuple[str, ...]:
+        names = set()
+        for tr in self.task.triggers.values():
+            names.update(tr.events)
+        return tuple(sorted(names))
+
+    def run_props(self, run: Run) -> set[str]:
+        return self.task.run_props(run)
 
     # ------------------------------------------------------------ construction helpers
 
@@ -298,15 +331,8 @@ class Executor:
             timings["translate"] = timings.get("translate", 0.0) + (time.perf_counter() - t0) * 1e3
         return out
 
-    def check_size(self, new: int, kept: int | None = None) -> None:
-        """Refuse a task above ``max_propositions`` (``new`` propositions added to ``kept`` existing ones,
-        default all of this task's), before any Spot work is spent on it."""
-        kept = len(self.props) + len(self.observations) if kept is None else kept
-        cap = self.options.max_propositions
-        if kept + new > cap:
-            raise RetaskError(f"the task would have {kept + new} propositions ({new} new), over the cap of {cap} "
-                              "per task (each costs work in every control step); split it or replace the spec",
-                              kind="budget")
+    def _translate_budgeted(self, prepared: Prepared, timings: dict, deadline: float | None) -> list[list[Component]]:
+        return self.translate_prepared(prepared, timings, budgeted=True, deadline=deadline)
 
     def dry_copy(self) -> Executor:
         """A copy to try a modification and a step on without touching this executor (call with the lock
@@ -317,33 +343,25 @@ class Executor:
         c = _copy_containers(self)
         c._lock = threading.RLock()
         c._qp = self._dry_qp
-        c.pstate = {n: replace(st, schedules=dict(st.schedules)) for n, st in self.pstate.items()}
-        c.tstate = {n: replace(ts) for n, ts in self.tstate.items()}
-        c.runs = [r.copy() for r in self.runs]
+        c.task = self.task.copy()
         c.board = _copy_containers(self.board)
         return c
 
-    def register(self, prepared: Prepared, t: float) -> None:
-        """Add prepared propositions, observations and triggers; top-level ones are armed now."""
-        for p in prepared.props:
-            self.props[p.name] = p
-            self.pstate[p.name] = PropState(armed_at=t if p.trigger is None else None)
-        for o in prepared.observations:
-            self.observations[o.name] = o
-        for tr in prepared.triggers:
-            self.triggers[tr.name] = tr
-            self.tstate[tr.name] = TriggerState()
-
-    @property
-    def spec_text(self) -> str:
-        return format_spec(self.spec)
-
-    @property
-    def events(self) -> tuple[str, ...]:
-        names = set()
-        for tr in self.triggers.values():
-            names.update(tr.events)
-        return tuple(sorted(names))
+    def clone(self) -> Executor:
+        """A copy for look-ahead (core.predict) and dry runs: the same spec, automata, propositions and
+        controller, with its own obligation, trigger and automaton state, schedules, warnings and QP, so
+        stepping or modifying it never touches this executor. Taken under this executor's lock."""
+        with self._lock:
+            c = Executor.__new__(Executor)
+            c.__dict__.update(self.__dict__)
+            c._lock = threading.RLock()
+            c._qp = BarrierQP(self.u_min, self.u_max, self._w)
+            c.board = WarningBoard()
+            c.history = []
+            c.task = self.task.copy()
+            c.lost = dict(self.lost)
+            c.forecast = None
+            return c
 
     # ------------------------------------------------------------ the control step
 
@@ -354,260 +372,150 @@ class Executor:
             self._last_input = (t, x, env, events)
             return res
 
-    def _window(self, p: Proposition, st: PropState) -> tuple[float, float] | None:
-        if st.armed_at is None:
-            return None
-        if p.kind == "U-hold":
-            return (st.armed_at, st.armed_at + p.bound.hi)
-        return (st.armed_at + p.bound.lo, st.armed_at + p.bound.hi)
-
-    def _eval_cond(self, f: A.StateFormula, events: frozenset[str], obs: list[str], idx: list[int]) -> bool:
-        if isinstance(f, A.Event):
-            return f.name in events
-        if isinstance(f, A.Pred):
-            name = obs[idx[0]]
-            idx[0] += 1
-            return self.obs_truth[name]
-        if isinstance(f, A.Not):
-            return not self._eval_cond(f.arg, events, obs, idx)
-        vals = [self._eval_cond(a, events, obs, idx) for a in f.args]
-        return all(vals) if isinstance(f, A.And) else any(vals)
-
     def _step(self, t: float, x: np.ndarray, env: np.ndarray, events: frozenset[str]) -> StepResult:
         t_wall = time.perf_counter()
         self.t = t
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(env))):
             raise RetaskError("state or environment contains NaN/inf: run-stop", kind="runstop")
+        task = self.task
         truth: dict[str, bool] = {event_ap(e): True for e in events}
-        # observed trigger predicates and rising edges (re-arming)
-        for name, o in self.observations.items():
-            # hysteresis: an observed predicate turns true at h >= 0 but false only below -band, so a
-            # robot that stops on a boundary does not re-arm the triggers it feeds every other step
-            h = o.function.robustness(x, env)
-            v = h >= (-o.band if self.obs_truth.get(name, False) else 0.0)
-            self.obs_truth[name] = v
-            truth[name] = v
-        for tname, tr in self.triggers.items():
-            ts = self.tstate[tname]
-            v = self._eval_cond(tr.cond, events, list(tr.observations), [0])
-            if v and not ts.prev:
-                ts.last_rise = t
-                for pname, p in self.props.items():
-                    if p.trigger == tname:
-                        old = self.pstate[pname]
-                        self.pstate[pname] = PropState(
-                            armed_at=t, violations=old.violations + (old.violated_at is not None))
-            ts.prev = v
-        # controlled propositions: window semantics (F latched once met)
-        rob: dict[str, float] = {}
-        clauses: dict[str, tuple] = {}
-        for name, p in self.props.items():
-            st = self.pstate[name]
-            h, clauses[name] = p.function.best(x, env)
-            rob[name] = h
-            w = self._window(p, st)
-            if p.kind in ("F", "U-reach"):
-                if st.met_at is None and w is not None and w[0] <= t <= w[1] and h >= 0.0:
-                    st.met_at = t
-                if st.met_at is None and w is not None and t > w[1] and st.violated_at is None:
-                    st.violated_at = t
-                st.truth = st.met_at is not None
-        for name, p in self.props.items():
-            st = self.pstate[name]
-            if p.kind not in ("G", "U-hold"):
-                continue
-            w = self._window(p, st)
-            h = rob[name]
-            if p.kind == "U-hold" and self.pstate[p.partner].met_at is not None:
-                st.truth = True
-                continue
-            if p.kind == "G" and st.met_at is None and st.violated_at is None and w is not None and t > w[1]:
-                st.met_at = t  # held through its window: decided (a later bound change does not reopen it)
-            inside = st.met_at is None and w is not None and w[0] <= t <= w[1]
-            st.truth = (not inside) or h >= 0.0
-            if inside and h < 0.0 and st.violated_at is None:
-                st.violated_at = t
-        for name, st in self.pstate.items():
-            truth[name] = st.truth
-        # advance every automaton on the actual valuation
-        for run in self.runs:
-            for i, comp in enumerate(run.components):
-                nxt = comp.aut.step(run.states[i], comp.mask(truth))
-                if nxt:
-                    run.states[i] = nxt
-        # pickT per automaton, chooseProps over B
-        cache: dict[str, float] = {}
-        grads: dict[str, list] = {}
-        f_drift = self.model.drift(x)
-        G = self.model.input_matrix(x)
+        task.observe(t, x, env, events, truth)  # observation and arming
+        rob, clauses = task.judge(t, x, env, truth)  # window semantics
+        task.advance(truth)  # every automaton on the actual valuation
+        sc = _Scores(self, t, x, env, rob, clauses)
+        best = self._choose(t, truth, sc)  # pickT per automaton, chooseProps over B
+        active = self._active(best)
+        active_set = set(active)
+        task.activate(active_set)
+        rows, u_nom = self._barriers(t, active, sc)
+        self._settle(t, best, active_set, sc, u_nom)
+        qrows, qp, u = self._control(rows, u_nom)
+        return self._status(t, t_wall, sc, active_set, qrows, qp, u)
 
-        def literal_data(pname: str):
-            d = grads.get(pname)
-            if d is None:
-                clause = clauses[pname]  # the clause the robustness came from, evaluated once this step
-                d = []
-                for lit in clause:
-                    hv, gr = lit.pred.value_grad(x, env)
-                    hv *= lit.sign
-                    gr = gr * lit.sign
-                    d.append((lit, hv, gr @ G, float(gr @ f_drift)))
-                grads[pname] = d
-            return d
-
-        def need(pname: str) -> float:
-            return max((time_needed(hv, 0.0, a, dr, self.u_min, self.u_max)
-                        for lit, hv, a, dr in literal_data(pname)), default=0.0)
-
-        def score(pname: str) -> float:
-            s = cache.get(pname)
-            if s is not None:
-                return s
-            p = self.props[pname]
-            st = self.pstate[pname]
-            w = self._window(p, st)
-            h = rob[pname]
-            if self.lost.get(pname) is p and st.met_at is None:
-                s = -BIG
-            elif p.kind in ("F", "U-reach"):
-                if st.met_at is not None:
-                    s = BIG
-                elif w is None or t > w[1]:
-                    s = -BIG
-                elif h >= 0.0 and t >= w[0]:
-                    s = h
-                else:
-                    s = w[1] - max(t + need(pname), w[0])
-            else:
-                if w is None or t > w[1] or st.met_at is not None or (
-                        p.kind == "U-hold" and self.pstate[p.partner].met_at is not None):
-                    s = BIG
-                elif h >= 0.0:
-                    s = h
-                elif t < w[0]:
-                    s = w[0] - t - need(pname)
-                else:
-                    s = h
-            cache[pname] = s
-            return s
-
-        unc_cache: dict[int, int] = {}
-
-        def true_unc(comp_id: int) -> int:
-            return unc_cache[comp_id]
-
-        for run in self.runs:
+    def _choose(self, t: float, truth: dict[str, bool], sc: _Scores) -> RunChoice:
+        """pickT per automaton, chooseProps across B (with the commit method's one-time choice)."""
+        task = self.task
+        unc: dict[int, int] = {}
+        for run in task.runs:
             for comp in run.components:
-                unc_cache[id(comp)] = comp.mask(truth) & comp.unc_mask
-        choices = [pick_run(i, run, true_unc, score) for i, run in enumerate(self.runs)]
-        best: RunChoice = choose_props(choices, *self._progress(t, choices, rob))
-        if self.options.disjunction == "commit" and len(self.runs) > 1 and not self._committed:
-            self.runs = [self.runs[best.run]]
+                unc[id(comp)] = comp.mask(truth) & comp.unc_mask
+        choices = [pick_run(i, run, unc.__getitem__, sc.score) for i, run in enumerate(task.runs)]
+        best: RunChoice = choose_props(choices, *self._progress(t, choices, sc.rob))
+        if self.options.disjunction == "commit" and len(task.runs) > 1 and not task.committed:
+            task.commit(best.run)
             best = replace(best, run=0)
-            self._committed = True
         self.followed = best.run
         self.run_scores = tuple(c.score for c in choices)  # each alternative's robustness, for the console
+        return best
+
+    def _active(self, best: RunChoice) -> list[str]:
+        """The chosen propositions, in move order; a U's reach side brings its hold side."""
+        props = self.task.props
         active: list[str] = []
         for mv in best.moves:
             for pname in mv.required:
                 if pname not in active:
                     active.append(pname)
-                partner = self.props[pname].partner
-                if self.props[pname].kind == "U-reach" and partner not in active:
+                partner = props[pname].partner
+                if props[pname].kind == "U-reach" and partner not in active:
                     active.append(partner)
-        # generateControl
-        rows = []
-        row_meta: list[tuple] = []
-        safety_near: list[np.ndarray] = []
+        return active
+
+    def _pull(self, u_nom: np.ndarray, a: np.ndarray, hv: float, goal: float) -> None:
+        """Nominal control toward h = goal along the weighted least-effort direction: cheap controls (the arm)
+        before costly ones (the base)."""
+        wa = self._winv * a
+        n2 = float(a @ wa)
+        if n2 > 1e-12 and math.isfinite(n2) and math.isfinite(hv):
+            u_nom += wa * (NOMINAL_GAIN * (goal - hv) / n2)
+
+    def _barriers(self, t: float, active: list[str], sc: _Scores) -> tuple[_RowBuilder, np.ndarray]:
+        """The active propositions' barrier rows (one per literal of the chosen clause) and nominal pull."""
+        rows = _RowBuilder()
         u_nom = np.zeros(len(self.u_min))
-        active_set = set(active)
-        for name, st in self.pstate.items():
-            was = st.active
-            st.active = name in active_set
-            if st.active and not was:
-                st.schedules.clear()
+        task = self.task
         for pname in active:
-            p = self.props[pname]
-            st = self.pstate[pname]
-            w = self._window(p, st)
+            p = task.props[pname]
+            st = task.pstate[pname]
+            w = window(p, st)
             if w is None or t > w[1]:
                 continue
             if p.kind in ("F", "U-reach", "G") and st.met_at is not None:
                 continue
-            if p.kind == "U-hold" and self.pstate[p.partner].met_at is not None:
+            if p.kind == "U-hold" and task.pstate[p.partner].met_at is not None:
                 continue
             if self.lost.get(pname) is p:
                 continue  # proved impossible: pulling toward it only costs the obligations that can be met
-            for lit, hv, a, dr in literal_data(pname):
-                eps = 0.5 * lit.goal
-                key = id(lit)
-                sched: Schedule | None = st.schedules.get(key)
-                if p.kind in ("F", "U-reach") or t < w[0]:
-                    if sched is None:
-                        nd = time_needed(hv, eps, a, dr, self.u_min, self.u_max)
-                        hi = w[1] if p.kind in ("F", "U-reach") else w[0]
-                        sched = make_schedule(t, hv, eps, nd if math.isfinite(nd) else (hi - t), w[0]
-                                              if p.kind in ("F", "U-reach") else t, hi)
-                        st.schedules[key] = sched
-                    rows.append(barrier_row(pname, hv, a, dr, sched, t, safety=p.kind in ("G", "U-hold")))
-                    row_meta.append((pname, lit, hv, sched.gamma(t)[0]))
-                else:
-                    rows.append(barrier_row(pname, hv, a, dr, None, t, safety=True))
-                    row_meta.append((pname, lit, hv, 0.0))
-                    if hv < max(0.3, 2 * lit.goal):
-                        safety_near.append(a)
-                if p.kind in ("F", "U-reach") and hv < lit.goal and (t >= w[0] or sched is None
-                                                                       or t >= sched.t_start):
-                    # weighted least-effort direction: cheap controls (the arm) before costly ones (base)
-                    wa = self._winv * a
-                    n2 = float(a @ wa)
-                    if n2 > 1e-12 and math.isfinite(n2) and math.isfinite(hv):
-                        u_nom += wa * (NOMINAL_GAIN * (lit.goal - hv) / n2)
-        # settle: a just-met F obligation keeps a nominal push (no barrier) for SETTLE_S toward half its goal,
-        # so the robot does not stop on the boundary (a grasp needs the arm aligned, not 0.0999 rad off)
-        for pname in self.run_props(self.runs[best.run]):
-            p = self.props[pname]
-            st = self.pstate[pname]
+            self._literal_rows(rows, u_nom, t, p, st, w, sc)
+        return rows, u_nom
+
+    def _literal_rows(self, rows: _RowBuilder, u_nom: np.ndarray, t: float, p: Proposition, st: PropState,
+                      w: tuple[float, float], sc: _Scores) -> None:
+        """F ramps h - gamma(t) >= 0 to a margin (a schedule made when it becomes active); G holds h >= 0,
+        ramping in first while its window has not started."""
+        reach = p.kind in ("F", "U-reach")
+        for lit, hv, a, dr in sc.literals(p.name):
+            sched: Schedule | None = st.schedules.get(id(lit))
+            if reach or t < w[0]:
+                if sched is None:
+                    eps = 0.5 * lit.goal
+                    nd = time_needed(hv, eps, a, dr, self.u_min, self.u_max)
+                    hi = w[1] if reach else w[0]
+                    sched = make_schedule(t, hv, eps, nd if math.isfinite(nd) else (hi - t), w[0] if reach else t, hi)
+                    st.schedules[id(lit)] = sched
+                rows.add(barrier_row(p.name, hv, a, dr, sched, t, safety=not reach), lit, hv, sched.gamma(t)[0])
+            else:
+                rows.add(barrier_row(p.name, hv, a, dr, None, t, safety=True), lit, hv, 0.0)
+                if hv < max(0.3, 2 * lit.goal):
+                    rows.near.append(a)
+            if reach and hv < lit.goal and (t >= w[0] or sched is None or t >= sched.t_start):
+                self._pull(u_nom, a, hv, lit.goal)
+
+    def _settle(self, t: float, best: RunChoice, active_set: set[str], sc: _Scores, u_nom: np.ndarray) -> None:
+        """A just-met F obligation keeps a nominal push (no barrier) for SETTLE_S toward half its goal, so the
+        robot does not stop on the boundary (a grasp needs the arm aligned, not 0.0999 rad off)."""
+        task = self.task
+        for pname in task.run_props(task.runs[best.run]):
+            p = task.props[pname]
+            st = task.pstate[pname]
             if p.kind != "F" or st.met_at is None or t - st.met_at > SETTLE_S or pname in active_set:
                 continue
-            w = self._window(p, st)
+            w = window(p, st)
             if w is None or t > w[1]:
                 continue
-            for lit, hv, a, _dr in literal_data(pname):
+            for lit, hv, a, _dr in sc.literals(pname):
                 if hv < 0.5 * lit.goal:
-                    wa = self._winv * a
-                    n2 = float(a @ wa)
-                    if n2 > 1e-12 and math.isfinite(n2) and math.isfinite(hv):
-                        u_nom += wa * (NOMINAL_GAIN * (lit.goal - hv) / n2)
-        for a in safety_near:
+                    self._pull(u_nom, a, hv, lit.goal)
+
+    def _control(self, rows: _RowBuilder, u_nom: np.ndarray) -> tuple[QPRows, QPResult, np.ndarray]:
+        """generateControl: circulate around near safety barriers, the QP over the finite rows; holds still
+        if the QP fails."""
+        for a in rows.near:
             u_nom = circulate(u_nom, a, self._planar_cols)
-        # a predicate that is not finite here (e.g. 10^300 * 10^300, sqrt of a negative) cannot be a barrier:
-        # leave its rows out of the QP (OSQP would refuse the whole problem) and say so
-        bad_rows = {r.prop for r in rows if not (math.isfinite(r.rhs) and np.all(np.isfinite(r.a)))}
-        if bad_rows:
-            keep = [i for i, r in enumerate(rows) if r.prop not in bad_rows]
-            rows = [rows[i] for i in keep]
-            row_meta = [row_meta[i] for i in keep]
+        qrows = rows.build()
         if not np.all(np.isfinite(u_nom)):
             u_nom = np.zeros(len(self.u_min))
-        qp: QPResult = generate_control(rows, u_nom, self._qp)
-        slack_rows = [(r.prop, float(s)) for r, s in zip(rows, qp.slack) if s > SLACK_TOL]
-        barriers = []
-        for (pname, lit, hv, g), slk in zip(row_meta, qp.slack if len(qp.slack) == len(rows) else
-                                            np.zeros(len(rows))):
-            barriers.append(BarrierStatus(pname, lit.pred.source, lit.sign, hv, g, float(slk)))
-        u = qp.u
-        if not qp.ok:
-            u = np.zeros(len(self.u_min))
-        # preFailure
-        statuses = self._statuses(t, rob, score, need, active_set)
-        satisfied = self._satisfied()
-        warnings = pre_failure(self, t, x, env, statuses, slack_rows, qp, active_set, literal_data, bad_rows,
-                               satisfied)
+        qp: QPResult = generate_control(qrows.rows, u_nom, self._qp)
+        return qrows, qp, qp.u if qp.ok else np.zeros(len(self.u_min))
+
+    def _status(self, t: float, t_wall: float, sc: _Scores, active_set: set[str], qrows: QPRows, qp: QPResult,
+                u: np.ndarray) -> StepResult:
+        """Every proposition's status, the barriers with their QP slack, preFailure; the step's result."""
+        task = self.task
+        bars = qrows.barriers
+        slacks = qp.slack if len(qp.slack) == len(bars) else np.zeros(len(bars))
+        barriers = tuple(BarrierStatus(b.row.prop, b.lit.pred.source, b.lit.sign, b.h, b.gamma, float(s))
+                         for b, s in zip(bars, slacks))
+        slack_rows = tuple((b.row.prop, float(s)) for b, s in zip(bars, qp.slack) if s > SLACK_TOL)
+        statuses = self._statuses(t, sc, active_set)
+        satisfied = task.satisfied()
+        followed = frozenset(task.run_props(task.runs[self.followed])) if task.runs else frozenset()
+        warnings = pre_failure(StepView(t, task, statuses, slack_rows, qp.ok, qp.status, qrows.bad, satisfied,
+                                        followed, self.forecast, sc.need), self.board)
         res = StepResult(
-            t, u, self.followed, tuple(s for s in statuses if s.active), tuple(statuses), warnings,
+            t, u, self.followed, tuple(s for s in statuses if s.active), statuses, warnings,
             qp.status, (time.perf_counter() - t_wall) * 1e3, satisfied,
-            tuple(tuple(tuple(sorted(s)) for s in run.states) for run in self.runs),
-            tuple(barriers),
+            tuple(tuple(tuple(sorted(s)) for s in run.states) for run in task.runs), barriers,
         )
         self.last = res
         return res
@@ -626,88 +534,107 @@ class Executor:
         # on track: getting closer (h rose), or not losing time (the score, its slack, did not fall)
         progressing = prev is not None and prev[:2] == (cur, names) and (h > prev[2] + 1e-9 or sc >= prev[3] - 1e-9)
         if not progressing:
-            progressing = any(self.pstate[n].met_at is not None and t - self.pstate[n].met_at <= PROGRESS_S
-                              for n in self.run_props(self.runs[cur]))
+            pstate = self.task.pstate
+            progressing = any(pstate[n].met_at is not None and t - pstate[n].met_at <= PROGRESS_S
+                              for n in self.task.run_props(self.task.runs[cur]))
         return cur, progressing
 
-    def _statuses(self, t, rob, score, need, active_set) -> list[PropStatus]:
+    def _statuses(self, t: float, sc: _Scores, active_set: set[str]) -> tuple[PropStatus, ...]:
         """Status of every proposition. ``slack`` is always seconds: the time to spare of a pending
         obligation (window end - earliest completion at full control), else None."""
         out = []
-        for name, p in self.props.items():
-            st = self.pstate[name]
-            w = self._window(p, st)
+        rob, pstate = sc.rob, self.task.pstate
+        for name, p in self.task.props.items():
+            st = pstate[name]
+            w = window(p, st)
             sl = None
-            sc = None
+            scv = None
             pending = w is not None and t <= w[1] and st.violated_at is None
             if p.kind in ("F", "U-reach") and pending and st.met_at is None:
-                sl = w[1] - max(t + need(name), w[0])
+                sl = w[1] - max(t + sc.need(name), w[0])
             elif p.kind in ("G", "U-hold") and pending and t < w[0] and rob[name] < 0:
-                sl = w[0] - t - need(name)
+                sl = w[0] - t - sc.need(name)
             if sl is not None and not math.isfinite(sl):
                 sl = None
             if name in active_set or sl is not None:
-                v = score(name)
-                sc = None if abs(v) >= BIG else v
+                v = sc.score(name)
+                scv = None if abs(v) >= BIG else v
             out.append(PropStatus(
                 name, p.text, p.kind, st.armed_at, w, None if w is None else w[1], rob[name], sl,
-                name in active_set, st.met_at, st.truth, st.violated_at is not None, sc,
+                name in active_set, st.met_at, st.truth, st.violated_at is not None, scv,
             ))
-        return out
-
-    def run_props(self, run: Run) -> set[str]:
-        return {n for c in run.components for n in c.props}
-
-    def _satisfied(self) -> bool:
-        for run in self.runs:
-            if not any(self.pstate[n].violated_at is not None or self.pstate[n].violations
-                       for n in self.run_props(run)):
-                return True
-        return False
-
-    def clone(self) -> Executor:
-        """A copy for look-ahead (core.predict) and dry runs: the same spec, automata, propositions and
-        controller, with its own obligation, trigger and automaton state, schedules, warnings and QP, so
-        stepping or modifying it never touches this executor. Taken under this executor's lock."""
-        with self._lock:
-            c = Executor.__new__(Executor)
-            c.__dict__.update(self.__dict__)
-            c._lock = threading.RLock()
-            c._qp = BarrierQP(self.u_min, self.u_max, self._w)
-            c.board = WarningBoard()
-            c.history = []
-            c.props = dict(self.props)
-            c.observations = dict(self.observations)
-            c.triggers = dict(self.triggers)
-            c.pstate = {n: replace(st, schedules=dict(st.schedules)) for n, st in self.pstate.items()}
-            c.tstate = {n: replace(ts) for n, ts in self.tstate.items()}
-            c.obs_truth = dict(self.obs_truth)
-            c.runs = [r.copy() for r in self.runs]
-            c.lost = dict(self.lost)
-            c.forecast = None
-            return c
+        return tuple(out)
 
     # ------------------------------------------------------------ modifications (core.modify)
 
-    def prepare(self, text: str, *, replace_spec: bool = False):
-        """Parse, findMods and translate (mutates nothing; call it off the control loop)."""
-        return _modify.prepare(self, text, replace_spec=replace_spec)
+    def prepare(self, text: str, *, replace_spec: bool = False) -> _modify.PreparedModification:
+        """Parse, findMods and translate (mutates nothing; call it off the control loop); refused if the
+        modified task's control step would exceed the step budget."""
+        pm = _modify.prepare(self.task, self.vocab, text, self._translate_budgeted,
+                             max_propositions=self.options.max_propositions,
+                             timeout_s=self.options.translate_timeout_s, replace_spec=replace_spec)
+        return self._check_step(pm)
 
-    def apply(self, prepared, t: float | None = None):
+    def apply(self, prepared: _modify.PreparedModification, t: float | None = None) -> _modify.ModifyResult:
+        """Switch a prepared modification in (call between steps); RetaskError kind "stale" if the spec moved on."""
         with self._lock:
-            return _modify.apply(self, prepared, self.t if t is None else t)
+            res = _modify.apply(self.task, prepared, self.t if t is None else t)
+            self._record(res)
+            return res
 
-    def modify(self, text: str, t: float | None = None, dry_run: bool = False, replace_spec: bool = False):
+    def modify(self, text: str, t: float | None = None, dry_run: bool = False,
+               replace_spec: bool = False) -> _modify.ModifyResult:
         """Validate and (unless dry_run) apply a modification; raises SpecError and changes nothing
         on bad input."""
-        prepared = _modify.prepare(self, text, replace_spec=replace_spec)
+        prepared = self.prepare(text, replace_spec=replace_spec)
         if not dry_run:
-            with self._lock:
-                return _modify.apply(self, prepared, self.t if t is None else t)
-        lang = _modify.explain(self, prepared)  # a dry run also asks Spot what the edit changes (off the lock)
+            return self.apply(prepared, t)
+        lang = _modify.explain(self.task, prepared)  # a dry run also asks Spot what the edit changes (off the lock)
         with self._lock:
-            res = _modify.apply(self, prepared, self.t if t is None else t, dry_run=True)
+            res = _modify.apply(self.task, prepared, self.t if t is None else t, dry_run=True)
         return res if lang is None else replace(res, feedback=res.feedback + (lang,))
+
+    def _record(self, res: _modify.ModifyResult) -> None:
+        self.history.append(res)
+        if len(self.history) > self.options.history_limit:
+            del self.history[: len(self.history) - self.options.history_limit]
+
+    def _check_step(self, pm: _modify.PreparedModification) -> _modify.PreparedModification:
+        """Refuse a modification whose control step would exceed ``step_budget_ms``: the modification is
+        switched into a copy of the executor (``dry_copy``), which steps once on the inputs of the last step.
+        Measured as this thread's CPU time, so neither a loaded machine nor the control loop holding the GIL
+        inflates it; a first figure over the budget is measured once more and the smaller kept. Before the
+        first step there is no state to measure on, and the check is skipped; so it is for a change of timing
+        bounds only (the step does the same work as before)."""
+        budget = self.options.step_budget_ms
+        if budget is None or pm.bounds_only:
+            return pm
+        t0 = time.perf_counter()
+        with self._lock:
+            last = self._last_input
+            if last is None or self.task.version != pm.version:  # a stale modification is refused by apply
+                return pm
+            twin = self.dry_copy()
+        t, x, env, events = last
+        twin.apply(pm, t)
+        cpu = math.inf
+        try:
+            with self.dry_lock:
+                for _ in range(2):
+                    c0 = time.thread_time()
+                    twin.step(t, x, env, events)
+                    cpu = min(cpu, (time.thread_time() - c0) * 1e3)
+                    if cpu <= budget:
+                        break
+        except Exception as exc:  # noqa: BLE001 - whatever breaks the step must not reach the control loop
+            raise RetaskError(f"refused: with this modification the control step fails on the current state "
+                              f"({type(exc).__name__}: {exc})", kind="budget") from None
+        pm.ms["step_check"] = (time.perf_counter() - t0) * 1e3
+        if cpu > budget:
+            raise RetaskError(f"refused: with this modification one control step takes {cpu:.1f} ms of CPU on the "
+                              f"current state, over the step budget of {budget:g} ms; simplify it or split the "
+                              "task", kind="budget")
+        return pm
 
     # ------------------------------------------------------------ reporting
 
@@ -725,10 +652,10 @@ class Executor:
                      "components": [{"states": c.aut.num_states, "edges": c.aut.num_edges,
                                      "current": sorted(s), "ltl": c.conj.ltl}
                                     for c, s in zip(r.components, r.states)]}
-                    for r in self.runs
+                    for r in self.task.runs
                 ],
                 "props": [p.to_dict() for p in (last.props if last else ())],
                 "warnings": [w.to_dict() for w in self.board.current()],
-                "satisfied_so_far": self._satisfied(),
+                "satisfied_so_far": self.task.satisfied(),
                 "history": [h.to_dict() for h in self.history[-50:]],
             }

@@ -32,7 +32,6 @@ import numpy as np
 
 from core.errors import RetaskError
 from core.modify import Feedback
-from core.modify import apply as apply_modification
 from core.parse import parse
 from core.predict import Forecast, Predictor, PredictorConfig, feasibility
 from core.runtime import Executor, ExecutorOptions, StepResult
@@ -466,7 +465,7 @@ class Session:
         with self._pred_lock:
             _, c, t, x, env, events = self._predict_inputs(ex)
             try:
-                apply_modification(c, pm, t)
+                c.apply(pm, t)
                 ok, msg, fix = feasibility(self.predictor, c, t, x, env, events)
             except RetaskError as e:  # e.g. the copy was modified meanwhile, or its state left the model
                 return Feedback("feasibility", f"feasibility not checked: {e.message}")

@@ -46,7 +46,7 @@ def _fingerprint(ex):
         {n: (s.armed_at, s.met_at, s.violated_at, s.truth, s.active, len(s.schedules))
          for n, s in ex.pstate.items()},
         {n: (s.prev, s.last_rise) for n, s in ex.tstate.items()},
-        dict(ex.obs_truth), ex.followed, ex._committed, [w.to_dict() for w in ex.board.current()],
+        dict(ex.obs_truth), ex.followed, ex.task.committed, [w.to_dict() for w in ex.board.current()],
     )
 
 

@@ -58,7 +58,7 @@ def executor_fingerprint(ex) -> str:
         "spec_id": id(ex.spec), "source": ex.spec.source, "scope": id(ex.scope),
         "version": ex.version, "history": [id(h) for h in ex.history], "runs": runs, "props": props,
         "pstate": pstate, "obs": obs, "obs_truth": ex.obs_truth, "triggers": trig, "tstate": tstate,
-        "followed": ex.followed, "committed": ex._committed, "t": ex.t,
+        "followed": ex.followed, "committed": ex.task.committed, "t": ex.t,
         "warnings": [w.to_dict() for w in ex.board.current()], "events": list(ex.events),
     }
     return json.dumps(fp, sort_keys=True, default=repr)

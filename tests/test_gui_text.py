@@ -9,7 +9,7 @@ from _lab import LAB
 from console.app import REPLACE_HINT, console_error, error_dict
 from console.gui import _pending, format_error, format_modify, obligation_tag, t_format
 from core.errors import SpecError
-from core.modify import find_mods
+from core.findmods import find_mods
 from core.parse import parse
 
 

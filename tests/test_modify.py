@@ -11,8 +11,8 @@ import pytest
 from core import ast as A
 from core.automata import are_equivalent, from_hoa, product, translate
 from core.errors import SpecError
+from core.findmods import find_mods
 from core.model import PointRobot
-from core.modify import find_mods
 from core.parse import parse
 from core.printer import format_formula
 from core.runtime import Executor
@@ -287,8 +287,8 @@ def test_spots_word_reads_as_first_then_forever():
     from core.modify import _readable_word
 
     props = {"p0": NS(text="F[0,30](d_obj < 1)", kind="F"), "p1": NS(text="G(d_cone > 0.5)", kind="G")}
-    text = _readable_word(None, "e_pick & !p0; !p0; cycle{!p0 & p1; !p1}", props, {})
+    text = _readable_word("e_pick & !p0; !p0; cycle{!p0 & p1; !p1}", props, {})
     assert text == ("first: pick, F[0,30](d_obj < 1) not yet met; then: F[0,30](d_obj < 1) not yet met; "
                     "from then on, repeating: F[0,30](d_obj < 1) never met, G(d_cone > 0.5) holds; "
                     "G(d_cone > 0.5) broken")
-    assert _readable_word(None, "cycle{p0}", props, {}) == "at every step: F[0,30](d_obj < 1) met"
+    assert _readable_word("cycle{p0}", props, {}) == "at every step: F[0,30](d_obj < 1) met"

@@ -6,14 +6,13 @@ import math
 
 from core.model import PointRobot
 from core.parse import parse
-from core.prefailure import Warning as PWarning
-from core.prefailure import WarningBoard, suggest_bound
+from core.prefailure import TaskWarning, WarningBoard, suggest_bound
 from core.runtime import Executor
 from core.vocabulary import POINT_ROBOT
 
 
-def _w(kind: str, prop: str | None, t: float, text: str = "x") -> PWarning:
-    return PWarning(kind, prop, text, None, t)
+def _w(kind: str, prop: str | None, t: float, text: str = "x") -> TaskWarning:
+    return TaskWarning(kind, prop, text, None, t)
 
 
 def test_the_board_keeps_first_seen_times_and_clears_what_is_no_longer_raised():
@@ -35,7 +34,7 @@ def test_warnings_are_keyed_by_kind_and_proposition():
 
 
 def test_to_dict_is_plain_data():
-    d = PWarning("what-if", "p3", "if alarm happened now ...", "G(alarm -> F[0,9](x > 1))", 1.23456789).to_dict()
+    d = TaskWarning("what-if", "p3", "if alarm happened now ...", "G(alarm -> F[0,9](x > 1))", 1.23456789).to_dict()
     assert d == {"kind": "what-if", "prop": "p3", "text": "if alarm happened now ...",
                  "suggestion": "G(alarm -> F[0,9](x > 1))", "t": 1.234568}
 

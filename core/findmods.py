@@ -1,0 +1,212 @@
+"""findMods (the paper's Algo. 2, first step): which modifications an edited spec is, as a pure AST diff.
+
+Grammar: Psi_new ::= Psi | Psi_new | Psi' | Psi_new & Psi' | Psi_{mu->mu'} | Psi_{[a,b]->[a',b']}.
+
+findMods works on structure, not text positions: it looks for the subtree of Psi_new that matches the
+running Psi up to changed predicates and bounds, descending leftmost first (the grammar puts Psi_new on
+the left of every added operand). Every and/or around that subtree is an added Psi' with its operator,
+innermost first (parentheses, then conjunction, then disjunction); the aligned differences are the
+pi changes. For the paper's example this gives B = [B x B1, B2].
+
+It reads two specs and nothing else: no running state, no Spot, no compiled predicates (core.modify turns
+its result into a prepared modification against the task's state).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from core import ast as A
+from core.errors import SpecError
+from core.printer import format_formula
+
+Path = A.Path
+
+
+@dataclass(frozen=True)
+class Addition:
+    op: str  # '&' or '|'
+    formula: A.Spec_
+    path: Path
+
+    def to_dict(self) -> dict:
+        return {"op": self.op, "spec": format_formula(self.formula)}
+
+
+@dataclass(frozen=True)
+class PiChange:
+    """A changed predicate and/or bound of one existing proposition (or trigger predicate)."""
+
+    old_path: Path
+    new_path: Path
+    old: object
+    new: object
+    target: str  # 'temporal' or 'trigger'
+    index: int  # predicate index inside the trigger condition (target 'trigger')
+    kinds: tuple[str, ...]  # subset of ('predicate', 'timing')
+
+    def describe(self) -> str:
+        return f"{format_formula(self.old)} -> {format_formula(self.new)}"
+
+    def to_dict(self) -> dict:
+        return {"target": self.target, "kinds": list(self.kinds), "old": format_formula(self.old),
+                "new": format_formula(self.new)}
+
+
+@dataclass(frozen=True)
+class FoundMods:
+    """findMods' result: the added Psi' list with their operators, and the pi-change list."""
+
+    additions: tuple[Addition, ...]
+    changes: tuple[PiChange, ...]
+    path_map: tuple[tuple[Path, Path], ...]
+
+    @property
+    def psi(self) -> tuple[A.Spec_, ...]:
+        return tuple(a.formula for a in self.additions)
+
+    @property
+    def ops(self) -> tuple[str, ...]:
+        return tuple(a.op for a in self.additions)
+
+    def to_dict(self) -> dict:
+        return {"additions": [a.to_dict() for a in self.additions],
+                "changes": [c.to_dict() for c in self.changes]}
+
+
+# ---------------------------------------------------------------- findMods
+
+
+def _cond_shape(f: A.StateFormula):
+    """The trigger condition with predicates blanked: events and Boolean structure must match."""
+    if isinstance(f, A.Pred):
+        return "mu"
+    if isinstance(f, A.Event):
+        return ("ev", f.name)
+    if isinstance(f, A.Not):
+        return ("not", _cond_shape(f.arg))
+    return (type(f).__name__, tuple(_cond_shape(a) for a in f.args))
+
+
+def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list) -> bool:
+    if type(old) is not type(new):
+        return False
+    if isinstance(old, (A.Eventually, A.Always, A.Until)):
+        kinds = []
+        if (old.bound.lo, old.bound.hi) != (new.bound.lo, new.bound.hi):
+            kinds.append("timing")
+        same_body = (old.body == new.body) if not isinstance(old, A.Until) else (
+            old.left == new.left and old.right == new.right)
+        if not same_body:
+            kinds.append("predicate")
+        pmap.append((op, np_))
+        if kinds:
+            diffs.append(PiChange(op, np_, old, new, "temporal", -1, tuple(kinds)))
+        return True
+    if isinstance(old, A.Trigger):
+        if _cond_shape(old.cond) != _cond_shape(new.cond):
+            return False
+        po, pn = A.predicates(old.cond), A.predicates(new.cond)
+        local_d: list = []
+        local_p: list = []
+        if not _match(old.body, new.body, op + (0,), np_ + (0,), local_d, local_p):
+            return False
+        for i, (a, b) in enumerate(zip(po, pn)):
+            if a != b:
+                diffs.append(PiChange(op, np_, a, b, "trigger", i, ("predicate",)))
+        pmap.append((op, np_))
+        diffs.extend(local_d)
+        pmap.extend(local_p)
+        return True
+    if isinstance(old, (A.SpecAnd, A.SpecOr)):
+        if len(old.args) != len(new.args):
+            return False
+        local_d, local_p = [], []
+        for i, (a, b) in enumerate(zip(old.args, new.args)):
+            if not _match(a, b, op + (i,), np_ + (i,), local_d, local_p):
+                return False
+        diffs.extend(local_d)
+        pmap.extend(local_p)
+        return True
+    return False
+
+
+def _locate(old: A.Spec_, new: A.Spec_, np_: Path):
+    diffs: list = []
+    pmap: list = []
+    if _match(old, new, (), np_, diffs, pmap):
+        return diffs, pmap, []
+    if isinstance(new, (A.SpecAnd, A.SpecOr)):
+        op = "&" if isinstance(new, A.SpecAnd) else "|"
+        if type(old) is type(new) and len(old.args) < len(new.args):
+            used: list[int] = []
+            d2: list = []
+            p2: list = []
+            j = 0
+            for i, a in enumerate(old.args):
+                while j < len(new.args):
+                    dd, pp = [], []
+                    if _match(a, new.args[j], (i,), np_ + (j,), dd, pp):
+                        used.append(j)
+                        d2.extend(dd)
+                        p2.extend(pp)
+                        j += 1
+                        break
+                    j += 1
+                else:
+                    break
+            if len(used) == len(old.args):
+                adds = [Addition(op, b, np_ + (k,)) for k, b in enumerate(new.args) if k not in used]
+                return d2, p2, adds
+        for j, arg in enumerate(new.args):
+            r = _locate(old, arg, np_ + (j,))
+            if r is not None:
+                d, p, adds = r
+                adds = adds + [Addition(op, b, np_ + (k,)) for k, b in enumerate(new.args) if k != j]
+                return d, p, adds
+    return None
+
+
+_KIND = {A.Eventually: "F[a,b] ...", A.Always: "G[a,b] ...", A.Until: "... U[a,b] ...",
+         A.Trigger: "G(alpha -> ...)", A.SpecAnd: "a conjunction", A.SpecOr: "a disjunction"}
+
+
+def _divergence(old, new):
+    """The first place where new stops matching old (leftmost descent), as (node, message)."""
+    if type(old) is not type(new):
+        if isinstance(new, (A.SpecAnd, A.SpecOr)) and new.args:
+            return _divergence(old, new.args[0])
+        return new, f"expected {_KIND.get(type(old), 'the running spec')} (as in the running spec), " \
+                    f"found {_KIND.get(type(new), 'something else')}"
+    if isinstance(old, A.Trigger):
+        if _cond_shape(old.cond) != _cond_shape(new.cond):
+            return new.cond, f"the trigger differs from the running spec's '{format_formula(old.cond)}' " \
+                             "beyond its predicates"
+        return _divergence(old.body, new.body)
+    if isinstance(old, (A.SpecAnd, A.SpecOr)):
+        if len(old.args) > len(new.args):
+            return new, f"has {len(new.args)} operands where the running spec has {len(old.args)}"
+        for a, b in zip(old.args, new.args):
+            dd, pp = [], []
+            if not _match(a, b, (), (), dd, pp):
+                return _divergence(a, b)
+    return new, "does not match the running spec"
+
+
+def find_mods(old: A.Spec_, new: A.Spec_, source_text: str = "", source: str = "<modification>") -> FoundMods:
+    """The paper's findMods(Psi, Psi_new); raises SpecError pointing where Psi_new leaves Psi."""
+    r = _locate(old, new, ())
+    if r is None:
+        node, msg = _divergence(old, new)
+        pos = getattr(node, "pos", None)
+        lines = source_text.splitlines()
+        line_text = lines[pos.line - 1] if pos and 0 < pos.line <= len(lines) else None
+        raise SpecError(
+            f"the new spec does not contain the running spec: {msg}; "
+            "use 'replace' to restart with the new spec instead",
+            line=pos.line if pos else None, column=pos.column if pos else None, source_line=line_text,
+            source=source, kind="mismatch",
+            expected="the running spec, possibly with changed predicates or bounds, combined with & or |",
+        )
+    diffs, pmap, adds = r
+    return FoundMods(tuple(adds), tuple(diffs), tuple(pmap))
