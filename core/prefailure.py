@@ -13,7 +13,7 @@ holds), ``barrier`` (a predicate is not finite in this state, so it is left out 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Set
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -66,7 +66,7 @@ class StepView:
     bad_rows: frozenset[str]
     """Propositions left out of the QP because a predicate is not finite in this state."""
     satisfied: bool
-    followed_props: frozenset[str]
+    followed_props: Set[str]
     forecast: object | None
     """The latest ``core.predict.Forecast`` (any version; preFailure checks it against the task's)."""
     need: Callable[[str], float]

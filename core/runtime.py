@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Collection
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -112,20 +113,19 @@ def _copy_containers(obj):
     return c
 
 
-
-
 class _Scores:
     """pickT's view of one step, computed lazily and once per proposition: the literals of the clause its
     robustness came from with h, dh/dx g and dh/dx f at this state; the time they need at full control;
-    and the score pickT ranks by (h for a proposition that holds, else its time slack)."""
+    and the score pickT ranks by (h for a proposition that holds, else its time slack). ``rob``, ``clauses``
+    and ``windows`` are ``TaskState.judge``'s (windows computed once: ~25 look-ups per step use them)."""
 
-    __slots__ = ("task", "lost", "t", "x", "env", "rob", "clauses", "u_min", "u_max", "drift", "G", "_lits",
-                 "_scores")
+    __slots__ = ("task", "lost", "t", "x", "env", "rob", "clauses", "windows", "u_min", "u_max", "drift", "G",
+                 "_lits", "_scores")
 
-    def __init__(self, ex: Executor, t: float, x: np.ndarray, env: np.ndarray, rob: dict[str, float],
-                 clauses: dict[str, tuple]):
+    def __init__(self, ex: Executor, t: float, x: np.ndarray, env: np.ndarray, judged: tuple[dict, dict, dict]):
         self.task, self.lost, self.t, self.x, self.env = ex.task, ex.lost, t, x, env
-        self.rob, self.clauses, self.u_min, self.u_max = rob, clauses, ex.u_min, ex.u_max
+        self.rob, self.clauses, self.windows = judged
+        self.u_min, self.u_max = ex.u_min, ex.u_max
         self.drift = ex.model.drift(x)
         self.G = ex.model.input_matrix(x)
         self._lits: dict[str, list] = {}
@@ -149,39 +149,37 @@ class _Scores:
 
     def score(self, pname: str) -> float:
         s = self._scores.get(pname)
-        if s is None:
-            s = self._scores[pname] = self._score(pname)
-        return s
-
-    def _score(self, pname: str) -> float:
+        if s is not None:
+            return s
         t, task = self.t, self.task
         p = task.props[pname]
         st = task.pstate[pname]
-        w = window(p, st)
+        w = self.windows[pname]
         h = self.rob[pname]
         if self.lost.get(pname) is p and st.met_at is None:
-            return -BIG
-        if p.kind in ("F", "U-reach"):
+            s = -BIG
+        elif p.kind in ("F", "U-reach"):
             if st.met_at is not None:
-                return BIG
-            if w is None or t > w[1]:
-                return -BIG
-            if h >= 0.0 and t >= w[0]:
-                return h
-            return w[1] - max(t + self.need(pname), w[0])
-        if w is None or t > w[1] or st.met_at is not None or (
+                s = BIG
+            elif w is None or t > w[1]:
+                s = -BIG
+            elif h >= 0.0 and t >= w[0]:
+                s = h
+            else:
+                s = w[1] - max(t + self.need(pname), w[0])
+        elif w is None or t > w[1] or st.met_at is not None or (
                 p.kind == "U-hold" and task.pstate[p.partner].met_at is not None):
-            return BIG
-        if h >= 0.0:
-            return h
-        if t < w[0]:
-            return w[0] - t - self.need(pname)
-        return h
+            s = BIG
+        elif h >= 0.0 or t >= w[0]:
+            s = h
+        else:
+            s = w[0] - t - self.need(pname)
+        self._scores[pname] = s
+        return s
 
 
-@dataclass(frozen=True)
-class _Barrier:
-    """One QP row with what it came from."""
+class _Barrier(NamedTuple):
+    """One QP row with what it came from (a tuple: several are made every step)."""
 
     row: Row
     lit: Literal
@@ -189,8 +187,7 @@ class _Barrier:
     gamma: float
 
 
-@dataclass(frozen=True)
-class QPRows:
+class QPRows(NamedTuple):
     """This step's barrier rows, each carrying its metadata; rows of a proposition with a predicate that
     is not finite here (``bad``) are left out (OSQP would refuse the whole problem)."""
 
@@ -380,9 +377,9 @@ class Executor:
         task = self.task
         truth: dict[str, bool] = {event_ap(e): True for e in events}
         task.observe(t, x, env, events, truth)  # observation and arming
-        rob, clauses = task.judge(t, x, env, truth)  # window semantics
+        judged = task.judge(t, x, env, truth)  # window semantics
         task.advance(truth)  # every automaton on the actual valuation
-        sc = _Scores(self, t, x, env, rob, clauses)
+        sc = _Scores(self, t, x, env, judged)
         best = self._choose(t, truth, sc)  # pickT per automaton, chooseProps over B
         active = self._active(best)
         active_set = set(active)
@@ -437,7 +434,7 @@ class Executor:
         for pname in active:
             p = task.props[pname]
             st = task.pstate[pname]
-            w = window(p, st)
+            w = sc.windows[pname]
             if w is None or t > w[1]:
                 continue
             if p.kind in ("F", "U-reach", "G") and st.met_at is not None:
@@ -480,7 +477,7 @@ class Executor:
             st = task.pstate[pname]
             if p.kind != "F" or st.met_at is None or t - st.met_at > SETTLE_S or pname in active_set:
                 continue
-            w = window(p, st)
+            w = sc.windows[pname]
             if w is None or t > w[1]:
                 continue
             for lit, hv, a, _dr in sc.literals(pname):
@@ -504,12 +501,12 @@ class Executor:
         task = self.task
         bars = qrows.barriers
         slacks = qp.slack if len(qp.slack) == len(bars) else np.zeros(len(bars))
-        barriers = tuple(BarrierStatus(b.row.prop, b.lit.pred.source, b.lit.sign, b.h, b.gamma, float(s))
-                         for b, s in zip(bars, slacks))
-        slack_rows = tuple((b.row.prop, float(s)) for b, s in zip(bars, qp.slack) if s > SLACK_TOL)
+        barriers = tuple([BarrierStatus(b.row.prop, b.lit.pred.source, b.lit.sign, b.h, b.gamma, float(s))
+                          for b, s in zip(bars, slacks)])
+        slack_rows = tuple([(b.row.prop, float(s)) for b, s in zip(bars, qp.slack) if s > SLACK_TOL])
         statuses = self._statuses(t, sc, active_set)
         satisfied = task.satisfied()
-        followed = frozenset(task.run_props(task.runs[self.followed])) if task.runs else frozenset()
+        followed = task.run_props(task.runs[self.followed]) if task.runs else frozenset()
         warnings = pre_failure(StepView(t, task, statuses, slack_rows, qp.ok, qp.status, qrows.bad, satisfied,
                                         followed, self.forecast, sc.need), self.board)
         res = StepResult(
@@ -543,10 +540,10 @@ class Executor:
         """Status of every proposition. ``slack`` is always seconds: the time to spare of a pending
         obligation (window end - earliest completion at full control), else None."""
         out = []
-        rob, pstate = sc.rob, self.task.pstate
+        rob, windows, pstate = sc.rob, sc.windows, self.task.pstate
         for name, p in self.task.props.items():
             st = pstate[name]
-            w = window(p, st)
+            w = windows[name]
             sl = None
             scv = None
             pending = w is not None and t <= w[1] and st.violated_at is None

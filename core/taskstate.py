@@ -255,41 +255,42 @@ class TaskState:
                 self.pstate[pname] = PropState(armed_at=t, violations=old.violations + (old.violated_at is not None))
 
     def judge(self, t: float, x: np.ndarray, env: np.ndarray, truth: dict[str, bool]
-              ) -> tuple[dict[str, float], dict[str, tuple]]:
-        """Window semantics: robustness and the attaining clause of every proposition, met/violated decided,
-        the propositions' truth written into ``truth``. F obligations latch once met."""
+              ) -> tuple[dict[str, float], dict[str, tuple], dict[str, tuple[float, float] | None]]:
+        """Window semantics: robustness, the attaining clause and the window of every proposition (valid for the
+        rest of the step: only a trigger's edge re-arms), met/violated decided, the propositions' truth written
+        into ``truth``. F obligations latch once met."""
         rob: dict[str, float] = {}
         clauses: dict[str, tuple] = {}
+        windows: dict[str, tuple[float, float] | None] = {}
         pstate = self.pstate
         for name, p in self.props.items():
             st = pstate[name]
             h, clauses[name] = p.function.best(x, env)
             rob[name] = h
+            windows[name] = w = window(p, st)
             if p.kind in ("F", "U-reach"):
-                w = window(p, st)
                 if st.met_at is None and w is not None and w[0] <= t <= w[1] and h >= 0.0:
                     st.met_at = t
                 if st.met_at is None and w is not None and t > w[1] and st.violated_at is None:
                     st.violated_at = t
                 st.truth = st.met_at is not None
-        for name, p in self.props.items():
-            if p.kind in ("G", "U-hold"):
-                self._judge_hold(t, p, pstate[name], rob[name])
+        for name, p in self.props.items():  # after every F: a U's hold side reads its reach side's outcome
+            if p.kind not in ("G", "U-hold"):
+                continue
+            st = pstate[name]
+            if p.kind == "U-hold" and pstate[p.partner].met_at is not None:
+                st.truth = True
+                continue
+            w = windows[name]
+            if p.kind == "G" and st.met_at is None and st.violated_at is None and w is not None and t > w[1]:
+                st.met_at = t  # held through its window: decided (a later bound change does not reopen it)
+            inside = st.met_at is None and w is not None and w[0] <= t <= w[1]
+            st.truth = (not inside) or rob[name] >= 0.0
+            if inside and rob[name] < 0.0 and st.violated_at is None:
+                st.violated_at = t
         for name, st in pstate.items():
             truth[name] = st.truth
-        return rob, clauses
-
-    def _judge_hold(self, t: float, p: Proposition, st: PropState, h: float) -> None:
-        if p.kind == "U-hold" and self.pstate[p.partner].met_at is not None:
-            st.truth = True
-            return
-        w = window(p, st)
-        if p.kind == "G" and st.met_at is None and st.violated_at is None and w is not None and t > w[1]:
-            st.met_at = t  # held through its window: decided (a later bound change does not reopen it)
-        inside = st.met_at is None and w is not None and w[0] <= t <= w[1]
-        st.truth = (not inside) or h >= 0.0
-        if inside and h < 0.0 and st.violated_at is None:
-            st.violated_at = t
+        return rob, clauses, windows
 
     def advance(self, truth: dict[str, bool]) -> None:
         """Step every automaton on the actual valuation."""
