@@ -120,7 +120,7 @@ class _Scores:
     and ``windows`` are ``TaskState.judge``'s (windows computed once: ~25 look-ups per step use them)."""
 
     __slots__ = ("task", "lost", "t", "x", "env", "rob", "clauses", "windows", "u_min", "u_max", "drift", "G",
-                 "_lits", "_scores")
+                 "_lits", "_scores", "_needs")
 
     def __init__(self, ex: Executor, t: float, x: np.ndarray, env: np.ndarray, judged: tuple[dict, dict, dict]):
         self.task, self.lost, self.t, self.x, self.env = ex.task, ex.lost, t, x, env
@@ -130,6 +130,7 @@ class _Scores:
         self.G = ex.model.input_matrix(x)
         self._lits: dict[str, list] = {}
         self._scores: dict[str, float] = {}
+        self._needs: dict[str, float] = {}
 
     def literals(self, pname: str) -> list[tuple[Literal, float, np.ndarray, float]]:
         d = self._lits.get(pname)
@@ -144,8 +145,11 @@ class _Scores:
         return d
 
     def need(self, pname: str) -> float:
-        return max((time_needed(hv, 0.0, a, dr, self.u_min, self.u_max)
-                    for lit, hv, a, dr in self.literals(pname)), default=0.0)
+        n = self._needs.get(pname)
+        if n is None:  # Why cached: pickT, the statuses and preFailure's what-if each ask (~5 us of numpy a time)
+            n = self._needs[pname] = max((time_needed(hv, 0.0, a, dr, self.u_min, self.u_max)
+                                          for lit, hv, a, dr in self.literals(pname)), default=0.0)
+        return n
 
     def score(self, pname: str) -> float:
         s = self._scores.get(pname)
