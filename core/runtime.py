@@ -280,16 +280,49 @@ class Executor:
 
     # ------------------------------------------------------------ the task's state (read-only views)
 
-    spec = property(lambda self: self.task.spec, doc="The running spec (core.taskstate).")
-    scope = property(lambda self: self.task.scope)
-    version = property(lambda self: self.task.version, doc="Goes up by one with every change of the spec.")
-    props = property(lambda self: self.task.props)
-    pstate = property(lambda self: self.task.pstate)
-    observations = property(lambda self: self.task.observations)
-    triggers = property(lambda self: self.task.triggers)
-    tstate = property(lambda self: self.task.tstate)
-    obs_truth = property(lambda self: self.task.obs_truth)
-    runs = property(lambda self: self.task.runs, doc="The paper's list B.")
+    @property
+    def spec(self) -> A.Spec:
+        """The running spec."""
+        return self.task.spec
+
+    @property
+    def scope(self) -> Scope:
+        return self.task.scope
+
+    @property
+    def version(self) -> int:
+        """Goes up by one with every change of the spec."""
+        return self.task.version
+
+    @property
+    def props(self) -> dict[str, Proposition]:
+        return self.task.props
+
+    @property
+    def pstate(self) -> dict[str, PropState]:
+        return self.task.pstate
+
+    @property
+    def observations(self) -> dict:
+        return self.task.observations
+
+    @property
+    def triggers(self) -> dict:
+        return self.task.triggers
+
+    @property
+    def tstate(self) -> dict:
+        return self.task.tstate
+
+    @property
+    def obs_truth(self) -> dict[str, bool]:
+        return self.task.obs_truth
+
+    @property
+    def runs(self) -> list[Run]:
+        """The paper's list B."""
+        return self.task.runs
+
     _window = staticmethod(window)
 
     @property
