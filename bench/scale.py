@@ -5,7 +5,8 @@ executor_*: the same k obligations as Event-based STL on the point robot, throug
 step: what the runtime does per control step on the automata -- component masks from the observed events,
 the edges consistent with them (what each still needs from the controlled p_i), one full valuation,
 ``step`` and ``distance`` -- median over 2000 random steps. Targets at k = 20: prep <= 100 ms, step <= 2 ms.
-A monolithic translation would have 2^k states (> 60 s at k = 8 already, see NOTES).
+A monolithic translation has 2^k states: Spot took 19 ms at k = 4, 213 ms at k = 6 and 12.6 s at k = 8
+when this layer was designed (the reason the product is implicit).
 
     python bench/scale.py [--json] [--steps N]
 """

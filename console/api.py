@@ -31,12 +31,16 @@ import threading
 import time
 from typing import Any
 
-from console.app import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
+from websockets.asyncio.server import serve
+from websockets.exceptions import ConnectionClosed, InvalidOrigin
+
 from console.guard import peer as peer_name
 from console.loop import MAX_STEP_N
 from console.telemetry import DETAIL_WHAT, PAGE_LIMIT, page, summarize
+from console.wire import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN, error_dict
 from core.errors import RetaskError
 from core.parse import MAX_BYTES as MAX_SPEC_BYTES
+from sim2d.jsonable import jsonable
 
 log = logging.getLogger("retask.console.api")
 
@@ -321,8 +325,6 @@ class ApiServer:
             loop.close()
 
     async def _serve(self) -> None:
-        from websockets.asyncio.server import serve
-
         self._stopped = asyncio.Event()
         self._tick = asyncio.Event()
         self.console.loop.add_listener(self._on_snapshot)
@@ -350,8 +352,6 @@ class ApiServer:
     # ------------------------------------------------------------------ one connection
 
     async def _handler(self, ws: Any) -> None:
-        from websockets.exceptions import ConnectionClosed
-
         self.connections += 1
         self.total_connections += 1
         peer = peer_name(ws)
@@ -457,8 +457,6 @@ class ApiServer:
         except ApiError as e:
             return dumps({"id": req_id, "ok": False, "error": e.to_dict()})
         except RetaskError as e:
-            from console.app import error_dict
-
             return dumps({"id": req_id, "ok": False, "error": error_dict(e)})
         except Exception as e:  # a bug: report it, keep the connection
             self.refused_log.note(logging.ERROR, "api: internal error", exc_info=True)
@@ -518,8 +516,6 @@ class ApiServer:
 
     def _json_snapshot(self) -> dict:
         """The latest snapshot as JSON values, converted once per loop version (telemetry and detail share it)."""
-        from console.app import jsonable
-
         version = self.console.loop.version
         cached = self._json_cache
         if cached is None or cached[0] != version:
@@ -546,8 +542,6 @@ class ApiServer:
     async def _stream(self, ws: Any, rate_hz: float) -> None:
         """Push each new snapshot as soon as it exists (at most MAX_PUSH_HZ), and at least every 1/rate_hz
         seconds (the latest one again) so that a paused console still streams at the asked rate."""
-        from websockets.exceptions import ConnectionClosed
-
         heartbeat = 1.0 / rate_hz
         min_gap = 1.0 / MAX_PUSH_HZ
         seq = 0
@@ -607,8 +601,6 @@ class _NoFrameLogger(logging.LoggerAdapter):
 
     def log(self, level: int, msg: Any, *args: Any, **kwargs: Any) -> None:
         """A refused ``Origin`` is one warning line, not a traceback per attempt."""
-        from websockets.exceptions import InvalidOrigin
-
         exc = sys.exc_info()[1] if kwargs.get("exc_info") else None
         if isinstance(exc, InvalidOrigin):
             self.logger.warning("api: refused a websocket from origin %r (--allow-origin URL accepts one)", exc.origin)
@@ -632,8 +624,6 @@ def _is_run_stop(raw: Any) -> bool:
 
 async def _send(ws: Any, reply: str | None) -> None:
     """Send a reply; a client that has gone only misses it (its requests were still carried out)."""
-    from websockets.exceptions import ConnectionClosed
-
     if reply is None:
         return
     try:

@@ -12,10 +12,7 @@ Threads: the control loop (``console.loop``), a render thread (scene at ``scene_
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import gc
-import hmac
-import ipaddress
 import logging
 import math
 import os
@@ -28,150 +25,36 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from console.api import ApiServer
 from console.guard import HELLO_S, STALL_S, OriginPolicy, guarded_viser, own_origins
+from console.gui import ConsoleGui
 from console.loop import MAX_STEP_N, ControlLoop
 from console.replay import ReplayLoop, ReplaySource, ReplayTask
 from console.runlog import add_log_arguments, open_run_log
+from console.scene import SceneView
 from console.timeline import Timeline
-from core.errors import RetaskError, SpecError
+from console.wire import (
+    MAX_SPEC_CHARS,
+    SPEED_PERCENT_MAX,
+    SPEED_PERCENT_MIN,
+    TOKEN_ENV,
+    console_error,
+    is_loopback,
+    req_num,
+    req_str,
+    resolve_token,
+    token_matches,
+)
+from core.errors import RetaskError
 from retask_static import resolve
+from sim2d.jsonable import jsonable
+from sim2d.scenario import load_scenario
+from sim2d.session import Session
 
 log = logging.getLogger("retask.console")
 
-MAX_SPEC_CHARS = 64 * 1024
-"""Longest spec text accepted from the GUI or the API in characters; its UTF-8 is capped at the same
-64 KiB (the API checks it up front, the parser for every source: ``core.parse.MAX_BYTES``)."""
-MAX_NAME_CHARS = 128
-MAX_TOKEN_CHARS = 1024
-TOKEN_ENV = "RETASK_TOKEN"
-"""Environment variable the console reads the operator token from (not on the command line)."""
-COORD_LIMIT = 1e4
-"""|x|, |y| of a move must be below this many metres (the Session checks the arena itself)."""
 LIGHT_SCENE_HZ = 10.0
 """Scene updates per second while a browser asks for the light render mode (30 otherwise)."""
-SPEED_PERCENT_MIN = 10
-SPEED_PERCENT_MAX = 100
-"""The operator's speed limit, in percent of the model's velocity bounds (base and joints)."""
-
-
-# ---------------------------------------------------------------------------------------------- JSON
-
-
-def jsonable(obj: Any, _depth: int = 0) -> Any:
-    """Turn core/sim2d results (dataclasses, tuples, numpy, AST nodes) into strict JSON values.
-
-    Non-finite floats become None (JSON has no inf/NaN); AST nodes become their printed text.
-    """
-    if _depth > 40:
-        return repr(obj)
-    if obj is None or isinstance(obj, (bool, str)):
-        return obj
-    if isinstance(obj, int):
-        return int(obj)
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, np.generic):
-        return jsonable(obj.item(), _depth + 1)
-    if isinstance(obj, np.ndarray):
-        return [jsonable(v, _depth + 1) for v in obj.tolist()]
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v, _depth + 1) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, set, frozenset)):
-        items = sorted(obj, key=repr) if isinstance(obj, (set, frozenset)) else obj
-        return [jsonable(v, _depth + 1) for v in items]
-    mod = type(obj).__module__ or ""
-    if mod == "core.ast":
-        return _format_ast(obj)
-    if callable(getattr(obj, "to_dict", None)) and not isinstance(obj, type):
-        return jsonable(obj.to_dict(), _depth + 1)
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: jsonable(getattr(obj, f.name), _depth + 1) for f in dataclasses.fields(obj)}
-    return str(obj)
-
-
-def _format_ast(node: Any) -> str:
-    try:
-        from core import printer
-
-        if type(node).__name__ == "Spec":
-            return printer.format_spec(node)
-        try:
-            return printer.format_formula(node)
-        except Exception:
-            return printer.format_expr(node)
-    except Exception:
-        return repr(node)
-
-
-def error_dict(e: BaseException) -> dict:
-    """``{"kind", "message", "line"?, "column"?, "expected"?, "source_line"?}`` for a reply or the GUI."""
-    if isinstance(e, RetaskError):
-        d = dict(e.to_dict())
-        if isinstance(e, SpecError) and e.source_line is not None:
-            d["source_line"] = e.source_line
-        return d
-    return {"kind": "internal", "message": f"{type(e).__name__}: {e}"}
-
-
-REPLACE_HINT = "use 'replace' to restart with the new spec instead"
-CONSOLE_HINT = (
-    "keep the running spec in the edit (change its bounds or predicates, or add with '& …' / '| …'); "
-    "Reset restarts with the scenario's spec"
-)
-
-
-def console_error(e: RetaskError) -> RetaskError:
-    """The core suggests its ``replace_spec`` for a spec that does not contain the running one; the console
-    and the API have no such way, so their operators are told what they can do instead."""
-    if not isinstance(e, SpecError) or REPLACE_HINT not in e.message:
-        return e
-    return SpecError(
-        e.message.replace(REPLACE_HINT, CONSOLE_HINT),
-        line=e.line,
-        column=e.column,
-        expected=e.expected,
-        source_line=e.source_line,
-        source=e.source,
-        kind=e.kind,
-    )
-
-
-# ---------------------------------------------------------------------------------------------- validation
-
-
-def _req_str(v: Any, field: str, *, max_len: int = MAX_NAME_CHARS, allow_empty: bool = False) -> str:
-    if not isinstance(v, str):
-        raise RetaskError(f"{field} must be a string, got {type(v).__name__}", kind="bad_request")
-    if len(v) > max_len:
-        raise RetaskError(f"{field} is too long ({len(v)} characters, at most {max_len})", kind="too_large")
-    if not allow_empty and not v.strip():
-        raise RetaskError(f"{field} must not be empty", kind="bad_request")
-    return v
-
-
-def _req_num(v: Any, field: str, limit: float = COORD_LIMIT) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise RetaskError(f"{field} must be a number, got {type(v).__name__}", kind="bad_request")
-    f = float(v)
-    if not math.isfinite(f):
-        raise RetaskError(f"{field} must be finite, got {v!r}", kind="bad_request")
-    if abs(f) > limit:
-        raise RetaskError(f"{field} = {f:g} is out of range (|{field}| < {limit:g})", kind="bad_request")
-    return f
-
-
-# ---------------------------------------------------------------------------------------------- app
-
-
-def token_matches(token: str | None, given: Any) -> bool:
-    """Does ``given`` equal the operator ``token`` (constant time; True when no token is set)?"""
-    if token is None:
-        return True
-    if not isinstance(given, str):
-        return False
-    return hmac.compare_digest(given.encode("utf-8", "replace"), token.encode("utf-8"))
 
 
 class ConsoleApp:
@@ -219,7 +102,6 @@ class ConsoleApp:
         )
         self._modify_lock = threading.Lock()  # edits are serialised: one modification at a time
         self.busy: str | None = None  # what the console is doing right now ("validating…"), for the GUI
-        self.last_modify: dict | None = None  # the last modify/dry-run result (or error) for the GUI
         self.server = None
         self.scene = None
         self.gui = None
@@ -257,8 +139,6 @@ class ConsoleApp:
         return f"ws://{_url_host(self.host)}:{self.api_port}"
 
     def start(self) -> ConsoleApp:
-        from console.api import ApiServer
-
         if self._started:
             return self
         self._started = True
@@ -266,9 +146,6 @@ class ConsoleApp:
         self.api = ApiServer(self, host=self.host, port=self.api_port, origins=self.origin_policy)
         self.api.start()
         if self.use_viser:
-            from console.gui import ConsoleGui
-            from console.scene import SceneView
-
             self.server = guarded_viser(
                 self.host,
                 self.port,
@@ -304,7 +181,7 @@ class ConsoleApp:
         close = getattr(self.session, "close", None)
         if close is not None:
             close()  # the background predictor ends before the process does
-        if self.api is not None:  # stop the API before viser (NOTES)
+        if self.api is not None:  # before viser: no API request reaches a GUI or scene whose server is gone
             self.api.stop()
         if self._render_thread is not None:
             self._render_thread.join(5)
@@ -415,13 +292,13 @@ class ConsoleApp:
 
     def op_seek(self, t: Any) -> dict:
         """Replay only: show the logged run at sim time ``t`` (clamped to the run)."""
-        shown = self._replay_loop().seek(_req_num(t, "t", limit=1e9))
+        shown = self._replay_loop().seek(req_num(t, "t", limit=1e9))
         return {**self.loop.replay_status(), "t": shown}
 
     def op_open_log(self, path: Any) -> dict:
         """Replay only: play another log of the same scenario (the scene shows this scenario's lab)."""
         loop = self._replay_loop()
-        path = _req_str(path, "path", max_len=4096)
+        path = req_str(path, "path", max_len=4096)
         src = ReplaySource(path)  # RetaskError naming the file when it is not a run log
         have, got = (self.replay.run or {}).get("scenario"), (src.run or {}).get("scenario")
         if got != have:
@@ -440,7 +317,7 @@ class ConsoleApp:
     def op_replay_speed(self, speed: Any) -> dict:
         """Replay only: playback speed, x real time (one of console.replay.SPEEDS)."""
         loop = self._replay_loop()
-        loop.set_speed(_req_num(speed, "speed", limit=1e3))
+        loop.set_speed(req_num(speed, "speed", limit=1e3))
         return loop.replay_status()
 
     def op_state(self) -> dict:
@@ -464,7 +341,7 @@ class ConsoleApp:
 
     def op_event(self, name: Any, value: Any = None) -> dict:
         self._refuse_in_replay("event")
-        name = _req_str(name, "name")
+        name = req_str(name, "name")
         if value is not None and not isinstance(value, bool):
             raise RetaskError("value must be true, false or null (null = a one-step pulse)", kind="bad_request")
         self.session.event(name, value)
@@ -475,7 +352,7 @@ class ConsoleApp:
 
     def op_modify(self, spec: Any, dry_run: Any = False) -> dict:
         self._refuse_in_replay("modification")
-        spec = _req_str(spec, "spec", max_len=MAX_SPEC_CHARS)
+        spec = req_str(spec, "spec", max_len=MAX_SPEC_CHARS)
         if not isinstance(dry_run, bool):
             raise RetaskError("dry_run must be true or false", kind="bad_request")
         what = "validating" if dry_run else "applying"
@@ -486,7 +363,6 @@ class ConsoleApp:
                 r = self.session.modify(spec, dry_run=dry_run)
             except RetaskError as e:
                 e = console_error(e)
-                self.last_modify = {"ok": False, "dry_run": dry_run, "text": spec, "error": error_dict(e)}
                 log.info("modify%s refused: %s", " (dry run)" if dry_run else "", e.message)
                 raise e from None
             finally:
@@ -495,7 +371,6 @@ class ConsoleApp:
             res = jsonable(r)
             if isinstance(res, dict):
                 res.setdefault("wall_ms", wall_ms)
-            self.last_modify = {"ok": True, "dry_run": dry_run, "text": spec, "result": res}
             if not dry_run:
                 log.info("modification applied: kinds=%s in %.1f ms", res.get("kinds"), wall_ms)
                 self._mark("modification", ", ".join(res.get("kinds") or []) or "applied")
@@ -504,8 +379,8 @@ class ConsoleApp:
 
     def op_move(self, entity: Any, x: Any, y: Any) -> dict:
         self._refuse_in_replay("move")
-        entity = _req_str(entity, "entity")
-        fx, fy = _req_num(x, "x"), _req_num(y, "y")
+        entity = req_str(entity, "entity")
+        fx, fy = req_num(x, "x"), req_num(y, "y")
         self.session.move(entity, fx, fy)
         self._mark("move", f"{entity} to ({fx:.2f}, {fy:.2f}) m")
         self.loop.refresh()
@@ -514,7 +389,7 @@ class ConsoleApp:
     def op_speed(self, percent: Any) -> dict:
         """Speed limit: the QP's velocity bounds (base and joints) scaled to ``percent`` % (10–100)."""
         self._refuse_in_replay("speed limit")
-        p = _req_num(percent, "percent", limit=1e6)
+        p = req_num(percent, "percent", limit=1e6)
         if not SPEED_PERCENT_MIN <= p <= SPEED_PERCENT_MAX:
             raise RetaskError(
                 f"percent must be between {SPEED_PERCENT_MIN} and {SPEED_PERCENT_MAX}, got {p:g}", kind="bad_request"
@@ -540,7 +415,7 @@ class ConsoleApp:
         """RUN-STOP: engages the Session's latch and returns at once (no lock, no pool, no Session call)."""
         if reason is None:
             reason = "operator pressed run-stop"
-        reason = _req_str(reason, "reason", max_len=500)
+        reason = req_str(reason, "reason", max_len=500)
         self.loop.run_stop(reason)
         if self.replay is not None:  # no robot: the playback pauses, the log's timeline is left as recorded
             return {"mode": self.loop.mode, "run_stop_reason": None, "t": jsonable(self.loop.t), "replay": True}
@@ -565,7 +440,6 @@ class ConsoleApp:
         self._refuse_in_replay("reset")
         with self._modify_lock:
             self.loop.reset()
-        self.last_modify = None
         self.timeline.clear()  # a new run: its own time axis from t = 0
         self._mark("reset", "back to the start")
         return self._mode()
@@ -602,15 +476,6 @@ def _url_host(host: str) -> str:
     if host in ("0.0.0.0", "::", ""):
         return "127.0.0.1"
     return f"[{host}]" if ":" in host else host
-
-
-def is_loopback(host: str) -> bool:
-    if host in ("localhost",):
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 # ---------------------------------------------------------------------------------------------- CLI
@@ -660,39 +525,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def resolve_token(args: argparse.Namespace, environ: Any) -> tuple[str | None, list[str]]:
-    """The operator token and the warnings to print: ``--token`` or ``--token-file`` (never both), else
-    ``$RETASK_TOKEN``. Raises ValueError (with the place) for an unreadable or empty token file."""
-    notes: list[str] = []
-    if args.token is not None:
-        notes.append(
-            "WARNING: --token is visible to every local user (ps, /proc/PID/cmdline); prefer "
-            f"{TOKEN_ENV}=... in the environment or --token-file PATH."
-        )
-        token = args.token
-    elif args.token_file is not None:
-        path = Path(args.token_file)
-        try:
-            token = path.read_text(encoding="utf-8").strip()
-            mode = path.stat().st_mode
-        except (OSError, UnicodeDecodeError) as e:
-            raise ValueError(f"--token-file {path}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
-        if not token:
-            raise ValueError(f"--token-file {path}: the file is empty")
-        if mode & 0o077:
-            notes.append(f"WARNING: --token-file {path} is readable by other users; chmod 600 it.")
-    else:
-        token = environ.get(TOKEN_ENV) or None
-    if token is not None and (len(token) > MAX_TOKEN_CHARS or any(c in token for c in "\r\n\0")):
-        raise ValueError(f"the token must be one line of at most {MAX_TOKEN_CHARS} characters")
-    return token, notes
-
-
 def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: Any = None) -> Any:
     """Load a scenario file and build the Session (sim2d), logging to ``log`` (an McapLog) if given."""
-    from sim2d.scenario import load_scenario
-    from sim2d.session import Session
-
     sc = load_scenario(scenario)
     if spec:
         sc = sc.with_spec(Path(spec).read_text(), path=str(spec))  # errors then name the spec file
@@ -702,9 +536,6 @@ def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: 
 def replay_session(source: ReplaySource) -> Any:
     """A Session that only draws the logged run's lab: its scenario file when it is still there, else the
     built-in scenario of that name, with the log's initial spec. It is never stepped."""
-    from sim2d.scenario import load_scenario
-    from sim2d.session import Session
-
     run = source.run or {}
     path = run.get("path")
     try:

@@ -36,9 +36,9 @@ from typing import Any
 import zenoh
 
 from console import zlink
-from console.app import TOKEN_ENV, is_loopback, resolve_token, token_matches
 from console.guard import OriginPolicy, guarded_viser, own_origins
 from console.gui import OperatorAccess, notify, oversize, oversize_message
+from console.wire import TOKEN_ENV, is_loopback, resolve_token, token_matches
 from core.errors import RetaskError
 from retask_static import resolve
 from sim2d.scenario import load_scenario

@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 
 from console.actions import DONE, FAILED, QUEUED, REFUSED, Ack, ActionQueue
-from console.app import MAX_TOKEN_CHARS, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN, error_dict
 from console.loop import time_slack
 from console.phases import build_lanes, lanes_html
+from console.replay import SPEEDS
 from console.scene import AMBER as SCENE_AMBER
 from console.scene import BLUE as SCENE_BLUE
 from console.scene import GREEN as SCENE_GREEN
@@ -36,8 +36,10 @@ from console.scene import GREY as SCENE_GREY
 from console.scene import HIGHLIGHT as SCENE_HIGHLIGHT
 from console.scene import RED as SCENE_RED
 from console.timeline import spec_diff, timeline_html
+from console.wire import MAX_TOKEN_CHARS, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN, error_dict
 from core.errors import RetaskError
 from core.parse import MAX_BYTES as MAX_SPEC_BYTES
+from core.parse import parse
 
 log = logging.getLogger("retask.console.gui")
 
@@ -645,8 +647,6 @@ class ConsoleGui:
     def _build_replay(self) -> None:
         """Replay (issue 14 §3): where the log is, Play / Pause (the Robot folder's Resume / Pause), a time
         slider, the playback speed and Open log (another log of the same scenario)."""
-        from console.replay import SPEEDS
-
         g, src = self.gui, self.app.replay
         with g.add_folder("Replay"):
             self.replay_md = g.add_html("")
@@ -1054,8 +1054,6 @@ class ConsoleGui:
     def _parsed(self, spec: str) -> Any:
         """The running spec's AST (parsed once per spec text; None if it does not parse here)."""
         if self._phase_spec is None or self._phase_spec[0] != spec:
-            from core.parse import parse
-
             try:
                 tree = parse(spec, self.app.session.scenario.vocabulary).formula
             except Exception:  # the phase view is a reading aid: a failure leaves it empty, never the panel

@@ -169,7 +169,6 @@ class ReplaySource:
             "run_scores": [],
             "step_ms": {"last": c.get("step_ms")},
             "held": held,
-            "attached": held,
             "placed_on": {},
             "contacts": {},
             "forecast": None,

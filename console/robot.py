@@ -38,10 +38,11 @@ from typing import Any
 import zenoh
 
 from console import zlink
-from console.app import error_dict, jsonable
 from console.loop import ControlLoop, time_slack
+from console.wire import error_dict
 from core.errors import RetaskError
 from retask_static import resolve
+from sim2d.jsonable import jsonable
 from sim2d.mcap_log import McapLog
 from sim2d.scenario import Scenario, load_scenario
 from sim2d.session import Session
@@ -295,14 +296,14 @@ class RobotNode:
             **{n: st.get(n) for n in ("x", "y", "theta", "d", "z", "beta")},
         }
         try:
-            self._pub_state.put(zlink.encode(zlink.finite(state)))
+            self._pub_state.put(zlink.encode(jsonable(state)))
             now = time.monotonic()
             warn = tuple((w.get("kind"), w.get("prop")) for w in snap.get("warnings") or ())
             skey = (state["mode"], snap.get("stopped"), warn, tuple(self.session.peers.stale), snap.get("spec"),
                     len(snap.get("active") or ()), self.busy, str(snap.get("events")))
             if skey != self._status_key or now - self._status_at >= STATUS_PERIOD_S:
                 self._status_key, self._status_at = skey, now
-                self._pub_status.put(zlink.encode(zlink.finite(self.status(snap))))
+                self._pub_status.put(zlink.encode(jsonable(self.status(snap))))
         except zenoh.ZError:  # the session is being closed under us (partition)
             pass
 

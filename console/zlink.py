@@ -23,7 +23,6 @@ A reply is one JSON object: ``{"ok": true, "robot", "op", "result"}`` or, sent a
 from __future__ import annotations
 
 import json
-import math
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from typing import Any
 import zenoh
 
 from core.errors import RetaskError
+from sim2d.jsonable import json_default
 
 PREFIX = "retask"
 STATE, STATUS, ALIVE, CMD, STOP = "state", "status", "alive", "cmd", "stop"
@@ -80,26 +80,8 @@ def config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Con
 
 
 def encode(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_default).encode()
-
-
-def _default(o: Any) -> Any:
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    if isinstance(o, (set, frozenset, tuple)):
-        return list(o)
-    return str(o)
-
-
-def finite(obj: Any) -> Any:
-    """Non-finite floats to None, recursively (JSON has no inf/NaN)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite(v) for v in obj]
-    return obj
+    """One message as JSON bytes (strict: non-finite floats must have become None, ``jsonable``)."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False, default=json_default).encode()
 
 
 def decode_request(payload: Any) -> dict:

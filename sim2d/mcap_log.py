@@ -42,9 +42,12 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
 from core.errors import RetaskError
+from sim2d.jsonable import json_default
 
 log = logging.getLogger("retask.log")
 
@@ -118,15 +121,6 @@ SCHEMAS: dict[str, dict] = {
         "properties": {"t": _NUM, "speed_scale": _NUM},
     },
 }
-
-
-def _default(o):
-    # numpy scalars / arrays and other odd values
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    if isinstance(o, (set, frozenset, tuple)):
-        return list(o)
-    return str(o)
 
 
 def _oserror_text(e: OSError) -> str:
@@ -292,7 +286,7 @@ class McapLog:
             raise RetaskError(f"unknown log topic {topic!r}")
         msg = dict(payload)
         msg["t"] = float(t)
-        data = json.dumps(msg, default=_default, allow_nan=False, separators=(",", ":")).encode()
+        data = json.dumps(msg, default=json_default, allow_nan=False, separators=(",", ":")).encode()
         self._add(False, topic, self.log_time_ns(t), data)
 
     def _add(self, raw: bool, topic: str, ns: int, data: bytes) -> None:
@@ -395,9 +389,6 @@ class McapLog:
 
 def iter_log(path: str | Path) -> Iterator[tuple[str, int, dict]]:
     """(topic, log_time_ns, message) in file order; tolerates a truncated file (stops at the damage)."""
-    from mcap.exceptions import McapError
-    from mcap.reader import NonSeekingReader
-
     with open(path, "rb") as f:
         reader = NonSeekingReader(f)
         try:

@@ -39,10 +39,11 @@ from pathlib import Path
 from core.automata import wait_warm
 from core.errors import RetaskError, SpecError
 from retask_static import resolve
+from sim2d.jsonable import jsonable
 from sim2d.mcap_log import McapLog
 from sim2d.monitor import MONITOR_TOPICS, check_records
 from sim2d.scenario import load_scenario, read_toml
-from sim2d.session import Session, _jsonable, warning_record
+from sim2d.session import Session, warning_record
 
 DEFAULT_UNTIL = 100.0
 MAX_UNTIL = 24 * 3600.0
@@ -342,7 +343,7 @@ def run(
         "log": log_path,
         "log_error": mcap.error if mcap is not None else None,
     }
-    return _jsonable(summary)
+    return jsonable(summary)
 
 
 def _print_summary(sm: dict, out) -> None:

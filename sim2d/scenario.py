@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from core.errors import RetaskError, SpecError
-from core.parse import parse
+from core.parse import parse, vocab_lets
 from core.vocabulary import Vocabulary
 from retask_static import hint
 
@@ -480,9 +480,6 @@ def _check_fleet(sc: Scenario, r: _Reader) -> None:
 
 def _check_lets(sc: Scenario, r: _Reader) -> None:
     """Parse and check the vocabulary's lets (names, cycles) with the core parser."""
-    from core.errors import SpecError
-    from core.parse import vocab_lets
-
     try:
         vocab_lets(sc.vocabulary)
     except SpecError as e:

@@ -36,6 +36,8 @@ from core.parse import parse
 from core.predict import Forecast, Predictor, PredictorConfig, feasibility
 from core.runtime import Executor, ExecutorOptions, StepResult
 from sim2d.foxglove_scene import FoxgloveScene
+from sim2d.jsonable import jsonable
+from sim2d.monitor import Trace
 from sim2d.scenario import Scenario
 from sim2d.stretch import (
     CONTROL_NAMES,
@@ -54,28 +56,6 @@ PREDICT_PERIOD_S = 1.0
 """How often (simulated seconds, or wall seconds for the background thread) the forecast is refreshed
 besides right after every event, modification, move and reset."""
 PREDICT_MODES = ("off", "sync", "thread")
-
-
-def _num(v):
-    if v is None:
-        return None
-    f = float(v)
-    return f if math.isfinite(f) else None
-
-
-def _jsonable(o):
-    """Replace non-finite floats by None and tuples/arrays by lists, recursively."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return [_jsonable(float(v)) for v in o.ravel()]
-    if isinstance(o, (np.floating, np.integer)):
-        return _jsonable(o.item())
-    return o
 
 
 @dataclass(frozen=True)
@@ -294,7 +274,7 @@ class Session:
                 "satisfied_so_far": r.satisfied_so_far,
             },
         )
-        log.write("/obligations", t, {"active": [_jsonable(p.to_dict()) for p in r.active]})
+        log.write("/obligations", t, {"active": [jsonable(p.to_dict()) for p in r.active]})
         keys = set()
         for wn in r.warnings:
             key = (wn.kind, wn.prop, wn.t)
@@ -319,7 +299,7 @@ class Session:
 
     def _log(self, topic: str, t: float, payload: dict) -> None:
         if self.log is not None:
-            self.log.write(topic, t, _jsonable(payload))
+            self.log.write(topic, t, jsonable(payload))
 
     def _sync_log(self) -> None:
         """Records so far on disk (fsync) before anyone hears of them: called under the session lock, so
@@ -384,7 +364,7 @@ class Session:
 
     def _record_mod(self, text: str, res) -> None:
         t = self.world.t
-        d = _jsonable(res.to_dict())
+        d = jsonable(res.to_dict())
         rec = {
             "t": t,
             "text": text,
@@ -498,8 +478,6 @@ class Session:
 
     def trace(self):
         """The recorded run (``record=True``) as a ``sim2d.monitor.Trace``: what the executor observed."""
-        from sim2d.monitor import Trace
-
         with self._lock:
             if not self.record:
                 raise RetaskError("this session does not record its trace (Session(..., record=True))")
@@ -515,10 +493,6 @@ class Session:
     def step_stats(self) -> dict:
         with self._lock:
             return {"step": _stats(self._step_ms), "executor": _stats(self._exec_ms)}
-
-    def step_times(self) -> list[float]:
-        with self._lock:
-            return list(self._step_ms)
 
     def telemetry(self) -> dict:
         """Everything a console needs, JSON-able."""
@@ -567,7 +541,6 @@ class Session:
                 # samples (step_stats() has those for the runner's summary)
                 "step_ms": _stats(_recent(self._step_ms)),
                 "executor_ms": _stats(_recent(self._exec_ms)),
-                "attached": w.held,
                 "held": w.held,
                 "placed_on": placed,
                 "contacts": dict(w.contacts),
@@ -578,13 +551,13 @@ class Session:
                 "log": self.log.status() if self.log is not None else None,
                 "run_stop": self.run_stop.reason if self.run_stop.engaged else None,
             }
-            return _jsonable(out)
+            return jsonable(out)
 
 
 def warning_record(wn, t_step: float) -> dict:
     """A warning as the log and the run summary carry it: ``t`` is when its condition began (the console's
     "since t = ..."), ``raised_at`` the control step that first reported it."""
-    return _jsonable(wn.to_dict() | {"t": wn.t, "raised_at": t_step})
+    return jsonable(wn.to_dict() | {"t": wn.t, "raised_at": t_step})
 
 
 WORLD_WARNING_S = 10.0

@@ -399,7 +399,7 @@ def _args(*argv):
 
 
 def test_token_from_environment_file_or_flag(tmp_path):
-    from console.app import TOKEN_ENV, resolve_token
+    from console.wire import TOKEN_ENV, resolve_token
 
     assert resolve_token(_args(), {}) == (None, [])
     assert resolve_token(_args(), {TOKEN_ENV: "env-tok"}) == ("env-tok", [])

@@ -13,7 +13,7 @@ import pytest
 from conftest import LAB, ROOT
 
 from console import api
-from console.app import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
+from console.wire import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from console.loop import MAX_STEP_N
 from core.parse import MAX_BYTES
 

@@ -211,7 +211,7 @@ def test_telemetry_is_json_and_complete(lab):
         "history",
         "step_ms",
         "executor_ms",
-        "attached",
+        "held",
         "placed_on",
         "automata",
         "followed",
