@@ -67,8 +67,10 @@ def _get(obj: Any, name: str, default: Any = None) -> Any:
 
 
 class LoopThread:
-    """The thread lifecycle the live ControlLoop and the ReplayLoop share: ``start`` runs ``self._run`` on a
-    daemon thread once; ``close`` sets ``_closed``, wakes ``_cv`` and joins. Subclasses define ``_run``."""
+    """What the live ControlLoop and the ReplayLoop share: the thread's lifecycle (``start`` runs
+    ``self._run`` on a daemon thread once; ``close`` sets ``_closed``, wakes ``_cv`` and joins) and the
+    published snapshot (``snapshot``, ``version``, listeners called after each ``_publish``). Subclasses
+    define ``_run``."""
 
     _thread_name = "retask-loop"
 
@@ -76,6 +78,45 @@ class LoopThread:
         self._cv = threading.Condition()
         self._closed = False
         self._thread: threading.Thread | None = None
+        self._snap: dict = {}
+        self._version = 0
+        self._listeners: list = []
+
+    def _publish(self, snap: dict) -> None:
+        """Make ``snap`` the latest snapshot, then tell the listeners (outside ``_cv``)."""
+        with self._cv:
+            self._store(snap)
+        self._notify_listeners()
+
+    def _store(self, snap: dict) -> None:
+        """The snapshot swap itself; the caller holds ``_cv`` (and calls ``_notify_listeners`` after it)."""
+        self._snap = snap
+        self._version += 1
+        self._cv.notify_all()
+
+    def _notify_listeners(self) -> None:
+        for fn in list(self._listeners):
+            try:
+                fn()
+            except Exception:  # a listener's bug must not stop the loop
+                log.exception("snapshot listener failed")
+
+    def add_listener(self, fn) -> None:
+        """``fn()`` is called (on the publishing thread; keep it short) after every new snapshot."""
+        self._listeners.append(fn)
+
+    def remove_listener(self, fn) -> None:
+        if fn in self._listeners:
+            self._listeners.remove(fn)
+
+    def snapshot(self) -> dict:
+        """The latest published snapshot (at most one telemetry period old while running)."""
+        with self._cv:
+            return self._snap
+
+    @property
+    def version(self) -> int:
+        return self._version
 
     def _run(self) -> None:
         raise NotImplementedError
@@ -120,10 +161,7 @@ class ControlLoop(LoopThread):
         self._latch = session.run_stop
         self._refresh_wanted = False  # a full snapshot for the loop thread to take (after run-stop/pause)
         self._step_lock = threading.Lock()  # one stepper at a time: the thread or an explicit step(n)
-        self._snap: dict = {}
-        self._snap_at = 0.0
         self._step_snap_at = 0.0
-        self._version = 0
         self.steps = 0
         self.overruns = 0
         self.errors = 0
@@ -135,7 +173,6 @@ class ControlLoop(LoopThread):
         self.prop_text: dict[str, str] = {}
         self.trail: deque[tuple[float, float]] = deque(maxlen=3000)
         self._rate_window: deque[float] = deque(maxlen=64)
-        self._listeners: list = []
         self.refresh()
 
     # ------------------------------------------------------------------ operator mode
@@ -194,15 +231,13 @@ class ControlLoop(LoopThread):
 
     def _publish_mode(self) -> None:
         """Put the new mode into the cached snapshot now (no Session lock) and ask for a full snapshot."""
-        with self._cv:
+        with self._cv:  # read and swap in one hold: a refresh in between is not overwritten by older data
             snap = dict(self._snap)
             con = self.loop_status()
             con["wall"] = time.monotonic()
             snap["console"] = con
-            self._snap = snap
-            self._version += 1
             self._refresh_wanted = True
-            self._cv.notify_all()
+            self._store(snap)
         self._notify_listeners()
 
     def step(self, n: int = 1) -> tuple[Any, int]:
@@ -264,42 +299,8 @@ class ControlLoop(LoopThread):
         tel = dict(tel)
         tel["console"] = self.loop_status()
         tel["console"]["wall"] = time.monotonic()
-        with self._cv:
-            self._snap = tel
-            self._snap_at = time.monotonic()
-            self._version += 1
-            self._cv.notify_all()
-        self._notify_listeners()
+        self._publish(tel)
         return tel
-
-    def _notify_listeners(self) -> None:
-        for fn in list(self._listeners):
-            try:
-                fn()
-            except Exception:
-                log.exception("snapshot listener failed")
-
-    def add_listener(self, fn) -> None:
-        """``fn()`` is called (on the refreshing thread; keep it short) after every new snapshot."""
-        self._listeners.append(fn)
-
-    def remove_listener(self, fn) -> None:
-        if fn in self._listeners:
-            self._listeners.remove(fn)
-
-    def snapshot(self) -> dict:
-        """The latest cached snapshot (at most one telemetry period old while running)."""
-        with self._cv:
-            return self._snap
-
-    @property
-    def version(self) -> int:
-        return self._version
-
-    def wait_newer(self, version: int, timeout: float) -> tuple[int, dict]:
-        with self._cv:
-            self._cv.wait_for(lambda: self._version != version or self._closed, timeout)
-            return self._version, self._snap
 
     def loop_status(self) -> dict:
         ms = list(self.step_ms)

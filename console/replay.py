@@ -224,9 +224,6 @@ class ReplayLoop(LoopThread):
         self._playing = not paused
         self._t = source.t_start
         self._anchor = (time.monotonic(), self._t)  # (wall, replay t) playback is measured from
-        self._snap: dict = {}
-        self._version = 0
-        self._listeners: list = []
         self.steps = 0
         self.overruns = 0
         self.errors = 0
@@ -313,15 +310,7 @@ class ReplayLoop(LoopThread):
         snap["console"] = self.loop_status()
         snap["console"]["wall"] = time.monotonic()
         snap["replay"] = self.replay_status()
-        with self._cv:
-            self._snap = snap
-            self._version += 1
-            self._cv.notify_all()
-        for fn in list(self._listeners):
-            try:
-                fn()
-            except Exception:  # a listener's bug must not stop the playback
-                pass
+        self._publish(snap)
         return snap
 
     def _fill_plot(self, i: int) -> None:
@@ -343,26 +332,6 @@ class ReplayLoop(LoopThread):
         src = self.source
         return {"path": src.path, "t": self._t, "t_start": src.t_start, "t_end": src.t_end, "speed": self.speed,
                 "playing": self._playing, "runs": src.runs}
-
-    def add_listener(self, fn) -> None:
-        self._listeners.append(fn)
-
-    def remove_listener(self, fn) -> None:
-        if fn in self._listeners:
-            self._listeners.remove(fn)
-
-    def snapshot(self) -> dict:
-        with self._cv:
-            return self._snap
-
-    @property
-    def version(self) -> int:
-        return self._version
-
-    def wait_newer(self, version: int, timeout: float) -> tuple[int, dict]:
-        with self._cv:
-            self._cv.wait_for(lambda: self._version != version or self._closed, timeout)
-            return self._version, self._snap
 
     def loop_status(self) -> dict:
         return {"mode": self.mode, "run_stop_reason": None, "dt": self.dt, "steps": self.source.index(self._t),

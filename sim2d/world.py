@@ -29,7 +29,14 @@ import numpy as np
 import pymunk
 
 from core.errors import RetaskError
-from sim2d.stretch import DEFAULT_LIMITS, StretchLimits, arm_direction, wheel_command, wheel_speeds
+from sim2d.stretch import (
+    DEFAULT_LIMITS,
+    StretchLimits,
+    arm_direction,
+    clip_joint_rates,
+    wheel_command,
+    wheel_speeds,
+)
 
 KINDS = ("object", "depot", "cone")
 PEER = "peer"
@@ -266,9 +273,7 @@ class World:
         L = self.limits
         h = self._h
         vx, vy, om = float(u[0]), float(u[1]), float(u[2])
-        vd = min(L.arm_speed, max(-L.arm_speed, float(u[3])))
-        vz = min(L.lift_speed, max(-L.lift_speed, float(u[4])))
-        vb = min(L.gripper_speed, max(-L.gripper_speed, float(u[5])))
+        vd, vz, vb = clip_joint_rates(u, L)  # the predictor's model clips with the same function
         half = L.track / 2
         dw = L.base_accel * h
         beta0 = self.beta

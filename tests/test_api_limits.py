@@ -13,8 +13,8 @@ import pytest
 from conftest import LAB, ROOT
 
 from console import api
-from console.wire import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from console.loop import MAX_STEP_N
+from console.wire import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from core.parse import MAX_BYTES
 
 HUGE = "9" * 400

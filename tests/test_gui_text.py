@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 from _lab import LAB
 
-from console.wire import REPLACE_HINT, console_error, error_dict
 from console.gui import _pending, format_error, format_modify, obligation_tag, t_format
+from console.wire import REPLACE_HINT, console_error, error_dict
 from core.errors import SpecError
 from core.findmods import find_mods
 from core.parse import parse

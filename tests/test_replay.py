@@ -6,6 +6,7 @@ The run is demo1 cut to 6 s (lab_far: pick at t = 1 s, a timing modification at 
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -81,10 +82,10 @@ def test_playback_advances_and_stops_at_the_end(run_log):
         with pytest.raises(RetaskError, match="replay speed must be one of"):
             loop.set_speed(3.0)
         loop.seek(4.0)
+        ended = threading.Event()
+        loop.add_listener(lambda: loop.mode != "running" and ended.set())
         loop.resume()
-        deadline = time.monotonic() + 60
-        while loop.mode == "running" and time.monotonic() < deadline:
-            loop.wait_newer(loop.version, 1.0)
+        assert ended.wait(60), "the playback did not reach the end"
         assert loop.mode == "paused"
         assert loop.snapshot()["t"] == loop.source.t_end
         loop.resume()  # Play at the end starts again from the beginning
