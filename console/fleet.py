@@ -42,6 +42,7 @@ from console.wire import TOKEN_ENV, is_loopback, resolve_token, token_matches
 from core.errors import RetaskError
 from retask_static import resolve
 from sim2d.scenario import load_scenario
+from sim2d.stretch import HEADING_NAME, POSITION_NAMES
 
 log = logging.getLogger("retask.fleet")
 
@@ -195,7 +196,7 @@ class FleetClient:
                     "phase": su.get("phase"),
                     "banner": su.get("banner"),
                     "warnings": su.get("warnings") or [],
-                    "pose": [st.get(k) for k in ("x", "y", "theta")],
+                    "pose": [st.get(k) for k in (*POSITION_NAMES, HEADING_NAME)],
                 }
             )
         return rows

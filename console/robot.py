@@ -46,6 +46,7 @@ from sim2d.jsonable import jsonable
 from sim2d.mcap_log import McapLog
 from sim2d.scenario import Scenario, load_scenario
 from sim2d.session import Session
+from sim2d.stretch import STATE_NAMES
 from sim2d.world import PEER
 
 log = logging.getLogger("retask.robot")
@@ -293,7 +294,7 @@ class RobotNode:
             "wall": time.time(),
             "mode": con.get("mode"),
             "stopped": bool(snap.get("stopped")),
-            **{n: st.get(n) for n in ("x", "y", "theta", "d", "z", "beta")},
+            **{n: st.get(n) for n in STATE_NAMES},
         }
         try:
             self._pub_state.put(zlink.encode(jsonable(state)))

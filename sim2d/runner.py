@@ -42,8 +42,9 @@ from retask_static import resolve
 from sim2d.jsonable import jsonable
 from sim2d.mcap_log import McapLog
 from sim2d.monitor import MONITOR_TOPICS, check_records
-from sim2d.scenario import load_scenario, read_toml
+from sim2d.scenario import Reader, load_scenario, read_toml
 from sim2d.session import Session, warning_record
+from sim2d.stretch import STATE_NAMES
 
 DEFAULT_UNTIL = 100.0
 MAX_UNTIL = 24 * 3600.0
@@ -77,88 +78,69 @@ class Script:
     actions: tuple[Action, ...]
 
 
-def _num(file: str, key: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise RetaskError(f"{file}: {key}: expected a finite number, got {v!r}", kind="script")
-    return float(v)
+SCRIPT_KEYS = {"spec", "until", "robot", "action", "description", "name"}
+ACTION_KINDS = ("event", "modify", "move")
 
 
 def load_script(path: str | Path) -> Script:
-    """Read and validate a script; errors name the file, the key and the problem."""
+    """Read and validate a script; errors name the file, the key and the problem (the scenario reader's)."""
     file = str(path)
     data = read_toml(path, "script")
-    allowed = {"spec", "until", "robot", "action", "description", "name"}
-    for k in data:
-        if k not in allowed:
-            raise RetaskError(f"{file}: {k}: unknown key (expected one of {', '.join(sorted(allowed))})", kind="script")
+    r = Reader(file, kind="script")
+    r.unknown(data, "", SCRIPT_KEYS)
     spec = data.get("spec")
     if spec is not None and not isinstance(spec, str):
-        raise RetaskError(f"{file}: spec: expected spec text, got {type(spec).__name__}", kind="script")
-    until = data.get("until")
-    if until is not None:
-        until = _num(file, "until", until)
+        raise r.err("spec", f"expected spec text, got {type(spec).__name__}")
+    until = None
+    if "until" in data:
+        until = r.number(data, "until")
         if not 0 < until <= MAX_UNTIL:
-            raise RetaskError(f"{file}: until: expected 0 < until <= {MAX_UNTIL:g} s, got {until:g}", kind="script")
-    robot = data.get("robot", {})
-    if not isinstance(robot, dict):
-        raise RetaskError(f"{file}: robot: expected a table like {{x = 1.0, y = 2.0}}", kind="script")
-    for k, v in robot.items():
-        if k not in ("x", "y", "theta", "d", "z", "beta"):
-            raise RetaskError(f"{file}: robot.{k}: unknown key (expected x, y, theta, d, z, beta)", kind="script")
-        _num(file, f"robot.{k}", v)
+            raise r.err("until", f"expected 0 < until <= {MAX_UNTIL:g} s, got {until:g}")
+    if not isinstance(data.get("robot", {}), dict):
+        raise r.err("robot", "expected a table like {x = 1.0, y = 2.0}")
+    robot = r.table(data, "robot", required=False)
+    r.unknown(robot, "robot", set(STATE_NAMES))
+    for k in robot:
+        r.number(robot, k, prefix="robot")
     raw = data.get("action", [])
     if not isinstance(raw, list):
-        raise RetaskError(f"{file}: action: expected [[action]] tables", kind="script")
-    actions = []
-    for i, a in enumerate(raw):
-        key = f"action[{i}]"
-        if not isinstance(a, dict):
-            raise RetaskError(f"{file}: {key}: expected a table", kind="script")
-        if "t" not in a:
-            raise RetaskError(f"{file}: {key}.t: missing key", kind="script")
-        t = _num(file, f"{key}.t", a["t"])
-        if t < 0:
-            raise RetaskError(f"{file}: {key}.t: must be >= 0, got {t:g}", kind="script")
-        kinds = [k for k in ("event", "modify", "move") if k in a]
-        extra = set(a) - {"t", "event", "modify", "move"}
-        if extra:
-            raise RetaskError(f"{file}: {key}.{sorted(extra)[0]}: unknown key", kind="script")
-        if len(kinds) != 1:
-            raise RetaskError(f"{file}: {key}: expected exactly one of event, modify, move", kind="script")
-        kind = kinds[0]
-        v = a[kind]
-        if kind == "event":
-            if isinstance(v, str):
-                actions.append(Action(t, "event", name=v, index=i))
-            elif isinstance(v, dict) and isinstance(v.get("name"), str) and set(v) <= {"name", "value"}:
-                val = v.get("value")
-                if val is not None and not isinstance(val, bool):
-                    raise RetaskError(f"{file}: {key}.event.value: expected true or false", kind="script")
-                actions.append(Action(t, "event", name=v["name"], value=val, index=i))
-            else:
-                raise RetaskError(
-                    f'{file}: {key}.event: expected "name" or {{name = "...", value = true|false}}',
-                    kind="script",
-                )
-        elif kind == "modify":
-            if not isinstance(v, str) or not v.strip():
-                raise RetaskError(f"{file}: {key}.modify: expected spec text", kind="script")
-            actions.append(Action(t, "modify", text=v, index=i))
-        else:
-            if not isinstance(v, dict) or set(v) != {"entity", "x", "y"} or not isinstance(v["entity"], str):
-                raise RetaskError(f'{file}: {key}.move: expected {{entity = "...", x = ..., y = ...}}', kind="script")
-            actions.append(
-                Action(
-                    t,
-                    "move",
-                    name=v["entity"],
-                    x=_num(file, f"{key}.move.x", v["x"]),
-                    y=_num(file, f"{key}.move.y", v["y"]),
-                    index=i,
-                )
-            )
+        raise r.err("action", "expected [[action]] tables")
+    actions = [_action(r, a, i) for i, a in enumerate(raw)]
     actions.sort(key=lambda a: (a.t, a.index))
     return Script(file, spec, until, dict(robot), tuple(actions))
+
+
+def _action(r: Reader, a: object, i: int) -> Action:
+    """One ``[[action]]`` table: a time and exactly one of event, modify, move."""
+    key = f"action[{i}]"
+    if not isinstance(a, dict):
+        raise r.err(key, "expected a table")
+    t = r.number(a, "t", prefix=key)
+    if t < 0:
+        raise r.err(f"{key}.t", f"must be >= 0, got {t:g}")
+    r.unknown(a, key, {"t", *ACTION_KINDS})
+    kinds = [k for k in ACTION_KINDS if k in a]
+    if len(kinds) != 1:
+        raise r.err(key, "expected exactly one of event, modify, move")
+    kind, v = kinds[0], a[kinds[0]]
+    if kind == "event":
+        if isinstance(v, str):
+            return Action(t, "event", name=v, index=i)
+        if isinstance(v, dict) and isinstance(v.get("name"), str) and set(v) <= {"name", "value"}:
+            val = v.get("value")
+            if val is not None and not isinstance(val, bool):
+                raise r.err(f"{key}.event.value", "expected true or false")
+            return Action(t, "event", name=v["name"], value=val, index=i)
+        raise r.err(f"{key}.event", 'expected "name" or {name = "...", value = true|false}')
+    if kind == "modify":
+        if not isinstance(v, str) or not v.strip():
+            raise r.err(f"{key}.modify", "expected spec text")
+        return Action(t, "modify", text=v, index=i)
+    if not isinstance(v, dict) or set(v) != {"entity", "x", "y"} or not isinstance(v["entity"], str):
+        raise r.err(f"{key}.move", 'expected {entity = "...", x = ..., y = ...}')
+    where = f"{key}.move"
+    return Action(t, "move", name=v["entity"], x=r.number(v, "x", prefix=where), y=r.number(v, "y", prefix=where),
+                  index=i)
 
 
 class _Records:
@@ -220,11 +202,29 @@ def run(
     ``predict="sync"``: the predictor's forecast is refreshed in-line every RUNNER_PREDICT_PERIOD_S simulated
     seconds and right after every action, so a scripted run sees the warnings (and the lost obligations) a
     console would, deterministically."""
-    sc = load_scenario(scenario_path)
     if script is not None and not isinstance(script, Script):
         script = load_script(script)
-    spec_text = None
-    spec_source = None
+    sc = _scenario(scenario_path, spec_path, script)
+    horizon = _horizon(until, script)
+    try:
+        mcap = McapLog(log_path) if log_path else None
+    except RetaskError as e:
+        raise RetaskError(f"--log {e.message}") from None
+    log = _Records(mcap)
+    try:
+        s = Session(sc, dt=dt, log=log, predict=predict, predict_period_s=RUNNER_PREDICT_PERIOD_S)
+        seen = _Seen(script, progress)
+        seen.run(s, horizon)
+    finally:
+        log.close()
+    mon = check_records(log.messages)  # the independent check, from the log records alone
+    return _summary(sc, s, seen, mon, log_path, mcap)
+
+
+def _scenario(scenario_path: str | Path, spec_path: str | None, script: Script | None):
+    """The scenario with the script's spec and robot start, and ``--spec`` over both."""
+    sc = load_scenario(scenario_path)
+    spec_text = spec_source = None
     if script is not None and script.spec is not None:
         spec_text, spec_source = script.spec, f"{script.path}:spec"
     if spec_path is not None:
@@ -237,85 +237,99 @@ def run(
         sc = sc.with_spec(spec_text, spec_source)
     if script is not None and script.robot:
         sc = sc.with_robot(**script.robot)
+    return sc
+
+
+def _horizon(until: float | None, script: Script | None) -> float:
+    """Seconds to run: ``--until``, else the script's ``until``, else DEFAULT_UNTIL."""
     horizon = until if until is not None else (script.until if script is not None and script.until else None)
     horizon = DEFAULT_UNTIL if horizon is None else horizon
     if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and 0 < horizon <= MAX_UNTIL):
         raise RetaskError(f"--until must be in (0, {MAX_UNTIL:g}] seconds, got {horizon!r}")
-    actions = list(script.actions) if script is not None else []
-    try:
-        mcap = McapLog(log_path) if log_path else None
-    except RetaskError as e:
-        raise RetaskError(f"--log {e.message}") from None
-    log = _Records(mcap)
-    runstop = None
-    action_errors: list[dict] = []
-    warnings: list[dict] = []
-    seen_warn: set = set()
-    followed: list[dict] = []
-    world_warned: list[dict] = []
-    try:
-        s = Session(sc, dt=dt, log=log, predict=predict, predict_period_s=RUNNER_PREDICT_PERIOD_S)
+    return float(horizon)
+
+
+class _Seen:
+    """What a run saw, step by step: the script's actions done at their times (a failed one is recorded and
+    the run goes on), which run was followed when, each warning once, and a run-stop."""
+
+    def __init__(self, script: Script | None, progress):
+        self.script = script
+        self.progress = progress
+        self.actions = list(script.actions) if script is not None else []
+        self.runstop: str | None = None
+        self.action_errors: list[dict] = []
+        self.warnings: list[dict] = []
+        self.followed: list[dict] = []
+        self._warned: set = set()
+        self._world_warned = 0
+
+    def run(self, s: Session, horizon: float) -> None:
         ai = 0
-        eps = 1e-9
-        n_steps = int(math.floor(horizon / s.dt + 1e-9)) + 1
-        for _ in range(n_steps):
-            while ai < len(actions) and actions[ai].t <= s.t + eps:
-                a = actions[ai]
+        for _ in range(int(math.floor(horizon / s.dt + 1e-9)) + 1):
+            while ai < len(self.actions) and self.actions[ai].t <= s.t + 1e-9:
+                self._act(s, self.actions[ai])
                 ai += 1
-                try:
-                    if a.kind == "event":
-                        s.event(a.name, a.value)
-                    elif a.kind == "modify":
-                        wait_warm(30.0)  # Spot's helper starts with the session; sim time waits, not the edit
-                        s.modify(a.text)
-                    else:
-                        s.move(a.name, a.x, a.y)
-                except (SpecError, RetaskError) as e:
-                    where = f"{script.path if script else '<script>'}: action[{a.index}] ({a.describe()})"
-                    msg = e.format() if isinstance(e, SpecError) else e.message
-                    action_errors.append({"t": s.t, "action": a.index, "error": msg, "kind": e.kind})
-                    if progress:
-                        progress(f"{where}: {msg}")
             try:
                 r = s.step()
             except RetaskError as e:
                 if e.kind == "runstop":
-                    runstop = e.message
-                    break
+                    self.runstop = e.message
+                    return
                 raise
-            if not followed or followed[-1]["followed"] != r.followed:
-                followed.append({"t": r.t, "followed": r.followed})
-            for wn in r.warnings:
-                key = (wn.kind, wn.prop, wn.t)
-                if key not in seen_warn:
-                    seen_warn.add(key)
-                    warnings.append(warning_record(wn, r.t))
-            for wr in s.world_warnings[len(world_warned):]:
-                world_warned.append(wr)
-                warnings.append(dict(wr))
-    finally:
-        log.close()
-    mon = check_records(log.messages)  # the independent check, from the log records alone
+            self._note(s, r)
+
+    def _act(self, s: Session, a: Action) -> None:
+        try:
+            if a.kind == "event":
+                s.event(a.name, a.value)
+            elif a.kind == "modify":
+                wait_warm(30.0)  # Spot's helper starts with the session; sim time waits, not the edit
+                s.modify(a.text)
+            else:
+                s.move(a.name, a.x, a.y)
+        except RetaskError as e:  # SpecError included: its text has the line and the caret
+            where = f"{self.script.path if self.script else '<script>'}: action[{a.index}] ({a.describe()})"
+            msg = e.format() if isinstance(e, SpecError) else e.message
+            self.action_errors.append({"t": s.t, "action": a.index, "error": msg, "kind": e.kind})
+            if self.progress:
+                self.progress(f"{where}: {msg}")
+
+    def _note(self, s: Session, r) -> None:
+        if not self.followed or self.followed[-1]["followed"] != r.followed:
+            self.followed.append({"t": r.t, "followed": r.followed})
+        for wn in r.warnings:
+            key = (wn.kind, wn.prop, wn.t)
+            if key not in self._warned:
+                self._warned.add(key)
+                self.warnings.append(warning_record(wn, r.t))
+        new = s.world_warnings[self._world_warned:]
+        self._world_warned += len(new)
+        self.warnings.extend(dict(wr) for wr in new)
+
+
+def _summary(sc, s: Session, seen: _Seen, mon, log_path: str | None, mcap: McapLog | None) -> dict:
+    """The ``--json`` object: the monitor's verdict from the log records, what the run saw, where it ended."""
     tel = s.telemetry()
     stats = s.step_stats()
     last = s.last
     summary = {
         "scenario": sc.name,
-        "satisfied": bool(mon.satisfied and runstop is None),
+        "satisfied": bool(mon.satisfied and seen.runstop is None),
         "monitor_satisfied_so_far": bool(mon.satisfied_so_far),
-        "runstop": runstop,
+        "runstop": seen.runstop,
         "outcome": tel["outcome"],
         "obligations": [o.to_dict() for o in mon.obligations],
         "branches": [{"branch": b, "satisfied": ok} for b, ok in mon.branches],
-        "warnings": warnings,
+        "warnings": seen.warnings,
         "feedback": list(s.feedback),
         "modifications": [
             {"t": m["t"], "text": m["text"], "kinds": m["kinds"], "ms": m["ms"], "ok": m["ok"]} for m in s.modifications
         ],
         "events": list(s.event_log),
         "moves": list(s.moves),
-        "action_errors": action_errors,
-        "followed": followed,
+        "action_errors": seen.action_errors,
+        "followed": seen.followed,
         "world_events": tel["world_events"],
         "step_ms": {
             "median": stats["step"]["median"],
@@ -330,16 +344,7 @@ def run(
             "satisfied_so_far": bool(last.satisfied_so_far) if last else True,
             "props": [p.to_dict() for p in last.props] if last else [],
         },
-        "final": {
-            "t": tel["t"],
-            "state": tel["state"],
-            "tip": tel["tip"],
-            "entities": tel["entities"],
-            "held": tel["held"],
-            "placed_on": tel["placed_on"],
-            "contacts": tel["contacts"],
-            "spec": tel["spec"],
-        },
+        "final": {k: tel[k] for k in ("t", "state", "tip", "entities", "held", "placed_on", "contacts", "spec")},
         "log": log_path,
         "log_error": mcap.error if mcap is not None else None,
     }

@@ -35,7 +35,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-from sim2d.stretch import DEFAULT_LIMITS, STATE_NAMES, StretchLimits
+from sim2d.stretch import DEFAULT_LIMITS, HEADING_NAME, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
 from sim2d.world import KINDS, PEER, RobotStart, Wall, World, _seg_point_dist
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -88,8 +88,8 @@ class Scenario:
         if self.vocabulary is None:
             vocab = Vocabulary(
                 state=STATE_NAMES,
-                position=("x", "y"),
-                heading="theta",
+                position=POSITION_NAMES,
+                heading=HEADING_NAME,
                 entities=tuple((e.name, ENTITY_ATTRS) for e in self.entities),
                 lets=self.lets,
                 events=self.events,
@@ -107,9 +107,9 @@ class Scenario:
 
     def with_robot(self, **kw) -> Scenario:
         """A copy with some robot start values replaced (``x``, ``y``, ``theta``, ``d``, ``z``, ``beta``)."""
-        bad = set(kw) - {"x", "y", "theta", "d", "z", "beta"}
+        bad = set(kw) - set(STATE_NAMES)
         if bad:
-            raise RetaskError(f"robot.{sorted(bad)[0]}: unknown key (expected x, y, theta, d, z, beta)")
+            raise RetaskError(f"robot.{sorted(bad)[0]}: unknown key (expected {', '.join(STATE_NAMES)})")
         clean = {}
         for k, v in kw.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -158,12 +158,16 @@ class Scenario:
 # ---------------------------------------------------------------- loading
 
 
-class _Reader:
-    def __init__(self, file: str):
+class Reader:
+    """Typed look-ups in a TOML table whose every error names the file and the key (``file: key: problem``,
+    RetaskError of ``kind``): the scenario reader's, and the runner's for scripts."""
+
+    def __init__(self, file: str, kind: str = "scenario"):
         self.file = file
+        self.kind = kind
 
     def err(self, key: str, problem: str) -> RetaskError:
-        return RetaskError(f"{self.file}: {key}: {problem}", kind="scenario")
+        return RetaskError(f"{self.file}: {key}: {problem}", kind=self.kind)
 
     def table(self, data: dict, key: str, *, required: bool = True) -> dict:
         val = self._lookup(data, key, required)
@@ -293,15 +297,36 @@ def load_scenario(path: str | Path) -> Scenario:
     file = str(path)
     data = _read_toml(path)
     spec_base = data.pop("_spec_base", str(path.parent))
-    r = _Reader(file)
+    r = Reader(file)
     r.unknown(data, "", TOP_KEYS)
-
-    name = r.string(data, "name", path.stem)
-    description = r.string(data, "description", "")
-    width = r.number(data, "arena.width", positive=True)
-    height = r.number(data, "arena.height", positive=True)
+    arena = (r.number(data, "arena.width", positive=True), r.number(data, "arena.height", positive=True))
     r.unknown(r.table(data, "arena"), "arena", {"width", "height"})
+    walls = _walls(r, data, arena)
+    robot, fleet_tables = _robot(r, data, arena, walls)
+    ents = _entities(r, data, arena, walls, robot)
+    events, lets = _vocabulary(r, data, ents)
+    spec_text, spec_path = _spec(r, data, spec_base)
+    sc = Scenario(
+        name=r.string(data, "name", path.stem),
+        path=file,
+        arena=arena,
+        robot=robot,
+        entities=ents,
+        walls=walls,
+        lets=lets,
+        events=events,
+        spec_text=spec_text,
+        spec_path=spec_path,
+        description=r.string(data, "description", ""),
+        fleet=_fleet(r, fleet_tables, arena, walls, spec_base),
+    )
+    _check_lets(sc, r)
+    _check_fleet(sc, r)
+    return sc
 
+
+def _walls(r: Reader, data: dict, arena: tuple[float, float]) -> tuple[Wall, ...]:
+    width, height = arena
     walls = []
     raw_walls = data.get("walls", [])
     if not isinstance(raw_walls, list):
@@ -317,21 +342,23 @@ def load_scenario(path: str | Path) -> Scenario:
             if not (0 <= p[0] <= width and 0 <= p[1] <= height):
                 raise r.err(f"{key}.{nm}", f"{list(p)} is outside the arena {width:g} x {height:g}")
         walls.append(Wall(a, b, th))
+    return tuple(walls)
 
+
+def _robot(r: Reader, data: dict, arena: tuple[float, float], walls) -> tuple[RobotStart, list[dict]]:
+    """The single-robot view's start and the fleet's tables (``[[robot]]``; none for a ``[robot]``)."""
     raw_fleet = data.get("robot")
-    fleet_tables: list[dict] = []
     if isinstance(raw_fleet, list):  # [[robot]]: a fleet; the first robot is the single-robot view's start
         if not raw_fleet or not all(isinstance(t, dict) for t in raw_fleet):
             raise r.err("robot", "expected [robot] or one or more [[robot]] tables")
-        fleet_tables = raw_fleet
-        robot = _robot_start(r, fleet_tables[0], "robot[0]", (width, height), walls, fleet=True)
-    else:
-        robot = _robot_start(r, r.table(data, "robot"), "robot", (width, height), walls)
-    rr = DEFAULT_LIMITS.base_radius
+        return _robot_start(r, raw_fleet[0], "robot[0]", arena, walls, fleet=True), raw_fleet
+    return _robot_start(r, r.table(data, "robot"), "robot", arena, walls), []
 
+
+def _entities(r: Reader, data: dict, arena: tuple[float, float], walls, robot: RobotStart) -> tuple[EntitySpec, ...]:
+    width, height = arena
     ents = []
-    raw_ents = r.table(data, "entities")
-    for ename, e in raw_ents.items():
+    for ename, e in r.table(data, "entities").items():
         key = f"entities.{ename}"
         if not _NAME.match(ename) or ename in STATE_NAMES or ename == "robot":
             raise r.err(key, "entity names must be identifiers and not a state name or 'robot'")
@@ -350,10 +377,14 @@ def load_scenario(path: str | Path) -> Scenario:
         for i, w in enumerate(walls):
             if _seg_point_dist(w.a, w.b, (ex, ey)) < rad + w.thickness / 2:
                 raise r.err(key, f"({ex:g}, {ey:g}) is inside walls[{i}]")
-        if kind == "cone" and math.hypot(ex - robot.x, ey - robot.y) < rad + rr:
+        if kind == "cone" and math.hypot(ex - robot.x, ey - robot.y) < rad + DEFAULT_LIMITS.base_radius:
             raise r.err(key, "cone overlaps the robot start")
         ents.append(EntitySpec(ename, kind, ex, ey, ez, rad, hgt))
+    return tuple(ents)
 
+
+def _vocabulary(r: Reader, data: dict, ents) -> tuple[tuple[str, ...], tuple[tuple[str, str], ...]]:
+    """The declared events and the lets (as text: ``_check_lets`` parses them once the Scenario exists)."""
     voc = r.table(data, "vocabulary", required=False)
     r.unknown(voc, "vocabulary", {"events", "lets"})
     events = voc.get("events", [])
@@ -371,45 +402,28 @@ def load_scenario(path: str | Path) -> Scenario:
         if not isinstance(lt, str) or not lt.strip():
             raise r.err(key, f"expected an expression as text, got {lt!r}")
         lets.append((ln, lt))
+    return tuple(events), tuple(lets)
 
-    spec_text = spec_path = None
+
+def _spec(r: Reader, data: dict, spec_base: str) -> tuple[str | None, str | None]:
+    """(spec text, the file it came from) of ``spec`` or ``spec_file``; (None, None) without either."""
     if "spec" in data and "spec_file" in data:
         raise r.err("spec", "give either spec or spec_file, not both")
     if "spec" in data:
-        spec_text = r.string(data, "spec")
-    elif "spec_file" in data:
-        rel = r.string(data, "spec_file")
-        sp = Path(spec_base) / rel
-        try:
-            spec_text = sp.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as ex_:
-            raise r.err("spec_file", f"cannot read {sp}: {getattr(ex_, 'strerror', None) or ex_}") from None
-        spec_path = str(sp)
-
-    fleet = _fleet(r, fleet_tables, (width, height), walls, spec_base)
-    sc = Scenario(
-        name=name,
-        path=file,
-        arena=(width, height),
-        robot=robot,
-        entities=tuple(ents),
-        walls=tuple(walls),
-        lets=tuple(lets),
-        events=tuple(events),
-        spec_text=spec_text,
-        spec_path=spec_path,
-        description=description,
-        fleet=fleet,
-    )
-    _check_lets(sc, r)
-    _check_fleet(sc, r)
-    return sc
+        return r.string(data, "spec"), None
+    if "spec_file" not in data:
+        return None, None
+    sp = Path(spec_base) / r.string(data, "spec_file")
+    try:
+        return sp.read_text(encoding="utf-8"), str(sp)
+    except (OSError, UnicodeDecodeError) as ex_:
+        raise r.err("spec_file", f"cannot read {sp}: {getattr(ex_, 'strerror', None) or ex_}") from None
 
 
-_START_KEYS = {"x", "y", "theta", "d", "z", "beta"}
+_START_KEYS = set(STATE_NAMES)
 
 
-def _robot_start(r: _Reader, tab: dict, key: str, arena, walls, *, fleet: bool = False) -> RobotStart:
+def _robot_start(r: Reader, tab: dict, key: str, arena, walls, *, fleet: bool = False) -> RobotStart:
     """A robot start table (``[robot]`` or one ``[[robot]]``), every value checked against the lab."""
     r.unknown(tab, key, _START_KEYS | ({"name", "spec", "spec_file"} if fleet else set()))
     L = DEFAULT_LIMITS
@@ -421,7 +435,7 @@ def _robot_start(r: _Reader, tab: dict, key: str, arena, walls, *, fleet: bool =
         z=r.number(tab, "z", 0.5, prefix=key),
         beta=r.number(tab, "beta", 6.0, prefix=key),
     )
-    for k, (lo, hi) in zip(("d", "z", "beta"), L.ranges(), strict=True):
+    for k, (lo, hi) in zip(JOINT_NAMES, L.ranges(), strict=True):
         v = getattr(robot, k)
         if not lo <= v <= hi:
             raise r.err(f"{key}.{k}", f"{v:g} is outside its range [{lo:g}, {hi:g}]")
@@ -434,7 +448,7 @@ def _robot_start(r: _Reader, tab: dict, key: str, arena, walls, *, fleet: bool =
     return robot
 
 
-def _fleet(r: _Reader, tables: list[dict], arena, walls, spec_base: str) -> tuple[FleetRobot, ...]:
+def _fleet(r: Reader, tables: list[dict], arena, walls, spec_base: str) -> tuple[FleetRobot, ...]:
     out: list[FleetRobot] = []
     for i, tab in enumerate(tables):
         key = f"robot[{i}]"
@@ -463,7 +477,7 @@ def _fleet(r: _Reader, tables: list[dict], arena, walls, spec_base: str) -> tupl
     return tuple(out)
 
 
-def _check_fleet(sc: Scenario, r: _Reader) -> None:
+def _check_fleet(sc: Scenario, r: Reader) -> None:
     """Robot names must not clash with the lab's names; each robot's task must parse in its own vocabulary."""
     taken = {e.name for e in sc.entities} | set(sc.events) | {n for n, _ in sc.lets}
     for i, fr in enumerate(sc.fleet):
@@ -478,7 +492,7 @@ def _check_fleet(sc: Scenario, r: _Reader) -> None:
             raise r.err(f"robot[{i}].spec", f"bad task: {e.format()}") from None
 
 
-def _check_lets(sc: Scenario, r: _Reader) -> None:
+def _check_lets(sc: Scenario, r: Reader) -> None:
     """Parse and check the vocabulary's lets (names, cycles) with the core parser."""
     try:
         vocab_lets(sc.vocabulary)

@@ -42,11 +42,16 @@ v +- w track/2 <= wheel_speed, by scaling (v, w) together so the reference point
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 STATE_NAMES = ("x", "y", "theta", "d", "z", "beta")
+POSITION_NAMES = STATE_NAMES[:2]
+HEADING_NAME = STATE_NAMES[2]
+JOINT_NAMES = STATE_NAMES[3:]
+"""The arm's reach d (m), the lift height z (m) and the gripper opening beta (cm): ``StretchLimits.ranges``
+order."""
 CONTROL_NAMES = ("vx", "vy", "omega", "vd", "vz", "vbeta")
 ARM_OFFSET = math.pi / 2
 """The arm points at heading + ARM_OFFSET (the paper's + pi/2 in theta_obj)."""
@@ -121,12 +126,10 @@ class StretchLimits:
         return self.base_speed / math.sqrt(2.0)
 
     def ranges(self) -> tuple[tuple[float, float], ...]:
-        """(lo, hi) per joint state d, z, beta."""
+        """(lo, hi) per joint state, in ``JOINT_NAMES`` order (d, z, beta)."""
         return ((self.d_min, self.d_max), (self.z_min, self.z_max), (self.beta_min, self.beta_max))
 
     def as_dict(self) -> dict:
-        from dataclasses import asdict
-
         return asdict(self)
 
 

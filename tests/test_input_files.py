@@ -179,7 +179,7 @@ def test_scenario_mutation_fuzz(tmp_path):
     ("action = 3", "action: expected [[action]]"),
     ("[[action]]\nt = nan\nevent = 'pick'", "action[0].t: expected a finite number"),
     ("[[action]]\nt = inf\nevent = 'pick'", "action[0].t: expected a finite number"),
-    ("[[action]]\nt = '1'\nevent = 'pick'", "action[0].t: expected a finite number"),
+    ("[[action]]\nt = '1'\nevent = 'pick'", "action[0].t: expected a number, got str '1'"),
     ("[[action]]\nt = 1\nevent = 3", "action[0].event: expected"),
     ("[[action]]\nt = 1\nevent = {name = 'pick', colour = 1}", "action[0].event: expected"),
     ("[[action]]\nt = 1\nmodify = 3", "action[0].modify: expected spec text"),
@@ -193,7 +193,7 @@ def test_scenario_mutation_fuzz(tmp_path):
     ("until = 1e9", "until: expected 0 < until"),
     ("robot = 3", "robot: expected a table"),
     ("robot = {x = nan}", "robot.x: expected a finite number"),
-    ("robot = {x = 'a'}", "robot.x: expected a finite number"),
+    ("robot = {x = 'a'}", "robot.x: expected a number, got str 'a'"),
     ("action = [1, 2]", "action[0]: expected a table"),
 ])
 def test_script_errors_name_file_and_key(tmp_path, text, where):

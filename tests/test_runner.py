@@ -63,7 +63,7 @@ def test_script_loads_in_time_order(tmp_path):
         ("[[action]]\nt = 1\nmove = {entity = 'dep2', x = 1, y = 'a'}", "action[0].move.y"),
         ("[[action]]\nt = -1\nevent = 'pick'", "action[0].t: must be >= 0"),
         ("[[action]]\nt = 1\nevent = 'pick'\ncolour = 1", "action[0].colour: unknown key"),
-        ("until = 'soon'", "until: expected a finite number"),
+        ("until = 'soon'", "until: expected a number, got str 'soon'"),
         ("until = 0", "until: expected 0 < until"),
         ("speed = 3", "speed: unknown key"),
         ("robot = {w = 1}", "robot.w: unknown key"),
