@@ -24,6 +24,7 @@ from core.errors import RetaskError
 from core.parse import parse
 from core.runtime import Executor
 from sim2d.mcap_log import iter_log
+from sim2d.session import TaskView, task_view
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 """Playback speeds offered (x real time)."""
@@ -180,31 +181,32 @@ class ReplaySource:
 
 
 class ReplayTask:
-    """What the scene asks a Session for (``world``, ``scenario``, ``executor``) with the executor of the
-    spec running at the replayed time, so the rings follow the logged modifications. The executors are
-    built once per spec (parsing and translation, never stepped); a spec that does not build falls back to
+    """What the scene asks a Session for (``world``, ``scenario``, ``task``) with the task of the spec
+    running at the replayed time, so the rings follow the logged modifications. Each spec's task is built
+    once (an executor: parsing and translation, never stepped); a spec that does not build falls back to
     the Session's own."""
 
     def __init__(self, session: Any, loop: ReplayLoop):
         self._session = session
         self._loop = loop
-        self._built: dict[str, Any] = {}
+        self._built: dict[str, TaskView] = {}
         self.world = session.world
         self.scenario = session.scenario
 
     @property
-    def executor(self) -> Any:
+    def task(self) -> TaskView:
         spec = str(self._loop.snapshot().get("spec") or "")
-        ex = self._built.get(spec)
-        if ex is None:
+        view = self._built.get(spec)
+        if view is None:
             s = self._session
             try:
                 vocab = s.scenario.vocabulary
                 ex = Executor(parse(spec, vocab, source="replayed spec"), vocab, s.model, s.options, t0=0.0)
-            except Exception:
-                ex = s.executor  # e.g. a spec of an older vocabulary: the initial rings
-            self._built[spec] = ex
-        return ex
+                view = task_view(ex)
+            except Exception:  # noqa: BLE001 - e.g. a spec of an older vocabulary: the initial rings
+                view = s.task
+            self._built[spec] = view
+        return view
 
 
 class ReplayLoop(LoopThread):

@@ -17,18 +17,23 @@ listed in a label beside the robot with their current values.
 from __future__ import annotations
 
 import concurrent.futures
+import importlib.resources
 import logging
 import math
-import re
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from viser import transforms as tf
 
 from console.loop import time_slack
+from core import ast as A
+from core.printer import format_formula
+from sim2d.stretch import DEFAULT_LIMITS, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
+from sim2d.world import arena_walls
 
 log = logging.getLogger("retask.console.scene")
 
@@ -138,103 +143,71 @@ def _cone_mesh(radius: float, height: float, n: int = 24) -> tuple[np.ndarray, n
 # ---------------------------------------------------------------------------------------------- geometry
 
 
-_DIST_ENTITY = re.compile(r"^\s*dist\(\s*([A-Za-z_]\w*)\s*\)\s*$")
-_DIST_POINT = re.compile(r"^\s*dist\(\s*(-?[\d.eE+-]+)\s*,\s*(-?[\d.eE+-]+)\s*\)\s*$")
-_STATE_JOINTS = ("d", "z", "beta")
+MAX_LET_DEPTH = 20
+"""Lets referring to lets: how deep a distance is looked for (a valid spec has no cycles; this bounds it)."""
 
 
-def _resolve_dist(expr: Any, lets: dict, vocab_lets: dict, depth: int = 0) -> tuple | None:
-    """``("entity", E)`` or ``("point", x, y)`` if expr is a planar distance (through lets), else None."""
-    from core import ast as A
-
-    if depth > 20:
-        return None
-    if isinstance(expr, A.Call) and expr.func == "dist":
-        if len(expr.args) == 1 and isinstance(expr.args[0], A.Name):
-            return ("entity", expr.args[0].name)
-        if len(expr.args) == 2 and all(isinstance(a, A.Num) for a in expr.args):
-            return ("point", float(expr.args[0].value), float(expr.args[1].value))
-        return None
-    if isinstance(expr, A.Name):
-        if expr.name in lets:
-            return _resolve_dist(lets[expr.name], lets, vocab_lets, depth + 1)
-        text = vocab_lets.get(expr.name)
-        if text is not None:
-            m = _DIST_ENTITY.match(text)
-            if m:
-                return ("entity", m.group(1))
-            m = _DIST_POINT.match(text)
-            if m:
-                try:
-                    return ("point", float(m.group(1)), float(m.group(2)))
-                except ValueError:
-                    return None
+def _number(e: Any) -> float | None:
+    """The value of a literal (``2``, ``-1.5``), else None."""
+    if isinstance(e, A.Num):
+        return float(e.value)
+    if isinstance(e, A.Neg) and isinstance(e.arg, A.Num):
+        return -float(e.arg.value)
     return None
 
 
-def _names_in(expr: Any, lets: dict, vocab_lets: dict, out: set, depth: int = 0) -> None:
-    from core import ast as A
-
-    if depth > 30:
-        return
-    if isinstance(expr, A.Name):
-        if expr.name in lets:
-            _names_in(lets[expr.name], lets, vocab_lets, out, depth + 1)
-        elif expr.name in vocab_lets:
-            for tok in re.findall(r"[A-Za-z_]\w*", vocab_lets[expr.name]):
-                if tok in _STATE_JOINTS:
-                    out.add(tok)
-        else:
-            out.add(expr.name)
-    elif isinstance(expr, A.Neg):
-        _names_in(expr.arg, lets, vocab_lets, out, depth + 1)
-    elif isinstance(expr, A.BinOp):
-        _names_in(expr.left, lets, vocab_lets, out, depth + 1)
-        _names_in(expr.right, lets, vocab_lets, out, depth + 1)
-    elif isinstance(expr, A.Call):
-        for a in expr.args:
-            _names_in(a, lets, vocab_lets, out, depth + 1)
+def _planar_centre(expr: Any, lets: Mapping[str, Any], depth: int = 0) -> tuple | None:
+    """``("entity", E)`` or ``("point", x, y)`` if expr is a planar distance (through lets), else None."""
+    if isinstance(expr, A.Name) and expr.name in lets and depth < MAX_LET_DEPTH:
+        return _planar_centre(lets[expr.name], lets, depth + 1)
+    if not (isinstance(expr, A.Call) and expr.func == "dist"):
+        return None
+    if len(expr.args) == 1 and isinstance(expr.args[0], A.Name):
+        return ("entity", expr.args[0].name)
+    xy = [_number(a) for a in expr.args]
+    if len(xy) == 2 and None not in xy:
+        return ("point", xy[0], xy[1])
+    return None
 
 
-def _preds(f: Any) -> list:
-    from core import ast as A
+def _names_read(expr: Any, lets: Mapping[str, Any]) -> set[str]:
+    """The names ``expr`` reads (state variables, entities), looking through the lets it uses."""
+    out: set[str] = set()
+    seen: set[str] = set()
+    todo = [expr]
+    while todo:
+        for n in A.walk(todo.pop()):
+            if not isinstance(n, A.Name):
+                continue
+            if n.name not in lets:
+                out.add(n.name)
+            elif n.name not in seen:
+                seen.add(n.name)
+                todo.append(lets[n.name])
+    return out
 
-    if isinstance(f, A.Pred):
-        return [f]
-    if isinstance(f, (A.And, A.Or)):
-        return [p for a in f.args for p in _preds(a)]
-    if isinstance(f, A.Not):
-        return _preds(f.arg)
-    return []
 
-
-def analyse_formula(formula: Any, lets: dict, vocab_lets: dict) -> tuple[list[dict], list[dict]]:
+def analyse_formula(formula: Any, lets: Mapping[str, Any]) -> tuple[list[dict], list[dict]]:
     """Split a proposition's state formula into planar circles and non-planar gauges.
 
-    circle: ``{"center": ("entity", E) | ("point", x, y), "r": r, "inside": bool, "pred": Pred}``;
-    gauge: ``{"vars": ["d", ...], "pred": Pred}``.
+    circle: ``{"center": ("entity", E) | ("point", x, y), "r": r, "inside": bool, "pred": text}``;
+    gauge: ``{"vars": ["d", ...], "pred": text}`` (the joints it reads). ``lets``: every let in force,
+    parsed (``sim2d.session.TaskView.lets``); ``pred`` is the predicate as the barriers name it.
     """
-    from core import ast as A
-
     circles, gauges = [], []
-    for p in _preds(formula):
+    for p in A.predicates(formula):
+        text = format_formula(p)
+        r_right, r_left = _number(p.right), _number(p.left)
         c = None
-        left, right = p.left, p.right
-        if isinstance(right, A.Num):
-            c = _resolve_dist(left, lets, vocab_lets)
-            inside = p.op in ("<", "<=")
-            r = float(right.value)
-        elif isinstance(left, A.Num):
-            c = _resolve_dist(right, lets, vocab_lets)
-            inside = p.op in (">", ">=")
-            r = float(left.value)
+        if r_right is not None:
+            c, r, inside = _planar_centre(p.left, lets), r_right, p.op in ("<", "<=")
+        elif r_left is not None:
+            c, r, inside = _planar_centre(p.right, lets), r_left, p.op in (">", ">=")
         if c is not None and math.isfinite(r) and r >= 0:
-            circles.append({"center": c, "r": r, "inside": inside, "pred": p})
+            circles.append({"center": c, "r": r, "inside": inside, "pred": text})
             continue
-        names: set[str] = set()
-        _names_in(left, lets, vocab_lets, names)
-        _names_in(right, lets, vocab_lets, names)
-        gauges.append({"vars": sorted(names & set(_STATE_JOINTS)), "pred": p})
+        names = _names_read(p.left, lets) | _names_read(p.right, lets)
+        gauges.append({"vars": [j for j in JOINT_NAMES if j in names], "pred": text})
     return circles, gauges
 
 
@@ -244,10 +217,12 @@ def analyse_formula(formula: Any, lets: dict, vocab_lets: dict) -> tuple[list[di
 class PrimitiveRobot:
     """The Stretch from boxes and cylinders: base, mast, lift carriage, sideways arm, gripper."""
 
-    def __init__(self, server: Any, root: str = "/robot"):
+    def __init__(self, server: Any, root: str = "/robot", limits: StretchLimits = DEFAULT_LIMITS):
         s = server.scene
         self.root = root
-        s.add_cylinder(f"{root}/base", radius=0.17, height=0.25, color=(70, 70, 80), position=(0, 0, 0.125))
+        s.add_cylinder(
+            f"{root}/base", radius=limits.base_radius, height=0.25, color=(70, 70, 80), position=(0, 0, 0.125)
+        )
         s.add_box(f"{root}/front", color=(240, 200, 40), dimensions=(0.05, 0.12, 0.02), position=(0.15, 0, 0.26))
         s.add_box(f"{root}/mast", color=(40, 40, 40), dimensions=(0.07, 0.07, 1.3), position=(-0.06, -0.1, 0.9))
         self.carriage = s.add_box(
@@ -307,9 +282,8 @@ class UrdfRobot:
     ARM_JOINTS = ("joint_arm_l0", "joint_arm_l1", "joint_arm_l2", "joint_arm_l3")
     FINGERS = ("joint_gripper_finger_left", "joint_gripper_finger_right")
 
-    def __init__(self, server: Any, root: str = "/robot"):
-        import importlib.resources
-
+    def __init__(self, server: Any, root: str = "/robot", limits: StretchLimits = DEFAULT_LIMITS):
+        # Why here: yourdfpy and trimesh cost ~0.5 s of start-up, paid only when the URDF is drawn
         import yourdfpy
         from viser.extras import ViserUrdf
 
@@ -322,6 +296,7 @@ class UrdfRobot:
             load_collision_meshes=False,
         )
         self.root = root
+        self.beta_max = limits.beta_max
         self.names = list(urdf.actuated_joint_names)
         cfg = np.zeros(len(self.names))
         urdf.update_cfg(cfg)
@@ -336,15 +311,17 @@ class UrdfRobot:
         self._fast = self._setup_fast_path()
 
     def _setup_fast_path(self) -> dict | None:
-        """Map the joints we animate to ViserUrdf's frame handles (private; fall back if absent)."""
+        """Map the joints we animate to ViserUrdf's frame handles, or None (then ``update_cfg``).
+
+        Why private fields: viser (1.1) has no public handle of a joint's frame and no way to look a scene
+        node up by name, and ``update_cfg`` recomputes every joint of the Stretch (10-14 ms at each robot
+        update on the render thread); this reads two fields and falls back when they are not as expected."""
         try:
             frames = self.vu._joint_frames
             joints = self.vu._joint_map_values
             if len(frames) != len(joints):
                 return None
             out = {}
-            from viser import transforms as tf
-
             for jnt, fr in zip(joints, frames, strict=False):
                 if jnt.name in ("joint_lift", *self.ARM_JOINTS, *self.FINGERS):
                     origin = np.asarray(jnt.origin if jnt.origin is not None else np.eye(4), float)
@@ -352,7 +329,6 @@ class UrdfRobot:
                     out[jnt.name] = (fr, jnt.type, origin, axis / (np.linalg.norm(axis) or 1.0))
             if "joint_lift" not in out or any(j not in out for j in self.ARM_JOINTS):
                 return None
-            self._tf = tf
             return out
         except Exception:
             log.info("ViserUrdf internals differ; using update_cfg for the Stretch joints")
@@ -365,7 +341,7 @@ class UrdfRobot:
     def set_joints(self, d: float, z: float, beta: float) -> None:
         ext = min(max(d - self.d0, 0.0), self.stroke)
         lift = min(max(z - self.z0, 0.0), self.lift_max)
-        finger = 0.35 * (min(max(beta, 0.0), 12.5) / 12.5) - 0.1  # radians, a visual cue only
+        finger = 0.35 * (min(max(beta, 0.0), self.beta_max) / self.beta_max) - 0.1  # radians, a visual cue only
         q = {"joint_lift": lift, "joint_gripper_finger_left": finger, "joint_gripper_finger_right": finger}
         for j in self.ARM_JOINTS:
             q[j] = ext / len(self.ARM_JOINTS)
@@ -383,8 +359,8 @@ class UrdfRobot:
                 fr.position = origin[:3, 3] + origin[:3, :3] @ (axis * v)
             elif typ in ("revolute", "continuous"):
                 c, s = math.cos(v / 2), math.sin(v / 2)
-                rot = self._tf.SO3(np.array([c, *(s * axis)]))
-                fr.wxyz = (self._tf.SO3.from_matrix(origin[:3, :3]) @ rot).wxyz
+                rot = tf.SO3(np.array([c, *(s * axis)]))
+                fr.wxyz = (tf.SO3.from_matrix(origin[:3, :3]) @ rot).wxyz
 
 
 # ---------------------------------------------------------------------------------------------- scene
@@ -419,7 +395,7 @@ class SceneView:
         scen = getattr(session, "scenario", None)
         self.arena = tuple(getattr(world, "arena", None) or getattr(scen, "arena", None) or (10.0, 10.0))
         self._entity_specs = {e.name: e for e in getattr(scen, "entities", ())}
-        self.vocab_lets = dict(getattr(getattr(scen, "vocabulary", None), "lets", ()) or ())
+        self.limits: StretchLimits = getattr(scen, "limits", None) or DEFAULT_LIMITS
         self._build_static(world)
         self.entities: dict[str, dict] = {}
         ents = {}
@@ -435,7 +411,7 @@ class SceneView:
         if urdf:
             t0 = time.perf_counter()
             try:
-                self.robot = UrdfRobot(server)
+                self.robot = UrdfRobot(server, limits=self.limits)
                 self.robot_kind = "urdf"
                 log.info("Stretch URDF loaded in %.1f s", time.perf_counter() - t0)
             except Exception as e:
@@ -445,7 +421,7 @@ class SceneView:
                 except Exception:
                     pass
         if self.robot is None:
-            self.robot = PrimitiveRobot(server)
+            self.robot = PrimitiveRobot(server, limits=self.limits)
         self._full_robot = self.robot if self.robot_kind == "urdf" else None
         self._light_robot: PrimitiveRobot | None = None
         self.light = False
@@ -463,7 +439,8 @@ class SceneView:
         self._entity_props: dict[str, list[str]] = {}
         self._marked: str | None = None  # the entity drawn HIGHLIGHT now
         self._band = _annulus(*RING_HIT)
-        self._geom_key: Any = None
+        self._geom_task: Any = None  # the TaskView the geometry below was built from
+        self._ring_colour: dict[str, tuple] = {}  # what each barrier ring was last painted in
         self._geom: dict[str, tuple[list, list]] = {}
         self._poses: deque = deque(maxlen=4)  # (wall, t, state) for interpolation
         self._last_t: float | None = None
@@ -482,7 +459,7 @@ class SceneView:
             return  # already primitives
         if on and self._light_robot is None:
             self._light_frame = s.add_frame("/robot/light", show_axes=False)
-            self._light_robot = PrimitiveRobot(self.server, root="/robot/light")
+            self._light_robot = PrimitiveRobot(self.server, root="/robot/light", limits=self.limits)
         self._full_robot.vu.show_visual = not on
         if self._light_robot is not None:
             self._light_frame.visible = on
@@ -526,16 +503,7 @@ class SceneView:
             receive_shadow=0.3,
             cast_shadow=False,
         )
-        walls = list(getattr(world, "_boundary", ())) + list(getattr(world, "walls", ()))
-        if not walls:
-            from types import SimpleNamespace as NS
-
-            walls = [
-                NS(a=(0, 0), b=(w, 0), thickness=0.1),
-                NS(a=(w, 0), b=(w, h), thickness=0.1),
-                NS(a=(w, h), b=(0, h), thickness=0.1),
-                NS(a=(0, h), b=(0, 0), thickness=0.1),
-            ]
+        walls = arena_walls(self.arena) + tuple(getattr(world, "walls", ()))
         for i, wall in enumerate(walls):
             (ax, ay), (bx, by) = wall.a, wall.b
             length = math.hypot(bx - ax, by - ay)
@@ -706,36 +674,19 @@ class SceneView:
     # ------------------------------------------------------------------ geometry of propositions
 
     def _geometry(self) -> dict[str, tuple[list, list]]:
-        ex = getattr(self.session, "executor", None)
-        if ex is None:
-            return {}
-        key = (id(ex), getattr(ex, "version", None), getattr(ex, "spec_text", None))
-        if key == self._geom_key:
+        """Circles and gauges per proposition of the task the Session published (``Session.task``, replaced
+        whole at every modification: read without its lock), rebuilt only when that task changes."""
+        task = getattr(self.session, "task", None)
+        if task is None or task is self._geom_task:
             return self._geom
         out: dict[str, tuple[list, list]] = {}
         try:
-            spec = ex.spec
-            lets = {lt.name: lt.expr for lt in getattr(spec, "lets", ())}
-            vlets = dict(self.vocab_lets)
-            vlets.update(dict(getattr(getattr(ex, "vocab", None), "lets", ()) or ()))
-            for name, p in list(getattr(ex, "props", {}).items()):
-                formula = getattr(getattr(p, "function", None), "formula", None)
-                if formula is not None:
-                    out[name] = analyse_formula(formula, lets, vlets)
-        except Exception:
+            for name, formula in task.props:
+                out[name] = analyse_formula(formula, task.lets)
+        except Exception:  # a drawing aid: a failure leaves the rings out, never the scene
             log.exception("proposition geometry failed")
-        self._geom_key, self._geom = key, out
+        self._geom_task, self._geom = task, out
         return out
-
-    def _gamma(self, name: str, t: float, pred: Any) -> float | None:
-        """gamma(t) of the proposition's barrier for this predicate, from the last step's public barrier list
-        (``StepResult.barriers``); None when the predicate has no barrier this step."""
-        ex = getattr(self.session, "executor", None)
-        last = getattr(ex, "last", None)
-        for b in getattr(last, "barriers", ()) or ():
-            if b.prop == name and b.pred == pred:
-                return float(b.gamma)
-        return None
 
     # ------------------------------------------------------------------ per frame
 
@@ -743,8 +694,8 @@ class SceneView:
         st = snap.get("state")
         if isinstance(st, dict):
             return st
-        if isinstance(st, (list, tuple)) and len(st) >= 6:
-            return dict(zip(("x", "y", "theta", "d", "z", "beta"), st, strict=False))
+        if isinstance(st, (list, tuple)) and len(st) >= len(STATE_NAMES):
+            return dict(zip(STATE_NAMES, st, strict=False))
         return None
 
     def _interp(self, snap: dict) -> dict | None:
@@ -767,7 +718,7 @@ class SceneView:
             return s1
         a = max(0.0, min(1.0, (target - w0) / (w1 - w0)))
         out = dict(s1)
-        for k in ("x", "y", "d", "z", "beta"):
+        for k in (*POSITION_NAMES, *JOINT_NAMES):
             try:
                 out[k] = float(s0[k]) + a * (float(s1[k]) - float(s0[k]))
             except (KeyError, TypeError, ValueError):
@@ -860,11 +811,9 @@ class SceneView:
             return None
 
     def _circle(self, key: str, colour: tuple, thickness: float) -> Any:
-        h = self.server.scene.add_line_segments(
+        return self.server.scene.add_line_segments(
             f"/levelsets/{key}", self._unit, colour, thickness=thickness, thickness_units="screen"
         )
-        h._rt_colour = colour
-        return h
 
     def _ring(self, key: str, name: str, colour: tuple) -> dict:
         """The two circles of a planar predicate (zero level set, barrier) and the clickable band under the
@@ -877,8 +826,9 @@ class SceneView:
         return {"zero": self._circle(f"{key}/zero", GREY, 1.5), "safe": self._circle(f"{key}/safe", colour, 3.5),
                 "hit": band}
 
-    def _draw_rings(self, name: str, circles: list, colour: tuple, ents: dict, t: float, seen: set,
+    def _draw_rings(self, name: str, circles: list, colour: tuple, ents: dict, gammas: dict, seen: set,
                     at: dict[str, list[str]]) -> None:
+        """The rings of one proposition; ``gammas``: gamma(t) per (proposition, predicate text) this step."""
         thick = 6.0 if colour == HIGHLIGHT else 3.5  # the selected obligation's ring stands out by width too
         for i, c in enumerate(circles):
             centre = self._centre(c["center"], ents)
@@ -890,9 +840,9 @@ class SceneView:
             if v is None:
                 v = self.props[key] = self._ring(key, name, colour)
             r = c["r"]
-            gamma = self._gamma(name, t, c["pred"])
+            gamma = gammas.get((name, c["pred"]))
             r_safe = r
-            if gamma is not None and math.isfinite(gamma):
+            if isinstance(gamma, (int, float)) and math.isfinite(gamma):
                 r_safe = r - gamma if c["inside"] else r + gamma
             r_safe = max(0.01, min(r_safe, 100.0))
             cx, cy = centre
@@ -901,10 +851,10 @@ class SceneView:
             v["safe"].position = v["hit"].position = (cx, cy, 0.02)
             v["safe"].scale = v["hit"].scale = (r_safe, r_safe, 1.0)
             v["safe"].thickness = thick
-            if v["safe"]._rt_colour != colour:
+            if self._ring_colour.get(key) != colour:
                 _paint(v["safe"], colour)
                 v["hit"].color = colour
-                v["safe"]._rt_colour = colour
+                self._ring_colour[key] = colour
             for h in v.values():
                 h.visible = True
             if c["center"][0] == "entity" and name not in at.setdefault(c["center"][1], []):
@@ -925,11 +875,11 @@ class SceneView:
         self._marked = want
 
     def _update_props(self, snap: dict, st: dict | None, slow: bool) -> None:
-        from core.printer import format_formula
-
         geom = self._geometry()
+        # gamma(t) per (proposition, predicate) from the published step's barriers (StepResult.barriers)
+        gammas = {(b.get("prop"), b.get("pred")): b.get("gamma") for b in snap.get("barriers") or ()
+                  if isinstance(b, dict)}
         ents = snap.get("entities") or {}
-        t = float(snap.get("t") or 0.0)
         seen: set[str] = set()
         gauge_lines: list[str] = []
         at: dict[str, list[str]] = {}  # entity -> propositions with a ring around it
@@ -940,7 +890,7 @@ class SceneView:
             circles, gauges = geom.get(name, ([], []))
             slack, rob = time_slack(p), p.get("robustness")
             colour = HIGHLIGHT if name == self.highlight else slack_colour(slack, rob)
-            self._draw_rings(name, circles, colour, ents, t, seen, at)
+            self._draw_rings(name, circles, colour, ents, gammas, seen, at)
             # the label beside the robot: only what is still to do (not met, not already violated)
             if gauges and st is not None and slow and p.get("met_at") is None and not p.get("violated"):
                 for g in gauges:
@@ -948,7 +898,7 @@ class SceneView:
                     sl = f"{slack:.1f} s to spare" if slack is not None else ""
                     h = f"h = {rob:.2f}" if isinstance(rob, (int, float)) else ""
                     extra = "  ".join(x for x in (f"[{vals}]" if vals else "", h, sl) if x)
-                    gauge_lines.append(f"{format_formula(g['pred'])}   {extra}")
+                    gauge_lines.append(f"{g['pred']}   {extra}")
         for key, v in self.props.items():
             if key not in seen:
                 for h in v.values():

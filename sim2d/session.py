@@ -26,14 +26,18 @@ import threading
 import time
 import weakref
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from types import MappingProxyType
 
 import numpy as np
 
+from core.ast import Expr, Spec, StateFormula
 from core.errors import RetaskError
 from core.modify import Feedback
-from core.parse import parse
+from core.parse import parse, resolved_lets
 from core.predict import Forecast, Predictor, PredictorConfig, feasibility
+from core.printer import format_spec
 from core.runtime import Executor, ExecutorOptions, StepResult
 from sim2d.foxglove_scene import FoxgloveScene
 from sim2d.jsonable import jsonable
@@ -56,6 +60,30 @@ PREDICT_PERIOD_S = 1.0
 """How often (simulated seconds, or wall seconds for the background thread) the forecast is refreshed
 besides right after every event, modification, move and reset."""
 PREDICT_MODES = ("off", "sync", "thread")
+
+
+@dataclass(frozen=True)
+class TaskView:
+    """The running task as a reader outside the session lock needs it (the console's scene draws each
+    proposition's level sets from it): the parsed spec, each controlled proposition's state formula and
+    every let in force, parsed. Why a published value: the executor's own fields change under the session
+    lock at a modification; this is replaced whole (one attribute write) under that lock after each, so
+    a reader on another thread sees one task or the next, never half of an edit."""
+
+    spec: Spec
+    props: tuple[tuple[str, StateFormula], ...]
+    lets: Mapping[str, Expr]
+    """Name -> expression: the vocabulary's lets, overridden by the spec's (``core.parse.resolved_lets``)."""
+
+    @property
+    def spec_text(self) -> str:
+        return format_spec(self.spec)
+
+
+def task_view(ex: Executor) -> TaskView:
+    """The TaskView of an executor's current task (call it with the lock that guards ``ex`` held)."""
+    props = tuple((name, p.function.formula) for name, p in ex.props.items())
+    return TaskView(ex.spec, props, MappingProxyType(resolved_lets(ex.spec, ex.vocab)))
 
 
 @dataclass(frozen=True)
@@ -126,6 +154,8 @@ class Session:
                 layout[vocab.env_index(ent, a)] = (ent, a)
         self.world = world
         self.executor = ex
+        self.task = task_view(ex)
+        """The running task for readers without the lock (see TaskView); replaced at every modification."""
         self._env = np.zeros(vocab.env_size)
         self._fill = world.env_filler(layout)
         self._latched: set[str] = set()
@@ -357,6 +387,7 @@ class Session:
                     if e.kind == "stale":
                         continue
                     raise
+                self.task = task_view(ex)
                 self._record_mod(text, res)
                 self._mark_dirty()
                 return res

@@ -93,6 +93,17 @@ class RobotStart:
         return np.array([self.x, self.y, self.theta, self.d, self.z, self.beta], dtype=float)
 
 
+def arena_walls(arena: tuple[float, float]) -> tuple[Wall, ...]:
+    """The four walls around a ``(width, height)`` arena with its origin at (0, 0)."""
+    w, h = arena
+    return (
+        Wall((0.0, 0.0), (w, 0.0)),
+        Wall((w, 0.0), (w, h)),
+        Wall((w, h), (0.0, h)),
+        Wall((0.0, h), (0.0, 0.0)),
+    )
+
+
 def _seg_point_dist(a, b, p) -> float:
     ax, ay = a
     bx, by = b
@@ -140,13 +151,7 @@ class World:
         space.iterations = 20
         self.space = space
         # arena boundary + interior walls
-        w, h = self.arena
-        self._boundary = (
-            Wall((0.0, 0.0), (w, 0.0)),
-            Wall((w, 0.0), (w, h)),
-            Wall((w, h), (0.0, h)),
-            Wall((0.0, h), (0.0, 0.0)),
-        )
+        self._boundary = arena_walls(self.arena)
         for wall in self._boundary + self.walls:
             seg = pymunk.Segment(space.static_body, wall.a, wall.b, wall.thickness / 2)
             seg.collision_type = CT_WALL

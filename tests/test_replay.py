@@ -209,13 +209,13 @@ def test_the_scene_draws_the_rings_of_the_spec_running_at_the_replayed_time(run_
     loop = ReplayLoop(src)
     task = ReplayTask(session, loop)
     loop.seek(mod["t"] - 0.5)
-    before = task.executor
-    assert before.spec_text == session.executor.spec_text
+    before = task.task
+    assert before.spec_text == session.task.spec_text == session.executor.spec_text
     loop.seek(mod["t"] + 0.5)
-    after = task.executor
+    after = task.task
     assert after is not before
     assert "F[0,45](d_obj < 1)" in format_spec(after.spec) and "F[0,45]" not in format_spec(before.spec)
-    assert task.executor is after  # built once per spec
+    assert task.task is after  # built once per spec
     assert session.steps == 0
 
 
