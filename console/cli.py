@@ -15,6 +15,9 @@ def main(argv: list[str] | None = None) -> int:
         print(USAGE)
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
+    # Why imports here, not at the top: each command loads only its own stack (``retask check`` needs no
+    # viser or Zenoh, ``retask sim`` no viser: the console's imports take seconds). A start-up choice,
+    # not a circle: none of these modules imports console.cli (tests/test_layers.py checks both).
     if cmd == "check":
         from sim2d.checkcli import main as run
     elif cmd == "sim":
