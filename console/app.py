@@ -548,96 +548,33 @@ def replay_session(source: ReplaySource) -> Any:
     return Session(sc, dt=source.dt)
 
 
+class _Refused(Exception):
+    """A start-up failure: what to print after ``retask console:`` and the exit status."""
+
+    def __init__(self, message: str, status: int = 2):
+        super().__init__(message)
+        self.message = message
+        self.status = status
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    if not (0 < args.port < 65536) or (args.api_port is not None and not 0 < args.api_port < 65536):
-        print("retask console: ports must be between 1 and 65535", file=sys.stderr)
-        return 2
-    if not (math.isfinite(args.dt) and 0.001 <= args.dt <= 1.0):
-        print("retask console: --dt must be between 0.001 and 1 second", file=sys.stderr)
-        return 2
     try:
-        token, notes = resolve_token(args, os.environ)
-        OriginPolicy(args.allow_origin)
-    except ValueError as e:
-        print(f"retask console: {e}", file=sys.stderr)
-        return 2
-    for note in notes:
-        print(note, file=sys.stderr)
-    if not is_loopback(args.host) and not token:
-        print(
-            f"WARNING: binding to {args.host} (not loopback) without a token: anyone who can reach this "
-            f"machine can change the robot's task. Set ${TOKEN_ENV} or pass --token-file PATH (and share the "
-            "token only with operators).",
-            file=sys.stderr,
-        )
-    replay = None
-    if args.replay is not None:
-        args.no_log = True  # a replay writes no log of its own
-        try:
-            replay = ReplaySource(args.replay)
-            session = replay_session(replay)
-        except RetaskError as e:
-            print(f"retask console: --replay {e.message}", file=sys.stderr)
-            return 2
-    try:
-        run_log = open_run_log(args)
-    except RetaskError as e:
+        token = _check_arguments(args)
+        replay, session, run_log = _open_session(args)
+        app = _start(args, session, token, replay, run_log)
+    except _Refused as e:
         print(f"retask console: {e.message}", file=sys.stderr)
-        return 2
-    try:
-        spec = args.spec and resolve("spec", args.spec)
-        if replay is None:
-            session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log)
-    except (RetaskError, OSError) as e:
-        if run_log is not None:
-            run_log.discard()  # nothing ran: no log file
-        if isinstance(e, RetaskError):
-            print(f"retask console: {e}", file=sys.stderr)
-        else:
-            print(f"retask console: cannot read {e.filename}: {e.strerror}", file=sys.stderr)
-        return 2
-    app = ConsoleApp(
-        session,
-        host=args.host,
-        port=args.port,
-        api_port=args.api_port,
-        token=token,
-        urdf=not args.no_urdf,
-        allow_origins=args.allow_origin,
-        paused=args.paused or replay is not None,
-        verbose=args.verbose,
-        replay=replay,
-    )
-    try:
-        app.start()
-    except OSError as e:
-        print(f"retask console: cannot bind {args.host}: {e.strerror or e}", file=sys.stderr)
-        app.stop()
-        if run_log is not None:
-            run_log.discard()  # the console never ran
-        return 1
+        return e.status
     # everything loaded so far (Spot, the URDF meshes, viser) lives for the whole run: move it out of the
     # collector's reach, so the generation-2 collections the control loop pays for stay short
     gc.collect()
     gc.freeze()
-    print(f"retask console: open {app.url}", flush=True)
-    if replay is not None:
-        print(f"retask console: replaying {replay.path} (t = {replay.t_start:.2f} to {replay.t_end:.2f} s); "
-              "nothing is sent to a robot", flush=True)
-    print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
-    if token:
-        print("retask console: mutating ops need the operator token (not shown)", flush=True)
-    others = [o for o in app.origin_policy.browser_origins if o not in own_origins(app.host, app.port)]
-    if others:
-        print(f"retask console: also accepting pages from {', '.join(others)}", flush=True)
-    if run_log is not None:
-        print(f"retask console: run log {run_log.current} (--no-log to keep none)", flush=True)
-    print("retask console: Ctrl-C to quit", flush=True)
+    _announce(app, replay, token, run_log)
     signal.signal(signal.SIGTERM, _interrupt)  # a service manager's stop closes the log like Ctrl-C
     try:
         while True:
@@ -652,6 +589,94 @@ def main(argv: list[str] | None = None) -> int:
             print(f"retask console: log {', '.join(st['paths'])}: {st['records']} records"
                   + (f"; {st['error']}" if st["error"] else ""), flush=True)
     return 0
+
+
+def _check_arguments(args: argparse.Namespace) -> str | None:
+    """Ports, step, token and origins checked before anything starts; the token (warnings printed)."""
+    if not (0 < args.port < 65536) or (args.api_port is not None and not 0 < args.api_port < 65536):
+        raise _Refused("ports must be between 1 and 65535")
+    if not (math.isfinite(args.dt) and 0.001 <= args.dt <= 1.0):
+        raise _Refused("--dt must be between 0.001 and 1 second")
+    try:
+        token, notes = resolve_token(args, os.environ)
+        OriginPolicy(args.allow_origin)
+    except ValueError as e:
+        raise _Refused(str(e)) from None
+    for note in notes:
+        print(note, file=sys.stderr)
+    if not is_loopback(args.host) and not token:
+        print(
+            f"WARNING: binding to {args.host} (not loopback) without a token: anyone who can reach this "
+            f"machine can change the robot's task. Set ${TOKEN_ENV} or pass --token-file PATH (and share the "
+            "token only with operators).",
+            file=sys.stderr,
+        )
+    return token
+
+
+def _open_session(args: argparse.Namespace) -> tuple[ReplaySource | None, Any, Any]:
+    """(the replayed log or None, the Session, the run log or None); a bad file is refused, no log left."""
+    replay = None
+    if args.replay is not None:
+        args.no_log = True  # a replay writes no log of its own
+        try:
+            replay = ReplaySource(args.replay)
+            session = replay_session(replay)
+        except RetaskError as e:
+            raise _Refused(f"--replay {e.message}") from None
+    try:
+        run_log = open_run_log(args)
+    except RetaskError as e:
+        raise _Refused(e.message) from None
+    try:
+        spec = args.spec and resolve("spec", args.spec)
+        if replay is None:
+            session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log)
+    except (RetaskError, OSError) as e:
+        if run_log is not None:
+            run_log.discard()  # nothing ran: no log file
+        raise _Refused(str(e) if isinstance(e, RetaskError) else f"cannot read {e.filename}: {e.strerror}") from None
+    return replay, session, run_log
+
+
+def _start(args: argparse.Namespace, session: Any, token: str | None, replay: ReplaySource | None,
+           run_log: Any) -> ConsoleApp:
+    app = ConsoleApp(
+        session,
+        host=args.host,
+        port=args.port,
+        api_port=args.api_port,
+        token=token,
+        urdf=not args.no_urdf,
+        allow_origins=args.allow_origin,
+        paused=args.paused or replay is not None,
+        verbose=args.verbose,
+        replay=replay,
+    )
+    try:
+        return app.start()
+    except OSError as e:
+        app.stop()
+        if run_log is not None:
+            run_log.discard()  # the console never ran
+        raise _Refused(f"cannot bind {args.host}: {e.strerror or e}", status=1) from None
+
+
+def _announce(app: ConsoleApp, replay: ReplaySource | None, token: str | None, run_log: Any) -> None:
+    """Where the page and the API are, and what this console does (stdout: scripts wait for the first line)."""
+    print(f"retask console: open {app.url}", flush=True)
+    if replay is not None:
+        print(f"retask console: replaying {replay.path} (t = {replay.t_start:.2f} to {replay.t_end:.2f} s); "
+              "nothing is sent to a robot", flush=True)
+    print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
+    if token:
+        print("retask console: mutating ops need the operator token (not shown)", flush=True)
+    others = [o for o in app.origin_policy.browser_origins if o not in own_origins(app.host, app.port)]
+    if others:
+        print(f"retask console: also accepting pages from {', '.join(others)}", flush=True)
+    if run_log is not None:
+        print(f"retask console: run log {run_log.current} (--no-log to keep none)", flush=True)
+    print("retask console: Ctrl-C to quit", flush=True)
 
 
 def _interrupt(signum: int, frame: Any) -> None:

@@ -367,6 +367,91 @@ def event_names(snap: dict) -> tuple[str, ...]:
 
 
 
+WARNING_RANK = {"violation": 0, "solver": 1, "impossible": 2, "conflict": 2, "deadline": 2, "predicted-miss": 3,
+                "grasp-empty": 3, "qp-slack": 3, "what-if": 4}
+"""Which warning the banner shows when there are several (lowest first; unknown kinds last)."""
+_FAILING = ("violation", "solver")
+_AT_RISK = ("deadline", "impossible", "conflict", "predicted-miss")
+_WARNING = (*_AT_RISK, "qp-slack", "grasp-empty")
+
+
+def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
+                busy: str | None = None) -> tuple[str, str | None]:
+    """The banner (the single most important thing, most urgent first: a stop, a failure, a risk, what the
+    console is doing, a note, paused, progress) with the RUN-STOP state under it, and the spec that
+    'Apply suggested fix' applies (None: no such button)."""
+    top = min(warnings, key=lambda w: WARNING_RANK.get(w.get("kind"), 9), default=None)
+    t_fmt = t_format(con.get("dt"))  # every t to the control step's resolution
+    fix = None
+    if snap.get("stopped"):
+        html_ = _banner("red", "SIMULATOR RUN-STOP — the robot is stopped",
+                        f"{snap.get('stopped')}. Press Reset to start again.")
+    elif mode == "run-stopped":
+        html_ = _banner("red", "RUN-STOP ENGAGED — the robot is stopped",
+                        f"{con.get('run_stop_reason') or ''}. Press 'Release run-stop and resume' to continue.")
+    elif snap.get("telemetry_error"):
+        html_ = _banner("red", "Telemetry error", str(snap["telemetry_error"]))
+    elif top is not None and top.get("kind") in (*_FAILING, *_WARNING):
+        html_, fix = _warning_banner(top, t_fmt), top.get("suggestion")
+    elif busy:
+        html_ = _banner("blue", busy.capitalize())
+    elif top is not None:
+        html_, fix = _banner("yellow", f"Note: {top.get('text')}", "nothing is failing now"), top.get("suggestion")
+    elif mode == "paused":
+        done = "Task complete — p" if active and not _pending(active) else "P"  # the news first
+        html_ = _banner("grey", f"{done}aused at t = {_num(snap.get('t'), t_fmt)} s", "Press Resume to run.")
+    else:
+        html_ = _progress_banner(snap, active)
+    stop = "ENGAGED — Resume releases it" if mode == "run-stopped" else "off — Esc or Space stops the robot"
+    foot = (
+        "<div data-testid='retask-runstop-state' style='font-size:0.8em;margin-top:4px'>"
+        f"RUN-STOP: <b>{stop}</b></div>"
+    )
+    return html_[: -len("</div>")] + foot + "</div>", fix  # the footer inside the banner's own box
+
+
+def _warning_banner(top: dict, t_fmt: str = T_FMT) -> str:
+    """Red for a violation or a solver failure; orange for a predicted miss or a warning."""
+    if top.get("kind") in _FAILING:
+        since = f"since t = {_num(top.get('t'), t_fmt)} s"
+        return _banner("red", f"{top.get('kind').upper()}: {top.get('text')}", since)
+    return _banner(
+        "orange",
+        f"{'AT RISK' if top.get('kind') in _AT_RISK else 'WARNING'}: {top.get('text')}",
+        f"raised at t = {_num(top.get('t'), t_fmt)} s"
+        + (" — 'Apply suggested fix' below applies the proposed bound." if top.get("suggestion") else ""),
+    )
+
+
+def _progress_banner(snap: dict, active: list) -> str:
+    """Nothing wrong: the task is complete, on track (with its tightest time slack), or waiting."""
+    evs = ", ".join(event_names(snap))
+    if active and not _pending(active):
+        held = [p for p in active if p.get("kind") not in ("F", "U-reach")]
+        return _banner(
+            "green",
+            "Task complete",
+            "every deadline met"
+            + (f"; {len(held)} condition{'s' * (len(held) != 1)} still holding" if held else "")
+            + (f"; an event ({evs}) starts the next task" if evs else ""),
+        )
+    if not active:
+        return _banner("green", "Running — no active obligation", f"waiting for an event{(': ' + evs) if evs else ''}")
+    timed = [(time_slack(p), p) for p in active if time_slack(p) is not None]
+    n = f"{len(active)} active obligation{'s' * (len(active) != 1)}"
+    worst = min(timed, key=lambda sp: sp[0], default=None)
+    if worst is not None and worst[0] < 0:
+        sl, p = worst
+        return _banner("orange", f"AT RISK: {p.get('text')} is predicted to miss its deadline by {-sl:.1f} s",
+                       f"{n}; its deadline is t = {_num(p.get('deadline'))} s")
+    if worst is not None and worst[0] < TIGHT_SLACK_S:
+        sl, p = worst
+        return _banner("yellow", f"Tight: {p.get('text')} has {sl:.1f} s to spare",
+                       f"{n}; its deadline is t = {_num(p.get('deadline'))} s")
+    tight = f", tightest time slack {worst[0]:.1f} s" if worst is not None else ""
+    return _banner("green", f"On track — {n}{tight}")
+
+
 def _verdict(snap: dict) -> str:
     """The task's word and the world's next to each other: "so far satisfied · world: holding obj1"."""
     sat = snap.get("satisfied_so_far")
@@ -531,6 +616,17 @@ class ConsoleGui:
     # ------------------------------------------------------------------ layout
 
     def _build(self) -> None:
+        """The panel, top to bottom (see the module docstring)."""
+        self._build_top()
+        self.replay_md = None
+        if self.app.replay is not None:
+            self._build_replay()
+        self._build_robot()
+        self._build_task()
+        self._build_timeline()
+
+    def _build_top(self) -> None:
+        """The banner, RUN-STOP, the click acknowledgements and the suggested fix."""
         g = self.gui
         self.banner = g.add_html(_banner("grey", "Starting…"))
         # pinned: fixed on screen over the scene's bottom-left corner, never scrolled away (see _pin_html)
@@ -552,10 +648,9 @@ class ConsoleGui:
         )
         self.fix_button.on_click(self._queued("Suggested fix", lambda ev: self._apply_text(ev, self._top_fix, "Fix")))
 
-        self.replay_md = None
-        if self.app.replay is not None:
-            self._build_replay()
-
+    def _build_robot(self) -> None:
+        """Pause / Resume / Step / Reset, the speed limit, the entities and the event buttons."""
+        g = self.gui
         with g.add_folder("Robot"):
             self.status = g.add_markdown("")
             self.b_pause = g.add_button("Pause", icon=None)
@@ -584,6 +679,9 @@ class ConsoleGui:
         with self.events_folder:
             self.events_help = g.add_markdown("Click to send an event to the running task (true for one step).")
 
+    def _build_task(self) -> None:
+        """Phases, the running spec (each browser's draft editor goes below it), warnings and obligations."""
+        g = self.gui
         with g.add_folder("Phases"):
             self.phases_html = g.add_html("")
             self.highlight = g.add_dropdown(
@@ -620,6 +718,9 @@ class ConsoleGui:
             self.props_md = g.add_html("")
             self.plot = self._make_plot(())
 
+    def _build_timeline(self) -> None:
+        """The timeline with each modification's diff and Revert, automata and timing, the history."""
+        g = self.gui
         with g.add_folder("Timeline"):
             self.timeline_html = g.add_html("")
             self.mod_pick = g.add_dropdown(
@@ -962,92 +1063,7 @@ class ConsoleGui:
         self._update_replay(snap)
 
     def _update_banner(self, snap: dict, con: dict, mode: str, warnings: list, active: list) -> None:
-        fix = None
-        order = {"violation": 0, "solver": 1, "impossible": 2, "conflict": 2, "deadline": 2, "predicted-miss": 3,
-                 "grasp-empty": 3, "qp-slack": 3, "what-if": 4}
-        top = min(warnings, key=lambda w: order.get(w.get("kind"), 9), default=None)
-        if snap.get("stopped"):
-            html_ = _banner(
-                "red",
-                "SIMULATOR RUN-STOP — the robot is stopped",
-                f"{snap.get('stopped')}. Press Reset to start again.",
-            )
-        elif mode == "run-stopped":
-            html_ = _banner(
-                "red",
-                "RUN-STOP ENGAGED — the robot is stopped",
-                f"{con.get('run_stop_reason') or ''}. Press 'Release run-stop and resume' to continue.",
-            )
-        elif snap.get("telemetry_error"):
-            html_ = _banner("red", "Telemetry error", str(snap["telemetry_error"]))
-        elif top is not None and top.get("kind") in ("violation", "solver"):
-            html_ = _banner("red", f"{top.get('kind').upper()}: {top.get('text')}",
-                            f"since t = {_num(top.get('t'), self.t_fmt)} s")
-            fix = top.get("suggestion")
-        elif top is not None and top.get("kind") in ("deadline", "qp-slack", "grasp-empty", "impossible", "conflict",
-                                                        "predicted-miss"):
-            risk = top.get("kind") in ("deadline", "impossible", "conflict", "predicted-miss")
-            html_ = _banner(
-                "orange",
-                f"{'AT RISK' if risk else 'WARNING'}: {top.get('text')}",
-                f"raised at t = {_num(top.get('t'), self.t_fmt)} s"
-                + (" — 'Apply suggested fix' below applies the proposed bound." if top.get("suggestion") else ""),
-            )
-            fix = top.get("suggestion")
-        elif self.app.busy:
-            html_ = _banner("blue", self.app.busy.capitalize())
-        elif top is not None:
-            html_ = _banner("yellow", f"Note: {top.get('text')}", "nothing is failing now")
-            fix = top.get("suggestion")
-        elif mode == "paused":
-            done = "Task complete — p" if active and not _pending(active) else "P"  # the news first
-            html_ = _banner(
-                "grey", f"{done}aused at t = {_num(snap.get('t'), t_format(con.get('dt')))} s", "Press Resume to run."
-            )
-        elif active and not _pending(active):
-            held = [p for p in active if p.get("kind") not in ("F", "U-reach")]
-            evs = ", ".join(event_names(snap))
-            html_ = _banner(
-                "green",
-                "Task complete",
-                "every deadline met"
-                + (f"; {len(held)} condition{'s' * (len(held) != 1)} still holding" if held else "")
-                + (f"; an event ({evs}) starts the next task" if evs else ""),
-            )
-        elif active:
-            timed = [(time_slack(p), p) for p in active if time_slack(p) is not None]
-            n = f"{len(active)} active obligation{'s' * (len(active) != 1)}"
-            worst = min(timed, key=lambda sp: sp[0], default=None)
-            if worst is not None and worst[0] < 0:
-                sl, p = worst
-                html_ = _banner(
-                    "orange",
-                    f"AT RISK: {p.get('text')} is predicted to miss its deadline by {-sl:.1f} s",
-                    f"{n}; its deadline is t = {_num(p.get('deadline'))} s",
-                )
-            elif worst is not None and worst[0] < TIGHT_SLACK_S:
-                sl, p = worst
-                html_ = _banner(
-                    "yellow",
-                    f"Tight: {p.get('text')} has {sl:.1f} s to spare",
-                    f"{n}; its deadline is t = {_num(p.get('deadline'))} s",
-                )
-            else:
-                tight = f", tightest time slack {worst[0]:.1f} s" if worst is not None else ""
-                html_ = _banner("green", f"On track — {n}{tight}")
-        else:
-            evs = ", ".join(event_names(snap))
-            html_ = _banner(
-                "green",
-                "Running — no active obligation",
-                f"waiting for an event{(': ' + evs) if evs else ''}",
-            )
-        stop = "ENGAGED — Resume releases it" if mode == "run-stopped" else "off — Esc or Space stops the robot"
-        foot = (
-            "<div data-testid='retask-runstop-state' style='font-size:0.8em;margin-top:4px'>"
-            f"RUN-STOP: <b>{stop}</b></div>"
-        )
-        self.banner.content = html_[: -len("</div>")] + foot + "</div>"  # inside the banner's own box
+        self.banner.content, fix = banner_html(snap, con, mode, warnings, active, self.app.busy)
         self._top_fix = fix
         self.fix_button.visible = fix is not None
 
