@@ -36,18 +36,7 @@ import time
 
 from _common import _ROOT, cpu_seconds, emit, free_port, median  # _common also puts the repository on sys.path
 
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-RAF_THROTTLE = (
-    "(() => { const raf = window.requestAnimationFrame.bind(window);"
-    " window.requestAnimationFrame = cb => setTimeout(() => raf(cb), 200); })()"
-)
+from tests._browser import CHROMIUM_ARGS, RAF_THROTTLE
 
 
 class Client:

@@ -21,14 +21,14 @@ shows what an unbounded console does. Usage: ``python bench/stalled.py [--json] 
 from __future__ import annotations
 
 import argparse
-import base64
-import os
-import socket
 import time
 
-from _common import emit  # _common also puts the repository on sys.path
+from _common import emit, free_port  # _common also puts the repository on sys.path
 
+from console.app import DEFAULT_SCENARIO, ConsoleApp, make_session
 from console.guard import STALL_S, TRIM_AFTER_S, viser_connections
+from retask_static import resolve
+from tests._viser_probe import stalled_socket
 
 
 def _rss_mb() -> float:
@@ -37,28 +37,6 @@ def _rss_mb() -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024
     return float("nan")
-
-
-def _stalled(port: int, version: str, hello: bool) -> socket.socket:
-    """Upgrade to viser's websocket, send one camera message if ``hello``, then never read."""
-    import msgspec
-
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-    s.connect(("127.0.0.1", port))
-    key = base64.b64encode(os.urandom(16)).decode()
-    s.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-               f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-               f"Sec-WebSocket-Protocol: viser-v{version}\r\n\r\n").encode())
-    if hello:
-        payload = msgspec.msgpack.encode({"type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0),
-                                          "position": (3.0, 3.0, 3.0), "fov": 1.0, "near": 0.01, "far": 100.0,
-                                          "image_height": 600, "image_width": 800, "look_at": (0.0, 0.0, 0.0),
-                                          "up_direction": (0.0, 0.0, 1.0)})
-        mask = os.urandom(4)
-        body = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
-        s.sendall(bytes([0x82, 0x80 | 126]) + len(payload).to_bytes(2, "big") + mask + body)
-    return s
 
 
 def _server_side_open(port: int) -> int:
@@ -87,18 +65,8 @@ def main() -> None:
     ap.add_argument("--waves", type=int, default=1, help="connect --clients, wait for the drop, repeat")
     args = ap.parse_args()
 
-    import viser
-
-    from console.app import DEFAULT_SCENARIO, ConsoleApp, make_session
-    from retask_static import resolve
-
-    def free() -> int:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            return s.getsockname()[1]
-
     session = make_session(resolve("scenario", DEFAULT_SCENARIO))
-    app = ConsoleApp(session, port=free(), api_port=free(), urdf=not args.no_urdf, paused=False,
+    app = ConsoleApp(session, port=free_port(), api_port=free_port(), urdf=not args.no_urdf, paused=False,
                      client_stall_s=args.stall_s)
     app.start()
     try:
@@ -109,7 +77,7 @@ def main() -> None:
         peak_q, peak_rss, left, drop_s, after = 0, base, args.clients, None, []
         for _wave in range(args.waves):
             t0 = time.monotonic()
-            socks = [_stalled(app.port, viser.__version__, args.hello) for _ in range(args.clients)]
+            socks = [stalled_socket(app.port, args.hello) for _ in range(args.clients)]
             while time.monotonic() - t0 < args.seconds:
                 for cid, c in viser_connections(app.server).items():
                     if cid not in known:

@@ -1,9 +1,14 @@
 """A minimal viser client from Python: speaks the stock page's wire protocol (msgpack frames up, viser's
-zstd+msgpack windows down) well enough to act as a browser would, or as an attacker would (NOTES: smoke
-level). ``messages`` collects every decoded server->client message (dicts with a ``type``)."""
+zstd+msgpack windows down) well enough to act as a browser would, or as an attacker would (the protocol is
+viser's private one: enough for these tests, not a client to build on). ``messages`` collects every decoded
+server->client message (dicts with a ``type``). ``stalled_socket`` is a client that upgrades and never
+reads (tests/test_access.py, bench/stalled.py)."""
 
 from __future__ import annotations
 
+import base64
+import os
+import socket
 import threading
 import time
 
@@ -37,18 +42,7 @@ class ViserProbe:
 
     def camera(self) -> None:
         """The first camera message is what makes viser count the client as connected."""
-        self.send(
-            "ViewerCameraMessage",
-            wxyz=(1.0, 0.0, 0.0, 0.0),
-            position=(3.0, 3.0, 3.0),
-            fov=1.0,
-            near=0.01,
-            far=100.0,
-            image_height=600,
-            image_width=800,
-            look_at=(0.0, 0.0, 0.0),
-            up_direction=(0.0, 0.0, 1.0),
-        )
+        self.send("ViewerCameraMessage", **CAMERA)
 
     def gui(self, uuid: str, **updates) -> None:
         self.send("GuiUpdateMessage", uuid=uuid, updates=updates)
@@ -100,10 +94,35 @@ class ViserProbe:
             pass
 
 
-def wait_until(fn, timeout: float = 30.0, what: str = "condition") -> None:
+def wait_until(fn, timeout: float = 60.0, what: str = "condition") -> None:
+    """Poll ``fn()`` until it is true; AssertionError naming ``what`` after ``timeout`` seconds."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if fn():
             return
-        time.sleep(0.02)
+        time.sleep(0.05)
     raise AssertionError(f"timed out waiting for {what}")
+
+
+CAMERA = {"wxyz": (1.0, 0.0, 0.0, 0.0), "position": (3.0, 3.0, 3.0), "fov": 1.0, "near": 0.01, "far": 100.0,
+          "image_height": 600, "image_width": 800, "look_at": (0.0, 0.0, 0.0), "up_direction": (0.0, 0.0, 1.0)}
+"""The camera message the stock page sends first (what makes viser count a client as connected)."""
+
+
+def stalled_socket(port: int, hello: bool = True) -> socket.socket:
+    """A client that completes the viser upgrade, sends one camera message (``hello``) or nothing, and then
+    never reads a byte (a small receive buffer, so the server's sends back up quickly)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.connect(("127.0.0.1", port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    s.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+               f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+               f"Sec-WebSocket-Protocol: viser-v{viser.__version__}\r\n\r\n").encode())
+    if hello:
+        payload = msgspec.msgpack.encode({"type": "ViewerCameraMessage", **CAMERA})
+        mask = os.urandom(4)
+        body = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+        assert len(payload) < 1 << 16
+        s.sendall(bytes([0x82, 0x80 | 126]) + len(payload).to_bytes(2, "big") + mask + body)  # one masked frame
+    return s

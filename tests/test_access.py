@@ -7,20 +7,17 @@ would; the consoles are real (Session, viser, the JSON API) on free ports."""
 
 from __future__ import annotations
 
-import base64
 import os
 import re
-import socket
 import subprocess
 import sys
 import time
 from types import SimpleNamespace
 
-import msgspec
 import numpy as np
 import pytest
 import viser
-from _viser_probe import ViserProbe, wait_until
+from _viser_probe import ViserProbe, stalled_socket, wait_until
 from conftest import LAB, ROOT, ApiClient, free_port
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
@@ -303,35 +300,13 @@ def test_unauthorised_drag_is_put_back_for_every_viewer_and_an_unlocked_one_move
 # ---------------------------------------------------------------------------------------------- stalled clients
 
 
-def _stalled_socket(port: int, hello: bool = True) -> socket.socket:
-    """A client that completes the viser upgrade, sends one camera message (``hello``) or nothing, and then
-    never reads a byte."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-    s.connect(("127.0.0.1", port))
-    key = base64.b64encode(os.urandom(16)).decode()
-    s.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-               f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-               f"Sec-WebSocket-Protocol: viser-v{viser.__version__}\r\n\r\n").encode())
-    if hello:
-        payload = msgspec.msgpack.encode({"type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0),
-                                          "position": (3.0, 3.0, 3.0), "fov": 1.0, "near": 0.01, "far": 100.0,
-                                          "image_height": 600, "image_width": 800, "look_at": (0.0, 0.0, 0.0),
-                                          "up_direction": (0.0, 0.0, 1.0)})
-        mask = os.urandom(4)
-        body = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
-        assert len(payload) < 1 << 16
-        s.sendall(bytes([0x82, 0x80 | 126]) + len(payload).to_bytes(2, "big") + mask + body)  # one masked frame
-    return s
-
-
 def test_a_silent_viser_client_never_reaches_viser_and_is_let_go(make_console):
     """Connects and says nothing: viser never hears of it (no scene replay is built for it, the one big
     cost of a client) and the console closes it after ``client_hello_s``."""
     app = make_console(LAB, paused=True, urdf=False, client_hello_s=2.0)
     ws = app.server._websock_server
     states = len(ws._client_state_from_id)
-    s = _stalled_socket(app.port, hello=False)
+    s = stalled_socket(app.port, hello=False)
     s.settimeout(0.1)
     got, closed = b"", False
     deadline = time.monotonic() + 60
@@ -359,7 +334,7 @@ def test_a_viser_client_that_stops_reading_is_disconnected_and_freed(make_consol
     reader.camera()
     wait_until(lambda: len(viser_connections(app.server)) == 1, what="the reading client accepted")
     before = set(viser_connections(app.server))
-    s = _stalled_socket(app.port)
+    s = stalled_socket(app.port)
     try:
         wait_until(lambda: set(viser_connections(app.server)) - before, what="the stalled client accepted")
         cid = max(set(viser_connections(app.server)) - before)

@@ -13,24 +13,12 @@ import shutil
 import time
 
 import pytest
-from conftest import ARTIFACTS, LAB, ApiClient
+from _browser import SPEC_BOX, TOKEN_BOX, open_pages, screenshot_failed
+from _viser_probe import wait_until
+from conftest import LAB, ApiClient
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-RAF_THROTTLE = (
-    "(() => { const raf = window.requestAnimationFrame.bind(window);"
-    " window.requestAnimationFrame = cb => setTimeout(() => raf(cb), 200); })()"
-)
-SPEC_BOX = 'div.mantine-Flex-root:has(label:text-is("Spec")) textarea'
-TOKEN_BOX = 'div.mantine-Flex-root:has(label:text-is("Token")) input'
 TOKEN = "gui-token-77"
 
 
@@ -50,29 +38,8 @@ def api(console):
 
 @pytest.fixture(scope="module")
 def pages(console):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
-        out = []
-        for _ in range(2):
-            ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-            ctx.set_default_timeout(60_000)
-            page = ctx.new_page()
-            page.console_lines = []  # every console message, for the clean-console check
-            page.on("console", lambda m, page=page: page.console_lines.append((m.type, m.text)))
-            page.add_init_script(RAF_THROTTLE)
-            page.goto(console.url)
-            out.append(page)
-        for i, page in enumerate(out):
-            try:
-                wait_ready(page)
-            except Exception:
-                ARTIFACTS.mkdir(parents=True, exist_ok=True)
-                page.screenshot(path=str(ARTIFACTS / f"setup-page{i}.png"), full_page=True)
-                raise
+    with open_pages(console.url, 2, timeout_ms=60_000) as out:
         yield out
-        browser.close()
 
 
 @pytest.fixture
@@ -89,29 +56,7 @@ def unlocked(pages):
 @pytest.fixture(autouse=True)
 def _screenshot_on_failure(request):
     yield
-    rep = getattr(request.node, "rep_call", None)
-    if rep is not None and rep.failed and "pages" in request.fixturenames:
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        for i, page in enumerate(request.getfixturevalue("pages")):
-            try:
-                page.screenshot(path=str(ARTIFACTS / f"{request.node.name}-page{i}.png"), full_page=True)
-            except Exception:
-                pass
-
-
-def wait_ready(page) -> None:
-    """Connected, scene canvas up, panel built, and the page answering input (software WebGL can keep a
-    fresh page busy for several seconds: a trial click waits that out once, with a generous timeout)."""
-    page.get_by_text("Connecting...").wait_for(state="hidden", timeout=60_000)
-    page.locator("canvas").first.wait_for(state="visible", timeout=60_000)
-    page.locator("[data-testid=retask-running-spec]").wait_for(timeout=60_000)
-    # visible and enabled, not a trial click: that also waits for the button to stop moving, which a
-    # panel whose status lines rewrap as the clock runs may not do for a long time on a starved page
-    button = page.get_by_role("button", name="Load running spec")
-    button.wait_for(state="visible", timeout=60_000)
-    deadline = time.monotonic() + 60
-    while not button.is_enabled() and time.monotonic() < deadline:
-        time.sleep(0.1)
+    screenshot_failed(request, "pages")
 
 
 def running_spec(page) -> str:
@@ -120,15 +65,6 @@ def running_spec(page) -> str:
 
 def wait_text(page, text: str, timeout: float = 60.0) -> None:
     page.get_by_text(text).first.wait_for(timeout=timeout * 1000)
-
-
-def wait_until(fn, timeout: float = 60.0, what: str = "condition") -> None:
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if fn():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def test_page_is_locked_until_the_token_is_entered(pages, api):

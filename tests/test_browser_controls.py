@@ -10,8 +10,9 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from conftest import ARTIFACTS, LAB, ApiClient
-from test_browser import CHROMIUM_ARGS, RAF_THROTTLE, wait_ready, wait_until
+from _browser import open_pages, screenshot_failed
+from _viser_probe import wait_until
+from conftest import LAB, ApiClient
 
 pytestmark = pytest.mark.browser
 
@@ -34,37 +35,14 @@ def api(console):
 
 @pytest.fixture(scope="module")
 def page(console):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
-        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-        ctx.set_default_timeout(30_000)
-        pg = ctx.new_page()
-        pg.console_lines = []  # every console message, for the clean-console check
-        pg.on("console", lambda m: pg.console_lines.append((m.type, m.text)))
-        pg.add_init_script(RAF_THROTTLE)
-        pg.goto(console.url)
-        try:
-            wait_ready(pg)
-        except Exception:
-            ARTIFACTS.mkdir(parents=True, exist_ok=True)
-            pg.screenshot(path=str(ARTIFACTS / "controls-setup.png"), full_page=True)
-            raise
+    with open_pages(console.url, name="controls-setup") as (pg,):
         yield pg
-        browser.close()
 
 
 @pytest.fixture(autouse=True)
 def _screenshot_on_failure(request):
     yield
-    rep = getattr(request.node, "rep_call", None)
-    if rep is not None and rep.failed and "page" in request.fixturenames:
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        try:
-            request.getfixturevalue("page").screenshot(path=str(ARTIFACTS / f"{request.node.name}.png"))
-        except Exception:
-            pass
+    screenshot_failed(request, "page")
 
 
 def acks(page) -> list[dict]:

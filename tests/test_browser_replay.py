@@ -10,8 +10,9 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from conftest import ARTIFACTS, ApiClient
-from test_browser import CHROMIUM_ARGS, RAF_THROTTLE, wait_ready, wait_until
+from _browser import open_pages, wait_ready
+from _viser_probe import wait_until
+from conftest import ApiClient
 from test_replay import LAB_FAR, sim_log
 
 from console.app import replay_session
@@ -38,26 +39,15 @@ def api(console):
     c.close()
 
 
+def _replay_ready(page) -> None:
+    wait_ready(page)
+    page.locator("[data-testid=retask-replay-t]").wait_for(timeout=60_000)
+
+
 @pytest.fixture(scope="module")
 def page(console):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
-        ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-        ctx.set_default_timeout(30_000)
-        pg = ctx.new_page()
-        pg.add_init_script(RAF_THROTTLE)
-        pg.goto(console.url)
-        try:
-            wait_ready(pg)
-            pg.locator("[data-testid=retask-replay-t]").wait_for(timeout=60_000)
-        except Exception:
-            ARTIFACTS.mkdir(parents=True, exist_ok=True)
-            pg.screenshot(path=str(ARTIFACTS / "replay-setup.png"), full_page=True)
-            raise
+    with open_pages(console.url, name="replay-setup", ready=_replay_ready) as (pg,):
         yield pg
-        browser.close()
 
 
 def shown_t(page) -> str:
