@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import signal
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -145,6 +150,58 @@ def api_client():
             c.close()
         except Exception:
             pass
+
+
+# ---------------------------------------------------------------------------------------------- a console process
+
+STARTED = "Ctrl-C to quit"
+"""The console's last start-up line: page, API and log are up once it is printed."""
+
+
+class ConsoleProcess:
+    """``retask console`` (run_console.py) as a child process; everything it printed is in ``lines``."""
+
+    def __init__(self, args: list[str], *, cwd: Path = ROOT, env: dict | None = None):
+        env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen([sys.executable, str(ROOT / "run_console.py"), *args], cwd=cwd, env=env,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+
+    @property
+    def output(self) -> str:
+        return "".join(self.lines)
+
+    def wait_started(self, timeout: float = 90.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not any(STARTED in ln for ln in self.lines):
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            self.lines.append(line)
+        assert any(STARTED in ln for ln in self.lines), self.output
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 30.0) -> str:
+        """Send ``sig`` (Ctrl-C), wait for the process to end (killed after ``timeout``); all of its output."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            rest, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            rest, _ = self.proc.communicate()
+        self.lines.append(rest or "")
+        return self.output
+
+
+@contextlib.contextmanager
+def console_process(args: list[str], *, cwd: Path = ROOT, env: dict | None = None, stop: int = signal.SIGINT):
+    """A started console process for the block, stopped with ``stop`` after it (even when the block fails)."""
+    p = ConsoleProcess(args, cwd=cwd, env=env)
+    try:
+        p.wait_started()
+        yield p
+    finally:
+        p.stop(stop)
 
 
 @pytest.hookimpl(hookwrapper=True)

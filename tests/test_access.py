@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import os
 import re
-import subprocess
-import sys
+import signal
 import time
 from types import SimpleNamespace
 
@@ -18,7 +17,7 @@ import numpy as np
 import pytest
 import viser
 from _viser_probe import ViserProbe, stalled_socket, wait_until
-from conftest import LAB, ROOT, ApiClient, free_port
+from conftest import LAB, ApiClient, console_process, free_port
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
@@ -404,43 +403,23 @@ def test_token_from_environment_file_or_flag(tmp_path):
 def test_console_process_takes_the_token_off_the_command_line(tmp_path, how):
     token = "tok-" + os.urandom(8).hex()
     port, api_port = free_port(), free_port()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    argv = [sys.executable, str(ROOT / "run_console.py"), "--port", str(port), "--api-port", str(api_port),
-            "--no-urdf", "--paused"]
+    env = dict(os.environ)
+    args = ["--port", str(port), "--api-port", str(api_port), "--no-urdf", "--paused"]
     if how == "env":
         env["RETASK_TOKEN"] = token
     else:
         f = tmp_path / "token"
         f.write_text(token + "\n")
         f.chmod(0o600)
-        argv += ["--token-file", str(f)]
-    proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: list[str] = []
-    try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            if "Ctrl-C to quit" in line:
-                break
-        assert any("Ctrl-C to quit" in ln for ln in lines), "".join(lines)
-        cmdline = open(f"/proc/{proc.pid}/cmdline", "rb").read().decode()
+        args += ["--token-file", str(f)]
+    with console_process(args, env=env, stop=signal.SIGTERM) as proc:
+        cmdline = open(f"/proc/{proc.proc.pid}/cmdline", "rb").read().decode()
         assert token not in cmdline
         c = ApiClient(f"ws://127.0.0.1:{api_port}", token=token)
         assert c.call("step", token=False, n=1)["error"]["kind"] == "unauthorized"
         assert c.ok("step", n=1)["steps"] == 1
         c.close()
-    finally:
-        proc.terminate()
-        try:
-            rest, _ = proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            rest, _ = proc.communicate()
-        lines.append(rest or "")
-    out = "".join(lines)
+    out = proc.output
     assert token not in out and "WARNING: --token" not in out
 
 

@@ -6,15 +6,11 @@ from __future__ import annotations
 import json
 import logging
 import os
-import signal
 import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
-from conftest import ApiClient, free_port
+from conftest import ApiClient, console_process, free_port
 
 from console.app import build_parser, main
 from console.runlog import open_run_log
@@ -34,24 +30,12 @@ def test_console_with_defaults_writes_a_log_under_runs(tmp_path):
     """The real CLI in an empty working directory, no log option: a new file under runs/ that holds an
     accepted modification while the console still runs, and is finished (summary) after Ctrl-C."""
     port, api_port = free_port(), free_port()
-    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, str(ROOT / "run_console.py"), "--port", str(port), "--api-port", str(api_port),
-         "--no-urdf", "--paused"],
-        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    lines: list[str] = []
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not any("Ctrl-C to quit" in ln for ln in lines):
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-        assert any("Ctrl-C to quit" in ln for ln in lines), "".join(lines)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    with console_process(["--port", str(port), "--api-port", str(api_port), "--no-urdf", "--paused"], cwd=tmp_path,
+                         env=env) as proc:
         logs = sorted((tmp_path / "runs").glob("retask-*.mcap"))
         assert len(logs) == 1, list((tmp_path / "runs").iterdir())
-        assert any(f"run log runs/{logs[0].name}" in ln for ln in lines), "".join(lines)
+        assert any(f"run log runs/{logs[0].name}" in ln for ln in proc.lines), proc.output
         c = ApiClient(f"ws://127.0.0.1:{api_port}")
         c.ok("step", n=3)
         res = c.ok("modify", spec=COLLECT + AVOID)
@@ -59,16 +43,8 @@ def test_console_with_defaults_writes_a_log_under_runs(tmp_path):
         assert [m["text"] for m in read_log(logs[0])["/modification"]] == [COLLECT + AVOID]  # on disk now
         assert c.ok("state")["log"]["path"] == f"runs/{logs[0].name}"
         c.close()
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            rest, _ = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            rest, _ = proc.communicate()
-        lines.append(rest or "")
-    out = "".join(lines)
-    assert proc.returncode == 0, out
+    out = proc.output
+    assert proc.proc.returncode == 0, out
     assert "Traceback" not in out, out
     data = logs[0].read_bytes()
     assert data.startswith(MAGIC) and data.endswith(MAGIC)  # finished: summary and footer written

@@ -8,14 +8,10 @@ import inspect
 import json
 import os
 import re
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
-from conftest import free_port
+from conftest import ApiClient, console_process, free_port
 
 from core.errors import RetaskError
 
@@ -190,44 +186,20 @@ def test_console_process_binds_loopback_only_and_never_prints_the_token(tmp_path
     nowhere in its output (stdout goes to journals and CI logs)."""
     token = "tok-" + os.urandom(8).hex()
     port, api_port = free_port(), free_port()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, str(ROOT / "run_console.py"), "--port", str(port), "--api-port", str(api_port),
-         "--token", token, "--no-urdf", "--paused", "--no-log", "-v"],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    lines: list[str] = []
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            if "Ctrl-C to quit" in line:
-                break
-        assert any("Ctrl-C to quit" in ln for ln in lines), "".join(lines)
+    args = ["--port", str(port), "--api-port", str(api_port), "--token", token, "--no-urdf", "--paused", "--no-log",
+            "-v"]
+    with console_process(args) as proc:
         listening = _listening({port, api_port})
         assert set(listening) == {port, api_port}, listening
         for p, addrs in listening.items():
             assert addrs == {"127.0.0.1"}, (p, addrs)
         # one unauthorized request so that the refusal path logs too
-        from conftest import ApiClient
-
         c = ApiClient(f"ws://127.0.0.1:{api_port}")
         rep = c.call("step", n=1)
         assert rep["ok"] is False and rep["error"]["kind"] == "unauthorized"
         rep = c.raw(json.dumps({"id": 1, "op": "step", "n": 1, "token": token + "-wrong"}))
         assert rep["ok"] is False and token not in str(rep)
         c.close()
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            rest, _ = proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            rest, _ = proc.communicate()
-        lines.append(rest or "")
-    output = "".join(lines)
+    output = proc.output
     assert "refused" in output  # the refusal was logged ...
     assert token not in output, [ln for ln in output.splitlines() if token in ln]  # ... without the token
