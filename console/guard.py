@@ -41,7 +41,9 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import msgspec
+import viser
 import websockets.asyncio.server as ws_server
+from viser import _messages
 from websockets.exceptions import ConnectionClosed
 from websockets.protocol import State
 
@@ -293,9 +295,6 @@ def guarded_viser(
 ) -> Any:
     """A ``viser.ViserServer`` whose websocket checks ``Origin``, admits only the console's messages,
     disconnects clients that stop reading, and can never open viser's share tunnel."""
-    import viser
-    from viser import _messages
-
     bounds = {"stall_s": float(stall_s), "hello_s": float(hello_s)}
     connection = type("GuardedViserConnection", (GuardedConnection,), bounds)
     calls: list = []

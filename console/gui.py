@@ -24,6 +24,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from viser import uplot
 
 from console.actions import DONE, FAILED, QUEUED, REFUSED, Ack, ActionQueue
 from console.loop import time_slack
@@ -85,8 +86,6 @@ LEGEND_HTML = (
 
 def _plot_series(names: tuple[str, ...]) -> tuple:
     """The slack plot's series: t, then always MAX_PLOT_SERIES lines (unused ones labelled '–')."""
-    from viser import uplot
-
     palette = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]
     series = [uplot.Series(label="t [s]")]
     for i in range(MAX_PLOT_SERIES):
@@ -807,8 +806,6 @@ class ConsoleGui:
                 b.disabled = True
 
     def _make_plot(self, names: tuple[str, ...]) -> Any:
-        from viser import uplot
-
         data = tuple(np.zeros(2) for _ in range(MAX_PLOT_SERIES + 1))
         return self.gui.add_uplot(
             data,
@@ -1310,8 +1307,6 @@ class ConsoleGui:
 
     def _update_plot(self) -> None:
         """Time slack of the (up to 4) most recent obligations that had one; gaps where it is not a time."""
-        from viser import uplot
-
         loop = self.app.loop
         props = {n: list(dq) for n, dq in list(loop.plot_props.items())}
         ts = list(loop.plot_t)
