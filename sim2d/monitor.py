@@ -36,7 +36,10 @@ any branch; ``satisfied_so_far``: nothing violated (the executor's ``satisfied_s
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -656,10 +659,6 @@ def check_file(path: str) -> MonitorResult:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m sim2d.monitor RUN.mcap [--json]``: the verdict from the log alone (exit 0 satisfied, 1 not)."""
-    import argparse
-    import json
-    import sys
-
     ap = argparse.ArgumentParser(prog="python -m sim2d.monitor", description=main.__doc__)
     ap.add_argument("log")
     ap.add_argument("--json", action="store_true")
