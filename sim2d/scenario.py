@@ -36,24 +36,12 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from sim2d.stretch import DEFAULT_LIMITS, HEADING_NAME, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
-from sim2d.world import KINDS, PEER, RobotStart, Wall, World, _seg_point_dist
+from sim2d.world import KINDS, PEER, EntitySpec, RobotStart, Wall, World, _seg_point_dist
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _MAX_EXTENDS = 8
 DEFAULT_RADIUS = {"object": 0.04, "depot": 0.25, "cone": 0.1}
 ENTITY_ATTRS = ("x", "y", "z")
-
-
-@dataclass(frozen=True)
-class EntitySpec:
-    name: str
-    kind: str
-    x: float
-    y: float
-    z: float = 0.0
-    radius: float = 0.05
-    height: float = 0.0
-    """Drawn height (m): a depot's table, a cone's height; an object's z is its grasp height."""
 
 
 @dataclass(frozen=True)

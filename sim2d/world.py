@@ -48,9 +48,10 @@ _STILL = np.zeros(6)
 _STILL.setflags(write=False)
 
 
-@dataclass
-class Entity:
-    """A named thing in the lab. ``z`` is the grasp height (objects) or top height (depots) in metres."""
+@dataclass(frozen=True)
+class EntitySpec:
+    """A named thing of the lab as a scenario declares it (where it starts). ``z`` is the grasp height
+    (objects) or top height (depots) in metres."""
 
     name: str
     kind: str
@@ -58,8 +59,33 @@ class Entity:
     y: float
     z: float = 0.0
     radius: float = 0.05
+    height: float = 0.0
+    """Drawn height (m): a depot's table, a cone's height; an object's z is its grasp height."""
+
+
+@dataclass(eq=False)
+class Entity:
+    """An entity in the running world: where it is now, what it was put on, whether it is held. What it
+    is (name, kind, radius) is its declaration's (``spec``)."""
+
+    spec: EntitySpec
+    x: float
+    y: float
+    z: float
     placed_on: str | None = None
     held: bool = False
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def kind(self) -> str:
+        return self.spec.kind
+
+    @property
+    def radius(self) -> float:
+        return self.spec.radius
 
     def as_dict(self) -> dict:
         return {
@@ -121,7 +147,7 @@ class World:
         self,
         arena: tuple[float, float],
         robot: RobotStart,
-        entities: Iterable[Entity] = (),
+        entities: Iterable[EntitySpec] = (),
         walls: Iterable[Wall] = (),
         *,
         limits: StretchLimits = DEFAULT_LIMITS,
@@ -191,12 +217,12 @@ class World:
 
     # ------------------------------------------------------------ set-up
 
-    def _add_entity(self, e: Entity) -> None:
+    def _add_entity(self, e: EntitySpec) -> None:
         if e.kind not in KINDS and e.kind != PEER:
             raise RetaskError(f"entity {e.name!r}: unknown kind {e.kind!r} (expected one of {', '.join(KINDS)})")
         if e.name in self.entities_ or e.name == "robot":
             raise RetaskError(f"entity {e.name!r} defined twice")
-        ent = Entity(e.name, e.kind, float(e.x), float(e.y), float(e.z), float(e.radius), getattr(e, "placed_on", None))
+        ent = Entity(e, float(e.x), float(e.y), float(e.z))
         if e.kind != PEER:  # a peer is where the network says it is
             self._check_place(ent, ent.x, ent.y)
         self.entities_[e.name] = ent

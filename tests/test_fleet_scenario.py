@@ -16,7 +16,7 @@ from core.parse import parse
 from retask_static import resolve
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
-from sim2d.world import RobotStart, World
+from sim2d.world import EntitySpec, RobotStart, World
 
 FLEET = ROOT / "static" / "scenarios" / "lab_fleet.toml"
 LAB = ROOT / "static" / "scenarios" / "lab.toml"
@@ -71,7 +71,7 @@ def test_bad_robot_tables_name_the_place(tmp_path, body, where):
 
 def test_a_stale_peer_is_an_obstacle_and_a_fresh_one_is_not():
     start = RobotStart(2.0, 2.0, 0.0)
-    peer = type("P", (), {"name": "r2", "kind": "peer", "x": 3.0, "y": 2.0, "z": 0.0, "radius": 0.17})()
+    peer = EntitySpec("r2", "peer", 3.0, 2.0, 0.0, 0.17)
     for obstacle, expect_contact in ((False, False), (True, True)):
         w = World((8.0, 5.0), start, [peer])
         assert w.set_peer("r2", 3.0, 2.0, obstacle=obstacle) is obstacle

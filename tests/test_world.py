@@ -9,7 +9,7 @@ import pytest
 
 from core.errors import RetaskError
 from sim2d.stretch import DEFAULT_LIMITS
-from sim2d.world import Entity, RobotStart, Wall, World
+from sim2d.world import EntitySpec, RobotStart, Wall, World
 
 L = DEFAULT_LIMITS
 S = L.planar_speed
@@ -17,9 +17,9 @@ S = L.planar_speed
 
 def lab(**kw):
     ents = [
-        Entity("obj1", "object", 5.0, 6.0, 0.5, 0.04),
-        Entity("dep1", "depot", 2.0, 2.0, 0.7, 0.25),
-        Entity("cone1", "cone", 8.0, 5.0, 0.0, 0.1),
+        EntitySpec("obj1", "object", 5.0, 6.0, 0.5, 0.04),
+        EntitySpec("dep1", "depot", 2.0, 2.0, 0.7, 0.25),
+        EntitySpec("cone1", "cone", 8.0, 5.0, 0.0, 0.1),
     ]
     walls = [Wall((3.0, 8.0), (3.0, 9.5), 0.1)]
     return World((10.0, 10.0), RobotStart(5.0, 5.0, 0.0, 0.1, 0.8, 6.0), ents, walls, **kw)
@@ -118,7 +118,7 @@ def test_grasp_carry_and_release_on_a_depot():
     w2 = World(
         (10, 10),
         RobotStart(3.0, 2.0, math.pi / 2, 1.0, 0.7, 6.0),
-        [Entity("obj1", "object", 2.0, 2.0, 0.7, 0.04), Entity("dep1", "depot", 2.0, 2.0, 0.7, 0.25)],
+        [EntitySpec("obj1", "object", 2.0, 2.0, 0.7, 0.04), EntitySpec("dep1", "depot", 2.0, 2.0, 0.7, 0.25)],
     )
     drive(w2, [0, 0, 0, 0, 0, -L.gripper_speed], 1.5)
     assert w2.held == "obj1"
@@ -208,9 +208,9 @@ def test_bad_start_and_entities_are_refused():
     with pytest.raises(RetaskError, match="outside the arena"):
         World((10, 10), RobotStart(0.05, 5.0))
     with pytest.raises(RetaskError, match="unknown kind"):
-        World((10, 10), RobotStart(5, 5), [Entity("a", "table", 1, 1)])
+        World((10, 10), RobotStart(5, 5), [EntitySpec("a", "table", 1, 1)])
     with pytest.raises(RetaskError, match="overlaps cone"):
-        World((10, 10), RobotStart(5, 5), [Entity("c", "cone", 5.1, 5, 0, 0.1)])
+        World((10, 10), RobotStart(5, 5), [EntitySpec("c", "cone", 5.1, 5, 0, 0.1)])
     with pytest.raises(RetaskError, match="dt"):
         World((10, 10), RobotStart(5, 5), dt=0.0)
 
