@@ -183,21 +183,15 @@ def main(argv: list[str]) -> int:
             page.goto(f"http://127.0.0.1:{port}")
             page.get_by_text("Connecting...").wait_for(state="hidden", timeout=60_000)
             time.sleep(2.0)
-            st0 = ctl.call("state")
-            f0, b0, c0, w0 = (
-                st0["render"]["scene_frames"],
-                st0["render"]["robot_updates"],
-                cpu_seconds(proc.pid),
-                time.monotonic(),
-            )
+            def sample() -> tuple:
+                """(state, scene frames, robot updates, console CPU s, wall s) now."""
+                st = ctl.call("state")
+                r = st["render"]
+                return st, r["scene_frames"], r["robot_updates"], cpu_seconds(proc.pid), time.monotonic()
+
+            _, f0, b0, c0, w0 = sample()
             time.sleep(seconds)
-            st1 = ctl.call("state")
-            f1, b1, c1, w1 = (
-                st1["render"]["scene_frames"],
-                st1["render"]["robot_updates"],
-                cpu_seconds(proc.pid),
-                time.monotonic(),
-            )
+            st1, f1, b1, c1, w1 = sample()
             clients = st1["render"]["clients"]
             robot_model = st1["render"]["robot_model"]
             lat, ack = event_latency(url, trials)
