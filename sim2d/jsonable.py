@@ -26,14 +26,23 @@ def jsonable(obj: Any, _depth: int = 0) -> Any:
     Non-finite floats become None; sets become sorted lists; AST nodes their printed text; anything else
     unknown its ``str``.
     """
-    if isinstance(obj, float):  # the common case first: telemetry is mostly numbers
+    t = type(obj)  # exact types first (telemetry at 30 Hz is mostly these), subclasses below
+    if t is float:
         return obj if math.isfinite(obj) else None
-    if obj is None or isinstance(obj, (bool, str)):
+    if t is str or t is int or t is bool or obj is None:
         return obj
-    if isinstance(obj, int):
-        return obj if type(obj) is int else int(obj)
     if _depth > MAX_DEPTH:
         return repr(obj)
+    if t is dict:
+        return {k if type(k) is str else str(k): jsonable(v, _depth + 1) for k, v in obj.items()}
+    if t is list or t is tuple:
+        return [jsonable(v, _depth + 1) for v in obj]
+    if isinstance(obj, float):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, int):
+        return int(obj)
     if isinstance(obj, dict):
         return {str(k): jsonable(v, _depth + 1) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
