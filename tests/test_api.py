@@ -70,13 +70,14 @@ def test_pause_step_resume_reset(c, app):
     assert c.ok("resume")["mode"] == "running"
     rep = c.call("step", n=1)  # not while running
     assert rep["ok"] is False and rep["error"]["kind"] == "state"
-    time.sleep(0.3)
-    t_run = c.ok("state")["t"]
-    assert t_run > r["t"]  # the real-time loop advanced
+    deadline = time.monotonic() + 60
+    while c.ok("state")["t"] <= r["t"] and time.monotonic() < deadline:
+        pass
+    assert c.ok("state")["t"] > r["t"]  # the real-time loop advanced
     assert c.ok("pause")["mode"] == "paused"
     t_paused = c.ok("state")["t"]
-    time.sleep(0.2)
-    assert c.ok("state")["t"] == t_paused
+    one = c.ok("step", n=1)  # paused: the one step is the only one since the pause
+    assert math.isclose(one["t"], t_paused + app.loop.dt, abs_tol=1e-9) and one["steps"] == 1
     res = c.ok("reset")
     assert res["mode"] == "paused" and res["t"] == 0
 
@@ -322,20 +323,20 @@ def test_flood_is_rate_limited_and_others_keep_streaming(app, api_client):
 # ---------------------------------------------------------------------------------------------- streaming
 
 
-def test_subscribe_streams_at_least_10_hz_and_unsubscribe_stops(c):
+def test_subscribe_streams_in_order_while_paused_and_unsubscribe_stops(c):
+    """A paused console still streams (the heartbeat at rate_hz); the rate itself is a bench figure."""
     assert c.ok("subscribe") == {"subscribed": True, "rate_hz": 20.0}
     got = []
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 1.5:
-        m = c.recv(timeout=2)
+    deadline = time.monotonic() + 60
+    while len(got) < 20 and time.monotonic() < deadline:
+        m = c.recv(timeout=60)
         if m.get("type") == "telemetry":
             got.append((time.monotonic(), m))
-    hz = (len(got) - 1) / (got[-1][0] - got[0][0])
-    assert hz >= 10.0, hz
+    assert len(got) == 20
     m = got[-1][1]
     for key in ("t", "state", "active", "warnings", "feedback", "console", "seq"):
         assert key in m
-    assert [g[1]["seq"] for g in got] == sorted(g[1]["seq"] for g in got)
+    assert [g[1]["seq"] for g in got] == list(range(got[0][1]["seq"], got[0][1]["seq"] + 20))
     r = c.ok("unsubscribe")
     assert r["was_subscribed"] is True
     time.sleep(0.2)

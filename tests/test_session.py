@@ -225,12 +225,16 @@ def test_telemetry_is_json_and_complete(lab):
     assert tel["tip"]["x"] == pytest.approx(x["x"] - x["d"] * math.sin(x["theta"]))
 
 
-def test_step_time_is_small(lab):
+def test_step_stats_count_every_step_and_the_executor_is_part_of_it(lab):
+    """The statistics the runner reports (how fast a step is: bench/, not here)."""
     s = Session(lab)
     s.event("pick")
     s.step(600)  # through reach and align
-    st = s.step_stats()["step"]
-    assert st["median"] < 3.0, st
+    stats = s.step_stats()
+    st, ex = stats["step"], stats["executor"]
+    assert st["n"] == ex["n"] == 600
+    assert 0 < st["median"] <= st["p99"] <= st["max"]
+    assert 0 < ex["median"] <= st["median"]  # the executor's share of each step is inside the step
 
 
 def test_trace_matches_the_world(lab):
