@@ -14,7 +14,8 @@ import re
 import numpy as np
 import pytest
 import test_browser_controls as _controls
-from test_browser import SPEC_BOX, wait_until
+from _browser import SPEC_BOX
+from _viser_probe import wait_until
 
 from console.scene import AMBER, GREEN, HIGHLIGHT, RED, RING_CONTRAST_MIN, contrast_ratio
 

@@ -74,10 +74,10 @@ def test_the_most_urgent_warning_is_shown_with_its_fix():
     warnings = [_w("what-if", "a note"), _w("deadline", suggestion="F[0,40](d_obj < 1)"), _w("violation", "G broke")]
     level, title, html_, fix = _banner(warnings=warnings)
     assert (level, title, fix) == ("red", "VIOLATION: G broke", None)
-    assert "since t = 4.0 s" in html_
+    assert "since t = 4.00 s" in html_  # to the control step (dt = 0.05 s)
     level, title, html_, fix = _banner(warnings=warnings[:2])
     assert (level, title, fix) == ("orange", "AT RISK: d_obj < 1 misses t = 30", "F[0,40](d_obj < 1)")
-    assert "raised at t = 4.0 s — 'Apply suggested fix' below applies the proposed bound." in html_
+    assert "raised at t = 4.00 s — 'Apply suggested fix' below applies the proposed bound." in html_
     level, title, _, fix = _banner(warnings=[_w("qp-slack", "slack in the QP")])
     assert (level, title, fix) == ("orange", "WARNING: slack in the QP", None)
 
@@ -89,6 +89,8 @@ def test_busy_outranks_a_note_and_a_note_outranks_paused():
     assert (level, title) == ("yellow", "Note: a note") and "nothing is failing now" in html_
     level, title, _, _ = _banner(mode="paused", con={"dt": 0.001})
     assert (level, title) == ("grey", "Paused at t = 12.345 s")  # t to the control step's resolution
+    done = [_ob(met_at=9.0, slack=None)]
+    assert _banner(mode="paused", active=done)[1] == "Task complete — paused at t = 12.35 s"  # the news first
 
 
 def test_progress_from_the_tightest_obligation():

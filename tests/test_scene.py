@@ -8,7 +8,7 @@ import time
 import pytest
 from conftest import LAB
 
-from console.scene import analyse_formula, slack_colour
+from console.scene import AMBER, GREEN, GREY, RED, analyse_formula, slack_colour
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
 
@@ -57,12 +57,13 @@ def test_the_published_task_changes_whole_with_a_modification(session):
 
 
 def test_slack_colour_by_slack_then_by_robustness():
-    assert slack_colour(-0.1, None) == (215, 40, 40)
-    assert slack_colour(2.0, None) == (235, 160, 20)
-    assert slack_colour(10.0, -5.0) == (40, 170, 70)  # slack decides when known
-    assert slack_colour(None, -0.01) == (215, 40, 40)
-    assert slack_colour(None, 0.0) == (40, 170, 70)
-    assert slack_colour(float("nan"), None) == (120, 120, 120)
+    assert slack_colour(-0.1, None) == RED
+    assert slack_colour(2.0, None) == AMBER  # under SLACK_TIGHT_S
+    assert slack_colour(10.0, -5.0) == GREEN  # slack decides when known
+    assert slack_colour(None, -0.01) == RED
+    assert slack_colour(None, 0.0) == GREEN
+    assert slack_colour(float("nan"), None) == GREY
+    assert len({RED, AMBER, GREEN, GREY}) == 4
 
 
 def test_the_safe_ring_is_the_goal_radius_less_the_published_gamma(make_console):
