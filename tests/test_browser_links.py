@@ -53,7 +53,7 @@ def _marked(console, entity: str) -> bool:
 
 def _ring_colour(console, name: str) -> tuple | None:
     v = console.scene.props.get(f"{name}_0")
-    return None if v is None else v["safe"]._rt_colour
+    return None if v is None else tuple(int(c) for c in np.asarray(v["safe"].colors).reshape(-1, 3)[0])  # as drawn
 
 
 def test_a_row_hovered_or_clicked_highlights_its_ring_and_entity(page, console, api):
