@@ -183,7 +183,7 @@ def test_no_import_circle_between_project_modules():
     assert _cycles(graph) == []
 
 
-@pytest.mark.parametrize("package", ["sim2d", "console"])
+@pytest.mark.parametrize("package", PACKAGES)
 def test_no_function_imports_a_project_module(package):
     _, lazy = _imports(_modules())
     assert [x for x in lazy if x.startswith(f"{package}/")] == []
