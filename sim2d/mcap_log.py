@@ -90,9 +90,12 @@ SCHEMAS: dict[str, dict] = {
         "type": "object",
         "properties": {
             "t": _NUM,
+            "n": {"type": "integer"},
             "text": {"type": "string"},
             "ok": {"type": "boolean"},
             "kinds": {"type": "array"},
+            "mods": {"type": ["object", "null"]},
+            "author": {"type": ["string", "null"]},
         },
     },
     "/warning": {

@@ -167,6 +167,7 @@ class Session:
         self.world_warnings: list[dict] = BoundedList(LOG_LIMIT)
         """Warnings about the world's outcome (``grasp-empty``), beside the executor's."""
         self.modifications: list[dict] = BoundedList(LOG_LIMIT)
+        self._mod_n = 0  # modifications applied since the start (the records' "n": a trimmed list keeps them)
         self.feedback: list[dict] = BoundedList(LOG_LIMIT)
         self.last: StepResult | None = None
         self.last_u = np.zeros(6)
@@ -364,10 +365,13 @@ class Session:
             self.event_log.append(rec)
             self._log("/event", self.world.t, rec)
 
-    def modify(self, text: str, dry_run: bool = False, *, replace_spec: bool = False):
+    def modify(self, text: str, dry_run: bool = False, *, replace_spec: bool = False, author: str | None = None):
         """Change the running spec (full Ψ_new, or ``& Ψ'`` / ``| Ψ'``). Spot runs outside the lock.
 
-        Raises SpecError (bad text) or RetaskError; then nothing changes. Returns the ModifyResult.
+        Raises SpecError (bad text) or RetaskError; then nothing changes. Returns the ModifyResult. The
+        record of an applied one (``modifications``, the log's ``/modification``) carries its number ``n``
+        in this run (1 = the first since the start or a reset), ``author`` (who sent it, if told) and
+        findMods' ``mods``.
         """
         if not isinstance(text, str):
             raise RetaskError("a modification must be spec text")
@@ -388,21 +392,25 @@ class Session:
                         continue
                     raise
                 self.task = task_view(ex)
-                self._record_mod(text, res)
+                self._record_mod(text, res, author)
                 self._mark_dirty()
                 return res
         raise RetaskError("the running spec kept changing while this modification was prepared", kind="stale")
 
-    def _record_mod(self, text: str, res) -> None:
+    def _record_mod(self, text: str, res, author: str | None) -> None:
         t = self.world.t
         d = jsonable(res.to_dict())
+        self._mod_n += 1
         rec = {
             "t": t,
+            "n": self._mod_n,
             "text": text,
             "ok": res.ok,
             "kinds": list(res.kinds),
             "ms": d["ms"],
             "feedback": d["feedback"],
+            "mods": d.get("mods"),
+            "author": author,
             "spec": res.spec_text,
         }
         self.modifications.append(rec)
