@@ -57,6 +57,8 @@ RATE_BURST = 2000.0
 RATE_MESSAGE = f"too many requests: at most {RATE_PER_S:g} per second (burst {RATE_BURST:g})"
 MAX_ID_CHARS = 128
 MAX_REASON_CHARS = 500
+MAX_PATH_CHARS = 4096
+"""A log path (open_replay): longer is no path a console would have written."""
 REFUSED_LOG_PER_S = 10.0
 """Log lines per second about refused requests, for the whole server (any number of connections)."""
 REFUSED_LOG_BURST = 50.0
@@ -69,7 +71,7 @@ MAX_PUSH_HZ = 100.0
 
 READ_OPS = frozenset({"state", "detail", "subscribe", "unsubscribe", "ping"})
 MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop", "speed",
-                          "seek", "replay_speed"})
+                          "seek", "replay_speed", "revert", "open_replay"})
 ALL_OPS = READ_OPS | MUTATING_OPS
 # allowed keys per op (besides id, op, token)
 OP_FIELDS: dict[str, frozenset[str]] = {
@@ -89,6 +91,8 @@ OP_FIELDS: dict[str, frozenset[str]] = {
     "speed": frozenset({"percent"}),
     "seek": frozenset({"t"}),
     "replay_speed": frozenset({"speed"}),
+    "revert": frozenset({"index", "dry_run"}),
+    "open_replay": frozenset({"path"}),
 }
 REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
     "detail": ("what",),
@@ -98,6 +102,8 @@ REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
     "speed": ("percent",),
     "seek": ("t",),
     "replay_speed": ("speed",),
+    "revert": ("index",),
+    "open_replay": ("path",),
 }
 
 
@@ -185,6 +191,8 @@ FIELD_RULES: dict[str, dict[str, Any]] = {
     "step": {"n": _integer(1, MAX_STEP_N)},
     "run_stop": {"reason": _text(MAX_REASON_CHARS, nullable=True)},
     "speed": {"percent": _number(SPEED_PERCENT_MIN, SPEED_PERCENT_MAX)},
+    "revert": {"index": _integer(1, 2**53 - 1), "dry_run": _flag(nullable=False)},
+    "open_replay": {"path": _text(MAX_PATH_CHARS)},
 }
 """Per op, per field: a check returning None or what is wrong (the op's handlers check again)."""
 
@@ -494,6 +502,10 @@ class ApiServer:
             return await loop.run_in_executor(self._pool, c.op_event, msg["name"], msg.get("value"))
         if op == "modify":
             return await loop.run_in_executor(self._pool, c.op_modify, msg["spec"], msg.get("dry_run", False))
+        if op == "revert":
+            return await loop.run_in_executor(self._pool, c.op_revert, msg["index"], msg.get("dry_run", False))
+        if op == "open_replay":  # starts a replay console (seconds): off this connection's loop
+            return await loop.run_in_executor(self._pool, c.op_open_replay, msg["path"])
         if op == "speed":
             return await loop.run_in_executor(self._pool, c.op_speed, msg["percent"])
         if op == "move":

@@ -17,6 +17,7 @@ import logging
 import math
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -30,9 +31,9 @@ from console.guard import HELLO_S, STALL_S, OriginPolicy, guarded_viser, own_ori
 from console.gui import ConsoleGui
 from console.loop import MAX_STEP_N, ControlLoop
 from console.replay import ReplayLoop, ReplaySource, ReplayTask
-from console.runlog import add_log_arguments, open_run_log
+from console.runlog import RUNS_DIR, add_log_arguments, open_run_log
 from console.scene import SceneView
-from console.timeline import Timeline
+from console.timeline import Timeline, spec_before
 from console.wire import (
     MAX_SPEC_CHARS,
     SPEED_PERCENT_MAX,
@@ -55,6 +56,8 @@ log = logging.getLogger("retask.console")
 
 LIGHT_SCENE_HZ = 10.0
 """Scene updates per second while a browser asks for the light render mode (30 otherwise)."""
+MAX_LOGS_LISTED = 30
+"""Open-log offers at most this many of the newest logs of the runs folder."""
 
 
 class ConsoleApp:
@@ -90,6 +93,7 @@ class ConsoleApp:
             raise TypeError("token must be a string")
         self._token = token or None
         self.origin_policy = OriginPolicy(allow_origins)  # raises ValueError on a malformed origin
+        self._allow_origins = tuple(allow_origins)
         self.client_stall_s = float(client_stall_s)  # console.guard: bounds per viser client
         self.client_hello_s = float(client_hello_s)
         self.use_urdf = urdf
@@ -115,9 +119,12 @@ class ConsoleApp:
         self._notified: dict = {}
         self.timeline = Timeline()  # events, modifications, run-stops, … with who made them (issue 14 §2)
         self._actor = threading.local()
+        self.replay_app: ConsoleApp | None = None
+        """A live console's replay of a log (op_open_replay): its own page, API and Session."""
+        self._replay_lock = threading.Lock()
         if replay is not None:
-            for t, kind, text in replay.marks:
-                self.timeline.add(t, kind, text, "log")
+            for t, kind, text, who in replay.marks:
+                self.timeline.add(t, kind, text, who)
 
     # ------------------------------------------------------------------ token
 
@@ -177,6 +184,10 @@ class ConsoleApp:
 
     def stop(self) -> None:
         self._stop.set()
+        with self._replay_lock:
+            if self.replay_app is not None:
+                self.replay_app.stop()
+                self.replay_app = None
         self.loop.close()
         close = getattr(self.session, "close", None)
         if close is not None:
@@ -309,10 +320,82 @@ class ConsoleApp:
             )
         self.replay = src
         self.timeline.clear()
-        for t, kind, text in src.marks:
-            self.timeline.add(t, kind, text, "log")
+        for t, kind, text, who in src.marks:
+            self.timeline.add(t, kind, text, who)
         loop.load(src)
         return loop.replay_status()
+
+    def log_files(self) -> list[str]:
+        """The newest MCAP logs in this console's runs folder (its own log's folder, else ``runs/``), newest
+        first, for Open log."""
+        own = getattr(getattr(self.session, "log", None), "current", None)
+        folder = Path(own).parent if own else RUNS_DIR
+        try:
+            files = [p for p in folder.glob("*.mcap") if p.is_file()]
+            files.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+        except OSError:  # the folder went away: nothing to offer, a typed path still works
+            return []
+        return [str(p) for p in files[:MAX_LOGS_LISTED]]
+
+    def op_open_replay(self, path: Any) -> dict:
+        """Open a log in a replay console of its own beside this one: its own page and API on free ports
+        near this console's, its own Session (the log's lab) that nothing steps, the same token. This
+        console, its robot and its log are untouched; the replay refuses every op that would command a
+        robot (``_refuse_in_replay``). One replay at a time: opening another closes the previous one."""
+        if self.replay is not None:
+            raise RetaskError("this console is a replay already: its Open log control opens another log here",
+                              kind="state")
+        path = req_str(path, "path", max_len=4096)
+        own = getattr(self.session, "log", None)
+        if own is not None:
+            own.sync()  # this console's own log: its records so far on disk (not only its completed chunks)
+        src = ReplaySource(path)  # RetaskError naming the file when it is none, or not a run log
+        session = replay_session(src)
+        with self._replay_lock:
+            if self._stop.is_set():
+                raise RetaskError("the console is stopping", kind="state")
+            if self.replay_app is not None:
+                self.replay_app.stop()
+                self.replay_app = None
+            avoid = {self.port, self.api_port}
+            page = _free_port(self.host, self.port + 2, avoid)
+            app = ConsoleApp(
+                session, host=self.host, port=page, api_port=_free_port(self.host, page + 1, avoid | {page}),
+                token=self._token, urdf=self.use_urdf, paused=True, scene_hz=self.scene_hz, gui_hz=self.gui_hz,
+                viser=self.use_viser, verbose=self.verbose, allow_origins=self._allow_origins, replay=src,
+                client_stall_s=self.client_stall_s, client_hello_s=self.client_hello_s,
+            )
+            try:
+                app.start()
+            except OSError as e:
+                app.stop()
+                raise RetaskError(f"cannot start the replay console: {e.strerror or e}", kind="state") from None
+            self.replay_app = app
+        log.info("replay of %s opened at %s", src.path, app.url)
+        return {"path": src.path, "url": app.url, "api_url": app.api_url, "port": app.port,
+                "api_port": app.api_port, "t_start": src.t_start, "t_end": src.t_end, "runs": src.runs}
+
+    def close_replay(self) -> bool:
+        """Close the replay console op_open_replay opened (its page and API go away); False if none was open."""
+        with self._replay_lock:
+            app, self.replay_app = self.replay_app, None
+        if app is None:
+            return False
+        app.stop()
+        return True
+
+    def revert_spec(self, n: Any) -> str:
+        """The spec from before modification #n of this run (``n`` in its record): what reverting it restores."""
+        self._refuse_in_replay("revert")
+        if isinstance(n, bool) or not isinstance(n, int):
+            raise RetaskError("index must be an integer: a modification's number n (history)", kind="bad_request")
+        return spec_before(list(self.session.modifications), n, self.session.scenario.spec_text)
+
+    def op_revert(self, index: Any, dry_run: Any = False) -> dict:
+        """Undo modification #index: a new modification back to the spec before it, through op_modify (the
+        same findMods, feedback, log and timeline; findMods may refuse, e.g. to drop a conjunct)."""
+        res = self.op_modify(self.revert_spec(index), dry_run)
+        return {**res, "reverted": index}
 
     def op_replay_speed(self, speed: Any) -> dict:
         """Replay only: playback speed, x real time (one of console.replay.SPEEDS)."""
@@ -360,7 +443,7 @@ class ConsoleApp:
             self.busy = f"{what} a modification…"
             t0 = time.perf_counter()
             try:
-                r = self.session.modify(spec, dry_run=dry_run)
+                r = self.session.modify(spec, dry_run=dry_run, author=self.who)
             except RetaskError as e:
                 e = console_error(e)
                 log.info("modify%s refused: %s", " (dry run)" if dry_run else "", e.message)
@@ -470,6 +553,22 @@ def step_summary(r: Any) -> dict:
             "warnings": get("warnings") or (),
         }
     )
+
+
+def _free_port(host: str, start: int, avoid: set[int]) -> int:
+    """The first port from ``start`` on that is not in ``avoid`` and binds on ``host`` now."""
+    bind = "0.0.0.0" if host in ("", "0.0.0.0") else ("::" if host == "::" else host)
+    family = socket.AF_INET6 if ":" in bind else socket.AF_INET
+    for port in range(max(1, start), min(start + 64, 65536)):
+        if port in avoid:
+            continue
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((bind, port))
+            except OSError:
+                continue
+        return port
+    raise RetaskError(f"no free port for the replay console from {start} on", kind="state")
 
 
 def _url_host(host: str) -> str:

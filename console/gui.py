@@ -36,11 +36,21 @@ from console.scene import GREEN as SCENE_GREEN
 from console.scene import GREY as SCENE_GREY
 from console.scene import HIGHLIGHT as SCENE_HIGHLIGHT
 from console.scene import RED as SCENE_RED
-from console.timeline import spec_diff, timeline_html
+from console.timeline import (
+    MARK_KINDS,
+    MARK_SCALE,
+    mark_scale,
+    mark_series,
+    spec_before,
+    spec_diff,
+    timeline_html,
+    with_marks,
+)
 from console.wire import MAX_TOKEN_CHARS, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN, error_dict
 from core.errors import RetaskError
 from core.parse import MAX_BYTES as MAX_SPEC_BYTES
 from core.parse import parse
+from core.printer import format_spec
 
 log = logging.getLogger("retask.console.gui")
 
@@ -51,9 +61,13 @@ SPEC_LABEL = "Spec"
 T_FMT = "{:.2f}"
 """Simulated time to the control step's resolution (dt = 0.05 s; see t_format for other steps)."""
 SHOWN_ACKS = 4
+NO_LOGS = "(no logs in the runs folder)"
+REPLAY_NONE = "A replay opens beside this console, on a page of its own."
 LIGHT_LABEL = "Light render mode"
 LIGHT_FRAME_MS = 60
 """In light mode the page draws a frame at most every this many ms (requestAnimationFrame deferred)."""
+PLOT_X_STEP_S = 5.0
+"""The timeline plot's x axis ends on whole multiples of this many seconds (see plot_x_range)."""
 
 
 def t_format(dt: float | None) -> str:
@@ -85,13 +99,42 @@ LEGEND_HTML = (
 
 
 def _plot_series(names: tuple[str, ...]) -> tuple:
-    """The slack plot's series: t, then always MAX_PLOT_SERIES lines (unused ones labelled '–')."""
+    """The timeline plot's series: t, then always MAX_PLOT_SERIES slack lines (unused ones labelled '–'),
+    then one point series per timeline mark kind (console.timeline.mark_series)."""
     palette = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]
     series = [uplot.Series(label="t [s]")]
     for i in range(MAX_PLOT_SERIES):
         label = names[i][:40] if i < len(names) else ("no active obligation" if i == 0 else "–")
         series.append(uplot.Series(label=label, stroke=palette[i % len(palette)], width=2))
-    return tuple(series)
+    return (*series, *mark_series())
+
+
+def _plot_scales(lo: float, hi: float, x0: float = 0.0, x1: float = PLOT_X_STEP_S) -> dict:
+    """The plot's scales: x over [x0, x1] s set here (why: viser's zoom-keeping rescale of an auto x axis
+    fell behind the data, leaving t = 0..6 s drawn on a 0..100 axis), y over [lo, hi] s, the marks' lanes."""
+    return {"x": uplot.Scale(time=False, auto=False, range=(x0, x1)), "y": uplot.Scale(auto=False, range=(lo, hi)),
+            MARK_SCALE: mark_scale()}
+
+
+def plot_x_range(t0: float, t1: float) -> tuple[float, float]:
+    """The x axis for data over [t0, t1]: whole PLOT_X_STEP_S steps around it (the plot is rebuilt when
+    this changes, so it changes every few seconds, not at every update)."""
+    q = PLOT_X_STEP_S
+    x0 = q * math.floor(t0 / q)
+    return x0, max(x0 + q, q * math.ceil(t1 / q))
+
+
+def _at_times(rows: list, t: np.ndarray) -> np.ndarray:
+    """A series' (t, slack, …) rows at the plot's times t: its slack where it has a row at that time (to
+    1e-6 s), NaN elsewhere. Vectorised (why: a dict of Python rounds of numpy floats took ~10 ms a GUI
+    update)."""
+    rt = np.round(np.fromiter((r[0] for r in rows), float, len(rows)), 6)
+    rv = np.fromiter((_nan(r[1]) for r in rows), float, len(rows))
+    order = np.argsort(rt, kind="stable")
+    rt, rv = rt[order], rv[order]
+    want = np.round(t, 6)
+    i = np.clip(np.searchsorted(rt, want, side="right") - 1, 0, len(rt) - 1)  # the last row at that time
+    return np.where(rt[i] == want, rv[i], np.nan)
 
 
 def _mode_text(r: dict) -> str:
@@ -117,6 +160,17 @@ def _acks_html(acks: list[Ack]) -> str:
     ]
     body = "".join(rows) or "<div style='color:#777'>Your clicks and what became of them show here.</div>"
     return f"<div data-testid='retask-acks' style='font-size:0.8em;font-family:sans-serif;padding:0 4px'>{body}</div>"
+
+
+def _replay_link_html(path: str, port: int) -> str:
+    """A link to the replay console (same host name as this page, the replay's port; a new tab)."""
+    js = f"this.href=location.protocol+'//'+location.hostname+':{int(port)}/'"
+    return (
+        "<div data-testid='retask-replay-link' style='font-size:0.85em'>Replaying "
+        f"<code>{html.escape(path)}</code> on its own page: "
+        f"<a href='http://127.0.0.1:{int(port)}/' target='_blank' rel='noopener' onclick=\"{js}\">open the replay "
+        f"(port {int(port)})</a>. Nothing there reaches this robot.</div>"
+    )
 
 
 def _pin_html(stop_uuid: str) -> str:
@@ -276,6 +330,20 @@ def format_error(err: dict, text: str | None = None) -> str:
     return "\n\n".join(out)
 
 
+def mods_lines(mods: dict | None) -> list[str]:
+    """findMods' additions (with their operator) and π changes (predicate / bound), one list item each."""
+    mods = mods if isinstance(mods, dict) else {}
+    out = []
+    for a in mods.get("additions") or []:
+        op = {"&": "conjunction (&)", "|": "disjunction (|)"}.get(a.get("op"), a.get("op"))
+        out.append(f"- adds by {op}: {_md_inline(a.get('spec'))}")
+    for c in mods.get("changes") or []:
+        out.append(
+            f"- changes {'/'.join(c.get('kinds') or [])}: {_md_inline(c.get('old'))} → {_md_inline(c.get('new'))}"
+        )
+    return out
+
+
 def format_modify(res: dict, dry_run: bool, t_fmt: str = T_FMT) -> str:
     """What findMods found (dry run) or what was applied, with feedback and cost."""
     kinds = ", ".join(res.get("kinds") or []) or "none"
@@ -285,15 +353,7 @@ def format_modify(res: dict, dry_run: bool, t_fmt: str = T_FMT) -> str:
         head = ("**Valid but predicted infeasible — nothing changed yet** (Apply asks to confirm). Apply would make"
                 if infeasible else "**Valid — nothing changed yet.** Apply would make")
     t = _num(res.get("t"), t_fmt)
-    out = [f"{head}: {kinds} modification (at t = {t} s)."]
-    mods = res.get("mods") or {}
-    for a in mods.get("additions") or []:
-        op = {"&": "conjunction (&)", "|": "disjunction (|)"}.get(a.get("op"), a.get("op"))
-        out.append(f"- adds by {op}: {_md_inline(a.get('spec'))}")
-    for c in mods.get("changes") or []:
-        out.append(
-            f"- changes {'/'.join(c.get('kinds') or [])}: {_md_inline(c.get('old'))} → {_md_inline(c.get('new'))}"
-        )
+    out = [f"{head}: {kinds} modification (at t = {t} s).", *mods_lines(res.get("mods"))]
     for f in res.get("feedback") or []:
         out.append(f"- **{html.escape(str(f.get('kind')))}:** {html.escape(str(f.get('text')))}")
     ms = res.get("ms") or {}
@@ -549,7 +609,7 @@ class ConsoleGui:
         self._warn_key: Any = None
         self._warn_buttons: list[Any] = []
         self._plot_names: tuple[str, ...] = ()
-        self._plot_range: tuple[float, float] | None = None
+        self._plot_range: tuple[float, ...] | None = None
         self._last_spec: str | None = None
         self._lock = threading.Lock()
         self._connect_lock = threading.Lock()
@@ -582,10 +642,13 @@ class ConsoleGui:
             with self.task_folder:
                 spec = str(self.app.loop.snapshot().get("spec") or "")
                 self._drafts[client.client_id] = Draft(self, client, spec)
+            with self.timeline_folder:
+                self._pickers[client.client_id] = ModPicker(self, client, self._mod_opts)
 
     def _on_disconnect(self, client: Any) -> None:
         self.access.on_disconnect(client)
         self._drafts.pop(client.client_id, None)
+        self._pickers.pop(client.client_id, None)
 
     def draft_of(self, client_id: Any) -> Draft | None:
         return self._drafts.get(client_id)
@@ -715,26 +778,21 @@ class ConsoleGui:
         with self.props_folder:
             self.legend = g.add_html(LEGEND_HTML)
             self.props_md = g.add_html("")
-            self.plot = self._make_plot(())
 
     def _build_timeline(self) -> None:
-        """The timeline with each modification's diff and Revert, automata and timing, the history."""
+        """The timeline plot with its marks (each browser's modification picker goes below it: ModPicker),
+        Open log (a live console), automata and timing, the history."""
         g = self.gui
-        with g.add_folder("Timeline"):
+        self.timeline_folder = g.add_folder("Timeline")
+        with self.timeline_folder:
+            self.plot = self._make_plot(())
             self.timeline_html = g.add_html("")
-            self.mod_pick = g.add_dropdown(
-                "Modification", ("none",), initial_value="none", hint="see what a modification changed"
-            )
-            self.mod_md = g.add_markdown("")
-            self.b_revert = g.add_button(
-                "Revert this modification",
-                color="orange",
-                visible=False,
-                hint="apply the spec from before it, through the same Apply path (a new modification)",
-            )
-        self.mod_pick.on_update(self._on_mod_pick)
-        self.b_revert.on_click(self._queued("Revert", self._revert))
+        self._timeline_shown = ""
         self._mod_opts: tuple[str, ...] = ("none",)
+        self._pickers: dict[int, ModPicker] = {}
+        self.open_log_md = None
+        if self.app.replay is None:
+            self._build_open_log()
         self._warn_seen: set[tuple] = set()
         self._phase_seen: dict[tuple, str] = {}
 
@@ -792,26 +850,27 @@ class ConsoleGui:
             f"<span data-testid='retask-replay-t'>t = {float(snap.get('t') or 0.0):.2f} s</span> of "
             f"{float(r.get('t_start') or 0):.2f}–{float(r.get('t_end') or 0):.2f} s · "
             f"{'playing' if r.get('playing') else 'paused'} at {float(r.get('speed') or 1):g}x"
-            + (f" · this log holds {r['runs']} runs (after Resets); the first is shown" if r.get("runs", 1) > 1
+            + (f" · this log holds {r['runs']} runs (after Resets); run {r.get('run', 1)} is shown (the first "
+               "with steps)" if r.get("runs", 1) > 1
                else "") + "</div>"
         )
         if self._replay_shown is None or abs(t - self._replay_shown) > 1e-9:
             self._replay_shown = t
             self.replay_t.value = min(max(t, self.replay_t.min), self.replay_t.max)
         # a replay changes nothing: every control that would is off (the ops refuse them too)
-        for b in (self.b_reset, self.speed, self.fix_button, self.b_revert, *self._event_buttons):
+        for b in (self.b_reset, self.speed, self.fix_button, *self._event_buttons):
             b.disabled = True
-        for d in list(self._drafts.values()):
+        for d in (*self._drafts.values(), *self._pickers.values()):
             for b in d.buttons:
                 b.disabled = True
 
     def _make_plot(self, names: tuple[str, ...]) -> Any:
-        data = tuple(np.zeros(2) for _ in range(MAX_PLOT_SERIES + 1))
+        data = (np.array([0.0, 1.0]), *(np.full(2, np.nan) for _ in range(MAX_PLOT_SERIES + len(MARK_KINDS))))
         return self.gui.add_uplot(
             data,
             _plot_series(names),
-            scales={"x": uplot.Scale(time=False), "y": uplot.Scale(auto=False, range=(-5.0, 30.0))},
-            title="Time slack of active obligations [s] (below 0: deadline at risk)",
+            scales=_plot_scales(-5.0, 30.0),
+            title="Time slack of active obligations [s] (below 0: at risk); the timeline's marks on top",
             aspect=2.0,
             legend=uplot.Legend(show=True),
         )
@@ -932,14 +991,15 @@ class ConsoleGui:
             raise
         return f"to ({x:.2f}, {y:.2f}) m"
 
-    def _apply_text(self, ev: Any, text: str | None, what: str, dry_run: bool = False) -> str:
+    def _apply_text(self, ev: Any, text: str | None, what: str, dry_run: bool = False, view: Any = None) -> str:
         """Validate or apply ``text`` for the browser that clicked (on the action queue's thread); the result
-        shows in its own draft, the short form is the acknowledgement. A refusal is re-raised so the
-        acknowledgement says refused."""
+        shows in its own draft (or ``view``: where it clicked, with ``show(md, suggestion)`` and ``buttons``),
+        the short form is the acknowledgement. A refusal is re-raised so the acknowledgement says refused."""
         if not self._allowed(ev):
             raise RetaskError("locked: enter the operator token first", kind="unauthorized")
         draft = self.draft_of(getattr(ev, "client_id", None))
-        show = draft.show if draft is not None else (lambda md, sugg: None)
+        shown = view if view is not None else draft
+        show = shown.show if shown is not None else (lambda md, sugg: None)
         if not text or not text.strip():
             show("**Nothing to do:** type a new spec, or `& …` / `| …`, in the box above.", None)
             raise RetaskError("nothing to do: the editor is empty", kind="bad_request")
@@ -950,7 +1010,7 @@ class ConsoleGui:
             raise RetaskError("Validate predicted this edit infeasible: press Apply again to apply it anyway",
                               kind="state")
         show("_Validating…_" if dry_run else "_Applying…_", None)
-        busy = draft.buttons if draft is not None else []
+        busy = shown.buttons if shown is not None else []
         for b in busy:
             b.disabled = True
         try:
@@ -1082,7 +1142,7 @@ class ConsoleGui:
             return
         props = [p for p in snap.get("props") or [] if isinstance(p, dict)]
         lanes = build_lanes(tree, props, float(snap.get("t") or 0.0), obligation_tag)
-        self._phase_marks(lanes, float(snap.get("t") or 0.0))
+        self._phase_marks(lanes, float(snap.get("t") or 0.0), props)
         hl = self.hovered or self.selected
         scores = {i: v for i, v in enumerate(snap.get("run_scores") or []) if isinstance(v, (int, float))}
         followed = snap.get("followed")
@@ -1108,16 +1168,21 @@ class ConsoleGui:
             self._highlight_opts = tuple(opts)
             self.highlight.options = self._highlight_opts
 
-    def _phase_marks(self, lanes: list, t: float) -> None:
-        """Phase changes on the timeline: an obligation armed, met, at risk, late or violated."""
+    def _phase_marks(self, lanes: list, t: float, props: list[dict]) -> None:
+        """Phase changes on the timeline: an obligation armed, met, at risk, late or violated. Armed and met
+        are marked when they happened (the propositions' armed_at / met_at), not when this update saw them."""
         if t == 0.0:
             self._phase_seen.clear()
+        by_name = {p.get("name"): p for p in props}
         for i, lane in enumerate(lanes):
             for n in lane.nodes:
                 key = (i, n.text)
                 coarse = "armed" if n.state in ("ok", "tight") else n.state
                 if self._phase_seen.get(key, "waiting") != coarse and coarse != "waiting":
-                    self.app.timeline.add(t, "phase", f"{n.text}: {coarse}")
+                    p = by_name.get(n.names[-1]) if n.names else None
+                    at = (p or {}).get({"armed": "armed_at", "met": "met_at"}.get(coarse, ""))
+                    at = at if isinstance(at, (int, float)) and at <= t else t
+                    self.app.timeline.add(at, "phase", f"{n.text}: {coarse}")
                 self._phase_seen[key] = coarse
 
     async def _on_highlight(self, ev: Any) -> None:
@@ -1306,7 +1371,8 @@ class ConsoleGui:
             )
 
     def _update_plot(self) -> None:
-        """Time slack of the (up to 4) most recent obligations that had one; gaps where it is not a time."""
+        """Time slack of the (up to 4) most recent obligations that had one (gaps where it is not a time),
+        and the timeline's marks on the same x axis."""
         loop = self.app.loop
         props = {n: list(dq) for n, dq in list(loop.plot_props.items())}
         ts = list(loop.plot_t)
@@ -1324,8 +1390,7 @@ class ConsoleGui:
         t_arr = np.array(ts[::step], float)
         cols = [t_arr]
         for n in names:
-            m = {round(tt, 6): sl for tt, sl, _ in props[n]}
-            cols.append(np.array([_nan(m.get(round(tt, 6))) for tt in t_arr], float))
+            cols.append(_at_times(props[n], t_arr))
         while len(cols) < MAX_PLOT_SERIES + 1:
             cols.append(np.full(len(t_arr), np.nan))
         finite = np.concatenate([c[np.isfinite(c)] for c in cols[1:]])
@@ -1333,10 +1398,12 @@ class ConsoleGui:
         if finite.size:  # uPlot cannot auto-range series with gaps (NaN): set the range ourselves
             lo = min(-1.0, 5.0 * math.floor(float(finite.min()) / 5.0))
             hi = max(5.0, 5.0 * math.ceil(float(finite.max()) / 5.0))
-        if (lo, hi) != self._plot_range:
-            self.plot.scales = {"x": uplot.Scale(time=False), "y": uplot.Scale(auto=False, range=(lo, hi))}
-            self._plot_range = (lo, hi)
-        self.plot.data = tuple(cols)
+        data = with_marks(t_arr, cols[1:], self.app.timeline.marks())
+        rng = (lo, hi, *plot_x_range(float(data[0][0]), float(data[0][-1])))
+        if rng != self._plot_range:
+            self.plot.scales = _plot_scales(*rng)
+            self._plot_range = rng
+        self.plot.data = data
 
     def _update_automata(self, snap: dict, con: dict) -> None:
         lines = []
@@ -1359,49 +1426,102 @@ class ConsoleGui:
         self.automata_md.content = "\n".join(lines) or "–"
 
     def _history(self, snap: dict) -> list[dict]:
-        return [h for h in snap.get("history") or [] if isinstance(h, dict)]
+        """The modifications shown, each with its number ``n`` (a log written before records carried it
+        holds the whole first run: its position)."""
+        hist = [h for h in snap.get("history") or [] if isinstance(h, dict)]
+        return [h if isinstance(h.get("n"), int) else {**h, "n": i + 1} for i, h in enumerate(hist)]
 
     def _update_timeline(self, snap: dict) -> None:
-        t = float(snap.get("t") or 0.0)
-        ts = list(self.app.loop.plot_t)
-        t0, t1 = (ts[0], ts[-1]) if len(ts) >= 2 else (0.0, max(t, 1.0))
-        self.timeline_html.content = timeline_html(self.app.timeline.marks(), t0, max(t1, t0 + 1e-3))
-        hist = self._history(snap)
-        opts = ("none", *(self._mod_label(i, h) for i, h in enumerate(hist)))
+        shown = timeline_html(self.app.timeline.marks())
+        if shown != self._timeline_shown:
+            self.timeline_html.content = shown
+            self._timeline_shown = shown
+        opts = ("none", *(self._mod_label(h) for h in self._history(snap)))
         if opts != self._mod_opts:
             self._mod_opts = opts
-            self.mod_pick.options = opts
+            for p in list(self._pickers.values()):
+                p.pick.options = opts
+        self._update_open_log()
 
     @staticmethod
-    def _mod_label(i: int, h: dict) -> str:
-        return f"#{i + 1} t = {_num(h.get('t'), T_FMT)} s: {', '.join(h.get('kinds') or [])}"
+    def _mod_label(h: dict) -> str:
+        who = f" ({h['author']})" if h.get("author") else ""
+        return f"#{h['n']} t = {_num(h.get('t'), T_FMT)} s: {', '.join(h.get('kinds') or [])}{who}"
 
-    def _picked(self) -> tuple[str, str] | None:
-        """(spec before, spec after) of the modification chosen in the dropdown."""
-        label = self.mod_pick.value
+    def start_spec(self) -> str:
+        """The spec the shown run started with (a replay: the log's)."""
+        if self.app.replay is not None:
+            return str((self.app.replay.run or {}).get("spec") or "")
+        return str(self.app.session.scenario.spec_text)
+
+    def formatted(self, text: str) -> str:
+        """A spec as the running spec is printed (a scenario's spec file has comments and its own line
+        breaks: a diff against it would mark every line); the text itself if it does not parse here."""
+        try:
+            return format_spec(parse(text, self.app.session.scenario.vocabulary))
+        except RetaskError:
+            return text
+
+    def modification(self, label: str) -> tuple[dict, str | None] | None:
+        """(record, spec before it or None when no longer kept) of the modification ``label`` names."""
         hist = self._history(self.app.loop.snapshot())
-        for i, h in enumerate(hist):
-            if self._mod_label(i, h) == label:
-                before = str(hist[i - 1].get("spec") if i else self.app.session.scenario.spec_text)
-                return before, str(h.get("spec") or "")
+        for h in hist:
+            if self._mod_label(h) == label:
+                try:
+                    return h, spec_before(hist, h["n"], self.start_spec())
+                except RetaskError:
+                    return h, None
         return None
 
-    async def _on_mod_pick(self, ev: Any) -> None:
-        picked = self._picked()
-        if picked is None:
-            self.mod_md.content = ""
-            self.b_revert.visible = False
-            return
-        before, after = picked
-        self.mod_md.content = "What it changed (- before, + after):\n\n" + _md_code(spec_diff(before, after))
-        self.b_revert.visible = True
+    # ------------------------------------------------------------------ open a log (live console)
 
-    def _revert(self, ev: Any) -> str:
-        """Undo = a new modification back to the spec before the chosen one (findMods decides if it can)."""
-        picked = self._picked()
-        if picked is None:
-            raise RetaskError("choose a modification first", kind="bad_request")
-        return self._apply_text(ev, picked[0], "Revert")
+    def _build_open_log(self) -> None:
+        """Open log in a live console (issue 14 §3): the log plays in a replay console of its own (its own
+        page, API and Session, nothing reaches this robot); the page links to it."""
+        g = self.gui
+        with g.add_folder("Replay a log", expand_by_default=False):
+            self._log_opts = self._log_options()
+            self.log_pick = g.add_dropdown("Log", self._log_opts, initial_value=self._log_opts[0],
+                                           hint="a run log of the runs folder, newest first")
+            self.log_path = g.add_text("or a path", "", hint="any MCAP run log (retask sim --log, a console)")
+            self.b_open_replay = g.add_button(
+                "Open replay", hint="plays the log in a replay console of its own: nothing is sent to a robot"
+            )
+            self.open_log_md = g.add_html(_p(REPLAY_NONE))
+            self.b_close_replay = g.add_button("Close replay", visible=False, hint="close the replay's page and API")
+        self._log_refresh = 0
+        self._open_log_shown: str | None = None
+        self.b_open_replay.on_click(self._queued("Open replay", lambda ev: self._open_replay()))
+        self.b_close_replay.on_click(self._queued(
+            "Close replay", lambda ev: "closed" if self.app.close_replay() else "no replay was open"))
+
+    def _log_options(self) -> tuple[str, ...]:
+        return tuple(self.app.log_files()) or (NO_LOGS,)
+
+    def _open_replay(self) -> str:
+        typed = str(self.log_path.value).strip()
+        path = typed or str(self.log_pick.value)
+        if path == NO_LOGS:
+            raise RetaskError("no log chosen: pick one of the runs folder or type a path", kind="bad_request")
+        r = self.app.op_open_replay(path)
+        self._update_open_log()
+        return f"replay of {r['path']} at {r['url']}"
+
+    def _update_open_log(self) -> None:
+        if self.open_log_md is None:
+            return
+        self._log_refresh += 1
+        if self._log_refresh % 20 == 1:  # a glob every few seconds, not every GUI update
+            opts = self._log_options()
+            if opts != self._log_opts:
+                self._log_opts = opts
+                self.log_pick.options = opts
+        rep = self.app.replay_app
+        shown = _replay_link_html(rep.replay.path, rep.port) if rep is not None and rep.replay else _p(REPLAY_NONE)
+        if shown != self._open_log_shown:
+            self.open_log_md.content = shown
+            self._open_log_shown = shown
+            self.b_close_replay.visible = rep is not None
 
     def _update_history(self, snap: dict) -> None:
         hist = [h for h in snap.get("history") or [] if isinstance(h, dict)]
@@ -1417,6 +1537,75 @@ class ConsoleGui:
                 f"{_md_inline(text[:80] + ('…' if len(text) > 80 else ''), table=True)} |"
             )
         self.history_md.content = "\n".join(rows)
+
+
+class ModPicker:
+    """One browser's choice among the timeline's modifications (like its draft, not shared state): what the
+    chosen one changed (findMods' additions and π changes, the spec before and after), and Validate revert
+    / Revert: a new modification back to the spec before it, through the GUI's Apply path and action
+    queue, its result shown here. The number is taken at the click (a later pick does not retarget it)."""
+
+    def __init__(self, gui: ConsoleGui, client: Any, options: tuple[str, ...]):
+        self.gui = gui
+        g = client.gui
+        self.n: int | None = None
+        self.pick = g.add_dropdown("Modification", options, initial_value="none",
+                                   hint="a modification on the timeline: what it changed, and revert it")
+        self.diff = g.add_markdown("")
+        self.b_check = g.add_button("Validate revert", visible=False, hint="dry run of the revert: changes nothing")
+        self.b_revert = g.add_button(
+            "Revert this modification", color="orange", visible=False,
+            hint="apply the spec from before it, through the same Apply path (a new modification)",
+        )
+        self.result = g.add_markdown("")
+        self.buttons = [self.b_check, self.b_revert]
+        self.pick.on_update(self._on_pick)
+        self.b_check.on_click(self._on_revert(dry_run=True))
+        self.b_revert.on_click(self._on_revert(dry_run=False))
+
+    async def _on_pick(self, ev: Any) -> None:
+        found = self.gui.modification(str(self.pick.value))
+        self.result.content = ""
+        if found is None:
+            self.n = None
+            self.diff.content = ""
+            for b in self.buttons:
+                b.visible = False
+            return
+        h, before = found
+        self.n = int(h["n"])
+        who = f" by {h['author']}" if h.get("author") else ""
+        lines = [f"**#{self.n}** at t = {_num(h.get('t'), T_FMT)} s{who}: {', '.join(h.get('kinds') or [])}"]
+        lines += mods_lines(h.get("mods")) or ["- (findMods' details are not in this record)"]
+        if before is None:
+            lines.append("\nThe spec before it is no longer kept: it cannot be reverted here.")
+        else:
+            diff = spec_diff(self.gui.formatted(before), str(h.get("spec")))
+            lines.append("\nThe running spec (- before, + after):\n\n" + _md_code(diff))
+        self.diff.content = "\n".join(lines)
+        for b in self.buttons:
+            b.visible = before is not None
+
+    def _on_revert(self, dry_run: bool) -> Any:
+        async def cb(ev: Any) -> None:
+            n = self.n
+            label = f"{'Validate revert' if dry_run else 'Revert'} #{n}"
+            self.gui._submit(ev, label, lambda: self._revert(ev, n, dry_run))
+
+        return cb
+
+    def _revert(self, ev: Any, n: int | None, dry_run: bool) -> str:
+        if n is None:
+            raise RetaskError("choose a modification first", kind="bad_request")
+        try:
+            text = self.gui.app.revert_spec(n)
+        except RetaskError as e:
+            self.show(f"**Refused:** {_md_inline(e.message)}", None)
+            raise
+        return self.gui._apply_text(ev, text, "Revert", dry_run=dry_run, view=self)
+
+    def show(self, markdown: str, suggestion: str | None) -> None:
+        self.result.content = markdown
 
 
 class Draft:

@@ -7,8 +7,8 @@ dicts the live ControlLoop publishes, indexed by the logged control steps; ``Rep
 ``speed`` x real time with play / pause / seek. Nothing reaches a Session: there is no stepping, and the
 console refuses every mutating op while it replays (``ConsoleApp.replay``).
 
-Only the first run of a log is played (a console's Reset starts a new ``/run`` record; later runs are
-counted in ``ReplaySource.runs``).
+Only one run of a log is played, the first with control steps (a console's Reset starts a new ``/run``
+record; all are counted in ``ReplaySource.runs``, the one played is ``ReplaySource.shown``).
 """
 
 from __future__ import annotations
@@ -58,14 +58,17 @@ class ReplaySource:
             raise RetaskError(f"{self.path}: no such log file")
         self.run: dict | None = None
         self.runs = 0
+        self.shown = 0
+        """Which run is played (1-based): the first with control steps (a Reset before any step leaves an
+        empty run, e.g. a console reset at t = 0)."""
         rec: dict[str, list[dict]] = {}
         for topic, _ns, msg in iter_log(self.path):
             if topic == "/run":
                 self.runs += 1
-                if self.run is None:
-                    self.run = msg
+                if self.run is None or not rec.get("/state"):
+                    self.run, self.shown, rec = msg, self.runs, {}
                 continue
-            if self.runs > 1 or not isinstance(msg, dict):
+            if self.runs != self.shown or not isinstance(msg, dict):
                 continue  # a later run (after a Reset) has its own time axis
             rec.setdefault(topic, []).append(msg)
         states = rec.get("/state", [])
@@ -81,8 +84,9 @@ class ReplaySource:
         self.feedback = rec.get("/feedback", [])
         self.speeds = rec.get("/speed", [])
         self.dt = float(self.run.get("dt") or 0.05)
-        self.marks: list[tuple[float, str, str]] = sorted(
-            (float(m.get("t", 0.0)), *kt)
+        # (t, kind, text, who): a modification's author when the log names it, else "log"
+        self.marks: list[tuple[float, str, str, str]] = sorted(
+            (float(m.get("t", 0.0)), *kt, str(m.get("author") or "log"))
             for topic in ("/event", "/modification", "/warning", "/move", "/speed")
             for m in rec.get(topic, [])
             if (kt := _mark_text(topic, m)) is not None
@@ -333,7 +337,7 @@ class ReplayLoop(LoopThread):
     def replay_status(self) -> dict:
         src = self.source
         return {"path": src.path, "t": self._t, "t_start": src.t_start, "t_end": src.t_end, "speed": self.speed,
-                "playing": self._playing, "runs": src.runs}
+                "playing": self._playing, "runs": src.runs, "run": src.shown}
 
     def loop_status(self) -> dict:
         return {"mode": self.mode, "run_stop_reason": None, "dt": self.dt, "steps": self.source.index(self._t),

@@ -1,5 +1,7 @@
 """One timeline (issue 14 §2): events, modifications (and who made them), warnings, phase changes, run-stops
-and resets on the simulated-time axis the slack plot uses.
+and resets on the simulated-time axis the slack plot uses: each kind is a point-only series of that uPlot
+(its own lane near the top, its colour, its name in the plot's legend), so a mark and the slack curves
+share one x axis and one cursor.
 
 Why a list of its own: the Session keeps events and modifications but not who sent them, nor run-stops
 (the loop's), nor when a warning first appeared or a phase was reached; the console sees all of those as
@@ -14,6 +16,11 @@ import threading
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+from viser import uplot
+
+from core.errors import RetaskError
+
 KIND_COLOURS = {
     "event": "#6a1b9a",
     "modification": "#1565c0",
@@ -25,6 +32,11 @@ KIND_COLOURS = {
     "speed": "#5d4037",
 }
 KEEP = 2000
+MARK_KINDS = tuple(KIND_COLOURS)
+"""The plot's mark series, in this order after the slack series (one lane each, the first on top)."""
+MARK_SCALE = "marks"
+_LANE_SPAN = 3.0
+"""The marks scale spans this many times the lanes: the lanes take the top third of the plot."""
 
 
 @dataclass(frozen=True)
@@ -53,36 +65,63 @@ class Timeline:
             return list(self._marks)
 
 
-def timeline_html(marks: list[Mark], t0: float, t1: float, n_list: int = 8) -> str:
-    """A bar over [t0, t1] (the slack plot's window) with one tick per mark, and the latest marks listed."""
-    span = max(t1 - t0, 1e-6)
-    ticks = []
-    for m in marks:
-        if not t0 <= m.t <= t1:
-            continue
-        left = 100.0 * (m.t - t0) / span
-        colour = KIND_COLOURS.get(m.kind, "#616161")
-        title = html.escape(f"t = {m.t:.2f} s · {m.kind}: {m.text}" + (f" ({m.who})" if m.who else ""))
-        ticks.append(
-            f"<span data-testid='retask-tick' data-kind='{html.escape(m.kind)}' title='{title}' "
-            f"style='position:absolute;left:{left:.2f}%;top:2px;width:3px;height:16px;background:{colour}'></span>"
+def mark_series() -> tuple[uplot.Series, ...]:
+    """One point-only series per mark kind on the marks scale (no axis of its own): the legend names it.
+    No line (width 0: uPlot draws a line across NaN, joining two marks); its fill (the legend's swatch)
+    runs to its own lane (fillTo), so no area is drawn under the points either."""
+    return tuple(
+        uplot.Series(
+            label=kind, scale=MARK_SCALE, stroke=KIND_COLOURS[kind], width=0, fill=KIND_COLOURS[kind],
+            fillTo=lane(kind),
+            points=uplot.Series_Points(show=True, size=9, width=1, stroke=KIND_COLOURS[kind], fill=KIND_COLOURS[kind]),
         )
-    legend = " ".join(
-        f"<span style='color:{c}'>&#9646; {k}</span>" for k, c in KIND_COLOURS.items() if k not in ("move", "speed")
+        for kind in MARK_KINDS
     )
+
+
+def mark_scale() -> uplot.Scale:
+    n = len(MARK_KINDS)
+    return uplot.Scale(auto=False, range=(n + 1 - _LANE_SPAN * (n + 1), n + 1))
+
+
+def lane(kind: str) -> float:
+    """The y of a kind's lane on the marks scale (the first kind highest)."""
+    return float(len(MARK_KINDS) - MARK_KINDS.index(kind))
+
+
+MARK_AHEAD_S = 1.0
+"""A mark up to this far past the plot's last sample is still drawn (a phase is seen a step before the
+plot's next sample)."""
+
+
+def with_marks(t: np.ndarray, cols: list[np.ndarray], marks: list[Mark]) -> tuple[np.ndarray, ...]:
+    """The plot's data with the marks from t[0] on (to MARK_AHEAD_S past t[-1]) on its x axis: x is t with
+    each mark's time added, the slack columns interpolated there (NaN where either neighbour is, so a gap
+    stays a gap, and past t[-1]), then one column per mark kind: its lane's y at its marks, NaN elsewhere."""
+    x0 = np.round(np.asarray(t, float), 6)
+    mt = [(round(m.t, 6), m.kind) for m in marks
+          if m.kind in KIND_COLOURS and x0[0] <= m.t <= x0[-1] + MARK_AHEAD_S]
+    x = np.union1d(x0, np.array([tm for tm, _ in mt], float)) if mt else x0
+    out = [x]
+    for c in cols:  # np.interp returns a sample's own value at its x, and NaN next to a NaN neighbour
+        out.append(np.where(x <= x0[-1], np.interp(x, x0, c), np.nan) if mt else np.asarray(c, float))
+    lanes = {k: np.full(len(x), np.nan) for k in MARK_KINDS}
+    for tm, kind in mt:
+        lanes[kind][np.searchsorted(x, tm)] = lane(kind)
+    return (*out, *(lanes[k] for k in MARK_KINDS))
+
+
+def timeline_html(marks: list[Mark], n_list: int = 8) -> str:
+    """The latest marks listed, newest first (the plot above shows them all on its time axis)."""
     rows = [
-        f"<div data-testid='retask-mark' data-kind='{html.escape(m.kind)}'>"
+        f"<div data-testid='retask-mark' data-kind='{html.escape(m.kind)}' data-t='{m.t:.6f}'>"
         f"<span style='color:#777'>t = {m.t:.2f} s</span> "
         f"<b style='color:{KIND_COLOURS.get(m.kind, '#616161')}'>{html.escape(m.kind)}</b> "
         f"{html.escape(m.text)}{(' <i>(' + html.escape(m.who) + ')</i>') if m.who else ''}</div>"
         for m in marks[-n_list:][::-1]
     ]
-    return (
-        "<div data-testid='retask-timeline' style='font-size:0.78em;font-family:sans-serif'>"
-        f"<div style='position:relative;height:20px;background:#f1f3f5;border-radius:3px'>{''.join(ticks)}</div>"
-        f"<div style='display:flex;justify-content:space-between;color:#777'><span>t = {t0:.1f} s</span>"
-        f"<span>t = {t1:.1f} s</span></div><div>{legend}</div>{''.join(rows)}</div>"
-    )
+    body = "".join(rows) or "<div style='color:#777'>Nothing on the timeline yet.</div>"
+    return f"<div data-testid='retask-timeline' style='font-size:0.78em;font-family:sans-serif'>{body}</div>"
 
 
 def spec_diff(before: str, after: str) -> str:
@@ -90,3 +129,18 @@ def spec_diff(before: str, after: str) -> str:
     lines = difflib.unified_diff(before.splitlines(), after.splitlines(), "before", "after", lineterm="", n=0)
     out = [f"{line[0]} {line[1:]}" for line in lines if not line.startswith(("---", "+++", "@@"))]
     return "\n".join(out) or "(no textual change)"
+
+
+def spec_before(mods: list[dict], n: int, start_spec: str) -> str:
+    """The spec running before modification #n (records with ``n`` as sim2d.session keeps them); the run's
+    starting spec before #1. RetaskError (bad_request) naming what is kept when there is no such #n."""
+    numbers = [m.get("n") for m in mods if isinstance(m, dict)]
+    if n not in numbers:
+        kept = f"#{numbers[0]}–#{numbers[-1]}" if numbers else "none yet"
+        raise RetaskError(f"no modification #{n} in this run (kept: {kept})", kind="bad_request")
+    if n == 1:
+        return start_spec
+    prev = next((m for m in mods if isinstance(m, dict) and m.get("n") == n - 1), None)
+    if prev is None or not prev.get("spec"):
+        raise RetaskError(f"the spec before modification #{n} is no longer kept", kind="bad_request")
+    return str(prev["spec"])
