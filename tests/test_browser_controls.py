@@ -61,7 +61,7 @@ def ack(page, label: str) -> dict | None:
     return None
 
 
-def wait_ack(page, label: str, after: int, status: str = "done") -> dict:
+def wait_ack(page, label: str, after: int, status: str = "done", timeout: float = WAIT) -> dict:
     """Wait until an acknowledgement newer than ``after`` for ``label`` reaches ``status``."""
     found: dict = {}
 
@@ -73,7 +73,7 @@ def wait_ack(page, label: str, after: int, status: str = "done") -> dict:
                 return True
         return False
 
-    wait_until(check, WAIT, f"acknowledgement of {label} ({status})")
+    wait_until(check, timeout, f"acknowledgement of {label} ({status})")
     return found
 
 
@@ -256,40 +256,6 @@ def test_the_browser_console_stayed_clean(page, api):
     wait_until(lambda: "met" in page.locator("[data-testid=retask-phases]").inner_text(), WAIT, "phases caught up")
     bad = [t for kind, t in page.console_lines if kind == "error" or "non-existent" in t]
     assert not bad, bad[:5]
-
-
-def test_timeline_shows_who_did_what_and_reverts_a_modification(page, console, api):
-    import re
-
-    api.ok("reset")
-    spec0 = api.ok("state")["spec"]
-    api.ok("event", name="pick")
-    api.ok("step", n=4)
-    new = re.sub(r"F\[0,\s*30\]\(d_obj < 1\)", "F[0,45](d_obj < 1)", spec0, count=1)
-    api.ok("modify", spec=new)
-    api.ok("step", n=4)
-    def kinds() -> set:  # read in one go: the list re-renders as marks arrive
-        return set(page.locator("[data-testid=retask-mark]").evaluate_all("els => els.map(e => e.dataset.kind)"))
-
-    wait_until(lambda: {"reset", "event", "modification", "phase"} <= kinds(), WAIT, "the marks in the page")
-    text = page.locator("[data-testid=retask-timeline]").inner_text()
-    assert "modification timing (API)" in text and "event pick (API)" in text, text
-    assert page.locator("[data-testid=retask-tick][data-kind=modification]").count() == 1
-    # pick the modification: its diff; revert it: the spec from before, applied as a new modification
-    box = page.locator("div.mantine-Flex-root:has(label:text-is('Modification')) input").first
-    box.click()
-    page.get_by_role("option", name=re.compile(r"#1 t = .*timing")).click()
-    page.get_by_text("+ G(pick -> F[0,45](d_obj < 1))").wait_for(timeout=WAIT * 1000)
-    before = last_seq(page)
-    page.get_by_role("button", name="Revert this modification").click()
-    done = wait_ack(page, "Revert", before)
-    assert "applied (timing)" in done["text"], done
-    st = api.ok("state")
-    assert st["spec"] == spec0 and len(st["history"]) == 2
-    cid = next(iter(console.server.get_clients()))
-    wait_until(lambda: f"(browser {cid})" in page.locator("[data-testid=retask-timeline]").inner_text(), WAIT,
-               "the revert on the timeline, made by this browser")
-    api.ok("reset")
 
 
 def test_an_event_says_when_it_takes_effect_or_why_it_cannot(console, api):

@@ -195,7 +195,7 @@ def test_a_console_log_replays_its_first_run(make_console, tmp_path):
     loop.seek(src.times[12])
     assert loop.snapshot()["state"] == logged["/state"][12]["state"]
     assert "pick" in loop.snapshot()["events"]["declared"]
-    assert [k for _, k, _ in src.marks].count("event") == 1
+    assert [k for _, k, _, _ in src.marks].count("event") == 1
 
 
 def test_the_scene_draws_the_rings_of_the_spec_running_at_the_replayed_time(run_log):
