@@ -1,7 +1,8 @@
 """Make docs/console.png: the console mid-task (phase view, timeline) in headless Debian chromium.
 
 The lab scenario, paused and stepped through the API so the picture is the same every time: ``pick``, a
-timing modification, 12 s of the task. Usage: ``python docs/make_screenshot.py [OUT.png]``.
+timing modification, 12 s of the task; the modification picked in the timeline (its diff, Revert).
+Usage: ``python docs/make_screenshot.py [OUT.png]``.
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ import json
 import re
 import shutil
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -19,6 +19,11 @@ sys.path.insert(0, str(ROOT))
 from console.app import ConsoleApp, make_session  # noqa: E402
 from retask_static import resolve  # noqa: E402
 
+_MARK_DRAWN = """t => Object.values((window.__viserTestpoints || {}).uplots || {}).some(({chart}) => {
+  const i = chart.series.findIndex(s => s.label === 'modification');
+  const k = chart.data[0].findIndex(x => Math.abs(x - t) < 1e-6);
+  return i > 0 && k >= 0 && Number.isFinite(chart.data[i][k]);
+})"""
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"]
 
 
@@ -40,7 +45,7 @@ def main(out: str) -> int:
     try:
         with connect(app.api_url) as ws, sync_playwright() as p:
             browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": 1500, "height": 950})
+            page = browser.new_page(viewport={"width": 1500, "height": 1250})
             page.goto(app.url)
             page.get_by_text("Connecting...").wait_for(state="hidden", timeout=120_000)
             page.locator("[data-testid=retask-phases]").wait_for(timeout=120_000)
@@ -49,11 +54,19 @@ def main(out: str) -> int:
             call(ws, "step", n=100)
             call(ws, "modify", spec=re.sub(r"F\[0,\s*30\]\(d_obj < 1\)", "F[0,45](d_obj < 1)", spec, count=1))
             call(ws, "step", n=140)
-            time.sleep(3.0)  # the page catches up (software WebGL)
+            t_mod = call(ws, "state")["history"][-1]["t"]
+            # the page has caught up (software WebGL) once the plot draws the modification's mark
+            page.wait_for_function(_MARK_DRAWN, arg=t_mod, timeout=120_000, polling=200)
             for close in page.locator("button.mantine-Notification-closeButton").all():
                 close.click()  # the "software WebGL" notice
-            page.locator("[data-testid=retask-timeline]").scroll_into_view_if_needed()
-            time.sleep(1.0)
+            for folder in ("Change the task", "Entities", "Obligations"):  # the phase view and the timeline in view
+                page.get_by_text(folder, exact=True).first.click()
+            # this browser's pick of the modification: its diff and Revert under the plot
+            page.locator("div.mantine-Flex-root:has(label:text-is('Modification')) input").first.click()
+            page.get_by_role("option", name=re.compile(r"#1 t = .*timing")).click()
+            page.get_by_text("The running spec (- before, + after):").wait_for(timeout=120_000)
+            page.locator("[data-testid=retask-phases]").evaluate("e => e.scrollIntoView({block: 'start'})")
+            page.wait_for_timeout(1000)  # the scroll's last frame
             page.screenshot(path=out)
             browser.close()
     finally:
