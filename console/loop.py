@@ -354,7 +354,9 @@ class ControlLoop(LoopThread):
             dq = self.plot_props.get(name)
             if dq is None:
                 dq = self.plot_props[name] = deque(maxlen=self.plot_t.maxlen)
-                self.prop_text[name] = str(_get(p, "text", name))
+            text = _get(p, "text", name)
+            if self.prop_text.get(name) is not text:  # new, or changed in place by a modification (an attribute read)
+                self.prop_text[name] = str(text)
             dq.append((t, time_slack(p), _finite(_get(p, "robustness"))))
         # forget propositions that left the plotted window
         if self.plot_t:

@@ -331,7 +331,7 @@ class ReplayLoop(LoopThread):
             for p in (src.obligations[k] or {}).get("active") or ():
                 name = str(p.get("name", "?"))
                 props.setdefault(name, deque(maxlen=self.plot_t.maxlen)).append((t, time_slack(p), p.get("robustness")))
-                self.prop_text.setdefault(name, str(p.get("text", name)))
+                self.prop_text[name] = str(p.get("text", name))  # the latest: a modification may change it
         self.plot_props = props
 
     def replay_status(self) -> dict:

@@ -63,6 +63,8 @@ def test_revert_over_the_api_is_a_new_modification_back_to_the_spec_before(conso
     api.ok("modify", spec=timing)
     rec = console.session.modifications[-1]
     assert rec["n"] == 1 and rec["author"] == "API"
+    api.ok("step", n=1)
+    assert "F[0,45](d_obj < 1)" in console.loop.prop_text.values()  # the plot's label follows the change
     assert [c["kinds"] for c in rec["mods"]["changes"]] == [["timing"]]  # findMods' π change, kept
     # the dry run changes nothing and says what findMods found
     dry = api.ok("revert", index=1, dry_run=True)
