@@ -617,12 +617,12 @@ class ConsoleGui:
         self.t_fmt = T_FMT
         self.actions = ActionQueue(on_change=self._show_acks)
         server.gui.configure_theme(
-            control_layout="fixed",
             control_width="large",
             dark_mode=False,
             show_logo=False,
             show_share_button=False,
         )
+        server.gui.main_panel.dock_right()  # Why: viser 1.1's replacement for control_layout="fixed"
         server.gui.set_panel_label("retask operator console")
         self._drafts: dict[int, Draft] = {}
         self._build()
