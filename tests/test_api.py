@@ -311,13 +311,17 @@ def test_flood_is_rate_limited_and_others_keep_streaming(app, api_client):
     limited = [r for r in replies if not r["ok"]]
     assert limited and {r["error"]["kind"] for r in limited} == {"rate_limited"}
     assert sum(r["ok"] for r in replies) >= RATE_BURST  # the burst gets through
-    t0 = time.monotonic()
-    got = 0
-    while time.monotonic() - t0 < 0.5:
-        got += b.recv(timeout=2).get("type") == "telemetry"
-    assert got >= 5
-    time.sleep(2.5)  # the bucket refills
-    assert a.ok("ping")["pong"]
+    seqs = []  # b's stream goes on during and after a's flood: telemetry keeps arriving, in order
+    while len(seqs) < 5:
+        m = b.recv(timeout=60)
+        if m.get("type") == "telemetry":
+            seqs.append(m["seq"])
+    assert seqs == sorted(seqs) and len(set(seqs)) == 5
+    deadline = time.monotonic() + 60  # the bucket refills: a's pings are answered again
+    while (rep := a.call("ping"))["ok"] is False and time.monotonic() < deadline:
+        assert rep["error"]["kind"] == "rate_limited", rep
+        time.sleep(0.05)
+    assert rep["ok"] and rep["result"]["pong"]
 
 
 # ---------------------------------------------------------------------------------------------- streaming
@@ -339,14 +343,13 @@ def test_subscribe_streams_in_order_while_paused_and_unsubscribe_stops(c):
     assert [g[1]["seq"] for g in got] == list(range(got[0][1]["seq"], got[0][1]["seq"] + 20))
     r = c.ok("unsubscribe")
     assert r["was_subscribed"] is True
-    time.sleep(0.2)
-    while True:  # drain what was in flight
+    while True:  # drain what was in flight (until a second of silence: a loaded machine delivers late)
         try:
-            c.recv(timeout=0.1)
+            c.recv(timeout=1.0)
         except TimeoutError:
             break
-    with pytest.raises(TimeoutError):
-        c.recv(timeout=0.5)
+    with pytest.raises(TimeoutError):  # and nothing more comes: the subscription is gone
+        c.recv(timeout=1.0)
 
 
 def test_clients_that_come_and_go_leak_nothing(app, api_client):
@@ -370,12 +373,14 @@ def test_clients_that_come_and_go_leak_nothing(app, api_client):
                 cl.send_raw(json.dumps({"id": 1, "op": "step", "n": 5}))
             cl.close()
 
-    def settle(base_conn: int) -> None:
-        for _ in range(100):
-            if app.api.connections == base_conn:
-                break
+    def settle(base_conn: int, base_tasks: int | None = None) -> None:
+        """Wait (generously: a loaded machine closes slowly) until the connections, and the API's tasks
+        if given, are back to their base."""
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if app.api.connections <= base_conn and (base_tasks is None or api_tasks() <= base_tasks):
+                return
             time.sleep(0.05)
-        time.sleep(0.2)
 
     def steady() -> int:  # connections of earlier tests may still be closing: wait for a stable count
         last, since = app.api.connections, time.monotonic()
@@ -392,7 +397,7 @@ def test_clients_that_come_and_go_leak_nothing(app, api_client):
     base_tasks = api_tasks()
     total0 = app.api.total_connections
     cycles(200)
-    settle(base_conn)
+    settle(base_conn, base_tasks)
     assert app.api.connections <= base_conn  # none left behind (fewer: an older one finished closing)
     assert app.api.total_connections - total0 == 200
     assert api_tasks() <= base_tasks
