@@ -26,6 +26,7 @@ from core import ast as A
 from core.intervals import Bounder, Iv, clause_blocker
 from core.prefailure import TaskWarning, fmt_bound, suggest_bound
 from core.printer import format_formula
+from core.taskstate import window
 
 Advance = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
 EnvStep = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -170,15 +171,7 @@ def _hold_span(ex, name: str, w: tuple[float, float]) -> tuple[float, float] | N
 def conflicts(ex, box, env, t: float) -> list[Conflict]:
     """Armed, undecided obligations whose windows overlap while their predicates cannot hold together."""
     b = Bounder(ex.scope, box, env)
-    live = []
-    for name, p in ex.props.items():
-        st = ex.pstate[name]
-        w = ex._window(p, st)
-        if w is None or t > w[1] or st.violated_at is not None or (p.kind in REACH and st.met_at is not None):
-            continue
-        if p.kind == "U-hold" and ex.pstate[p.partner].met_at is not None:
-            continue
-        live.append((name, p, w))
+    live = _live(ex, t)
     out = []
     for i, (na, pa, wa) in enumerate(live):
         for nb, pb, wb in live[i + 1:]:
@@ -193,8 +186,8 @@ def conflicts(ex, box, env, t: float) -> list[Conflict]:
     return out
 
 
-def covering_holds(ex, box, env, name: str, window: tuple[float, float], t: float) -> list[tuple[str, float]]:
-    """Armed holds (G, the hold side of U) covering all of ``window`` whose predicates cannot hold together
+def covering_holds(ex, box, env, name: str, span: tuple[float, float], t: float) -> list[tuple[str, float]]:
+    """Armed holds (G, the hold side of U) covering all of ``span`` whose predicates cannot hold together
     with ``name``'s: (their name, window end). For an obligation the rollout arms later."""
     b = Bounder(ex.scope, box, env)
     p = ex.props[name]
@@ -203,10 +196,10 @@ def covering_holds(ex, box, env, name: str, window: tuple[float, float], t: floa
         if n == name or q.kind not in ("G", "U-hold"):
             continue
         st = ex.pstate[n]
-        w = ex._window(q, st)
+        w = window(q, st)
         if w is None or t > w[1] or st.violated_at is not None:
             continue
-        if w[0] <= window[0] and window[1] <= w[1] and _jointly_impossible(b, p, q):
+        if w[0] <= span[0] and span[1] <= w[1] and _jointly_impossible(b, p, q):
             out.append((n, w[1]))
     return out
 
@@ -230,20 +223,27 @@ def _jointly_impossible(b: Bounder, pa, pb) -> bool:
 # ---------------------------------------------------------------- rollout
 
 
-def _pending(ex, t: float) -> list[tuple[str, float]]:
-    """(name, deadline) of every armed, undecided obligation."""
+def _live(ex, t: float) -> list[tuple[str, object, tuple[float, float]]]:
+    """(name, proposition, window) of every armed obligation not yet decided at ``t``: its window not over,
+    not violated, a reach not met, a U's hold side whose reach side is not met."""
     out = []
+    pstate = ex.pstate
     for name, p in ex.props.items():
-        st = ex.pstate[name]
-        w = ex._window(p, st)
+        st = pstate[name]
+        w = window(p, st)
         if w is None or st.violated_at is not None or t > w[1]:
             continue
         if p.kind in REACH and st.met_at is not None:
             continue
-        if p.kind == "U-hold" and ex.pstate[p.partner].met_at is not None:
+        if p.kind == "U-hold" and pstate[p.partner].met_at is not None:
             continue
-        out.append((name, w[1]))
+        out.append((name, p, w))
     return out
+
+
+def _pending(ex, t: float) -> list[tuple[str, float]]:
+    """(name, deadline) of every armed, undecided obligation."""
+    return [(name, w[1]) for name, _p, w in _live(ex, t)]
 
 
 def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str], advance: Advance,
@@ -272,7 +272,7 @@ def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str
                 continue
             if name in first or st.armed_at is None:
                 continue
-            w = ex._window(p, st)
+            w = window(p, st)
             done = st.violated_at if p.kind not in REACH or st.met_at is None else st.met_at
             if w is None or (done is not None and done < t0):
                 continue  # decided before the rollout began: nothing to predict until it is re-armed
@@ -285,7 +285,7 @@ def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str
             env = env_step(x, x1, env)
         x = x1
         t += cfg.dt
-        idle = idle + cfg.dt if not _pending(ex, t) else 0.0
+        idle = idle + cfg.dt if not _live(ex, t) else 0.0
         if idle > 3.0:  # nothing left to do: nothing moves, no trigger can rise
             break
     return list(first.values()), t
@@ -405,8 +405,7 @@ class Predictor:
         p = c.props[o.name]
         for n, q in list(c.props.items()):
             if q.path == p.path and q.trigger == p.trigger:
-                c.props[n] = replace(q, bound=bound)
-                c.pstate[n].schedules.clear()
+                c.task.change_prop(n, q.function, bound, q.text)
         cfg = replace(self.cfg, max_horizon_s=max(self.cfg.max_horizon_s, bound.hi + self.cfg.margin_s))
         outs, _ = rollout(c, t, x, env, events, self.advance, cfg, self._env_step())
         hit = next((q for q in outs if q.name == o.name and abs(q.armed_at - o.armed_at) < 1e-6), None)

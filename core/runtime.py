@@ -34,7 +34,7 @@ from core.predicates import Scope
 from core.prefailure import StepView, TaskWarning, WarningBoard, pre_failure
 from core.prep import Literal, Prepared, Proposition, event_ap, prep_spec
 from core.printer import format_formula, format_spec
-from core.taskstate import Component, PropState, PropStatus, Run, TaskState, window
+from core.taskstate import Component, PropState, PropStatus, Run, TaskState
 from core.vocabulary import Vocabulary
 
 NOMINAL_GAIN = 1.0
@@ -322,8 +322,6 @@ class Executor:
     def runs(self) -> list[Run]:
         """The paper's list B."""
         return self.task.runs
-
-    _window = staticmethod(window)
 
     @property
     def spec_text(self) -> str:
