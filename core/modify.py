@@ -70,6 +70,8 @@ class PreparedModification:
 
     version: int
     new_spec: A.Spec
+    spec_text: str
+    """``new_spec`` printed (off the loop: the task keeps it for its new version)."""
     scope: Scope
     mods: FoundMods | None
     additions: tuple[tuple[Addition, Prepared, list], ...]
@@ -149,7 +151,8 @@ def prepare(task: TaskState, vocab: Vocabulary, text: str, translate: Translate,
         prepared = prep_spec(new_spec.formula, scope, task.alloc)
         task.check_size(len(prepared.props) + len(prepared.observations), max_propositions, kept=0)
         comps = translate(prepared, ms, None)  # None: the budget runs from the call
-        return PreparedModification(version, new_spec, scope, None, (), (), (prepared, comps), ms)
+        return PreparedModification(version, new_spec, format_spec(new_spec), scope, None, (), (), (prepared, comps),
+                                    ms)
     mods = find_mods(cur.formula, new_spec.formula, text)
     ms["find"] = (time.perf_counter() - t0) * 1e3
     preps = [(add, prep_spec(add.formula, scope, task.alloc, base_path=add.path, split_or=add.op == "|"))
@@ -158,8 +161,8 @@ def prepare(task: TaskState, vocab: Vocabulary, text: str, translate: Translate,
     deadline = time.monotonic() + timeout_s  # one Spot budget for the whole modification
     additions = tuple((add, prepared, translate(prepared, ms, deadline)) for add, prepared in preps)
     ms.setdefault("translate", 0.0)
-    return PreparedModification(version, new_spec, scope, mods, additions, _functions(mods.changes, scope), None,
-                                ms)
+    return PreparedModification(version, new_spec, format_spec(new_spec), scope, mods, additions,
+                                _functions(mods.changes, scope), None, ms)
 
 
 # ---------------------------------------------------------------- apply (at a step boundary)
@@ -275,10 +278,10 @@ def apply(task: TaskState, pm: PreparedModification, t: float, dry_run: bool = F
     if pm.version != task.version:
         raise RetaskError("the running spec changed while this modification was prepared; submit it again",
                           kind="stale")
-    new_text = format_spec(pm.new_spec)
+    new_text = pm.spec_text
     if pm.replace_all is not None:
         if not dry_run:
-            task.restart(pm.new_spec, pm.scope, *pm.replace_all, t)
+            task.restart(pm.new_spec, new_text, pm.scope, *pm.replace_all, t)
         return ModifyResult(True, ("replace",), None, (Feedback("replaced", "restarted with the new spec"),),
                             _finish(ms, t0), new_text, t, dry_run)
     rel = _relevance(task, pm)
@@ -292,8 +295,7 @@ def apply(task: TaskState, pm: PreparedModification, t: float, dry_run: bool = F
     for ch, fn, names, relevant in rel:
         if relevant:
             modify_prop(task, ch, fn, names)
-    task.switch(A.Spec(pm.new_spec.lets, pm.new_spec.formula, pm.new_spec.source), pm.scope,
-                dict(pm.mods.path_map), before_props, before_triggers)
+    task.switch(pm.new_spec, new_text, pm.scope, dict(pm.mods.path_map), before_props, before_triggers)
     if not feedback:
         feedback.append(Feedback("applied", ", ".join(kinds)))
     return ModifyResult(True, tuple(kinds), pm.mods, tuple(feedback), _finish(ms, t0, ms["product"]), new_text, t,

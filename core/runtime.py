@@ -33,7 +33,7 @@ from core.pick import BIG, PROGRESS_S, RunChoice, choose_props, pick_run
 from core.predicates import Scope
 from core.prefailure import StepView, TaskWarning, WarningBoard, pre_failure
 from core.prep import Literal, Prepared, Proposition, event_ap, prep_spec
-from core.printer import format_formula, format_spec
+from core.printer import format_formula
 from core.taskstate import Component, PropState, PropStatus, Run, TaskState
 from core.vocabulary import Vocabulary
 
@@ -325,7 +325,8 @@ class Executor:
 
     @property
     def spec_text(self) -> str:
-        return format_spec(self.task.spec)
+        """The running spec as text (printed once per version)."""
+        return self.task.spec_text
 
     @property
     def events(self) -> tuple[str, ...]:

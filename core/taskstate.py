@@ -30,6 +30,7 @@ from core.automata import Automaton
 from core.errors import RetaskError
 from core.predicates import Scope
 from core.prep import ConjunctLTL, NameAllocator, Path, Prepared, Proposition, StateFunction, TriggerDef
+from core.printer import format_spec
 
 
 class Component:
@@ -163,6 +164,8 @@ class TaskState:
     def __init__(self, spec: A.Spec, scope: Scope, alloc: NameAllocator | None = None):
         self.spec = spec
         self.scope = scope
+        self.spec_text = format_spec(spec)
+        """``spec`` as text, printed once per version (telemetry and snapshots read it every step)."""
         self.alloc = NameAllocator() if alloc is None else alloc
         self.version = 0
         self.props: dict[str, Proposition] = {}
@@ -368,10 +371,10 @@ class TaskState:
     def change_observation(self, name: str, function: StateFunction, text: str) -> None:
         self.observations[name] = replace(self.observations[name], function=function, text=text)
 
-    def switch(self, spec: A.Spec, scope: Scope, path_map: dict[Path, Path], props: set[str],
+    def switch(self, spec: A.Spec, text: str, scope: Scope, path_map: dict[Path, Path], props: set[str],
                triggers: set[str]) -> None:
-        """Psi := Psi_new: the given (pre-existing) propositions and triggers move to their places in the new
-        spec; a new version."""
+        """Psi := Psi_new (``text``: it printed): the given (pre-existing) propositions and triggers move to
+        their places in the new spec; a new version."""
         for n in props:
             p = self.props[n]
             if p.path in path_map:
@@ -380,17 +383,19 @@ class TaskState:
             tr = self.triggers[n]
             if tr.path in path_map:
                 self.triggers[n] = replace(tr, path=path_map[tr.path])
-        self.spec, self.scope = spec, scope
-        self.version += 1
+        self._new_version(spec, text, scope)
 
-    def restart(self, spec: A.Spec, scope: Scope, prepared: Prepared, disjuncts: list[list[Component]],
+    def restart(self, spec: A.Spec, text: str, scope: Scope, prepared: Prepared, disjuncts: list[list[Component]],
                 t: float) -> None:
-        """Restart with a new spec (its obligations armed at ``t``); a new version."""
+        """Restart with a new spec (``text``: it printed; its obligations armed at ``t``); a new version."""
         for d in (self.props, self.pstate, self.observations, self.triggers, self.tstate):
             d.clear()
         self.register(prepared, t)
         self.start(disjuncts)
-        self.spec, self.scope = spec, scope
+        self._new_version(spec, text, scope)
+
+    def _new_version(self, spec: A.Spec, text: str, scope: Scope) -> None:
+        self.spec, self.spec_text, self.scope = spec, text, scope
         self.version += 1
 
 

@@ -11,6 +11,7 @@ from core.errors import RetaskError
 from core.parse import parse
 from core.predicates import Scope
 from core.prep import event_ap, prep_spec, state_function
+from core.printer import format_spec
 from core.taskstate import Component, PropState, TaskState, window
 from core.vocabulary import POINT_ROBOT
 
@@ -179,9 +180,10 @@ def test_switch_moves_only_the_given_names_and_is_one_new_version():
     task.intersect_b(comps[0])
     (q,) = (n for n in task.props if n != p)
     new_spec = parse("F[0,5](y > 1) & F[0,5](x > 1)")
-    task.switch(new_spec, Scope.for_spec(new_spec, POINT_ROBOT), {(): (1,)}, {p}, set())
+    task.switch(new_spec, format_spec(new_spec), Scope.for_spec(new_spec, POINT_ROBOT), {(): (1,)}, {p}, set())
     assert task.props[p].path == (1,) and task.props[q].path == (0,)
     assert task.spec is new_spec and task.version == 1
+    assert task.spec_text == "F[0,5](y > 1) & F[0,5](x > 1)"  # the new version's text, not the old one's
 
 
 def test_restart_leaves_nothing_of_the_old_task():
@@ -191,11 +193,12 @@ def test_restart_leaves_nothing_of_the_old_task():
     old = set(task.props) | set(task.triggers)
     spec = parse("G[0,5](y > -1)")
     prepared = prep_spec(spec.formula, Scope.for_spec(spec, POINT_ROBOT), task.alloc)
-    task.restart(spec, Scope.for_spec(spec, POINT_ROBOT), prepared, _comps(prepared), 3.0)
+    task.restart(spec, format_spec(spec), Scope.for_spec(spec, POINT_ROBOT), prepared, _comps(prepared), 3.0)
     assert not old & (set(task.props) | set(task.triggers) | set(task.pstate) | set(task.tstate))
     assert set(task.pstate) == set(task.props) and task.triggers == {} and task.tstate == {}
     assert task.pstate[_only(task, "G")].armed_at == 3.0
     assert len(task.runs) == 1 and not task.committed and task.version == 1 and task.spec is spec
+    assert task.spec_text == "G[0,5](y > -1)"
 
 
 def test_a_copy_owns_every_mutable_part_and_shares_the_name_allocator():
