@@ -6,7 +6,8 @@ findMods works on structure, not text positions: it looks for the subtree of Psi
 running Psi up to changed predicates and bounds, descending leftmost first (the grammar puts Psi_new on
 the left of every added operand). Every and/or around that subtree is an added Psi' with its operator,
 innermost first (parentheses, then conjunction, then disjunction); the aligned differences are the
-pi changes. For the paper's example this gives B = [B x B1, B2].
+pi changes. For the paper's example this gives B = [B x B1, B2]. The shorthand ``& Psi'`` / ``| Psi'``
+needs no search: ``shorthand`` builds Psi_new and its result together.
 
 It reads two specs and nothing else: no running state, no Spot, no compiled predicates (core.modify turns
 its result into a prepared modification against the task's state).
@@ -210,3 +211,16 @@ def find_mods(old: A.Spec_, new: A.Spec_, source_text: str = "", source: str = "
         )
     diffs, pmap, adds = r
     return FoundMods(tuple(adds), tuple(diffs), tuple(pmap))
+
+
+def shorthand(old: A.Spec_, op: str, added: A.Spec_) -> tuple[A.Spec_, FoundMods]:
+    """Psi_new = Psi op Psi' (flattened: ``a & b`` & ``c`` is ``a & b & c``) and findMods' result for it,
+    known by construction: every operand of Psi' is an addition, nothing of Psi changes, and Psi's
+    propositions and triggers keep their paths (below a new top-level operator: under operand 0)."""
+    cls = A.SpecAnd if op == "&" else A.SpecOr
+    kept = old.args if type(old) is cls else (old,)
+    more = added.args if type(added) is cls else (added,)
+    shift = () if type(old) is cls else (0,)
+    adds = tuple(Addition(op, b, (len(kept) + k,)) for k, b in enumerate(more))
+    pmap = tuple((p, shift + p) for p, n in A.paths(old) if type(n) is not A.SpecAnd and type(n) is not A.SpecOr)
+    return cls(kept + more), FoundMods(adds, (), pmap)

@@ -16,16 +16,16 @@ from __future__ import annotations
 import re
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from core import ast as A
 from core.automata import exclusive_word_with_budget
 from core.errors import RetaskError, SpecError
-from core.findmods import Addition, FoundMods, PiChange, find_mods
+from core.findmods import Addition, FoundMods, PiChange, find_mods, shorthand
 from core.parse import parse
 from core.predicates import Scope
 from core.prep import Prepared, prep_spec, state_function
-from core.printer import format_expr, format_formula, format_spec
+from core.printer import format_formula, format_spec
 from core.taskstate import Component, Run, TaskState
 from core.vocabulary import Vocabulary
 
@@ -91,23 +91,19 @@ class PreparedModification:
 # ---------------------------------------------------------------- prepare (off the loop)
 
 
-def _flatten(cls, a, b):
-    args = (a.args if isinstance(a, cls) else (a,)) + (b.args if isinstance(b, cls) else (b,))
-    return cls(args)
-
-
-def _parse_new(cur: A.Spec, vocab: Vocabulary, text: str) -> A.Spec:
+def _parse_new(cur: A.Spec, vocab: Vocabulary, text: str) -> tuple[A.Spec, FoundMods | None]:
+    """Psi_new from the operator's text; for the shorthand ``& Psi'`` / ``| Psi'`` also findMods' result,
+    which its construction already knows (None: a full spec, for findMods to match)."""
     stripped = text.lstrip()
-    if stripped[:1] in ("&", "|"):
-        op = stripped[0]
-        i = text.index(op)
-        body = text[:i] + " " + text[i + 1:]
-        if cur.lets:  # the running spec's lets stay usable in the added part, without shifting positions
-            vocab = replace(vocab, lets=vocab.lets + tuple((lt.name, format_expr(lt.expr)) for lt in cur.lets))
-        add = parse(body, vocab, source="<modification>")
-        formula = _flatten(A.SpecAnd if op == "&" else A.SpecOr, cur.formula, add.formula)
-        return A.Spec(cur.lets + add.lets, formula, text)
-    return parse(text, vocab, source="<modification>")
+    if stripped[:1] not in ("&", "|"):
+        return parse(text, vocab, source="<modification>"), None
+    op = stripped[0]
+    i = text.index(op)
+    # the operator blanked, not cut: error positions stay those of the operator's text; the running
+    # spec's lets (parsed) stay usable in the added part
+    add = parse(text[:i] + " " + text[i + 1:], vocab, source="<modification>", lets=cur.lets)
+    formula, mods = shorthand(cur.formula, op, add.formula)
+    return A.Spec(cur.lets + add.lets, formula, text), mods
 
 
 def _check_lets(cur: A.Spec, new: A.Spec) -> None:
@@ -142,7 +138,7 @@ def prepare(task: TaskState, vocab: Vocabulary, text: str, translate: Translate,
     ms: dict = {}
     t0 = time.perf_counter()
     version, cur = task.version, task.spec
-    new_spec = _parse_new(cur, vocab, text)
+    new_spec, mods = _parse_new(cur, vocab, text)
     if not replace_spec:
         _check_lets(cur, new_spec)
     scope = Scope.for_spec(new_spec, vocab)
@@ -153,7 +149,8 @@ def prepare(task: TaskState, vocab: Vocabulary, text: str, translate: Translate,
         comps = translate(prepared, ms, None)  # None: the budget runs from the call
         return PreparedModification(version, new_spec, format_spec(new_spec), scope, None, (), (), (prepared, comps),
                                     ms)
-    mods = find_mods(cur.formula, new_spec.formula, text)
+    if mods is None:
+        mods = find_mods(cur.formula, new_spec.formula, text)
     ms["find"] = (time.perf_counter() - t0) * 1e3
     preps = [(add, prep_spec(add.formula, scope, task.alloc, base_path=add.path, split_or=add.op == "|"))
              for add in mods.additions]

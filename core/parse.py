@@ -897,26 +897,29 @@ def _run(text: str, start: str, source: str):
         raise SpecError(f"cannot parse spec: {type(e).__name__}: {e}", source=source) from None
 
 
-def parse(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>") -> A.Spec:
+def parse(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>",
+          lets: tuple[A.Let, ...] = ()) -> A.Spec:
     """Parse and validate a whole spec (``let`` lines then one temporal formula) against ``vocab``.
 
     ``Spec.lets`` holds the spec's own ``let`` lines; ``resolved_lets`` adds the vocabulary's defaults.
-    Results are cached by (text, vocab, source): specs are immutable, and modify/dry-run re-parse often.
+    ``lets``: definitions already parsed and checked (the running spec's, for an edit that adds to it),
+    usable in ``text`` like the vocabulary's and overriding them, but not part of the result's own lets.
+    Results are cached by (text, vocab, source, lets): specs are immutable, and modify/dry-run re-parse often.
     """
     if type(text) is str:
         try:
-            return _parse_cached(text, vocab, source)
+            return _parse_cached(text, vocab, source, lets)
         except TypeError:  # an unhashable vocabulary-like object: parse without the cache
             pass
-    return _parse(text, vocab, source)
+    return _parse(text, vocab, source, lets)
 
 
 @lru_cache(maxsize=64)
-def _parse_cached(text: str, vocab: Vocabulary, source: str) -> A.Spec:
-    return _parse(text, vocab, source)
+def _parse_cached(text: str, vocab: Vocabulary, source: str, lets: tuple[A.Let, ...]) -> A.Spec:
+    return _parse(text, vocab, source, lets)
 
 
-def _parse(text: str, vocab: Vocabulary, source: str) -> A.Spec:
+def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] = ()) -> A.Spec:
     _precheck(text, source)
     lets, formula = _run(text, "start", source)
     try:
@@ -933,6 +936,8 @@ def _parse(text: str, vocab: Vocabulary, source: str) -> A.Spec:
                 what = "a state variable" if let.name in state else "an entity or a reserved word"
                 raise _Err(f"let '{let.name}' would shadow {what}", let.pos, "another name")
         base = vocab_lets(vocab)
+        if given:
+            base = {**base, **{let.name: let for let in given}}
         names = _Names(vocab, [*base, *own], A.trigger_events(formula))
         for let in lets:
             names.expr(let.expr)

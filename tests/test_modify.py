@@ -153,6 +153,29 @@ def test_bad_modification_located_and_task_unchanged(bad, line, col):
     assert _fingerprint(ex) == before
 
 
+def test_shorthand_uses_the_running_lets_and_is_found_by_construction():
+    """``& Psi'`` may use the running spec's lets; findMods' result is the added operand, nothing changed,
+    the running proposition at its old path; a let redefined in the added part, or an unknown name, is
+    refused and located in the operator's text."""
+    ex = Executor(parse("let r = x\nF[0,5](r > 1)"), POINT_ROBOT, PointRobot())
+    ex.step(0.0, np.zeros(2), ENV, set())
+    (old,) = ex.props
+    res = ex.modify("& G[0,9](r < 5)", 0.05)
+    assert res.kinds == ("conjunction",) and res.mods.ops == ("&",) and res.mods.changes == ()
+    assert [format_formula(p) for p in res.mods.psi] == ["G[0,9](r < 5)"]
+    assert ex.props[old].path == (0,) and ex.spec == parse("let r = x\nF[0,5](r > 1) & G[0,9](r < 5)")
+    new = next(n for n in ex.props if n != old)
+    assert ex.props[new].function.robustness(np.array([2.0, 0.0]), ENV) == pytest.approx(3.0)  # r read as x
+    before = copy.deepcopy(_fingerprint(ex))
+    with pytest.raises(SpecError) as ei:
+        ex.modify("& let r = y\nF[0,9](r > 2)", 0.1)
+    assert ei.value.kind == "let" and ei.value.line == 1
+    with pytest.raises(SpecError) as ei:
+        ex.modify("&  F[0,9](zz > 2)", 0.1)
+    assert (ei.value.line, ei.value.column) == (1, 11)
+    assert _fingerprint(ex) == before
+
+
 def test_several_modifications_disjunction_then_conjunction():
     ex = Executor(parse("G(a -> F[0,9](x > 1))"), POINT_ROBOT, PointRobot())
     x = np.zeros(2)
