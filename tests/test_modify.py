@@ -11,7 +11,7 @@ import pytest
 from core import ast as A
 from core.automata import are_equivalent, from_hoa, product, translate
 from core.errors import SpecError
-from core.findmods import find_mods
+from core.findmods import find_mods, shorthand
 from core.model import PointRobot
 from core.parse import parse
 from core.printer import format_formula
@@ -151,6 +151,22 @@ def test_bad_modification_located_and_task_unchanged(bad, line, col):
     if col is not None:
         assert ei.value.column == col
     assert _fingerprint(ex) == before
+
+
+@pytest.mark.parametrize("running", [
+    "F[0,5](x > 1)", "F[0,5](x > 1) & G[0,9](y < 2)", "F[0,5](x > 1) | G[0,9](y < 2)",
+    "G(alarm -> F[0,5](x > 1) & G[0,3](y > 0)) & F[0,2](y > 1)",
+    "(F[0,5](x > 1) | F[0,4](y > 1)) & G(alarm -> ((x > 1) U[0,3] (y > 0)))"])
+@pytest.mark.parametrize("added", ["F[0,7](y > 3)", "F[0,7](y > 3) & G[0,1](x < 9)",
+                                   "F[0,7](y > 3) | G[0,1](x < 9)", "G(beep -> F[0,2](x > 0))"])
+@pytest.mark.parametrize("op", ["&", "|"])
+def test_shorthand_gives_what_find_mods_finds(running, added, op):
+    """The shorthand's result by construction is findMods' on the spec it builds (additions with their
+    paths and operators, no change, every proposition's and trigger's old path mapped)."""
+    old = parse(running).formula
+    new, mods = shorthand(old, op, parse(added).formula)
+    assert mods == find_mods(old, new)
+    assert all(a.op == op for a in mods.additions) and mods.additions
 
 
 def test_shorthand_uses_the_running_lets_and_is_found_by_construction():
