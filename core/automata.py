@@ -324,6 +324,14 @@ class Automaton:
             bits |= rp[s]
         return self.names(bits)
 
+    def reachable_mask(self, states: Iterable[int]) -> int:
+        """Bit mask (over ``aps``) of the propositions on an edge, with either sign, whose source is reachable."""
+        rp, rn = self._reach_pos, self._reach_neg
+        bits = 0
+        for s in states:
+            bits |= rp[s] | rn[s]
+        return bits
+
     def reachable_literals(self, states: Iterable[int]) -> frozenset[str]:
         """Literals (``"a"``, ``"!a"``) on edges whose source is reachable from ``states``."""
         rp, rn = self._reach_pos, self._reach_neg

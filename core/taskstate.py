@@ -39,9 +39,8 @@ class Component:
     def __init__(self, aut: Automaton, conj: ConjunctLTL):
         self.aut = aut
         self.conj = conj
-        real = {f"c{i}": n for i, n in enumerate(conj.names)}
-        self.names = tuple(real[a] for a in aut.aps)
-        self._real = dict(zip(aut.aps, self.names))
+        self.names = tuple(conj.names[int(a[1:])] for a in aut.aps)  # Spot's AP c<i> is conj.names[i]
+        """The real name of each of the automaton's APs, in its order (bit i of a mask is names[i])."""
         self.bits = tuple((1 << i, n) for i, n in enumerate(self.names))
         self.unc_mask = sum(b for b, n in self.bits if not n.startswith("p"))
         self.props = tuple(n for n in self.names if n.startswith("p"))
@@ -65,7 +64,8 @@ class Component:
 
     def reachable_names(self, states: frozenset[int]) -> frozenset[str]:
         """Real names of APs that appear (with either sign) on an edge reachable from ``states``."""
-        return frozenset(self._real[lit.lstrip("!")] for lit in self.aut.reachable_literals(states))
+        m = self.aut.reachable_mask(states)
+        return frozenset(n for b, n in self.bits if m & b)
 
 
 @dataclass

@@ -170,6 +170,8 @@ def test_distance_sequence_and_reachable_aps():
     assert aut.reachable_aps({wait_q}) == {"q"}  # p is already satisfied: modifyProp's "no longer relevant"
     assert aut.reachable_aps({done}) == frozenset()
     assert aut.reachable_literals({wait_q}) == {"q", "!q"}
+    assert aut.reachable_mask({wait_q}) == aut.mask({"q"}) and aut.reachable_mask({start}) == aut.mask({"p", "q"})
+    assert aut.reachable_mask({done}) == 0
 
 
 def test_accepting_edge_off_cycle_does_not_count():

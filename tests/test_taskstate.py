@@ -250,3 +250,15 @@ def test_the_size_cap_counts_controlled_and_observed_propositions():
         task.check_size(2, cap=4)
     assert e.value.kind == "budget" and "5 propositions (2 new)" in e.value.message
     task.check_size(4, cap=4, kept=0)
+
+
+def test_reachable_names_are_the_real_names_still_read_by_some_run():
+    """What modifyProp's relevance asks: once F is met, its name is on no reachable edge; the trigger's event
+    and obligation still are (real names, not the canonical c0, c1, ... of the translation cache)."""
+    task = _task("F[0,5](x > 1) & G(alarm -> F[0,5](y > 1))")
+    f = next(n for n, p in task.props.items() if p.trigger is None)
+    g = next(n for n, p in task.props.items() if p.trigger is not None)
+    assert task.reachable_names() == {f, g, event_ap("alarm")}
+    _step(task, 0.0, [2, 0])
+    assert task.pstate[f].met_at == 0.0
+    assert task.reachable_names() == {g, event_ap("alarm")}
