@@ -78,15 +78,12 @@ class FoundMods:
 # ---------------------------------------------------------------- findMods
 
 
-def _cond_shape(f: A.StateFormula):
-    """The trigger condition with predicates blanked: events and Boolean structure must match."""
-    if isinstance(f, A.Pred):
-        return "mu"
-    if isinstance(f, A.Event):
-        return ("ev", f.name)
-    if isinstance(f, A.Not):
-        return ("not", _cond_shape(f.arg))
-    return (type(f).__name__, tuple(_cond_shape(a) for a in f.args))
+def _cond_shape(f: A.StateFormula) -> tuple:
+    """The trigger condition with predicates blanked: events and Boolean structure must match. Pre-order
+    with each node's operand count (a predicate's: none) determines the tree."""
+    return tuple((type(n).__name__, n.name) if type(n) is A.Event else
+                 (type(n).__name__, 0 if type(n) is A.Pred else len(A.children(n)))
+                 for n in A.walk(f, stop=(A.Pred,)))
 
 
 def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list) -> bool:

@@ -38,6 +38,24 @@ def test_find_mods_paper_example():
     assert ch.new == parse("F[0,15](dist(3,5) < 0.5)").formula
 
 
+@pytest.mark.parametrize("edited, change", [
+    ("G(!(a | x > 3) & b -> F[0,5](y > 1))", ("x > 1", "x > 3")),  # a predicate of the trigger: a pi change
+    ("G(!(a | x > 1) & c -> F[0,5](y > 1))", None),  # another event
+    ("G((a | x > 1) & b -> F[0,5](y > 1))", None),  # the negation dropped
+    ("G(!(a | x > 1 | y > 0) & b -> F[0,5](y > 1))", None),  # one more operand
+    ("G(b & !(a | x > 1) -> F[0,5](y > 1))", None),  # operands swapped
+])
+def test_find_mods_matches_a_trigger_only_up_to_its_predicates(edited, change):
+    old = parse("G(!(a | x > 1) & b -> F[0,5](y > 1))").formula
+    if change is None:
+        with pytest.raises(SpecError, match="beyond its predicates") as ei:
+            find_mods(old, parse(edited).formula)
+        assert ei.value.kind == "mismatch" and ei.value.line == 1 and ei.value.column in (3, 4)  # the condition
+        return
+    (ch,) = find_mods(old, parse(edited).formula).changes
+    assert ch.target == "trigger" and ch.index == 0 and (format_formula(ch.old), format_formula(ch.new)) == change
+
+
 def test_paper_example_gives_B_x_B1_and_B2():
     ex = Executor(parse(ALARM), POINT_ROBOT, PointRobot())
     ex.step(0.0, np.array([0.0, 0.0]), ENV, set())
