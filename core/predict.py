@@ -24,7 +24,7 @@ import numpy as np
 
 from core import ast as A
 from core.intervals import Bounder, Iv, clause_blocker
-from core.prefailure import TaskWarning, fmt_bound, suggest_bound
+from core.prefailure import TaskWarning, suggest_bound, window_text
 from core.printer import format_formula
 from core.taskstate import window
 
@@ -388,16 +388,15 @@ class Predictor:
         loose = A.Bound(p.bound.lo, p.bound.hi + self.cfg.fix_slack_s)
         met = self._met_with(ex, o, loose, t, x, env, events)
         if met is None:
-            return None, f"no bound up to [{fmt_bound(loose.lo)}, {fmt_bound(loose.hi)}] helps in the prediction"
+            return None, f"no bound up to {window_text(loose.lo, loose.hi)} helps in the prediction"
         need = met - o.armed_at
         hi = float(math.ceil(max(need * 1.1, need + 1.0)))
         nb = A.Bound(p.bound.lo, max(hi, p.bound.hi + 1.0))
         text, sb = suggest_bound(ex, o.name, 0.0, nb)
+        needs = f"needs >= {window_text(p.bound.lo, math.ceil(need))}"
         if text is None or self._met_with(ex, o, nb, t, x, env, events) is None:
-            return None, (f"needs >= [{fmt_bound(p.bound.lo)}, {fmt_bound(math.ceil(need))}], but the prediction "
-                          "with that bound still misses; no bound suggested")
-        return text, f"needs >= [{fmt_bound(p.bound.lo)}, {fmt_bound(math.ceil(need))}]; suggest " \
-                     f"[{fmt_bound(sb.lo)}, {fmt_bound(sb.hi)}] (checked by the prediction)"
+            return None, f"{needs}, but the prediction with that bound still misses; no bound suggested"
+        return text, f"{needs}; suggest {window_text(sb.lo, sb.hi)} (checked by the prediction)"
 
     def _met_with(self, ex, o: Outcome, bound: A.Bound, t, x, env, events) -> float | None:
         """When the obligation is met in a rollout with its proposition (and its Until partner) given ``bound``."""

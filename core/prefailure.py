@@ -19,7 +19,7 @@ from typing import Protocol
 
 from core import ast as A
 from core.prep import Proposition, node_at, replace_at, with_bound
-from core.printer import format_spec
+from core.printer import format_number, format_spec
 from core.taskstate import PropStatus, TaskState
 
 SLACK_WARN = 0.05
@@ -99,8 +99,9 @@ class WarningBoard:
         return tuple(self._current.values())
 
 
-def fmt_bound(v: float) -> str:
-    return str(int(v)) if float(v).is_integer() else f"{v:g}"
+def window_text(lo: float, hi: float) -> str:
+    """A time window for a sentence, ``[0, 26]``, its numbers as the printer writes them in the spec."""
+    return f"[{format_number(lo)}, {format_number(hi)}]"
 
 
 def suggest_bound(task: SpecHolder, pname: str, extra: float, bound: A.Bound | None = None
@@ -156,7 +157,7 @@ def _status_warnings(v: StepView, first_order: bool) -> list[TaskWarning]:
         if (first_order and s.active and p.kind in ("F", "U-reach") and s.met_at is None and s.slack is not None
                 and s.slack < 0):
             sugg, nb = suggest_bound(v.task, s.name, -s.slack)
-            tail = f"; suggest [{fmt_bound(nb.lo)}, {fmt_bound(nb.hi)}]" if nb else ""
+            tail = f"; suggest {window_text(nb.lo, nb.hi)}" if nb else ""
             out.append(TaskWarning("deadline", s.name, f"{p.text} needs {-s.slack:.1f} s more{tail}", sugg, t))
     return out
 
@@ -177,11 +178,11 @@ def _what_if(v: StepView) -> list[TaskWarning]:
             need = v.need(pname)
             if need > p.bound.hi:
                 sugg, nb = suggest_bound(task, pname, need - p.bound.hi)
-                tail = f"; suggest [{fmt_bound(nb.lo)}, {fmt_bound(nb.hi)}]" if nb else ""
+                tail = f"; suggest {window_text(nb.lo, nb.hi)}" if nb else ""
                 out.append(TaskWarning(
                     "what-if", pname,
                     f"if {tr.text} happened now, {p.text} would need {need:.1f} s "
-                    f"(window {fmt_bound(p.bound.hi)} s){tail}", sugg, v.t))
+                    f"(window {format_number(p.bound.hi)} s){tail}", sugg, v.t))
     return out
 
 

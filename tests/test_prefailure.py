@@ -7,7 +7,15 @@ from dataclasses import dataclass, replace
 
 from core.model import PointRobot
 from core.parse import parse
-from core.prefailure import SLACK_PERSIST_S, StepView, TaskWarning, WarningBoard, pre_failure, suggest_bound
+from core.prefailure import (
+    SLACK_PERSIST_S,
+    StepView,
+    TaskWarning,
+    WarningBoard,
+    pre_failure,
+    suggest_bound,
+    window_text,
+)
 from core.runtime import Executor
 from core.taskstate import PropStatus
 from core.vocabulary import POINT_ROBOT
@@ -145,3 +153,10 @@ def test_a_failed_qp_and_a_non_finite_barrier_are_reported():
     (p,) = ex.props
     ws = pre_failure(_view(ex, qp_ok=False, qp_status="primal infeasible", bad_rows=frozenset({p})), WarningBoard())
     assert _kinds(ws) == [("barrier", p), ("solver", None)] and "primal infeasible" in ws[1].text
+
+
+def test_a_window_in_a_sentence_has_the_numbers_of_the_suggested_spec():
+    """The sentence's [a, b] reads as the spec text the suggestion carries (the printer's numbers)."""
+    assert window_text(0.0, 26.0) == "[0, 26]"
+    assert window_text(2.5, 1234567.5) == "[2.5, 1234567.5]"  # not 1.23457e+06: the spec says 1234567.5
+    assert window_text(0, math.inf) == "[0, inf]"
