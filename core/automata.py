@@ -310,36 +310,31 @@ class Automaton:
 
     def reachable(self, states: Iterable[int]) -> frozenset[int]:
         """Forward closure of ``states`` (the states included)."""
-        rb = self._reach_bits
-        bits = 0
-        for s in states:
-            bits |= rb[s]
-        return frozenset(_bits_to_indices(bits))
+        return frozenset(_bits_to_indices(_union(self._reach_bits, states)))
 
     def reachable_aps(self, states: Iterable[int]) -> frozenset[str]:
         """Propositions that appear as a positive literal on an edge whose source is reachable."""
-        rp = self._reach_pos
-        bits = 0
-        for s in states:
-            bits |= rp[s]
-        return self.names(bits)
+        return self.names(_union(self._reach_pos, states))
 
     def reachable_mask(self, states: Iterable[int]) -> int:
         """Bit mask (over ``aps``) of the propositions on an edge, with either sign, whose source is reachable."""
-        rp, rn = self._reach_pos, self._reach_neg
-        bits = 0
-        for s in states:
-            bits |= rp[s] | rn[s]
-        return bits
+        states = tuple(states)  # read twice
+        return _union(self._reach_pos, states) | _union(self._reach_neg, states)
 
     def reachable_literals(self, states: Iterable[int]) -> frozenset[str]:
         """Literals (``"a"``, ``"!a"``) on edges whose source is reachable from ``states``."""
-        rp, rn = self._reach_pos, self._reach_neg
-        pos = neg = 0
-        for s in states:
-            pos |= rp[s]
-            neg |= rn[s]
-        return self.names(pos) | frozenset("!" + a for a in self.names(neg))
+        states = tuple(states)  # read twice
+        neg = self.names(_union(self._reach_neg, states))
+        return self.names(_union(self._reach_pos, states)) | frozenset("!" + a for a in neg)
+
+
+def _union(per_state: Sequence[int], states: Iterable[int]) -> int:
+    """The union of the per-state bit masks of ``states``."""
+    bits = 0
+    for s in states:
+        bits |= per_state[s]
+    return bits
+
 
 _PLAIN_AP = re.compile(r"^[^<>:,\s](?:[^<>:,]*[^<>:,\s])?$")
 
