@@ -37,7 +37,6 @@ from core.errors import RetaskError
 from core.modify import Feedback
 from core.parse import parse, resolved_lets
 from core.predict import Forecast, Predictor, PredictorConfig, feasibility
-from core.printer import format_spec
 from core.runtime import Executor, ExecutorOptions, StepResult
 from sim2d.foxglove_scene import FoxgloveScene
 from sim2d.jsonable import jsonable
@@ -71,19 +70,17 @@ class TaskView:
     a reader on another thread sees one task or the next, never half of an edit."""
 
     spec: Spec
+    spec_text: str
+    """``spec`` as the executor printed it (once per version)."""
     props: tuple[tuple[str, StateFormula], ...]
     lets: Mapping[str, Expr]
     """Name -> expression: the vocabulary's lets, overridden by the spec's (``core.parse.resolved_lets``)."""
-
-    @property
-    def spec_text(self) -> str:
-        return format_spec(self.spec)
 
 
 def task_view(ex: Executor) -> TaskView:
     """The TaskView of an executor's current task (call it with the lock that guards ``ex`` held)."""
     props = tuple((name, p.function.formula) for name, p in ex.props.items())
-    return TaskView(ex.spec, props, MappingProxyType(resolved_lets(ex.spec, ex.vocab)))
+    return TaskView(ex.spec, ex.spec_text, props, MappingProxyType(resolved_lets(ex.spec, ex.vocab)))
 
 
 @dataclass(frozen=True)
