@@ -151,13 +151,15 @@ def test_the_lanes_mark_the_followed_alternative_and_the_highlight():
 # ---------------------------------------------------------------------------------------------- timeline
 
 
-def test_the_timeline_places_each_mark_on_the_bar_and_lists_the_latest_first():
-    marks = [Mark(5.0, "event", "pick", "API"), Mark(15.0, "modification", "conjunction"), Mark(40.0, "event", "x")]
-    page = timeline_html(marks, 0.0, 20.0, n_list=2)
-    assert re.findall(r"left:([\d.]+)%", page) == ["25.00", "75.00"]  # the mark at t = 40 is outside the window
-    rows = re.findall(r"data-testid='retask-mark' data-kind='(\w+)'", page)
-    assert rows == ["event", "modification"]  # the last two, newest first
-    assert "t = 0.0 s" in page and "t = 20.0 s" in page
+def test_the_timeline_lists_the_latest_marks_first_with_who_made_them():
+    marks = [Mark(5.0, "event", "pick", "API"), Mark(15.0, "modification", "conjunction", "browser 2"),
+             Mark(40.0, "warning", "<late>")]
+    page = timeline_html(marks, n_list=2)
+    rows = re.findall(r"data-testid='retask-mark' data-kind='(\w+)' data-t='([\d.]+)'", page)
+    assert rows == [("warning", "40.000000"), ("modification", "15.000000")]  # the last two, newest first
+    assert "(browser 2)" in page and "pick" not in page
+    assert "&lt;late&gt;" in page and "<late>" not in page  # mark text is escaped
+    assert "Nothing on the timeline yet" in timeline_html([])
 
 
 def test_spec_diff_lists_the_changed_lines_only():
