@@ -242,6 +242,41 @@ def test_run_stop_button_is_obeyed_while_visers_thread_pool_is_busy(unlocked, co
     api.ok("reset")
 
 
+def test_each_page_has_its_own_draft_and_load_running_spec_is_instant_with_its_line_breaks(unlocked, console, api):
+    """Two browsers, two drafts: what one types stays in its own editor. After a disjunction the running spec
+    is still one conjunct a line (then '| …'), in the Running spec box and in the editor after "Load running
+    spec", which is obeyed with viser's thread pool full (it never waits behind slow clicks)."""
+    import threading
+
+    page, other = unlocked
+    api.ok("reset")
+    api.ok("modify", spec="| G(pick -> F[0,60](d_obj2 < 1))")
+    spec = api.ok("state")["spec"]
+    lines = spec.split("\n")
+    assert len(lines) == 6 and lines[1].startswith("& G(") and lines[-1] == "| G(pick -> F[0,60](d_obj2 < 1))"
+    wait_until(lambda: running_spec(page).strip().split("\n") == lines, what="the running spec, a conjunct a line")
+    draft = "& F[0,5](x > 1)"
+    page.locator(SPEC_BOX).fill(draft)
+    holding = lambda: [cid for cid, d in console.gui._drafts.items() if d.editor.value == draft]  # noqa: E731
+    wait_until(lambda: len(holding()) == 1, what="page 1's draft in its own editor, and only there")
+    assert other.locator(SPEC_BOX).input_value() != draft  # not shared with the other browser
+    other.locator(SPEC_BOX).fill("& F[0,6](x > 1)")  # page 2's own draft: Load must replace it
+    wait_until(lambda: any(d.editor.value == "& F[0,6](x > 1)" for d in console.gui._drafts.values()),
+               what="page 2's draft")
+    pool = console.server._thread_executor
+    release = threading.Event()
+    for _ in range(getattr(pool, "_max_workers", 32)):
+        pool.submit(release.wait, 120)  # longer than the wait below: a Load queued behind them would fail it
+    try:
+        other.get_by_role("button", name="Load running spec").click()
+        wait_until(lambda: other.locator(SPEC_BOX).input_value() == spec, timeout=60, what="page 2's editor loaded")
+        assert not release.is_set()
+    finally:
+        release.set()
+    assert page.locator(SPEC_BOX).input_value() == draft  # page 1's draft untouched by page 2's Load
+    api.ok("reset")
+
+
 def test_the_browser_console_stayed_clean(pages):
     """Runs last: no "Tried to update non-existent component" (updates sent to removed GUI elements) and no
     other console error on either page, after everything above (locked clicks, fixes, suggestions, resets)."""
