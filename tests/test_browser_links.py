@@ -384,6 +384,40 @@ def test_entity_labels_never_overlap_after_a_move_and_the_robot_label_shows_only
     api.ok("reset")
 
 
+def _legend(page) -> dict[tuple[int, int, int], str]:
+    """The page's scene legend: each swatch's colour as the browser computed it -> the text after it."""
+    rows = page.locator("[data-testid=retask-legend] span").evaluate_all(
+        "els => els.map(e => [getComputedStyle(e).backgroundColor, e.nextSibling ? e.nextSibling.textContent : ''])"
+    )
+    return {tuple(int(v) for v in re.findall(r"\d+", bg)[:3]): text for bg, text in rows}
+
+
+def _drawn(handle) -> tuple[int, ...]:
+    return tuple(int(c) for c in np.asarray(handle.colors).reshape(-1, 3)[0])
+
+
+def test_the_scene_legend_names_each_ring_and_colour_as_drawn(page, console, api):
+    """The legend beside the obligations says what each colour the scene draws means: the goal ring (h = 0),
+    the barrier ring (the safe set) in its obligation's state, at risk, the selected obligation."""
+    reach, _ = _two_rings(console, api)
+    legend = page.locator("[data-testid=retask-legend]")
+    legend.scroll_into_view_if_needed()
+    assert legend.is_visible()
+    shown = _legend(page)
+    assert "at risk" in shown[RED] and "safe set" in shown[GREEN] and "tight" in shown[AMBER], shown
+    ring = console.scene.props[f"{reach}_0"]
+    assert shown[_drawn(ring["zero"])].startswith("goal ring"), (shown, _drawn(ring["zero"]))
+    # the barrier ring's colour is the one the legend gives for the row's state
+    row = _row(page, reach).inner_text()
+    want = next(w for tag, w in (("AT RISK", "at risk"), ("tight", "tight"), ("ok", "on time")) if row.startswith(tag))
+    assert want in shown[_drawn(ring["safe"])], (row, shown, _drawn(ring["safe"]))
+    _row(page, reach).click()
+    wait_until(lambda: _ring_colour(console, reach) == HIGHLIGHT, WAIT, "the selected ring magenta")
+    assert shown[HIGHLIGHT].startswith("selected"), shown
+    console.gui.select(None)
+    api.ok("reset")
+
+
 def test_the_browser_console_stayed_clean(page, api):
     """Runs last: nothing this module did (hovering, clicking rows, rings and entities, Validate, Apply, a
     disjunction's switch, the whole task) left an error or a "Tried to update non-existent component"."""
