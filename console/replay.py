@@ -287,6 +287,7 @@ class ReplayLoop(LoopThread):
         with self._cv:
             self._anchor = (time.monotonic(), self._t)
             self.speed = float(speed)
+        self.refresh()  # Why: paused, nothing else publishes, and the page kept showing the old speed
         return self.speed
 
     def load(self, source: ReplaySource) -> None:

@@ -1,5 +1,6 @@
 """Replay in a real headless browser (issue 14 §3): the page shows the replayed time, the time slider moves
-it, Play plays, and the controls that would reach a robot are disabled.
+it, the speed dropdown sets the playback speed, Play plays, and the controls that would reach a robot are
+disabled.
 
 One replaying console (a 6 s ``retask sim --log`` run of demo1) and one page for the module, as in
 test_browser_controls.py. Every wait is on a condition with a generous deadline.
@@ -77,8 +78,15 @@ def test_play_advances_the_page_and_robot_controls_are_disabled(page, api, conso
         assert page.get_by_role("button", name=name, exact=True).first.is_disabled(), name
     api.ok("seek", t=0.0)
     wait_until(lambda: shown_t(page) == "t = 0.00 s", WAIT, "the page at t = 0")
+    # the playback speed from its dropdown: the replay plays at half speed and the page says so
+    page.locator("div.mantine-Flex-root:has(label:text-is('Replay speed')) input").first.click()
+    page.get_by_role("option", name="0.5x", exact=True).click()
+    wait_until(lambda: console.loop.speed == 0.5, WAIT, "the replay at 0.5x")
+    replay_line = page.locator("[data-testid=retask-replay]").first
+    wait_until(lambda: "paused at 0.5x" in replay_line.inner_text(), WAIT, "the page saying 0.5x")
     page.get_by_role("button", name="Play", exact=True).click()
     wait_until(lambda: shown_t(page) != "t = 0.00 s", WAIT, "the page's time advancing")
+    wait_until(lambda: "playing at 0.5x" in replay_line.inner_text(), WAIT, "the page saying it plays at 0.5x")
     api.ok("pause")
     assert api.ok("state")["console"]["mode"] == "paused"
     assert console.session.steps == 0  # nothing stepped a Session

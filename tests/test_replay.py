@@ -6,12 +6,13 @@ The run is demo1 cut to 6 s (lab_far: pick at t = 1 s, a timing modification at 
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, free_port
+from conftest import ROOT, ApiClient, console_process, free_port
 
 from console.app import ConsoleApp, main, replay_session
 from console.cli import main as retask
@@ -164,6 +165,26 @@ def test_cli_replay_of_a_missing_or_foreign_file_says_which(tmp_path, capsys):
     junk.write_bytes(b"not an mcap file")
     assert main(["--replay", str(junk), "--no-urdf"]) == 2
     assert "not a retask run log" in capsys.readouterr().err
+
+
+def test_cli_console_replays_a_sim_log_and_its_api_answers(run_log):
+    """``retask console --replay run.mcap`` on a ``retask sim --log`` run: it starts, says nothing is sent to
+    a robot, its API shows the logged run (seek to a logged state) and refuses an event."""
+    src = ReplaySource(run_log)
+    args = ["--replay", str(run_log), "--no-urdf", "--port", str(free_port()), "--api-port", str(free_port())]
+    with console_process(args) as p:
+        assert f"replaying {run_log}" in p.output and "nothing is sent to a robot" in p.output, p.output
+        c = ApiClient(re.search(r"websocket API at (\S+)", p.output).group(1))
+        try:
+            assert c.ok("state")["t"] == src.t_start
+            states = read_log(run_log)["/state"]
+            k = max(i for i, s in enumerate(states) if s["t"] <= 2.0)
+            assert c.ok("seek", t=2.0)["t"] == states[k]["t"]
+            assert c.ok("state")["state"] == states[k]["state"]
+            rep = c.call("event", name="pick")
+            assert rep["ok"] is False and rep["error"]["kind"] == "replay", rep
+        finally:
+            c.close()
 
 
 def test_live_console_has_no_seek(make_console):
