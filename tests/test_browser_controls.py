@@ -258,15 +258,19 @@ def test_the_browser_console_stayed_clean(page, api):
     assert not bad, bad[:5]
 
 
-def test_an_event_says_when_it_takes_effect_or_why_it_cannot(console, api):
-    """The acknowledgement's text for an event: paused (next step), run-stopped (held until release), an
-    unknown name (refused, naming the known ones)."""
+def test_an_event_says_when_it_takes_effect_or_why_it_cannot(page, console, api):
+    """The acknowledgement's text for an event: paused (next step), run-stopped (held until release: clicked
+    in the page, acknowledged there), an unknown name (refused, naming the known ones; no button sends one)."""
     from core.errors import RetaskError
 
     api.ok("reset")
     assert "paused: true at the next step" in console.gui._do_event("pick")
     api.ok("run_stop")
-    assert "held: true at the first step after the RUN-STOP is released" in console.gui._do_event("pick")
+    wait_until(lambda: "ENGAGED" in banner_runstop(page), WAIT, "the banner's RUN-STOP state (engaged)")
+    before = last_seq(page)
+    page.get_by_role("button", name="pick", exact=True).click()
+    held = wait_ack(page, "event pick", before)
+    assert "held: true at the first step after the RUN-STOP is released" in held["text"], held
     api.ok("resume")
     api.ok("pause")
     with pytest.raises(RetaskError) as ei:

@@ -93,8 +93,12 @@ def _timing(spec: str) -> str:
 
 def test_marks_are_drawn_on_the_plots_time_axis_with_a_legend(page, console, api):
     api.ok("reset")
+    far = api.ok("state")["entities"]["dep1"]  # obj1 far from the robot: the reach deadline at risk (a warning)
+    api.ok("move", entity="obj1", x=far["x"] - 1.0, y=far["y"] + 5.0)
     api.ok("event", name="pick")
     api.ok("step", n=10)
+    assert [w for w in api.ok("state")["warnings"] if w["kind"] == "deadline"]
+    wait_until(lambda: any(m.kind == "warning" for m in console.timeline.marks()), WAIT, "the warning's mark")
     api.ok("modify", spec=_timing(api.ok("state")["spec"]))
     api.ok("step", n=10)
     t_stop = api.ok("run_stop")["t"]
@@ -108,6 +112,12 @@ def test_marks_are_drawn_on_the_plots_time_axis_with_a_legend(page, console, api
         got = _wait_drawn(page, kind, t)
         assert got["y"] == lane(kind), got  # in its own lane, on the plot's x axis at its time
         assert got["x_range"][0] <= t <= got["x_range"][1], got
+    # the warning raised and the phase reached (the reach obligation armed), each in the page's plot at its
+    # own time in its lane (both at pick's t here, in neighbouring lanes whose points overlap: no pixel check)
+    for kind in ("warning", "phase"):
+        t = next(m.t for m in console.timeline.marks() if m.kind == kind)
+        wait_until(lambda k=kind, t=t: (page.evaluate(_MARK_AT, [k, t]) or {}).get("y") == lane(k), WAIT,
+                   f"the {kind} mark at t = {t:.2f} s in the page's plot")
     # the list under the plot names who made each mark
     text = page.locator("[data-testid=retask-timeline]").inner_text()
     assert "modification timing (API)" in text and "event pick (API)" in text, text
