@@ -135,7 +135,7 @@ def lanes_html(lanes: list[Lane], followed: int | None = None, robustness: dict 
         boxes = []
         for n in lane.nodes:
             colour = STATE_COLOURS.get(n.state, "#616161")
-            dl = f" · due t = {n.deadline:.1f} s" if n.deadline is not None and n.state != "met" else ""
+            dl = f" · due t = {n.deadline:.2f} s" if n.deadline is not None and n.state != "met" else ""
             hl = highlight is not None and highlight in n.names
             border = "3px solid #c828c8" if hl else f"1px solid {colour}"
             ob = f"data-retask-ob='{html.escape(n.names[-1])}' " if n.names else ""  # linked to its ring

@@ -213,6 +213,8 @@ def test_phase_view_follows_the_run_and_highlights_an_obligation(page, console, 
     first = lanes.first.locator("[data-testid=retask-phase-node]").first
     assert first.get_attribute("data-state") in ("ok", "tight", "AT RISK")
     assert "F[0,30](d_obj < 1)" in first.inner_text()
+    reach = next(p for p in api.ok("state")["props"] if p["text"] == "F[0,30](d_obj < 1)")
+    assert f"due t = {reach['deadline']:.2f} s" in first.inner_text()  # its deadline, to the control step
     name = first.get_attribute("data-names").split()[-1]
     box = page.locator("div.mantine-Flex-root:has(label:text-is('Highlight')) input").first
     box.click()

@@ -145,7 +145,7 @@ def test_the_lanes_mark_the_followed_alternative_and_the_highlight():
     page = lanes_html(lanes, followed=1, robustness={0: -0.5}, highlight="p1")
     assert "alternative 1: not followed, robustness -0.50" in page and "alternative 2: followed" in page
     assert "when pick" in page and "from the start" in page and "<i>no obligation</i>" in page
-    assert "due t = 30.0 s · 10.0 s to spare" in page and "3px solid #c828c8" in page
+    assert "due t = 30.00 s · 10.0 s to spare" in page and "3px solid #c828c8" in page
 
 
 # ---------------------------------------------------------------------------------------------- timeline
