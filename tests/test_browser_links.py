@@ -260,9 +260,12 @@ def test_late_only_once_the_deadline_passed_and_task_complete_when_nothing_is_pe
     api.ok("event", name="pick")
     api.ok("step", n=5)
     row = page.locator("[data-testid=retask-obligations] tr[data-retask-ob]").first
+    node = page.locator(f"[data-testid=retask-phase-node][data-retask-ob='{_prop(api, 'F[0,30](d_obj < 1)')['name']}']")
     wait_until(lambda: row.inner_text().startswith("AT RISK"), WAIT, "AT RISK before the deadline")
+    wait_until(lambda: node.get_attribute("data-state") == "AT RISK", WAIT, "its phase node AT RISK")
     api.ok("step", n=600)  # t = 30.3 s: the deadline (t = 30 s) has passed
     wait_until(lambda: row.inner_text().startswith("LATE"), WAIT, "LATE after the deadline")
+    wait_until(lambda: node.get_attribute("data-state") == "LATE", WAIT, "its phase node LATE")
     # the whole task on the lab as built: every reach obligation met -> "Task complete", no LATE anywhere
     api.ok("reset")
     api.ok("event", name="pick")

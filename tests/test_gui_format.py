@@ -134,6 +134,8 @@ def test_a_located_error_shows_the_line_a_caret_and_what_was_expected():
     ([_ob(slack=4.25)], ("tight", 30.0, "4.2 s to spare")),
     ([_ob(slack=-1.5)], ("AT RISK", 30.0, "predicted 1.5 s late")),
     ([_ob(kind="G", slack=None, deadline=float("inf"), robustness=0.25)], ("holds", None, "h = 0.25")),
+    ([_ob(kind="G", slack=None, deadline=float("inf"), robustness=-0.1, violated=True)],
+     ("VIOLATED", None, "h = -0.10")),
 ])
 def test_a_phase_nodes_state_and_detail(props, shown):
     assert node_state(props, 10.0, obligation_tag) == shown
