@@ -23,6 +23,13 @@ point websockets documents). The connection subclass
   every ``stall_s``; when they do not, that client's connection is aborted and viser's own teardown frees
   its buffers (a slow reader that keeps reading is never dropped).
 
+Until it is dropped, a stalled client holds viser's serialized copies of the one window it is stuck on
+(msgpack, zstd, the joined frame, the transport's unsent rest: ~3.5x the window). viser batches up to 128
+messages per window whatever their size, so the scene replay came as 2.3 and 7.1 MB windows; the
+broadcast buffer's windows are therefore cut at ``WINDOW_BYTES`` of payload (a second, checked hook:
+:func:`_bound_windows`), and the URDF's meshes are light copies (console.meshes), so no single message is
+near that size. A stalled client then holds < 1 MB (bench/stalled.py, tests/test_access.py).
+
 If viser stops calling ``serve`` that way, :func:`guarded_viser` raises instead of starting an
 unguarded server (fail closed); the tests exercise each guarantee on the real server.
 """
@@ -36,11 +43,12 @@ import ctypes
 import logging
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from typing import Any
 from urllib.parse import urlsplit
 
 import msgspec
+import numpy as np
 import viser
 import websockets.asyncio.server as ws_server
 from viser import _messages
@@ -54,6 +62,9 @@ VISER_MAX_FRAME_BYTES = 4 << 20
 STALL_S = 10.0
 """A viser client whose unsent bytes have not gone down for this long (checked every STALL_S while a send
 waits; so 10-20 s after it stopped reading) is disconnected."""
+WINDOW_BYTES = 256 << 10
+"""Most payload bytes (bytes fields and arrays of its messages) in one window viser sends to a client;
+a single larger message still goes whole, alone."""
 TRIM_AFTER_S = 2.0
 """After a stalled client is dropped, wait this long (viser's teardown) before giving memory back."""
 HELLO_S = 30.0
@@ -141,6 +152,7 @@ class GuardedConnection(ws_server.ServerConnection):
 
     stall_s: float = STALL_S
     hello_s: float = HELLO_S
+    windows_bounded: bool = False  # set once guarded_viser has bounded viser's windows
 
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
@@ -157,13 +169,16 @@ class GuardedConnection(ws_server.ServerConnection):
         await super().handshake(*args, **kwargs)
         if self.protocol.state is not State.OPEN:
             return
-        timer = self.loop.call_later(self.hello_s, self._give_up, "silent", "sent nothing in %.0f s", self.hello_s)
-        try:
-            self._first.append(await super().recv())
-        except ConnectionClosed:
-            pass
-        finally:
-            timer.cancel()
+        if not self.windows_bounded:  # the server is still being set up (see guarded_viser)
+            self._give_up("silent", "connected before the console was ready")
+        else:
+            timer = self.loop.call_later(self.hello_s, self._give_up, "silent", "sent nothing in %.0f s", self.hello_s)
+            try:
+                self._first.append(await super().recv())
+            except ConnectionClosed:
+                pass
+            finally:
+                timer.cancel()
         if self.transport.is_closing():  # let websockets see the close before it would start the handler
             await asyncio.shield(self.connection_lost_waiter)
 
@@ -310,7 +325,60 @@ def guarded_viser(
         server.stop()
         raise RuntimeError("viser did not start its websocket through websockets' serve(): refusing to run unguarded")
     _close_share_tunnel(server, _messages)
+    try:
+        _bound_windows(server._websock_server._broadcast_buffer, WINDOW_BYTES)
+    except (AttributeError, RuntimeError):
+        server.stop()
+        raise
+    connection.windows_bounded = True
     return server
+
+
+def payload_bytes(message: Any, _depth: int = 0) -> int:
+    """The bulk a viser message puts on the wire: its bytes fields and arrays, one props level deep."""
+    n = 0
+    for v in vars(message).values() if hasattr(message, "__dict__") else ():
+        if isinstance(v, (bytes, bytearray, memoryview, str)):
+            n += len(v)
+        elif isinstance(v, np.ndarray):
+            n += v.nbytes
+        elif _depth < 2 and hasattr(v, "__dict__"):
+            n += payload_bytes(v, _depth + 1)
+    return n
+
+
+async def split_windows(windows: AsyncIterator[Sequence[Any]], budget: int) -> AsyncIterator[list[Any]]:
+    """``windows`` re-cut, in order, so no part exceeds ``budget`` payload bytes (a larger message goes
+    alone). The next part is made only when the sender asks for it, i.e. once the last one was drained."""
+    try:
+        async for window in windows:
+            part: list[Any] = []
+            size = 0
+            for message in window:
+                n = payload_bytes(message)
+                if part and size + n > budget:
+                    yield part
+                    part, size = [], 0
+                part.append(message)
+                size += n
+            if part:
+                yield part
+    finally:
+        await windows.aclose()  # type: ignore[attr-defined]
+
+
+def _bound_windows(buffer: Any, budget: int) -> None:
+    """Make every window the broadcast ``buffer`` hands a client's sender at most ``budget`` payload
+    bytes (viser's own cap is 128 messages, whatever their size). Raises if viser's buffer no longer has
+    the ``window_generator`` this wraps."""
+    original: Callable[..., Any] = getattr(buffer, "window_generator", None)  # type: ignore[assignment]
+    if not callable(original):
+        raise RuntimeError("viser's message buffer has no window_generator: refusing to run unbounded")
+
+    def window_generator(client_id: int, backlog_done_message: Any = None) -> AsyncIterator[list[Any]]:
+        return split_windows(original(client_id, backlog_done_message=backlog_done_message), budget)
+
+    buffer.window_generator = window_generator
 
 
 def _close_share_tunnel(server: Any, messages: Any) -> None:

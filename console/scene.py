@@ -30,6 +30,7 @@ import numpy as np
 from viser import transforms as tf
 
 from console.loop import time_slack
+from console.meshes import lighten_scene
 from core import ast as A
 from core.printer import format_formula
 from sim2d.stretch import DEFAULT_LIMITS, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
@@ -306,6 +307,8 @@ class UrdfRobot:
         self.stroke = sum(float(urdf.joint_map[j].limit.upper) for j in self.ARM_JOINTS)
         self.lift_max = float(urdf.joint_map["joint_lift"].limit.upper)
         self.cfg = cfg
+        # Why: the full meshes are 9.3 MB that every client is sent and a stalled one holds (issue 10 §2)
+        self.faces_full, self.faces_drawn = lighten_scene(urdf.scene)
         self.vu = ViserUrdf(server, urdf, root_node_name=f"{root}/urdf")
         self.vu.update_cfg(cfg)
         self._fast = self._setup_fast_path()

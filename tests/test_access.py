@@ -11,6 +11,7 @@ import os
 import re
 import signal
 import time
+import tracemalloc
 from types import SimpleNamespace
 
 import numpy as np
@@ -21,7 +22,15 @@ from conftest import LAB, ApiClient, console_process, free_port
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from console.guard import OriginPolicy, inbound_refusal, normalise_origin, own_origins, viser_connections
+from console.guard import (
+    WINDOW_BYTES,
+    OriginPolicy,
+    inbound_refusal,
+    normalise_origin,
+    own_origins,
+    payload_bytes,
+    viser_connections,
+)
 
 TOKEN = "access-token-5150"
 FOREIGN = "http://evil.example"
@@ -360,6 +369,46 @@ def test_a_viser_client_that_stops_reading_is_disconnected_and_freed(make_consol
     finally:
         s.close()
         reader.close()
+        app.server.scene.remove_by_name("/bulk")
+
+
+def _send_path_bytes() -> int:
+    """Traced bytes now allocated on the console's send path: viser's producer (its window's msgpack, zstd
+    and joined frame), websockets, asyncio's transport buffer, the guard."""
+    keep = [tracemalloc.Filter(True, p) for p in ("*/viser/infra/*", "*/websockets/*", "*/asyncio/*", "*/guard.py")]
+    return sum(s.size for s in tracemalloc.take_snapshot().filter_traces(keep).statistics("filename"))
+
+
+def test_stalled_clients_hold_under_2_mb_each_and_nothing_once_dropped(make_console):
+    """Three clients stop reading while the URDF scene and 8 MB more (more than their kernel buffers take)
+    wait for them: each holds <= 2 MB in the console until it is dropped, then nothing. viser alone batches
+    all 40 clouds into one 8 MB window, and each stalled client held 3.8 MB of its copies."""
+    app = make_console(LAB, paused=True, urdf=True, client_stall_s=2.0)
+    ws = app.server._websock_server
+    assert max(payload_bytes(m) for m in ws._broadcast_buffer.message_from_id.values()) <= WINDOW_BYTES / 2
+    rng = np.random.default_rng(1)
+    for i in range(40):
+        app.server.scene.add_point_cloud(f"/bulk/{i}", points=rng.random((14_000, 3), dtype=np.float32),
+                                         colors=(200, 0, 0), point_size=0.01)
+    before = set(viser_connections(app.server))
+    tracemalloc.start()
+    socks: list[socket.socket] = []
+    try:
+        base = _send_path_bytes()
+        socks = [_stalled_socket(app.port) for _ in range(3)]
+        wait_until(lambda: len(set(viser_connections(app.server)) - before) == 3, 60, "three stalled clients")
+        conns = {c: viser_connections(app.server)[c] for c in set(viser_connections(app.server)) - before}
+        wait_until(lambda: all(c.inflight_bytes and c.transport.get_write_buffer_size() for c in conns.values()),
+                   60, "each stalled client blocked on a send its socket does not take")
+        held = _send_path_bytes() - base
+        assert held <= 3 * (2 << 20), f"{held / 3 / 2**20:.2f} MB per stalled client"
+        wait_until(lambda: not set(ws._client_state_from_id) & set(conns), 90, "the stalled clients dropped")
+        assert all(c.stalled for c in conns.values())
+        wait_until(lambda: _send_path_bytes() - base <= 64 << 10, 60, "their send-path memory freed")
+    finally:
+        tracemalloc.stop()
+        for s in socks:
+            s.close()
         app.server.scene.remove_by_name("/bulk")
 
 
