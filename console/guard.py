@@ -43,6 +43,7 @@ import ctypes
 import logging
 import threading
 import time
+import tracemalloc
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from typing import Any
 from urllib.parse import urlsplit
@@ -162,6 +163,7 @@ class GuardedConnection(ws_server.ServerConnection):
         self.silent = False
         self._first: list[Any] = []
         self._last_drop_log = 0.0
+        self._raised: list[BaseException] = []
 
     async def handshake(self, *args: Any, **kwargs: Any) -> None:
         """The upgrade, then the client's first frame: viser's handler (and with it the scene replay, the
@@ -184,7 +186,11 @@ class GuardedConnection(ws_server.ServerConnection):
 
     async def recv(self, decode: bool | None = None) -> Any:
         while True:
-            raw = self._first.pop() if self._first else await super().recv(decode)
+            try:
+                raw = self._first.pop() if self._first else await super().recv(decode)
+            except BaseException as e:
+                self._raised.append(e)
+                raise
             why = inbound_refusal(raw)
             if why is None:
                 return raw
@@ -205,9 +211,26 @@ class GuardedConnection(ws_server.ServerConnection):
         watch.append(self.loop.call_later(self.stall_s, self._watch, watch, None, size))
         try:
             await super().send(message, text)
+        except BaseException as e:
+            self._raised.append(e)
+            raise
         finally:
             watch[-1].cancel()
             self.inflight_bytes -= size
+
+    def forget_raised(self) -> None:
+        """Drop the tracebacks of what send()/recv() raised, once viser's handler is done with them.
+
+        Why: a ConnectionClosed (or the CancelledError of a sibling) raised out of send() carries viser's
+        producer frame (its window's msgpack, zstd and joined copies) in its traceback, and viser's
+        handler frame, whose task list holds the tasks that hold those exceptions: a reference cycle that
+        only a full GC pass frees (minutes later, or 170-370 ms of GIL when forced). Without the tracebacks
+        it is freed the moment the handler returns."""
+        for e in self._raised:
+            while e is not None:
+                e.__traceback__ = None
+                e = e.__cause__ or e.__context__  # type: ignore[assignment]
+        self._raised.clear()
 
     def _watch(self, watch: list, last: int | None, size: int) -> None:
         unsent = self.transport.get_write_buffer_size()
@@ -248,6 +271,20 @@ def release_freed_memory() -> bool:
         return bool(ctypes.CDLL(None).malloc_trim(0))
     except (OSError, AttributeError):
         return False
+
+
+SEND_PATH_FILES = ("*/viser/infra/*", "*/websockets/*", "*/asyncio/*", "*/console/guard.py")
+"""Where the outgoing path allocates (viser's producer: a window's msgpack, zstd and joined frame;
+websockets' frames; asyncio's transport buffer; this module): what a stalled client can hold."""
+
+
+def traced_send_path_bytes() -> int:
+    """Bytes ``tracemalloc`` (when tracing) sees allocated now on the outgoing path (bench/stalled.py and
+    the tests measure a stalled client's cost with it); 0 when not tracing."""
+    if not tracemalloc.is_tracing():
+        return 0
+    keep = [tracemalloc.Filter(True, pattern) for pattern in SEND_PATH_FILES]
+    return sum(st.size for st in tracemalloc.take_snapshot().filter_traces(keep).statistics("filename"))
 
 
 def inbound_refusal(raw: Any) -> str | None:
@@ -296,6 +333,7 @@ def _serve_with(overrides: dict, calls: list) -> Iterator[None]:
         if "origins" not in kwargs:
             kwargs.update(overrides)
             calls.append(kwargs.get("port", args[2] if len(args) > 2 else None))
+            args = (_forgetting(args[0]), *args[1:])
         return original(*args, **kwargs)
 
     ws_server.serve = serve
@@ -303,6 +341,19 @@ def _serve_with(overrides: dict, calls: list) -> Iterator[None]:
         yield
     finally:
         ws_server.serve = original
+
+
+def _forgetting(handler: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """viser's connection handler, then :meth:`GuardedConnection.forget_raised` (its teardown is done)."""
+
+    async def handle(connection: Any) -> None:
+        try:
+            await handler(connection)
+        finally:
+            if isinstance(connection, GuardedConnection):
+                connection.forget_raised()
+
+    return handle
 
 
 def guarded_viser(

@@ -7,6 +7,7 @@ would; the consoles are real (Session, viser, the JSON API) on free ports."""
 
 from __future__ import annotations
 
+import gc
 import os
 import re
 import signal
@@ -29,6 +30,7 @@ from console.guard import (
     normalise_origin,
     own_origins,
     payload_bytes,
+    traced_send_path_bytes,
     viser_connections,
 )
 
@@ -372,17 +374,10 @@ def test_a_viser_client_that_stops_reading_is_disconnected_and_freed(make_consol
         app.server.scene.remove_by_name("/bulk")
 
 
-def _send_path_bytes() -> int:
-    """Traced bytes now allocated on the console's send path: viser's producer (its window's msgpack, zstd
-    and joined frame), websockets, asyncio's transport buffer, the guard."""
-    keep = [tracemalloc.Filter(True, p) for p in ("*/viser/infra/*", "*/websockets/*", "*/asyncio/*", "*/guard.py")]
-    return sum(s.size for s in tracemalloc.take_snapshot().filter_traces(keep).statistics("filename"))
-
-
 def test_stalled_clients_hold_under_2_mb_each_and_nothing_once_dropped(make_console):
     """Three clients stop reading while the URDF scene and 8 MB more (more than their kernel buffers take)
-    wait for them: each holds <= 2 MB in the console until it is dropped, then nothing. viser alone batches
-    all 40 clouds into one 8 MB window, and each stalled client held 3.8 MB of its copies."""
+    wait for them: each holds <= 2 MB in the console until it is dropped, then (next to) nothing. viser
+    alone batches all 40 clouds into one 8 MB window, and each stalled client held 3.8 MB of its copies."""
     app = make_console(LAB, paused=True, urdf=True, client_stall_s=2.0)
     ws = app.server._websock_server
     assert max(payload_bytes(m) for m in ws._broadcast_buffer.message_from_id.values()) <= WINDOW_BYTES / 2
@@ -391,22 +386,27 @@ def test_stalled_clients_hold_under_2_mb_each_and_nothing_once_dropped(make_cons
         app.server.scene.add_point_cloud(f"/bulk/{i}", points=rng.random((14_000, 3), dtype=np.float32),
                                          colors=(200, 0, 0), point_size=0.01)
     before = set(viser_connections(app.server))
+    gc.disable()  # freed means freed on disconnect, not by a collection pass that may come minutes later
     tracemalloc.start()
-    socks: list[socket.socket] = []
+    socks: list = []
     try:
-        base = _send_path_bytes()
-        socks = [_stalled_socket(app.port) for _ in range(3)]
+        time.sleep(3.0)  # not a wait for a condition: what the console replaces anyway is traced by then
+        base = traced_send_path_bytes()
+        socks = [stalled_socket(app.port) for _ in range(3)]
         wait_until(lambda: len(set(viser_connections(app.server)) - before) == 3, 60, "three stalled clients")
         conns = {c: viser_connections(app.server)[c] for c in set(viser_connections(app.server)) - before}
         wait_until(lambda: all(c.inflight_bytes and c.transport.get_write_buffer_size() for c in conns.values()),
                    60, "each stalled client blocked on a send its socket does not take")
-        held = _send_path_bytes() - base
+        held = traced_send_path_bytes() - base
         assert held <= 3 * (2 << 20), f"{held / 3 / 2**20:.2f} MB per stalled client"
         wait_until(lambda: not set(ws._client_state_from_id) & set(conns), 90, "the stalled clients dropped")
         assert all(c.stalled for c in conns.values())
-        wait_until(lambda: _send_path_bytes() - base <= 64 << 10, 60, "their send-path memory freed")
+        conns.clear()  # this test's own references would keep the connections alive
+        # with the GC off: a window's copies left in a reference cycle would stay (~0.5 MB a client)
+        wait_until(lambda: traced_send_path_bytes() - base <= 3 * (48 << 10), 60, "their send-path memory freed")
     finally:
         tracemalloc.stop()
+        gc.enable()
         for s in socks:
             s.close()
         app.server.scene.remove_by_name("/bulk")
