@@ -38,7 +38,7 @@ import zenoh
 from console import zlink
 from console.guard import OriginPolicy, guarded_viser, own_origins
 from console.gui import OperatorAccess, notify, oversize, oversize_message
-from console.wire import TOKEN_ENV, is_loopback, resolve_token, token_matches
+from console.wire import TOKEN_ENV, fleet_token, is_loopback, token_matches
 from core.errors import RetaskError
 from retask_static import resolve
 from sim2d.scenario import load_scenario
@@ -242,13 +242,17 @@ class FleetClient:
         return {r.robot: r for r in zlink.query(self.z, key_expr, self._msg(op, args), timeout, self.fleet)}
 
     def _msg(self, op: str, args: dict) -> dict:
-        return {"op": op, **args, **({"token": self.token} if self.token else {})}
+        return self._signed({"op": op, **args})
+
+    def _signed(self, body: dict) -> dict:
+        """``body`` with this console's token (every request that changes a robot, RUN-STOP included)."""
+        return {**body, **({"token": self.token} if self.token else {})}
 
     def run_stop_all(self, reason: str = "operator pressed RUN-STOP (fleet console)", timeout: float = 2.0) -> dict:
         """Run-stop every robot with one query; ``{"stopped": [...], "missing": [...]}`` (missing: known
         robots that did not confirm — unreachable ones cannot be stopped from here)."""
         key_expr = zlink.key(self.fleet, "*", zlink.STOP)
-        replies = zlink.query(self.z, key_expr, {"reason": reason}, timeout, self.fleet)
+        replies = zlink.query(self.z, key_expr, self._signed({"reason": reason}), timeout, self.fleet)
         stopped = sorted(r.robot for r in replies if r.ok)
         return {"stopped": stopped, "missing": sorted(set(self.names()) - set(stopped)), "replies": replies}
 
@@ -331,8 +335,9 @@ class FleetConsole:
 
     async def _on_run_stop(self, ev: Any) -> None:
         """Gated like the single-robot console's RUN-STOP button (ConsoleGui._on_run_stop: a locked browser
-        is told so); the robots' own ``stop`` queryable needs no token. A coroutine on viser's loop that
-        only starts a thread, so it never waits behind clicks queued in viser's pool."""
+        is told so); the robots' ``stop`` queryable checks the same token, which this client sends. A
+        coroutine on viser's loop that only starts a thread, so it never waits behind clicks queued in
+        viser's pool."""
         if self.access.allowed(ev):
             threading.Thread(target=self._run_stop, args=(ev,), name="retask-fleet-runstop", daemon=True).start()
 
@@ -559,9 +564,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     connect = args.connect if args.connect is not None else [zlink.default_endpoint(0)]
-    env = {TOKEN_ENV: os.environ.get("RETASK_FLEET_TOKEN") or os.environ.get(TOKEN_ENV) or ""}
     try:
-        token, notes = resolve_token(args, env)
+        token, notes = fleet_token(args, os.environ)
     except ValueError as e:
         print(f"retask console: {e}", file=sys.stderr)
         return 2

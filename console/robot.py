@@ -39,7 +39,7 @@ import zenoh
 
 from console import zlink
 from console.loop import ControlLoop, time_slack
-from console.wire import error_dict
+from console.wire import error_dict, fleet_token
 from core.errors import RetaskError
 from retask_static import resolve
 from sim2d.jsonable import jsonable
@@ -57,7 +57,8 @@ STATUS_PERIOD_S = 0.25
 HEARTBEAT_S = 0.2
 """Longest gap between two state messages while the loop is not stepping (paused, run-stopped)."""
 MAX_SPEC_CHARS = 100_000
-MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume"})
+MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "run_stop"})
+"""What needs the token when the robot has one (``run_stop`` arrives on its own key, ``.../stop``)."""
 
 
 # ---------------------------------------------------------------------------------------------- peers
@@ -421,15 +422,29 @@ class RobotNode:
             q.drop()
 
     def _serve_stop(self, q: Any) -> None:
+        """RUN-STOP over Zenoh, gated like the consoles' (their RUN-STOP needs the unlocked token too): a
+        request without this robot's token is refused with a located error and changes nothing. One that
+        carries it (or any, when the robot has no token) stops even when the rest of it is malformed:
+        refusing an operator's stop over a typo is the wrong way round."""
+        bad: RetaskError | None = None
         try:
             msg = zlink.decode_request(q.payload)
-            msg.pop("token", None)
+        except RetaskError as e:
+            msg, bad = {}, e  # an unreadable request carries no token
+        try:
+            self._authorise("run_stop", msg)
+        except RetaskError as e:
+            log.warning("refused a RUN-STOP without this robot's operator token")
+            self._reply(q, "run_stop", error=bad or e)
+            return
+        try:
+            if bad is not None:
+                raise bad
             zlink.check_fields(msg, {"reason"})
             reason = msg.get("reason", "operator pressed RUN-STOP (fleet console)")
             if not isinstance(reason, str) or len(reason) > 500:
                 raise zlink.bad_field("reason", "expected text of at most 500 characters")
         except RetaskError as e:
-            # a malformed stop request still stops: refusing a run-stop over a typo is the wrong way round
             self.loop.run_stop("RUN-STOP (malformed request)")
             self._reply(q, "run_stop", error=e)
             return
@@ -453,8 +468,8 @@ class RobotNode:
         self._reply(q, op, result)
 
     def _authorise(self, op: Any, msg: dict) -> None:
-        """With a token, every op that changes the robot needs it (the console's API rule); reading and
-        run-stop never do — a stop is never refused."""
+        """With a token, every op that changes the robot needs it, RUN-STOP included (the consoles' API
+        rule: the same rights whatever the way in); reading (info, status) does not."""
         given = msg.pop("token", None)
         if self.token is None or op not in MUTATING_OPS:
             return
@@ -568,8 +583,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=float, default=0.05, help="control period (s)")
     p.add_argument("--stale", type=float, default=STALE_S, help="seconds after which a silent peer is stale")
     p.add_argument("--paused", action="store_true", help="start paused")
-    p.add_argument("--token", default=os.environ.get("RETASK_FLEET_TOKEN"),
-                   help="operator token that event/modify/move/pause/resume must carry (default $RETASK_FLEET_TOKEN)")
+    tok = p.add_mutually_exclusive_group()
+    tok.add_argument("--token", default=None,
+                     help="operator token that event/modify/move/pause/resume and RUN-STOP must carry (default "
+                     "$RETASK_FLEET_TOKEN, else $RETASK_TOKEN; prefer those or --token-file)")
+    tok.add_argument("--token-file", default=None, metavar="PATH", help="read the token from this file (chmod 600)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -586,6 +604,13 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
+        token, notes = fleet_token(args, os.environ)
+    except ValueError as e:
+        print(f"retask robot: {e}", file=sys.stderr)
+        return 2
+    for note in notes:
+        print(note, file=sys.stderr)
+    try:
         sc = load_scenario(resolve("scenario", args.scenario))
         sc.fleet_robot(args.robot)
         listen, connect = args.listen, args.connect
@@ -595,7 +620,7 @@ def main(argv: list[str] | None = None) -> int:
             raise RetaskError(f"--stale must be a positive number of seconds, got {args.stale}")
         node = RobotNode(sc, args.robot, args.fleet or sc.name, listen=listen or (), connect=connect or (),
                          log_path=args.log, dt=args.dt, stale_s=args.stale, paused=args.paused,
-                         token=args.token or None)
+                         token=token)
         node.start()
     except RetaskError as e:
         print(f"retask robot: {e}", file=sys.stderr)

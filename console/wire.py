@@ -25,6 +25,7 @@ MAX_SPEC_CHARS = 64 * 1024
 MAX_NAME_CHARS = 128
 MAX_TOKEN_CHARS = 1024
 TOKEN_ENV = "RETASK_TOKEN"
+FLEET_TOKEN_ENV = "RETASK_FLEET_TOKEN"
 """Environment variable the console reads the operator token from (not on the command line)."""
 COORD_LIMIT = 1e4
 """|x|, |y| of a move must be below this many metres (the Session checks the arena itself)."""
@@ -133,6 +134,12 @@ def resolve_token(args: argparse.Namespace, environ: Any) -> tuple[str | None, l
     if token is not None and (len(token) > MAX_TOKEN_CHARS or any(c in token for c in "\r\n\0")):
         raise ValueError(f"the token must be one line of at most {MAX_TOKEN_CHARS} characters")
     return token, notes
+
+
+def fleet_token(args: argparse.Namespace, environ: Any) -> tuple[str | None, list[str]]:
+    """A fleet's token (robots and the fleet console hold the same one): as :func:`resolve_token`, from
+    ``$RETASK_FLEET_TOKEN``, else ``$RETASK_TOKEN``."""
+    return resolve_token(args, {TOKEN_ENV: environ.get(FLEET_TOKEN_ENV) or environ.get(TOKEN_ENV) or ""})
 
 
 def is_loopback(host: str) -> bool:

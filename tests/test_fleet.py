@@ -17,6 +17,7 @@ import viser
 from _viser_probe import ViserProbe, wait_until
 from conftest import ROOT, free_port
 
+from console import zlink
 from console.fleet import ALL, FleetClient, FleetConsole
 from console.robot import RobotNode
 from sim2d.mcap_log import read_log
@@ -457,7 +458,10 @@ def test_fleet_console_offers_no_share_tunnel(fleet):
         con.server.stop()
 
 
-def test_a_robot_with_a_token_refuses_changes_without_it_but_never_a_stop(tmp_path):
+def test_a_robot_with_a_token_refuses_changes_and_run_stop_without_it(tmp_path):
+    """The same rights as the consoles' (their RUN-STOP needs the unlocked token): without the token, or
+    with a wrong one, every change and the RUN-STOP are refused with an error naming ``token``, and
+    nothing changes; with it they act."""
     path = tmp_path / "fleet.toml"
     path.write_text(SCENARIO)
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -476,26 +480,42 @@ def test_a_robot_with_a_token_refuses_changes_without_it_but_never_a_stop(tmp_pa
             bad.close()
         assert anon.request("r1", "status").ok and not node.session.event_log
         assert op.request("r1", "event", name="alarm").ok and node.session.event_log[-1]["name"] == "alarm"
-        assert anon.run_stop_all("anyone may stop")["stopped"] == ["r1"] and node.loop.mode == "run-stopped"
+        mode = node.loop.mode
+        stop_key = zlink.key("ttok", "r1", zlink.STOP)
+        for who, payload in ((anon, {"reason": "anyone"}), (op, {"reason": "guess", "token": "guess"}),
+                             (op, b"{not json")):
+            (r,) = zlink.query(who.z, stop_key, payload, 10.0, "ttok")
+            assert not r.ok and r.error["kind"] in ("unauthorized", "bad_json"), r.body
+            assert r.error.get("field") == "token" or "line 1 column 2" in r.error["message"], r.body
+        out = anon.run_stop_all("anyone may stop?", timeout=5.0)
+        assert out["stopped"] == [] and out["missing"] == ["r1"]
+        assert node.loop.mode == mode and node.loop.run_stop_reason is None  # nothing changed
+        assert op.run_stop_all("the operator stops")["stopped"] == ["r1"] and node.loop.mode == "run-stopped"
+        assert node.loop.run_stop_reason == "the operator stops"
     finally:
         anon.close()
         op.close()
         node.close()
 
 
-def test_fleet_console_takes_its_token_from_a_file_or_the_environment(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("which", ["console", "robot"])
+def test_fleet_console_and_robot_take_the_token_from_a_file_or_the_environment(tmp_path, monkeypatch, capsys,
+                                                                                which):
     from console import fleet as fleet_mod
+    from console import robot as robot_mod
 
     seen = []
 
     class Stop(Exception):
         pass
 
-    def fake_client(fleet, **kw):  # the token the console would use, without opening Zenoh
+    def fake(*a, **kw):  # the token the process would use, without opening Zenoh
         seen.append(kw["token"])
         raise Stop
 
-    monkeypatch.setattr(fleet_mod, "FleetClient", fake_client)
+    mod, cls, base = ((fleet_mod, "FleetClient", ["--fleet", "x"]) if which == "console" else
+                      (robot_mod, "RobotNode", ["--scenario", "lab_fleet", "--robot", "r1"]))
+    monkeypatch.setattr(mod, cls, fake)
     monkeypatch.delenv("RETASK_FLEET_TOKEN", raising=False)
     monkeypatch.delenv("RETASK_TOKEN", raising=False)
     f = tmp_path / "tok"
@@ -506,9 +526,9 @@ def test_fleet_console_takes_its_token_from_a_file_or_the_environment(tmp_path, 
         for k, v in env.items():
             monkeypatch.setenv(k, v)
         with pytest.raises(Stop):
-            fleet_mod.main(["--fleet", "x", *argv])
+            mod.main([*base, *argv])
         for k in env:
             monkeypatch.delenv(k)
     assert seen == ["from-a-file", "t-env", "t-fleet", None]
-    assert fleet_mod.main(["--fleet", "x", "--token-file", str(tmp_path / "missing")]) == 2
+    assert mod.main([*base, "--token-file", str(tmp_path / "missing")]) == 2
     assert "--token-file" in capsys.readouterr().err
