@@ -34,6 +34,7 @@ from typing import Any
 from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed, InvalidOrigin
 
+from console.fanout import TelemetryFanout
 from console.guard import peer as peer_name
 from console.loop import MAX_STEP_N
 from console.telemetry import DETAIL_WHAT, PAGE_LIMIT, page, summarize
@@ -296,6 +297,7 @@ class ApiServer:
         self.connections = 0  # currently open
         self.total_connections = 0
         self._tel_cache: tuple[int, str] | None = None
+        self.fanout = TelemetryFanout(self._telemetry_text, lambda: self.console.loop.version, MAX_PUSH_HZ)
         self.refused_log = _RefusedLog()
         self._json_cache: tuple[int, dict] | None = None
 
@@ -334,7 +336,7 @@ class ApiServer:
 
     async def _serve(self) -> None:
         self._stopped = asyncio.Event()
-        self._tick = asyncio.Event()
+        fanout = asyncio.ensure_future(self.fanout.run())
         self.console.loop.add_listener(self._on_snapshot)
         async with serve(
             self._handler,
@@ -354,6 +356,7 @@ class ApiServer:
                 await self._stopped.wait()
             finally:
                 self.console.loop.remove_listener(self._on_snapshot)
+                fanout.cancel()
                 server.close()
                 await server.wait_closed()
 
@@ -364,7 +367,7 @@ class ApiServer:
         self.total_connections += 1
         peer = peer_name(ws)
         log.debug("api client connected: %s", peer)
-        state = {"sub": None}
+        state: dict = {}
         bucket = _Bucket(RATE_PER_S, RATE_BURST)
         queue: asyncio.Queue = asyncio.Queue(MAX_PENDING)
         worker = asyncio.ensure_future(self._serve_queue(ws, queue, state, bucket))
@@ -385,13 +388,7 @@ class ApiServer:
             except asyncio.CancelledError:
                 worker.cancel()
                 raise
-            sub = state.get("sub")
-            if sub is not None:
-                sub.cancel()
-                try:
-                    await sub
-                except (asyncio.CancelledError, Exception):
-                    pass
+            self.fanout.remove(ws)
             self.connections -= 1
             log.debug("api client left: %s", peer)
 
@@ -486,17 +483,10 @@ class ApiServer:
             return self._detail(msg)
         if op == "subscribe":
             rate = msg.get("rate_hz", TELEMETRY_HZ_DEFAULT)  # checked by validate_fields
-            old = state.get("sub")
-            if old is not None:
-                old.cancel()
-            state["sub"] = asyncio.ensure_future(self._stream(ws, float(rate)))
+            self.fanout.add(ws, float(rate))
             return {"subscribed": True, "rate_hz": float(rate)}
         if op == "unsubscribe":
-            old = state.pop("sub", None)
-            state["sub"] = None
-            if old is not None:
-                old.cancel()
-            return {"subscribed": False, "was_subscribed": old is not None}
+            return {"subscribed": False, "was_subscribed": self.fanout.remove(ws)}
         loop = asyncio.get_running_loop()
         if op == "event":
             return await loop.run_in_executor(self._pool, c.op_event, msg["name"], msg.get("value"))
@@ -551,35 +541,6 @@ class ApiServer:
         """One page of a list the telemetry summary cut (docs/api.md, "detail")."""
         return page(self._json_snapshot(), msg["what"], msg.get("offset", 0), msg.get("limit", 100))  # validated
 
-    async def _stream(self, ws: Any, rate_hz: float) -> None:
-        """Push each new snapshot as soon as it exists (at most MAX_PUSH_HZ), and at least every 1/rate_hz
-        seconds (the latest one again) so that a paused console still streams at the asked rate."""
-        heartbeat = 1.0 / rate_hz
-        min_gap = 1.0 / MAX_PUSH_HZ
-        seq = 0
-        sent_version = None
-        last = 0.0
-        try:
-            while True:
-                tick = self._tick
-                version = self.console.loop.version
-                now = time.monotonic()
-                if version != sent_version or now - last >= heartbeat:
-                    gap = min_gap - (now - last)
-                    if gap > 0:
-                        await asyncio.sleep(gap)
-                    await ws.send(self._telemetry_text(seq))
-                    seq += 1
-                    sent_version = version
-                    last = time.monotonic()
-                    continue
-                try:
-                    await asyncio.wait_for(tick.wait(), timeout=max(0.0, heartbeat - (now - last)))
-                except asyncio.TimeoutError:
-                    pass
-        except (ConnectionClosed, asyncio.CancelledError):
-            return
-
     def _on_snapshot(self) -> None:
         """Loop listener (any thread): wake the subscribers."""
         loop = self._loop
@@ -591,8 +552,7 @@ class ApiServer:
             pass
 
     def _wake(self) -> None:
-        tick, self._tick = self._tick, asyncio.Event()
-        tick.set()
+        self.fanout.notify()
 
 
 @dataclasses.dataclass(frozen=True)
