@@ -564,13 +564,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     connect = args.connect if args.connect is not None else [zlink.default_endpoint(0)]
-    try:
-        token, notes = fleet_token(args, os.environ)
-    except ValueError as e:
-        print(f"retask console: {e}", file=sys.stderr)
-        return 2
-    for note in notes:
-        print(note, file=sys.stderr)
+    token = fleet_token(args, os.environ, "retask console")
     if not is_loopback(args.host) and not token:
         print(f"WARNING: the fleet console on {args.host} (not loopback) without a token: anyone who opens the "
               "page acts on every robot", file=sys.stderr)

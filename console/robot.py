@@ -603,13 +603,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    try:
-        token, notes = fleet_token(args, os.environ)
-    except ValueError as e:
-        print(f"retask robot: {e}", file=sys.stderr)
-        return 2
-    for note in notes:
-        print(note, file=sys.stderr)
+    token = fleet_token(args, os.environ, "retask robot")
     try:
         sc = load_scenario(resolve("scenario", args.scenario))
         sc.fleet_robot(args.robot)

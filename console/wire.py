@@ -14,6 +14,7 @@ import argparse
 import hmac
 import ipaddress
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -25,8 +26,9 @@ MAX_SPEC_CHARS = 64 * 1024
 MAX_NAME_CHARS = 128
 MAX_TOKEN_CHARS = 1024
 TOKEN_ENV = "RETASK_TOKEN"
-FLEET_TOKEN_ENV = "RETASK_FLEET_TOKEN"
 """Environment variable the console reads the operator token from (not on the command line)."""
+FLEET_TOKEN_ENV = "RETASK_FLEET_TOKEN"
+"""The fleet's token variable (robots and the fleet console); ``TOKEN_ENV`` when it is not set."""
 COORD_LIMIT = 1e4
 """|x|, |y| of a move must be below this many metres (the Session checks the arena itself)."""
 SPEED_PERCENT_MIN = 10
@@ -136,10 +138,18 @@ def resolve_token(args: argparse.Namespace, environ: Any) -> tuple[str | None, l
     return token, notes
 
 
-def fleet_token(args: argparse.Namespace, environ: Any) -> tuple[str | None, list[str]]:
+def fleet_token(args: argparse.Namespace, environ: Any, prog: str) -> str | None:
     """A fleet's token (robots and the fleet console hold the same one): as :func:`resolve_token`, from
-    ``$RETASK_FLEET_TOKEN``, else ``$RETASK_TOKEN``."""
-    return resolve_token(args, {TOKEN_ENV: environ.get(FLEET_TOKEN_ENV) or environ.get(TOKEN_ENV) or ""})
+    ``$RETASK_FLEET_TOKEN``, else ``$RETASK_TOKEN``; its warnings printed. A bad ``--token-file`` is
+    printed as ``prog: ...`` and ends the program (exit status 2)."""
+    try:
+        token, notes = resolve_token(args, {TOKEN_ENV: environ.get(FLEET_TOKEN_ENV) or environ.get(TOKEN_ENV) or ""})
+    except ValueError as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    for note in notes:
+        print(note, file=sys.stderr)
+    return token
 
 
 def is_loopback(host: str) -> bool:

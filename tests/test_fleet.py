@@ -530,5 +530,7 @@ def test_fleet_console_and_robot_take_the_token_from_a_file_or_the_environment(t
         for k in env:
             monkeypatch.delenv(k)
     assert seen == ["from-a-file", "t-env", "t-fleet", None]
-    assert mod.main([*base, "--token-file", str(tmp_path / "missing")]) == 2
+    with pytest.raises(SystemExit) as bad:
+        mod.main([*base, "--token-file", str(tmp_path / "missing")])
+    assert bad.value.code == 2
     assert "--token-file" in capsys.readouterr().err
