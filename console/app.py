@@ -54,8 +54,6 @@ from sim2d.session import Session
 
 log = logging.getLogger("retask.console")
 
-SWITCH_INTERVAL_S = 0.001
-"""The interpreter's thread switch interval while a console runs (CPython's default: 5 ms)."""
 LIGHT_SCENE_HZ = 10.0
 """Scene updates per second while a browser asks for the light render mode (30 otherwise)."""
 MAX_LOGS_LISTED = 30
@@ -151,9 +149,6 @@ class ConsoleApp:
         if self._started:
             return self
         self._started = True
-        # Why: a RUN-STOP frame takes the GIL several times between arriving and the reply; at CPython's
-        # default 5 ms switch interval each take can wait 5 ms behind a control step's Python
-        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self.origin_policy.set_own(own_origins(self.host, self.port))
         self.api = ApiServer(self, host=self.host, port=self.api_port, origins=self.origin_policy)
         self.api.start()

@@ -19,9 +19,11 @@ an overrun and re-anchors, so the simulated robot never moves faster than real t
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import statistics
+import sys
 import threading
 import time
 from collections import deque
@@ -36,6 +38,8 @@ PAUSED = "paused"
 RUN_STOPPED = "run-stopped"
 
 MAX_STEP_N = 5000
+SWITCH_INTERVAL_S = 0.001
+"""The interpreter's thread switch interval while a control loop runs (CPython's default: 5 ms)."""
 """Upper bound on ``step(n)``: 5000 control steps (250 s of simulated time at dt = 0.05)."""
 
 
@@ -140,6 +144,24 @@ class ControlLoop(LoopThread):
     """Owns the stepping thread. All public methods are thread-safe."""
 
     _thread_name = "retask-control-loop"
+
+    def start(self):
+        """Start stepping. Two process-wide settings first, both for RUN-STOP's thread (the API's or
+        viser's loop, or the robot's stop queryable), which needs the GIL a few times between reading the
+        request and replying:
+
+        - a 1 ms thread switch interval: at CPython's 5 ms each take can wait 5 ms behind a step's Python;
+        - the objects made until now (Spot, viser, numpy, the URDF: ~125 k) frozen out of the cyclic GC:
+          a full collection scanned them all, 80-110 ms with every thread stopped (170-370 ms under
+          load); now it scans only what was made since (< 1 ms). ``close`` unfreezes them."""
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
+        gc.collect()
+        gc.freeze()
+        return super().start()
+
+    def close(self, timeout: float = 5.0) -> None:
+        super().close(timeout)
+        gc.unfreeze()  # a stopped console's objects (made before its start) can be collected again
 
     def __init__(
         self,

@@ -275,3 +275,22 @@ def test_resume_releases_the_run_stop_and_the_robot_moves_again(make_console, ap
     assert c.ok("resume")["mode"] == "running"
     wait_for(lambda: app.session.steps > steps + 5 and moving(app), what="moving again")
     assert c.ok("state")["run_stop"] is None
+
+
+def test_a_running_console_keeps_its_start_up_objects_out_of_full_collections(make_console):
+    """A full GC pass stops every thread, RUN-STOP's too; one over the ~125 k objects a console makes at
+    start-up took 80-110 ms. While the loop runs they are frozen (not scanned); after it stops they can be
+    collected again. The switch interval is 1 ms (RUN-STOP's thread takes the GIL sooner)."""
+    import gc
+    import sys
+
+    from console.loop import SWITCH_INTERVAL_S
+
+    gc.unfreeze()
+    app = make_console(LAB, paused=True, urdf=False)
+    frozen = gc.get_freeze_count()
+    assert frozen > 10_000 and sys.getswitchinterval() <= SWITCH_INTERVAL_S
+    gc.collect()
+    assert gc.get_freeze_count() > 0.99 * frozen  # a full collection leaves them alone (a few die by refcount)
+    app.stop()
+    assert gc.get_freeze_count() == 0
