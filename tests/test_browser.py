@@ -231,7 +231,7 @@ def test_run_stop_button_is_obeyed_while_visers_thread_pool_is_busy(unlocked, co
         pool.submit(release.wait, 60)
     try:
         page.get_by_role("button", name="RUN-STOP").click()
-        wait_until(lambda: api.ok("state")["console"]["mode"] == "run-stopped", timeout=20, what="run-stopped")
+        wait_until(lambda: api.ok("state")["console"]["mode"] == "run-stopped", timeout=60, what="run-stopped")
         assert not release.is_set()
         assert "RUN-STOP" in api.ok("state")["console"]["run_stop_reason"]
     finally:

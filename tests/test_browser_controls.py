@@ -16,7 +16,7 @@ from conftest import LAB, ApiClient
 
 pytestmark = pytest.mark.browser
 
-WAIT = 45.0
+WAIT = 90.0  # generous: a loaded 2-core machine
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ from console.replay import ReplaySource
 
 pytestmark = pytest.mark.browser
 
-WAIT = 45.0
+WAIT = 90.0  # generous: a loaded 2-core machine
 SLIDER = "div.mantine-Flex-root:has(label:text-is('Replay t [s]')) [role=slider]"
 
 

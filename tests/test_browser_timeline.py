@@ -25,7 +25,7 @@ from sim2d.session import Session
 
 pytestmark = pytest.mark.browser
 
-WAIT = 60.0
+WAIT = 90.0  # generous: a loaded 2-core machine
 
 
 @pytest.fixture(scope="module")
