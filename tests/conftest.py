@@ -134,6 +134,15 @@ def make_console_module():
     f.close()
 
 
+@pytest.fixture(scope="module")
+def api(console):
+    """An API client (no token) of the module's own ``console`` fixture: each browser test module defines
+    its console; a module whose console needs a token defines its own ``api``."""
+    c = ApiClient(console.api_url)
+    yield c
+    c.close()
+
+
 @pytest.fixture
 def api_client():
     """Factory: ``api_client(app, token=...) -> ApiClient``; all closed at teardown."""

@@ -12,7 +12,7 @@ import shutil
 import pytest
 from _browser import open_pages, screenshot_failed
 from _viser_probe import wait_until
-from conftest import LAB, ApiClient
+from conftest import LAB
 
 pytestmark = pytest.mark.browser
 
@@ -24,13 +24,6 @@ def console(make_console_module):
     if shutil.which("chromium") is None:
         pytest.skip("chromium is not installed (make browser)")
     return make_console_module(LAB, paused=True, urdf=False)
-
-
-@pytest.fixture(scope="module")
-def api(console):
-    c = ApiClient(console.api_url)
-    yield c
-    c.close()
 
 
 @pytest.fixture(scope="module")

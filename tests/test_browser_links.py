@@ -22,8 +22,8 @@ from console.scene import AMBER, GREEN, HIGHLIGHT, RED, RING_CONTRAST_MIN, contr
 pytestmark = pytest.mark.browser
 
 # test_browser_controls.py's fixtures (module-scoped: this module gets its own console and page)
-console, api, page, _screenshot_on_failure = (
-    _controls.console, _controls.api, _controls.page, _controls._screenshot_on_failure)
+console, page, _screenshot_on_failure = (
+    _controls.console, _controls.page, _controls._screenshot_on_failure)
 WAIT = 90.0  # generous: a loaded 2-core machine
 CONE = "G[0,100](dist(cone1) > 0.3)"
 

@@ -13,7 +13,6 @@ import shutil
 import pytest
 from _browser import open_pages, wait_ready
 from _viser_probe import wait_until
-from conftest import ApiClient
 from test_replay import LAB_FAR, sim_log
 
 from console.app import replay_session
@@ -31,13 +30,6 @@ def console(make_console_module, tmp_path_factory):
         pytest.skip("chromium is not installed (make browser)")
     src = ReplaySource(sim_log(tmp_path_factory.mktemp("browser_replay")))
     return make_console_module(LAB_FAR, session=replay_session(src), replay=src, paused=True, urdf=False)
-
-
-@pytest.fixture(scope="module")
-def api(console):
-    c = ApiClient(console.api_url)
-    yield c
-    c.close()
 
 
 def _replay_ready(page) -> None:

@@ -15,7 +15,7 @@ import shutil
 import pytest
 from _browser import RAF_THROTTLE, open_pages, wait_ready
 from _viser_probe import wait_until
-from conftest import LAB, ApiClient
+from conftest import LAB
 from test_browser_controls import _screenshot_on_failure, acks, last_seq, wait_ack  # noqa: F401 (autouse fixture)
 
 from console.timeline import KIND_COLOURS, MARK_KINDS, lane
@@ -36,13 +36,6 @@ def console(make_console_module, tmp_path_factory):
     runs.mkdir()
     session = Session(load_scenario(LAB), log=McapLog(runs / "live.mcap"))
     return make_console_module(LAB, session=session, paused=True, urdf=False)
-
-
-@pytest.fixture(scope="module")
-def api(console):
-    c = ApiClient(console.api_url)
-    yield c
-    c.close()
 
 
 @pytest.fixture(scope="module")
