@@ -1186,8 +1186,12 @@ class ConsoleGui:
                 self._phase_seen[key] = coarse
 
     async def _on_highlight(self, ev: Any) -> None:
-        """Only what this console shows (no state of the task): every browser may choose."""
+        """The highlight is shared (every viewer's scene shows it), so choosing it takes the same right as the
+        buttons; a locked browser's choice is put back."""
         name = self._highlight_names.get(self.highlight.value)
+        if ev.client is not None and not self._allowed(ev):
+            self.highlight.value = self._label_of.get(self.selected, "none") if self.selected else "none"
+            return
         if ev.client is not None or name != self.selected:  # not the echo of our own select()
             self.select(name)
 
@@ -1202,6 +1206,12 @@ class ConsoleGui:
         name = rest.rsplit("#", 1)[0]
         if what not in ("hover", "click") or (name and not self._known(name)):
             return
+        # Why: the highlight is every viewer's; a locked browser must not mark an obligation for the others
+        # (a hover is ignored quietly: a pointer passing over the rows is no request to be told off for)
+        if what == "hover" and not self.can_edit_client(ev.client):
+            return
+        if what == "click" and not self._allowed(ev):
+            return
         if what == "hover":
             self.hovered = name or None
             self._show_highlight()
@@ -1212,6 +1222,11 @@ class ConsoleGui:
         """A click on a ring (its obligation) or on an entity (the obligations whose rings are drawn around it,
         the next one on each click) selects the obligation: its row and phase node are marked, the
         dropdown shows it, the page scrolls its row into view and the browser that clicked is told."""
+        if not self.can_edit_client(client):  # the highlight is shared: the same right as the buttons
+            if client is not None:
+                client.add_notification("Locked", "Enter the operator token under 'Operator access' first.",
+                                        auto_close_seconds=4.0, color="red")
+            return
         scene = self.app.scene
         names = [prop] if prop else scene.props_at(entity) if entity else []
         if not names:

@@ -516,3 +516,31 @@ def test_the_fleet_console_page_is_guarded_the_same_way():
         assert con.server.request_share_url() is None and con.server._share_tunnel is None
     finally:
         con.server.stop()
+
+
+def test_a_locked_client_cannot_mark_an_obligation_for_every_viewer(locked, probes):
+    """The obligation highlight is shared scene state: a row hovered or clicked, a ring clicked or the
+    dropdown chosen in a locked browser changes nothing; an unlocked one's click selects."""
+    app = locked
+    api = ApiClient(app.api_url, token=TOKEN)
+    api.ok("reset")
+    api.ok("event", name="pick")
+    api.ok("step", n=2)  # an armed obligation, recorded by the console's loop
+    wait_until(lambda: app.loop.prop_text, what="the task's propositions known to the console")
+    name = sorted(app.loop.prop_text)[0]
+    app.gui.select(None)
+    a, a_id = _probe_with_id(app, probes)
+    b, b_id = _probe_with_id(app, probes)
+    _unlock(app, b, b_id)
+    box = app.gui.pick_box._impl.uuid
+    a.gui(box, value=f"hover:{name}#1")
+    a.gui(box, value=f"click:{name}#2")
+    a.wait_for(lambda m: m.get("type") == "NotificationShowMessage" and "Locked" in str(m), what="'Locked' to A")
+    assert app.gui.hovered is None and app.gui.selected is None and app.scene.highlight is None
+    app.gui._on_scene_pick(None, name, app.server.get_clients()[a_id])  # A clicks the ring in the scene
+    assert app.gui.selected is None and app.scene.highlight is None
+    b.gui(box, value=f"click:{name}#3")
+    wait_until(lambda: app.gui.selected == name, what="B's click selects the obligation")
+    assert app.scene.highlight == name
+    app.gui.select(None)
+    api.close()
