@@ -615,6 +615,7 @@ class ConsoleGui:
         self._connect_lock = threading.Lock()
         self._top_fix: str | None = None
         self.t_fmt = T_FMT
+        self._acks_lock = threading.Lock()
         self.actions = ActionQueue(on_change=self._show_acks)
         server.gui.configure_theme(
             control_width="large",
@@ -1060,9 +1061,13 @@ class ConsoleGui:
             scene.set_light(bool(self._light_clients))
 
     def _show_acks(self) -> None:
+        """Called from viser's event loop (a click queued) and from the action worker (a click done).
+        Why the lock around reading and setting: without it a click's older view ("queued") could be set
+        after the worker's newer one ("done") and stay on the page until the next click."""
         acks_html = getattr(self, "acks_html", None)
         if acks_html is not None:
-            acks_html.content = _acks_html(self.actions.recent(SHOWN_ACKS))
+            with self._acks_lock:
+                acks_html.content = _acks_html(self.actions.recent(SHOWN_ACKS))
 
     def close(self) -> None:
         self.actions.close()
