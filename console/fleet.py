@@ -13,7 +13,12 @@ healed) is live again at once; a console started later gets the liveliness token
 running.
 
 ``FleetConsole`` draws that on a viser page; ``launch`` (``retask fleet``) starts one ``retask robot``
-process per ``[[robot]]`` of a scenario.
+process per ``[[robot]]`` of a scenario (``retask fleet certs`` makes the fleet's certificates).
+
+Security (docs/fleet.md): with ``security`` (the default: ``--certs DIR``) the client's Zenoh session talks
+only TLS with mutual authentication and applies the fleet's access control (``zlink.acl``) to what it
+receives, so a state, a liveliness token or a reply reaches it only from the robot whose certificate owns
+that key; RUN-STOP ALL counts a robot as stopped only on its own reply. ``--insecure`` says so on the page.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from typing import Any
 
 import zenoh
 
-from console import zlink
+from console import fleetcerts, zlink
 from console.guard import OriginPolicy, guarded_viser, own_origins
 from console.gui import OperatorAccess, notify, oversize, oversize_message
 from console.wire import TOKEN_ENV, fleet_token, is_loopback, token_matches
@@ -47,6 +52,8 @@ from sim2d.stretch import HEADING_NAME, POSITION_NAMES
 log = logging.getLogger("retask.fleet")
 
 STALE_S = 1.0
+BEAT_S = 0.5
+"""The console's heartbeat period (the robots' deadman, ``console.robot.DEADMAN_S``, is 10 beats)."""
 QUERY_TIMEOUT_S = 5.0
 MODIFY_TIMEOUT_S = 120.0
 
@@ -76,14 +83,25 @@ class FleetClient:
         listen: Sequence[str] = (),
         stale_s: float = STALE_S,
         token: str | None = None,
+        security: zlink.Security | None = None,
     ):
         self.fleet = zlink.check_name(fleet, "fleet")
+        if token and security is None:
+            # Why: over plain links the token would cross the network in clear to whoever listens
+            raise RetaskError("an operator token needs the fleet's certificates (--certs): over --insecure it "
+                              "would cross the network in clear", kind="bad_request")
         self.token = token
+        self.security = security
+        self.name = security.name if security else "console"
+        self.roster: tuple[str, ...] = security.robots if security else ()
         self.stale_s = float(stale_s)
         self._lock = threading.Lock()
         self.robots: dict[str, RobotView] = {}
         self._changed = threading.Condition(self._lock)
-        self.z = zenoh.open(zlink.config(listen, connect))
+        self.z = zenoh.open(zlink.config(listen, connect, security))
+        self._beat = self.z.declare_publisher(zlink.console_key(self.fleet, self.name))
+        self._closed = threading.Event()
+        threading.Thread(target=self._heartbeat, name="retask-fleet-beat", daemon=True).start()
         base = f"{zlink.PREFIX}/{self.fleet}/*/"
         self._subs = [
             self.z.declare_subscriber(base + zlink.STATE, self._on_state),
@@ -91,7 +109,16 @@ class FleetClient:
             self.z.liveliness().declare_subscriber(base + zlink.ALIVE, self._on_alive, history=True),
         ]
 
+    def _heartbeat(self) -> None:
+        """Every ``BEAT_S``: this console is here (the robots' deadman counts the silence)."""
+        while not self._closed.wait(BEAT_S):
+            try:
+                self._beat.put(b"{}")
+            except zenoh.ZError:
+                return
+
     def close(self) -> None:
+        self._closed.set()
         for s in self._subs:
             try:
                 s.undeclare()
@@ -245,16 +272,23 @@ class FleetClient:
         return self._signed({"op": op, **args})
 
     def _signed(self, body: dict) -> dict:
-        """``body`` with this console's token (every request that changes a robot, RUN-STOP included)."""
+        """``body`` with this console's token (every ``cmd`` request; only over authenticated links)."""
         return {**body, **({"token": self.token} if self.token else {})}
 
     def run_stop_all(self, reason: str = "operator pressed RUN-STOP (fleet console)", timeout: float = 2.0) -> dict:
-        """Run-stop every robot with one query; ``{"stopped": [...], "missing": [...]}`` (missing: known
-        robots that did not confirm — unreachable ones cannot be stopped from here)."""
+        """Run-stop every robot with one query; ``{"stopped": [...], "missing": [...], "authenticated"}``.
+
+        A robot counts as stopped only on its own ``ok`` reply: the name is read from the key the reply came
+        on (``zlink.parse_reply``), and with certificates the access control lets only robot rN's session
+        reply on rN's key, so another party's answer never confirms rN. ``missing`` ("not confirmed"): every
+        robot of the roster (the certificates' ``fleet.json``) or heard from that did not confirm. No token:
+        stopping is the safe direction, every console may (releasing it needs the token)."""
         key_expr = zlink.key(self.fleet, "*", zlink.STOP)
-        replies = zlink.query(self.z, key_expr, self._signed({"reason": reason}), timeout, self.fleet)
-        stopped = sorted(r.robot for r in replies if r.ok)
-        return {"stopped": stopped, "missing": sorted(set(self.names()) - set(stopped)), "replies": replies}
+        replies = zlink.query(self.z, key_expr, {"reason": reason}, timeout, self.fleet)
+        stopped = sorted({r.robot for r in replies if r.ok})
+        expected = set(self.roster) | set(self.names())
+        return {"stopped": stopped, "missing": sorted(expected - set(stopped)), "replies": replies,
+                "authenticated": self.security is not None}
 
     def latency_ms(self) -> list[float]:
         with self._lock:
@@ -314,11 +348,14 @@ class FleetConsole:
     # ------------------------------------------------------------------ GUI
 
     def _build_gui(self) -> None:
-        """Shared: RUN-STOP ALL and the list. Each browser's own (``FleetDraft``, built when it connects):
-        the target, the event and modification texts, their buttons and their results."""
+        """Shared: the security banner, RUN-STOP ALL with its last outcome, and the list. Each browser's own
+        (``FleetDraft``, built when it connects): the target, the event and modification texts, their buttons
+        and their results."""
         g = self.server.gui
+        self.security_html = g.add_html(_security_html(self.client))
         self.b_stop = g.add_button("RUN-STOP ALL ROBOTS", color="red")
         self.b_stop.on_click(self._on_run_stop)
+        self.stop_html = g.add_html("")
         self.list_md = g.add_html("<p>looking for robots…</p>")
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -334,23 +371,19 @@ class FleetConsole:
             self.drafts.pop(client.client_id, None)
 
     async def _on_run_stop(self, ev: Any) -> None:
-        """Gated like the single-robot console's RUN-STOP button (ConsoleGui._on_run_stop: a locked browser
-        is told so); the robots' ``stop`` queryable checks the same token, which this client sends. A
-        coroutine on viser's loop that only starts a thread, so it never waits behind clicks queued in
-        viser's pool."""
-        if self.access.allowed(ev):
-            threading.Thread(target=self._run_stop, args=(ev,), name="retask-fleet-runstop", daemon=True).start()
+        """Every viewer may stop (the safe-direction act; a locked browser too): releasing is ``Resume``,
+        gated by the operator's right. A coroutine on viser's loop that only starts a thread, so it never
+        waits behind clicks queued in viser's pool."""
+        threading.Thread(target=self._run_stop, args=(ev,), name="retask-fleet-runstop", daemon=True).start()
 
     def _run_stop(self, ev: Any) -> None:
         out = self.client.run_stop_all()
+        self.stop_html.content = _stop_html(out)
         miss = out["missing"]
-        text = f"**RUN-STOP** confirmed by {', '.join(out['stopped']) or 'no robot'}" + (
-            f"; **not confirmed: {', '.join(miss)}**" if miss else ""
-        )
-        draft = self.drafts.get(getattr(ev, "client_id", None))
-        if draft is not None:
-            draft.result.content = text
-        notify(ev, "RUN-STOP", text.replace("**", ""), "red" if miss else "blue")
+        text = f"RUN-STOP confirmed by {', '.join(out['stopped']) or 'no robot'}" + (
+            f"; not confirmed: {', '.join(miss)}" if miss else "")
+        log.warning("RUN-STOP ALL from the page: %s", text)
+        notify(ev, "RUN-STOP", text, "red" if miss else "blue")
 
     def send(self, ev: Any, draft: FleetDraft, op: str, **args: Any) -> threading.Thread | None:
         """``op`` to the draft's target, for the browser behind ``ev`` (refused while it is locked); the
@@ -506,6 +539,26 @@ def _replies_md(op: str, replies: dict[str, zlink.Reply]) -> str:
     return "\n".join(lines)
 
 
+def _security_html(client: FleetClient) -> str:
+    if client.security is not None:
+        sec = client.security
+        return (f"<p style='margin:0;color:#1e8449'>TLS, mutual authentication, access control: console "
+                f"{html.escape(sec.name)}, robots {html.escape(', '.join(sec.robots))}</p>")
+    return ("<div style='background:#c0392b;color:white;padding:4px 6px;font-weight:bold'>INSECURE (--insecure): "
+            "plain Zenoh links; nothing a robot or peer says is authenticated, and anyone on the network can "
+            "publish, answer or listen</div>")
+
+
+def _stop_html(out: dict) -> str:
+    """The last RUN-STOP ALL: who confirmed, and each robot that did not, named in red."""
+    ok = ", ".join(html.escape(n) for n in out["stopped"]) or "no robot"
+    how = "" if out.get("authenticated") else " (unauthenticated: --insecure)"
+    parts = [f"<p style='margin:2px 0'>RUN-STOP confirmed by {ok}{how}</p>"]
+    parts += [f"<p style='margin:2px 0;color:#c0392b;font-weight:bold'>{html.escape(n)}: not confirmed</p>"
+              for n in out["missing"]]
+    return "".join(parts)
+
+
 def _yaw(a: float) -> tuple[float, float, float, float]:
     return (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))
 
@@ -548,6 +601,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8090)
     p.add_argument("--stale", type=float, default=STALE_S, help="seconds of silence after which a robot is stale")
+    sec = p.add_mutually_exclusive_group()
+    sec.add_argument("--certs", default=None, metavar="DIR",
+                     help="the fleet's certificates (retask fleet certs; default $RETASK_FLEET_CERTS, else "
+                     "~/.config/retask/fleets/<fleet>)")
+    sec.add_argument("--insecure", action="store_true",
+                     help="plain TCP, no authentication (the page says so in red)")
+    p.add_argument("--name", default=None, help="this console's name in the certificates (default: the only one)")
     tok = p.add_mutually_exclusive_group()
     tok.add_argument("--token", default=None,
                      help="the robots' operator token; the page then asks each browser for it before it acts "
@@ -563,18 +623,23 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    connect = args.connect if args.connect is not None else [zlink.default_endpoint(0)]
+    connect = args.connect if args.connect is not None else [zlink.default_endpoint(0, not args.insecure)]
     token = fleet_token(args, os.environ, "retask console")
     if not is_loopback(args.host) and not token:
         print(f"WARNING: the fleet console on {args.host} (not loopback) without a token: anyone who opens the "
               "page acts on every robot", file=sys.stderr)
     try:
-        client = FleetClient(args.fleet, connect=connect, listen=args.listen, stale_s=args.stale, token=token)
+        security = None if args.insecure else _console_security(args)
+        if security is None:
+            log.warning("INSECURE (--insecure): plain Zenoh links, nothing any robot or peer says is authenticated")
+        client = FleetClient(args.fleet, connect=connect, listen=args.listen, stale_s=args.stale, token=token,
+                             security=security)
         con = FleetConsole(client, host=args.host, port=args.port, allow_origins=args.allow_origin).start()
     except (RetaskError, zenoh.ZError, OSError, ValueError) as e:
         print(f"retask console: {e}", file=sys.stderr)
         return 2
-    print(f"retask console: fleet {args.fleet} at http://{args.host}:{args.port} (Zenoh: connect {connect})",
+    how = "TLS + access control" if security else "INSECURE: plain links, nothing authenticated"
+    print(f"retask console: fleet {args.fleet} at http://{args.host}:{args.port} (Zenoh: connect {connect}; {how})",
           flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
@@ -588,12 +653,33 @@ def main(argv: list[str] | None = None) -> int:
     os._exit(0)
 
 
+def _console_security(args: argparse.Namespace) -> zlink.Security:
+    d = fleetcerts.certs_dir(args.certs, args.fleet, os.environ)
+    name = args.name
+    if name is None:
+        consoles = fleetcerts.roster(d)[1]
+        if len(consoles) != 1:
+            raise RetaskError(f"{d}: consoles {', '.join(consoles)}: say which with --name", kind="bad_request")
+        name = consoles[0]
+    return fleetcerts.load(d, name, args.fleet, role="console")
+
+
 def launch(argv: list[str] | None = None) -> int:
-    """``retask fleet --scenario F``: one ``retask robot`` process per [[robot]], default endpoints."""
-    p = argparse.ArgumentParser(prog="retask fleet", description="start every [[robot]] of a scenario")
+    """``retask fleet --scenario F``: one ``retask robot`` process per [[robot]], default endpoints, with
+    the fleet's certificates (made in the default place if there are none). ``retask fleet certs ...``
+    makes certificates (``console.fleetcerts``)."""
+    if argv and argv[0] == "certs":
+        return fleetcerts.main(argv[1:])
+    p = argparse.ArgumentParser(prog="retask fleet", description="start every [[robot]] of a scenario "
+                                "(retask fleet certs DIR --robots ... --consoles ...: make its certificates)")
     p.add_argument("--scenario", required=True)
     p.add_argument("--fleet")
     p.add_argument("--logs", help="directory for one MCAP log per robot")
+    sec = p.add_mutually_exclusive_group()
+    sec.add_argument("--certs", default=None, metavar="DIR",
+                     help="the fleet's certificates (default $RETASK_FLEET_CERTS, else ~/.config/retask/fleets/"
+                     "<fleet>; made there, with one console c1, if missing)")
+    sec.add_argument("--insecure", action="store_true", help="plain TCP, no authentication")
     args = p.parse_args(argv)
     args.scenario = resolve("scenario", args.scenario)
     try:
@@ -605,16 +691,25 @@ def launch(argv: list[str] | None = None) -> int:
         print(f"retask fleet: {args.scenario} has no [[robot]] tables", file=sys.stderr)
         return 2
     fleet = args.fleet or sc.name
+    sec_args = ["--insecure"]
+    if not args.insecure:
+        d = fleetcerts.certs_dir(args.certs, fleet, os.environ)
+        if not (d / fleetcerts.ROSTER).exists():
+            fleetcerts.make_fleet(d, [f.name for f in sc.fleet], ["c1"], fleet=fleet)
+            print(f"retask fleet: made the fleet's certificates in {d} (robots {', '.join(f.name for f in sc.fleet)}"
+                  "; console c1)", flush=True)
+        sec_args = ["--certs", str(d)]
     procs = []
     for fr in sc.fleet:
         cmd = [sys.executable, "-m", "console.cli", "robot", "--scenario", args.scenario, "--robot", fr.name,
-               "--fleet", fleet]
+               "--fleet", fleet, *sec_args]
         if args.logs:
             os.makedirs(args.logs, exist_ok=True)
             cmd += ["--log", os.path.join(args.logs, f"{fr.name}.mcap")]
         procs.append(subprocess.Popen(cmd))
-    print(f"retask fleet: {fleet}: {', '.join(f.name for f in sc.fleet)} started; "
-          f"console: retask console --fleet {fleet}", flush=True)
+    print(f"retask fleet: {fleet}: {', '.join(f.name for f in sc.fleet)} started"
+          f"{' INSECURE (plain TCP, nothing authenticated)' if args.insecure else ' (TLS, mutual authentication)'}"
+          f"; console: retask console --fleet {fleet} {' '.join(sec_args)}", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:

@@ -13,9 +13,17 @@ Peers: every other ``[[robot]]`` of the scenario is a ``peer`` entity of this ro
 its ``state`` messages before each control step. One silent for ``stale_s`` seconds is held at its last
 known position as an obstacle, and the robot warns (``peer-stale``) until it is heard again.
 
-The robot never needs a console: with no one connected it keeps executing its task. SIGUSR1 closes its
-Zenoh session (a network partition, for tests and drills), SIGUSR2 opens it again; SIGTERM/SIGINT end it
-cleanly (the MCAP log is finished).
+The robot never needs a console to start: with no one connected it executes its task. Once a console has
+been heard, the robot keeps its own deadman: no console heartbeat for ``deadman_s`` (default 5 s) and it
+run-stops itself (held, u = 0, latched until an operator's resume) — the operator who could stop it over the
+network can no longer, so it takes the safe direction itself. SIGUSR1 closes its Zenoh session (a network
+partition, for tests and drills), SIGUSR2 opens it again; SIGTERM/SIGINT end it cleanly (the MCAP log is
+finished).
+
+Security (docs/fleet.md): with ``security`` (``--certs DIR``, the default) the session talks only TLS with
+mutual authentication under the fleet's CA, and Zenoh's access control (``zlink.acl``) lets in only what a
+peer's certificate allows; ``--insecure`` is plain TCP, announced in the log (a ``/warning`` record) and on
+every console page.
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ from typing import Any
 
 import zenoh
 
-from console import zlink
+from console import fleetcerts, zlink
 from console.loop import ControlLoop, time_slack
 from console.wire import error_dict, fleet_token
 from core.errors import RetaskError
@@ -57,8 +65,11 @@ STATUS_PERIOD_S = 0.25
 HEARTBEAT_S = 0.2
 """Longest gap between two state messages while the loop is not stepping (paused, run-stopped)."""
 MAX_SPEC_CHARS = 100_000
-MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "run_stop"})
-"""What needs the token when the robot has one (``run_stop`` arrives on its own key, ``.../stop``)."""
+DEADMAN_S = 5.0
+"""Seconds without any console heartbeat after which a robot that has heard a console run-stops itself."""
+MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume"})
+"""What needs the token when the robot has one. Not RUN-STOP (``.../stop``): stopping is the safe direction,
+and the access control already lets only the fleet's consoles query it."""
 
 
 # ---------------------------------------------------------------------------------------------- peers
@@ -172,13 +183,25 @@ class RobotNode:
         stale_s: float = STALE_S,
         paused: bool = False,
         token: str | None = None,
+        security: zlink.Security | None = None,
+        deadman_s: float = DEADMAN_S,
     ):
         self.robot = zlink.check_name(robot, "robot")
+        if token and security is None:
+            # Why: over plain links the token every console sends would cross in clear to whoever listens
+            raise RetaskError("an operator token needs the fleet's certificates (--certs): over --insecure it "
+                              "would cross the network in clear", kind="bad_request")
+        if security is not None and security.name != robot:
+            raise RetaskError(f"robot {robot} given the certificate of {security.name!r}", kind="bad_request")
         self.token = token
+        self.security = security
+        self.deadman_s = float(deadman_s)
+        self._console_at: float | None = None  # monotonic: the last console heartbeat heard
+        self._deadman_fired = False
         self.fleet = zlink.check_name(fleet, "fleet")
         self.scenario = scenario.for_robot(robot)
         self.listen, self.connect = tuple(listen), tuple(connect)
-        zlink.config(self.listen, self.connect)  # endpoint errors now, not in a thread
+        zlink.config(self.listen, self.connect, security)  # endpoint errors now, not in a thread
         self.incarnation = uuid.uuid4().hex[:12]
         self.mcap = McapLog(log_path) if log_path else None
         self.session = FleetSession(self.scenario, dt=dt, log=self.mcap)
@@ -201,6 +224,17 @@ class RobotNode:
         self.busy: str | None = None
         self._closed = False
         self.loop.add_listener(self._publish)
+        if security is None:
+            self._announce_insecure()
+
+    def _announce_insecure(self) -> None:
+        text = ("INSECURE: plain Zenoh links (--insecure): nothing a peer says is authenticated, anyone on the "
+                "network can publish, answer or listen")
+        log.warning("robot %s: %s", self.robot, text)
+        if self.mcap is not None:
+            with self.session.lock:
+                self.mcap.write("/warning", self.session.t, {"kind": "insecure", "text": text, "prop": None,
+                                                             "suggestion": "retask fleet certs DIR; --certs DIR"})
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -213,14 +247,36 @@ class RobotNode:
 
     def _heartbeat(self) -> None:
         """Paused or run-stopped, the loop takes no snapshot: publish anyway, so consoles see a stopped
-        robot as stopped and its peers do not take it for a stale one."""
+        robot as stopped and its peers do not take it for a stale one. Also the deadman's clock."""
         while not self._closed:
             time.sleep(HEARTBEAT_S / 2)
+            self._check_deadman()
             if self._z is not None and time.monotonic() - self._published_at > HEARTBEAT_S:
                 try:
                     self.loop.refresh()
                 except Exception:
                     log.exception("heartbeat refresh failed")
+
+    def _console_beat(self, sample: Any) -> None:
+        """A console's heartbeat (``retask-console/<fleet>/<console>``; with certificates only consoles' pass)."""
+        self._console_at = time.monotonic()
+        self._deadman_fired = False
+
+    def _check_deadman(self) -> None:
+        """Run-stop once when every console has been silent for ``deadman_s`` (armed by the first one heard).
+
+        Why a run-stop and not a pause or nothing: a robot no console can reach can no longer be stopped
+        from one, so it holds itself (u = 0, latched). It does not release itself when a console is heard
+        again: resuming is the operator's act (``resume``, with the token)."""
+        at = self._console_at
+        if self.deadman_s <= 0 or at is None or self._deadman_fired or self._closed:
+            return
+        silent = time.monotonic() - at
+        if silent > self.deadman_s:
+            self._deadman_fired = True
+            reason = f"deadman: no console heard for {silent:.1f} s (limit {self.deadman_s:g} s)"
+            log.warning("robot %s: %s", self.robot, reason)
+            self.loop.run_stop(reason)
 
     def close(self) -> None:
         self._closed = True
@@ -236,21 +292,23 @@ class RobotNode:
         with self._zlock:
             if self._z is not None:
                 return
-            z = zenoh.open(zlink.config(self.listen, self.connect))
+            z = zenoh.open(zlink.config(self.listen, self.connect, self.security))
             k = lambda leaf: zlink.key(self.fleet, self.robot, leaf)  # noqa: E731
             self._pub_state = z.declare_publisher(k(zlink.STATE), congestion_control=zenoh.CongestionControl.DROP)
             self._pub_status = z.declare_publisher(k(zlink.STATUS))
             cmd = z.declare_queryable(k(zlink.CMD))
             stop = z.declare_queryable(k(zlink.STOP))
             sub = z.declare_subscriber(f"{zlink.PREFIX}/{self.fleet}/*/{zlink.STATE}", self._peer_state)
+            beat = z.declare_subscriber(f"{zlink.CONSOLE_PREFIX}/{self.fleet}/*", self._console_beat)
             token = z.liveliness().declare_token(k(zlink.ALIVE))
-            self._decl = [sub, token, cmd, stop]
+            self._decl = [sub, beat, token, cmd, stop]
             self._z = z
             for name, qable, fn in (("cmd", cmd, self._serve_cmd), ("stop", stop, self._serve_stop)):
                 th = threading.Thread(target=self._drain, args=(qable, fn), name=f"retask-robot-{name}", daemon=True)
                 th.start()
             self._status_key = ()  # announce the full status at once
-        log.info("robot %s/%s on Zenoh (listen %s, connect %s)", self.fleet, self.robot, self.listen, self.connect)
+        log.info("robot %s/%s on Zenoh (listen %s, connect %s; %s)", self.fleet, self.robot, self.listen, self.connect,
+                 "TLS, mutual authentication, access control" if self.security else "INSECURE plain links")
 
     def partition(self) -> None:
         """Close the Zenoh session; the loop keeps executing the task (a partition, or part of close)."""
@@ -406,10 +464,14 @@ class RobotNode:
 
     def _reply(self, q: Any, op: Any, result: Any = None, error: BaseException | None = None) -> None:
         body: dict = {"robot": self.robot, "op": op if isinstance(op, str) else None}
+        # Why this robot's own key, not the query's: a fleet-wide query (retask/<fleet>/*/stop) is answered
+        # on retask/<fleet>/<me>/stop, the one key the access control lets only this robot reply on, and the
+        # key a console reads the replier's name from
+        own = zlink.key(self.fleet, self.robot, zlink.STOP if op == "run_stop" else zlink.CMD)
         try:
             if error is None:
                 body |= {"ok": True, "result": jsonable(result)}
-                q.reply(q.key_expr, zlink.encode(body))
+                q.reply(own, zlink.encode(body))
             else:
                 err = error_dict(error)
                 if getattr(error, "field", None):
@@ -422,21 +484,15 @@ class RobotNode:
             q.drop()
 
     def _serve_stop(self, q: Any) -> None:
-        """RUN-STOP over Zenoh, gated like the consoles' (their RUN-STOP needs the unlocked token too): a
-        request without this robot's token is refused with a located error and changes nothing. One that
-        carries it (or any, when the robot has no token) stops even when the rest of it is malformed:
-        refusing an operator's stop over a typo is the wrong way round."""
+        """RUN-STOP over Zenoh: the safe-direction act, so no token (with certificates, the access control
+        lets only the fleet's consoles query ``stop``; releasing it, ``resume``, needs the operator's token).
+        It stops even when the request is malformed: refusing a stop over a typo is the wrong way round."""
         bad: RetaskError | None = None
         try:
             msg = zlink.decode_request(q.payload)
         except RetaskError as e:
-            msg, bad = {}, e  # an unreadable request carries no token
-        try:
-            self._authorise("run_stop", msg)
-        except RetaskError as e:
-            log.warning("refused a RUN-STOP without this robot's operator token")
-            self._reply(q, "run_stop", error=bad or e)
-            return
+            msg, bad = {}, e
+        msg.pop("token", None)  # an older console still sends it: not needed, never an error
         try:
             if bad is not None:
                 raise bad
@@ -468,8 +524,8 @@ class RobotNode:
         self._reply(q, op, result)
 
     def _authorise(self, op: Any, msg: dict) -> None:
-        """With a token, every op that changes the robot needs it, RUN-STOP included (the consoles' API
-        rule: the same rights whatever the way in); reading (info, status) does not."""
+        """With a token, every op that changes the robot needs it (the consoles' API rule: the same rights
+        whatever the way in); reading (info, status) does not, nor does RUN-STOP (its own key)."""
         given = msg.pop("token", None)
         if self.token is None or op not in MUTATING_OPS:
             return
@@ -583,20 +639,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=float, default=0.05, help="control period (s)")
     p.add_argument("--stale", type=float, default=STALE_S, help="seconds after which a silent peer is stale")
     p.add_argument("--paused", action="store_true", help="start paused")
+    sec = p.add_mutually_exclusive_group()
+    sec.add_argument("--certs", default=None, metavar="DIR",
+                     help="the fleet's certificates (retask fleet certs DIR ...; default $RETASK_FLEET_CERTS, else "
+                     "~/.config/retask/fleets/<fleet>): TLS with mutual authentication and access control")
+    sec.add_argument("--insecure", action="store_true",
+                     help="plain TCP, no authentication: anyone on the network can steer or fake this robot")
+    p.add_argument("--deadman", type=float, default=DEADMAN_S, metavar="S",
+                   help="run-stop after S seconds without any console heartbeat, once one has been heard (0: off)")
     tok = p.add_mutually_exclusive_group()
     tok.add_argument("--token", default=None,
-                     help="operator token that event/modify/move/pause/resume and RUN-STOP must carry (default "
+                     help="operator token that event/modify/move/pause/resume must carry (default "
                      "$RETASK_FLEET_TOKEN, else $RETASK_TOKEN; prefer those or --token-file)")
     tok.add_argument("--token-file", default=None, metavar="PATH", help="read the token from this file (chmod 600)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
 
-def default_endpoints(sc: Scenario, robot: str) -> tuple[list[str], list[str]]:
-    """Robot i listens on 127.0.0.1:(7450 + i) and connects to every other robot's port."""
+def default_endpoints(sc: Scenario, robot: str, secure: bool = True) -> tuple[list[str], list[str]]:
+    """Robot i listens on 127.0.0.1:(7450 + i) and connects to every other robot's port (tls/ or tcp/)."""
     names = [f.name for f in sc.fleet]
     i = names.index(robot)
-    return [zlink.default_endpoint(i)], [zlink.default_endpoint(j) for j in range(len(names)) if j != i]
+    others = [zlink.default_endpoint(j, secure) for j in range(len(names)) if j != i]
+    return [zlink.default_endpoint(i, secure)], others
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -607,14 +672,19 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sc = load_scenario(resolve("scenario", args.scenario))
         sc.fleet_robot(args.robot)
+        fleet = args.fleet or sc.name
+        security = None if args.insecure else fleetcerts.load(fleetcerts.certs_dir(args.certs, fleet, os.environ),
+                                                              args.robot, fleet)
         listen, connect = args.listen, args.connect
         if listen is None and connect is None:
-            listen, connect = default_endpoints(sc, args.robot)
+            listen, connect = default_endpoints(sc, args.robot, not args.insecure)
         if not (math.isfinite(args.stale) and args.stale > 0):
             raise RetaskError(f"--stale must be a positive number of seconds, got {args.stale}")
-        node = RobotNode(sc, args.robot, args.fleet or sc.name, listen=listen or (), connect=connect or (),
+        if not (math.isfinite(args.deadman) and args.deadman >= 0):
+            raise RetaskError(f"--deadman must be 0 (off) or a positive number of seconds, got {args.deadman}")
+        node = RobotNode(sc, args.robot, fleet, listen=listen or (), connect=connect or (),
                          log_path=args.log, dt=args.dt, stale_s=args.stale, paused=args.paused,
-                         token=token)
+                         token=token, security=security, deadman_s=args.deadman)
         node.start()
     except RetaskError as e:
         print(f"retask robot: {e}", file=sys.stderr)
@@ -624,7 +694,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     done = threading.Event()
     _signals(node, done)
-    print(f"retask robot: {node.fleet}/{node.robot} running (listen {listen}, connect {connect})", flush=True)
+    how = "TLS + access control" if node.security else "INSECURE: plain links, nothing authenticated"
+    print(f"retask robot: {node.fleet}/{node.robot} running (listen {listen}, connect {connect}; {how})", flush=True)
     while not done.wait(0.5):
         pass
     node.close()

@@ -62,20 +62,116 @@ def robot_of(key_expr: Any, fleet: str) -> str | None:
     return parts[2]
 
 
-def default_endpoint(index: int) -> str:
-    return f"tcp/127.0.0.1:{DEFAULT_PORT + index}"
+def default_endpoint(index: int, secure: bool = True) -> str:
+    return f"{'tls' if secure else 'tcp'}/127.0.0.1:{DEFAULT_PORT + index}"
 
 
-def config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
-    """A peer session with multicast scouting off, listening and connecting exactly where told."""
+CONSOLE_PREFIX = "retask-console"
+"""Consoles' own keys, ``retask-console/<fleet>/<console>``: their heartbeat (the robots' deadman). A prefix
+of its own, so no robot name can ever match a console's key (and the reverse)."""
+
+
+def console_key(fleet: str, console: str) -> str:
+    return f"{CONSOLE_PREFIX}/{fleet}/{console}"
+
+
+def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> dict:
+    return {"id": rid, "permission": "allow", "flows": [flow], "messages": list(messages), "key_exprs": list(keys)}
+
+
+def acl(fleet: str, me: str, robots: Sequence[str], consoles: Sequence[str]) -> dict:
+    """Zenoh's access control (``access_control``, 1.x format) for the session of ``me`` in a fleet.
+
+    Default deny, in both directions; subjects are the peers' certificate common names (``cert_common_names``;
+    a peer without a certificate of the fleet's CA never gets a TLS link at all). What each session lets
+    *in* from a peer, by that peer's name:
+
+    - robot rN: ``put`` and ``liveliness_token`` only under its own ``retask/<fleet>/rN/**``;
+      ``declare_queryable`` and ``reply`` only on its own ``cmd`` and ``stop``;
+    - a console cK: ``query`` on ``retask/<fleet>/*/cmd`` and ``*/stop`` (one robot's or the fleet's), ``put``
+      only on its own heartbeat key ``retask-console/<fleet>/cK``;
+    - every member: subscriptions and liveliness interest under ``retask/<fleet>/**`` (so only members ever
+      receive a state, a status or a reply: nobody else "listens").
+
+    What it lets *out*: as a robot, its own keys (puts, token, queryables, replies — replies only to
+    consoles); as a console, its queries to robots and its heartbeat. So a session refuses, on its own, what a
+    peer with another member's certificate sends outside that member's keys, whatever the sender's config.
+    """
+    base = f"{PREFIX}/{fleet}"
+    ops = [f"{base}/*/{CMD}", f"{base}/*/{STOP}"]
+    sub_keys = [f"{base}/**", f"{CONSOLE_PREFIX}/{fleet}/**"]
+    subs = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+    rules, subjects, policies = [], [], []
+
+    def grant(rid: str, subject_ids: Sequence[str], flow: str, messages: Sequence[str], keys: Sequence[str]) -> None:
+        rules.append(_rule(rid, flow, messages, keys))
+        policies.append({"rules": [rid], "subjects": list(subject_ids)})
+
+    for r in robots:
+        subjects.append({"id": f"robot:{r}", "cert_common_names": [r]})
+        own = [f"{base}/{r}/{CMD}", f"{base}/{r}/{STOP}"]
+        grant(f"in:robot:{r}:pub", [f"robot:{r}"], "ingress", ["put", "liveliness_token"], [f"{base}/{r}/**"])
+        grant(f"in:robot:{r}:serve", [f"robot:{r}"], "ingress", ["declare_queryable", "reply"], own)
+    for c in consoles:
+        subjects.append({"id": f"console:{c}", "cert_common_names": [c]})
+        grant(f"in:console:{c}:ask", [f"console:{c}"], "ingress", ["query"], ops)
+        grant(f"in:console:{c}:beat", [f"console:{c}"], "ingress", ["put"], [console_key(fleet, c)])
+    members = [f"robot:{r}" for r in robots] + [f"console:{c}" for c in consoles]
+    con_ids = [f"console:{c}" for c in consoles]
+    grant("in:member:listen", members, "ingress", subs, sub_keys)
+    grant("out:member:listen", members, "egress", subs, sub_keys)
+    if me in robots:
+        own = [f"{base}/{me}/{CMD}", f"{base}/{me}/{STOP}"]
+        grant("out:me:pub", members, "egress", ["put", "liveliness_token"], [f"{base}/{me}/**"])
+        grant("out:me:serve", con_ids, "egress", ["declare_queryable", "reply"], own)
+    else:
+        grant("out:me:ask", [f"robot:{r}" for r in robots], "egress", ["query"], ops)
+        grant("out:me:beat", [f"robot:{r}" for r in robots], "egress", ["put"], [console_key(fleet, me)])
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+@dataclass(frozen=True)
+class Security:
+    """TLS with mutual authentication under the fleet's CA, and the access control of ``acl``."""
+
+    fleet: str
+    name: str
+    ca: str
+    cert: str
+    key: str
+    robots: tuple[str, ...]
+    consoles: tuple[str, ...]
+
+    def tls(self) -> dict:
+        return {"root_ca_certificate": self.ca, "enable_mtls": True,
+                "listen_certificate": self.cert, "listen_private_key": self.key,
+                "connect_certificate": self.cert, "connect_private_key": self.key}
+
+
+def config(listen: Sequence[str] = (), connect: Sequence[str] = (), security: Security | None = None) -> zenoh.Config:
+    """A peer session with multicast scouting off, listening and connecting exactly where told.
+
+    With ``security`` (the default everywhere but ``--insecure``): every endpoint must be ``tls/``, the
+    links use the fleet's certificates both ways (mTLS), and ``acl`` decides what passes. Without: plain
+    links, and nothing a peer says is authenticated.
+    """
     for ep in (*listen, *connect):
         if not isinstance(ep, str) or not _ENDPOINT.match(ep):
-            raise RetaskError(f"endpoint {ep!r}: expected e.g. tcp/127.0.0.1:7450", kind="bad_request")
+            example = default_endpoint(0, security is not None)
+            raise RetaskError(f"endpoint {ep!r}: expected e.g. {example}", kind="bad_request")
+        if security is not None and not ep.startswith("tls/"):
+            raise RetaskError(f"endpoint {ep!r}: a fleet with certificates talks only TLS (tls/HOST:PORT); plain "
+                              "links need --insecure", kind="bad_request")
     c = zenoh.Config()
     c.insert_json5("mode", '"peer"')
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if security is not None:
+        c.insert_json5("transport/link/tls", json.dumps(security.tls()))
+        c.insert_json5("access_control", json.dumps(acl(security.fleet, security.name, security.robots,
+                                                        security.consoles)))
     return c
 
 
@@ -121,11 +217,14 @@ def check_fields(msg: dict, allowed: Iterable[str]) -> None:
 
 @dataclass(frozen=True)
 class Reply:
-    """One robot's answer to a query."""
+    """One robot's answer to a query. ``robot`` is read from the key the answer came on (with certificates,
+    the access control lets only robot rN reply on ``retask/<fleet>/rN/...``), never from what the body
+    claims; ``replier`` is the replying Zenoh session's id."""
 
     robot: str
     ok: bool
     body: dict
+    replier: str | None = None
 
     @property
     def result(self) -> Any:
@@ -144,10 +243,15 @@ def parse_reply(r: Any, fleet: str) -> Reply:
         body = {"ok": False, "error": {"kind": "bad_reply", "message": "reply is not JSON"}}
     if not isinstance(body, dict):
         body = {"ok": False, "error": {"kind": "bad_reply", "message": "reply is not a JSON object"}}
-    robot = body.get("robot")
-    if not isinstance(robot, str):
-        robot = robot_of(getattr(sample, "key_expr", ""), fleet) or "?"
-    return Reply(robot, bool(body.get("ok")) and r.ok is not None, body)
+    claimed = body.get("robot")
+    # Why the key, not the body: a peer answering on its own key may claim to be any robot; an error reply
+    # carries no key, and is never counted as a confirmation
+    robot = robot_of(getattr(sample, "key_expr", None) or "", fleet)
+    ok = bool(body.get("ok")) and r.ok is not None and robot is not None and claimed in (None, robot)
+    if robot is None:
+        robot = claimed if isinstance(claimed, str) else "?"
+    rid = getattr(r, "replier_id", None)
+    return Reply(robot, ok, body, None if rid is None else str(getattr(rid, "zid", rid)))
 
 
 def query(session: zenoh.Session, key_expr: str, msg: dict | bytes | None, timeout: float, fleet: str) -> list[Reply]:

@@ -1,7 +1,9 @@
 """A fleet on loopback Zenoh (issue 12): three ``retask robot`` processes and a console-side client.
 
-Explicit ``tcp/127.0.0.1:PORT`` endpoints on free ports, multicast scouting off. The tests run in file order
-on one module-scoped fleet; the run-stop test is last. Every wait is on a condition with a generous deadline.
+Over TLS with mutual authentication and the fleet's access control (issue 19; the default), on explicit
+``tls/127.0.0.1:PORT`` endpoints on free ports, multicast scouting off. The tests run in file order on one
+module-scoped fleet; the run-stop test is last. Every wait is on a condition with a generous deadline (TLS
+handshakes on a loaded machine are slow). The attacks are in tests/test_fleet_trust.py.
 """
 
 from __future__ import annotations
@@ -17,14 +19,15 @@ import viser
 from _viser_probe import ViserProbe, wait_until
 from conftest import ROOT, free_port
 
-from console import zlink
+from console import fleetcerts, zlink
 from console.fleet import ALL, FleetClient, FleetConsole
 from console.robot import RobotNode
 from sim2d.mcap_log import read_log
 from sim2d.scenario import load_scenario
 
 NAMES = ("r1", "r2", "r3")
-WAIT = 60.0
+CONSOLES = ("c1", "c2")
+WAIT = 90.0
 R1_SPEC = "G(alarm -> F[0,20](dist(3, 4) < 1)) & G[0,3600](dist(r2) > 0.5)"
 SCENARIO = f"""
 name = "tfleet"
@@ -50,22 +53,38 @@ spec = "G(alarm -> F[0,25](dist(9, 2) < 1))"
 """
 
 
+def make_certs(d, robots=NAMES, consoles=CONSOLES):
+    """The fleet's CA and certificates, as ``retask fleet certs`` makes them."""
+    return fleetcerts.make_fleet(d, robots, consoles)
+
+
+def security(certs, name: str, fleet: str, role: str = "console") -> zlink.Security:
+    return fleetcerts.load(certs, name, fleet, role=role)
+
+
 class Fleet:
-    def __init__(self, tmp):
+    def __init__(self, tmp, names=NAMES, extra: tuple[str, ...] = ()):
         self.tmp = tmp
+        self.names = tuple(names)
         self.path = tmp / "fleet.toml"
         self.path.write_text(SCENARIO)
-        self.ports = {n: free_port() for n in NAMES}
+        self.ports = {n: free_port() for n in self.names}
         self.procs: dict[str, subprocess.Popen] = {}
         self.fleet = f"t{os.getpid()}"
+        self.certs = make_certs(tmp / "certs")
+        self.extra = tuple(extra)  # more `retask robot` arguments
 
     def ep(self, name: str) -> str:
-        return f"tcp/127.0.0.1:{self.ports[name]}"
+        return f"tls/127.0.0.1:{self.ports[name]}"
+
+    def sec(self, name: str = "c1", role: str = "console") -> zlink.Security:
+        return security(self.certs, name, self.fleet, role)
 
     def start(self, name: str) -> None:
         cmd = [sys.executable, "-m", "console.cli", "robot", "--scenario", str(self.path), "--robot", name,
-               "--fleet", self.fleet, "--listen", self.ep(name), "--log", str(self.log(name))]
-        for other in NAMES:
+               "--fleet", self.fleet, "--listen", self.ep(name), "--log", str(self.log(name)),
+               "--certs", str(self.certs), *self.extra]
+        for other in self.names:
             if other != name:
                 cmd += ["--connect", self.ep(other)]
         out = open(self.tmp / f"{name}.out", "ab")  # noqa: SIM115 - the process owns it
@@ -74,8 +93,8 @@ class Fleet:
     def log(self, name: str):
         return self.tmp / f"{name}-{len([p for p in self.tmp.glob(name + '-*.mcap')])}.mcap"
 
-    def client(self) -> FleetClient:
-        return FleetClient(self.fleet, connect=[self.ep("r1")])
+    def client(self, name: str = "c1", **kw) -> FleetClient:
+        return FleetClient(self.fleet, connect=[self.ep(self.names[0])], security=self.sec(name), **kw)
 
     def stop_all(self) -> None:
         for p in self.procs.values():
@@ -233,7 +252,7 @@ def test_bad_queries_get_errors_naming_the_field_and_the_robot_carries_on(fleet)
     assert _status(c, "r3")["mode"] == "running"
 
 
-def test_partition_shows_stale_not_stopped_and_the_robot_keeps_executing(fleet):
+def test_partition_shows_stale_not_stopped_and_the_robot_keeps_executing_until_its_deadman(fleet):
     c = fleet.c
     t_before = _state(c, "r2")["t"]
     fleet.procs["r2"].send_signal(signal.SIGUSR1)  # the robot closes its Zenoh session
@@ -243,10 +262,21 @@ def test_partition_shows_stale_not_stopped_and_the_robot_keeps_executing(fleet):
     # its peers notice too: r2 is held as an obstacle and they warn
     assert c.wait_for(lambda c: "r2" in (_status(c, "r1").get("peers_stale") or ()), WAIT)
     assert any(w["kind"] == "peer-stale" and "r2" in w["text"] for w in _status(c, "r1")["warnings"])
+    # no console can reach it: after DEADMAN_S without a console heartbeat it holds itself (and says so)
+    out = fleet.tmp / "r2.out"
+    wait_until(lambda: "deadman: no console heard" in out.read_text(errors="replace"), WAIT, "r2's deadman")
     fleet.procs["r2"].send_signal(signal.SIGUSR2)  # the network heals
     assert c.wait_for(lambda c: c.condition("r2") == "live", WAIT)
-    assert c.wait_for(lambda c: _advanced(c, "r2", t_before, by=0.5), WAIT)
+    assert c.wait_for(lambda c: _state(c, "r2").get("mode") == "run-stopped", WAIT)
+    assert _state(c, "r2")["t"] > t_before + 0.5  # it executed its task while partitioned, until the deadman
+    assert c.wait_for(lambda c: "deadman" in ((_status(c, "r2").get("banner") or {}).get("title") or ""), WAIT)
     assert c.view("r2").restarts == 0  # the same process all along
+    # heard from a console again it stays held: releasing is the operator's act
+    assert c.wait_for(_settler(["r2"]), WAIT) and _state(c, "r2")["mode"] == "run-stopped"
+    r = c.request("r2", "resume", timeout=WAIT)
+    assert r.ok and r.result["mode"] == "running"
+    t2 = _state(c, "r2")["t"]
+    assert c.wait_for(lambda c: _advanced(c, "r2", t2), WAIT)
     assert c.wait_for(lambda c: not _status(c, "r1").get("peers_stale"), WAIT)
 
 
@@ -317,11 +347,12 @@ def test_fleet_console_page_lists_every_robot_and_addresses_one(fleet):
 
 def test_a_locked_fleet_page_changes_nothing_and_an_unlocked_one_acts(fleet):
     """Rights as on the single-robot page: with a token, each browser unlocks itself before any of its
-    buttons reach a robot (RUN-STOP too, as there); drafts are per browser and capped at 64 KiB."""
+    buttons reach a robot — except RUN-STOP ALL, the safe-direction act every viewer may take (releasing it
+    is Resume, which stays locked); drafts are per browser and capped at 64 KiB."""
     from core.parse import MAX_BYTES
 
     token = "fleet-page-token-77"
-    c = FleetClient(fleet.fleet, connect=[fleet.ep("r1")], token=token)
+    c = fleet.client("c2", token=token)
     con = FleetConsole(c, port=free_port())
     made: list = []
     try:
@@ -339,9 +370,8 @@ def test_a_locked_fleet_page_changes_nothing_and_an_unlocked_one_acts(fleet):
         seq = _state(c, "r3")["seq"]
         for btn in (da.b_pulse, da.b_dry, da.b_apply, da.b_pause, da.b_resume):
             a.click(btn._impl.uuid)
-        a.click(con.b_stop._impl.uuid)
-        wait_until(lambda: len([m for m in a.seen("NotificationShowMessage") if "Locked" in str(m)]) >= 6, WAIT,
-                   "six 'Locked' notifications")
+        wait_until(lambda: len([m for m in a.seen("NotificationShowMessage") if "Locked" in str(m)]) >= 5, WAIT,
+                   "five 'Locked' notifications")
         # nothing reached r3: still running, no modification, no alarm obligation, no reply shown
         assert c.wait_for(lambda c: _state(c, "r3")["seq"] > seq + 3, WAIT)
         st = _status(c, "r3")
@@ -376,10 +406,16 @@ def test_a_locked_fleet_page_changes_nothing_and_an_unlocked_one_acts(fleet):
         assert db.result.content.startswith("**Refused")  # A's result went to A only
         b.click(db.b_pause._impl.uuid)  # B is still locked
         _notified(b, "Locked")
-        a.click(con.b_stop._impl.uuid)  # unlocked: RUN-STOP ALL reaches every robot
-        wait_until(lambda: "RUN-STOP" in da.result.content, WAIT, "A's run-stop result")
+        b.click(con.b_stop._impl.uuid)  # locked B may still stop: RUN-STOP ALL reaches every robot
+        wait_until(lambda: "RUN-STOP confirmed by" in con.stop_html.content, WAIT, "the run-stop outcome")
         assert c.wait_for(lambda c: all(_state(c, n)["mode"] == "run-stopped" for n in NAMES), WAIT)
-        assert "not confirmed" not in da.result.content
+        assert "confirmed by r1, r2, r3" in con.stop_html.content and "not confirmed" not in con.stop_html.content
+        locked = len([m for m in b.seen("NotificationShowMessage") if "Locked" in str(m)])
+        b.click(db.b_resume._impl.uuid)  # but not release it
+        wait_until(lambda: len([m for m in b.seen("NotificationShowMessage") if "Locked" in str(m)]) > locked,
+                   WAIT, "B's resume refused")
+        assert c.wait_for(_settler(NAMES), WAIT)
+        assert all(_state(c, n)["mode"] == "run-stopped" for n in NAMES)
     finally:
         for p in made:
             p.close()
@@ -427,7 +463,7 @@ def test_run_stop_and_pause_do_not_wait_behind_a_modification(tmp_path):
         return real(text, dry_run=dry_run, **kw)
 
     node.session.modify = slow_modify
-    c = FleetClient("tslow", connect=[f"tcp/127.0.0.1:{port}"])
+    c = FleetClient("tslow", connect=[f"tcp/127.0.0.1:{port}"])  # --insecure: no token, anyone may stop
     try:
         assert c.wait_for(lambda c: c.condition("r3") == "live", WAIT)
         box = {}
@@ -458,44 +494,79 @@ def test_fleet_console_offers_no_share_tunnel(fleet):
         con.server.stop()
 
 
-def test_a_robot_with_a_token_refuses_changes_and_run_stop_without_it(tmp_path):
-    """The same rights as the consoles' (their RUN-STOP needs the unlocked token): without the token, or
-    with a wrong one, every change and the RUN-STOP are refused with an error naming ``token``, and
-    nothing changes; with it they act."""
+def test_a_robot_with_a_token_refuses_changes_but_not_a_stop_and_only_the_token_releases(tmp_path):
+    """Over TLS: without the token, or with a wrong one, every change and every release (resume) is refused
+    with an error naming ``token`` and nothing changes; RUN-STOP needs no token (the safe direction: every
+    authenticated console may stop), and only a console with the token releases it."""
     path = tmp_path / "fleet.toml"
     path.write_text(SCENARIO)
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    node = RobotNode(load_scenario(path), "r1", "ttok", listen=[ep], token="s3cret").start()
-    anon, op = FleetClient("ttok", connect=[ep]), FleetClient("ttok", connect=[ep], token="s3cret")
+    certs = make_certs(tmp_path / "certs", robots=("r1",), consoles=("c1", "c2", "c3"))
+    ep = f"tls/127.0.0.1:{free_port()}"
+    node = RobotNode(load_scenario(path), "r1", "ttok", listen=[ep], token="s3cret",
+                     security=security(certs, "r1", "ttok", "robot")).start()
+    anon = FleetClient("ttok", connect=[ep], security=security(certs, "c1", "ttok"))
+    op = FleetClient("ttok", connect=[ep], token="s3cret", security=security(certs, "c2", "ttok"))
     try:
         assert anon.wait_for(lambda c: c.condition("r1") == "live", WAIT)
+        assert op.wait_for(lambda c: c.condition("r1") == "live", WAIT)
         for name, args in (("event", {"name": "alarm"}), ("modify", {"spec": "& G[0,5](x > 1)"}),
                            ("move", {"entity": "cone1", "x": 2.0, "y": 2.0}), ("pause", {}), ("resume", {})):
-            r = anon.request("r1", name, **args)
+            r = anon.request("r1", name, timeout=WAIT, **args)
             assert not r.ok and r.error["kind"] == "unauthorized" and r.error["field"] == "token", r.body
-        bad = FleetClient("ttok", connect=[ep], token="guess")
+        bad = FleetClient("ttok", connect=[ep], token="guess", security=security(certs, "c3", "ttok"))
         try:
-            assert bad.request("r1", "event", name="alarm").error["kind"] == "unauthorized"
+            assert bad.wait_for(lambda c: c.condition("r1") == "live", WAIT)
+            assert bad.request("r1", "event", name="alarm", timeout=WAIT).error["kind"] == "unauthorized"
         finally:
             bad.close()
-        assert anon.request("r1", "status").ok and not node.session.event_log
-        assert op.request("r1", "event", name="alarm").ok and node.session.event_log[-1]["name"] == "alarm"
-        mode = node.loop.mode
-        stop_key = zlink.key("ttok", "r1", zlink.STOP)
-        for who, payload in ((anon, {"reason": "anyone"}), (op, {"reason": "guess", "token": "guess"}),
-                             (op, b"{not json")):
-            (r,) = zlink.query(who.z, stop_key, payload, 10.0, "ttok")
-            assert not r.ok and r.error["kind"] in ("unauthorized", "bad_json"), r.body
-            assert r.error.get("field") == "token" or "line 1 column 2" in r.error["message"], r.body
-        out = anon.run_stop_all("anyone may stop?", timeout=5.0)
-        assert out["stopped"] == [] and out["missing"] == ["r1"]
-        assert node.loop.mode == mode and node.loop.run_stop_reason is None  # nothing changed
-        assert op.run_stop_all("the operator stops")["stopped"] == ["r1"] and node.loop.mode == "run-stopped"
-        assert node.loop.run_stop_reason == "the operator stops"
+        assert anon.request("r1", "status", timeout=WAIT).ok and not node.session.event_log
+        assert node.loop.mode == "running" and node.loop.run_stop_reason is None  # nothing changed
+        assert op.request("r1", "event", name="alarm", timeout=WAIT).ok
+        assert node.session.event_log[-1]["name"] == "alarm"
+        # a console without the token stops the robot (a malformed stop request stops it too)
+        (r,) = zlink.query(anon.z, zlink.key("ttok", "r1", zlink.STOP), b"{not json", WAIT, "ttok")
+        assert not r.ok and r.error["kind"] == "bad_json" and node.loop.mode == "run-stopped"
+        op.request("r1", "resume", timeout=WAIT)
+        out = anon.run_stop_all("a console without the token stops", timeout=WAIT)
+        assert out["stopped"] == ["r1"] and out["missing"] == [] and out["authenticated"]
+        assert node.loop.mode == "run-stopped" and node.loop.run_stop_reason == "a console without the token stops"
+        # ... but cannot release it
+        r = anon.request("r1", "resume", timeout=WAIT)
+        assert not r.ok and r.error["field"] == "token" and node.loop.mode == "run-stopped"
+        r = op.request("r1", "resume", timeout=WAIT)
+        assert r.ok and node.loop.mode == "running"
     finally:
         anon.close()
         op.close()
         node.close()
+
+
+def test_a_token_is_refused_over_insecure_links_and_insecure_is_announced(tmp_path):
+    """--insecure: the token would cross in clear, so neither side takes one; the robot's log has an
+    ``insecure`` /warning record and the console page says INSECURE."""
+    from core.errors import RetaskError
+
+    path = tmp_path / "fleet.toml"
+    path.write_text(SCENARIO)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with pytest.raises(RetaskError, match="in clear"):
+        RobotNode(load_scenario(path), "r1", "tins", listen=[ep], token="s3cret")
+    with pytest.raises(RetaskError, match="in clear"):
+        FleetClient("tins", connect=[ep], token="s3cret")
+    certs = make_certs(tmp_path / "certs")
+    with pytest.raises(RetaskError, match="only TLS"):  # certificates and a plain endpoint: refused, named
+        RobotNode(load_scenario(path), "r1", "tins", listen=[ep], security=security(certs, "r1", "tins", "robot"))
+    node = RobotNode(load_scenario(path), "r1", "tins", listen=[ep], log_path=str(tmp_path / "r1.mcap"))
+    node.close()
+    warns = read_log(tmp_path / "r1.mcap")["/warning"]
+    assert [w["kind"] for w in warns] == ["insecure"] and "INSECURE" in warns[0]["text"]
+    c = FleetClient("tins", connect=[ep])
+    con = FleetConsole(c, port=free_port())
+    try:
+        assert "INSECURE" in con.security_html.content
+    finally:
+        con.server.stop()
+        c.close()
 
 
 @pytest.mark.parametrize("which", ["console", "robot"])
@@ -513,8 +584,9 @@ def test_fleet_console_and_robot_take_the_token_from_a_file_or_the_environment(t
         seen.append(kw["token"])
         raise Stop
 
-    mod, cls, base = ((fleet_mod, "FleetClient", ["--fleet", "x"]) if which == "console" else
-                      (robot_mod, "RobotNode", ["--scenario", "lab_fleet", "--robot", "r1"]))
+    certs = str(make_certs(tmp_path / "certs", consoles=("c1",)))
+    mod, cls, base = ((fleet_mod, "FleetClient", ["--fleet", "x", "--certs", certs]) if which == "console" else
+                      (robot_mod, "RobotNode", ["--scenario", "lab_fleet", "--robot", "r1", "--certs", certs]))
     monkeypatch.setattr(mod, cls, fake)
     monkeypatch.delenv("RETASK_FLEET_TOKEN", raising=False)
     monkeypatch.delenv("RETASK_TOKEN", raising=False)
