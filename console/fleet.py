@@ -540,8 +540,8 @@ def _replies_md(op: str, replies: dict[str, zlink.Reply]) -> str:
 
 
 def _security_html(client: FleetClient) -> str:
-    if client.security is not None:
-        sec = client.security
+    sec = getattr(client, "security", None)
+    if sec is not None:
         return (f"<p style='margin:0;color:#1e8449'>TLS, mutual authentication, access control: console "
                 f"{html.escape(sec.name)}, robots {html.escape(', '.join(sec.robots))}</p>")
     return ("<div style='background:#c0392b;color:white;padding:4px 6px;font-weight:bold'>INSECURE (--insecure): "

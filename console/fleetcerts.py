@@ -115,9 +115,11 @@ def _load_ca(d: Path, fleet: str) -> tuple[x509.Certificate, ec.EllipticCurvePri
 
 def make_fleet(d: str | os.PathLike, robots: Sequence[str], consoles: Sequence[str], *,
                hosts: Sequence[str] = (), fleet: str = "retask") -> Path:
-    """Write the CA (unless ``d`` has one), one certificate + key per robot and console, and the roster."""
+    """Write the CA (unless ``d`` has one), one certificate + key per robot and console given, and the
+    roster (the members already in ``d``'s roster stay in it, with their certificates)."""
     robots = [zlink.check_name(r, "robot") for r in robots]
     consoles = [zlink.check_name(c, "console") for c in consoles]
+    new = (*robots, *consoles)
     if not robots or not consoles:
         raise RetaskError("a fleet needs at least one robot (--robots) and one console (--consoles)",
                           kind="bad_request")
@@ -128,8 +130,15 @@ def make_fleet(d: str | os.PathLike, robots: Sequence[str], consoles: Sequence[s
     out = Path(d)
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
+    if (out / ROSTER).exists():  # adding members: the roster keeps the others
+        old_r, old_c = roster(out)
+        robots = [*old_r, *(r for r in robots if r not in old_r)]
+        consoles = [*old_c, *(c for c in consoles if c not in old_c)]
+        if set(robots) & set(consoles):
+            raise RetaskError(f"{out / ROSTER}: a name cannot be both a robot and a console "
+                              f"({', '.join(sorted(set(robots) & set(consoles)))})", kind="bad_request")
     ca_cert, ca_key = _load_ca(out, fleet)
-    for cn in (*robots, *consoles):
+    for cn in new:
         cert, key = _member_cert(cn, ca_cert, ca_key, hosts)
         _write_key(out / f"{cn}.key", key)
         (out / f"{cn}.crt").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
@@ -142,6 +151,7 @@ CERTS_ENV = "RETASK_FLEET_CERTS"
 
 def certs_dir(given: str | None, fleet: str, env: Mapping[str, str]) -> Path:
     """``--certs DIR``, else ``$RETASK_FLEET_CERTS``, else ``~/.config/retask/fleets/<fleet>``."""
+    zlink.check_name(fleet, "fleet")  # before it becomes part of a path
     if given:
         return Path(given)
     if env.get(CERTS_ENV):

@@ -158,8 +158,11 @@ def test_requests_and_names():
 def test_cli_refuses_bad_robot_and_console_arguments_before_touching_the_network(capsys):
     assert main(["robot", "--scenario", str(LAB), "--robot", "r1"]) == 2
     assert "no robot 'r1'" in capsys.readouterr().err
-    assert main(["robot", "--scenario", str(FLEET), "--robot", "r1", "--listen", "localhost:1"]) == 2
+    assert main(["robot", "--scenario", str(FLEET), "--robot", "r1", "--listen", "localhost:1", "--insecure"]) == 2
     assert "endpoint 'localhost:1'" in capsys.readouterr().err
+    # TLS is the default: without certificates the robot does not start, and says where they should be
+    assert main(["robot", "--scenario", str(FLEET), "--robot", "r1", "--certs", "/nonexistent/certs"]) == 2
+    assert "/nonexistent/certs/fleet.json: missing" in capsys.readouterr().err
     assert main(["console", "--fleet", "a/b"]) == 2
     assert "fleet must be an identifier" in capsys.readouterr().err
 

@@ -268,3 +268,36 @@ def test_the_same_attack_works_on_an_insecure_fleet(tmp_path):
         rogue.close()
         c.close()
         r2.close()
+
+
+def test_retask_fleet_certs_makes_a_ca_and_one_certificate_per_member(tmp_path, capsys):
+    """`retask fleet certs DIR --robots r1,r2,r3 --consoles c1`: keys 0600 from creation, CN = the name,
+    SAN localhost and 127.0.0.1, every certificate signed by the fleet's CA, the roster in fleet.json."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    from console.cli import main
+
+    d = tmp_path / "certs"
+    assert main(["fleet", "certs", str(d), "--robots", "r1,r2,r3", "--consoles", "c1"]) == 0
+    assert json.loads((d / "fleet.json").read_text()) == {"robots": ["r1", "r2", "r3"], "consoles": ["c1"]}
+    ca = x509.load_pem_x509_certificate((d / "ca.crt").read_bytes())
+    for name in ("r1", "r2", "r3", "c1"):
+        assert (d / f"{name}.key").stat().st_mode & 0o777 == 0o600
+        cert = x509.load_pem_x509_certificate((d / f"{name}.crt").read_bytes())
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == name
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+        assert san.get_values_for_type(x509.DNSName) == ["localhost"]
+        assert [str(ip) for ip in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1"]
+        ca.public_key().verify(cert.signature, cert.tbs_certificate_bytes, ec.ECDSA(cert.signature_hash_algorithm))
+    assert (d / "ca.key").stat().st_mode & 0o777 == 0o600 and d.stat().st_mode & 0o777 == 0o700
+    # adding a member keeps the CA (the others' certificates stay valid)
+    assert main(["fleet", "certs", str(d), "--robots", "r4", "--consoles", "c2"]) == 0
+    assert (d / "ca.crt").read_bytes() == ca.public_bytes(serialization.Encoding.PEM)
+    assert json.loads((d / "fleet.json").read_text()) == {"robots": ["r1", "r2", "r3", "r4"], "consoles": ["c1", "c2"]}
+    for bad in (["--robots", "r1,c1", "--consoles", "c1"], ["--robots", "a/b", "--consoles", "c1"],
+                ["--robots", "", "--consoles", "c1"]):
+        assert main(["fleet", "certs", str(tmp_path / "bad"), *bad]) == 2
+        assert "retask fleet certs:" in capsys.readouterr().err
