@@ -3,7 +3,7 @@
 Targets (issue 12), at N = 10: every robot keeps its 20 Hz, state -> console p99 <= 50 ms, run-stop to
 all <= 100 ms (p99).
 
-Each robot is its own process on loopback Zenoh (explicit tcp/127.0.0.1 endpoints, multicast off), running
+Each robot is its own process on loopback Zenoh (explicit tls/ or tcp/127.0.0.1 endpoints, multicast off), running
 ``G(alarm -> F[0,25](dist(x, y) < 1)) & G[0,3600](dist(<peer>) > 0.5)`` with the alarm latched, so it
 drives and its barriers use a peer's position from Zenoh. A real ``retask console --fleet`` process
 renders them (no browser attached); this script is a second console-side client (``FleetClient``) that
@@ -20,7 +20,11 @@ measures. Measured over ``--seconds`` (warm: after every robot has been heard an
   robot's confirmation (then everyone resumes; ``--stops`` trials);
 - ``console_cpu_percent``: the console process's CPU over the window, % of one core.
 
-Usage: ``python bench/fleet.py [--json] [--sizes 1,3,10] [--seconds S] [--stops K]``.
+Each size runs once per ``--transports`` (default ``tls,tcp``): ``tls`` is the default fleet (TLS with mutual
+authentication under a fleet CA made for the run, Zenoh access control on every session); ``tcp`` is
+``--insecure``. The row's ``transport`` says which.
+
+Usage: ``python bench/fleet.py [--json] [--sizes 1,3,10] [--transports tls,tcp] [--seconds S] [--stops K]``.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from _common import (  # _common also puts the repository on sys.path
     percentile,
 )
 
+from console import fleetcerts
 from console.fleet import FleetClient
 
 
@@ -59,20 +64,28 @@ def _scenario(n: int, path: Path) -> list[str]:
     return names
 
 
-def run(n: int, seconds: float, stops: int, tmp: Path) -> dict:
+def run(n: int, seconds: float, stops: int, tmp: Path, transport: str = "tls") -> dict:
     scen = tmp / f"fleet{n}.toml"
     names = _scenario(n, scen)
+    fleet = f"bench{n}{transport}"
     ports = [free_port() for _ in names]
-    eps = [f"tcp/127.0.0.1:{p}" for p in ports]
+    eps = [f"{transport}/127.0.0.1:{p}" for p in ports]
+    if transport == "tls":
+        certs = fleetcerts.make_fleet(tmp / f"certs-{fleet}", names, ["page", "meter"])
+        robot_sec, page_sec = ["--certs", str(certs)], ["--certs", str(certs), "--name", "page"]
+        security = fleetcerts.load(certs, "meter", fleet, role="console")
+    else:
+        robot_sec = page_sec = ["--insecure"]
+        security = None
     procs = []
     for i, name in enumerate(names):
         cmd = [sys.executable, "-m", "console.cli", "robot", "--scenario", str(scen), "--robot", name,
-               "--fleet", f"bench{n}", "--listen", eps[i]] + [a for j in range(i) for a in ("--connect", eps[j])]
+               "--fleet", fleet, "--listen", eps[i], *robot_sec] + [a for j in range(i) for a in ("--connect", eps[j])]
         procs.append(subprocess.Popen(cmd, cwd=_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-    con = subprocess.Popen([sys.executable, "-m", "console.cli", "console", "--fleet", f"bench{n}", "--connect",
-                            eps[0], "--port", str(free_port())], cwd=_ROOT,
+    con = subprocess.Popen([sys.executable, "-m", "console.cli", "console", "--fleet", fleet, "--connect",
+                            eps[0], "--port", str(free_port()), *page_sec], cwd=_ROOT,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    c = FleetClient(f"bench{n}", connect=[eps[0]])
+    c = FleetClient(fleet, connect=[eps[0]], security=security)
     try:
         t_up = time.monotonic()
         def up(c) -> bool:
@@ -114,6 +127,7 @@ def run(n: int, seconds: float, stops: int, tmp: Path) -> dict:
             c.request_all("resume")
             time.sleep(0.1)
         return {
+            "transport": transport,
             "robots": n,
             "startup_s": up_s,
             "step_hz_min": min(step_hz),
@@ -146,11 +160,14 @@ def main(argv: list[str]) -> None:
         return argv[argv.index(name) + 1] if name in argv else default
 
     sizes = [int(x) for x in opt("--sizes", "1,3,10").split(",")]
+    transports = [x for x in opt("--transports", "tls,tcp").split(",") if x]
+    if set(transports) - {"tls", "tcp"}:
+        raise SystemExit(f"--transports: tls and/or tcp, got {transports}")
     seconds, stops = float(opt("--seconds", "8")), int(opt("--stops", "20"))
     with tempfile.TemporaryDirectory() as d:
-        rows = [run(n, seconds, stops, Path(d)) for n in sizes]
+        rows = [run(n, seconds, stops, Path(d), tr) for n in sizes for tr in transports]
     emit({"rows": rows, "seconds": seconds, "cores": os.cpu_count()}, argv,
-         title="fleet on one machine (warm; loopback Zenoh)")
+         title="fleet on one machine (warm; loopback Zenoh: tls = mTLS + access control, tcp = --insecure)")
 
 
 if __name__ == "__main__":
