@@ -301,3 +301,39 @@ def test_retask_fleet_certs_makes_a_ca_and_one_certificate_per_member(tmp_path, 
                 ["--robots", "", "--consoles", "c1"]):
         assert main(["fleet", "certs", str(tmp_path / "bad"), *bad]) == 2
         assert "retask fleet certs:" in capsys.readouterr().err
+
+
+def test_a_robot_that_loses_its_console_holds_itself_and_stays_held(tmp_path):
+    """The robot's own deadman: it runs with no console; once it has heard one, the console's silence for
+    ``deadman_s`` run-stops it (latched), and hearing a console again does not release it — an operator's
+    resume (with the token) does. While a console beats, the robot runs on for many deadman periods."""
+    scen = tmp_path / "fleet.toml"
+    scen.write_text(SCENARIO)
+    certs = make_certs(tmp_path / "certs", robots=("r1",), consoles=("c1", "c2"))
+    ep = f"tls/127.0.0.1:{free_port()}"
+    node = RobotNode(load_scenario(scen), "r1", "tdead", listen=[ep], token=TOKEN, deadman_s=1.0,
+                     security=security(certs, "r1", "tdead", "robot")).start()
+    c = None
+    try:
+        t0 = node.session.t
+        wait_until(lambda: node.session.t > t0 + 3.0, WAIT, "r1 running with no console")  # never armed
+        assert node.loop.mode == "running"
+        c = FleetClient("tdead", connect=[ep], security=security(certs, "c1", "tdead"))
+        wait_until(lambda: node._console_at is not None, WAIT, "r1 hears the console")
+        t1 = node.session.t
+        wait_until(lambda: node.session.t > t1 + 4.0, WAIT, "r1 running on, its console beating")
+        assert node.loop.mode == "running"  # 4 s of sim time under a 1 s deadman: the beats arrive
+        c.close()
+        c = None
+        wait_until(lambda: node.loop.mode == "run-stopped", WAIT, "the deadman")
+        assert node.loop.run_stop_reason.startswith("deadman: no console heard for")
+        c = FleetClient("tdead", connect=[ep], token=TOKEN, security=security(certs, "c2", "tdead"))
+        assert c.wait_for(lambda c: c.condition("r1") == "live", WAIT)
+        beat = node._console_at
+        wait_until(lambda: node._console_at != beat, WAIT, "r1 hears the new console")
+        assert node.loop.mode == "run-stopped"  # heard again: still held
+        assert c.request("r1", "resume", timeout=WAIT).ok and node.loop.mode == "running"
+    finally:
+        if c is not None:
+            c.close()
+        node.close()
