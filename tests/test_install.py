@@ -66,6 +66,9 @@ def test_the_installed_packages_are_the_wheels_not_the_checkout(installed):
     for path in out:
         assert Path(path).is_relative_to(installed["purelib"]), out
     assert (Path(out[1]) / "scenarios" / "lab.toml").is_file()
+    # the page script is an asset of console.gui: the installed page has it
+    code = "from console.gui.page import page_script; print('SEL' in page_script())"
+    assert _run([installed["py"], "-c", code], installed["cwd"], installed["env"]).stdout.strip() == "True"
 
 
 def test_installed_sim_runs_a_shipped_demo_by_name_and_by_repo_path(installed):

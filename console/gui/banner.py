@@ -1,0 +1,66 @@
+"""The top of the panel: the banner, RUN-STOP, the click acknowledgements and the suggested fix."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from console.actions import DONE
+from console.gui.page import page_html
+from console.gui.text import SHOWN_ACKS, T_FMT, _acks_html, _banner, _num, banner_html, facts
+
+
+class BannerPanel:
+    """The single most important thing (``banner_html``) with the RUN-STOP state, the RUN-STOP button (pinned
+    on screen by the page script), the last clicks and what became of them, and "Apply suggested fix"."""
+
+    def __init__(self, host: Any):
+        self.host = host
+        g = host.gui
+        self.banner = g.add_html(_banner("grey", "Starting…"))
+        # pinned: fixed on screen over the scene's bottom-left corner, never scrolled away (see page.js)
+        self.b_stop = g.add_button(
+            "RUN-STOP  (Esc)", color="red", hint="stop the robot now (keys: Esc, or Space outside text boxes)"
+        )
+        self.b_stop.on_click(self._on_run_stop)
+        self.page = g.add_html("")  # the page script, once the link box exists (install_page)
+        self.acks_html = g.add_html(_acks_html([]))
+        self._acks_lock = threading.Lock()
+        self.fix: str | None = None
+        self.fix_button: Any = None
+
+    def add_fix_button(self) -> None:
+        """Below the link box (the order the page has always had)."""
+        self.fix_button = self.host.gui.add_button(
+            "Apply suggested fix", color="orange", visible=False, hint="apply the fix proposed for the warning above",
+        )
+        self.fix_button.on_click(
+            self.host.queued("Suggested fix", lambda ev: self.host.apply_text(ev, self.fix, "Fix"))
+        )
+
+    def install_page(self, pick_uuid: str) -> None:
+        self.page.content = page_html(self.b_stop._impl.uuid, pick_uuid)
+
+    async def _on_run_stop(self, ev: Any) -> None:
+        """Never queued: a coroutine, so viser runs it on its event loop, not its thread pool (clicks waiting
+        there must not delay RUN-STOP); ``op_run_stop`` never blocks. The banner follows at the next GUI
+        update; the acknowledgement now."""
+        r = self.host.run(ev, "Run-stop", self.host.app.op_run_stop, "operator pressed RUN-STOP in the console")
+        if r is not None:
+            self.host.actions.record(
+                "RUN-STOP", DONE, f"engaged at t = {_num(r.get('t'), T_FMT)} s", getattr(ev, "client_id", None)
+            )
+
+    def show_acks(self) -> None:
+        """Called from viser's event loop (a click queued) and from the action worker (a click done).
+        Why the lock around reading and setting: without it a click's older view ("queued") could be set
+        after the worker's newer one ("done") and stay on the page until the next click."""
+        with self._acks_lock:
+            self.acks_html.content = _acks_html(self.host.actions.recent(SHOWN_ACKS))
+
+    def update(self, snap: dict) -> None:
+        con, mode, warnings, active = facts(snap)
+        self.banner.content, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy)
+        self.fix = fix
+        if self.fix_button is not None:
+            self.fix_button.visible = fix is not None

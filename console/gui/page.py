@@ -1,0 +1,33 @@
+"""The page script (console/gui/page.js): installed once per page, its selectors named there.
+
+viser renders a panel's HTML with innerHTML, so a ``<script>`` would not run: the script is the onerror
+handler of an image that cannot load (``data:,``), HTML-escaped into the attribute. Its configuration (the
+ids of the widgets it works with) is one JSON object passed to the script's function.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from functools import cache
+from importlib.resources import files
+
+LIGHT_LABEL = "Light render mode"
+LIGHT_FRAME_MS = 60
+"""In light mode the page draws a frame at most every this many ms (requestAnimationFrame deferred)."""
+PICK_LABEL = "retask-link"
+"""The hidden text box through which the page tells the console which obligation row is hovered or clicked."""
+
+
+@cache
+def page_script() -> str:
+    """The asset's text (a function expression taking the configuration), without its comment lines."""
+    text = files("console.gui").joinpath("page.js").read_text(encoding="utf-8")
+    return "\n".join(ln for ln in text.splitlines() if ln.strip() and not ln.strip().startswith("//"))
+
+
+def page_html(stop_uuid: str, pick_uuid: str) -> str:
+    """The HTML that installs the page script with the RUN-STOP button's and the link box's ids."""
+    cfg = {"stop": stop_uuid, "pick": pick_uuid, "lightLabel": LIGHT_LABEL, "lightFrameMs": LIGHT_FRAME_MS}
+    js = f"({page_script().strip().rstrip(';')})({json.dumps(cfg)});"
+    return f"<img alt='' src='data:,' style='display:none' onerror=\"{html.escape(js, quote=True)}\">"

@@ -1,0 +1,216 @@
+"""The robot's folders: Robot (status, Pause / Resume / Step / Reset, the speed limit), Entities (x, y per
+movable entity) and Events (one button per event of the running spec)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from console.actions import DONE, REFUSED
+from console.gui.text import T_FMT, _mode_text, _num, _step_text, _verdict, event_names, facts, t_format
+from console.wire import SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
+from core.errors import RetaskError
+
+
+class RobotPanel:
+    def __init__(self, host: Any):
+        self.host = host
+        self.app = host.app
+        g = host.gui
+        with g.add_folder("Robot"):
+            self.status = g.add_markdown("")
+            self.b_pause = g.add_button("Pause", icon=None)
+            self.b_resume = g.add_button("Resume", color="green")
+            self.b_step = g.add_button("Step 1", hint="advance one control step (only while paused)")
+            self.b_reset = g.add_button("Reset…", hint="back to the scenario start and spec (asks first)")
+            self.speed = g.add_slider(
+                "Speed limit [%]",
+                min=SPEED_PERCENT_MIN,
+                max=SPEED_PERCENT_MAX,
+                step=5,
+                initial_value=SPEED_PERCENT_MAX,
+                hint="share of the base and joint velocity bounds the controller may use",
+            )
+        self.b_pause.on_click(self._on_pause)
+        self.b_resume.on_click(host.queued("Resume", lambda ev: _mode_text(self.app.op_resume())))
+        self.b_step.on_click(host.queued("Step 1", lambda ev: _step_text(self.app.op_step(1))))
+        self.b_reset.on_click(self._on_reset_click)
+        self.speed.on_update(self._on_speed)
+
+    def update(self, snap: dict) -> None:
+        con, mode, _, _ = facts(snap)
+        replay = self.app.replay is not None
+        self.b_pause.disabled = mode != "running"
+        self.b_resume.disabled = mode == "running"
+        self.b_step.disabled = mode != "paused" or replay
+        self.b_resume.label = (
+            "Play" if replay else "Release run-stop and resume" if mode == "run-stopped" else "Resume"
+        )
+        rate = con.get("step_rate_hz")
+        sms = snap.get("step_ms") if isinstance(snap.get("step_ms"), dict) else {}
+        last_ms = sms.get("last", con.get("step_ms_last"))
+        med_ms = sms.get("median", con.get("step_ms_median"))
+        p99_ms = sms.get("p99", con.get("step_ms_max"))
+        hz = 1 / con["dt"] if con.get("dt") else None
+        self.status.content = (
+            f"**t = {_num(snap.get('t'), t_format(con.get('dt')))} s** · **{mode}** · control step {_num(last_ms)} ms "
+            f"(median {_num(med_ms)}, p99 {_num(p99_ms)} ms) · "
+            f"{_num(rate, '{:.0f}')} of {_num(hz, '{:.0f}')} steps/s"
+            + (f" · {con.get('overruns')} overruns" if con.get("overruns") else "")
+            + _verdict(snap)
+        )
+        sp = snap.get("speed_scale")
+        if isinstance(sp, (int, float)) and abs(float(self.speed.value) - sp * 100.0) > 1e-6:
+            self.speed.value = round(sp * 100.0)  # another browser, the API, or a reset changed it
+        if replay:  # a replay changes nothing: every control that would is off (the ops refuse them too)
+            self.b_reset.disabled = self.speed.disabled = True
+
+    def _on_pause(self, ev: Any) -> None:
+        """Not queued either: pausing must not wait behind a Validate (thread pool, as on main: it may wait
+        one control period for a step in progress, which viser's event loop must not)."""
+        r = self.host.run(ev, "Pause", self.app.op_pause)
+        if r is not None:
+            self.host.actions.record("Pause", DONE, _mode_text(r), getattr(ev, "client_id", None))
+
+    async def _on_reset_click(self, ev: Any) -> None:
+        """Reset asks first, in a dialog shown only to the browser that clicked."""
+        client = getattr(ev, "client", None)
+        if client is None or not self.host.allowed(ev):
+            return
+        modal = client.gui.add_modal("Reset the run?")
+        with modal:
+            client.gui.add_markdown(
+                "Back to the scenario's start and its starting spec: the robot, the entities, every "
+                "modification and event so far are discarded. A RUN-STOP stays engaged."
+            )
+            yes = client.gui.add_button("Reset now", color="red")
+            no = client.gui.add_button("Cancel")
+
+        async def confirm(e: Any) -> None:
+            modal.close()
+            self.host.submit(e, "Reset", lambda: self._do_reset(e))
+
+        async def cancel(e: Any) -> None:
+            modal.close()
+            self.host.actions.record("Reset", REFUSED, "cancelled", getattr(e, "client_id", None))
+
+        yes.on_click(confirm)
+        no.on_click(cancel)
+
+    def _do_reset(self, ev: Any) -> str:
+        r = self.app.op_reset()
+        draft = self.host.draft_of(getattr(ev, "client_id", None))
+        if draft is not None:
+            draft.show("", None)
+        if r.get("mode") == "run-stopped":
+            return "back to the start; RUN-STOP is still engaged (Resume releases it)"
+        return "back to the start; paused (Resume to run)"
+
+    async def _on_speed(self, ev: Any) -> None:
+        pct = float(self.speed.value)
+        self.host.submit(ev, f"Speed limit {pct:.0f} %", lambda: self._do_speed(pct))
+
+    def _do_speed(self, pct: float) -> str:
+        r = self.app.op_speed(pct)
+        return f"the controller may use {r['speed_percent']:.0f} % of the velocity bounds"
+
+
+class EntitiesPanel:
+    def __init__(self, host: Any):
+        self.host = host
+        self.folder = host.gui.add_folder("Entities")
+        self._inputs: dict[str, Any] = {}
+        self._sent: dict[str, tuple[float, float]] = {}
+
+    def _on_entity_xy(self, name: str, handle: Any) -> Any:
+        async def cb(ev: Any) -> None:
+            x, y = (round(float(v), 3) for v in handle.value)
+            shown = self._sent.get(name)
+            if shown is not None and abs(shown[0] - x) < 1e-3 and abs(shown[1] - y) < 1e-3:
+                return  # the browser echoing the position the server showed it: not an operator's move
+            self._sent[name] = (x, y)
+            self.host.submit(ev, f"Move {name}", lambda: self._do_move(name, x, y))
+
+        return cb
+
+    def _do_move(self, name: str, x: float, y: float) -> str:
+        try:
+            self.host.app.op_move(name, x, y)
+        except RetaskError:  # refused (a wall, the arena): the field shows where the entity really is again
+            e = (self.host.app.loop.snapshot().get("entities") or {}).get(name) or {}
+            if isinstance(e.get("x"), (int, float)) and isinstance(e.get("y"), (int, float)):
+                xy = (round(float(e["x"]), 3), round(float(e["y"]), 3))
+                self._sent[name] = xy  # before the value goes out: its echo is not a new move
+                self._inputs[name].value = xy
+            raise
+        return f"to ({x:.2f}, {y:.2f}) m"
+
+
+    def update(self, snap: dict) -> None:
+        """x/y fields per movable entity (beside the scene's drag handles); they follow the world unless a
+        move typed in one is still on its way."""
+        ents = snap.get("entities")
+        if not isinstance(ents, dict):
+            return
+        for name, e in ents.items():
+            if not isinstance(e, dict) or name == "robot" or not e.get("movable", True):
+                continue
+            try:
+                xy = (round(float(e["x"]), 3), round(float(e["y"]), 3))
+            except (KeyError, TypeError, ValueError):
+                continue
+            h = self._inputs.get(name)
+            if h is None:
+                with self.folder:
+                    h = self.host.gui.add_vector2(
+                        f"{name} x, y [m]", initial_value=xy, step=0.05, hint=f"type where {name} should be"
+                    )
+                h.on_update(self._on_entity_xy(name, h))
+                self._inputs[name] = h
+                self._sent[name] = xy
+            elif self._sent.get(name) != xy:
+                h.value = xy
+                self._sent[name] = xy
+
+
+class EventsPanel:
+    def __init__(self, host: Any):
+        self.host = host
+        self.folder = host.gui.add_folder("Events")
+        with self.folder:
+            self.help = host.gui.add_markdown("Click to send an event to the running task (true for one step).")
+        self._events: tuple[str, ...] = ()
+        self.buttons: list[Any] = []
+
+    def do_event(self, name: str) -> str:
+        """Send a one-step pulse, and say when it will take effect (or why it cannot)."""
+        stopped = getattr(self.host.app.session, "stopped", None)
+        if stopped:
+            raise RetaskError(f"not applied: the simulator run-stopped ({stopped}); Reset first", kind="state")
+        r = self.host.app.op_event(name)
+        mode = self.host.app.loop.mode
+        at = f"sent at t = {_num(r.get('t'), T_FMT)} s"
+        if mode == "run-stopped":
+            return f"{at}; held: true at the first step after the RUN-STOP is released"
+        if mode == "paused":
+            return f"{at}; paused: true at the next step (Resume or Step 1)"
+        return f"{at}; true for the next control step"
+
+    def update(self, snap: dict) -> None:
+        events = event_names(snap)
+        if events == self._events:
+            return
+        for b in self.buttons:
+            b.remove()
+        self.buttons = []
+        with self.folder:
+            for name in events:
+                b = self.host.gui.add_button(name, color="violet", hint=f"send event '{name}' now")
+                b.on_click(self.host.queued(f"event {name}", lambda ev, name=name: self.do_event(name)))
+                self.buttons.append(b)
+        self.help.content = (
+            "Click to send an event to the running task (true for one step)."
+            if events
+            else "The running spec has no events."
+        )
+        self._events = events
+
