@@ -29,6 +29,7 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from websockets.asyncio.server import serve
@@ -37,6 +38,7 @@ from websockets.exceptions import ConnectionClosed, InvalidOrigin
 from console.fanout import TelemetryFanout
 from console.guard import peer as peer_name
 from console.loop import MAX_STEP_N
+from console.ratelimit import TokenBucket
 from console.telemetry import DETAIL_WHAT, PAGE_LIMIT, page, summarize
 from console.wire import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN, error_dict
 from core.errors import RetaskError
@@ -222,29 +224,15 @@ def dumps(obj: Any) -> str:
     return json.dumps(obj, allow_nan=False, separators=(",", ":"))
 
 
-class _Bucket:
-    def __init__(self, rate: float, burst: float):
-        self.rate, self.burst = rate, burst
-        self.level = burst
-        self.t = time.monotonic()
-
-    def take(self) -> bool:
-        now = time.monotonic()
-        self.level = min(self.burst, self.level + (now - self.t) * self.rate)
-        self.t = now
-        if self.level >= 1.0:
-            self.level -= 1.0
-            return True
-        return False
-
-
 class _RefusedLog:
     """One token bucket for every "refused" log line of the server; what it leaves out is counted and
     reported in one summary line (at the next line let through, or REFUSED_LOG_SUMMARY_S later).
     Used from the API's event loop thread only."""
 
-    def __init__(self, rate: float = REFUSED_LOG_PER_S, burst: float = REFUSED_LOG_BURST):
-        self.bucket = _Bucket(rate, burst)
+    def __init__(self, rate: float = REFUSED_LOG_PER_S, burst: float = REFUSED_LOG_BURST,
+                 clock: Callable[[], float] = time.monotonic):
+        self.bucket = TokenBucket(rate, burst, clock)
+        self.clock = clock
         self.suppressed = 0
         self.logged = 0
         self._since = 0.0
@@ -257,7 +245,7 @@ class _RefusedLog:
             self.logged += 1
             return
         if self.suppressed == 0:
-            self._since = time.monotonic()
+            self._since = self.clock()
             try:
                 self._timer = asyncio.get_running_loop().call_later(REFUSED_LOG_SUMMARY_S, self.flush)
             except RuntimeError:  # no loop (a direct call): the next line let through reports the count
@@ -271,7 +259,7 @@ class _RefusedLog:
         if self.suppressed:
             log.warning(
                 "api: %d more refused request(s) in the last %.1f s not logged (at most %g lines/s, burst %g)",
-                self.suppressed, time.monotonic() - self._since, self.bucket.rate, self.bucket.burst,
+                self.suppressed, self.clock() - self._since, self.bucket.rate, self.bucket.burst,
             )
             self.suppressed = 0
 
@@ -280,9 +268,11 @@ class ApiServer:
     """The websocket endpoint around a ConsoleApp (``op_*`` methods, ``check_token``, ``loop``)."""
 
     def __init__(
-        self, console: Any, host: str = "127.0.0.1", port: int = 8081, *, workers: int = 4, origins: Any = None
+        self, console: Any, host: str = "127.0.0.1", port: int = 8081, *, workers: int = 4, origins: Any = None,
+        clock: Callable[[], float] = time.monotonic,
     ):
         self.console = console
+        self.clock = clock  # the rate limits' clock (tests pass a fake one: no race against the machine)
         self.origins = origins  # None: any Origin (tests of the bare server); the console passes its policy
         self.host = host
         self.port = port
@@ -298,7 +288,7 @@ class ApiServer:
         self.total_connections = 0
         self._tel_cache: tuple[int, str] | None = None
         self.fanout = TelemetryFanout(self._telemetry_text, lambda: self.console.loop.version, MAX_PUSH_HZ)
-        self.refused_log = _RefusedLog()
+        self.refused_log = _RefusedLog(clock=clock)
         self._json_cache: tuple[int, dict] | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -368,7 +358,7 @@ class ApiServer:
         peer = peer_name(ws)
         log.debug("api client connected: %s", peer)
         state: dict = {}
-        bucket = _Bucket(RATE_PER_S, RATE_BURST)
+        bucket = TokenBucket(RATE_PER_S, RATE_BURST, self.clock)
         queue: asyncio.Queue = asyncio.Queue(MAX_PENDING)
         worker = asyncio.ensure_future(self._serve_queue(ws, queue, state, bucket))
         try:
@@ -392,7 +382,7 @@ class ApiServer:
             self.connections -= 1
             log.debug("api client left: %s", peer)
 
-    async def _serve_queue(self, ws: Any, queue: asyncio.Queue, state: dict, bucket: _Bucket) -> None:
+    async def _serve_queue(self, ws: Any, queue: asyncio.Queue, state: dict, bucket: TokenBucket) -> None:
         """One connection's requests, one at a time and in order (replies in request order)."""
         while True:
             raw = await queue.get()
@@ -403,7 +393,7 @@ class ApiServer:
             else:
                 await _send(ws, await self._handle_raw(ws, raw, state, bucket))
 
-    async def _handle_raw(self, ws: Any, raw: Any, state: dict, bucket: _Bucket | None = None) -> str | None:
+    async def _handle_raw(self, ws: Any, raw: Any, state: dict, bucket: TokenBucket | None = None) -> str | None:
         req_id: Any = None
         try:
             if isinstance(raw, (bytes, bytearray, memoryview)):

@@ -161,6 +161,38 @@ def api_client():
             pass
 
 
+class FakeClock:
+    """A clock that stands still until a test moves it: ``clock()`` is ``clock.t``; ``advance(dt)``."""
+
+    def __init__(self, t: float = 1000.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, dt: float) -> None:
+        self.t += dt
+
+
+@pytest.fixture
+def clocked_api():
+    """Factory: ``clocked_api(app, clock) -> ws URL`` of a second ApiServer around ``app`` whose rate limits
+    run on ``clock`` (a ``FakeClock``): a flood's outcome is then exact, whatever the machine's speed."""
+    from console.api import ApiServer
+
+    servers = []
+
+    def start(app, clock) -> str:
+        srv = ApiServer(app, host="127.0.0.1", port=free_port(), clock=clock)
+        srv.start()
+        servers.append(srv)
+        return f"ws://127.0.0.1:{srv.port}"
+
+    yield start
+    for srv in servers:
+        srv.stop()
+
+
 # ---------------------------------------------------------------------------------------------- a console process
 
 STARTED = "Ctrl-C to quit"

@@ -16,9 +16,9 @@ import threading
 import time
 
 import pytest
-from conftest import LAB, ROOT, ApiClient
+from conftest import LAB, ROOT, ApiClient, FakeClock
 
-from console.api import RATE_BURST
+from console.api import RATE_BURST, RATE_MESSAGE, RATE_PER_S
 
 LAB_FAR = ROOT / "static" / "scenarios" / "lab_far.toml"
 TOKEN = "tok-3f9a-operator"
@@ -299,29 +299,35 @@ def test_oversized_messages(app, api_client):
     assert fresh.ok("ping")["pong"]
 
 
-def test_flood_is_rate_limited_and_others_keep_streaming(app, api_client):
-    a = api_client(app)
-    b = api_client(app)
-    b.ok("subscribe", rate_hz=20)
-    n = 5000
-    for i in range(n):
-        a.send_raw(json.dumps({"id": i, "op": "ping"}))
-    replies = [a.reply(timeout=10) for _ in range(n)]
-    assert [r["id"] for r in replies] == list(range(n))
-    limited = [r for r in replies if not r["ok"]]
-    assert limited and {r["error"]["kind"] for r in limited} == {"rate_limited"}
-    assert sum(r["ok"] for r in replies) >= RATE_BURST  # the burst gets through
-    seqs = []  # b's stream goes on during and after a's flood: telemetry keeps arriving, in order
-    while len(seqs) < 5:
-        m = b.recv(timeout=60)
-        if m.get("type") == "telemetry":
-            seqs.append(m["seq"])
-    assert seqs == sorted(seqs) and len(set(seqs)) == 5
-    deadline = time.monotonic() + 60  # the bucket refills: a's pings are answered again
-    while (rep := a.call("ping"))["ok"] is False and time.monotonic() < deadline:
-        assert rep["error"]["kind"] == "rate_limited", rep
-        time.sleep(0.05)
-    assert rep["ok"] and rep["result"]["pong"]
+def test_flood_is_rate_limited_past_the_burst_and_others_keep_streaming(app, api_client, clocked_api):
+    """On a clock that stands still the bucket never refills: exactly the burst gets through, every request
+    after it is refused (``rate_limited``, in order); another client's stream goes on; one period's worth
+    of time later, that many requests get through again. Nothing here depends on the machine's speed."""
+    clock = FakeClock()
+    url = clocked_api(app, clock)
+    a, b = ApiClient(url), ApiClient(url)
+    try:
+        b.ok("subscribe", rate_hz=20)
+        burst, extra = int(RATE_BURST), 50
+        for i in range(burst + extra):
+            a.send_raw(json.dumps({"id": i, "op": "ping"}))
+        replies = [a.reply(timeout=30) for _ in range(burst + extra)]
+        assert [r["id"] for r in replies] == list(range(burst + extra))
+        assert [r["ok"] for r in replies] == [True] * burst + [False] * extra
+        refused = {(r["error"]["kind"], r["error"]["message"]) for r in replies[burst:]}
+        assert refused == {("rate_limited", RATE_MESSAGE)}
+        seqs = []  # b's stream goes on after a's flood: telemetry keeps arriving, in order
+        while len(seqs) < 5:
+            m = b.recv(timeout=60)
+            if m.get("type") == "telemetry":
+                seqs.append(m["seq"])
+        assert seqs == sorted(seqs) and len(set(seqs)) == 5
+        assert a.call("ping")["error"]["kind"] == "rate_limited"  # still empty: no time has passed
+        clock.advance(2.5 / RATE_PER_S)  # two and a half tokens
+        assert [a.call("ping")["ok"] for _ in range(3)] == [True, True, False]
+    finally:
+        a.close()
+        b.close()
 
 
 # ---------------------------------------------------------------------------------------------- streaming

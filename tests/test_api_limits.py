@@ -10,7 +10,7 @@ import re
 import time
 
 import pytest
-from conftest import LAB, ROOT
+from conftest import LAB, ROOT, ApiClient, FakeClock
 
 from console import api
 from console.loop import MAX_STEP_N
@@ -80,22 +80,23 @@ def test_spec_cap_is_64_kib_of_utf8(c):
     assert rep["ok"] is False and rep["error"]["kind"] == "spec", rep
 
 
-def test_refused_requests_are_logged_through_one_global_rate_limit(make_console, api_client, caplog):
-    """4 connections send 300 unauthorized requests each: the log gets at most the burst plus the rate
-    times the elapsed time of lines, and summary lines account for every one left out."""
+def test_refused_requests_are_logged_through_one_global_rate_limit(make_console, clocked_api, caplog):
+    """4 connections send 300 unauthorized requests each. On a clock that stands still the log gets exactly
+    the burst of lines and summary lines account for every one left out; a second later on that clock, the
+    rate's worth more lines get through."""
     caplog.set_level(logging.INFO, logger="retask.console.api")
     app = make_console(LAB, token=TOKEN, viser=False)
-    clients = [api_client(app) for _ in range(4)]
-    n = 300
-    t0 = time.monotonic()
-    for cl in clients:
-        for i in range(n):
-            cl.send_raw(json.dumps({"id": i, "op": "pause"}))
-    for cl in clients:
-        reps = [cl.reply(timeout=30) for _ in range(n)]
-        assert {r["error"]["kind"] for r in reps} == {"unauthorized"}
-    elapsed = time.monotonic() - t0
-    total = 4 * n
+    clock = FakeClock()
+    url = clocked_api(app, clock)
+    clients = [ApiClient(url) for _ in range(4)]
+
+    def flood(n: int) -> None:
+        for cl in clients:
+            for i in range(n):
+                cl.send_raw(json.dumps({"id": i, "op": "pause"}))
+        for cl in clients:
+            reps = [cl.reply(timeout=30) for _ in range(n)]
+            assert {r["error"]["kind"] for r in reps} == {"unauthorized"}
 
     def counts() -> tuple[int, int]:
         msgs = [r.getMessage() for r in caplog.records if r.name == "retask.console.api"]
@@ -103,14 +104,23 @@ def test_refused_requests_are_logged_through_one_global_rate_limit(make_console,
         left_out = sum(int(m.split()[1]) for m in msgs if re.match(r"api: \d+ more refused request", m))
         return lines, left_out
 
-    deadline = time.monotonic() + 30
-    while sum(counts()) < total and time.monotonic() < deadline:
-        time.sleep(0.05)
-    lines, left_out = counts()
-    assert lines + left_out == total, (lines, left_out)
-    assert lines <= api.REFUSED_LOG_BURST + api.REFUSED_LOG_PER_S * (elapsed + 1) + 1, (lines, elapsed)
-    assert left_out > 0
-    assert clients[0].ok("ping")["pong"]  # and the connections carry on
+    def settled(total: int) -> tuple[int, int]:  # the summary line comes REFUSED_LOG_SUMMARY_S later
+        deadline = time.monotonic() + 90
+        while sum(counts()) < total and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return counts()
+
+    try:
+        flood(300)
+        burst = int(api.REFUSED_LOG_BURST)
+        assert settled(1200) == (burst, 1200 - burst)
+        clock.advance(1.0)
+        flood(20)
+        assert settled(1280) == (burst + int(api.REFUSED_LOG_PER_S), 1280 - burst - int(api.REFUSED_LOG_PER_S))
+        assert clients[0].ok("ping")["pong"]  # and the connections carry on
+    finally:
+        for cl in clients:
+            cl.close()
 
 
 # ---------------------------------------------------------------------------------------------- docs
