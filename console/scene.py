@@ -20,6 +20,7 @@ import concurrent.futures
 import importlib.resources
 import logging
 import math
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -370,7 +371,12 @@ class UrdfRobot:
 
 
 class SceneView:
-    """Builds the lab once, then ``update(snapshot)`` moves what moved."""
+    """Builds the lab once, then ``update(snapshot)`` moves what moved.
+
+    Threads: ``update`` and ``set_light`` hold one lock, so any thread may call them (the console's render
+    thread, a GUI callback, a test). Why: two threads drawing a new ring both added ``/levelsets/<key>``;
+    viser replaces a node of the same name and (1.1.1) raises RuntimeError on a write or callback to the
+    handle it replaced, so the render thread's frame failed."""
 
     def __init__(
         self,
@@ -384,6 +390,7 @@ class SceneView:
     ):
         self.server = server
         self.session = session
+        self._lock = threading.RLock()
         self.robot_period = 0.95 / robot_hz  # a little under, so 30 Hz frames give 15 Hz (every other)
         self.on_move = on_move
         self.may_move = may_move
@@ -452,7 +459,10 @@ class SceneView:
         """Light render mode (issue 14 §6), for browsers without a GPU: no shadows from the default lights,
         the robot from a few primitives instead of the URDF's meshes (and no URDF joint updates); the
         console also lowers its scene rate (``ConsoleApp``). Off restores both."""
-        on = bool(on)
+        with self._lock:
+            self._set_light(bool(on))
+
+    def _set_light(self, on: bool) -> None:
         if on == self.light:
             return
         self.light = on
@@ -734,8 +744,13 @@ class SceneView:
         return out
 
     def update(self, snap: dict) -> None:
+        """Move what moved since the last snapshot (under the scene's lock: see the class)."""
         if not snap:
             return
+        with self._lock:
+            self._update(snap)
+
+    def _update(self, snap: dict) -> None:
         self.frames += 1
         now = time.monotonic()
         st = self._interp(snap)

@@ -161,6 +161,25 @@ def api_client():
             pass
 
 
+WAIT_S = 90.0
+"""How long a test waits for a condition before it fails: generous, since a wait ends as soon as its
+condition holds (a loaded 2-core CI machine is slow, never wrong)."""
+
+
+def wait_until(fn, what: str = "condition", timeout: float = WAIT_S):
+    """Poll ``fn()`` until it returns something true and return that; AssertionError naming ``what``
+    after ``timeout`` seconds. Why: a test that sleeps a fixed time, or counts another thread's work,
+    fails on a loaded machine; one that waits for the condition it needs does not."""
+    deadline = time.monotonic() + timeout
+    while True:
+        v = fn()
+        if v:
+            return v
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(0.02)
+
+
 class FakeClock:
     """A clock that stands still until a test moves it: ``clock()`` is ``clock.t``; ``advance(dt)``."""
 

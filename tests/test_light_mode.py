@@ -3,7 +3,7 @@ joint updates), shadows off (what the page is told), a lower scene rate; and bac
 
 from __future__ import annotations
 
-from conftest import LAB
+from conftest import LAB, wait_until
 
 from console.app import LIGHT_SCENE_HZ
 
@@ -22,9 +22,23 @@ def test_light_mode_swaps_the_robot_and_lowers_the_scene_rate(make_console, monk
     assert full.vu.show_visual is False
     assert lights[-1] == {"enabled": True, "cast_shadow": False}  # no shadows
     assert app.render_period() == 1.0 / LIGHT_SCENE_HZ > 1.0 / app.scene_hz
-    u0 = scene.robot_updates
-    scene.update(app.loop.snapshot())  # the light robot is the one that moves now
-    assert scene.robot_updates == u0 + 1
+    # the light robot is the one the render thread moves now (set_light and update share the scene's lock:
+    # no frame that began before the swap moves the URDF after it)
+    moved = {"light": 0, "full": 0}
+
+    def counted(which, robot):
+        real_set = robot.set_joints
+
+        def set_joints(*a):
+            moved[which] += 1
+            return real_set(*a)
+
+        monkeypatch.setattr(robot, "set_joints", set_joints)
+
+    counted("light", scene.robot)
+    counted("full", full)
+    wait_until(lambda: moved["light"] >= 2, "the render thread to move the light robot")
+    assert moved["full"] == 0
     scene.set_light(False)
     assert scene.robot is full and scene.robot_kind == "urdf" and full.vu.show_visual is True
     assert lights[-1] == {"enabled": True, "cast_shadow": True}

@@ -3,12 +3,13 @@ published step's barriers, and what the Session publishes for it (``Session.task
 
 from __future__ import annotations
 
-import time
+import threading
 
 import pytest
-from conftest import LAB
+from conftest import LAB, wait_until
 
 from console.scene import AMBER, GREEN, GREY, RED, analyse_formula, slack_colour
+from core.printer import format_formula
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
 
@@ -68,14 +69,68 @@ def test_slack_colour_by_slack_then_by_robustness():
 
 def test_the_safe_ring_is_the_goal_radius_less_the_published_gamma(make_console):
     app = make_console(LAB, spec_text="F[0,40](d_obj < 0.4)")
-    app.op_step(3)
+    app.op_step(3)  # paused: this snapshot is the one the render thread draws from now on
     snap = app.loop.snapshot()
     (bar,) = [b for b in snap["barriers"] if b["pred"] == "d_obj < 0.4"]
-    deadline = time.monotonic() + 60
-    while not app.scene.props and time.monotonic() < deadline:  # the render thread draws it
-        app.scene.update(snap)
-    ring = app.scene.props[f"{bar['prop']}_0"]
-    assert ring["zero"].scale[0] == pytest.approx(0.4)
-    assert ring["safe"].scale[0] == pytest.approx(max(0.01, 0.4 - bar["gamma"]))
     obj = snap["entities"]["obj1"]
+    safe_r = max(0.01, 0.4 - bar["gamma"])
+    key = f"{bar['prop']}_0"
+
+    def drawn():  # the render thread's frame for this snapshot (a ring is added, then placed)
+        ring = app.scene.props.get(key)
+        if ring and ring["safe"].scale[0] == pytest.approx(safe_r) and ring["zero"].scale[0] == pytest.approx(0.4):
+            return ring
+        return None
+
+    ring = wait_until(drawn, "the render thread to draw the ring at the published gamma")
+    assert ring["zero"].scale[0] == pytest.approx(0.4)
+    assert ring["safe"].scale[0] == pytest.approx(safe_r)
     assert tuple(ring["safe"].position[:2]) == pytest.approx((obj["x"], obj["y"]))
+
+
+def test_scene_updates_from_several_threads_add_each_ring_once(make_console, monkeypatch):
+    """SceneView.update holds the scene's lock: a thread that updates the scene beside the render thread
+    waits instead of adding the same ring again (viser replaces the node of that name, and a write or a
+    click callback on the handle it replaced raises RuntimeError: the render thread's frame failed).
+    Each ring's creation here lingers up to 1 s to let a concurrent drawer in; none gets in."""
+    app = make_console(LAB, spec_text="F[0,40](d_obj < 0.4)")
+    scene = app.scene
+    real_add = scene.server.scene.add_mesh_simple
+    inside: list[str] = []
+    guard = threading.Lock()
+    overlap = threading.Event()
+
+    def lingering_add(name, *args, **kw):
+        with guard:
+            inside.append(name)
+            if len(inside) > 1:
+                overlap.set()
+        try:
+            overlap.wait(1.0)
+            return real_add(name, *args, **kw)
+        finally:
+            with guard:
+                inside.remove(name)
+
+    monkeypatch.setattr(scene.server.scene, "add_mesh_simple", lingering_add)
+    app.op_modify("& F[0,90](dist(dep2) < 0.7)")  # a new ring: the render thread starts to draw it
+    app.op_step(1)
+    snap = app.loop.snapshot()
+    errors: list[Exception] = []
+
+    def draw() -> None:
+        try:
+            scene.update(snap)
+        except Exception as e:  # the test reports whatever a drawer hit
+            errors.append(e)
+
+    threads = [threading.Thread(target=draw) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(90)
+    assert not errors, errors
+    assert not overlap.is_set(), "two threads were adding scene nodes at once"
+    (name,) = [n for n, f in app.session.task.props if "dep2" in format_formula(f)]
+    ring = wait_until(lambda: app.scene.props.get(f"{name}_0"), "the new ring")
+    assert ring["safe"].visible and ring["hit"].visible
