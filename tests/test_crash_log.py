@@ -5,7 +5,8 @@ The runner goes ~100x faster than real time and writes /state, /control and /obl
 its 32 KiB zstd chunks fill every few simulated seconds (sim2d/mcap_log.py: each chunk reaches the OS as
 soon as it is written). The script is demo3 (cones moved, pick, the Ψ_avoid conjunction) plus a timing
 modification every 2 simulated seconds, with ``--until`` far beyond what the test waits for; the process
-is killed once it has been logging for ~2 s of wall time.
+is killed once its log, read back as it grows, holds ``KILL_AFTER_STATES`` control steps (a condition on
+the file, not on wall time: a loaded machine logs fewer steps a second, never fewer before the kill).
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ DEMO3 = ROOT / "static" / "scripts" / "demo3.toml"
 COLLECT = (ROOT / "static" / "specs" / "collect.stl").read_text(encoding="utf-8")
 AVOID = "G[0,{b}](dist(cone1) > 0.3 & dist(cone2) > 0.3)"
 MAGIC = b"\x89MCAP0\r\n"
+KILL_AFTER_STATES = 800
+"""/state records (40 s simulated: 19 modifications) readable in the file before the SIGKILL."""
 
 
 def _script(tmp_path: Path, until: float, every: float = 2.0) -> tuple[Path, list[tuple[float, str]]]:
@@ -61,34 +64,39 @@ def test_sigkill_mid_run_leaves_a_readable_log_with_every_accepted_modification(
         [sys.executable, "-m", "console.cli", "sim", str(LAB), "--script", str(script), "--log", str(log)],
         cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
     )
+    started = time.monotonic()
+    peek = tmp_path / "peek.mcap"
+
+    def logged_states() -> int:  # what a reader gets from the file now (a copy: the runner keeps writing)
+        if not log.exists() or log.stat().st_size < 200_000:  # far fewer (not worth reading; the CPU is shared)
+            return 0
+        peek.write_bytes(log.read_bytes())
+        return len(read_log(peek)["/state"])
+
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (log.exists() and log.stat().st_size > 0):
+        deadline = time.monotonic() + 180
+        while (n_before := logged_states()) < KILL_AFTER_STATES:
             assert proc.poll() is None, proc.stderr.read().decode(errors="replace")
-            time.sleep(0.02)
-        started = time.monotonic()
-        # ~2 s of logging, longer on a loaded machine: until several chunks (32 KiB each) are on disk
-        # (800 kB: ~50 s of sim time, the Foxglove scene at 10 Hz included)
-        while time.monotonic() - started < 2.0 or (log.stat().st_size < 800_000 and time.monotonic() - started < 30):
-            time.sleep(0.05)
+            assert time.monotonic() < deadline, f"only {n_before} states logged in 180 s"
+            time.sleep(0.5)
         assert proc.poll() is None, "the runner finished before it could be killed"
+        wall = time.monotonic() - started
         size_at_kill = log.stat().st_size
         proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
         proc.stderr.close()
     assert proc.returncode == -signal.SIGKILL
-    wall = time.monotonic() - started
     data = log.read_bytes()
     assert data.startswith(MAGIC) and not data.endswith(MAGIC)  # killed before the summary and footer
     assert len(data) >= size_at_kill > 100_000, (len(data), size_at_kill)  # several chunks had been flushed
 
     msgs = read_log(log)
     states = msgs["/state"]
-    assert len(states) > 500, len(states)
+    assert len(states) >= n_before >= KILL_AFTER_STATES, (len(states), n_before)
     ts = np.array([m["t"] for m in states])
     # every control step from t = 0 up to the last flushed one, none missing, none repeated
     assert ts[0] == 0.0 and np.allclose(np.diff(ts), 0.05, atol=1e-6), ts[:5]
@@ -121,5 +129,5 @@ def test_sigkill_mid_run_leaves_a_readable_log_with_every_accepted_modification(
             pass
     assert n == sum(len(v) for v in msgs.values())
     sim_rate = t_last / wall
-    print(f"\ncrash log: killed after {wall:.2f} s wall, {t_last:.1f} s simulated ({sim_rate:.0f}x), "
+    print(f"\ncrash log: killed {wall:.2f} s after the start, {t_last:.1f} s simulated ({sim_rate:.0f}x), "
           f"{len(data)} bytes, {n} records, {len(logged)} modifications")

@@ -257,9 +257,12 @@ def test_demo_verdicts_agree(demo0, demo1, demo2, demo3, demo4):
         assert mon.satisfied_so_far and [o.to_dict() for o in mon.obligations] == d.sm["obligations"]
 
 
-# ---------------------------------------------------------------- performance
+# ---------------------------------------------------------------- the step-time summary (speed itself: bench/step.py)
 
 
-def test_demo_step_times(demo0, demo3, demo4):
+def test_demo_summaries_report_every_step_time(demo0, demo3, demo4):
     for d in (demo0, demo3, demo4):
-        assert d.sm["step_ms"]["median"] < 3.0, d.sm["step_ms"]
+        st = d.sm["step_ms"]
+        assert st["n"] == len(d.t) - 1 or st["n"] == len(d.t), (st["n"], len(d.t))
+        assert 0 < st["median"] <= st["p99"] <= st["max"] and 0 < st["executor_median"] <= st["executor_p99"]
+        assert st["executor_median"] <= st["median"]  # the executor's share of the whole step
