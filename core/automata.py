@@ -842,6 +842,12 @@ def start_budget_worker() -> None:
         _tried.set()
 
 
+def budget_worker_busy() -> bool:
+    """True while a translation (or the helper's start) holds the Spot helper: a budgeted call made now waits
+    for it, or is refused as busy when its budget runs out first."""
+    return _worker_lock.locked()
+
+
 def wait_warm(timeout_s: float) -> bool:
     """Wait (at most ``timeout_s``) until a helper has been started and warmed up; False if it is not (its start
     failed, or none was started). ``retask sim`` calls it before its first modification, whose sim time does

@@ -11,6 +11,7 @@ import time
 
 import pytest
 import spot
+from conftest import wait_until
 from spot import buddy
 
 from core import automata as A
@@ -542,7 +543,7 @@ def test_budget_helper_busy_and_parse_errors():
 
     t = threading.Thread(target=long_one)
     t.start()
-    time.sleep(0.2)
+    wait_until(A.budget_worker_busy, "the long translation to take the helper")
     with pytest.raises(RetaskError) as ei:
         A.translate_with_budget("G(busy_x -> F busy_y)", timeout_s=0.2)
     assert ei.value.kind == "budget" and "busy" in ei.value.message
