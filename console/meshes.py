@@ -10,10 +10,12 @@ few tens of KiB (the whole robot ~1.5 MB).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import trimesh
+
+if TYPE_CHECKING:
+    import trimesh
 
 MAX_FACES = 4000
 """Most triangles one light mesh keeps (~70 KiB of GLB)."""
@@ -51,6 +53,8 @@ def lighten(mesh: trimesh.Trimesh, max_faces: int = MAX_FACES, cell: float = CEL
         if len(lf) <= max_faces:
             break
         cell *= 1.25
+    import trimesh  # Why here: ~1-2 s of import, paid only when a URDF is drawn (never by the primitive robot)
+
     light = trimesh.Trimesh(lv, lf, process=False)
     light.visual = _same_look(mesh, light)
     return light
@@ -59,6 +63,8 @@ def lighten(mesh: trimesh.Trimesh, max_faces: int = MAX_FACES, cell: float = CEL
 def _same_look(source: trimesh.Trimesh, light: trimesh.Trimesh) -> Any:
     """The source's look without per-vertex or per-face data: its material (no texture coordinates
     survive clustering), or its dominant colour on every face."""
+    import trimesh
+
     vis = source.visual
     if isinstance(vis, trimesh.visual.TextureVisuals):
         return trimesh.visual.TextureVisuals(material=vis.material)
