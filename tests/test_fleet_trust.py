@@ -337,3 +337,36 @@ def test_a_robot_that_loses_its_console_holds_itself_and_stays_held(tmp_path):
         if c is not None:
             c.close()
         node.close()
+
+
+def test_retask_fleet_starts_its_robots_with_certificates_by_default(tmp_path, monkeypatch, capsys):
+    """`retask fleet --scenario lab_fleet`: with no certificates yet it makes them (robots from the
+    scenario, console c1) in the default place and starts every robot with --certs; plain links only with
+    --insecure, which it says."""
+    from console import fleet as fleet_mod
+
+    started: list[list[str]] = []
+
+    class Done:  # a robot process that has already ended (launch then returns)
+        def __init__(self, cmd, **kw):
+            started.append(cmd)
+
+        def poll(self):
+            return 0
+
+        def wait(self, timeout=None):
+            return 0
+
+    monkeypatch.setattr(fleet_mod.subprocess, "Popen", Done)
+    monkeypatch.setattr(fleet_mod.signal, "signal", lambda *a: None)  # leave pytest's SIGTERM alone
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.delenv("RETASK_FLEET_CERTS", raising=False)
+    assert fleet_mod.launch(["--scenario", "lab_fleet"]) == 0
+    d = tmp_path / ".config" / "retask" / "fleets" / "lab_fleet"
+    assert json.loads((d / "fleet.json").read_text()) == {"robots": ["r1", "r2", "r3"], "consoles": ["c1"]}
+    assert [c[c.index("--certs") + 1] for c in started] == [str(d)] * 3
+    assert "TLS, mutual authentication" in capsys.readouterr().out
+    started.clear()
+    assert fleet_mod.launch(["--scenario", "lab_fleet", "--insecure"]) == 0
+    assert all("--insecure" in c and "--certs" not in c for c in started) and len(started) == 3
+    assert "INSECURE" in capsys.readouterr().out
