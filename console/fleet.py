@@ -376,8 +376,12 @@ class FleetConsole:
         waits behind clicks queued in viser's pool."""
         threading.Thread(target=self._run_stop, args=(ev,), name="retask-fleet-runstop", daemon=True).start()
 
+    stop_timeout_s = QUERY_TIMEOUT_S
+    """How long RUN-STOP ALL waits for the robots' confirmations before it names the others "not confirmed"
+    (the query returns at once when every robot that can hear it has answered)."""
+
     def _run_stop(self, ev: Any) -> None:
-        out = self.client.run_stop_all()
+        out = self.client.run_stop_all(timeout=self.stop_timeout_s)
         self.stop_html.content = _stop_html(out)
         miss = out["missing"]
         text = f"RUN-STOP confirmed by {', '.join(out['stopped']) or 'no robot'}" + (

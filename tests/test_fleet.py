@@ -354,6 +354,7 @@ def test_a_locked_fleet_page_changes_nothing_and_an_unlocked_one_acts(fleet):
     token = "fleet-page-token-77"
     c = fleet.client("c2", token=token)
     con = FleetConsole(c, port=free_port())
+    con.stop_timeout_s = WAIT  # a loaded machine's confirmations may take longer than the page's default
     made: list = []
     try:
         assert c.wait_for(_all_live, WAIT)
