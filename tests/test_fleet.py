@@ -428,7 +428,7 @@ def test_a_locked_fleet_page_changes_nothing_and_an_unlocked_one_acts(fleet):
 
 def test_run_stop_reaches_every_robot(fleet):
     c = fleet.c
-    out = c.run_stop_all("test: stop everything", timeout=10.0)
+    out = c.run_stop_all("test: stop everything", timeout=WAIT)
     assert out["stopped"] == list(NAMES) and out["missing"] == []
     assert c.wait_for(lambda c: all(_state(c, n).get("mode") == "run-stopped" for n in NAMES), WAIT)
     # stopped robots keep reporting (so they do not look stale) and their time stands still. The mode says
@@ -474,7 +474,7 @@ def test_run_stop_and_pause_do_not_wait_behind_a_modification(tmp_path):
         assert entered.wait(WAIT)
         assert c.request("r3", "pause").result["mode"] == "paused"
         assert c.request("r3", "event", name="alarm").ok
-        out = c.run_stop_all("stop while modifying", timeout=10.0)
+        out = c.run_stop_all("stop while modifying", timeout=WAIT)
         assert out["stopped"] == ["r3"] and node.loop.mode == "run-stopped"
         assert "r" not in box  # the modification is still being prepared
         release.set()

@@ -176,7 +176,7 @@ def test_a_rogue_peer_changes_nothing_on_the_robots_or_the_console(trust, kind):
             assert not [r for r in zlink.query(rogue, key, msg, 2.0, FLEET) if r.replier != me], key
         # the operator uses the fleet meanwhile: the token goes to r1 and r2, never to the rogue
         assert c.request("r1", "status", timeout=WAIT).ok
-        assert set(c.request_all("status", timeout=30.0)) >= {"r1", "r2"}
+        assert set(c.request_all("status", timeout=WAIT)) >= {"r1", "r2"}
         if valid:  # a put on its own key passes (the positive control: the fakes would have arrived by now)
             rogue.put(k("r3", zlink.STATE), _fake("r3", rogue=True))
             wait_until(lambda: any(key.endswith("/r3/state") for key, _ in t.c_in.seen), WAIT, "console got r3")
@@ -204,7 +204,7 @@ def test_a_rogue_peer_changes_nothing_on_the_robots_or_the_console(trust, kind):
         # r1 partitioned: the rogue's stop queryable for r1 (and its answers claiming r1) confirm nothing
         t.r1.send_signal(signal.SIGUSR1)
         assert c.wait_for(lambda c: c.condition("r1") == "stale", WAIT)
-        out = c.run_stop_all("trust test", timeout=30.0)
+        out = c.run_stop_all("trust test", timeout=WAIT)
         assert "r1" in out["missing"] and "r1" not in out["stopped"], out
         assert out["stopped"] == ["r2"] and out["authenticated"]
         assert not [p for p in caught if TOKEN in p]
@@ -261,7 +261,7 @@ def test_the_same_attack_works_on_an_insecure_fleet(tmp_path):
 
         assert c.wait_for(fooled, WAIT)
         assert (c.view("r1").state or {}).get("x") == FAKE_X
-        out = c.run_stop_all("insecure", timeout=30.0)
+        out = c.run_stop_all("insecure", timeout=WAIT)
         assert "r1" in out["stopped"] and not out["authenticated"]
         q.undeclare()
         tok.undeclare()
