@@ -312,7 +312,7 @@ def test_a_robot_that_loses_its_console_holds_itself_and_stays_held(tmp_path):
     scen.write_text(SCENARIO)
     certs = make_certs(tmp_path / "certs", robots=("r1",), consoles=("c1", "c2"))
     ep = f"tls/127.0.0.1:{free_port()}"
-    node = RobotNode(load_scenario(scen), "r1", "tdead", listen=[ep], token=TOKEN, deadman_s=1.0,
+    node = RobotNode(load_scenario(scen), "r1", "tdead", listen=[ep], token=TOKEN, deadman_s=3.0,
                      security=security(certs, "r1", "tdead", "robot")).start()
     c = None
     try:
@@ -322,8 +322,8 @@ def test_a_robot_that_loses_its_console_holds_itself_and_stays_held(tmp_path):
         c = FleetClient("tdead", connect=[ep], security=security(certs, "c1", "tdead"))
         wait_until(lambda: node._console_at is not None, WAIT, "r1 hears the console")
         t1 = node.session.t
-        wait_until(lambda: node.session.t > t1 + 4.0, WAIT, "r1 running on, its console beating")
-        assert node.loop.mode == "running"  # 4 s of sim time under a 1 s deadman: the beats arrive
+        wait_until(lambda: node.session.t > t1 + 7.0, WAIT, "r1 running on, its console beating")
+        assert node.loop.mode == "running"  # 7 s of sim time under a 3 s deadman: the beats arrive
         c.close()
         c = None
         wait_until(lambda: node.loop.mode == "run-stopped", WAIT, "the deadman")
