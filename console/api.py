@@ -11,8 +11,9 @@ It is not rate-limited.
 Limits: a frame above ``MAX_MESSAGE_BYTES`` gets a ``too_large`` error reply; one above
 ``MAX_FRAME_BYTES`` is refused by the websocket layer itself (close code 1009, that client only).
 A client sending faster than ``RATE_PER_S`` (burst ``RATE_BURST``) gets ``rate_limited`` replies for the
-excess. Every field is checked against ``FIELD_RULES`` (type, finite, range; a spec at most
-``MAX_SPEC_BYTES``) before anything runs, with an error naming the field. The token (``--token``) is
+excess. Every request is decoded by ``console.commands`` (the one declaration of each op: its fields, their
+types and ranges, a spec at most ``MAX_SPEC_CHARS`` bytes of UTF-8, the right it needs) before anything
+runs, with an error naming the field. The token (``--token``) is
 compared in constant time and never logged or echoed. Refused requests are logged through one token
 bucket for the whole server (``REFUSED_LOG_PER_S``, burst ``REFUSED_LOG_BURST``): a flood from any number
 of connections costs the log a few lines a second plus a count of what was left out.
@@ -25,7 +26,6 @@ import concurrent.futures
 import dataclasses
 import json
 import logging
-import math
 import sys
 import threading
 import time
@@ -35,14 +35,14 @@ from typing import Any
 from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed, InvalidOrigin
 
+from console import commands
+from console.commands import Right, Via
 from console.fanout import TelemetryFanout
 from console.guard import peer as peer_name
-from console.loop import MAX_STEP_N
 from console.ratelimit import TokenBucket
-from console.telemetry import DETAIL_WHAT, PAGE_LIMIT, page, summarize
-from console.wire import COORD_LIMIT, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN, error_dict
+from console.telemetry import page, summarize
+from console.wire import error_dict
 from core.errors import RetaskError
-from core.parse import MAX_BYTES as MAX_SPEC_BYTES
 from sim2d.jsonable import jsonable
 
 log = logging.getLogger("retask.console.api")
@@ -59,155 +59,15 @@ itself (a tight ``step``/``state`` loop runs at several hundred a second); this 
 RATE_BURST = 2000.0
 RATE_MESSAGE = f"too many requests: at most {RATE_PER_S:g} per second (burst {RATE_BURST:g})"
 MAX_ID_CHARS = 128
-MAX_REASON_CHARS = 500
-MAX_PATH_CHARS = 4096
-"""A log path (open_replay): longer is no path a console would have written."""
 REFUSED_LOG_PER_S = 10.0
 """Log lines per second about refused requests, for the whole server (any number of connections)."""
 REFUSED_LOG_BURST = 50.0
 REFUSED_LOG_SUMMARY_S = 1.0
 """How soon after the first left-out line the count of left-out lines is logged."""
-TELEMETRY_HZ_DEFAULT = 20.0
-TELEMETRY_HZ_RANGE = (1.0, 60.0)
+TELEMETRY_HZ_DEFAULT = commands.Subscribe().rate_hz
+TELEMETRY_HZ_RANGE = commands.TELEMETRY_HZ_RANGE
 MAX_PUSH_HZ = 100.0
 """Telemetry is pushed on every new snapshot, but never faster than this."""
-
-READ_OPS = frozenset({"state", "detail", "subscribe", "unsubscribe", "ping"})
-MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop", "speed",
-                          "seek", "replay_speed", "revert", "open_replay"})
-ALL_OPS = READ_OPS | MUTATING_OPS
-# allowed keys per op (besides id, op, token)
-OP_FIELDS: dict[str, frozenset[str]] = {
-    "state": frozenset(),
-    "detail": frozenset({"what", "offset", "limit"}),
-    "ping": frozenset(),
-    "subscribe": frozenset({"rate_hz"}),
-    "unsubscribe": frozenset(),
-    "event": frozenset({"name", "value"}),
-    "modify": frozenset({"spec", "dry_run"}),
-    "move": frozenset({"entity", "x", "y"}),
-    "pause": frozenset(),
-    "resume": frozenset(),
-    "step": frozenset({"n"}),
-    "reset": frozenset(),
-    "run_stop": frozenset({"reason"}),
-    "speed": frozenset({"percent"}),
-    "seek": frozenset({"t"}),
-    "replay_speed": frozenset({"speed"}),
-    "revert": frozenset({"index", "dry_run"}),
-    "open_replay": frozenset({"path"}),
-}
-REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
-    "detail": ("what",),
-    "event": ("name",),
-    "modify": ("spec",),
-    "move": ("entity", "x", "y"),
-    "speed": ("percent",),
-    "seek": ("t",),
-    "replay_speed": ("speed",),
-    "revert": ("index",),
-    "open_replay": ("path",),
-}
-
-
-def _describe(v: Any) -> str:
-    """A short description of a bad value (never the whole of a 400-digit number or a long string)."""
-    if isinstance(v, bool) or v is None:
-        return json.dumps(v)
-    if isinstance(v, int):
-        text = str(v)  # JSON integers have at most 4300 digits (Python's conversion limit)
-        return text if len(text) <= 21 else f"an integer of {len(text.lstrip('-'))} digits"
-    if isinstance(v, float):
-        return repr(v)
-    return f"a {'string' if isinstance(v, str) else type(v).__name__}"
-
-
-def _is_num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _number(lo: float, hi: float, *, closed: bool = True) -> Any:
-    """A finite number in [lo, hi] (or (lo, hi)). Compared before any float() of it: a huge JSON integer
-    is simply out of range, not an OverflowError."""
-    def check(v: Any) -> str | None:
-        if not _is_num(v):
-            return f"must be a number, got {_describe(v)}"
-        if isinstance(v, float) and not math.isfinite(v):
-            return f"must be finite, got {_describe(v)}"
-        ok = lo <= v <= hi if closed else lo < v < hi
-        return None if ok else f"must be between {lo:g} and {hi:g}, got {_describe(v)}"
-    return check
-
-
-def _integer(lo: int, hi: int) -> Any:
-    def check(v: Any) -> str | None:
-        if not isinstance(v, int) or isinstance(v, bool):
-            return f"must be an integer, got {_describe(v)}"
-        return None if lo <= v <= hi else f"must be between {lo} and {hi}, got {_describe(v)}"
-    return check
-
-
-def _text(max_chars: int, *, nullable: bool = False) -> Any:
-    def check(v: Any) -> str | None:
-        if v is None and nullable:
-            return None
-        if not isinstance(v, str):
-            return f"must be a string{' or null' if nullable else ''}, got {_describe(v)}"
-        return None if len(v) <= max_chars else f"is too long ({len(v)} characters, at most {max_chars})"
-    return check
-
-
-def _spec(v: Any) -> str | None:
-    if not isinstance(v, str):
-        return f"must be a string, got {_describe(v)}"
-    if len(v) > MAX_SPEC_BYTES or len(v.encode("utf-8", "surrogatepass")) > MAX_SPEC_BYTES:
-        raise ApiError(
-            "too_large",
-            f"spec: {len(v.encode('utf-8', 'surrogatepass'))} bytes of UTF-8, at most {MAX_SPEC_BYTES} "
-            f"({MAX_SPEC_BYTES // 1024} KiB)",
-            field="spec",
-        )
-    return None
-
-
-def _flag(*, nullable: bool) -> Any:
-    def check(v: Any) -> str | None:
-        if isinstance(v, bool) or (v is None and nullable):
-            return None
-        return f"must be true{', false or null' if nullable else ' or false'}, got {_describe(v)}"
-    return check
-
-
-def _choice(options: tuple[str, ...]) -> Any:
-    def check(v: Any) -> str | None:
-        return None if isinstance(v, str) and v in options else f"must be one of: {', '.join(options)}"
-    return check
-
-
-FIELD_RULES: dict[str, dict[str, Any]] = {
-    "subscribe": {"rate_hz": _number(*TELEMETRY_HZ_RANGE)},
-    "detail": {"what": _choice(DETAIL_WHAT), "offset": _integer(0, 2**53 - 1), "limit": _integer(1, PAGE_LIMIT)},
-    "event": {"name": _text(MAX_ID_CHARS), "value": _flag(nullable=True)},
-    "modify": {"spec": _spec, "dry_run": _flag(nullable=False)},
-    "move": {"entity": _text(MAX_ID_CHARS), "x": _number(-COORD_LIMIT, COORD_LIMIT, closed=False),
-             "y": _number(-COORD_LIMIT, COORD_LIMIT, closed=False)},
-    "step": {"n": _integer(1, MAX_STEP_N)},
-    "run_stop": {"reason": _text(MAX_REASON_CHARS, nullable=True)},
-    "speed": {"percent": _number(SPEED_PERCENT_MIN, SPEED_PERCENT_MAX)},
-    "revert": {"index": _integer(1, 2**53 - 1), "dry_run": _flag(nullable=False)},
-    "open_replay": {"path": _text(MAX_PATH_CHARS)},
-}
-"""Per op, per field: a check returning None or what is wrong (the op's handlers check again)."""
-
-
-def validate_fields(op: str, msg: dict) -> None:
-    """Raise ``bad_request`` (``too_large`` for a spec) naming the first bad field of a request."""
-    for field, check in FIELD_RULES.get(op, {}).items():
-        if field in msg:
-            problem = check(msg[field])
-            if problem is not None:
-                raise ApiError("bad_request", f"{op}.{field} {problem}", field=field)
-
 
 class ApiError(Exception):
     def __init__(self, kind: str, message: str, **extra: Any):
@@ -431,28 +291,22 @@ class ApiServer:
             if bucket is not None and not bucket.take():
                 raise ApiError("rate_limited", RATE_MESSAGE)
             op = msg.get("op")
-            if not isinstance(op, str):
-                raise ApiError("bad_request", 'missing or non-string "op"')
-            if op not in ALL_OPS:
-                raise ApiError("unknown_op", f"unknown op {op[:40]!r}; known: {', '.join(sorted(ALL_OPS))}")
-            extra_keys = set(msg) - {"id", "op", "token"} - OP_FIELDS[op]
-            if extra_keys:
-                raise ApiError("bad_request", f"unexpected field(s) for {op}: {', '.join(sorted(extra_keys)[:5])}")
-            for f in REQUIRED_FIELDS.get(op, ()):
-                if f not in msg:
-                    raise ApiError("bad_request", f'{op} needs "{f}"')
-            if op in MUTATING_OPS and not self.console.check_token(msg.get("token")):
+            cmd = commands.command(op if isinstance(op, str) else None, commands.API)
+            if cmd.right is Right.OPERATOR and not self.console.check_token(msg.get("token")):
                 self.refused_log.note(
                     logging.WARNING, "api: %s refused (missing or wrong token) from %s", op, peer_name(ws)
                 )
                 raise ApiError("unauthorized", f'{op} needs the operator token ("token" field)')
-            validate_fields(op, msg)
-            result = await self._dispatch(ws, op, msg, state)
+            req = commands.decode(op, {k: v for k, v in msg.items() if k not in _ENVELOPE}, commands.API)
+            result = await self._dispatch(ws, cmd, req)
             return dumps({"id": req_id, "ok": True, "result": result})
         except ApiError as e:
             return dumps({"id": req_id, "ok": False, "error": e.to_dict()})
         except RetaskError as e:
-            return dumps({"id": req_id, "ok": False, "error": error_dict(e)})
+            err = error_dict(e)
+            if getattr(e, "field", None):
+                err["field"] = e.field  # type: ignore[attr-defined]
+            return dumps({"id": req_id, "ok": False, "error": err})
         except Exception as e:  # a bug: report it, keep the connection
             self.refused_log.note(logging.ERROR, "api: internal error", exc_info=True)
             return dumps(
@@ -463,48 +317,24 @@ class ApiServer:
                 }
             )
 
-    async def _dispatch(self, ws: Any, op: str, msg: dict, state: dict) -> Any:
-        c = self.console
-        if op == "ping":
+    async def _dispatch(self, ws: Any, cmd: commands.Command, req: Any) -> Any:
+        """The ops this door answers itself, then the command layer's handler on the lane its ``via`` names."""
+        if isinstance(req, commands.Ping):
             return {"pong": True}
-        if op == "state":
-            return summarize(c.op_state())
-        if op == "detail":
-            return self._detail(msg)
-        if op == "subscribe":
-            rate = msg.get("rate_hz", TELEMETRY_HZ_DEFAULT)  # checked by validate_fields
-            self.fanout.add(ws, float(rate))
-            return {"subscribed": True, "rate_hz": float(rate)}
-        if op == "unsubscribe":
+        if isinstance(req, commands.State):
+            return summarize(self.console.op_state())
+        if isinstance(req, commands.Detail):
+            return page(self._json_snapshot(), req.what, req.offset, req.limit)
+        if isinstance(req, commands.Subscribe):
+            self.fanout.add(ws, req.rate_hz)
+            return {"subscribed": True, "rate_hz": req.rate_hz}
+        if isinstance(req, commands.Unsubscribe):
             return {"subscribed": False, "was_subscribed": self.fanout.remove(ws)}
-        loop = asyncio.get_running_loop()
-        if op == "event":
-            return await loop.run_in_executor(self._pool, c.op_event, msg["name"], msg.get("value"))
-        if op == "modify":
-            return await loop.run_in_executor(self._pool, c.op_modify, msg["spec"], msg.get("dry_run", False))
-        if op == "revert":
-            return await loop.run_in_executor(self._pool, c.op_revert, msg["index"], msg.get("dry_run", False))
-        if op == "open_replay":  # starts a replay console (seconds): off this connection's loop
-            return await loop.run_in_executor(self._pool, c.op_open_replay, msg["path"])
-        if op == "speed":
-            return await loop.run_in_executor(self._pool, c.op_speed, msg["percent"])
-        if op == "move":
-            return await loop.run_in_executor(self._pool, c.op_move, msg["entity"], msg["x"], msg["y"])
-        if op == "step":
-            return await loop.run_in_executor(self._pool, c.op_step, msg.get("n", 1))
-        if op == "pause":  # waits at most one control period for the step in progress: not on this loop
-            return await loop.run_in_executor(self._control_pool, c.op_pause)
-        if op == "resume":
-            return c.op_resume()
-        if op == "reset":
-            return await loop.run_in_executor(self._pool, c.op_reset)
-        if op == "seek":  # replay only (console.replay): no Session, nothing to wait on
-            return c.op_seek(msg["t"])
-        if op == "replay_speed":
-            return c.op_replay_speed(msg["speed"])
-        if op == "run_stop":  # never waits: no lock, no pool (see ConsoleApp.op_run_stop)
-            return c.op_run_stop(msg.get("reason"))
-        raise ApiError("unknown_op", op)  # unreachable: ALL_OPS checked
+        if cmd.via is Via.NOW:  # run_stop: no lock, no pool (see ConsoleApp.op_run_stop); replay-only ops
+            return commands.execute(self.console, req)
+        # pause waits at most one control period for the step in progress: a pool slow work never occupies
+        pool = self._control_pool if cmd.via is Via.CONTROL else self._pool
+        return await asyncio.get_running_loop().run_in_executor(pool, commands.execute, self.console, req)
 
     def _json_snapshot(self) -> dict:
         """The latest snapshot as JSON values, converted once per loop version (telemetry and detail share it)."""
@@ -526,10 +356,6 @@ class ApiServer:
             cached = (version, text)
             self._tel_cache = cached
         return cached[1].replace('"seq":-1', f'"seq":{seq}', 1)
-
-    def _detail(self, msg: dict) -> dict:
-        """One page of a list the telemetry summary cut (docs/api.md, "detail")."""
-        return page(self._json_snapshot(), msg["what"], msg.get("offset", 0), msg.get("limit", 100))  # validated
 
     def _on_snapshot(self) -> None:
         """Loop listener (any thread): wake the subscribers."""
@@ -592,6 +418,10 @@ async def _send(ws: Any, reply: str | None) -> None:
         await ws.send(reply)
     except ConnectionClosed:
         pass
+
+
+_ENVELOPE = frozenset({"id", "op", "token"})
+"""A request's keys that are not the op's fields."""
 
 
 def _reject_constant(name: str) -> Any:

@@ -432,7 +432,6 @@ def test_token_is_required_for_mutating_ops_and_never_logged(make_console, api_c
         ("resume", {}),
         ("step", {"n": 1}),
         ("reset", {}),
-        ("run_stop", {}),
     ]:
         rep = anon.call(op, **fields)
         assert rep["ok"] is False and rep["error"]["kind"] == "unauthorized", (op, rep)
@@ -444,6 +443,12 @@ def test_token_is_required_for_mutating_ops_and_never_logged(make_console, api_c
     assert op.ok("step", n=3)["steps"] == 3
     assert op.ok("event", name="pick")["event"] == "pick"
     assert op.ok("modify", spec="& F[0,50](d_obj < 3)", dry_run=True)["dry_run"] is True
+    # RUN-STOP is the safe-direction act every viewer may take (console.commands: Right.VIEWER); releasing
+    # it is the operator's
+    assert anon.ok("run_stop", reason="a viewer saw a person")["mode"] == "run-stopped"
+    assert anon.call("resume")["error"]["kind"] == "unauthorized"
+    assert app.loop.mode == "run-stopped"
+    assert op.ok("resume")["mode"] == "running"
     console_logs = "\n".join(r.getMessage() for r in caplog.records if not r.name.startswith("websockets.client"))
     assert TOKEN not in console_logs
     assert "refused" in console_logs
