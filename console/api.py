@@ -322,7 +322,7 @@ class ApiServer:
         if isinstance(req, commands.Ping):
             return {"pong": True}
         if isinstance(req, commands.State):
-            return summarize(self.console.op_state())
+            return summarize(commands.execute(self.console, req))
         if isinstance(req, commands.Detail):
             return page(self._json_snapshot(), req.what, req.offset, req.limit)
         if isinstance(req, commands.Subscribe):

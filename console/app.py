@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from console import commands
 from console.api import ApiServer
 from console.guard import HELLO_S, STALL_S, OriginPolicy, guarded_viser, own_origins
 from console.gui import ConsoleGui
@@ -255,7 +256,7 @@ class ConsoleApp:
             self._notify_once(client, "Locked", "Enter the operator token under 'Operator access' first.")
             return
         try:
-            self.op_move(entity, x, y)
+            commands.execute(self, commands.decode("move", {"entity": entity, "x": x, "y": y}, commands.GUI))
         except RetaskError as e:  # e.g. into a wall: the entity snaps back at the next scene update
             self._notify_once(client, f"Cannot move {entity}", e.message)
 

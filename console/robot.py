@@ -45,7 +45,8 @@ from typing import Any
 
 import zenoh
 
-from console import fleetcerts, zlink
+from console import commands, fleetcerts, zlink
+from console.commands import Right, Via
 from console.loop import ControlLoop, time_slack
 from console.wire import error_dict, fleet_token
 from core.errors import RetaskError
@@ -64,12 +65,8 @@ STALE_S = 1.0
 STATUS_PERIOD_S = 0.25
 HEARTBEAT_S = 0.2
 """Longest gap between two state messages while the loop is not stepping (paused, run-stopped)."""
-MAX_SPEC_CHARS = 100_000
 DEADMAN_S = 5.0
 """Seconds without any console heartbeat after which a robot that has heard a console run-stops itself."""
-MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume"})
-"""What needs the token when the robot has one. Not RUN-STOP (``.../stop``): stopping is the safe direction,
-and the access control already lets only the fleet's consoles query it."""
 
 
 # ---------------------------------------------------------------------------------------------- peers
@@ -136,32 +133,6 @@ class FleetSession(Session):
             if self.peers is not None:
                 self.peers.apply(self.world, self.on_peer_change)
             return super().step(n)
-
-
-# ---------------------------------------------------------------------------------------------- requests
-
-
-def _req_str(msg: dict, field: str, *, max_len: int = 128) -> str:
-    v = msg.get(field)
-    if not isinstance(v, str) or not v.strip():
-        raise zlink.bad_field(field, f"expected non-empty text, got {type(v).__name__} {v!r}"[:200])
-    if len(v) > max_len:
-        raise zlink.bad_field(field, f"too long ({len(v)} characters, at most {max_len})", "too_large")
-    return v
-
-
-def _req_num(msg: dict, field: str) -> float:
-    v = msg.get(field)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise zlink.bad_field(field, f"expected a finite number, got {v!r}"[:200])
-    return float(v)
-
-
-def _opt_bool(msg: dict, field: str) -> bool | None:
-    v = msg.get(field)
-    if v is not None and not isinstance(v, bool):
-        raise zlink.bad_field(field, f"expected true, false or null, got {v!r}"[:200])
-    return v
 
 
 # ---------------------------------------------------------------------------------------------- the node
@@ -496,95 +467,91 @@ class RobotNode:
         try:
             if bad is not None:
                 raise bad
-            zlink.check_fields(msg, {"reason"})
-            reason = msg.get("reason", "operator pressed RUN-STOP (fleet console)")
-            if not isinstance(reason, str) or len(reason) > 500:
-                raise zlink.bad_field("reason", "expected text of at most 500 characters")
+            req = commands.decode("run_stop", {k: v for k, v in msg.items() if k != "op"}, commands.ZENOH)
         except RetaskError as e:
             self.loop.run_stop("RUN-STOP (malformed request)")
             self._reply(q, "run_stop", error=e)
             return
-        self.loop.run_stop(reason)
-        self._reply(q, "run_stop", {"mode": self.loop.mode, "t": self.session.t, "reason": reason})
+        self._reply(q, "run_stop", commands.execute(self, req))
 
     def _serve_cmd(self, q: Any) -> None:
+        """A request on ``.../cmd``: decoded by the command layer; a ``SLOW`` one (a modification: Spot can
+        take seconds) goes to the modification worker, the rest are answered on this thread."""
         op = None
         try:
             msg = zlink.decode_request(q.payload)
             op = msg.get("op")
-            self._authorise(op, msg)
-            if op == "modify":
-                self._check_modify(msg)
-                self._modq.put((q, msg))  # the worker replies
+            cmd = commands.command(op, commands.ZENOH)
+            if cmd.safety and cmd.via is Via.NOW:  # RUN-STOP: its own key and thread, never behind a query here
+                raise zlink.bad_field("op", f"{op} has its own key .../{zlink.STOP}")
+            self._authorise(cmd, msg)
+            req = commands.decode(op, {k: v for k, v in msg.items() if k != "op"}, commands.ZENOH)
+            if cmd.via is Via.SLOW:
+                self._modq.put((q, req))  # the worker replies
                 return
-            result = self._do(op, msg)
+            result = commands.execute(self, req)
         except Exception as e:  # every failure is a reply; the robot carries on
             self._reply(q, op, error=e)
             return
         self._reply(q, op, result)
 
-    def _authorise(self, op: Any, msg: dict) -> None:
-        """With a token, every op that changes the robot needs it (the consoles' API rule: the same rights
-        whatever the way in); reading (info, status) does not, nor does RUN-STOP (its own key)."""
+    def _authorise(self, cmd: commands.Command, msg: dict) -> None:
+        """With a token, every operator op needs it (the consoles' API rule: the same rights whatever the way
+        in); reading (info, status) does not, nor does RUN-STOP (its own key, ``Right.VIEWER``)."""
         given = msg.pop("token", None)
-        if self.token is None or op not in MUTATING_OPS:
+        if self.token is None or cmd.right is not Right.OPERATOR:
             return
         if not isinstance(given, str) or not hmac.compare_digest(given.encode(), self.token.encode()):
-            raise zlink.bad_field("token", f"{op} needs the operator token of this robot", "unauthorized")
+            raise zlink.bad_field("token", f"{cmd.name} needs the operator token of this robot", "unauthorized")
 
-    def _do(self, op: Any, msg: dict) -> Any:
-        s = self.session
-        if op == "event":
-            zlink.check_fields(msg, {"name", "value"})
-            name, value = _req_str(msg, "name"), _opt_bool(msg, "value")
-            s.event(name, value)
-            self.loop.refresh()
-            return {"t": s.t, "event": name, "value": value}
-        if op == "move":
-            zlink.check_fields(msg, {"entity", "x", "y"})
-            ent, x, y = _req_str(msg, "entity"), _req_num(msg, "x"), _req_num(msg, "y")
-            s.move(ent, x, y)
-            self.loop.refresh()
-            return {"entity": ent, "x": x, "y": y}
-        if op == "pause":
-            zlink.check_fields(msg, ())
-            self.loop.pause()
-            return {"mode": self.loop.mode, "t": s.t}
-        if op == "resume":
-            zlink.check_fields(msg, ())
-            if s.stopped:
-                raise RetaskError(f"the simulator run-stopped ({s.stopped}); restart the robot", kind="state")
-            self.loop.resume()
-            return {"mode": self.loop.mode, "t": s.t}
-        if op == "info":
-            zlink.check_fields(msg, ())
-            return self.info()
-        if op == "status":
-            zlink.check_fields(msg, ())
-            return self.status()
-        if op is None:
-            raise zlink.bad_field("op", f"missing (expected one of {', '.join(zlink.CMD_OPS)})")
-        ops = ", ".join(zlink.CMD_OPS)
-        raise zlink.bad_field("op", f"unknown op {op!r} (expected one of {ops}; run-stop has its own key .../stop)")
+    # ------------------------------------------------------------------ the ops (console.commands' handlers)
 
-    def _check_modify(self, msg: dict) -> None:
-        zlink.check_fields(msg, {"spec", "dry_run"})
-        _req_str(msg, "spec", max_len=MAX_SPEC_CHARS)
-        if not isinstance(msg.get("dry_run", False), bool):
-            raise zlink.bad_field("dry_run", f"expected true or false, got {msg.get('dry_run')!r}"[:200])
+    def op_run_stop(self, reason: str | None = None) -> dict:
+        reason = reason if reason is not None else "operator pressed RUN-STOP (fleet console)"
+        self.loop.run_stop(reason)
+        return {"mode": self.loop.mode, "t": self.session.t, "reason": reason}
+
+    def op_event(self, name: str, value: bool | None = None) -> dict:
+        self.session.event(name, value)
+        self.loop.refresh()
+        return {"t": self.session.t, "event": name, "value": value}
+
+    def op_move(self, entity: str, x: float, y: float) -> dict:
+        self.session.move(entity, x, y)
+        self.loop.refresh()
+        return {"entity": entity, "x": x, "y": y}
+
+    def op_pause(self) -> dict:
+        self.loop.pause()
+        return {"mode": self.loop.mode, "t": self.session.t}
+
+    def op_resume(self) -> dict:
+        if self.session.stopped:
+            raise RetaskError(f"the simulator run-stopped ({self.session.stopped}); restart the robot", kind="state")
+        self.loop.resume()
+        return {"mode": self.loop.mode, "t": self.session.t}
+
+    def op_info(self) -> dict:
+        return self.info()
+
+    def op_status(self) -> dict:
+        return self.status()
+
+    def op_modify(self, spec: str, dry_run: bool = False) -> dict:
+        return self.modify(spec, dry_run)
 
     def _modify_worker(self) -> None:
         while True:
             item = self._modq.get()
             if item is None:
                 return
-            q, msg = item
+            q, req = item
             try:
-                res = self.modify(msg["spec"], bool(msg.get("dry_run", False)))
+                res = commands.execute(self, req)
             except Exception as e:
-                self._reply(q, "modify", error=e)
+                self._reply(q, commands.name_of(req), error=e)
             else:
-                self._reply(q, "modify", res)
+                self._reply(q, commands.name_of(req), res)
 
     def modify(self, spec: str, dry_run: bool = False) -> dict:
         """``Session.modify`` as the console does it; returns after the result is in the log (if applied)."""

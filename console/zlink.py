@@ -35,7 +35,6 @@ from sim2d.jsonable import json_default
 
 PREFIX = "retask"
 STATE, STATUS, ALIVE, CMD, STOP = "state", "status", "alive", "cmd", "stop"
-CMD_OPS = ("event", "modify", "move", "pause", "resume", "info", "status")
 DEFAULT_PORT = 7450
 """Robot i of a scenario listens on tcp/127.0.0.1:(DEFAULT_PORT + i) unless told otherwise."""
 MAX_REQUEST_BYTES = 200_000

@@ -43,9 +43,10 @@ class BannerPanel:
 
     async def _on_run_stop(self, ev: Any) -> None:
         """Never queued: a coroutine, so viser runs it on its event loop, not its thread pool (clicks waiting
-        there must not delay RUN-STOP); ``op_run_stop`` never blocks. The banner follows at the next GUI
+        there must not delay RUN-STOP); ``op_run_stop`` never blocks, and every browser may press it (a
+        viewer's right: console.commands). The banner follows at the next GUI
         update; the acknowledgement now."""
-        r = self.host.run(ev, "Run-stop", self.host.app.op_run_stop, "operator pressed RUN-STOP in the console")
+        r = self.host.run(ev, "Run-stop", "run_stop", reason="operator pressed RUN-STOP in the console")
         if r is not None:
             self.host.actions.record(
                 "RUN-STOP", DONE, f"engaged at t = {_num(r.get('t'), T_FMT)} s", getattr(ev, "client_id", None)

@@ -8,9 +8,11 @@ obligations with deadlines and slack (table and live plot), automata and loop ti
 Each panel owns its widgets and renders a telemetry snapshot in ``update(snap)``. Status, banner, buttons
 and the running spec are server-wide: every browser sees the same. What a person types is not shared state:
 each browser gets its own draft editor and modification picker, built for it in ``_on_connect`` with
-``client.gui``. Callbacks go through ``ConsoleApp.op_*`` (validation, the Session lock, one modification at a
-time), the queued ones through one ``ActionQueue`` in click order, each acknowledged. With a token, each
-browser must unlock itself before any input of it changes anything; console.guard keeps every other viser
+``client.gui``. Callbacks go through the command layer (``console.commands``: decoded and checked as from
+any other door, then ``ConsoleApp.op_*``: the Session lock, one modification at a time); the safety ops
+(RUN-STOP, pause) run at once (``run``), every other one through one ``ActionQueue`` (``submit``) in click
+order, each acknowledged. With a token, each browser must unlock itself before any input of it changes
+anything but RUN-STOP (every viewer may stop); console.guard keeps every other viser
 input (share tunnel, uploads, props other than a value) from arriving at all.
 """
 
@@ -20,7 +22,9 @@ import logging
 import threading
 from typing import Any
 
+from console import commands
 from console.actions import REFUSED, ActionQueue
+from console.commands import Right
 from console.gui.access import OperatorAccess
 from console.gui.banner import BannerPanel
 from console.gui.editor import Draft, EditorPanel
@@ -104,12 +108,21 @@ class ConsoleGui:
 
     # ------------------------------------------------------------------ the panels' way to the console
 
-    def run(self, ev: Any, what: str, fn: Any, *args: Any) -> Any:
-        """Run an op for a GUI callback now: errors become a notification, never an exception in viser."""
-        if not self.allowed(ev):
+    def call(self, op: str, **fields: Any) -> Any:
+        """Carry out ``op`` through the command layer (decoded and checked as from any other door)."""
+        return commands.execute(self.app, commands.decode(op, fields, commands.GUI))
+
+    def run(self, ev: Any, what: str, op: str, **fields: Any) -> Any:
+        """A safety op (RUN-STOP, pause: they never queue) for a GUI callback, now: with the right the command
+        layer names (every browser may stop; pausing needs an unlocked one); errors become a notification,
+        never an exception in viser."""
+        cmd = commands.command(op, commands.GUI)
+        if not cmd.safety:  # Why: anything else run here would overtake the clicks queued before it
+            raise RetaskError(f"{op} is not a safety op: queue it (submit)", kind="internal")
+        if cmd.right is Right.OPERATOR and not self.allowed(ev):
             return None
         try:
-            return fn(*args)
+            return self.call(op, **fields)
         except RetaskError as e:
             notify(ev, f"{what} refused", e.message, "red")
         except Exception as e:

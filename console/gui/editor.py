@@ -79,7 +79,7 @@ class EditorPanel:
         for b in busy:
             b.disabled = True
         try:
-            res = self.host.app.op_modify(text, dry_run)
+            res = self.host.call("modify", spec=text, dry_run=dry_run)
         except RetaskError as e:
             show(format_error(error_dict(e), text), None)
             notify(ev, f"{what}: refused", error_note(error_dict(e)), "red")

@@ -44,16 +44,17 @@ class ReplayPanel:
         if ev.client is None:  # our own update from the playback, not a browser's drag
             return
         self.host.submit(ev, f"Seek t = {float(self.replay_t.value):.2f} s",
-                         lambda: f"showing t = {self.app.op_seek(float(self.replay_t.value))['t']:.2f} s")
+                         lambda: f"showing t = {self.host.call('seek', t=float(self.replay_t.value))['t']:.2f} s")
 
     async def _on_replay_speed(self, ev: Any) -> None:
         if ev.client is None:
             return
         x = float(str(self.replay_speed.value).rstrip("x"))
-        self.host.submit(ev, f"Replay speed {x:g}x", lambda: f"{self.app.op_replay_speed(x)['speed']:g}x real time")
+        self.host.submit(ev, f"Replay speed {x:g}x",
+                         lambda: f"{self.host.call('replay_speed', speed=x)['speed']:g}x real time")
 
     def _open_log(self, path: str) -> str:
-        r = self.app.op_open_log(path)
+        r = self.host.call("open_log", path=path)
         self.replay_t.min, self.replay_t.max = r["t_start"], max(r["t_end"], r["t_start"] + self.app.replay.dt)
         return f"replaying {r['path']}"
 
@@ -110,7 +111,7 @@ class OpenLogPanel:
         path = typed or str(self.log_pick.value)
         if path == NO_LOGS:
             raise RetaskError("no log chosen: pick one of the runs folder or type a path", kind="bad_request")
-        r = self.app.op_open_replay(path)
+        r = self.host.call("open_replay", path=path)
         self.update()
         return f"replay of {r['path']} at {r['url']}"
 

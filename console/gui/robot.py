@@ -31,8 +31,8 @@ class RobotPanel:
                 hint="share of the base and joint velocity bounds the controller may use",
             )
         self.b_pause.on_click(self._on_pause)
-        self.b_resume.on_click(host.queued("Resume", lambda ev: _mode_text(self.app.op_resume())))
-        self.b_step.on_click(host.queued("Step 1", lambda ev: _step_text(self.app.op_step(1))))
+        self.b_resume.on_click(host.queued("Resume", lambda ev: _mode_text(host.call("resume"))))
+        self.b_step.on_click(host.queued("Step 1", lambda ev: _step_text(host.call("step", n=1))))
         self.b_reset.on_click(self._on_reset_click)
         self.speed.on_update(self._on_speed)
 
@@ -67,7 +67,7 @@ class RobotPanel:
     def _on_pause(self, ev: Any) -> None:
         """Not queued either: pausing must not wait behind a Validate (thread pool, as on main: it may wait
         one control period for a step in progress, which viser's event loop must not)."""
-        r = self.host.run(ev, "Pause", self.app.op_pause)
+        r = self.host.run(ev, "Pause", "pause")
         if r is not None:
             self.host.actions.record("Pause", DONE, _mode_text(r), getattr(ev, "client_id", None))
 
@@ -97,7 +97,7 @@ class RobotPanel:
         no.on_click(cancel)
 
     def _do_reset(self, ev: Any) -> str:
-        r = self.app.op_reset()
+        r = self.host.call("reset")
         draft = self.host.draft_of(getattr(ev, "client_id", None))
         if draft is not None:
             draft.show("", None)
@@ -110,7 +110,7 @@ class RobotPanel:
         self.host.submit(ev, f"Speed limit {pct:.0f} %", lambda: self._do_speed(pct))
 
     def _do_speed(self, pct: float) -> str:
-        r = self.app.op_speed(pct)
+        r = self.host.call("speed", percent=pct)
         return f"the controller may use {r['speed_percent']:.0f} % of the velocity bounds"
 
 
@@ -134,7 +134,7 @@ class EntitiesPanel:
 
     def _do_move(self, name: str, x: float, y: float) -> str:
         try:
-            self.host.app.op_move(name, x, y)
+            self.host.call("move", entity=name, x=x, y=y)
         except RetaskError:  # refused (a wall, the arena): the field shows where the entity really is again
             e = (self.host.app.loop.snapshot().get("entities") or {}).get(name) or {}
             if isinstance(e.get("x"), (int, float)) and isinstance(e.get("y"), (int, float)):
@@ -186,7 +186,7 @@ class EventsPanel:
         stopped = getattr(self.host.app.session, "stopped", None)
         if stopped:
             raise RetaskError(f"not applied: the simulator run-stopped ({stopped}); Reset first", kind="state")
-        r = self.host.app.op_event(name)
+        r = self.host.call("event", name=name)
         mode = self.host.app.loop.mode
         at = f"sent at t = {_num(r.get('t'), T_FMT)} s"
         if mode == "run-stopped":
