@@ -11,7 +11,7 @@ import re
 import textwrap
 
 import pytest
-from conftest import ROOT
+from conftest import LAB, ROOT
 
 from console import commands
 from console.api import ApiServer
@@ -177,6 +177,28 @@ def test_the_robot_runs_a_declared_op_through_its_handler(node):
     node._serve_cmd(q)
     ((ok, body),) = q.replies
     assert ok and body["result"]["event"] == "alarm" and body["op"] == "event"
+
+
+class _Click:
+    """A GUI event from a browser that has not unlocked (no ``client``: no notification to show)."""
+
+    client_id = 12345
+    client = None
+
+
+def test_a_locked_browser_may_stop_but_not_release_or_pause(make_console):
+    """The page's rights are the declaration's: RUN-STOP is every viewer's, pause and resume the operator's
+    (before, the page refused a locked browser's RUN-STOP that the fleet's stop key accepted)."""
+    app = make_console(LAB, token="tok-commands")
+    gui = app.gui
+    assert not gui.can_edit_client(_Click())
+    assert gui.run(_Click(), "Pause", "pause") is None and app.loop.mode == "paused"
+    r = gui.run(_Click(), "Run-stop", "run_stop", reason="a viewer saw a person")
+    assert r["mode"] == "run-stopped" and app.loop.run_stop_reason == "a viewer saw a person"
+    with pytest.raises(RetaskError):  # not a safety op: it would overtake the queued clicks
+        gui.run(_Click(), "Resume", "resume")
+    gui.submit(_Click(), "Resume", lambda: gui.call("resume"))
+    assert gui.actions.recent(1)[0].status == "refused" and app.loop.mode == "run-stopped"
 
 
 # ---------------------------------------------------------------------------------------------- the doc
