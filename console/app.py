@@ -598,7 +598,8 @@ def build_parser() -> argparse.ArgumentParser:
     tok.add_argument(
         "--token",
         default=None,
-        help=f"require this token for every API op and GUI action that acts, RUN-STOP excepted (visible to local users in "
+        help=f"require this token for every API op and GUI action that acts, RUN-STOP excepted (visible to local "
+        f"users in "
         f"/proc/PID/cmdline: prefer ${TOKEN_ENV} or --token-file)",
     )
     tok.add_argument("--token-file", default=None, metavar="PATH", help="read the token from this file (chmod 600)")
