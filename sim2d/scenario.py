@@ -35,6 +35,8 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
+from sim2d.backend import BACKENDS, DEFAULT_BACKEND, RobotBackend
+from sim2d.mujoco_world import MujocoWorld
 from sim2d.stretch import DEFAULT_LIMITS, HEADING_NAME, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
 from sim2d.world import KINDS, PEER, EntitySpec, RobotStart, Wall, World, _seg_point_dist
 
@@ -70,6 +72,8 @@ class Scenario:
     limits: StretchLimits = DEFAULT_LIMITS
     fleet: tuple[FleetRobot, ...] = ()
     """The ``[[robot]]`` tables; empty for a single-robot scenario."""
+    backend: str = DEFAULT_BACKEND
+    """The robot backend it runs on (``sim2d.backend.BACKENDS``); ``with_backend`` / ``--backend`` override it."""
     vocabulary: Vocabulary = field(default=None, compare=False)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
@@ -90,8 +94,20 @@ class Scenario:
                 return e
         raise RetaskError(f"{self.path}: no entity {name!r}")
 
-    def world(self, dt: float = 0.05, **kw) -> World:
+    def world(self, dt: float = 0.05, **kw) -> RobotBackend:
+        """The robot backend this scenario names (``backend``), built at its start: the pymunk lab, or the
+        3-D Stretch in MuJoCo (``sim2d.mujoco_world``, which imports mujoco only then)."""
+        if self.backend == "mujoco":
+            return MujocoWorld(self.arena, self.robot, self.entities, self.walls, limits=self.limits, dt=dt, **kw)
         return World(self.arena, self.robot, self.entities, self.walls, limits=self.limits, dt=dt, **kw)
+
+    def with_backend(self, name: str | None) -> Scenario:
+        """A copy running on backend ``name`` (None: unchanged); an unknown name is a RetaskError."""
+        if name is None:
+            return self
+        if name not in BACKENDS:
+            raise RetaskError(f"unknown backend {name!r} (expected one of {', '.join(BACKENDS)})", kind="backend")
+        return replace(self, backend=name, vocabulary=self.vocabulary)
 
     def with_robot(self, **kw) -> Scenario:
         """A copy with some robot start values replaced (``x``, ``y``, ``theta``, ``d``, ``z``, ``beta``)."""
@@ -104,7 +120,7 @@ class Scenario:
                 raise RetaskError(f"robot.{k}: expected a finite number, got {v!r}")
             clean[k] = float(v)
         sc = replace(self, robot=replace(self.robot, **clean), vocabulary=self.vocabulary)
-        sc.world()  # validates the new start
+        World(sc.arena, sc.robot, sc.entities, sc.walls, limits=sc.limits)  # validates the new start
         return sc
 
     def with_spec(self, text: str, path: str | None = None) -> Scenario:
@@ -140,6 +156,7 @@ class Scenario:
             description=self.description,
             limits=self.limits,
             fleet=self.fleet,
+            backend=self.backend,
         )
 
 
@@ -276,7 +293,7 @@ def _read_toml(path: Path, depth: int = 0) -> dict:
     return data
 
 
-TOP_KEYS = {"name", "description", "spec", "spec_file", "arena", "walls", "robot", "entities", "vocabulary"}
+TOP_KEYS = {"name", "description", "spec", "spec_file", "arena", "walls", "robot", "entities", "vocabulary", "backend"}
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -307,10 +324,19 @@ def load_scenario(path: str | Path) -> Scenario:
         spec_path=spec_path,
         description=r.string(data, "description", ""),
         fleet=_fleet(r, fleet_tables, arena, walls, spec_base),
+        backend=_backend(r, data),
     )
     _check_lets(sc, r)
     _check_fleet(sc, r)
     return sc
+
+
+def _backend(r: Reader, data: dict) -> str:
+    """``backend = "pymunk" | "mujoco"``: what the scenario runs on unless a command line names another."""
+    name = r.string(data, "backend", DEFAULT_BACKEND)
+    if name not in BACKENDS:
+        raise r.err("backend", f"unknown backend {name!r} (expected one of {', '.join(BACKENDS)})")
+    return name
 
 
 def _walls(r: Reader, data: dict, arena: tuple[float, float]) -> tuple[Wall, ...]:

@@ -23,12 +23,22 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
 
 import numpy as np
 import pymunk
 
 from core.errors import RetaskError
+from sim2d.backend import (
+    KINDS,
+    PEER,
+    Entity,
+    EntitySpec,
+    RobotStart,
+    Wall,
+    arena_walls,
+    env_filler,
+    seg_point_dist,
+)
 from sim2d.stretch import (
     DEFAULT_LIMITS,
     StretchLimits,
@@ -38,110 +48,18 @@ from sim2d.stretch import (
     wheel_speeds,
 )
 
-KINDS = ("object", "depot", "cone")
-PEER = "peer"
-"""Kind of another fleet robot seen from this one: its position comes over the network (console.robot), it is
-not declared in a scenario's entities, and it is a physical obstacle only while its position is stale."""
 CT_ROBOT, CT_WALL, CT_CONE, CT_PEER = 1, 2, 3, 4
 _OUTSIDE_TOL = 0.5  # m the base may be outside the arena (numerically) before a runstop
 _STILL = np.zeros(6)
 _STILL.setflags(write=False)
-
-
-@dataclass(frozen=True)
-class EntitySpec:
-    """A named thing of the lab as a scenario declares it (where it starts). ``z`` is the grasp height
-    (objects) or top height (depots) in metres."""
-
-    name: str
-    kind: str
-    x: float
-    y: float
-    z: float = 0.0
-    radius: float = 0.05
-    height: float = 0.0
-    """Drawn height (m): a depot's table, a cone's height; an object's z is its grasp height."""
-
-
-@dataclass(eq=False)
-class Entity:
-    """An entity in the running world: where it is now, what it was put on, whether it is held. What it
-    is (name, kind, radius) is its declaration's (``spec``)."""
-
-    spec: EntitySpec
-    x: float
-    y: float
-    z: float
-    placed_on: str | None = None
-    held: bool = False
-
-    @property
-    def name(self) -> str:
-        return self.spec.name
-
-    @property
-    def kind(self) -> str:
-        return self.spec.kind
-
-    @property
-    def radius(self) -> float:
-        return self.spec.radius
-
-    def as_dict(self) -> dict:
-        return {
-            "kind": self.kind,
-            "x": self.x,
-            "y": self.y,
-            "z": self.z,
-            "radius": self.radius,
-            "placed_on": self.placed_on,
-            "held": self.held,
-        }
-
-
-@dataclass(frozen=True)
-class Wall:
-    a: tuple[float, float]
-    b: tuple[float, float]
-    thickness: float = 0.1
-
-
-@dataclass(frozen=True)
-class RobotStart:
-    x: float
-    y: float
-    theta: float = 0.0
-    d: float = 0.1
-    z: float = 0.5
-    beta: float = 6.0
-
-    def vector(self) -> np.ndarray:
-        return np.array([self.x, self.y, self.theta, self.d, self.z, self.beta], dtype=float)
-
-
-def arena_walls(arena: tuple[float, float]) -> tuple[Wall, ...]:
-    """The four walls around a ``(width, height)`` arena with its origin at (0, 0)."""
-    w, h = arena
-    return (
-        Wall((0.0, 0.0), (w, 0.0)),
-        Wall((w, 0.0), (w, h)),
-        Wall((w, h), (0.0, h)),
-        Wall((0.0, h), (0.0, 0.0)),
-    )
-
-
-def _seg_point_dist(a, b, p) -> float:
-    ax, ay = a
-    bx, by = b
-    px, py = p
-    dx, dy = bx - ax, by - ay
-    ll = dx * dx + dy * dy
-    t = 0.0 if ll == 0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / ll))
-    return math.hypot(px - ax - t * dx, py - ay - t * dy)
+_seg_point_dist = seg_point_dist  # (the scenario reader's name for it)
 
 
 class World:
-    """One lab: physics, joints, grasping. Not thread-safe on its own (the Session holds the lock)."""
+    """One lab: physics, joints, grasping. Not thread-safe on its own (the Session holds the lock).
+    The first implementation of ``sim2d.backend.RobotBackend`` (``"pymunk"``)."""
+
+    name = "pymunk"
 
     def __init__(
         self,
@@ -438,14 +356,11 @@ class World:
 
     def env_filler(self, layout: Iterable[tuple[str, str]]):
         """A fast function writing entity attributes into a preallocated env vector laid out as ``layout``."""
-        slots = [(self.entities_[n], a) for n, a in layout]
+        return env_filler(self.entities_, layout)
 
-        def fill(out: np.ndarray) -> np.ndarray:
-            for i, (e, a) in enumerate(slots):
-                out[i] = getattr(e, a)
-            return out
-
-        return fill
+    def physics(self) -> dict:
+        """Nothing beyond the state: the base follows its command exactly (no slip, no inertia)."""
+        return {}
 
     # ------------------------------------------------------------ edits while running
 
