@@ -48,6 +48,7 @@ from console.wire import (
 )
 from core.errors import RetaskError
 from retask_static import resolve
+from sim2d.backend import BACKENDS
 from sim2d.jsonable import jsonable
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
@@ -610,6 +611,9 @@ def build_parser() -> argparse.ArgumentParser:
         "repeatable. Default: only the console's own page",
     )
     p.add_argument("--dt", type=float, default=0.05, help="control step in seconds (default %(default)s)")
+    p.add_argument("--backend", choices=BACKENDS, default=None,
+                   help="what moves: pymunk (the 2-D lab) or mujoco (the 3-D Stretch with real dynamics; pip install "
+                        "'retask[mujoco]'); default: the scenario's (pymunk)")
     p.add_argument("--no-urdf", action="store_true", help="draw the Stretch from primitives (faster start)")
     p.add_argument("--paused", action="store_true", help="start paused")
     p.add_argument("-v", "--verbose", action="store_true", help="log more")
@@ -624,9 +628,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: Any = None) -> Any:
-    """Load a scenario file and build the Session (sim2d), logging to ``log`` (an McapLog) if given."""
-    sc = load_scenario(scenario)
+def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: Any = None,
+                 backend: str | None = None) -> Any:
+    """Load a scenario file and build the Session (sim2d) on ``backend`` (None: the scenario's), logging to
+    ``log`` (an McapLog) if given."""
+    sc = load_scenario(scenario).with_backend(backend)
     if spec:
         sc = sc.with_spec(Path(spec).read_text(), path=str(spec))  # errors then name the spec file
     return Session(sc, dt=dt, log=log, predict="thread")
@@ -730,7 +736,8 @@ def _open_session(args: argparse.Namespace) -> tuple[ReplaySource | None, Any, A
     try:
         spec = args.spec and resolve("spec", args.spec)
         if replay is None:
-            session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log)
+            session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log,
+                                   backend=args.backend)
     except (RetaskError, OSError) as e:
         if run_log is not None:
             run_log.discard()  # nothing ran: no log file

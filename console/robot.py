@@ -42,12 +42,12 @@ from console.loop import ControlLoop, time_slack
 from console.wire import error_dict, fleet_token
 from core.errors import RetaskError
 from retask_static import resolve
+from sim2d.backend import BACKENDS, PEER
 from sim2d.jsonable import jsonable
 from sim2d.mcap_log import McapLog
 from sim2d.scenario import Scenario, load_scenario
 from sim2d.session import Session
 from sim2d.stretch import STATE_NAMES
-from sim2d.world import PEER
 
 log = logging.getLogger("retask.robot")
 
@@ -581,6 +581,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="e.g. tcp/10.0.0.2:7451")
     p.add_argument("--log", help="MCAP run log to write")
     p.add_argument("--dt", type=float, default=0.05, help="control period (s)")
+    p.add_argument("--backend", choices=BACKENDS, default=None,
+                   help="what moves: pymunk or mujoco (pip install 'retask[mujoco]'); default: the scenario's")
     p.add_argument("--stale", type=float, default=STALE_S, help="seconds after which a silent peer is stale")
     p.add_argument("--paused", action="store_true", help="start paused")
     tok = p.add_mutually_exclusive_group()
@@ -605,7 +607,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     token = fleet_token(args, os.environ, "retask robot")
     try:
-        sc = load_scenario(resolve("scenario", args.scenario))
+        sc = load_scenario(resolve("scenario", args.scenario)).with_backend(args.backend)
         sc.fleet_robot(args.robot)
         listen, connect = args.listen, args.connect
         if listen is None and connect is None:

@@ -29,9 +29,11 @@ The model (``build_model``):
 - Grasp: a weld constraint, not finger contact. Why: the URDF's finger joints have a zero range, so its
   fingers cannot close on anything. Closing below ``grasp_beta`` with an object within the grasp tolerances
   of the tip (the pymunk world's rule, sim2d/stretch.py) activates a weld between the tip and the object (it
-  is pulled onto the tip); opening above ``release_beta`` deactivates it and the object falls under gravity
-  onto what is below it. ``placed_on`` is the depot (or the floor) the object comes to rest on, from the
-  contacts.
+  is pulled onto the tip); while held it is part of the arm and, like the arm's links, touches nothing (a
+  held object pushed into a depot's side blocked the base's turn: the spec's ``abs(z - dep1.z) < 0.1`` lets
+  the controller carry it up to 10 cm below the top). Opening above ``release_beta`` deactivates the weld and
+  the object falls under gravity onto what is below it (from inside a depot's top it is pushed out first).
+  ``placed_on`` is the depot (or the floor) the object comes to rest on, from the contacts.
 - Entities: objects are free bodies (0.1 kg cylinders) standing on a pedestal at their grasp height,
   depots are tables (cylinders up to their top height), cones and walls are obstacles the base collides
   with, peers (another fleet robot) are cylinders that are obstacles only while stale. Contact classes:
@@ -448,6 +450,8 @@ class MujocoWorld:
         d.qpos[q["retask_grip"]] = min(L.beta_max, max(L.beta_min, float(r.beta))) / 100
         for i in self._weld.values():
             d.eq_active[i] = 0
+        for g in self._obj_geom.values():
+            m.geom_contype[g] = m.geom_conaffinity[g] = _ITEM
         for a, j in (("lift", "retask_lift"), ("reach", "retask_reach"), ("grip", "retask_grip")):
             d.act[int(m.actuator_actadr[self._act[a]])] = d.qpos[q[j]]  # the servos hold the start
         src = entities or {}
@@ -645,6 +649,8 @@ class MujocoWorld:
         elif self.held is not None and beta0 <= L.release_beta < beta:
             e = self.entities_[self.held]
             self.data.eq_active[self._weld[e.name]] = 0
+            g = self._obj_geom[e.name]
+            self.model.geom_contype[g] = self.model.geom_conaffinity[g] = _ITEM
             e.held = False
             self.held = None
             self._falling.add(e.name)
@@ -658,6 +664,8 @@ class MujocoWorld:
         m.eq_data[i, :10] = [0, 0, 0, 0, 0, e.radius, 1, 0, 0, 0]
         m.eq_data[i, 10] = 1.0
         d.eq_active[i] = 1
+        g = self._obj_geom[e.name]
+        m.geom_contype[g] = m.geom_conaffinity[g] = 0  # held, it is part of the arm (no contacts, see above)
         e.held = True
         e.placed_on = None
         self._falling.discard(e.name)
@@ -713,13 +721,15 @@ class MujocoWorld:
 
     def physics(self) -> dict:
         """What MuJoCo measured beyond the state: slip (m the base slid sideways, in all and in the last
-        step), the base's lag behind its command (m, the last step's and the largest), its speed."""
+        step), the base's lag behind its command (m, the last step's and the largest), its speed, and the
+        obstacle kinds it touches now."""
         return {
             "slip_m": self._slip,
             "slip_step_m": self._slip_step,
             "base_lag_m": self._lag,
             "base_lag_max_m": self._lag_max,
             "base_speed_mps": self.base_speed(),
+            "blocked_by": sorted(self.in_contact),
         }
 
     def entities(self) -> dict[str, dict]:

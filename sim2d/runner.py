@@ -39,6 +39,7 @@ from pathlib import Path
 from core.automata import wait_warm
 from core.errors import RetaskError, SpecError
 from retask_static import resolve
+from sim2d.backend import BACKENDS
 from sim2d.jsonable import jsonable
 from sim2d.mcap_log import McapLog
 from sim2d.monitor import MONITOR_TOPICS, check_records
@@ -197,6 +198,7 @@ def run(
     log_path: str | None = None,
     progress=None,
     predict: str = "sync",
+    backend: str | None = None,
 ) -> dict:
     """Run; return the summary dict (the ``--json`` output). Raises RetaskError / SpecError on bad input.
     ``predict="sync"``: the predictor's forecast is refreshed in-line every RUNNER_PREDICT_PERIOD_S simulated
@@ -212,7 +214,7 @@ def run(
         raise RetaskError(f"--log {e.message}") from None
     log = _Records(mcap)
     try:
-        s = Session(sc, dt=dt, log=log, predict=predict, predict_period_s=RUNNER_PREDICT_PERIOD_S)
+        s = Session(sc, dt=dt, log=log, predict=predict, predict_period_s=RUNNER_PREDICT_PERIOD_S, backend=backend)
         seen = _Seen(script, progress)
         seen.run(s, horizon)
     finally:
@@ -263,6 +265,8 @@ class _Seen:
         self.followed: list[dict] = []
         self._warned: set = set()
         self._world_warned = 0
+        self.physics: list[tuple[float, dict]] = []
+        """(t, the backend's ``physics()``) after every step, for a backend that measures any (MuJoCo)."""
 
     def run(self, s: Session, horizon: float) -> None:
         ai = 0
@@ -296,6 +300,9 @@ class _Seen:
                 self.progress(f"{where}: {msg}")
 
     def _note(self, s: Session, r) -> None:
+        ph = s.world.physics()
+        if ph:
+            self.physics.append((s.t, ph))
         if not self.followed or self.followed[-1]["followed"] != r.followed:
             self.followed.append({"t": r.t, "followed": r.followed})
         for wn in r.warnings:
@@ -319,7 +326,9 @@ def _summary(sc, s: Session, seen: _Seen, mon, log_path: str | None, mcap: McapL
         "monitor_satisfied_so_far": bool(mon.satisfied_so_far),
         "runstop": seen.runstop,
         "outcome": tel["outcome"],
-        "obligations": [o.to_dict() for o in mon.obligations],
+        "obligations": [_physical(o.to_dict(), seen.physics) for o in mon.obligations],
+        "backend": s.world.name,
+        "physics": s.world.physics(),
         "branches": [{"branch": b, "satisfied": ok} for b, ok in mon.branches],
         "warnings": seen.warnings,
         "feedback": list(s.feedback),
@@ -351,6 +360,28 @@ def _summary(sc, s: Session, seen: _Seen, mon, log_path: str | None, mcap: McapL
     return jsonable(summary)
 
 
+PHYSICS_WINDOW_S = 5.0
+"""Seconds before a violation whose measured slip and lag the summary names as its physical reason."""
+
+
+def _physical(ob: dict, physics: list[tuple[float, dict]]) -> dict:
+    """An obligation's record, with ``physical``: for a violated one on a backend that measures its physics,
+    what the robot's body did in the PHYSICS_WINDOW_S before (slip, lag behind the command, contacts), so a
+    failure on MuJoCo is never silent about its physical side."""
+    tv = ob.get("violated_at")
+    if ob.get("status") != "violated" or tv is None or not physics:
+        return ob
+    win = [p for t, p in physics if tv - PHYSICS_WINDOW_S <= t <= tv + 1e-9] or [physics[-1][1]]
+    slip = sum(p.get("slip_step_m", 0.0) for p in win)
+    lag = max(p.get("base_lag_m", 0.0) for p in win)
+    blocked = sorted({k for p in win for k in p.get("blocked_by", ())})
+    parts = [f"base slipped {slip * 100:.1f} cm sideways", f"lagged its command by up to {lag * 100:.1f} cm"]
+    if blocked:
+        parts.append("touched " + ", ".join(blocked))
+    text = f"in the {PHYSICS_WINDOW_S:g} s before t = {tv:.2f}: " + ", ".join(parts)
+    return ob | {"physical": text, "physical_slip_m": slip, "physical_lag_m": lag}
+
+
 def _print_summary(sm: dict, out) -> None:
     p = lambda *a: print(*a, file=out)  # noqa: E731
     f = sm["final"]
@@ -366,6 +397,8 @@ def _print_summary(sm: dict, out) -> None:
         dl = "inf" if o["deadline"] is None else f"{o['deadline']:.2f}"
         br = f" [branch {o['branch']}]" if o["branch"] else ""
         p(f"  {o['kind']} armed {o['armed_at']:.2f} deadline {dl}: {met}  {o['prop']}{br}")
+        if o.get("physical"):
+            p(f"    {sm['backend']}: {o['physical']}")
     for w in sm["warnings"]:
         p(f"warning t={w['t']:.2f} {w['kind']}: {w['text']}")
         if w["suggestion"]:
@@ -397,6 +430,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dt", type=float, default=0.05, help="control period in seconds (default 0.05)")
     ap.add_argument("--log", help="write an MCAP log (opens in Foxglove)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--backend", choices=BACKENDS, default=None,
+                    help="what moves: pymunk (the 2-D lab, default) or mujoco (the 3-D Stretch with real dynamics; "
+                         "pip install 'retask[mujoco]'); default: the scenario's")
     try:
         args = ap.parse_args(argv)
     except SystemExit as e:
@@ -411,6 +447,7 @@ def main(argv: list[str] | None = None) -> int:
             dt=args.dt,
             log_path=args.log,
             progress=msgs.append,
+            backend=args.backend,
         )
     except SpecError as e:
         if args.json:

@@ -38,6 +38,7 @@ from core.modify import Feedback
 from core.parse import parse, resolved_lets
 from core.predict import Forecast, Predictor, PredictorConfig, feasibility
 from core.runtime import Executor, ExecutorOptions, StepResult
+from sim2d.backend import RobotBackend
 from sim2d.foxglove_scene import FoxgloveScene
 from sim2d.jsonable import jsonable
 from sim2d.monitor import Trace
@@ -105,7 +106,9 @@ class Session:
         predict: str = "off",
         predictor_config: PredictorConfig | None = None,
         predict_period_s: float = PREDICT_PERIOD_S,
+        backend: str | None = None,
     ):
+        scenario = scenario.with_backend(backend)  # None: the scenario's (pymunk unless it names another)
         if spec_text is not None:
             scenario = scenario.with_spec(spec_text)
         if scenario.spec_text is None:
@@ -149,7 +152,8 @@ class Session:
         for ent, attrs in vocab.entities:
             for a in attrs:
                 layout[vocab.env_index(ent, a)] = (ent, a)
-        self.world = world
+        self.world: RobotBackend = world
+        """The thing that moves (sim2d.backend): every call above goes through its protocol."""
         self.executor = ex
         self.task = task_view(ex)
         """The running task for readers without the lock (see TaskView); replaced at every modification."""
@@ -179,7 +183,7 @@ class Session:
         self._rec_events: list[frozenset[str]] = []
         self._log("/run", world.t, {
             "scenario": sc.name, "path": sc.path, "spec": sc.spec_text, "spec_source": sc.spec_path,
-            "vocabulary": vocab.to_dict(), "dt": self.dt,
+            "vocabulary": vocab.to_dict(), "dt": self.dt, "backend": world.name,
         })
         box = state_box(self.model.limits, world.arena)
         self.predictor = Predictor(box, kinematic_advance(self.model.limits, box), self._predictor_config,
