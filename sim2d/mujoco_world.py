@@ -88,6 +88,8 @@ yaw + pi (the scene draws the URDF yawed by pi too, console/scene.py)."""
 # contact classes (contype / conaffinity bits)
 _BASE, _ITEM = 1, 2
 _OBJECT_MASS = 0.1  # kg
+SOFT_LIMIT = 0.002
+"""m (or 100 cm of aperture) the lift's, arm's and gripper's servos stay inside their joints' ranges."""
 _OUTSIDE_TOL = 0.5
 _SETTLED = 0.02  # m/s: a released object moving slower than this, touching something, has come to rest
 _STILL = np.zeros(6)
@@ -144,6 +146,8 @@ def _urdf_text(path: Path) -> str:
         raise RetaskError(f"{path}: cannot read the Stretch URDF: {e.strerror or e}", kind="backend") from None
     mesh = path.parent / "meshes"
     txt = txt.replace("./meshes/", "")
+    # the fingers' zero range (MuJoCo warns and ignores it): they follow the gripper joint's equality instead
+    txt = txt.replace('<limit effort="0" lower="0" upper="0" velocity="0"/>', "")
     i = txt.index(">", txt.index("<robot")) + 1
     comp = (f'<mujoco><compiler meshdir="{mesh}/" discardvisual="true" balanceinertia="true" '
             'fusestatic="false" angle="radian"/></mujoco>')
@@ -186,7 +190,10 @@ def _joint_servo(spec, mj, name: str, target: str, mass: float, force: float, hz
     w = 2 * math.pi * hz
     a.set_to_intvelocity(kp=mass * w * w, kv=2 * mass * w)
     a.actlimited = mj.mjtLimited.mjLIMITED_TRUE
-    a.actrange = list(rng)
+    # soft limits just inside the joint's stops (as stretch_body keeps its motions): held at a stop, the soft
+    # joint limit let the arm sit at d = -1e-6, putting a held object behind the base origin, and its
+    # bearing flipped between 0 and pi every few steps (demo2 re-armed its extend trigger 140 times)
+    a.actrange = [rng[0] + SOFT_LIMIT, rng[1] - SOFT_LIMIT]
     a.forcelimited = mj.mjtLimited.mjLIMITED_TRUE
     a.forcerange = [-force, force]
     return a
@@ -313,7 +320,7 @@ def build_model(arena, entities: Iterable[EntitySpec], walls: Iterable[Wall], li
     for e in entities:
         if e.kind == "object":
             spec.add_equality(type=mj.mjtEq.mjEQ_WELD, name=f"grasp:{e.name}", name1="retask_tip", name2=e.name,
-                              active=False, objtype=mj.mjtObj.mjOBJ_BODY)
+                              active=False, objtype=mj.mjtObj.mjOBJ_BODY, solref=[2 * cfg.timestep, 1.0])
     try:
         return mj, spec.compile(), mass
     except (ValueError, RuntimeError) as e:
@@ -724,8 +731,8 @@ class MujocoWorld:
         step), the base's lag behind its command (m, the last step's and the largest), its speed, and the
         obstacle kinds it touches now."""
         return {
-            "slip_m": self._slip,
-            "slip_step_m": self._slip_step,
+            "slip_m": float(self._slip),
+            "slip_step_m": float(self._slip_step),
             "base_lag_m": self._lag,
             "base_lag_max_m": self._lag_max,
             "base_speed_mps": self.base_speed(),

@@ -326,7 +326,7 @@ def _summary(sc, s: Session, seen: _Seen, mon, log_path: str | None, mcap: McapL
         "monitor_satisfied_so_far": bool(mon.satisfied_so_far),
         "runstop": seen.runstop,
         "outcome": tel["outcome"],
-        "obligations": [_physical(o.to_dict(), seen.physics) for o in mon.obligations],
+        "obligations": [_physical(o.to_dict(), seen.physics if not mon.satisfied else []) for o in mon.obligations],
         "backend": s.world.name,
         "physics": s.world.physics(),
         "branches": [{"branch": b, "satisfied": ok} for b, ok in mon.branches],

@@ -187,3 +187,22 @@ def test_no_import_circle_between_project_modules():
 def test_no_function_imports_a_project_module(package):
     _, lazy = _imports(_modules())
     assert [x for x in lazy if x.startswith(f"{package}/")] == []
+
+
+# ---------------------------------------------------------------------------------------------- robot backends
+
+BACKEND_MODULES = ("sim2d.world", "sim2d.mujoco_world")
+"""The implementations of sim2d.backend.RobotBackend (the things that move)."""
+BACKEND_MAY_IMPORT = {"sim2d.backend", "sim2d.stretch"}
+"""What a backend may import of the project besides core: the interface and the Stretch's names and limits."""
+
+
+def test_backends_import_core_and_the_shared_value_modules_only():
+    graph, _ = _imports(_modules())
+    for b in BACKEND_MODULES:
+        assert graph[b], f"{b}: the import graph was not read"
+        assert {m for m in graph[b] if not m.startswith("core")} <= BACKEND_MAY_IMPORT, b
+    # the interface itself and the value modules never import a backend, nor does anything in core
+    for name, deps in graph.items():
+        if name.startswith("core") or name in BACKEND_MAY_IMPORT:
+            assert not deps & set(BACKEND_MODULES), f"{name} imports a backend"
