@@ -371,7 +371,7 @@ def _physical(ob: dict, physics: list[tuple[float, dict]]) -> dict:
     tv = ob.get("violated_at")
     if ob.get("status") != "violated" or tv is None or not physics:
         return ob
-    win = [p for t, p in physics if tv - PHYSICS_WINDOW_S <= t <= tv + 1e-9] or [physics[-1][1]]
+    win = [p for t, p in physics if tv - PHYSICS_WINDOW_S < t <= tv + 1e-9] or [physics[-1][1]]
     slip = sum(p.get("slip_step_m", 0.0) for p in win)
     lag = max(p.get("base_lag_m", 0.0) for p in win)
     blocked = sorted({k for p in win for k in p.get("blocked_by", ())})

@@ -15,9 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from console.replay import ReplayLoop, ReplaySource
 from core.errors import RetaskError
 from sim2d.backend import EntitySpec, RobotBackend, RobotStart
+from sim2d.mcap_log import read_log
+from sim2d.monitor import check_file
 from sim2d.mujoco_world import MujocoWorld
+from sim2d.runner import _physical, run
 from sim2d.scenario import load_scenario
 from sim2d.world import World
 
@@ -180,3 +184,64 @@ def test_unknown_backend_is_refused_naming_the_choices(tmp_path):
         load_scenario(bad)
     with pytest.raises(RetaskError, match="pymunk, mujoco"):
         load_scenario(LAB).with_backend("gazebo")
+
+
+# ---------------------------------------------------------------------------------------------- the demos on MuJoCo
+
+SCRIPTS = ROOT / "static" / "scripts"
+DELIVERED = {1: ("obj1", {"dep1"}), 2: ("obj2", {"dep1"}), 3: ("obj1", {"dep1"}), 4: ("obj1", {"dep1", "dep2"})}
+
+
+@pytest.fixture(scope="module", params=[1, 2, 3, 4])
+def mj_demo(request, tmp_path_factory):
+    """The paper's four modifications (static/scripts/demo1-4) on MuJoCo, logged. The predictor is off
+    (it triples a run's time; the pymunk demos test its warnings): the verdict is the monitor's."""
+    _mujoco()
+    n = request.param
+    log = tmp_path_factory.mktemp(f"mjdemo{n}") / "run.mcap"
+    scenario = ROOT / "static" / "scenarios" / ("lab_far.toml" if n == 1 else "lab.toml")
+    sm = run(scenario, script=SCRIPTS / f"demo{n}.toml", log_path=str(log), backend="mujoco", predict="off")
+    return n, sm, log
+
+
+def test_the_demos_hold_on_mujoco_by_the_same_monitor(mj_demo):
+    n, sm, log = mj_demo
+    assert sm["backend"] == "mujoco" and sm["runstop"] is None
+    assert [m["ok"] for m in sm["modifications"]] == [True]
+    bad = [(o["prop"], o["status"], o.get("physical")) for o in sm["obligations"] if o["status"] == "violated"
+           and not o["branch"]]
+    assert sm["satisfied"], bad
+    assert check_file(log).satisfied  # the monitor again, from the log file alone
+    obj, depots = DELIVERED[n]
+    assert sm["final"]["placed_on"].get(obj) in depots, sm["world_events"]
+    logged = read_log(log)
+    assert logged["/run"][-1]["backend"] == "mujoco"
+    if n == 3:  # Ψ_avoid against real contact: never within 0.3 m of a moved cone, never touching one
+        st = logged["/state"]
+        gap = min(math.dist((m["state"]["x"], m["state"]["y"]), m["entities"][c][:2]) for m in st
+                  for c in ("cone1", "cone2") if m["t"] >= 2.0)
+        assert gap > 0.3 and sm["final"]["contacts"]["cone"] == 0
+
+
+@pytest.mark.parametrize("mj_demo", [3], indirect=True)
+def test_a_mujoco_log_replays_like_a_pymunk_one(mj_demo):
+    _, _, log = mj_demo
+    states = read_log(log)["/state"]
+    loop = ReplayLoop(ReplaySource(log))
+    for k in (0, len(states) // 2, len(states) - 1):
+        assert loop.seek(states[k]["t"]) == states[k]["t"]
+        snap = loop.snapshot()
+        assert snap["state"] == states[k]["state"] and snap["tip"] == states[k]["tip"]
+
+
+def test_a_violation_on_a_backend_that_measures_physics_names_it():
+    ob = {"status": "violated", "violated_at": 10.0, "prop": "F[0,5](d_obj < 1)"}
+    physics = [(t / 20, {"slip_step_m": 0.002, "base_lag_m": 0.06 if t == 190 else 0.01, "blocked_by": []})
+               for t in range(1, 201)]
+    physics[-3][1]["blocked_by"] = ["cone"]
+    out = _physical(ob, physics)
+    assert out["physical_slip_m"] == pytest.approx(0.002 * 100)  # the 5 s before t = 10: 100 steps
+    assert out["physical_lag_m"] == pytest.approx(0.06)
+    assert "slipped 20.0 cm" in out["physical"] and "6.0 cm" in out["physical"] and "touched cone" in out["physical"]
+    assert _physical(ob, []) == ob  # pymunk measures nothing: nothing is claimed
+    assert _physical({"status": "met", "violated_at": None}, physics) == {"status": "met", "violated_at": None}

@@ -34,11 +34,15 @@ def _quat_yaw(q) -> float:
     return 2 * math.atan2(q.z, q.w)
 
 
-@pytest.fixture(scope="module")
-def log(tmp_path_factory) -> dict:
-    """demo3 for 30 s (obj1 is reached at ~20 s): schemas, decoded /tf and /scene, and /state by log time."""
+@pytest.fixture(scope="module", params=["pymunk", "mujoco"])
+def log(tmp_path_factory, request) -> dict:
+    """demo3 for 30 s (obj1 is reached at ~20 s): schemas, decoded /tf and /scene, and /state by log time, on
+    each backend (a MuJoCo log opens in Foxglove like a pymunk one: the frames are its measured joints)."""
+    if request.param == "mujoco":
+        pytest.importorskip("mujoco", reason="pip install 'retask[mujoco]'")
     path = tmp_path_factory.mktemp("fox") / "run.mcap"
-    summary = run(LAB, script=DEMO3, until=30.0, log_path=str(path))
+    summary = run(LAB, script=DEMO3, until=30.0, log_path=str(path), backend=request.param)
+    assert summary["backend"] == request.param
     assert [m["ok"] for m in summary["modifications"]] == [True]  # Ψ_avoid's conjunction
     out: dict = {"path": path, "tf": [], "scene": [], "state": {}, "channels": {}}
     factory = DecoderFactory()
