@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from console.app import build_parser
 from console.replay import ReplayLoop, ReplaySource
 from core.errors import RetaskError
 from sim2d.backend import EntitySpec, RobotBackend, RobotStart
@@ -23,6 +24,7 @@ from sim2d.monitor import check_file
 from sim2d.mujoco_world import MujocoWorld
 from sim2d.runner import _physical, run
 from sim2d.scenario import load_scenario
+from sim2d.session import Session
 from sim2d.world import World
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -245,3 +247,26 @@ def test_a_violation_on_a_backend_that_measures_physics_names_it():
     assert "slipped 20.0 cm" in out["physical"] and "6.0 cm" in out["physical"] and "touched cone" in out["physical"]
     assert _physical(ob, []) == ob  # pymunk measures nothing: nothing is claimed
     assert _physical({"status": "met", "violated_at": None}, physics) == {"status": "met", "violated_at": None}
+
+
+def test_the_console_runs_the_lab_on_mujoco(make_console, api_client):
+    """`retask console --backend mujoco`'s stack: the same API on the MuJoCo Session; a step moves the
+    simulated robot, RUN-STOP holds it, the telemetry carries the backend's measured state."""
+    _mujoco()
+    app = make_console(session=Session(load_scenario(LAB), backend="mujoco"))
+    c = api_client(app)
+    c.ok("event", name="pick")
+    last = c.ok("step", n=40)["last"]
+    assert last["satisfied_so_far"] and last["t"] == pytest.approx(1.95)
+    st = c.ok("state")
+    assert app.session.world.name == "mujoco"
+    x0 = load_scenario(LAB).robot
+    assert math.dist((st["state"]["x"], st["state"]["y"]), (x0.x, x0.y)) > 0.05  # it drove
+    c.ok("run_stop", reason="test")
+    assert app.session.world.halted and not np.any(app.session.world.commanded())
+
+
+def test_console_cli_refuses_an_unknown_backend(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--backend", "gazebo"])
+    assert "invalid choice: 'gazebo'" in capsys.readouterr().err
