@@ -15,9 +15,10 @@ The model (``build_model``):
   is), and a yaw servo limited to the wheels' acceleration. The URDF's two wheel joints get velocity
   actuators turning them at the rim speeds (v -/+ w track/2)/r, so their inertia is there; they do not touch
   the floor. Why not wheels on the floor: the URDF's base is a single convex collision hull with no caster,
-  so it would rest on its hull and drag; making the wheels carry it needs a caster and a tuned contact
-  model that we could not validate in the time we had. ``physics()`` measures slip (the lateral speed the
-  servo could not hold) and the base's lag behind the command either way.
+  and a first attempt at wheel contact (free base, tyres on the wheel links, a frictionless caster) moved
+  the base 2 mm in 3 s at Hello Robot's torque limit instead of 0.75 m (docs/design.md has the figures).
+  ``physics()`` measures slip (the lateral speed the servo could not hold) and the base's lag behind the
+  command.
 - Lift and telescoping arm: two control joints on the base (``retask_lift`` vertical, 0-1.1 m, and
   ``retask_reach`` along the arm, 0-1.1 m: the controller's idealised reach d, see docs/stretch.md) with
   velocity servos at the published rates; the URDF's ``joint_lift`` follows the lift and its four telescoping
