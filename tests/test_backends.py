@@ -32,8 +32,10 @@ LAB = ROOT / "static" / "scenarios" / "lab.toml"
 STOP_DISTANCE_M = 0.17
 """RUN-STOP's stated stopping distance of the MuJoCo base from its top speed (0.3 m/s): the drive's force
 limit allows Hello Robot's 0.3 m/s^2, so v^2 / 2a = 0.15 m, plus one physics step (docs/design.md)."""
-ARM_STOP_M = 0.05
-"""The arm's stated stopping distance from 0.4 m/s (its integrating servo stops the set-point at once)."""
+ARM_STOP_M = 0.03
+"""The arm's stated stopping distance from 0.4 m/s: measured 1.6 cm (its integrating servo's set-point stops
+at once; the servo's lag and the links' inertia carry it on). The lift's from 0.15 m/s: 0.6 cm."""
+LIFT_STOP_M = 0.015
 
 
 def _mujoco():
@@ -112,7 +114,7 @@ def test_mujoco_run_stop_within_the_stated_distance(mj_world):
     w.halt.clear()
     w.reset(RobotStart(6.0, 4.0, math.pi / 4, d=0.1, z=0.5, beta=6.0))
     s = w.limits.planar_speed
-    u = np.array([s, s, 0.0, 0.4, 0.0, 0.0])
+    u = np.array([s, s, 0.0, 0.4, 0.15, 0.0])
     for _ in range(30):  # 1.5 s: the base is at speed (0.3 m/s needs 1 s at 0.3 m/s^2)
         w.step(u)
     assert w.base_speed() > 0.29
@@ -121,6 +123,7 @@ def test_mujoco_run_stop_within_the_stated_distance(mj_world):
     try:
         w.step(u)
         assert w.halt.is_set() and not np.any(w.commanded())
+        assert w.base_speed() < 0.295  # braking from inside that step (8 of its 10 physics steps at 0.3 m/s^2)
         for _ in range(60):  # 3 s to come to rest, the controller still asking for full speed
             w.step(u)
     finally:
@@ -130,6 +133,7 @@ def test_mujoco_run_stop_within_the_stated_distance(mj_world):
     assert w.base_speed() < 0.01
     assert base <= STOP_DISTANCE_M, f"base stopped {base:.3f} m after RUN-STOP"
     assert abs(x1[3] - x0[3]) <= ARM_STOP_M, f"arm stopped {abs(x1[3] - x0[3]):.3f} m after RUN-STOP"
+    assert abs(x1[4] - x0[4]) <= LIFT_STOP_M, f"lift stopped {abs(x1[4] - x0[4]):.3f} m after RUN-STOP"
 
 
 def test_mujoco_grasps_carries_and_places_on_a_depot():
