@@ -103,6 +103,17 @@ class RobotStart:
         return np.array([self.x, self.y, self.theta, self.d, self.z, self.beta], dtype=float)
 
 
+@dataclass(frozen=True)
+class Frame:
+    """A link frame of the robot as a backend measures it: ``child``'s pose in ``parent`` (metres, and a
+    unit quaternion w, x, y, z). The log's /tf carries them beside the state's base, lift and gripper."""
+
+    parent: str
+    child: str
+    position: tuple[float, float, float]
+    wxyz: tuple[float, float, float, float]
+
+
 def arena_walls(arena: tuple[float, float]) -> tuple[Wall, ...]:
     """The four walls around a ``(width, height)`` arena with its origin at (0, 0)."""
     w, h = arena
@@ -142,6 +153,8 @@ class RobotBackend(Protocol):
       "grasp-empty: ...") report grasping; ``contacts`` counts contacts begun per obstacle kind and
       ``in_contact`` holds the kinds touched now; ``limits`` are the joint ranges and rates it enforces.
     - ``physics()``: what the backend measured beyond the state (slip, tracking errors); {} if nothing.
+    - ``frames()``: the robot's link frames it measures beyond the state's (the URDF's links on MuJoCo);
+      () when the state is all there is.
     """
 
     name: str
@@ -186,6 +199,8 @@ class RobotBackend(Protocol):
     def reset(self, robot: RobotStart | None = None, entities: Mapping[str, Entity] | None = None) -> None: ...
 
     def physics(self) -> dict: ...
+
+    def frames(self) -> tuple[Frame, ...]: ...
 
 
 def env_filler(entities: Mapping[str, Entity], layout: Iterable[tuple[str, str]]):

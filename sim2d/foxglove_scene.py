@@ -264,7 +264,12 @@ class FoxgloveScene:
         self._next, self._last_t = t + self.period, t
         x = world.state()
         stamp = _ts(self.log.log_time_ns(t))
-        self.log.write_bytes(TF_TOPIC, t, frame_transforms(stamp, x).SerializeToString())
+        tf = frame_transforms(stamp, x)
+        for f in world.frames():  # the links the backend measures beyond the state (the URDF's, on MuJoCo)
+            (px, py, pz), (qw, qx, qy, qz) = f.position, f.wxyz
+            tf.transforms.add(timestamp=stamp, parent_frame_id=f.parent, child_frame_id=f.child,
+                              translation=Vector3(x=px, y=py, z=pz), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+        self.log.write_bytes(TF_TOPIC, t, tf.SerializeToString())
         upd = SceneUpdate()
         for e in self._scene(world, x, result, spec):
             m = upd.entities.add()

@@ -63,6 +63,7 @@ from sim2d.backend import (
     PEER,
     Entity,
     EntitySpec,
+    Frame,
     RobotStart,
     Wall,
     arena_walls,
@@ -83,6 +84,10 @@ INSTALL_HINT = "pip install 'retask[mujoco]' (or: pip install mujoco)"
 ARM_JOINTS = ("joint_arm_l3", "joint_arm_l2", "joint_arm_l1", "joint_arm_l0")
 HELD_JOINTS = ("joint_wrist_yaw", "joint_wrist_pitch", "joint_wrist_roll", "joint_head_pan", "joint_head_tilt")
 FINGERS = ("joint_gripper_finger_left", "joint_gripper_finger_right")
+LINK_FRAMES = ("base_link", "link_right_wheel", "link_left_wheel", "link_lift", "link_arm_l4", "link_arm_l3",
+               "link_arm_l2", "link_arm_l1", "link_arm_l0", "link_wrist_yaw", "link_gripper_finger_left",
+               "link_gripper_finger_right", "link_head_pan")
+"""The URDF links whose frames ``frames()`` reports (the log's /tf)."""
 YAW_OFFSET = math.pi
 """The URDF's arm extends along its base's -y; the model's arm points at heading + pi/2, so heading = URDF
 yaw + pi (the scene draws the URDF yawed by pi too, console/scene.py)."""
@@ -227,15 +232,18 @@ def _robot_spec(mj, limits: StretchLimits, cfg: MujocoConfig):
     fingers.add_joint(name="retask_grip", type=slide, axis=[1, 0, 0],
                       range=[limits.beta_min / 100, limits.beta_max / 100], limited=lim)
     eq = mj.mjtEq.mjEQ_JOINT
-    spec.add_equality(type=eq, name1="joint_lift", name2="retask_lift", data=_poly(0, 1))
+    # Why stiff (the shortest time constant MuJoCo keeps at this timestep): at the default 0.02 s the
+    # URDF's lift hung 2 cm below its control joint under its 3.85 kg
+    stiff = [2 * cfg.timestep, 1.0]
+    spec.add_equality(type=eq, name1="joint_lift", name2="retask_lift", data=_poly(0, 1), solref=stiff)
     share = 0.13 / max(limits.d_max, 1e-6)
     for j in ARM_JOINTS:
-        spec.add_equality(type=eq, name1=j, name2="retask_reach", data=_poly(0, share))
+        spec.add_equality(type=eq, name1=j, name2="retask_reach", data=_poly(0, share), solref=stiff)
     for j in HELD_JOINTS:
-        spec.add_equality(type=eq, name1=j, data=_poly(0, 0))
+        spec.add_equality(type=eq, name1=j, data=_poly(0, 0), solref=stiff)
     for j in FINGERS:
         spec.joint(j).limited = mj.mjtLimited.mjLIMITED_FALSE
-        spec.add_equality(type=eq, name1=j, name2="retask_grip", data=_poly(-0.1, 3.0))
+        spec.add_equality(type=eq, name1=j, name2="retask_grip", data=_poly(-0.1, 3.0), solref=stiff)
     return spec
 
 
@@ -406,6 +414,7 @@ class MujocoWorld:
         self._mocap = {n: int(m.body_mocapid[m.body(n).id]) for n, e in self.entities_.items() if e.kind != "object"}
         self._stand = {n: int(m.body_mocapid[m.body(f"stand:{n}").id]) for n in self._obj_qpos}
         self._peer_obstacle: dict[str, bool] = {n: False for n, e in self.entities_.items() if e.kind == PEER}
+        self._links = tuple((n, m.body(n).id) for n in LINK_FRAMES)
 
     def _check_place(self, e: Entity, x: float, y: float) -> None:
         if not (math.isfinite(x) and math.isfinite(y)):
@@ -739,6 +748,14 @@ class MujocoWorld:
             "base_speed_mps": self.base_speed(),
             "blocked_by": sorted(self.in_contact),
         }
+
+    def frames(self) -> tuple[Frame, ...]:
+        """The URDF's moving links (``LINK_FRAMES``) in the world, as the simulation has them now: the
+        log's /tf draws the real lift, telescope, wrist, fingers and wheels (``urdf/<link>``)."""
+        d = self.data
+        self._mj.mj_kinematics(self.model, d)  # Why: after mj_step xpos is the step's start (one physics step old)
+        return tuple(Frame("world", f"urdf/{name}", tuple(map(float, d.xpos[i])), tuple(map(float, d.xquat[i])))
+                     for name, i in self._links)
 
     def entities(self) -> dict[str, dict]:
         return {name: e.as_dict() for name, e in self.entities_.items()}

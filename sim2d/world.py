@@ -33,6 +33,7 @@ from sim2d.backend import (
     PEER,
     Entity,
     EntitySpec,
+    Frame,
     RobotStart,
     Wall,
     arena_walls,
@@ -361,6 +362,10 @@ class World:
     def physics(self) -> dict:
         """Nothing beyond the state: the base follows its command exactly (no slip, no inertia)."""
         return {}
+
+    def frames(self) -> tuple[Frame, ...]:
+        """No links beyond the state's base, lift and gripper (the lab is planar)."""
+        return ()
 
     # ------------------------------------------------------------ edits while running
 

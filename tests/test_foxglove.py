@@ -44,7 +44,7 @@ def log(tmp_path_factory, request) -> dict:
     summary = run(LAB, script=DEMO3, until=30.0, log_path=str(path), backend=request.param)
     assert summary["backend"] == request.param
     assert [m["ok"] for m in summary["modifications"]] == [True]  # Ψ_avoid's conjunction
-    out: dict = {"path": path, "tf": [], "scene": [], "state": {}, "channels": {}}
+    out: dict = {"path": path, "tf": [], "scene": [], "state": {}, "channels": {}, "backend": request.param}
     factory = DecoderFactory()
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -84,8 +84,16 @@ def test_frames_follow_the_logged_state_at_ten_hz(log):
     for ns, msg in tf[:-1]:
         st = log["state"][ns]  # the JSON state at the same time
         x = st["state"]
-        by = {(t.parent_frame_id, t.child_frame_id): t for t in msg.transforms}
+        by = {(t.parent_frame_id, t.child_frame_id): t for t in msg.transforms if "/" not in t.child_frame_id}
         assert set(by) == {("world", "base_link"), ("base_link", "lift"), ("lift", "gripper")}
+        urdf = {t.child_frame_id: t.translation for t in msg.transforms if t.child_frame_id.startswith("urdf/")}
+        if log["backend"] == "pymunk":
+            assert urdf == {}
+        else:  # MuJoCo's own link frames: the URDF's base where the state says, its lift carriage at z + 0.195
+            assert {"urdf/base_link", "urdf/link_lift", "urdf/link_arm_l0", "urdf/link_wrist_yaw"} <= set(urdf)
+            b = urdf["urdf/base_link"]
+            assert (b.x, b.y) == pytest.approx((x["x"], x["y"]), abs=1e-6)
+            assert urdf["urdf/link_lift"].z - x["z"] == pytest.approx(0.195, abs=0.02)  # (the coupling's lag)
         for t in msg.transforms:
             assert t.timestamp.seconds * 10**9 + t.timestamp.nanos == ns
         base = by[("world", "base_link")]
