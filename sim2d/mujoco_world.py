@@ -392,6 +392,8 @@ class MujocoWorld:
         self._q = {j: q(j) for j in ("base_x", "base_y", "base_yaw", "retask_lift", "retask_reach", "retask_grip")}
         self._v = {j: v(j) for j in self._q}
         self._act = {m.actuator(i).name: i for i in range(m.nu)}
+        self._ctrl_index = tuple(self._act[a] for a in ("drive", "no_slip", "turn", "joint_right_wheel",
+                                                         "joint_left_wheel", "lift", "reach", "grip"))
         self._base_geom = m.geom("retask_base").id
         self._tip_body = m.body("retask_tip").id
         self._wheel_r = float(m.geom_size[m.body_geomadr[m.body("link_right_wheel").id]][0]) or 0.0508
@@ -530,7 +532,8 @@ class MujocoWorld:
         h = m.opt.timestep
         vx, vy, om = float(u[0]), float(u[1]), float(u[2])
         vd, vz, vb = clip_joint_rates(u, L)
-        act, ctrl = self._act, d.ctrl
+        ctrl = d.ctrl
+        a_drive, a_slip, a_turn, a_right, a_left, a_lift, a_reach, a_grip = self._ctrl_index
         half = L.track / 2
         dw = L.base_accel * h
         beta0 = self.beta
@@ -552,15 +555,15 @@ class MujocoWorld:
                 self._wheels[0], self._wheels[1] = wl, wr
                 v, w = (wl + wr) / 2, (wr - wl) / L.track
             self._vw = (v, w)
-            ctrl[act["drive"]] = -v  # the URDF's forward is the model's backward (YAW_OFFSET)
-            ctrl[act["no_slip"]] = 0.0
-            ctrl[act["turn"]] = w
+            ctrl[a_drive] = -v  # the URDF's forward is the model's backward (YAW_OFFSET)
+            ctrl[a_slip] = 0.0
+            ctrl[a_turn] = w
             # rim speeds (the URDF's right wheel is the model's left: the base is turned round)
-            ctrl[act["joint_right_wheel"]] = -(v - w * half) / self._wheel_r
-            ctrl[act["joint_left_wheel"]] = -(v + w * half) / self._wheel_r
-            ctrl[act["lift"]] = vz
-            ctrl[act["reach"]] = vd
-            ctrl[act["grip"]] = vb / 100.0
+            ctrl[a_right] = -(v - w * half) / self._wheel_r
+            ctrl[a_left] = -(v + w * half) / self._wheel_r
+            ctrl[a_lift] = vz
+            ctrl[a_reach] = vd
+            ctrl[a_grip] = vb / 100.0
             mj.mj_step(m, d)
             cmd_x += h * v * math.cos(cmd_th)
             cmd_y += h * v * math.sin(cmd_th)
