@@ -1,7 +1,7 @@
 """The product's single owner of a world and an executor: one lock, one control step at a time.
 
 ``Session.step`` runs the paper's loop for the Stretch: observe (state, entities, events), one
-``Executor.step``, apply u to the pymunk world for one control period. Events: ``event(name)`` pulses
+``Executor.step``, apply u to the robot backend for one control period. Events: ``event(name)`` pulses
 (true for exactly the next control step), ``event(name, True/False)`` latches. ``modify`` does the Spot
 work (``Executor.prepare``) outside the session lock, then switches it in under the lock, i.e. at a step
 boundary; a spec error raises ``SpecError`` and nothing changes. ``reset`` restores the start pose,
