@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 import threading
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ApiClient, console_process, free_port
 
 from console.app import build_parser
 from console.replay import ReplayLoop, ReplaySource
@@ -274,3 +276,20 @@ def test_console_cli_refuses_an_unknown_backend(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--backend", "gazebo"])
     assert "invalid choice: 'gazebo'" in capsys.readouterr().err
+
+
+def test_retask_console_backend_mujoco_serves_the_lab(tmp_path):
+    """The command itself: ``retask console --backend mujoco`` starts, its API answers with the MuJoCo
+    Session's state, and its run log names the backend."""
+    _mujoco()
+    log = tmp_path / "console.mcap"
+    args = ["--backend", "mujoco", "--no-urdf", "--paused", "--port", str(free_port()), "--api-port",
+            str(free_port()), "--log", str(log)]
+    with console_process(args) as p:
+        c = ApiClient(re.search(r"websocket API at (\S+)", p.output).group(1))
+        try:
+            st = c.ok("state")
+            assert st["t"] == 0.0 and st["state"]["x"] == pytest.approx(load_scenario(LAB).robot.x)
+        finally:
+            c.close()
+    assert read_log(log)["/run"][0]["backend"] == "mujoco"
