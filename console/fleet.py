@@ -41,6 +41,7 @@ from console.gui import OperatorAccess, notify, oversize, oversize_message
 from console.wire import TOKEN_ENV, fleet_token, is_loopback, token_matches
 from core.errors import RetaskError
 from retask_static import resolve
+from sim2d.backend import BACKENDS
 from sim2d.scenario import load_scenario
 from sim2d.stretch import HEADING_NAME, POSITION_NAMES
 
@@ -594,6 +595,7 @@ def launch(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", required=True)
     p.add_argument("--fleet")
     p.add_argument("--logs", help="directory for one MCAP log per robot")
+    p.add_argument("--backend", choices=BACKENDS, default=None, help="what moves in every robot (default: the scenario's)")
     args = p.parse_args(argv)
     args.scenario = resolve("scenario", args.scenario)
     try:
@@ -609,6 +611,8 @@ def launch(argv: list[str] | None = None) -> int:
     for fr in sc.fleet:
         cmd = [sys.executable, "-m", "console.cli", "robot", "--scenario", args.scenario, "--robot", fr.name,
                "--fleet", fleet]
+        if args.backend:
+            cmd += ["--backend", args.backend]
         if args.logs:
             os.makedirs(args.logs, exist_ok=True)
             cmd += ["--log", os.path.join(args.logs, f"{fr.name}.mcap")]
