@@ -595,7 +595,7 @@ def launch(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", required=True)
     p.add_argument("--fleet")
     p.add_argument("--logs", help="directory for one MCAP log per robot")
-    p.add_argument("--backend", choices=BACKENDS, default=None, 
+    p.add_argument("--backend", choices=BACKENDS, default=None,
                    help="what moves in every robot (default: the scenario's)")
     args = p.parse_args(argv)
     args.scenario = resolve("scenario", args.scenario)
