@@ -30,20 +30,15 @@ from console import commands
 from console.api import ApiServer
 from console.guard import HELLO_S, STALL_S, OriginPolicy, guarded_viser, own_origins
 from console.gui import ConsoleGui
-from console.loop import MAX_STEP_N, ControlLoop
+from console.loop import ControlLoop
 from console.replay import ReplayLoop, ReplaySource, ReplayTask
 from console.runlog import RUNS_DIR, add_log_arguments, open_run_log
 from console.scene import SceneView
 from console.timeline import Timeline, spec_before
 from console.wire import (
-    MAX_SPEC_CHARS,
-    SPEED_PERCENT_MAX,
-    SPEED_PERCENT_MIN,
     TOKEN_ENV,
     console_error,
     is_loopback,
-    req_num,
-    req_str,
     resolve_token,
     token_matches,
 )
@@ -303,15 +298,14 @@ class ConsoleApp:
             raise RetaskError("not replaying a log: start the console with --replay run.mcap", kind="state")
         return self.loop
 
-    def op_seek(self, t: Any) -> dict:
+    def op_seek(self, t: float) -> dict:
         """Replay only: show the logged run at sim time ``t`` (clamped to the run)."""
-        shown = self._replay_loop().seek(req_num(t, "t", limit=1e9))
+        shown = self._replay_loop().seek(t)
         return {**self.loop.replay_status(), "t": shown}
 
-    def op_open_log(self, path: Any) -> dict:
+    def op_open_log(self, path: str) -> dict:
         """Replay only: play another log of the same scenario (the scene shows this scenario's lab)."""
         loop = self._replay_loop()
-        path = req_str(path, "path", max_len=4096)
         src = ReplaySource(path)  # RetaskError naming the file when it is not a run log
         have, got = (self.replay.run or {}).get("scenario"), (src.run or {}).get("scenario")
         if got != have:
@@ -339,7 +333,7 @@ class ConsoleApp:
             return []
         return [str(p) for p in files[:MAX_LOGS_LISTED]]
 
-    def op_open_replay(self, path: Any) -> dict:
+    def op_open_replay(self, path: str) -> dict:
         """Open a log in a replay console of its own beside this one: its own page and API on free ports
         near this console's, its own Session (the log's lab) that nothing steps, the same token. This
         console, its robot and its log are untouched; the replay refuses every op that would command a
@@ -347,7 +341,6 @@ class ConsoleApp:
         if self.replay is not None:
             raise RetaskError("this console is a replay already: its Open log control opens another log here",
                               kind="state")
-        path = req_str(path, "path", max_len=4096)
         own = getattr(self.session, "log", None)
         if own is not None:
             own.sync()  # this console's own log: its records so far on disk (not only its completed chunks)
@@ -393,16 +386,16 @@ class ConsoleApp:
             raise RetaskError("index must be an integer: a modification's number n (history)", kind="bad_request")
         return spec_before(list(self.session.modifications), n, self.session.scenario.spec_text)
 
-    def op_revert(self, index: Any, dry_run: Any = False) -> dict:
+    def op_revert(self, index: int, dry_run: bool = False) -> dict:
         """Undo modification #index: a new modification back to the spec before it, through op_modify (the
         same findMods, feedback, log and timeline; findMods may refuse, e.g. to drop a conjunct)."""
         res = self.op_modify(self.revert_spec(index), dry_run)
         return {**res, "reverted": index}
 
-    def op_replay_speed(self, speed: Any) -> dict:
+    def op_replay_speed(self, speed: float) -> dict:
         """Replay only: playback speed, x real time (one of console.replay.SPEEDS)."""
         loop = self._replay_loop()
-        loop.set_speed(req_num(speed, "speed", limit=1e3))
+        loop.set_speed(speed)
         return loop.replay_status()
 
     def op_state(self) -> dict:
@@ -424,22 +417,17 @@ class ConsoleApp:
             "clients": len(self.server.get_clients()) if self.server is not None else 0,
         }
 
-    def op_event(self, name: Any, value: Any = None) -> dict:
+    def op_event(self, name: str, value: bool | None = None) -> dict:
+        """An event (``value`` None: a one-step pulse). Handlers take the command layer's typed, checked fields."""
         self._refuse_in_replay("event")
-        name = req_str(name, "name")
-        if value is not None and not isinstance(value, bool):
-            raise RetaskError("value must be true, false or null (null = a one-step pulse)", kind="bad_request")
         self.session.event(name, value)
         log.info("event %s%s", name, "" if value is None else f"={value}")
         self._mark("event", name if value is None else f"{name} = {str(value).lower()}")
         snap = self.loop.refresh()
         return {"t": jsonable(snap.get("t")), "event": name, "value": value}
 
-    def op_modify(self, spec: Any, dry_run: Any = False) -> dict:
+    def op_modify(self, spec: str, dry_run: bool = False) -> dict:
         self._refuse_in_replay("modification")
-        spec = req_str(spec, "spec", max_len=MAX_SPEC_CHARS)
-        if not isinstance(dry_run, bool):
-            raise RetaskError("dry_run must be true or false", kind="bad_request")
         what = "validating" if dry_run else "applying"
         with self._modify_lock:
             self.busy = f"{what} a modification…"
@@ -462,23 +450,18 @@ class ConsoleApp:
         self.loop.refresh()
         return res
 
-    def op_move(self, entity: Any, x: Any, y: Any) -> dict:
+    def op_move(self, entity: str, x: float, y: float) -> dict:
         self._refuse_in_replay("move")
-        entity = req_str(entity, "entity")
-        fx, fy = req_num(x, "x"), req_num(y, "y")
+        fx, fy = float(x), float(y)
         self.session.move(entity, fx, fy)
         self._mark("move", f"{entity} to ({fx:.2f}, {fy:.2f}) m")
         self.loop.refresh()
         return {"entity": entity, "x": fx, "y": fy}
 
-    def op_speed(self, percent: Any) -> dict:
+    def op_speed(self, percent: float) -> dict:
         """Speed limit: the QP's velocity bounds (base and joints) scaled to ``percent`` % (10–100)."""
         self._refuse_in_replay("speed limit")
-        p = req_num(percent, "percent", limit=1e6)
-        if not SPEED_PERCENT_MIN <= p <= SPEED_PERCENT_MAX:
-            raise RetaskError(
-                f"percent must be between {SPEED_PERCENT_MIN} and {SPEED_PERCENT_MAX}, got {p:g}", kind="bad_request"
-            )
+        p = float(percent)
         scale = self.session.set_speed(p / 100.0)
         log.info("speed limit %.0f %%", p)
         self._mark("speed", f"{p:.0f} %")
@@ -496,11 +479,10 @@ class ConsoleApp:
         self.loop.resume()
         return self._mode()
 
-    def op_run_stop(self, reason: Any = None) -> dict:
+    def op_run_stop(self, reason: str | None = None) -> dict:
         """RUN-STOP: engages the Session's latch and returns at once (no lock, no pool, no Session call)."""
-        if reason is None:
+        if not reason or not reason.strip():  # Why: a blank reason is no reason to refuse a stop
             reason = "operator pressed run-stop"
-        reason = req_str(reason, "reason", max_len=500)
         self.loop.run_stop(reason)
         if self.replay is not None:  # no robot: the playback pauses, the log's timeline is left as recorded
             return {"mode": self.loop.mode, "run_stop_reason": None, "t": jsonable(self.loop.t), "replay": True}
@@ -508,10 +490,8 @@ class ConsoleApp:
         # t read without the session lock (a float attribute): the simulated time at the engagement
         return {"mode": self.loop.mode, "run_stop_reason": self.loop.run_stop_reason, "t": jsonable(self.session.t)}
 
-    def op_step(self, n: Any = 1) -> dict:
+    def op_step(self, n: int = 1) -> dict:
         self._refuse_in_replay("step")
-        if isinstance(n, bool) or not isinstance(n, int):
-            raise RetaskError(f"n must be an integer between 1 and {MAX_STEP_N}", kind="bad_request")
         r, done = self.loop.step(n)
         snap = self.loop.snapshot()
         out = {"t": jsonable(snap.get("t")), "steps": done, "mode": self.loop.mode}

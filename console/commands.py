@@ -135,6 +135,8 @@ class Modify(_Req):
         if size > MAX_SPEC_CHARS:  # Why: 64 Ki characters of "é" are 128 KiB; the parser's cap is in bytes
             raise field_error("too_large", "spec", f"spec: {size} bytes of UTF-8, at most {MAX_SPEC_CHARS} "
                               f"({MAX_SPEC_CHARS // 1024} KiB)")
+        if not self.spec.strip():
+            raise field_error("bad_request", "spec", "modify.spec must not be empty")
 
 
 class Revert(_Req):

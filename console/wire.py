@@ -1,7 +1,7 @@
 """What crosses the console's edge, checked the same way whatever port or widget it arrives through.
 
-The limits of a request's fields, the checks of a string or number an operator sends, the error
-dictionary a reply or the GUI shows, and the operator token. ``console.app`` (the composition root),
+The limits of a request's fields (``console.commands`` declares every op's fields with them and checks
+them), the error dictionary a reply or the GUI shows, and the operator token. ``console.app`` (the composition root),
 ``console.api``, ``console.gui``, ``console.robot`` and ``console.fleet`` all import it; it imports nothing
 of the console, so none of them needs the composition root (``console.app`` imports ``console.api`` and
 ``console.gui`` to build them: importing the root back from them would be a circle).
@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import hmac
 import ipaddress
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -70,32 +69,6 @@ def console_error(e: RetaskError) -> RetaskError:
         source=e.source,
         kind=e.kind,
     )
-
-
-# ---------------------------------------------------------------------------------------------- fields
-
-
-def req_str(v: Any, field: str, *, max_len: int = MAX_NAME_CHARS, allow_empty: bool = False) -> str:
-    """``v`` if it is a string of at most ``max_len`` characters (and not blank), else a located error."""
-    if not isinstance(v, str):
-        raise RetaskError(f"{field} must be a string, got {type(v).__name__}", kind="bad_request")
-    if len(v) > max_len:
-        raise RetaskError(f"{field} is too long ({len(v)} characters, at most {max_len})", kind="too_large")
-    if not allow_empty and not v.strip():
-        raise RetaskError(f"{field} must not be empty", kind="bad_request")
-    return v
-
-
-def req_num(v: Any, field: str, limit: float = COORD_LIMIT) -> float:
-    """``v`` as a float if it is a finite number (not a bool) with |v| <= ``limit``, else a located error."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise RetaskError(f"{field} must be a number, got {type(v).__name__}", kind="bad_request")
-    f = float(v)
-    if not math.isfinite(f):
-        raise RetaskError(f"{field} must be finite, got {v!r}", kind="bad_request")
-    if abs(f) > limit:
-        raise RetaskError(f"{field} = {f:g} is out of range (|{field}| < {limit:g})", kind="bad_request")
-    return f
 
 
 # ---------------------------------------------------------------------------------------------- the token
