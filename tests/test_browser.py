@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import re
 import shutil
-import time
 
 import pytest
 from _browser import SPEC_BOX, TOKEN_BOX, open_pages, screenshot_failed
@@ -68,16 +67,19 @@ def wait_text(page, text: str, timeout: float = 60.0) -> None:
 
 
 def test_page_is_locked_until_the_token_is_entered(pages, api):
-    """Runs first (file order): a fresh page cannot change anything until it is unlocked."""
+    """Runs first (file order): a fresh page cannot change anything until it is unlocked, but it can stop."""
     page = pages[1]
     if page.get_by_text("Unlocked for this browser.").is_visible():
         pytest.skip("this page was already unlocked by an earlier test")
     page.get_by_role("button", name="pick", exact=True).click()
     wait_text(page, "Enter the operator token")
-    page.get_by_role("button", name="RUN-STOP").click()
-    time.sleep(0.3)
     st = api.ok("state")
     assert st["events"]["pending"] == [] and st["console"]["mode"] == "paused"
+    # ... except RUN-STOP: the safe-direction act every viewer may take (console.commands, Right.VIEWER)
+    page.get_by_role("button", name="RUN-STOP").click()
+    wait_until(lambda: api.ok("state")["console"]["mode"] == "run-stopped", what="a locked page's RUN-STOP")
+    api.ok("resume")  # the release is the operator's (the API, with the token)
+    api.ok("pause")
     page.locator(TOKEN_BOX).fill("wrong")
     page.get_by_role("button", name="Unlock").click()
     wait_text(page, "Wrong token.")
