@@ -47,6 +47,7 @@ from console.timeline import (
     with_marks,
 )
 from console.wire import MAX_TOKEN_CHARS, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN, error_dict
+from core.clock import past
 from core.errors import RetaskError
 from core.parse import MAX_BYTES as MAX_SPEC_BYTES
 from core.parse import parse
@@ -400,7 +401,7 @@ def obligation_tag(p: dict, t: float) -> tuple[str, str]:
     time slack before the deadline) is AT RISK."""
     kind, dl, sl = p.get("kind"), p.get("deadline"), time_slack(p)
     reach = kind in ("F", "U-reach")
-    passed = isinstance(dl, (int, float)) and t > dl
+    passed = isinstance(dl, (int, float)) and past(t, dl)  # core.clock: at the deadline itself it is not late
     if p.get("violated"):
         return ("LATE", "red") if reach and (passed or dl is None) else ("VIOLATED", "red")
     if p.get("met_at") is not None:

@@ -87,6 +87,11 @@ def node_state(props: list[dict], t: float, tag: Any) -> tuple[str, float | None
         detail = f"{sl:.1f} s to spare" if sl >= 0 else f"predicted {-sl:.1f} s late"
     else:
         detail = f"h = {main.get('robustness'):.2f}" if isinstance(main.get("robustness"), (int, float)) else ""
+    later = [q[1] for q in main.get("queued") or () if isinstance(q, (list, tuple)) and len(q) == 2
+             and isinstance(q[1], (int, float))]
+    if later:  # a trigger that fired again: the deadline shown (the earliest open one) binds, these follow
+        due = ", ".join(f"{d:.2f}" for d in later)
+        detail = (detail + " · " if detail else "") + f"then {len(later)} more armed (due t = {due} s)"
     return label, dl if isinstance(dl, (int, float)) and math.isfinite(dl) else None, detail
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from core import ast as A
+from core.clock import past, reached, step_time
 from core.intervals import Bounder, Iv, clause_blocker
 from core.prefailure import TaskWarning, suggest_bound, window_text
 from core.printer import format_formula
@@ -197,7 +198,7 @@ def covering_holds(ex, box, env, name: str, span: tuple[float, float], t: float)
             continue
         st = ex.pstate[n]
         w = window(q, st)
-        if w is None or t > w[1] or st.violated_at is not None:
+        if w is None or past(t, w[1]) or st.violated_at is not None:
             continue
         if w[0] <= span[0] and span[1] <= w[1] and _jointly_impossible(b, p, q):
             out.append((n, w[1]))
@@ -231,7 +232,7 @@ def _live(ex, t: float) -> list[tuple[str, object, tuple[float, float]]]:
     for name, p in ex.props.items():
         st = pstate[name]
         w = window(p, st)
-        if w is None or st.violated_at is not None or t > w[1]:
+        if w is None or st.violated_at is not None or past(t, w[1]):
             continue
         if p.kind in REACH and st.met_at is not None:
             continue
@@ -259,16 +260,17 @@ def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str
     idle = 0.0
     x = np.array(x, float)
     env = np.array(env, float)
-    while t <= t_end:
+    k = 0
+    while not past(t, t_end):
         r = ex.step(t, x, env, ev)
         ev = frozenset(e for e in ev if e in events)  # pulses are gone after the first step
         for name, p in ex.props.items():
             st = ex.pstate[name]
             if name in first and first[name].met_at is None and first[name].missed_at is None:
                 o = first[name]
-                if st.armed_at == o.armed_at and (st.met_at is not None or st.violated_at is not None):
-                    first[name] = replace(o, met_at=st.met_at if p.kind in REACH else None,
-                                          missed_at=st.violated_at)
+                fate = st.fate(o.armed_at)  # Why not st's own fields: a later instance may have taken over
+                if fate is not None:
+                    first[name] = replace(o, met_at=fate[0] if p.kind in REACH else None, missed_at=fate[1])
                 continue
             if name in first or st.armed_at is None:
                 continue
@@ -284,7 +286,8 @@ def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str
         if env_step is not None:
             env = env_step(x, x1, env)
         x = x1
-        t += cfg.dt
+        k += 1
+        t = step_time(k, cfg.dt, t0)  # a step count, not a running sum (core.clock)
         idle = idle + cfg.dt if not _live(ex, t) else 0.0
         if idle > 3.0:  # nothing left to do: nothing moves, no trigger can rise
             break
@@ -295,7 +298,7 @@ def _g_outcomes(outcomes: list[Outcome], t_reached: float) -> list[Outcome]:
     """A G whose window ended inside the rollout without a violation held: mark it met at the window end."""
     out = []
     for o in outcomes:
-        if o.kind in ("G", "U-hold") and o.missed_at is None and o.deadline <= t_reached:
+        if o.kind in ("G", "U-hold") and o.missed_at is None and reached(t_reached, o.deadline):
             o = replace(o, met_at=o.deadline)
         out.append(o)
     return out

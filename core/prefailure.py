@@ -134,6 +134,9 @@ def _forecast_warnings(task: TaskState, fc) -> list[TaskWarning]:
         if w.kind in ("deadline", "impossible") and (st.violated_at is not None or st.met_at is not None
                                                      or st.armed_at is None):
             continue
+        o = fc.outcome(w.prop) if w.kind == "deadline" else None
+        if o is not None and abs(o.armed_at - st.armed_at) > 1e-6:
+            continue  # about an instance decided since (a later one of a re-fired trigger binds now)
         out.append(w)
     return out
 

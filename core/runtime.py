@@ -26,6 +26,7 @@ from core import ast as A
 from core import modify as _modify
 from core.automata import start_budget_worker, translate, translate_all_with_budget
 from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_needed
+from core.clock import past, reached
 from core.control import SLACK_TOL, BarrierQP, QPResult, Row, generate_control
 from core.errors import RetaskError
 from core.model import Model, control_weights
@@ -165,16 +166,16 @@ class _Scores:
         elif p.kind in ("F", "U-reach"):
             if st.met_at is not None:
                 s = BIG
-            elif w is None or t > w[1]:
+            elif w is None or past(t, w[1]):
                 s = -BIG
-            elif h >= 0.0 and t >= w[0]:
+            elif h >= 0.0 and reached(t, w[0]):
                 s = h
             else:
                 s = w[1] - max(t + self.need(pname), w[0])
-        elif w is None or t > w[1] or st.met_at is not None or (
+        elif w is None or past(t, w[1]) or st.met_at is not None or (
                 p.kind == "U-hold" and task.pstate[p.partner].met_at is not None):
             s = BIG
-        elif h >= 0.0 or t >= w[0]:
+        elif h >= 0.0 or reached(t, w[0]):
             s = h
         else:
             s = w[0] - t - self.need(pname)
@@ -471,7 +472,7 @@ class Executor:
             p = task.props[pname]
             st = task.pstate[pname]
             w = sc.windows[pname]
-            if w is None or t > w[1]:
+            if w is None or past(t, w[1]):
                 continue
             if p.kind in ("F", "U-reach", "G") and st.met_at is not None:
                 continue
@@ -489,7 +490,7 @@ class Executor:
         reach = p.kind in ("F", "U-reach")
         for lit, hv, a, dr in sc.literals(p.name):
             sched: Schedule | None = st.schedules.get(id(lit))
-            if reach or t < w[0]:
+            if reach or not reached(t, w[0]):
                 if sched is None:
                     eps = 0.5 * lit.goal
                     nd = time_needed(hv, eps, a, dr, self.u_min, self.u_max)
@@ -501,7 +502,7 @@ class Executor:
                 rows.add(barrier_row(p.name, hv, a, dr, None, t, safety=True), lit, hv, 0.0)
                 if hv < max(0.3, 2 * lit.goal):
                     rows.near.append(a)
-            if reach and hv < lit.goal and (t >= w[0] or sched is None or t >= sched.t_start):
+            if reach and hv < lit.goal and (reached(t, w[0]) or sched is None or t >= sched.t_start):
                 self._pull(u_nom, a, hv, lit.goal)
 
     def _settle(self, t: float, best: RunChoice, active_set: set[str], sc: _Scores, u_nom: np.ndarray) -> None:
@@ -514,7 +515,7 @@ class Executor:
             if p.kind != "F" or st.met_at is None or t - st.met_at > SETTLE_S or pname in active_set:
                 continue
             w = sc.windows[pname]
-            if w is None or t > w[1]:
+            if w is None or past(t, w[1]):
                 continue
             for lit, hv, a, _dr in sc.literals(pname):
                 if hv < 0.5 * lit.goal:
@@ -582,10 +583,10 @@ class Executor:
             w = windows[name]
             sl = None
             scv = None
-            pending = w is not None and t <= w[1] and st.violated_at is None
+            pending = w is not None and not past(t, w[1]) and st.violated_at is None
             if p.kind in ("F", "U-reach") and pending and st.met_at is None:
                 sl = w[1] - max(t + sc.need(name), w[0])
-            elif p.kind in ("G", "U-hold") and pending and t < w[0] and rob[name] < 0:
+            elif p.kind in ("G", "U-hold") and pending and not reached(t, w[0]) and rob[name] < 0:
                 sl = w[0] - t - sc.need(name)
             if sl is not None and not math.isfinite(sl):
                 sl = None
@@ -594,9 +595,14 @@ class Executor:
                 scv = None if abs(v) >= BIG else v
             out.append(PropStatus(
                 name, p.text, p.kind, st.armed_at, w, None if w is None else w[1], rob[name], sl,
-                name in active_set, st.met_at, st.truth, st.violated_at is not None, scv,
+                name in active_set, st.met_at, st.truth, st.missed, scv, self._queued(p, st),
             ))
         return tuple(out)
+
+    @staticmethod
+    def _queued(p: Proposition, st: PropState) -> tuple[tuple[float, float], ...]:
+        """(armed_at, deadline) of the later instances waiting behind the binding one."""
+        return tuple((a, a + p.bound.hi) for a in st.queued)  # every kind's window ends at arming + b
 
     # ------------------------------------------------------------ modifications (core.modify)
 

@@ -12,7 +12,10 @@ restart); neither writes its fields directly. The invariants its methods keep:
   automaton's initial state;
 - ``version`` goes up by one whenever the spec changes (a prepared modification is valid for one version);
 - ``committed`` is true only after the commit method dropped all runs but one; a new run clears it;
-- a rising trigger edge re-arms its propositions with fresh obligations, keeping their violation count;
+- a rising trigger edge arms a new instance of its propositions (G(alpha -> Psi) requires Psi at every
+  edge): an instance still open is kept and binds first (the new one is queued behind it, ``queued``); a
+  decided one is replaced by a fresh obligation, keeping the violation count; an instance decided while
+  later ones are queued hands over to the next (``closed`` records it, its violation is counted);
 - a proposition whose predicate or bound changes, or that becomes active, re-initialises its barriers;
 - ``copy()`` shares what is immutable (spec, automata, compiled propositions, the allocator, so names stay
   unique over every copy) and owns every mutable part, so stepping or modifying a copy never touches this.
@@ -27,6 +30,7 @@ import numpy as np
 
 from core import ast as A
 from core.automata import Automaton
+from core.clock import in_window, past
 from core.errors import RetaskError
 from core.predicates import Scope
 from core.prep import ConjunctLTL, NameAllocator, Path, Prepared, Proposition, StateFunction, TriggerDef
@@ -105,9 +109,42 @@ class PropState:
     schedules: dict = field(default_factory=dict)
     violations: int = 0
     """Violations of earlier armings (a re-arm starts a fresh obligation but the record stays)."""
+    queued: tuple[float, ...] = ()
+    """Arming times of later instances still open, oldest first: the fields above are the oldest open
+    instance's (the binding one: its deadline comes first), these wait behind it."""
+    closed: tuple[tuple[float, float | None, float | None], ...] = ()
+    """(armed_at, met_at, violated_at) of instances decided while a later one was queued (the last
+    ``MAX_CLOSED``); cleared by a fresh arming."""
 
     def copy(self) -> PropState:
         return replace(self, schedules=dict(self.schedules))
+
+    @property
+    def missed(self) -> bool:
+        """This instance or an earlier one it took over from was violated."""
+        return self.violated_at is not None or any(v is not None for _a, _m, v in self.closed)
+
+    def fate(self, armed_at: float) -> tuple[float | None, float | None] | None:
+        """(met_at, violated_at) of the instance armed at ``armed_at`` once decided; None while it is open
+        (or unknown here)."""
+        if self.armed_at is not None and abs(self.armed_at - armed_at) <= 1e-9:
+            decided = self.met_at is not None or self.violated_at is not None
+            return (self.met_at, self.violated_at) if decided else None
+        for a, m, v in self.closed:
+            if abs(a - armed_at) <= 1e-9:
+                return m, v
+        return None
+
+
+MAX_CLOSED = 32
+"""Decided instances a proposition remembers while later ones run (their violations are counted anyway)."""
+
+
+def _next_instance(st: PropState) -> PropState:
+    """The binding instance is decided and a later one is queued: that one binds now (fresh barriers)."""
+    closed = (*st.closed, (st.armed_at, st.met_at, st.violated_at))[-MAX_CLOSED:]
+    return PropState(armed_at=st.queued[0], queued=st.queued[1:], closed=closed, active=st.active,
+                     violations=st.violations + (st.violated_at is not None))
 
 
 @dataclass
@@ -132,6 +169,8 @@ class PropStatus:
     violated: bool
     score: float | None = None
     """The robustness pickT ranks by: h for a proposition that holds, else its time slack (None: unbounded)."""
+    queued: tuple[tuple[float, float], ...] = ()
+    """(armed_at, deadline) of later instances still open behind this one (a trigger that fired again)."""
 
     def to_dict(self) -> dict:
         def f(v):
@@ -144,7 +183,7 @@ class PropStatus:
             "window": None if self.window is None else [f(self.window[0]), f(self.window[1])],
             "deadline": f(self.deadline), "robustness": f(self.robustness), "slack": f(self.slack),
             "active": self.active, "met_at": f(self.met_at), "truth": self.truth, "violated": self.violated,
-            "score": f(self.score),
+            "score": f(self.score), "queued": [[f(a), f(d)] for a, d in self.queued],
         }
 
 
@@ -208,8 +247,7 @@ class TaskState:
     def satisfied(self) -> bool:
         """Some run has no violated obligation (now or in an earlier arming)."""
         for run in self.runs:
-            if not any(self.pstate[n].violated_at is not None or self.pstate[n].violations
-                       for n in self.run_props(run)):
+            if not any(self.pstate[n].missed or self.pstate[n].violations for n in self.run_props(run)):
                 return True
         return False
 
@@ -223,6 +261,16 @@ class TaskState:
 
     def props_at(self, path: Path) -> list[str]:
         return [n for n, p in self.props.items() if p.path == path]
+
+    def open_armings(self, trigger: str) -> list[float]:
+        """Arming times of the instances of ``trigger`` some proposition of which is still open, oldest first."""
+        times: set[float] = set()
+        for n, p in self.props.items():
+            if p.trigger == trigger and self._open(n):
+                st = self.pstate[n]
+                times.add(st.armed_at)
+                times.update(st.queued)
+        return sorted(times)
 
     def pending(self, trigger: str) -> list[str]:
         """Armed, undecided obligations under ``trigger``."""
@@ -251,49 +299,94 @@ class TaskState:
                 self._arm(tname, t)
             ts.prev = v
 
+    def _open(self, name: str) -> bool:
+        """The proposition's binding instance is armed and undecided (a U's hold side: its reach side's)."""
+        p = self.props[name]
+        st = self.pstate[p.partner if p.kind == "U-hold" else name]
+        return st.armed_at is not None and st.met_at is None and st.violated_at is None
+
     def _arm(self, trigger: str, t: float) -> None:
-        for pname, p in self.props.items():
-            if p.trigger == trigger:
-                old = self.pstate[pname]
+        """A rising edge at ``t``: a new instance of every proposition under ``trigger``. G(alpha -> Psi)
+        requires Psi at every edge, so an instance still open is not given up: it keeps binding and the new
+        one is queued behind it (meeting an F inside both windows meets both); a decided one is replaced."""
+        names = [n for n, p in self.props.items() if p.trigger == trigger]
+        still_open = {n for n in names if self._open(n)}
+        for pname in names:
+            old = self.pstate[pname]
+            if pname in still_open:
+                old.queued = (*old.queued, t)
+            else:
                 self.pstate[pname] = PropState(armed_at=t, violations=old.violations + (old.violated_at is not None))
 
     def judge(self, t: float, x: np.ndarray, env: np.ndarray, truth: dict[str, bool]
               ) -> tuple[dict[str, float], dict[str, tuple], dict[str, tuple[float, float] | None]]:
         """Window semantics: robustness, the attaining clause and the window of every proposition (valid for the
         rest of the step: only a trigger's edge re-arms), met/violated decided, the propositions' truth written
-        into ``truth``. F obligations latch once met."""
+        into ``truth``. F obligations latch once met. Window ends compare by ``core.clock`` (ends included).
+        An instance decided while later ones are queued hands over at once: the next is judged on the same
+        sample (an F met inside both windows meets both), so the binding instance is always the oldest open
+        one, and a proposition is true for its automaton only when every instance armed so far is met."""
         rob: dict[str, float] = {}
         clauses: dict[str, tuple] = {}
         windows: dict[str, tuple[float, float] | None] = {}
         pstate = self.pstate
         for name, p in self.props.items():
-            st = pstate[name]
             h, clauses[name] = p.function.best(x, env)
             rob[name] = h
-            windows[name] = w = window(p, st)
             if p.kind in ("F", "U-reach"):
-                if st.met_at is None and w is not None and w[0] <= t <= w[1] and h >= 0.0:
-                    st.met_at = t
-                if st.met_at is None and w is not None and t > w[1] and st.violated_at is None:
-                    st.violated_at = t
-                st.truth = st.met_at is not None
+                while not self._judge_reach(p, pstate[name], t, h):
+                    pstate[name] = _next_instance(pstate[name])
         for name, p in self.props.items():  # after every F: a U's hold side reads its reach side's outcome
-            if p.kind not in ("G", "U-hold"):
-                continue
-            st = pstate[name]
-            if p.kind == "U-hold" and pstate[p.partner].met_at is not None:
-                st.truth = True
-                continue
-            w = windows[name]
-            if p.kind == "G" and st.met_at is None and st.violated_at is None and w is not None and t > w[1]:
-                st.met_at = t  # held through its window: decided (a later bound change does not reopen it)
-            inside = st.met_at is None and w is not None and w[0] <= t <= w[1]
-            st.truth = (not inside) or rob[name] >= 0.0
-            if inside and rob[name] < 0.0 and st.violated_at is None:
-                st.violated_at = t
+            if p.kind == "G":
+                while not self._judge_hold(p, pstate[name], t, rob[name]):
+                    pstate[name] = _next_instance(pstate[name])
+            elif p.kind == "U-hold":
+                self._judge_until_hold(name, p, t, rob[name])
         for name, st in pstate.items():
             truth[name] = st.truth
+            windows[name] = window(self.props[name], st)
         return rob, clauses, windows
+
+    @staticmethod
+    def _judge_reach(p: Proposition, st: PropState, t: float, h: float) -> bool:
+        """An F (or a U's reach side) on one sample; False when it was decided and a queued instance takes over."""
+        w = window(p, st)
+        if st.met_at is None and w is not None and in_window(t, w[0], w[1]) and h >= 0.0:
+            st.met_at = t
+        if st.met_at is None and w is not None and past(t, w[1]) and st.violated_at is None:
+            st.violated_at = t
+        st.truth = st.met_at is not None
+        return not st.queued or (st.met_at is None and st.violated_at is None)
+
+    @staticmethod
+    def _judge_hold(p: Proposition, st: PropState, t: float, h: float) -> bool:
+        """A G on one sample (held once past its window); False when decided with a queued instance behind.
+        While the binding window is not over it contains every later window that contains t (same length,
+        later start), so judging the binding instance judges them all."""
+        w = window(p, st)
+        if st.met_at is None and st.violated_at is None and w is not None and past(t, w[1]):
+            st.met_at = t  # held through its window: decided (a later bound change does not reopen it)
+        inside = st.met_at is None and w is not None and in_window(t, w[0], w[1])
+        st.truth = (not inside) or h >= 0.0
+        if inside and h < 0.0 and st.violated_at is None:
+            st.violated_at = t
+        return not st.queued or (st.met_at is None and st.violated_at is None)
+
+    def _judge_until_hold(self, name: str, p: Proposition, t: float, h: float) -> None:
+        """A U's hold side follows its reach side's instance (the U is decided by its reach side), then must
+        hold from the arming until the reach side is met."""
+        partner = self.pstate[p.partner]
+        st = self.pstate[name]
+        while st.queued and st.armed_at is not None and partner.armed_at is not None and st.armed_at < partner.armed_at:
+            st = self.pstate[name] = _next_instance(st)
+        if partner.met_at is not None:
+            st.truth = True
+            return
+        w = window(p, st)
+        inside = w is not None and in_window(t, w[0], w[1])
+        st.truth = (not inside) or h >= 0.0
+        if inside and h < 0.0 and st.violated_at is None:
+            st.violated_at = t
 
     def advance(self, truth: dict[str, bool]) -> None:
         """Step every automaton on the actual valuation."""
@@ -350,13 +443,15 @@ class TaskState:
         return run
 
     def inherit_arming(self, old: str, new: TriggerDef, run: Run) -> None:
-        """The new trigger ``new`` takes over the arming of the running trigger ``old``: same arming time,
-        and ``run`` replays the rising edge (the trigger true, nothing met yet)."""
+        """The new trigger ``new`` takes over the arming of the running trigger ``old``: its open instances
+        (the oldest binds, the later ones queued), and ``run`` replays the rising edge (the trigger true,
+        nothing met yet)."""
         ots, ts = self.tstate[old], self.tstate[new.name]
         ts.prev, ts.last_rise = ots.prev, ots.last_rise
+        times = self.open_armings(old) or [ots.last_rise]
         for n, p in self.props.items():
             if p.trigger == new.name:
-                self.pstate[n].armed_at = ots.last_rise
+                self.pstate[n].armed_at, self.pstate[n].queued = times[0], tuple(times[1:])
         truth = {f"e_{e}": True for e in new.events}
         for o in new.observations:
             truth[o] = True

@@ -10,9 +10,11 @@ samples (state and world at the instant the executor observed).
 Semantics (the executor's, written independently): a predicate holds iff h >= 0 (h = right - left for
 < and <=, left - right for > and >=). A trigger ``G(alpha -> Psi)`` arms an instance of Psi at every
 rising edge of alpha (alpha true at the first sample counts; its predicates debounced, see
-``_Judge._condition``); the next rising edge re-arms it, and an
-obligation of the previous instance still undecided then is ``superseded`` (the new instance carries it;
-one decided earlier keeps its outcome).
+``_Judge._condition``), and every instance is judged on its own to the end of the trace: G(alpha -> Psi)
+requires Psi at every edge, so an edge while an earlier instance is open adds an obligation and gives none
+up (the earlier deadline still binds; an F met inside both windows meets both).
+Window ends follow ``core.clock`` (the executor's and the predictor's rule): a sample is in [t_e+a, t_e+b]
+when its time is, ends included, within ``TIME_EPS``.
 With arming time t_e: ``F[a,b] phi`` is met at the first sample in [t_e+a, t_e+b] where phi holds, and
 violated at the first sample past t_e+b; ``G[a,b] phi`` is violated at the first sample in the window
 where phi fails, and held once past it; ``phi1 U[a,b] phi2`` is met at the first sample j in the window
@@ -46,6 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core import ast as A
+from core.clock import TIME_EPS, in_window, past, reached
 from core.errors import RetaskError, SpecError
 from core.parse import parse, resolved_lets
 from core.printer import format_formula
@@ -53,8 +56,6 @@ from core.vocabulary import Vocabulary
 from sim2d.mcap_log import iter_log
 
 MET, VIOLATED, PENDING = "met", "violated", "pending"
-SUPERSEDED = "superseded"
-"""An instance's obligation still undecided when its trigger rose again: the new instance carries it."""
 
 
 @dataclass
@@ -429,8 +430,8 @@ def _all(parts: list[_Res], any_: bool = False) -> _Res:
 
 
 class _Judge:
-    """Evaluates the version tree on the trace. Times compare exactly as the executor's do (t_e + a <= t
-    <= t_e + b on the same floats), so a sample on a window's edge is judged alike."""
+    """Evaluates the version tree on the trace. Times compare by ``core.clock`` as the executor's do, so a
+    sample on a window's end is judged alike (and a time logged as 16.000000000000092 is the 16 s sample)."""
 
     def __init__(self, ev: _Eval, root: _Node):
         self.ev = ev
@@ -448,7 +449,8 @@ class _Judge:
             self._label(c, (f"{branch}|{i}" if branch else str(i)) if n.kind == "or" else branch)
 
     def idx(self, t: float) -> int:
-        return int(np.searchsorted(self.t, t, side="left"))
+        """The first sample at or after ``t`` (by core.clock's rule)."""
+        return int(np.searchsorted(self.t, t - TIME_EPS, side="left"))
 
     def _segments(self, n: _Node):
         starts = [0] + [self.idx(tv) for tv, _ in n.versions[1:]] + [self.n]
@@ -500,9 +502,9 @@ class _Judge:
             out[a:b] = self.ev.state(f, iter(occ))[a:b]
         return out
 
-    def judge(self, n: _Node, arm: tuple[float, int, int] | None) -> _Res:
-        """``arm``: (t_e, first sample, end sample) of the enclosing trigger instance (it ends where the next
-        rising edge re-arms the body); None at the top, where every node is armed when it was added."""
+    def judge(self, n: _Node, arm: tuple[float, int] | None) -> _Res:
+        """``arm``: (t_e, first sample) of the enclosing trigger instance (judged to the end of the trace);
+        None at the top, where every node is armed when it was added."""
         if n.kind in ("and", "or"):
             return _all([self.judge(c, arm) for c in n.children], any_=n.kind == "or")
         if n.kind == "trigger":
@@ -512,62 +514,61 @@ class _Judge:
                     r = self._memo[id(n)] = self._trigger(n, n.born)
                 return r
             return self._trigger(n, arm[0])
-        te, k, end = (n.born, self.idx(n.born), self.n) if arm is None else arm
-        return self._leaf(n, te, k, end)
+        te, k = (n.born, self.idx(n.born)) if arm is None else arm
+        return self._leaf(n, te, k)
 
     def _trigger(self, n: _Node, born: float) -> _Res:
-        """Every rising edge of the condition (true at the first sample counts) arms an instance of the body;
-        the next rising edge re-arms it, superseding what the previous instance left undecided."""
+        """Every rising edge of the condition (true at the first sample counts) arms an instance of the body,
+        each judged on its own to the end of the trace (a later edge gives no earlier obligation up)."""
         kb = self.idx(born)
         cond = self.series(n)[2]
         arms = []
-        inh = self._inherited(n, kb) if n.inherit else None
+        inh = self._inherited(n, kb) if n.inherit else []
         prev = False
-        if inh is not None:
-            arms.append((inh, kb))
+        if inh:
+            arms += [(te, kb) for te in inh]
             prev = bool(cond[kb - 1]) if kb > 0 else False
         c = cond[kb:]
         rise = np.flatnonzero(c & ~np.concatenate(([prev], c[:-1]))) + kb
         arms += [(float(self.t[i]), int(i)) for i in rise]
         parts = []
         inst = []
-        ends = [k for _, k in arms[1:]] + [self.n]
-        for (te, k), end in zip(arms, ends):
-            r = self.judge(n.children[0], (te, k, end))
+        for te, k in arms:
+            r = self.judge(n.children[0], (te, k))
             parts.append(r)
             inst.append((te, r.decided))
         self._inst[id(n)] = inst
         return _all(parts)
 
-    def _inherited(self, n: _Node, kb: int) -> float | None:
+    def _inherited(self, n: _Node, kb: int) -> list[float]:
         """An alternative offered by ``|`` after its trigger fired would be vacuously true; it takes over the
-        arming time of a running trigger with the same condition whose last instance is still open then."""
+        arming times of the instances of a running trigger with the same condition still open then."""
         tb = float(self.t[kb]) if kb < self.n else math.inf
         for c in n.inherit:
             self.judge(c, None)
-            before = [(te, d) for te, d in self._inst.get(id(c), []) if te < tb]
-            if before and (before[-1][1] is None or before[-1][1] >= kb):
-                return before[-1][0]
-        return None
+            still = [te for te, d in self._inst.get(id(c), []) if te < tb and (d is None or d >= kb)]
+            if still:
+                return still
+        return []
 
-    def _leaf(self, n: _Node, te: float, k: int, end: int) -> _Res:
+    def _leaf(self, n: _Node, te: float, k: int) -> _Res:
         lo, hi, p, q, since = self.series(n)
         f = n.versions[-1][1]
-        t = self.t[k:end]
-        w0, w1 = te + lo[k:end], te + hi[k:end]
-        past = t > w1
-        inside = (w0 <= t) & (t <= w1)
+        t = self.t[k:]
+        w0, w1 = te + lo[k:], te + hi[k:]
+        over = past(t, w1)
+        inside = in_window(t, w0, w1)
         if isinstance(f, A.Eventually):
-            kind, good, bad = "F", inside & p[k:end], np.zeros(len(t), bool)
+            kind, good, bad = "F", inside & p[k:], np.zeros(len(t), bool)
         elif isinstance(f, A.Always):
-            kind, good, bad = "G", np.zeros(len(t), bool), inside & ~p[k:end]
+            kind, good, bad = "G", np.zeros(len(t), bool), inside & ~p[k:]
         else:
-            good = inside & q[k:end]
-            kind, bad = "U", (te <= t) & (t <= w1) & ~p[k:end] & ~good
-        hit = np.flatnonzero(good | bad | past)
+            good = inside & q[k:]
+            kind, bad = "U", reached(t, te) & ~over & ~p[k:] & ~good
+        hit = np.flatnonzero(good | bad | over)
         met = vio = None
         if not hit.size:
-            st, j = (PENDING, None) if end >= self.n else (SUPERSEDED, max(len(t) - 1, 0))
+            st, j = PENDING, None
         else:
             j = int(hit[0])
             if good[j]:
@@ -583,7 +584,7 @@ class _Judge:
         window = (float(te + lo[g]), float(te + hi[g]))
         vf = self._version_at(n, float(self.t[g]) if self.n else te)
         ob = Obligation(format_formula(vf), kind, float(te), window, st, met, vio, self.labels[id(n)])
-        ok = st in (MET, SUPERSEDED) or (kind == "G" and st == PENDING)
+        ok = st == MET or (kind == "G" and st == PENDING)
         return _Res(ok, st != VIOLATED, None if j is None else k + j, (ob,))
 
     @staticmethod

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
+from core.clock import step_time
 from core.errors import RetaskError
 from sim2d.stretch import (
     DEFAULT_LIMITS,
@@ -166,6 +167,8 @@ class World:
         self.accel_limit = accel_limit
         self.halt = halt
         self.walls = tuple(walls)
+        self.steps = 0
+        """Control steps taken: the clock (``t`` is made from it, core.clock.step_time, so it never drifts)."""
         self.t = 0.0
         self.contacts = {"wall": 0, "cone": 0}
         self.in_contact: set[str] = set()
@@ -326,7 +329,8 @@ class World:
             self.d = min(L.d_max, max(L.d_min, self.d + vd * h))
             self.z = min(L.z_max, max(L.z_min, self.z + vz * h))
             self.beta = min(L.beta_max, max(L.beta_min, self.beta + vb * h))
-        self.t += self.dt
+        self.steps += 1
+        self.t = step_time(self.steps, self.dt)  # Why not t += dt: 320 sums of 0.05 are 16.000000000000092
         self._cmd[:] = u
         self._gripper(beta0)
         if self.held is not None:
@@ -514,6 +518,7 @@ class World:
 
     def reset(self, robot: RobotStart | None = None, entities: Mapping[str, Entity] | None = None) -> None:
         """Back to a start: robot pose and joints, entity positions (from a scenario: a fresh World)."""
+        self.steps = 0
         self.t = 0.0
         self.contacts = {"wall": 0, "cone": 0}
         self.in_contact.clear()

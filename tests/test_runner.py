@@ -91,8 +91,8 @@ def test_json_summary_has_the_issue_keys(tmp_path, capsys):
     ob, ob2 = out["obligations"]
     assert {"prop", "armed_at", "deadline", "met_at"} <= set(ob)
     assert ob["prop"] == "F[0,45](d_obj < 1)" and ob["armed_at"] == pytest.approx(1.0)
-    # the latched pick at 4 s re-arms it (as the executor does): the first arming is superseded
-    assert ob["deadline"] == pytest.approx(46.0) and ob["status"] == "superseded"
+    # the latched pick at 4 s arms a second instance; the first one (due at 46 s) is still open and binds
+    assert ob["deadline"] == pytest.approx(46.0) and ob["status"] == "pending"
     assert ob2["armed_at"] == pytest.approx(4.0) and ob2["status"] == "pending"
     assert out["modifications"][0]["kinds"] == ["timing"] and "total" in out["modifications"][0]["ms"]
     assert out["feedback"][0]["kind"] == "applied"

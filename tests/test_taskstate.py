@@ -93,8 +93,8 @@ def test_an_observed_trigger_predicate_falls_only_below_its_band():
     assert task.obs_truth[o] and task.pstate[p].armed_at == 0.0
     _step(task, 0.3, [1.0 - 2 * band, 0])  # below the band: false
     assert not task.obs_truth[o]
-    _step(task, 0.4, [1.5, 0])  # a new rising edge re-arms
-    assert task.pstate[p].armed_at == pytest.approx(0.4)
+    _step(task, 0.4, [1.5, 0])  # a new rising edge arms a second instance, queued behind the open first one
+    assert task.pstate[p].armed_at == 0.0 and task.pstate[p].queued == (pytest.approx(0.4),)
 
 
 def test_window_semantics_f_latches_once_met_and_g_is_decided_at_its_window_end():

@@ -312,7 +312,9 @@ def test_console_shows_grasp_empty_and_the_world_next_to_the_task(lab):
     assert s.telemetry()["warnings"] == []
 
 
-def test_rearming_supersedes_what_the_previous_instance_left_undecided():
+def test_a_trigger_firing_again_keeps_what_the_earlier_instance_left_open():
+    """Issue 18 §2: G(e -> Psi) requires Psi at every edge of e; the edge at 4 gives nothing of the instance
+    armed at 1 up (main judged that instance "superseded" and the run satisfied)."""
     import numpy as np
 
     from core.parse import parse
@@ -326,11 +328,12 @@ def test_rearming_supersedes_what_the_previous_instance_left_undecided():
     ev[[1, 4]] = True
     tr = Trace(np.arange(n) * 1.0, np.stack([xs, np.zeros(n)], 1), ("x", "y"), {}, {"e": ev})
     r = check(parse("G(e -> F[0,5](x > 1) & F[0,2](x < 1))", voc), voc, tr)
-    # the pick at 4 re-arms: the first F (undecided at 4) is carried by the new instance, met at 8; the
-    # second one was met at 1 (decided before the re-arm) and keeps its outcome
+    # instance 1: F[0,5](x > 1) is due at 6 and x > 1 only from 8 (missed); F[0,2](x < 1) met at 1.
+    # instance 2 (armed at 4): met at 8 and at 4
     assert [(o.armed_at, o.status) for o in r.obligations] == [
-        (1.0, "superseded"), (1.0, "met"), (4.0, "met"), (4.0, "met")]
-    assert r.satisfied
+        (1.0, "violated"), (1.0, "met"), (4.0, "met"), (4.0, "met")]
+    assert r.obligations[0].window == (1.0, 6.0) and r.obligations[2].met_at == 8.0
+    assert not r.satisfied and not r.satisfied_so_far
 
 
 # ---------------------------------------------------------------- events are the scenario's vocabulary
