@@ -247,11 +247,44 @@ def _pending(ex, t: float) -> list[tuple[str, float]]:
     return [(name, w[1]) for name, _p, w in _live(ex, t)]
 
 
+def _note_outcomes(ex, first: dict[tuple[str, float], Outcome], t0: float) -> list[float]:
+    """After one rollout step: decide the outcomes followed so far (by arming time: a later instance of a
+    re-fired trigger may have taken over, ``PropState.fate``), and follow the first instance of every
+    proposition armed now or later, with every instance queued behind one followed (a trigger that fired
+    again while it was open). Returns the finite deadlines of the outcomes added."""
+    out = []
+    followed = {n for n, _a in first}
+    for key, o in list(first.items()):
+        if o.met_at is None and o.missed_at is None:
+            fate = ex.pstate[o.name].fate(o.armed_at)
+            if fate is not None:
+                first[key] = replace(o, met_at=fate[0] if o.kind in REACH else None, missed_at=fate[1])
+    for name, p in ex.props.items():
+        st = ex.pstate[name]
+        if st.armed_at is None:
+            continue
+        if name not in followed:
+            w = window(p, st)
+            done = st.violated_at if p.kind not in REACH or st.met_at is None else st.met_at
+            if w is None or (done is not None and done < t0):
+                continue  # decided before the rollout began: nothing to predict until it is re-armed
+            first[(name, st.armed_at)] = Outcome(name, p.text, p.kind, st.armed_at, w[1],
+                                                 st.met_at if p.kind in REACH else None, st.violated_at)
+            out.append(w[1])
+        elif (name, st.armed_at) not in first:
+            continue  # re-armed afresh after the followed instance was decided (as before: not followed)
+        for a in st.queued:
+            if (name, a) not in first:
+                first[(name, a)] = Outcome(name, p.text, p.kind, a, a + p.bound.hi, None, None)
+                out.append(a + p.bound.hi)
+    return [d for d in out if math.isfinite(d)]
+
+
 def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str], advance: Advance,
             cfg: PredictorConfig, env_step: EnvStep | None = None) -> tuple[list[Outcome], float]:
-    """Run the (cloned) executor forward; the first outcome per obligation armed now or later, and the
-    time reached. ``ex`` is consumed."""
-    first: dict[str, Outcome] = {}
+    """Run the (cloned) executor forward; the first outcome per obligation armed now or later (with the
+    instances queued behind it), and the time reached. ``ex`` is consumed."""
+    first: dict[tuple[str, float], Outcome] = {}
     t0 = t
     t_cap = t + cfg.max_horizon_s
     pend = _pending(ex, t)
@@ -264,24 +297,8 @@ def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str
     while not past(t, t_end):
         r = ex.step(t, x, env, ev)
         ev = frozenset(e for e in ev if e in events)  # pulses are gone after the first step
-        for name, p in ex.props.items():
-            st = ex.pstate[name]
-            if name in first and first[name].met_at is None and first[name].missed_at is None:
-                o = first[name]
-                fate = st.fate(o.armed_at)  # Why not st's own fields: a later instance may have taken over
-                if fate is not None:
-                    first[name] = replace(o, met_at=fate[0] if p.kind in REACH else None, missed_at=fate[1])
-                continue
-            if name in first or st.armed_at is None:
-                continue
-            w = window(p, st)
-            done = st.violated_at if p.kind not in REACH or st.met_at is None else st.met_at
-            if w is None or (done is not None and done < t0):
-                continue  # decided before the rollout began: nothing to predict until it is re-armed
-            met = st.met_at if p.kind in REACH else None
-            first[name] = Outcome(name, p.text, p.kind, st.armed_at, w[1], met, st.violated_at)
-            if math.isfinite(w[1]):
-                t_end = min(t_cap, max(t_end, w[1] + cfg.margin_s))
+        for dl in _note_outcomes(ex, first, t0):
+            t_end = min(t_cap, max(t_end, dl + cfg.margin_s))
         x1 = advance(x, r.u, cfg.dt)
         if env_step is not None:
             env = env_step(x, x1, env)
@@ -351,9 +368,11 @@ class Predictor:
             out.append(TaskWarning("conflict", c.a, c.text, None, t))
             for n, other in ((c.a, c.b), (c.b, c.a)):
                 blocked.setdefault(n, f"it conflicts with {ex.props[other].text} until t = {c.end:.1f} s")
+        warned: set[str] = set()
         for o in outcomes:
-            if o.missed_at is None or o.name in imp:
-                continue
+            if o.missed_at is None or o.name in imp or o.name in warned:
+                continue  # one warning per proposition: its earliest missed instance (the board keys by name)
+            warned.add(o.name)
             p = ex.props[o.name]
             armed = o.armed_at <= t + 1e-9  # armed now (a pending pulse arms in the rollout's first step)
             kind = "deadline" if armed else "predicted-miss"

@@ -175,6 +175,8 @@ def test_far_run_predicts_and_reports_the_first_instance_miss(far_run):
     fc = far_run["fc"]
     o = fc.outcome(p["name"])
     assert o.armed_at == 1.0 and o.deadline == 31.0 and o.missed_at is not None  # the predictor's view
+    later = [q for q in fc.outcomes if q.name == p["name"] and q.armed_at == 12.0]
+    assert len(later) == 1 and later[0].deadline == 42.0 and later[0].met_at is not None  # the queued one
     assert any(w["kind"] == "deadline" and "t = 31.0 s" in w["text"] for w in tel["warnings"])
     viol = [w for w in far_run["board"] if w.kind == "violation"]
     assert viol and 31.0 <= viol[0].t <= 31.1
