@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from core.automata import wait_warm
+from core.clock import reached
 from core.errors import RetaskError, SpecError
 from retask_static import resolve
 from sim2d.jsonable import jsonable
@@ -267,7 +268,7 @@ class _Seen:
     def run(self, s: Session, horizon: float) -> None:
         ai = 0
         for _ in range(int(math.floor(horizon / s.dt + 1e-9)) + 1):
-            while ai < len(self.actions) and self.actions[ai].t <= s.t + 1e-9:
+            while ai < len(self.actions) and reached(s.t, self.actions[ai].t):  # core.clock's rule
                 self._act(s, self.actions[ai])
                 ai += 1
             try:
