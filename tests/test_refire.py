@@ -194,3 +194,24 @@ def test_far_run_phase_view_shows_the_binding_deadline_and_the_next(far_run):
     (node,) = lane.nodes
     assert node.deadline == 31.0 and node.state == "AT RISK"  # main: due 42 (and no word of the first pick)
     assert "then 1 more armed (due t = 42.00 s)" in node.detail
+
+
+BODIES = ("F[{a},{b}](x > 1)", "G[{a},{b}](y < 1)", "(y < 1) U[{a},{b}] (x > 5)",
+          "F[{a},{b}](x > 5) & G[{a},{b}](y < 1)")
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_executor_and_monitor_agree_on_random_refires(seed):
+    """Random bodies and bounds (point windows included), triggers fired 1-4 times at random steps, random
+    piecewise-constant states: the executor's verdict equals the monitor's on the same samples."""
+    import random
+
+    rng = random.Random(seed)
+    a = rng.choice((0, 1, 2))
+    b = a + rng.choice((0, 1, 3))
+    spec = f"G(e -> {rng.choice(BODIES).format(a=a, b=b)})"
+    levels = [(rng.choice((0.0, 2.0, 6.0)), rng.choice((0.0, 2.0))) for _ in range(17)]
+    events = {DT * k: "e" for k in rng.sample(range(0, 21), rng.randint(1, 4))}
+    ex, res, trace = _replay(spec, 16.0, lambda t: levels[int(t)], events)
+    obls, mr = _verdict(spec, trace)
+    assert res[-1].satisfied_so_far == mr.satisfied_so_far, (spec, sorted(events), levels, obls)
