@@ -150,6 +150,11 @@ def _status_warnings(v: StepView, first_order: bool) -> list[TaskWarning]:
         p = v.task.props[s.name]
         if s.violated:
             what = "missed its deadline" if p.kind in ("F", "U-reach") else "was violated"
+            st = v.task.pstate[s.name]
+            missed = [a for a, _m, vio in st.closed if vio is not None] if st.violated_at is None else []
+            if missed and st.armed_at is not None:  # a trigger that fired again: say which instance, and what runs
+                what += (f" (the instance armed at t = {missed[-1]:.1f} s; the one armed at t = {st.armed_at:.1f} s "
+                         "runs on)")
             if s.name not in v.followed_props and v.satisfied:
                 # a disjunction's alternative that is no longer needed: say so, but it is no failure
                 out.append(TaskWarning("branch", s.name, f"alternative not taken: {p.text} {what}; the task "

@@ -65,7 +65,8 @@ def test_the_earlier_deadline_binds_and_its_miss_is_reported():
     r = _at(res, 11.5)  # the first sample past the first deadline
     p = _prop(r, "F[0,10](x > 5)")
     assert p.violated and (p.armed_at, p.deadline) == (5.0, 15.0) and not r.satisfied_so_far
-    assert [w.text for w in r.warnings if w.kind == "violation"] == ["F[0,10](x > 5) missed its deadline"]
+    assert [w.text for w in r.warnings if w.kind == "violation"] == [
+        "F[0,10](x > 5) missed its deadline (the instance armed at t = 1.0 s; the one armed at t = 5.0 s runs on)"]
     r = _at(res, 12.0)  # the second instance is met; the first one's miss stays on the record
     assert _prop(r, "F[0,10](x > 5)").met_at == 12.0 and not r.satisfied_so_far
     assert not ex.task.satisfied()
