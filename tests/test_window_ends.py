@@ -112,6 +112,17 @@ def test_window_ends_are_exact_after_a_timing_modification(new, k, met):
     assert r.satisfied_so_far is met and mon.satisfied is met, (ts[k], mon.obligations)
 
 
+@pytest.mark.parametrize("old, new, k, x, met", [
+    ("G[0,30](x < 1)", "G[0,16](x < 1)", 320, (2.0, 0.0), False),   # broken at the new end's sample
+    ("G[0,30](x < 1)", "G[0,16](x < 1)", 321, (2.0, 0.0), True),    # the sample after it is free
+    ("(y < 1) U[0,30] (x > 1)", "(y < 1) U[0,16] (x > 1)", 320, (2.0, 0.0), True),
+    ("(y < 1) U[0,30] (x > 1)", "(y < 1) U[0,16] (x > 1)", 321, (2.0, 0.0), False),
+])
+def test_g_and_u_window_ends_are_exact_after_a_timing_modification(old, new, k, x, met):
+    r, ts, mon = _replay(old, 31.0, _at_k(k, x, (0.0, 0.0)), {100: new})
+    assert r.satisfied_so_far is met and mon.satisfied_so_far is met, (ts[k], mon.obligations)
+
+
 def test_a_g_changed_to_an_impossible_point_window_is_violated():
     r, ts, mon = _replay("G[0,30](x > -1)", 23.0, lambda k: (0.0, 0.0), {100: "G[22,22](x > 12)"})
     assert not r.satisfied_so_far and not mon.satisfied_so_far  # main: met by both
