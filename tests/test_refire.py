@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from console.gui import obligation_tag
-from console.phases import build_lanes
+from console.phases import build_lanes, lanes_html
 from core.model import PointRobot
 from core.parse import parse
 from core.runtime import Executor
@@ -195,6 +195,8 @@ def test_far_run_phase_view_shows_the_binding_deadline_and_the_next(far_run):
     (node,) = lane.nodes
     assert node.deadline == 31.0 and node.state == "AT RISK"  # main: due 42 (and no word of the first pick)
     assert "then 1 more armed (due t = 42.00 s)" in node.detail
+    page = lanes_html(far_run["lanes"])
+    assert "due t = 31.00 s" in page and "then 1 more armed (due t = 42.00 s)" in page
 
 
 BODIES = ("F[{a},{b}](x > 1)", "G[{a},{b}](y < 1)", "(y < 1) U[{a},{b}] (x > 5)",
