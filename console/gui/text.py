@@ -19,6 +19,7 @@ from console.scene import GREEN as SCENE_GREEN
 from console.scene import GREY as SCENE_GREY
 from console.scene import HIGHLIGHT as SCENE_HIGHLIGHT
 from console.scene import RED as SCENE_RED
+from core.clock import past
 from core.parse import MAX_BYTES as MAX_SPEC_BYTES
 
 TIGHT_SLACK_S = 5.0
@@ -259,7 +260,7 @@ def obligation_tag(p: dict, t: float) -> tuple[str, str]:
     time slack before the deadline) is AT RISK."""
     kind, dl, sl = p.get("kind"), p.get("deadline"), time_slack(p)
     reach = kind in ("F", "U-reach")
-    passed = isinstance(dl, (int, float)) and t > dl
+    passed = isinstance(dl, (int, float)) and past(t, dl)  # core.clock: at the deadline itself it is not late
     if p.get("violated"):
         return ("LATE", "red") if reach and (passed or dl is None) else ("VIOLATED", "red")
     if p.get("met_at") is not None:
