@@ -20,7 +20,7 @@ browser:
 	  else echo "chromium missing and not root: browser tests will fail" >&2; fi; fi
 
 run: $(STAMP)
-	$(BIN)/python run_console.py --scenario static/scenarios/lab.toml
+	$(BIN)/python run_console.py --scenario static/scenarios/lab.toml $(if $(RETASK_TOKEN),,--no-token)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

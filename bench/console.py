@@ -161,6 +161,8 @@ def main(argv: list[str]) -> int:
     ]
     if "--urdf" not in argv:
         cmd.append("--no-urdf")
+    if not os.environ.get("RETASK_TOKEN"):
+        cmd.append("--no-token")  # loopback only, for the measurement
     proc = subprocess.Popen(cmd, cwd=_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         t_start = time.monotonic()

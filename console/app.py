@@ -92,6 +92,8 @@ class ConsoleApp:
         if token is not None and not isinstance(token, str):
             raise TypeError("token must be a string")
         self._token = token or None
+        self.open_access = False
+        """Started with ``--no-token`` (main): the page's banner says so (issue 19 §4)."""
         self.origin_policy = OriginPolicy(allow_origins)  # raises ValueError on a malformed origin
         self._allow_origins = tuple(allow_origins)
         self.client_stall_s = float(client_stall_s)  # console.guard: bounds per viser client
@@ -601,6 +603,12 @@ def build_parser() -> argparse.ArgumentParser:
         f"/proc/PID/cmdline: prefer ${TOKEN_ENV} or --token-file)",
     )
     tok.add_argument("--token-file", default=None, metavar="PATH", help="read the token from this file (chmod 600)")
+    tok.add_argument(
+        "--no-token",
+        action="store_true",
+        help="open access: no token, anyone who can reach the ports may change the task (the page says so). "
+        "Without a token and without this flag the console refuses to start",
+    )
     p.add_argument(
         "--allow-origin",
         action="append",
@@ -703,6 +711,11 @@ def _check_arguments(args: argparse.Namespace) -> str | None:
         raise _Refused(str(e)) from None
     for note in notes:
         print(note, file=sys.stderr)
+    if token is None and not args.no_token:
+        raise _Refused(
+            f"no operator token: set ${TOKEN_ENV}, pass --token-file PATH, or pass --no-token for open access "
+            "(anyone who can reach the page or the API may then change the robot's task)"
+        )
     if not is_loopback(args.host) and not token:
         print(
             f"WARNING: binding to {args.host} (not loopback) without a token: anyone who can reach this "
@@ -752,6 +765,7 @@ def _start(args: argparse.Namespace, session: Any, token: str | None, replay: Re
         verbose=args.verbose,
         replay=replay,
     )
+    app.open_access = token is None
     try:
         return app.start()
     except OSError as e:
@@ -770,6 +784,9 @@ def _announce(app: ConsoleApp, replay: ReplaySource | None, token: str | None, r
     print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
     if token:
         print("retask console: mutating ops need the operator token (not shown)", flush=True)
+    else:
+        print("retask console: OPEN ACCESS (--no-token): anyone who can reach these ports may change the task",
+              flush=True)
     others = [o for o in app.origin_policy.browser_origins if o not in own_origins(app.host, app.port)]
     if others:
         print(f"retask console: also accepting pages from {', '.join(others)}", flush=True)

@@ -434,6 +434,13 @@ _AT_RISK = ("deadline", "impossible", "conflict", "predicted-miss")
 _WARNING = (*_AT_RISK, "qp-slack", "grasp-empty")
 
 
+OPEN_ACCESS_HTML = (
+    "<div data-testid='retask-open-access' style='font-size:0.8em;margin-top:2px'><b>OPEN ACCESS</b> "
+    "(--no-token): anyone who can reach this page or the API may change the task</div>"
+)
+"""The banner's last line when the console was started with ``--no-token`` (issue 19 §4)."""
+
+
 def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
                 busy: str | None = None) -> tuple[str, str | None]:
     """The banner (the single most important thing, most urgent first: a stop, a failure, a risk, what the
@@ -1125,7 +1132,10 @@ class ConsoleGui:
         self._update_replay(snap)
 
     def _update_banner(self, snap: dict, con: dict, mode: str, warnings: list, active: list) -> None:
-        self.banner.content, fix = banner_html(snap, con, mode, warnings, active, self.app.busy)
+        html_, fix = banner_html(snap, con, mode, warnings, active, self.app.busy)
+        if getattr(self.app, "open_access", False):  # started with --no-token: every viewer is told
+            html_ = html_[: -len("</div>")] + OPEN_ACCESS_HTML + "</div>"
+        self.banner.content = html_
         self._top_fix = fix
         self.fix_button.visible = fix is not None
 

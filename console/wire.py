@@ -14,6 +14,8 @@ import argparse
 import hmac
 import ipaddress
 import math
+import os
+import stat
 import sys
 from pathlib import Path
 from typing import Any
@@ -110,29 +112,68 @@ def token_matches(token: str | None, given: Any) -> bool:
     return hmac.compare_digest(given.encode("utf-8", "replace"), token.encode("utf-8"))
 
 
-def resolve_token(args: argparse.Namespace, environ: Any) -> tuple[str | None, list[str]]:
+MAX_TOKEN_FILE_BYTES = 4096
+"""A token file is read up to this many bytes (a token is one line of at most MAX_TOKEN_CHARS characters)."""
+
+
+def read_token_file(path: str | Path, notes: list[str] | None = None) -> str:
+    """The token in ``path``: a regular file of at most MAX_TOKEN_FILE_BYTES, stripped. ValueError names the
+    file and the problem; a file other users can read adds a warning to ``notes``. Why: ``--token-file
+    /dev/zero`` (or a FIFO, a terminal) hung start-up reading forever: the file is opened non-blocking and
+    checked to be a regular file before a bounded read."""
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+    except OSError as e:
+        raise ValueError(f"--token-file {path}: cannot read it ({e.strerror or e})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"--token-file {path}: not a regular file (a device, FIFO or folder cannot hold a token)")
+        data = os.read(fd, MAX_TOKEN_FILE_BYTES + 1)
+    except OSError as e:
+        raise ValueError(f"--token-file {path}: cannot read it ({e.strerror or e})") from None
+    finally:
+        os.close(fd)
+    if len(data) > MAX_TOKEN_FILE_BYTES:
+        raise ValueError(f"--token-file {path}: longer than {MAX_TOKEN_FILE_BYTES} bytes (a token is one short line)")
+    try:
+        token = data.decode("utf-8").strip()
+    except UnicodeDecodeError:
+        raise ValueError(f"--token-file {path}: cannot read it (not UTF-8 text)") from None
+    if not token:
+        raise ValueError(f"--token-file {path}: the file is empty")
+    if st.st_mode & 0o077 and notes is not None:
+        notes.append(f"WARNING: --token-file {path} is readable by other users; chmod 600 it.")
+    return token
+
+
+def resolve_token(args: argparse.Namespace, environ: Any, env_name: str = TOKEN_ENV) -> tuple[str | None, list[str]]:
     """The operator token and the warnings to print: ``--token`` or ``--token-file`` (never both), else
-    ``$RETASK_TOKEN``. Raises ValueError (with the place) for an unreadable or empty token file."""
+    ``$RETASK_TOKEN`` (``env_name``). Raises ValueError (with the place) for an unreadable, empty or
+    non-regular token file, and for a token that is empty or only white space wherever it comes from
+    (Why: ``RETASK_TOKEN=`` silently started an open console). ``--no-token`` (``args.no_token``) asks
+    for open access explicitly: it cannot be combined with a token from the environment."""
     notes: list[str] = []
     if args.token is not None:
         notes.append(
             "WARNING: --token is visible to every local user (ps, /proc/PID/cmdline); prefer "
             f"{TOKEN_ENV}=... in the environment or --token-file PATH."
         )
-        token = args.token
+        token: str | None = args.token
+        if not token.strip():
+            raise ValueError("--token is empty or only white space: give a token, or --no-token for open access")
     elif args.token_file is not None:
-        path = Path(args.token_file)
-        try:
-            token = path.read_text(encoding="utf-8").strip()
-            mode = path.stat().st_mode
-        except (OSError, UnicodeDecodeError) as e:
-            raise ValueError(f"--token-file {path}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
-        if not token:
-            raise ValueError(f"--token-file {path}: the file is empty")
-        if mode & 0o077:
-            notes.append(f"WARNING: --token-file {path} is readable by other users; chmod 600 it.")
+        token = read_token_file(args.token_file, notes)
     else:
-        token = environ.get(TOKEN_ENV) or None
+        token = environ.get(env_name)
+        if token is not None and not token.strip():
+            raise ValueError(
+                f"${env_name} is set but {'empty' if not token else 'only white space'}: set it to the operator "
+                f"token, or unset it and pass --no-token for open access"
+            )
+        if token is not None and getattr(args, "no_token", False):
+            raise ValueError(f"--no-token asks for open access, but ${env_name} holds a token: unset one of them")
     if token is not None and (len(token) > MAX_TOKEN_CHARS or any(c in token for c in "\r\n\0")):
         raise ValueError(f"the token must be one line of at most {MAX_TOKEN_CHARS} characters")
     return token, notes
@@ -142,8 +183,9 @@ def fleet_token(args: argparse.Namespace, environ: Any, prog: str) -> str | None
     """A fleet's token (robots and the fleet console hold the same one): as :func:`resolve_token`, from
     ``$RETASK_FLEET_TOKEN``, else ``$RETASK_TOKEN``; its warnings printed. A bad ``--token-file`` is
     printed as ``prog: ...`` and ends the program (exit status 2)."""
+    name = FLEET_TOKEN_ENV if environ.get(FLEET_TOKEN_ENV) is not None else TOKEN_ENV
     try:
-        token, notes = resolve_token(args, {TOKEN_ENV: environ.get(FLEET_TOKEN_ENV) or environ.get(TOKEN_ENV) or ""})
+        token, notes = resolve_token(args, environ, name)
     except ValueError as e:
         print(f"{prog}: {e}", file=sys.stderr)
         raise SystemExit(2) from None

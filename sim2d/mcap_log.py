@@ -126,6 +126,10 @@ SCHEMAS: dict[str, dict] = {
 }
 
 
+LOG_FILE_MODE = 0o600
+"""Log files are the owner's only: they hold every spec and edit (and who made it)."""
+
+
 def _oserror_text(e: OSError) -> str:
     return e.strerror or str(e)
 
@@ -134,7 +138,14 @@ class _FlushingFile:
     """A file whose every write reaches the OS at once (the mcap writer writes whole records and chunks)."""
 
     def __init__(self, path: str, exclusive: bool):
-        self._f = open(path, "xb" if exclusive else "wb")  # noqa: SIM115 - closed in close()
+        # Why 0600: a log holds every spec and edit of the run; it was created 0644 (readable by every user)
+        flags = os.O_WRONLY | os.O_CREAT | (os.O_EXCL if exclusive else os.O_TRUNC) | getattr(os, "O_CLOEXEC", 0)
+        fd = os.open(path, flags, LOG_FILE_MODE)
+        try:
+            os.fchmod(fd, LOG_FILE_MODE)  # an existing file (--log PATH over an older one) is narrowed too
+        except OSError:
+            pass  # a file system without modes
+        self._f = os.fdopen(fd, "wb")
         self.size = 0
 
     def write(self, data) -> int:

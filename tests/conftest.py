@@ -172,6 +172,8 @@ class ConsoleProcess:
 
     def __init__(self, args: list[str], *, cwd: Path = ROOT, env: dict | None = None):
         env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
+        if not {"--token", "--token-file", "--no-token"} & set(args) and env.get("RETASK_TOKEN") is None:
+            args = [*args, "--no-token"]  # a console with no token must say so (issue 19 §4)
         self.proc = subprocess.Popen([sys.executable, str(ROOT / "run_console.py"), *args], cwd=cwd, env=env,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.lines: list[str] = []

@@ -426,7 +426,8 @@ def test_token_from_environment_file_or_flag(tmp_path):
 
     assert resolve_token(_args(), {}) == (None, [])
     assert resolve_token(_args(), {TOKEN_ENV: "env-tok"}) == ("env-tok", [])
-    assert resolve_token(_args(), {TOKEN_ENV: ""}) == (None, [])
+    with pytest.raises(ValueError, match="empty"):  # issue 19 §4: it silently started an open console
+        resolve_token(_args(), {TOKEN_ENV: ""})
     f = tmp_path / "tok"
     f.write_text("file-tok\n")
     f.chmod(0o600)

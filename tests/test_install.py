@@ -97,7 +97,7 @@ def test_installed_check_finds_a_shipped_spec_and_its_declared_scenario(installe
 
 def test_installed_console_serves_the_built_in_lab(installed):
     port, api_port = free_port(), free_port()
-    args = [installed["bin"] / "retask", "console", "--port", port, "--api-port", api_port, "--paused"]
+    args = [installed["bin"] / "retask", "console", "--port", port, "--api-port", api_port, "--paused", "--no-token"]
     proc = subprocess.Popen([str(a) for a in args], cwd=installed["cwd"], env=installed["env"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     client = None
