@@ -35,6 +35,7 @@ from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed, InvalidOrigin
 
 from console.fanout import TelemetryFanout
+from console.guard import HEADER_S, MAX_CONNECTIONS_PER_ADDRESS, capped_connection
 from console.guard import peer as peer_name
 from console.loop import MAX_STEP_N
 from console.telemetry import DETAIL_WHAT, PAGE_LIMIT, page, summarize
@@ -280,10 +281,14 @@ class ApiServer:
     """The websocket endpoint around a ConsoleApp (``op_*`` methods, ``check_token``, ``loop``)."""
 
     def __init__(
-        self, console: Any, host: str = "127.0.0.1", port: int = 8081, *, workers: int = 4, origins: Any = None
+        self, console: Any, host: str = "127.0.0.1", port: int = 8081, *, workers: int = 4, origins: Any = None,
+        max_per_address: int = MAX_CONNECTIONS_PER_ADDRESS, header_s: float = HEADER_S,
     ):
         self.console = console
         self.origins = origins  # None: any Origin (tests of the bare server); the console passes its policy
+        # console.guard: each address's open connections are capped and its headers timed (issue 19 §4)
+        self._connection = capped_connection(max_per_address, header_s)
+        self.header_s = float(header_s)
         self.host = host
         self.port = port
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -345,6 +350,8 @@ class ApiServer:
             max_size=MAX_FRAME_BYTES,
             max_queue=32,
             origins=self.origins,  # a foreign web page's upgrade is refused (403) before any op
+            create_connection=self._connection,
+            open_timeout=self.header_s,
             compression=None,
             ping_interval=20,
             ping_timeout=20,

@@ -27,7 +27,15 @@ from pathlib import Path
 from typing import Any
 
 from console.api import ApiServer
-from console.guard import HELLO_S, STALL_S, OriginPolicy, guarded_viser, own_origins
+from console.guard import (
+    HEADER_S,
+    HELLO_S,
+    MAX_CONNECTIONS_PER_ADDRESS,
+    STALL_S,
+    OriginPolicy,
+    guarded_viser,
+    own_origins,
+)
 from console.gui import ConsoleGui
 from console.loop import MAX_STEP_N, ControlLoop
 from console.replay import ReplayLoop, ReplaySource, ReplayTask
@@ -82,6 +90,8 @@ class ConsoleApp:
         client_stall_s: float = STALL_S,
         client_hello_s: float = HELLO_S,
         replay: ReplaySource | None = None,
+        max_per_address: int = MAX_CONNECTIONS_PER_ADDRESS,
+        header_s: float = HEADER_S,
     ):
         self.session = session
         self.replay = replay
@@ -98,6 +108,8 @@ class ConsoleApp:
         self._allow_origins = tuple(allow_origins)
         self.client_stall_s = float(client_stall_s)  # console.guard: bounds per viser client
         self.client_hello_s = float(client_hello_s)
+        self.max_per_address = int(max_per_address)  # console.guard: both ports, per remote address
+        self.header_s = float(header_s)
         self.use_urdf = urdf
         self.scene_hz = scene_hz
         self.gui_hz = gui_hz
@@ -152,7 +164,8 @@ class ConsoleApp:
             return self
         self._started = True
         self.origin_policy.set_own(own_origins(self.host, self.port))
-        self.api = ApiServer(self, host=self.host, port=self.api_port, origins=self.origin_policy)
+        self.api = ApiServer(self, host=self.host, port=self.api_port, origins=self.origin_policy,
+                             max_per_address=self.max_per_address, header_s=self.header_s)
         self.api.start()
         if self.use_viser:
             self.server = guarded_viser(
@@ -161,6 +174,8 @@ class ConsoleApp:
                 self.origin_policy,
                 stall_s=self.client_stall_s,
                 hello_s=self.client_hello_s,
+                header_s=self.header_s,
+                max_per_address=self.max_per_address,
                 label="retask",
                 verbose=self.verbose,
             )

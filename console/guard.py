@@ -72,6 +72,12 @@ HELLO_S = 30.0
 """A viser client that has sent nothing this long after its upgrade is disconnected. viser's page sends its
 camera within a second of connecting; until a client has spoken, viser is not told about it at all, so a
 socket that connects and then neither reads nor writes costs only its connection object."""
+HEADER_S = 10.0
+"""A connection whose HTTP upgrade request (the headers) has not arrived this long after it was accepted is
+closed (both ports). Why: slowloris sockets were held 30 s each."""
+MAX_CONNECTIONS_PER_ADDRESS = 32
+"""Connections one remote address may hold open on one port (a browser tab holds one websocket and, briefly,
+its page requests)."""
 INBOUND_ALLOWED = frozenset(
     {
         "ViewerCameraMessage",
@@ -145,10 +151,103 @@ class OriginPolicy(collections.abc.Sequence):
         return len(self._items)
 
 
-# ---------------------------------------------------------------------------------------------- connection
+# ---------------------------------------------------------------------------------------------- connections
 
 
-class GuardedConnection(ws_server.ServerConnection):
+class AddressCap:
+    """How many connections each remote address holds open on one port now; past ``limit`` a new one is
+    closed as it is accepted. Why: 300 slowloris sockets from one address shared the process's descriptor
+    limit with everyone else; with a cap per address (and the header timeout) another address always gets
+    a socket, so an operator's RUN-STOP does. Used from one event loop (one per port); locked anyway."""
+
+    def __init__(self, limit: int):
+        if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+            raise ValueError(f"connections per address must be a positive integer, got {limit!r}")
+        self.limit = limit
+        self.open: dict[str, int] = {}
+        self.refused = 0
+        self._lock = threading.Lock()
+
+    def admit(self, peername: Any) -> str | None:
+        """The address key if this connection may stay (counted until :meth:`release`), else None."""
+        key = str(peername[0]) if isinstance(peername, tuple) and peername else "?"
+        with self._lock:
+            n = self.open.get(key, 0)
+            if n >= self.limit:
+                self.refused += 1
+                return None
+            self.open[key] = n + 1
+        return key
+
+    def release(self, key: str) -> None:
+        with self._lock:
+            n = self.open.get(key, 0) - 1
+            if n > 0:
+                self.open[key] = n
+            else:
+                self.open.pop(key, None)
+
+
+class CappedConnection(ws_server.ServerConnection):
+    """A websocket connection counted against its address's :class:`AddressCap` from the moment it is
+    accepted, and closed if its HTTP upgrade request has not arrived within ``header_s`` (websockets'
+    ``open_timeout`` covers the whole opening handshake; on viser's port that includes the hello). Both
+    ports use it (the JSON API through :func:`capped_connection`, viser through GuardedConnection)."""
+
+    cap: AddressCap = AddressCap(MAX_CONNECTIONS_PER_ADDRESS)
+    header_s: float = HEADER_S
+
+    def connection_made(self, transport: Any) -> None:
+        self._cap_key: str | None = None
+        self._cut: str | None = None
+        super().connection_made(transport)
+        self._cap_key = self.cap.admit(transport.get_extra_info("peername"))
+        if self._cap_key is None:
+            self._cut = "over the per-address connection limit"
+            self._log_cut(logging.WARNING)
+            transport.abort()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        key, self._cap_key = getattr(self, "_cap_key", None), None
+        if key is not None:
+            self.cap.release(key)
+        super().connection_lost(exc)
+
+    async def handshake(self, *args: Any, **kwargs: Any) -> None:
+        if self._cut is not None:
+            return  # not OPEN: websockets closes it without a handler (and without an error in the log)
+        timer = self.loop.call_later(self.header_s, self._header_late)
+        try:
+            await super().handshake(*args, **kwargs)
+        except Exception:
+            if self._cut is None:
+                raise
+        finally:
+            timer.cancel()
+
+    def _header_late(self) -> None:
+        if self.request is None and not self.transport.is_closing():
+            self._cut = f"no upgrade request within {self.header_s:g} s"
+            self._log_cut(logging.INFO)
+            self.transport.abort()
+
+    def _log_cut(self, level: int) -> None:
+        now = time.monotonic()
+        if now - _last_cut_log[0] > 5.0:  # a flood is one line every few seconds, not one per socket
+            _last_cut_log[0] = now
+            log.log(level, "connection from %s closed: %s (%d refused over the cap so far)",
+                    peer(self), self._cut, self.cap.refused)
+
+
+_last_cut_log = [0.0]
+
+
+def capped_connection(limit: int = MAX_CONNECTIONS_PER_ADDRESS, header_s: float = HEADER_S) -> type:
+    """A ``create_connection`` class for ``websockets.serve`` with its own :class:`AddressCap` (one per port)."""
+    return type("CappedApiConnection", (CappedConnection,), {"cap": AddressCap(limit), "header_s": float(header_s)})
+
+
+class GuardedConnection(CappedConnection):
     """viser's per-client websocket with an inbound allowlist and a bounded, timed outbound path."""
 
     stall_s: float = STALL_S
@@ -357,18 +456,21 @@ def _forgetting(handler: Callable[[Any], Any]) -> Callable[[Any], Any]:
 
 
 def guarded_viser(
-    host: str, port: int, policy: OriginPolicy, *, stall_s: float = STALL_S, hello_s: float = HELLO_S, **kw: Any
+    host: str, port: int, policy: OriginPolicy, *, stall_s: float = STALL_S, hello_s: float = HELLO_S,
+    header_s: float = HEADER_S, max_per_address: int = MAX_CONNECTIONS_PER_ADDRESS, **kw: Any
 ) -> Any:
     """A ``viser.ViserServer`` whose websocket checks ``Origin``, admits only the console's messages,
-    disconnects clients that stop reading, and can never open viser's share tunnel."""
-    bounds = {"stall_s": float(stall_s), "hello_s": float(hello_s)}
+    disconnects clients that stop reading, bounds each address's connections and the wait for their
+    headers, and can never open viser's share tunnel."""
+    bounds = {"stall_s": float(stall_s), "hello_s": float(hello_s), "header_s": float(header_s),
+              "cap": AddressCap(max_per_address)}
     connection = type("GuardedViserConnection", (GuardedConnection,), bounds)
     calls: list = []
     overrides = {
         "origins": policy,
         "max_size": VISER_MAX_FRAME_BYTES,
         "create_connection": connection,
-        "open_timeout": hello_s + 10.0,  # websockets' bound on the upgrade, which now includes the hello
+        "open_timeout": header_s + hello_s + 10.0,  # websockets' bound on the upgrade, which includes the hello
     }
     with _construct_lock, _serve_with(overrides, calls):
         server = viser.ViserServer(host=host, port=port, **kw)

@@ -14,8 +14,12 @@ record; all are counted in ``ReplaySource.runs``, the one played is ``ReplaySour
 from __future__ import annotations
 
 import bisect
+import math
+import threading
 import time
-from collections import deque
+from array import array
+from collections import OrderedDict, deque
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +27,7 @@ from console.loop import PAUSED, RUNNING, LoopThread, time_slack
 from core.errors import RetaskError
 from core.parse import parse
 from core.runtime import Executor
-from sim2d.mcap_log import iter_log
+from sim2d.mcap_log import ChunkRef, LogReader, decode
 from sim2d.session import TaskView, task_view
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
@@ -31,6 +35,15 @@ SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 WARNING_SHOW_S = 10.0
 """A logged warning is shown for this long after it was raised (as telemetry shows world warnings)."""
 HISTORY_S = 60.0
+
+
+def _number(v: Any, default: float, path: str) -> float:
+    """A logged number (``default`` when absent); a located error when it is not a finite number."""
+    if v is None:
+        return default
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise RetaskError(f"{path}: a logged number is {str(v)[:40]!r}", kind="bad_log")
+    return float(v)
 
 
 def _mark_text(topic: str, m: dict) -> tuple[str, str] | None:
@@ -49,8 +62,24 @@ def _mark_text(topic: str, m: dict) -> tuple[str, str] | None:
     return None
 
 
+MAX_MARKS = 20_000
+"""Records kept per small topic (events, modifications, warnings, feedback, speed, moves) of the run
+played; past it the oldest are dropped (counted in ``ReplaySource.dropped``): memory stays bounded."""
+CACHE_CHUNKS = 96
+"""Decoded chunks kept (the slack plot's 60 s window is ~40 of the writer's 32 KiB chunks)."""
+_SMALL = ("/event", "/modification", "/warning", "/feedback", "/speed", "/move")
+
+
 class ReplaySource:
-    """The snapshots of one logged run, by control step. Raises RetaskError naming the file if it holds none."""
+    """The snapshots of one logged run, by control step, read by streaming (issue 19 §3).
+
+    Opening walks the file once (``sim2d.mcap_log.LogReader``: every record, chunk and message bounded,
+    every message checked) and keeps only an index: per chunk of the run played, its place in the file,
+    its first and last step time and its step count; the small topics (events, modifications, warnings,
+    feedback, speed, moves; at most MAX_MARKS each) and the ``/run`` record. A step's ``/state``,
+    ``/control`` and ``/obligations`` are read back from their chunk when shown (CACHE_CHUNKS decoded chunks
+    kept). Memory is O(chunks), not O(records). Raises RetaskError naming the file (and the byte, for a
+    malformed or oversized record) if it is no run log or holds no steps."""
 
     def __init__(self, path: str | Path):
         self.path = str(path)
@@ -61,53 +90,178 @@ class ReplaySource:
         self.shown = 0
         """Which run is played (1-based): the first with control steps (a Reset before any step leaves an
         empty run, e.g. a console reset at t = 0)."""
-        rec: dict[str, list[dict]] = {}
-        for topic, _ns, msg in iter_log(self.path):
-            if topic == "/run":
-                self.runs += 1
-                if self.run is None or not rec.get("/state"):
-                    self.run, self.shown, rec = msg, self.runs, {}
-                continue
-            if self.runs != self.shown or not isinstance(msg, dict):
-                continue  # a later run (after a Reset) has its own time axis
-            rec.setdefault(topic, []).append(msg)
-        states = rec.get("/state", [])
-        if self.run is None or not states:
-            raise RetaskError(f"{self.path}: not a retask run log (no /run record or no /state records)")
-        self.times = [float(s["t"]) for s in states]
-        self.states = states
-        self.control = self._by_step(rec.get("/control", []))
-        self.obligations = self._by_step(rec.get("/obligations", []))
-        self.events = rec.get("/event", [])
-        self.modifications = [m for m in rec.get("/modification", []) if m.get("ok", True)]
-        self.warnings = rec.get("/warning", [])
-        self.feedback = rec.get("/feedback", [])
-        self.speeds = rec.get("/speed", [])
-        self.dt = float(self.run.get("dt") or 0.05)
+        self.dropped = 0
+        self._reader = LogReader(self.path)
+        try:
+            self._index()
+        except BaseException:
+            self._reader.close()
+            raise
+        self._cache: OrderedDict[int, list[tuple[str, dict]]] = OrderedDict()
+        self._cache_lock = threading.Lock()
+        self.events = list(self._small["/event"])
+        self.modifications = [m for m in self._small["/modification"] if m.get("ok", True)]
+        self.warnings = list(self._small["/warning"])
+        self.feedback = list(self._small["/feedback"])
+        self.speeds = list(self._small["/speed"])
+        self.dt = _number(self.run.get("dt"), 0.05, self.path)
         # (t, kind, text, who): a modification's author when the log names it, else "log"
         self.marks: list[tuple[float, str, str, str]] = sorted(
-            (float(m.get("t", 0.0)), *kt, str(m.get("author") or "log"))
+            (float(m["t"]), *kt, str(m.get("author") or "log"))
             for topic in ("/event", "/modification", "/warning", "/move", "/speed")
-            for m in rec.get(topic, [])
+            for m in self._small[topic]
             if (kt := _mark_text(topic, m)) is not None
         )
+        del self._small
 
-    def _by_step(self, msgs: list[dict]) -> list[dict | None]:
-        """Records aligned with ``states`` (same t), None where a step has none."""
-        at = {round(float(m["t"]), 9): m for m in msgs if "t" in m}
-        return [at.get(round(t, 9)) for t in self.times]
+    def _index(self) -> None:
+        """One pass over the file: the run played, its chunks (place, first/last step time, step count,
+        where in the chunk the run starts and ends) and its small topics."""
+        self._small: dict[str, deque] = {t: deque(maxlen=MAX_MARKS) for t in _SMALL}
+        refs: list[ChunkRef] = []
+        first, last = array("d"), array("d")  # per chunk: its first and last step time
+        cum = array("q", [0])  # steps before chunk k
+        bounds: list[tuple[int, int | None]] = []  # the run's messages in chunk k: [lo, hi)
+        t_start = math.nan
+        for ref, msgs in self._reader.groups():
+            inside = self.run is not None and self.runs == self.shown  # the chunk starts in the run played
+            lo, hi, n, t0, t1 = 0, None, 0, math.nan, math.nan
+            for j, (topic, ns, data) in enumerate(msgs):
+                if topic == "/run":
+                    run = decode(self.path, topic, ns, data)
+                    self.runs += 1
+                    if self.run is None or cum[-1] + n == 0:  # the first run, or the one played had no steps
+                        self.run, self.shown, inside = run, self.runs, True
+                        refs, bounds, lo, n, t_start = [], [], j + 1, 0, math.nan
+                        del first[:], last[:], cum[1:]
+                        for d in self._small.values():
+                            d.clear()
+                    elif hi is None and self.runs == self.shown + 1:
+                        hi = j  # a later run (after a Reset) has its own time axis: not played
+                    continue
+                if self.run is None or self.runs != self.shown:
+                    continue
+                msg = decode(self.path, topic, ns, data)  # every message of the run is checked, once
+                if topic == "/state":
+                    t1 = float(msg["t"])
+                    t0 = t1 if n == 0 else t0
+                    n += 1
+                    t_start = t1 if math.isnan(t_start) else t_start
+                elif topic in self._small:
+                    d = self._small[topic]
+                    self.dropped += len(d) == d.maxlen
+                    d.append(msg)
+            if inside:
+                prev = last[-1] if len(last) else -math.inf
+                refs.append(ref)
+                bounds.append((lo, hi))
+                first.append(t0 if n else prev)
+                last.append(t1 if n else prev)
+                cum.append(cum[-1] + n)
+        if self.run is None or cum[-1] == 0:
+            raise RetaskError(f"{self.path}: not a retask run log (no /run record or no /state records)")
+        self._refs, self._bounds, self._first, self._last, self._cum = refs, bounds, first, last, cum
+        self.steps = int(cum[-1])
+        self.t_start = float(t_start)
+        self.t_end = float(max(last))
 
-    @property
-    def t_start(self) -> float:
-        return self.times[0]
+    def close(self) -> None:
+        self._reader.close()
 
-    @property
-    def t_end(self) -> float:
-        return self.times[-1]
+    def _chunk(self, k: int) -> list[tuple[str, dict]]:
+        """The run's decoded messages of chunk k (cached), ``(topic, message)`` in file order."""
+        with self._cache_lock:
+            got = self._cache.get(k)
+            if got is not None:
+                self._cache.move_to_end(k)
+                return got
+            lo, hi = self._bounds[k]
+            msgs = self._reader.read(self._refs[k])[lo:hi]
+            got = [(topic, decode(self.path, topic, ns, data)) for topic, ns, data in msgs
+                   if topic in ("/state", "/control", "/obligations")]
+            self._cache[k] = got
+            if len(self._cache) > CACHE_CHUNKS:
+                self._cache.popitem(last=False)
+            return got
+
+    def _where(self, i: int) -> tuple[int, int]:
+        """(chunk, step within it) of step i."""
+        i = min(max(0, int(i)), self.steps - 1)
+        k = bisect.bisect_right(self._cum, i) - 1
+        while self._cum[k + 1] == self._cum[k]:  # a chunk without steps
+            k += 1
+        return k, i - self._cum[k]
+
+    def step(self, i: int) -> tuple[dict, dict | None, dict | None]:
+        """(/state, /control, /obligations) of step i; the latter two None when the log has none for it
+        (they follow their /state, possibly in the next chunk)."""
+        k, j = self._where(i)
+        states = [m for topic, m in self._chunk(k) if topic == "/state"]
+        s = states[j]
+        t9 = round(float(s["t"]), 9)
+        found: dict[str, dict] = {}
+        for kk in (k, k + 1):
+            if kk >= len(self._refs):
+                break
+            for topic, m in self._chunk(kk):
+                if topic != "/state" and topic not in found and round(float(m["t"]), 9) == t9:
+                    found[topic] = m
+            if len(found) == 2:
+                break
+        return s, found.get("/control"), found.get("/obligations")
+
+    def obligations_between(self, lo: int, hi: int) -> Iterator[tuple[float, dict | None]]:
+        """(t, /obligations or None) of steps lo .. hi - 1, in order, reading their chunks one after another."""
+        if hi <= lo:
+            return
+        k, j = self._where(lo)
+        left = hi - lo
+        pending: list[list] = []  # [t9, t, obligations] of steps read, not yet given
+        skip = j  # steps of the first chunk before lo
+        while k < len(self._refs) and (left > 0 or pending):
+            for topic, m in self._chunk(k):
+                if topic == "/state":
+                    if pending and left <= 0:
+                        break
+                    if skip:
+                        skip -= 1
+                        continue
+                    if left > 0:
+                        pending.append([round(float(m["t"]), 9), float(m["t"]), None])
+                        left -= 1
+                elif topic == "/obligations" and pending:
+                    t9 = round(float(m["t"]), 9)
+                    for row in pending:
+                        if row[0] == t9:
+                            row[2] = m
+                while len(pending) > 1:  # a step is complete once the next step's /state is read
+                    _t9, t, ob = pending.pop(0)
+                    yield t, ob
+            k += 1
+            if left <= 0 and len(pending) == 1 and k < len(self._refs):
+                # the last step's obligations may still be in the next chunk
+                for topic, m in self._chunk(k):
+                    if topic == "/obligations" and round(float(m["t"]), 9) == pending[0][0]:
+                        pending[0][2] = m
+                    if topic == "/state":
+                        break
+                break
+        for _t9, t, ob in pending:
+            yield t, ob
+
+    def time(self, i: int) -> float:
+        return float(self.step(i)[0]["t"])
 
     def index(self, t: float) -> int:
         """The last logged step at or before ``t`` (the first one before the start)."""
-        return max(0, bisect.bisect_right(self.times, float(t)) - 1)
+        t = float(t)
+        k = bisect.bisect_right(self._first, t) - 1
+        if k < 0:
+            return 0
+        while k > 0 and self._cum[k + 1] == self._cum[k]:  # a chunk without steps: the step is before it
+            k -= 1
+        times = [float(m["t"]) for topic, m in self._chunk(k) if topic == "/state"]
+        return int(self._cum[k]) + max(0, bisect.bisect_right(times, t) - 1)
 
     def spec_at(self, t: float) -> str:
         spec = str(self.run.get("spec") or "")
@@ -122,17 +276,16 @@ class ReplaySource:
         since = max((float(m["t"]) for m in hist), default=-1.0)
         out = []
         for w in self.warnings:
-            raised = float(w.get("raised_at", w["t"]))
+            raised = _number(w.get("raised_at"), float(w["t"]), self.path)
             if raised > since and 0.0 <= t - raised <= WARNING_SHOW_S:
                 out.append(w)
         return out
 
     def snapshot(self, i: int) -> dict:
         """Step ``i`` as a telemetry snapshot (the keys Session.telemetry gives that the console reads)."""
-        s = self.states[i]
-        t = self.times[i]
-        c = self.control[i] or {}
-        ob = self.obligations[i] or {}
+        s, c, ob = self.step(i)
+        t = float(s["t"])
+        c, ob = c or {}, ob or {}
         vocab = self.run.get("vocabulary") or {}
         latched: dict[str, bool] = {}
         for e in self.events:
@@ -326,10 +479,9 @@ class ReplayLoop(LoopThread):
         lo = max(0, i + 1 - self.plot_t.maxlen)
         self.plot_t.clear()
         props: dict[str, deque] = {}
-        for k in range(lo, i + 1):
-            t = src.times[k]
+        for t, ob in src.obligations_between(lo, i + 1):
             self.plot_t.append(t)
-            for p in (src.obligations[k] or {}).get("active") or ():
+            for p in (ob or {}).get("active") or ():
                 name = str(p.get("name", "?"))
                 props.setdefault(name, deque(maxlen=self.plot_t.maxlen)).append((t, time_slack(p), p.get("robustness")))
                 self.prop_text[name] = str(p.get("text", name))  # the latest: a modification may change it

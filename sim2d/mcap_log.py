@@ -33,17 +33,25 @@ complete or a truncated file back (a file cut by a crash has no summary; it is r
 
 from __future__ import annotations
 
+import io
 import json
 import logging
+import math
 import os
 import struct
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
+import lz4.frame
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Message
+from mcap.writer import MCAP0_MAGIC as MAGIC
 from mcap.writer import CompressionType, Writer
 
 from core.errors import RetaskError
@@ -401,17 +409,233 @@ class McapLog:
         self.close()
 
 
-def iter_log(path: str | Path) -> Iterator[tuple[str, int, dict]]:
-    """(topic, log_time_ns, message) in file order; tolerates a truncated file (stops at the damage)."""
-    with open(path, "rb") as f:
-        reader = NonSeekingReader(f)
+# ---------------------------------------------------------------------------------------------- reading
+
+MAX_RECORD_BYTES = 16 << 20
+"""Largest MCAP record (a chunk is one record, compressed) a log may hold; a larger one refuses the log."""
+MAX_CHUNK_BYTES = 32 << 20
+"""Largest decompressed chunk; decompression stops there (a chunk that claims or inflates to more refuses
+the log). The writer's chunks are 32 KiB."""
+MAX_MESSAGE_BYTES = 4 << 20
+"""Largest message a log may hold (the biggest retask writes is a modification of a 64 KiB spec)."""
+
+
+@dataclass(frozen=True)
+class ChunkRef:
+    """Where a group of messages is in a log file: a chunk record at ``offset`` (``count`` = 0), or
+    ``count`` messages outside any chunk starting at ``offset``."""
+
+    offset: int
+    count: int = 0
+
+
+def _bad(path: str, where: str, problem: str) -> RetaskError:
+    return RetaskError(f"{path}: {where}: {problem}", kind="bad_log")
+
+
+class LogReader:
+    """A run log read by streaming (issue 19 §3): record by record, every record, chunk and message bounded
+    (MAX_RECORD_BYTES, MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES) before it is read or inflated. mcap's own record
+    parsers read the fields; the framing is walked here so that a size is checked before a single byte of
+    the body is read. A file cut short (a crash) ends at its last whole record; anything malformed or over a
+    limit is a ``RetaskError`` (kind ``bad_log``) naming the file and the byte offset.
+
+    ``groups()`` walks the data section once (``(ChunkRef, [(topic, log_time_ns, raw bytes)])``); ``read(ref)``
+    reads one group again (a chunk's summary index offset, or one ``groups`` gave) for random access."""
+
+    def __init__(self, path: str | Path):
+        self.path = str(path)
+        self.channels: dict[int, tuple[str, str]] = {}  # id -> (topic, message encoding)
         try:
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                if channel.message_encoding != "json":
-                    continue  # Foxglove's protobuf scene (sim2d/foxglove_scene.py)
-                yield channel.topic, message.log_time, json.loads(message.data)
-        except (McapError, EOFError, ValueError, OSError, struct.error):
-            return  # a cut or damaged tail: everything before it has been yielded
+            self._f = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        except OSError as e:
+            raise RetaskError(f"{self.path}: cannot read the log: {_oserror_text(e)}", kind="bad_log") from None
+        if self._f.read(len(MAGIC)) != MAGIC:
+            self._f.close()
+            raise _bad(self.path, "byte 0", "not a retask run log (not an MCAP file: no MCAP magic)")
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> LogReader:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _frame(self, offset: int) -> tuple[int, int] | None:
+        """(opcode, length) of the record at ``offset``, or None where the file ends (cut short)."""
+        self._f.seek(offset)
+        head = self._f.read(9)
+        if len(head) < 9:
+            return None
+        opcode, length = struct.unpack("<BQ", head)
+        return opcode, length
+
+    def _body(self, offset: int, opcode: int, length: int) -> bytes | None:
+        limit = MAX_RECORD_BYTES if opcode == Opcode.CHUNK else MAX_MESSAGE_BYTES + 1024
+        if length > limit:
+            what = "chunk" if opcode == Opcode.CHUNK else f"record (opcode {opcode:#x})"
+            raise _bad(self.path, f"byte {offset}", f"a {what} of {length} bytes, over the {limit}-byte limit")
+        body = self._f.read(length)
+        return body if len(body) == length else None
+
+    def groups(self) -> Iterator[tuple[ChunkRef, list[tuple[str, int, bytes]]]]:
+        """Every message of the data section in file order, a chunk (or a run of loose messages) at a time."""
+        offset = len(MAGIC)
+        loose: list[tuple[str, int, bytes]] = []
+        loose_at = offset
+        while True:
+            frame = self._frame(offset)
+            if frame is None or frame[0] in (Opcode.DATA_END, Opcode.FOOTER):
+                break
+            opcode, length = frame
+            body = self._body(offset, opcode, length)
+            if body is None:
+                break  # cut short by a crash: everything before it has been given
+            if opcode == Opcode.MESSAGE:
+                if not loose:
+                    loose_at = offset
+                loose.extend(self._message(offset, body))
+            else:
+                if loose:
+                    yield ChunkRef(loose_at, len(loose)), loose
+                    loose = []
+                if opcode == Opcode.CHANNEL:
+                    self._channel(offset, body)
+                elif opcode == Opcode.CHUNK:
+                    yield ChunkRef(offset), self._chunk(offset, body)
+            offset += 9 + length
+        if loose:
+            yield ChunkRef(loose_at, len(loose)), loose
+
+    def read(self, ref: ChunkRef) -> list[tuple[str, int, bytes]]:
+        """The messages of one group again (as ``groups`` gave them)."""
+        if ref.count == 0:
+            frame = self._frame(ref.offset)
+            if frame is None or frame[0] != Opcode.CHUNK:
+                raise _bad(self.path, f"byte {ref.offset}", "no chunk there (the file changed?)")
+            body = self._body(ref.offset, *frame)
+            if body is None:
+                raise _bad(self.path, f"byte {ref.offset}", "the chunk is cut short (the file changed?)")
+            return self._chunk(ref.offset, body)
+        out: list[tuple[str, int, bytes]] = []
+        offset = ref.offset
+        while len(out) < ref.count:
+            frame = self._frame(offset)
+            body = None if frame is None else self._body(offset, *frame)
+            if body is None:
+                raise _bad(self.path, f"byte {offset}", "the message is cut short (the file changed?)")
+            if frame[0] == Opcode.MESSAGE:
+                out.extend(self._message(offset, body))
+            offset += 9 + frame[1]
+        return out
+
+    def _channel(self, offset: int, body: bytes) -> None:
+        try:
+            ch = Channel.read(ReadDataStream(io.BytesIO(body)))
+        except (McapError, EOFError, ValueError, struct.error) as e:
+            raise _bad(self.path, f"byte {offset}", f"a malformed channel record ({e or type(e).__name__})") from None
+        self.channels[ch.id] = (ch.topic, ch.message_encoding)
+
+    def _message(self, offset: int, body: bytes) -> list[tuple[str, int, bytes]]:
+        if len(body) < 22:
+            raise _bad(self.path, f"byte {offset}", f"a malformed message record ({len(body)} bytes)")
+        try:
+            m = Message.read(ReadDataStream(io.BytesIO(body)), len(body))
+        except (McapError, EOFError, ValueError, struct.error) as e:
+            raise _bad(self.path, f"byte {offset}", f"a malformed message record ({e or type(e).__name__})") from None
+        if len(m.data) > MAX_MESSAGE_BYTES:
+            raise _bad(self.path, f"byte {offset}", f"a message of {len(m.data)} bytes, over the "
+                       f"{MAX_MESSAGE_BYTES}-byte limit")
+        ch = self.channels.get(m.channel_id)
+        if ch is None:
+            raise _bad(self.path, f"byte {offset}", f"a message on channel {m.channel_id}, which is not declared")
+        return [(ch[0], m.log_time, m.data)] if ch[1] == "json" else []  # not Foxglove's protobuf scene
+
+    def _chunk(self, offset: int, body: bytes) -> list[tuple[str, int, bytes]]:
+        where = f"chunk at byte {offset}"
+        try:
+            chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+        except (McapError, EOFError, ValueError, struct.error) as e:
+            raise _bad(self.path, where, f"malformed ({e or type(e).__name__})") from None
+        if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+            raise _bad(self.path, where, f"{chunk.uncompressed_size} bytes uncompressed, over the "
+                       f"{MAX_CHUNK_BYTES}-byte limit")
+        data = _inflate(chunk, self.path, where)
+        out: list[tuple[str, int, bytes]] = []
+        pos = 0
+        while pos < len(data):
+            if pos + 9 > len(data):
+                raise _bad(self.path, where, f"a record cut short at byte {pos} of the chunk")
+            opcode, length = struct.unpack_from("<BQ", data, pos)
+            at = f"{where}, record at byte {pos}"
+            if length > len(data) - pos - 9:
+                raise _bad(self.path, at, f"{length} bytes, past the chunk's end")
+            body = data[pos + 9: pos + 9 + length]
+            if opcode == Opcode.CHANNEL:
+                self._channel(offset, body)
+            elif opcode == Opcode.MESSAGE:
+                if length > MAX_MESSAGE_BYTES + 1024:
+                    raise _bad(self.path, at, f"a message of {length} bytes, over the {MAX_MESSAGE_BYTES}-byte limit")
+                out.extend(self._message(offset, body))
+            pos += 9 + length
+        return out
+
+
+def _inflate(chunk: Chunk, path: str, where: str) -> bytes:
+    """A chunk's records, decompressed by at most MAX_CHUNK_BYTES (whatever its header claims)."""
+    limit = min(chunk.uncompressed_size, MAX_CHUNK_BYTES)
+    try:
+        if chunk.compression == "zstd":
+            reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data))
+            parts, n = [], 0
+            while n <= limit:
+                part = reader.read(min(1 << 20, limit + 1 - n))
+                if not part:
+                    break
+                parts.append(part)
+                n += len(part)
+            data = b"".join(parts)
+        elif chunk.compression == "lz4":
+            data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=limit + 1)
+        elif chunk.compression == "":
+            data = chunk.data
+        else:
+            raise _bad(path, where, f"unknown compression {chunk.compression[:20]!r}")
+    except (zstandard.ZstdError, RuntimeError, ValueError, OSError) as e:
+        raise _bad(path, where, f"does not decompress ({e})") from None
+    if len(data) != chunk.uncompressed_size:
+        raise _bad(path, where, f"decompresses to {'more than ' if len(data) > limit else ''}{min(len(data), limit)} "
+                   f"bytes, its header says {chunk.uncompressed_size}")
+    return data
+
+
+def decode(path: str, topic: str, ns: int, data: bytes) -> dict:
+    """One JSON message as a dict with a finite number ``t``; a ``bad_log`` RetaskError naming the file,
+    the topic and the log time otherwise (a ValueError or RecursionError was an ``internal`` error)."""
+    where = f"{topic} message at log time {ns}"
+    try:
+        msg = json.loads(data)
+    except RecursionError:
+        raise _bad(path, where, "nested too deeply") from None
+    except ValueError as e:  # also UnicodeDecodeError
+        raise _bad(path, where, f"not JSON ({str(e)[:120]})") from None
+    if not isinstance(msg, dict):
+        raise _bad(path, where, f"not a JSON object but {type(msg).__name__}")
+    t = msg.get("t")
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
+        raise _bad(path, where, f"no finite number 't' (got {str(t)[:40]!r})")
+    return msg
+
+
+def iter_log(path: str | Path) -> Iterator[tuple[str, int, dict]]:
+    """(topic, log_time_ns, message) of the JSON channels in file order, streamed (bounded memory); a
+    truncated file ends at its last whole record; a malformed or oversized one is a located RetaskError."""
+    with LogReader(path) as r:
+        for _ref, msgs in r.groups():
+            for topic, ns, data in msgs:
+                yield topic, ns, decode(r.path, topic, ns, data)
 
 
 def read_log(path: str | Path) -> dict[str, list[dict]]:

@@ -70,7 +70,7 @@ def test_default_log_path_is_new_per_run_and_no_log_keeps_none(tmp_path, monkeyp
 
 def test_a_console_that_cannot_start_leaves_no_log(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert main(["--scenario", str(tmp_path / "missing.toml"), "--no-urdf"]) == 2
+    assert main(["--scenario", str(tmp_path / "missing.toml"), "--no-urdf", "--no-token"]) == 2
     assert "missing.toml" in capsys.readouterr().err
     assert list((tmp_path / "runs").glob("*")) == []
 
@@ -81,7 +81,7 @@ def test_a_console_that_cannot_bind_leaves_no_log(tmp_path, monkeypatch, capsys)
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         api_port = taken.getsockname()[1]
-        assert main(["--port", str(free_port()), "--api-port", str(api_port), "--no-urdf"]) == 1
+        assert main(["--port", str(free_port()), "--api-port", str(api_port), "--no-urdf", "--no-token"]) == 1
     assert "cannot bind" in capsys.readouterr().err
     assert list((tmp_path / "runs").glob("*")) == []
 
@@ -114,7 +114,7 @@ def test_log_rotates_at_the_size_limit(tmp_path):
 
 
 def test_log_that_cannot_be_written_is_a_located_error_not_a_traceback(capsys):
-    assert main(["--log", "/dev/full", "--no-urdf"]) == 2
+    assert main(["--log", "/dev/full", "--no-urdf", "--no-token"]) == 2
     err = capsys.readouterr().err
     assert "--log /dev/full: cannot write the log: No space left on device" in err
     assert "Traceback" not in err

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import os
+import socket
 import stat
 import threading
+import time
 
 import pytest
 
@@ -102,3 +105,88 @@ def test_logs_and_their_rotated_parts_are_created_0600(tmp_path, exclusive):
     assert len(log.paths) > 1
     for p in log.paths:
         assert stat.S_IMODE(os.stat(p).st_mode) == 0o600, p
+
+
+# ---------------------------------------------------------------------------------------------- connections
+
+
+def _hold(port: int, source: str = "127.0.0.1") -> socket.socket:
+    """A slowloris socket: connected, half an HTTP request, never the rest."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind((source, 0))
+    s.settimeout(30)
+    s.connect(("127.0.0.1", port))
+    s.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+    return s
+
+
+def _closed_by_server(s: socket.socket, timeout: float = 90.0) -> bool:
+    s.settimeout(timeout)
+    try:
+        return s.recv(1024) == b""
+    except (ConnectionResetError, BrokenPipeError):
+        return True
+    except TimeoutError:
+        return False
+
+
+def _run_stop_from(api_port: int, source: str) -> dict:
+    from websockets.sync.client import connect
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind((source, 0))
+    s.settimeout(30)
+    s.connect(("127.0.0.1", api_port))
+    with connect(f"ws://127.0.0.1:{api_port}", sock=s, open_timeout=30) as ws:
+        ws.send(json.dumps({"op": "run_stop", "id": 1, "reason": "test"}))
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            msg = json.loads(ws.recv(timeout=90))
+            if msg.get("id") == 1:
+                return msg
+    raise AssertionError("no reply to run_stop")
+
+
+@pytest.mark.parametrize("which", ["page", "api"])
+def test_one_address_holds_at_most_its_cap_and_run_stop_still_gets_a_socket(make_console, which):
+    app = make_console(max_per_address=3, header_s=600.0)  # headers never time out within the test
+    port = app.port if which == "page" else app.api_port
+    held = [_hold(port) for _ in range(3)]
+    try:
+        extra = _hold(port)
+        assert _closed_by_server(extra), "a 4th connection from the same address was kept"
+        extra.close()
+        for s in held:  # the three within the cap are still open
+            s.settimeout(0.2)
+            with pytest.raises(TimeoutError):
+                s.recv(1)
+        # another address is not affected by the first one's flood: RUN-STOP goes through
+        assert _run_stop_from(app.api_port, "127.0.0.2")["ok"] is True
+    finally:
+        for s in held:
+            s.close()
+    # the cap is given back as they close: the flooded address connects again
+    deadline = time.monotonic() + 90
+    while True:
+        try:
+            assert _run_stop_from(app.api_port, "127.0.0.1")["ok"] is True
+            break
+        except (OSError, AssertionError, ConnectionError):
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+@pytest.mark.parametrize("which", ["page", "api"])
+def test_a_connection_without_its_headers_is_closed_after_the_header_timeout(make_console, which):
+    # the viser hello wait (300 s) made websockets' open_timeout 310 s: the header bound is separate now
+    app = make_console(max_per_address=8, header_s=1.0, client_hello_s=300.0)
+    port = app.port if which == "page" else app.api_port
+    held = [_hold(port) for _ in range(3)]
+    try:
+        for s in held:
+            assert _closed_by_server(s, timeout=60.0), "a connection that never sent its headers was kept"
+    finally:
+        for s in held:
+            s.close()
+    assert _run_stop_from(app.api_port, "127.0.0.1")["ok"] is True

@@ -112,5 +112,5 @@ def test_a_log_whose_first_run_is_empty_replays_its_first_run_with_steps(make_co
     app.op_step(3)
     session.log.sync()
     src = ReplaySource(path)
-    assert (src.runs, src.shown, len(src.times)) == (3, 2, 5)
+    assert (src.runs, src.shown, src.steps) == (3, 2, 5)
     assert [e["name"] for e in src.events] == ["pick"]

@@ -159,11 +159,11 @@ def test_open_log_takes_a_log_of_the_same_scenario_only(replay_app, run_log, tmp
 
 
 def test_cli_replay_of_a_missing_or_foreign_file_says_which(tmp_path, capsys):
-    assert main(["--replay", str(tmp_path / "nope.mcap"), "--no-urdf"]) == 2
+    assert main(["--replay", str(tmp_path / "nope.mcap"), "--no-urdf", "--no-token"]) == 2
     assert f"--replay {tmp_path / 'nope.mcap'}: no such log file" in capsys.readouterr().err
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file")
-    assert main(["--replay", str(junk), "--no-urdf"]) == 2
+    assert main(["--replay", str(junk), "--no-urdf", "--no-token"]) == 2
     assert "not a retask run log" in capsys.readouterr().err
 
 
@@ -211,9 +211,9 @@ def test_a_console_log_replays_its_first_run(make_console, tmp_path):
     logged = read_log(path)
     assert len(logged["/run"]) == 2
     src = ReplaySource(path)
-    assert src.runs == 2 and len(src.times) == 20  # the first run's 20 steps; the second has its own axis
+    assert src.runs == 2 and src.steps == 20  # the first run's 20 steps; the second has its own axis
     loop = ReplayLoop(src)
-    loop.seek(src.times[12])
+    loop.seek(src.time(12))
     assert loop.snapshot()["state"] == logged["/state"][12]["state"]
     assert "pick" in loop.snapshot()["events"]["declared"]
     assert [k for _, k, _, _ in src.marks].count("event") == 1
