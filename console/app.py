@@ -38,7 +38,7 @@ from console.guard import (
 )
 from console.gui import ConsoleGui
 from console.loop import MAX_STEP_N, ControlLoop
-from console.replay import ReplayLoop, ReplaySource, ReplayTask
+from console.replay import ReplayLoop, ReplayProcess, ReplaySource, ReplayTask
 from console.runlog import RUNS_DIR, add_log_arguments, open_run_log
 from console.scene import SceneView
 from console.timeline import Timeline, spec_before
@@ -55,7 +55,7 @@ from console.wire import (
     token_matches,
 )
 from core.errors import RetaskError
-from retask_static import resolve
+from retask_static import builtin, resolve
 from sim2d.jsonable import jsonable
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
@@ -133,8 +133,9 @@ class ConsoleApp:
         self._notified: dict = {}
         self.timeline = Timeline()  # events, modifications, run-stops, … with who made them (issue 14 §2)
         self._actor = threading.local()
-        self.replay_app: ConsoleApp | None = None
-        """A live console's replay of a log (op_open_replay): its own page, API and Session."""
+        self.replay_app: ReplayProcess | None = None
+        """A live console's replay of a log (op_open_replay): a console process of its own (its page, API
+        and Session), so that opening a log never touches this console's robot (issue 19 §3)."""
         self._replay_lock = threading.Lock()
         if replay is not None:
             for t, kind, text, who in replay.marks:
@@ -355,19 +356,22 @@ class ConsoleApp:
         return [str(p) for p in files[:MAX_LOGS_LISTED]]
 
     def op_open_replay(self, path: Any) -> dict:
-        """Open a log in a replay console of its own beside this one: its own page and API on free ports
-        near this console's, its own Session (the log's lab) that nothing steps, the same token. This
-        console, its robot and its log are untouched; the replay refuses every op that would command a
-        robot (``_refuse_in_replay``). One replay at a time: opening another closes the previous one."""
+        """Open a log in a replay console of its own beside this one: a process of its own (``retask console
+        --replay``, console.replay.ReplayProcess) with its page and API on free ports near this console's,
+        its own Session (the log's lab) that nothing steps, the same token. This console's process never
+        reads the log, so its robot, memory and descriptors are untouched (issue 19 §3); the replay refuses
+        every op that would command a robot (``_refuse_in_replay``). One replay at a time: opening another
+        closes the previous one. Returns when the replay's page and API are up (or with its error)."""
         if self.replay is not None:
             raise RetaskError("this console is a replay already: its Open log control opens another log here",
                               kind="state")
         path = req_str(path, "path", max_len=4096)
+        full = os.path.abspath(path)
+        if not Path(full).is_file():  # the quick refusals here; the child reads the log
+            raise RetaskError(f"{path}: no such log file", kind="bad_request")
         own = getattr(self.session, "log", None)
         if own is not None:
             own.sync()  # this console's own log: its records so far on disk (not only its completed chunks)
-        src = ReplaySource(path)  # RetaskError naming the file when it is none, or not a run log
-        session = replay_session(src)
         with self._replay_lock:
             if self._stop.is_set():
                 raise RetaskError("the console is stopping", kind="state")
@@ -376,21 +380,21 @@ class ConsoleApp:
                 self.replay_app = None
             avoid = {self.port, self.api_port}
             page = _free_port(self.host, self.port + 2, avoid)
-            app = ConsoleApp(
-                session, host=self.host, port=page, api_port=_free_port(self.host, page + 1, avoid | {page}),
-                token=self._token, urdf=self.use_urdf, paused=True, scene_hz=self.scene_hz, gui_hz=self.gui_hz,
-                viser=self.use_viser, verbose=self.verbose, allow_origins=self._allow_origins, replay=src,
-                client_stall_s=self.client_stall_s, client_hello_s=self.client_hello_s,
+            child = ReplayProcess(
+                path, host=self.host, port=page, api_port=_free_port(self.host, page + 1, avoid | {page}),
+                token=self._token, allow_origins=self._allow_origins, urdf=self.use_urdf,
             )
-            try:
-                app.start()
-            except OSError as e:
-                app.stop()
-                raise RetaskError(f"cannot start the replay console: {e.strerror or e}", kind="state") from None
-            self.replay_app = app
-        log.info("replay of %s opened at %s", src.path, app.url)
-        return {"path": src.path, "url": app.url, "api_url": app.api_url, "port": app.port,
-                "api_port": app.api_port, "t_start": src.t_start, "t_end": src.t_end, "runs": src.runs}
+            self.replay_app = child
+        try:
+            child.start()  # waits on a pipe: this console's loop, memory and descriptors are not the replay's
+        except RetaskError:
+            with self._replay_lock:
+                if self.replay_app is child:
+                    self.replay_app = None
+            raise
+        log.info("replay of %s opened at %s (process %s)", path, child.url, child.proc.pid)
+        return {"path": path, "url": child.url, "api_url": child.api_url, "port": child.port,
+                "api_port": child.api_port, "t_start": child.t_start, "t_end": child.t_end, "runs": child.runs}
 
     def close_replay(self) -> bool:
         """Close the replay console op_open_replay opened (its page and API go away); False if none was open."""
@@ -655,16 +659,37 @@ def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: 
     return Session(sc, dt=dt, log=log, predict="thread")
 
 
+def replay_scenario_file(log_path: str, run: dict) -> str | None:
+    """The scenario file a logged run is replayed on, found only where the log's owner put it: the file of
+    the run's ``path`` *name* in the log's own folder (the runs folder), else a built-in scenario of the
+    run's name. Why: a crafted ``/run`` record named any file (``"path": "/etc/…"``), which the console
+    parsed as a scenario and echoed the keys of in its error."""
+    path = run.get("path")
+    if isinstance(path, str) and path:
+        beside = Path(log_path).resolve().parent / Path(path).name
+        if beside.suffix == ".toml" and beside.is_file():
+            return str(beside)
+    name = run.get("scenario")
+    if isinstance(name, str) and (b := builtin("scenario", name)) is not None:
+        return str(b)
+    return None
+
+
 def replay_session(source: ReplaySource) -> Any:
     """A Session that only draws the logged run's lab: its scenario file when it is still there, else the
     built-in scenario of that name, with the log's initial spec. It is never stepped."""
     run = source.run or {}
-    path = run.get("path")
+    name = str(run.get("scenario"))[:80]
+    found = replay_scenario_file(source.path, run)
+    if found is None:
+        raise RetaskError(
+            f"{source.path}: the run's scenario {name!r} is neither built in nor a file beside the log "
+            "(copy its scenario file next to the log to replay it)", kind="bad_log")
     try:
-        sc = load_scenario(path if path and Path(path).is_file() else resolve("scenario", str(run.get("scenario"))))
+        sc = load_scenario(found)
     except (RetaskError, OSError) as e:
         msg = e.message if isinstance(e, RetaskError) else str(e)
-        raise RetaskError(f"{source.path}: cannot load the run's scenario {run.get('scenario')!r}: {msg}") from None
+        raise RetaskError(f"{source.path}: cannot load the run's scenario {name!r}: {msg}", kind="bad_log") from None
     if run.get("spec"):
         sc = sc.with_spec(str(run["spec"]), path=f"{source.path} /run")
     return Session(sc, dt=source.dt)
@@ -794,7 +819,8 @@ def _announce(app: ConsoleApp, replay: ReplaySource | None, token: str | None, r
     """Where the page and the API are, and what this console does (stdout: scripts wait for the first line)."""
     print(f"retask console: open {app.url}", flush=True)
     if replay is not None:
-        print(f"retask console: replaying {replay.path} (t = {replay.t_start:.2f} to {replay.t_end:.2f} s); "
+        print(f"retask console: replaying {replay.path} (t = {replay.t_start:.3f} to {replay.t_end:.3f} s, "
+              f"{replay.runs} run{'s' if replay.runs != 1 else ''} in the log, run {replay.shown} played); "
               "nothing is sent to a robot", flush=True)
     print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
     if token:

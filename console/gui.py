@@ -1547,7 +1547,7 @@ class ConsoleGui:
                 self._log_opts = opts
                 self.log_pick.options = opts
         rep = self.app.replay_app
-        shown = _replay_link_html(rep.replay.path, rep.port) if rep is not None and rep.replay else _p(REPLAY_NONE)
+        shown = _replay_link_html(rep.path, rep.port) if rep is not None and rep.alive else _p(REPLAY_NONE)
         if shown != self._open_log_shown:
             self.open_log_md.content = shown
             self._open_log_shown = shown

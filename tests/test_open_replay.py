@@ -87,7 +87,7 @@ def test_opening_another_log_replaces_the_replay(live, api_client, tmp_path):
     other = sim_log(tmp_path)  # a retask sim --log run of another scenario (lab_far)
     second = api.ok("open_replay", path=str(other))
     assert live.replay_app is not old and second["path"] == str(other)
-    assert old.loop._closed  # the first replay was closed, not left running
+    assert not old.alive  # the first replay's process was ended, not left running
     rep = ApiClient(second["api_url"], token=TOKEN)
     try:
         assert rep.ok("state")["replay"]["path"] == str(other)
@@ -95,7 +95,7 @@ def test_opening_another_log_replaces_the_replay(live, api_client, tmp_path):
         rep.close()
     assert first["path"] != second["path"]
     newest = live.replay_app
-    assert live.close_replay() is True and newest.loop._closed and live.replay_app is None
+    assert live.close_replay() is True and not newest.alive and live.replay_app is None
     assert live.close_replay() is False
 
 
