@@ -234,7 +234,11 @@ class McapLog:
         self.error: str | None = None
         self.closed = False
         self.on_new_file: list[Callable[[McapLog], None]] = []
-        """Called (under the log's lock: use ``write`` only) after each rotation opened a new file."""
+        """Called (under the log's lock: write nothing) after each rotation opened a new file."""
+        self.part_records: Callable[[], list[tuple[str, float, dict]]] | None = None
+        """``() -> [(topic, t, payload)]``: the records each rotated file starts with (the Session's /run,
+        with the spec running then, so that every file judges and replays alone); each gets ``part`` (its
+        number) and ``previous`` (the file before it)."""
         self._open(self.path, part=0)
 
     # ------------------------------------------------------------ files
@@ -283,12 +287,32 @@ class McapLog:
             if not (self.exclusive and os.path.exists(nxt)):
                 break
             n += 1
+        previous = self.paths[-1]
         try:
             self._open(nxt, part=n)
         except RetaskError as e:
             raise OSError(e.message) from None
+        self._write_part_records(n, previous)
         for cb in self.on_new_file:
             cb(self)
+
+    def _write_part_records(self, n: int, previous: str) -> None:
+        """A new part's first records (``part_records``), written under the lock the rotation holds."""
+        if self.part_records is None:
+            return
+        try:
+            records = self.part_records()
+        except Exception:  # noqa: BLE001 - a part without its header is still a log; the run goes on
+            log.exception("%s: the records this part starts with could not be made", self.current)
+            return
+        for topic, t, payload in records:
+            msg = dict(payload, t=float(t), part=n, previous=previous)
+            data = json.dumps(msg, default=json_default, allow_nan=False, separators=(",", ":")).encode()
+            ns = self.log_time_ns(t)
+            self._seq += 1
+            self._w.add_message(channel_id=self._channels[topic], log_time=ns, data=data, publish_time=ns,
+                                sequence=self._seq)
+            self.count += 1
 
     def _fail(self, e: OSError) -> None:
         """A write failed: remember it, warn once, stop writing; the run goes on."""

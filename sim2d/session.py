@@ -117,6 +117,8 @@ class Session:
         self.options = options or ExecutorOptions()
         self.model = StretchModel(scenario.limits)
         self.log = log
+        if log is not None:  # each rotated file starts with a /run of its own (sim2d.mcap_log, issue 19 §3)
+            log.part_records = self._part_records
         self._scene: FoxgloveScene | None = None  # the log's 3-D scene for Foxglove, made with the log
         self.accel_limit = accel_limit
         self.record = record
@@ -177,10 +179,11 @@ class Session:
         self._rec_x: list[np.ndarray] = []
         self._rec_env: list[np.ndarray] = []
         self._rec_events: list[frozenset[str]] = []
-        self._log("/run", world.t, {
+        self._run_record = {
             "scenario": sc.name, "path": sc.path, "spec": sc.spec_text, "spec_source": sc.spec_path,
             "vocabulary": vocab.to_dict(), "dt": self.dt,
-        })
+        }
+        self._log("/run", world.t, self._run_record)
         box = state_box(self.model.limits, world.arena)
         self.predictor = Predictor(box, kinematic_advance(self.model.limits, box), self._predictor_config,
                                    LIMIT_WORDS, self._grasp_model)
@@ -324,6 +327,11 @@ class Session:
             self._run_stop_logged = gen
             text = rs.reason or "run-stop"
             self._log("/warning", self.world.t, {"kind": "runstop", "prop": None, "text": text, "suggestion": None})
+
+    def _part_records(self) -> list[tuple[str, float, dict]]:
+        """A rotated log file's first record: this run's /run with the spec running now, so that the file
+        judges (sim2d.monitor) and replays alone, from its start. Called by the log while it writes."""
+        return [("/run", self.world.t, jsonable(dict(self._run_record, spec=self.executor.spec_text)))]
 
     def _log(self, topic: str, t: float, payload: dict) -> None:
         if self.log is not None:
