@@ -633,6 +633,7 @@ class ConsoleGui:
         server.gui.main_panel.dock_right()  # Why: viser 1.1's replacement for control_layout="fixed"
         server.gui.set_panel_label("retask operator console")
         self._drafts: dict[int, Draft] = {}
+        self._log_paths: dict[int, Any] = {}  # client id -> its own "or a path" box (replay dialog)
         self._build()
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -652,11 +653,14 @@ class ConsoleGui:
                 self._drafts[client.client_id] = Draft(self, client, spec)
             with self.timeline_folder:
                 self._pickers[client.client_id] = ModPicker(self, client, self._mod_opts)
+            if self.open_log_md is not None:
+                self._add_log_path(client)
 
     def _on_disconnect(self, client: Any) -> None:
         self.access.on_disconnect(client)
         self._drafts.pop(client.client_id, None)
         self._pickers.pop(client.client_id, None)
+        self._log_paths.pop(client.client_id, None)
 
     def draft_of(self, client_id: Any) -> Draft | None:
         return self._drafts.get(client_id)
@@ -1509,11 +1513,14 @@ class ConsoleGui:
         """Open log in a live console (issue 14 §3): the log plays in a replay console of its own (its own
         page, API and Session, nothing reaches this robot); the page links to it."""
         g = self.gui
-        with g.add_folder("Replay a log", expand_by_default=False):
+        self.log_folder = g.add_folder("Replay a log", expand_by_default=False)
+        with self.log_folder:
             self._log_opts = self._log_options()
             self.log_pick = g.add_dropdown("Log", self._log_opts, initial_value=self._log_opts[0],
                                            hint="a run log of the runs folder, newest first")
-            self.log_path = g.add_text("or a path", "", hint="any MCAP run log (retask sim --log, a console)")
+            self._log_picked = self._log_opts[0]
+            # each browser's own "or a path" box goes here (_add_log_path): typed text is not shared state
+            self._log_path_order = self.log_pick.order + 0.5
             self.b_open_replay = g.add_button(
                 "Open replay", hint="plays the log in a replay console of its own: nothing is sent to a robot"
             )
@@ -1521,16 +1528,33 @@ class ConsoleGui:
             self.b_close_replay = g.add_button("Close replay", visible=False, hint="close the replay's page and API")
         self._log_refresh = 0
         self._open_log_shown: str | None = None
-        self.b_open_replay.on_click(self._queued("Open replay", lambda ev: self._open_replay()))
+        self.log_pick.on_update(self._on_log_pick)
+        self.b_open_replay.on_click(self._queued("Open replay", lambda ev: self._open_replay(ev)))
         self.b_close_replay.on_click(self._queued(
             "Close replay", lambda ev: "closed" if self.app.close_replay() else "no replay was open"))
 
     def _log_options(self) -> tuple[str, ...]:
         return tuple(self.app.log_files()) or (NO_LOGS,)
 
-    def _open_replay(self) -> str:
-        typed = str(self.log_path.value).strip()
-        path = typed or str(self.log_pick.value)
+    def _add_log_path(self, client: Any) -> None:
+        """This browser's own "or a path" box (like its draft editor). Why: it was one shared widget, so a
+        locked browser's text reached every viewer and won over the log another one picked."""
+        with self.log_folder:
+            self._log_paths[client.client_id] = client.gui.add_text(
+                "or a path", "", hint="any MCAP run log (retask sim --log, a console); this browser's only",
+                order=self._log_path_order)
+
+    async def _on_log_pick(self, ev: Any) -> None:
+        """The picked log is every viewer's: choosing it takes the buttons' right (a locked choice is put back)."""
+        if ev.client is not None and not self._allowed(ev):
+            self.log_pick.value = self._log_picked
+            return
+        self._log_picked = self.log_pick.value
+
+    def _open_replay(self, ev: Any) -> str:
+        box = self._log_paths.get(getattr(ev, "client_id", None))
+        typed = str(box.value).strip() if box is not None else ""
+        path = typed or str(self._log_picked)
         if path == NO_LOGS:
             raise RetaskError("no log chosen: pick one of the runs folder or type a path", kind="bad_request")
         r = self.app.op_open_replay(path)

@@ -15,7 +15,7 @@ import shutil
 import pytest
 from _browser import RAF_THROTTLE, open_pages, wait_ready
 from _viser_probe import wait_until
-from conftest import LAB
+from conftest import LAB, ApiClient
 from test_browser_controls import _screenshot_on_failure, acks, last_seq, wait_ack  # noqa: F401 (autouse fixture)
 
 from console.timeline import KIND_COLOURS, MARK_KINDS, lane
@@ -175,8 +175,11 @@ def test_open_log_in_a_live_console_opens_a_replay_page_that_never_commands_the_
         for name in ("pick", "Apply", "Validate", "Step 1", "Reset…"):
             assert rp.get_by_role("button", name=name, exact=True).first.is_disabled(), name
         rp.get_by_role("button", name="Play", exact=True).click()
-        wait_until(lambda: console.replay_app.loop.mode == "running" or console.replay_app.loop.t > 0, WAIT,
-                   "the replay playing")
+        rc = ApiClient(console.replay_app.api_url)  # the replay is a process of its own (issue 19 §3)
+        try:
+            wait_until(lambda: (st := rc.ok("state"))["replay"]["playing"] or st["t"] > 0, WAIT, "the replay playing")
+        finally:
+            rc.close()
     finally:
         rp.close()
     seq = last_seq(page)

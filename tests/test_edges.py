@@ -190,3 +190,71 @@ def test_a_connection_without_its_headers_is_closed_after_the_header_timeout(mak
         for s in held:
             s.close()
     assert _run_stop_from(app.api_port, "127.0.0.1")["ok"] is True
+
+
+# ---------------------------------------------------------------------------------------------- replay dialog
+
+
+def test_the_replay_dialogs_path_box_is_each_browsers_own_and_a_locked_one_changes_nothing(make_console, tmp_path,
+                                                                                          monkeypatch):
+    from _viser_probe import ViserProbe, wait_until
+    from conftest import LAB
+
+    from sim2d.scenario import load_scenario
+    from sim2d.session import Session
+
+    token = "dialog-token"
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for name in ("a.mcap", "b.mcap"):
+        McapLog(runs / name).close()
+    session = Session(load_scenario(LAB), log=McapLog(runs / "live.mcap"))
+    app = make_console(LAB, token=token, session=session, urdf=False)
+    opened: list[str] = []
+    monkeypatch.setattr(app, "op_open_replay", lambda path: opened.append(path) or {"path": path, "url": "-"})
+    gui = app.gui
+    probes = []
+    try:
+        ids = []
+        for _ in range(2):
+            before = set(gui._log_paths)
+            p = ViserProbe(app.url)
+            probes.append(p)
+            p.camera()
+            wait_until(lambda b=before: set(gui._log_paths) - b, 90, "the browser's own path box")
+            ids.append(max(set(gui._log_paths) - before))
+        (a, b), (a_id, b_id) = probes, ids
+        box, btn = gui._access[b_id]
+        b.gui(box._impl.uuid, value=token)
+        wait_until(lambda: box.value == token, 90, "token typed")
+        b.click(btn._impl.uuid)
+        wait_until(lambda: b_id in gui._unlocked, 90, "B unlocked")
+        pa, pb = gui._log_paths[a_id], gui._log_paths[b_id]
+        assert pa._impl.uuid != pb._impl.uuid
+        # locked A types a path into its box and into B's, and picks another log in the shared dropdown
+        a.gui(pa._impl.uuid, value="/etc/a-locked-path.mcap")
+        a.gui(pb._impl.uuid, value="/etc/a-locked-path.mcap")
+        wait_until(lambda: pa.value == "/etc/a-locked-path.mcap", 90, "A's own box")
+        picked = gui.log_pick.value
+        other = next(o for o in gui._log_opts if o != picked)
+        a.gui(gui.log_pick._impl.uuid, value=other)
+        a.wait_for(lambda m: m.get("type") == "NotificationShowMessage" and "Locked" in str(m), 90, "'Locked' to A")
+        wait_until(lambda: gui.log_pick.value == picked, 90, "the locked choice put back")
+        assert pb.value == ""  # A's text never reached B
+        # B opens a replay: the picked log, not A's text
+        b.click(gui.b_open_replay._impl.uuid)
+        wait_until(lambda: opened, 90, "B's open replay")
+        assert opened == [picked]
+        # A's click is refused at the door
+        a.click(gui.b_open_replay._impl.uuid)
+        wait_until(lambda: any(r.client_id == a_id and r.label == "Open replay" and "locked" in r.detail
+                               for r in gui.actions.recent(20)), 90, "A's click refused")
+        assert opened == [picked]
+        b.gui(pb._impl.uuid, value=str(runs / "b.mcap"))
+        wait_until(lambda: pb.value == str(runs / "b.mcap"), 90, "B's own path")
+        b.click(gui.b_open_replay._impl.uuid)
+        wait_until(lambda: len(opened) == 2, 90, "B's second open")
+        assert opened[1] == str(runs / "b.mcap")
+    finally:
+        for p in probes:
+            p.close()
