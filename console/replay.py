@@ -527,7 +527,7 @@ class ReplayLoop(LoopThread):
 
 # ---------------------------------------------------------------------------------------------- a replay process
 
-START_TIMEOUT_S = 120.0
+START_TIMEOUT_S = 300.0
 """How long a replay console may take to come up (imports, the lab, reading the log's index)."""
 STOP_TIMEOUT_S = 10.0
 _STARTED = "Ctrl-C to quit"

@@ -160,7 +160,8 @@ def test_open_log_in_a_live_console_opens_a_replay_page_that_never_commands_the_
     page.get_by_text("Replay a log", exact=True).click()  # a folder closed by default
     seq = last_seq(page)
     page.get_by_role("button", name="Open replay").click(timeout=WAIT * 1000)
-    opened = wait_ack(page, "Open replay", seq, timeout=WAIT)
+    # a replay console is a process of its own now: imports, the lab's URDF and Spot before its page is up
+    opened = wait_ack(page, "Open replay", seq, timeout=3 * WAIT)
     assert f"replay of {own} at http://" in opened["text"], opened
     link = page.locator("[data-testid=retask-replay-link] a")
     link.wait_for(timeout=WAIT * 1000)
