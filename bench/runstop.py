@@ -85,14 +85,23 @@ def subscribers(url: str, n: int, rate_hz: float) -> None:
 
     from websockets.asyncio.client import connect
 
-    async def one(k: int) -> None:
-        async with connect(url, max_size=None, compression=None) as ws:
-            await ws.send(json.dumps({"id": k, "op": "subscribe", "rate_hz": rate_hz}))
-            async for _ in ws:
-                pass
+    async def one(k: int, ready: asyncio.Event) -> None:
+        try:
+            async with connect(url, max_size=None, compression=None) as ws:
+                await ws.send(json.dumps({"id": k, "op": "subscribe", "rate_hz": rate_hz}))
+                ready.set()
+                async for _ in ws:
+                    pass
+        finally:
+            ready.set()
 
     async def main() -> None:
-        tasks = [asyncio.ensure_future(one(k)) for k in range(n)]
+        # in batches: one address may have only so many upgrades in progress (console.guard's cap)
+        tasks = []
+        for lo in range(0, n, 16):
+            batch = [asyncio.Event() for _ in range(lo, min(n, lo + 16))]
+            tasks += [asyncio.ensure_future(one(lo + i, ev)) for i, ev in enumerate(batch)]
+            await asyncio.wait_for(asyncio.gather(*(ev.wait() for ev in batch)), 120)
         await asyncio.sleep(1.0)
         print("ready", flush=True)
         await asyncio.gather(*tasks, return_exceptions=True)

@@ -36,7 +36,7 @@ from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed, InvalidOrigin
 
 from console.fanout import TelemetryFanout
-from console.guard import HEADER_S, MAX_CONNECTIONS_PER_ADDRESS, capped_connection
+from console.guard import HEADER_S, MAX_CONNECTIONS_PER_ADDRESS, MAX_PENDING_PER_ADDRESS, capped_connection
 from console.guard import peer as peer_name
 from console.loop import MAX_STEP_N
 from console.ratelimit import TokenBucket
@@ -272,12 +272,13 @@ class ApiServer:
         self, console: Any, host: str = "127.0.0.1", port: int = 8081, *, workers: int = 4, origins: Any = None,
         clock: Callable[[], float] = time.monotonic,
         max_per_address: int = MAX_CONNECTIONS_PER_ADDRESS, header_s: float = HEADER_S,
+        max_pending_per_address: int = MAX_PENDING_PER_ADDRESS,
     ):
         self.console = console
         self.clock = clock  # the rate limits' clock (tests pass a fake one: no race against the machine)
         self.origins = origins  # None: any Origin (tests of the bare server); the console passes its policy
         # console.guard: each address's open connections are capped and its headers timed (issue 19 §4)
-        self._connection = capped_connection(max_per_address, header_s)
+        self._connection = capped_connection(max_per_address, header_s, max_pending_per_address)
         self.header_s = float(header_s)
         self.host = host
         self.port = port

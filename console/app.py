@@ -31,6 +31,7 @@ from console.guard import (
     HEADER_S,
     HELLO_S,
     MAX_CONNECTIONS_PER_ADDRESS,
+    MAX_PENDING_PER_ADDRESS,
     STALL_S,
     OriginPolicy,
     guarded_viser,
@@ -91,6 +92,7 @@ class ConsoleApp:
         client_hello_s: float = HELLO_S,
         replay: ReplaySource | None = None,
         max_per_address: int = MAX_CONNECTIONS_PER_ADDRESS,
+        max_pending_per_address: int = MAX_PENDING_PER_ADDRESS,
         header_s: float = HEADER_S,
     ):
         self.session = session
@@ -109,6 +111,7 @@ class ConsoleApp:
         self.client_stall_s = float(client_stall_s)  # console.guard: bounds per viser client
         self.client_hello_s = float(client_hello_s)
         self.max_per_address = int(max_per_address)  # console.guard: both ports, per remote address
+        self.max_pending_per_address = int(max_pending_per_address)
         self.header_s = float(header_s)
         self.use_urdf = urdf
         self.scene_hz = scene_hz
@@ -166,7 +169,8 @@ class ConsoleApp:
         self._started = True
         self.origin_policy.set_own(own_origins(self.host, self.port))
         self.api = ApiServer(self, host=self.host, port=self.api_port, origins=self.origin_policy,
-                             max_per_address=self.max_per_address, header_s=self.header_s)
+                             max_per_address=self.max_per_address, header_s=self.header_s,
+                             max_pending_per_address=self.max_pending_per_address)
         self.api.start()
         if self.use_viser:
             self.server = guarded_viser(
@@ -177,6 +181,7 @@ class ConsoleApp:
                 hello_s=self.client_hello_s,
                 header_s=self.header_s,
                 max_per_address=self.max_per_address,
+                max_pending_per_address=self.max_pending_per_address,
                 label="retask",
                 verbose=self.verbose,
             )

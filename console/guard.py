@@ -75,9 +75,12 @@ socket that connects and then neither reads nor writes costs only its connection
 HEADER_S = 10.0
 """A connection whose HTTP upgrade request (the headers) has not arrived this long after it was accepted is
 closed (both ports). Why: slowloris sockets were held 30 s each."""
-MAX_CONNECTIONS_PER_ADDRESS = 32
+MAX_CONNECTIONS_PER_ADDRESS = 256
 """Connections one remote address may hold open on one port (a browser tab holds one websocket and, briefly,
-its page requests)."""
+its page requests; bench/runstop.py's subscriber load holds 200 API connections from loopback)."""
+MAX_PENDING_PER_ADDRESS = 32
+"""Of those, how many may be still in their opening handshake (headers not yet in, or, on viser's port, the
+hello not yet sent): what a slowloris flood holds, each for at most HEADER_S."""
 INBOUND_ALLOWED = frozenset(
     {
         "ViewerCameraMessage",
@@ -155,37 +158,52 @@ class OriginPolicy(collections.abc.Sequence):
 
 
 class AddressCap:
-    """How many connections each remote address holds open on one port now; past ``limit`` a new one is
+    """How many connections each remote address holds open on one port now, and how many of them have not
+    finished their opening handshake; past ``limit`` open or ``pending_limit`` unfinished, a new one is
     closed as it is accepted. Why: 300 slowloris sockets from one address shared the process's descriptor
-    limit with everyone else; with a cap per address (and the header timeout) another address always gets
-    a socket, so an operator's RUN-STOP does. Used from one event loop (one per port); locked anyway."""
+    limit with everyone else; with these caps (and the header timeout) another address always gets a
+    socket, so an operator's RUN-STOP does. Used from one event loop (one per port); locked anyway."""
 
-    def __init__(self, limit: int):
-        if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
-            raise ValueError(f"connections per address must be a positive integer, got {limit!r}")
+    def __init__(self, limit: int, pending_limit: int | None = None):
+        for what, v in (("connections", limit), ("unfinished connections", pending_limit)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise ValueError(f"{what} per address must be a positive integer, got {v!r}")
         self.limit = limit
+        self.pending_limit = limit if pending_limit is None else min(pending_limit, limit)
         self.open: dict[str, int] = {}
+        self.pending: dict[str, int] = {}
         self.refused = 0
         self._lock = threading.Lock()
 
     def admit(self, peername: Any) -> str | None:
-        """The address key if this connection may stay (counted until :meth:`release`), else None."""
+        """The address key if this connection may stay (counted, and pending, until :meth:`release`), else None."""
         key = str(peername[0]) if isinstance(peername, tuple) and peername else "?"
         with self._lock:
-            n = self.open.get(key, 0)
-            if n >= self.limit:
+            n, w = self.open.get(key, 0), self.pending.get(key, 0)
+            if n >= self.limit or w >= self.pending_limit:
                 self.refused += 1
                 return None
-            self.open[key] = n + 1
+            self.open[key], self.pending[key] = n + 1, w + 1
         return key
 
-    def release(self, key: str) -> None:
+    def opened(self, key: str) -> None:
+        """The connection's opening handshake is over (accepted or not): it is no longer pending."""
         with self._lock:
-            n = self.open.get(key, 0) - 1
-            if n > 0:
-                self.open[key] = n
-            else:
-                self.open.pop(key, None)
+            _dec(self.pending, key)
+
+    def release(self, key: str, pending: bool) -> None:
+        with self._lock:
+            _dec(self.open, key)
+            if pending:
+                _dec(self.pending, key)
+
+
+def _dec(counts: dict[str, int], key: str) -> None:
+    n = counts.get(key, 0) - 1
+    if n > 0:
+        counts[key] = n
+    else:
+        counts.pop(key, None)
 
 
 class CappedConnection(ws_server.ServerConnection):
@@ -194,11 +212,12 @@ class CappedConnection(ws_server.ServerConnection):
     ``open_timeout`` covers the whole opening handshake; on viser's port that includes the hello). Both
     ports use it (the JSON API through :func:`capped_connection`, viser through GuardedConnection)."""
 
-    cap: AddressCap = AddressCap(MAX_CONNECTIONS_PER_ADDRESS)
+    cap: AddressCap = AddressCap(MAX_CONNECTIONS_PER_ADDRESS, MAX_PENDING_PER_ADDRESS)
     header_s: float = HEADER_S
 
     def connection_made(self, transport: Any) -> None:
         self._cap_key: str | None = None
+        self._pending = False
         self._cut: str | None = None
         super().connection_made(transport)
         self._cap_key = self.cap.admit(transport.get_extra_info("peername"))
@@ -206,11 +225,14 @@ class CappedConnection(ws_server.ServerConnection):
             self._cut = "over the per-address connection limit"
             self._log_cut(logging.WARNING)
             transport.abort()
+        else:
+            self._pending = True
 
     def connection_lost(self, exc: Exception | None) -> None:
         key, self._cap_key = getattr(self, "_cap_key", None), None
         if key is not None:
-            self.cap.release(key)
+            self.cap.release(key, self._pending)
+            self._pending = False
         super().connection_lost(exc)
 
     async def handshake(self, *args: Any, **kwargs: Any) -> None:
@@ -224,6 +246,16 @@ class CappedConnection(ws_server.ServerConnection):
                 raise
         finally:
             timer.cancel()
+            if not self._hello_first:
+                self._opened()
+
+    _hello_first = False
+    """viser's connection counts as pending until its hello too (GuardedConnection calls _opened)."""
+
+    def _opened(self) -> None:
+        if self._pending and self._cap_key is not None:
+            self._pending = False
+            self.cap.opened(self._cap_key)
 
     def _header_late(self) -> None:
         if self.request is None and not self.transport.is_closing():
@@ -242,9 +274,11 @@ class CappedConnection(ws_server.ServerConnection):
 _last_cut_log = [0.0]
 
 
-def capped_connection(limit: int = MAX_CONNECTIONS_PER_ADDRESS, header_s: float = HEADER_S) -> type:
+def capped_connection(limit: int = MAX_CONNECTIONS_PER_ADDRESS, header_s: float = HEADER_S,
+                      pending_limit: int = MAX_PENDING_PER_ADDRESS) -> type:
     """A ``create_connection`` class for ``websockets.serve`` with its own :class:`AddressCap` (one per port)."""
-    return type("CappedApiConnection", (CappedConnection,), {"cap": AddressCap(limit), "header_s": float(header_s)})
+    return type("CappedApiConnection", (CappedConnection,),
+                {"cap": AddressCap(limit, pending_limit), "header_s": float(header_s)})
 
 
 class GuardedConnection(CappedConnection):
@@ -252,6 +286,7 @@ class GuardedConnection(CappedConnection):
 
     stall_s: float = STALL_S
     hello_s: float = HELLO_S
+    _hello_first = True
     windows_bounded: bool = False  # set once guarded_viser has bounded viser's windows
 
     def __init__(self, *args: Any, **kwargs: Any):
@@ -266,22 +301,27 @@ class GuardedConnection(CappedConnection):
 
     async def handshake(self, *args: Any, **kwargs: Any) -> None:
         """The upgrade, then the client's first frame: viser's handler (and with it the scene replay, the
-        one big cost of a client) starts only for a client that speaks."""
-        await super().handshake(*args, **kwargs)
-        if self.protocol.state is not State.OPEN:
-            return
-        if not self.windows_bounded:  # the server is still being set up (see guarded_viser)
-            self._give_up("silent", "connected before the console was ready")
-        else:
-            timer = self.loop.call_later(self.hello_s, self._give_up, "silent", "sent nothing in %.0f s", self.hello_s)
-            try:
-                self._first.append(await super().recv())
-            except ConnectionClosed:
-                pass
-            finally:
-                timer.cancel()
-        if self.transport.is_closing():  # let websockets see the close before it would start the handler
-            await asyncio.shield(self.connection_lost_waiter)
+        one big cost of a client) starts only for a client that speaks. Until then it counts as pending
+        against its address (AddressCap)."""
+        try:
+            await super().handshake(*args, **kwargs)
+            if self.protocol.state is not State.OPEN:
+                return
+            if not self.windows_bounded:  # the server is still being set up (see guarded_viser)
+                self._give_up("silent", "connected before the console was ready")
+            else:
+                timer = self.loop.call_later(self.hello_s, self._give_up, "silent", "sent nothing in %.0f s",
+                                             self.hello_s)
+                try:
+                    self._first.append(await super().recv())
+                except ConnectionClosed:
+                    pass
+                finally:
+                    timer.cancel()
+            if self.transport.is_closing():  # let websockets see the close before it would start the handler
+                await asyncio.shield(self.connection_lost_waiter)
+        finally:
+            self._opened()
 
     async def recv(self, decode: bool | None = None) -> Any:
         while True:
@@ -457,13 +497,14 @@ def _forgetting(handler: Callable[[Any], Any]) -> Callable[[Any], Any]:
 
 def guarded_viser(
     host: str, port: int, policy: OriginPolicy, *, stall_s: float = STALL_S, hello_s: float = HELLO_S,
-    header_s: float = HEADER_S, max_per_address: int = MAX_CONNECTIONS_PER_ADDRESS, **kw: Any
+    header_s: float = HEADER_S, max_per_address: int = MAX_CONNECTIONS_PER_ADDRESS,
+    max_pending_per_address: int = MAX_PENDING_PER_ADDRESS, **kw: Any
 ) -> Any:
     """A ``viser.ViserServer`` whose websocket checks ``Origin``, admits only the console's messages,
     disconnects clients that stop reading, bounds each address's connections and the wait for their
     headers, and can never open viser's share tunnel."""
     bounds = {"stall_s": float(stall_s), "hello_s": float(hello_s), "header_s": float(header_s),
-              "cap": AddressCap(max_per_address)}
+              "cap": AddressCap(max_per_address, max_pending_per_address)}
     connection = type("GuardedViserConnection", (GuardedConnection,), bounds)
     calls: list = []
     overrides = {

@@ -149,7 +149,8 @@ def _run_stop_from(api_port: int, source: str) -> dict:
 
 @pytest.mark.parametrize("which", ["page", "api"])
 def test_one_address_holds_at_most_its_cap_and_run_stop_still_gets_a_socket(make_console, which):
-    app = make_console(max_per_address=3, header_s=600.0)  # headers never time out within the test
+    # three unfinished upgrades per address at most; headers never time out within the test
+    app = make_console(max_pending_per_address=3, header_s=600.0)
     port = app.port if which == "page" else app.api_port
     held = [_hold(port) for _ in range(3)]
     try:
@@ -177,10 +178,26 @@ def test_one_address_holds_at_most_its_cap_and_run_stop_still_gets_a_socket(make
             time.sleep(0.2)
 
 
+def test_one_address_holds_at_most_its_cap_of_open_api_connections(make_console):
+    from conftest import ApiClient
+    from websockets.exceptions import InvalidHandshake
+
+    app = make_console(max_per_address=3)
+    clients = [ApiClient(app.api_url) for _ in range(3)]
+    try:
+        with pytest.raises((InvalidHandshake, OSError, EOFError)):
+            ApiClient(app.api_url).ok("state")
+        assert _run_stop_from(app.api_port, "127.0.0.2")["ok"] is True  # another address is not affected
+        assert all(c.ok("state")["console"]["mode"] for c in clients)  # the three within the cap carry on
+    finally:
+        for c in clients:
+            c.close()
+
+
 @pytest.mark.parametrize("which", ["page", "api"])
 def test_a_connection_without_its_headers_is_closed_after_the_header_timeout(make_console, which):
     # the viser hello wait (300 s) made websockets' open_timeout 310 s: the header bound is separate now
-    app = make_console(max_per_address=8, header_s=1.0, client_hello_s=300.0)
+    app = make_console(max_pending_per_address=8, header_s=1.0, client_hello_s=300.0)
     port = app.port if which == "page" else app.api_port
     held = [_hold(port) for _ in range(3)]
     try:
