@@ -39,7 +39,7 @@ from console.guard import (
 )
 from console.gui import ConsoleGui
 from console.loop import MAX_STEP_N, ControlLoop
-from console.replay import ReplayLoop, ReplayProcess, ReplaySource, ReplayTask
+from console.replay import ReplayLoop, ReplayProcess, ReplaySource, ReplayTask, watch_parent_pipe
 from console.runlog import RUNS_DIR, add_log_arguments, open_run_log
 from console.scene import SceneView
 from console.timeline import Timeline, spec_before
@@ -728,6 +728,8 @@ def main(argv: list[str] | None = None) -> int:
     gc.freeze()
     _announce(app, replay, token, run_log)
     signal.signal(signal.SIGTERM, _interrupt)  # a service manager's stop closes the log like Ctrl-C
+    if replay is not None:  # a live console's replay process ends with that console (console.replay)
+        watch_parent_pipe(lambda: os.kill(os.getpid(), signal.SIGINT))
     try:
         while True:
             time.sleep(1.0)

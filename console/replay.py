@@ -14,7 +14,6 @@ record; all are counted in ``ReplaySource.runs``, the one played is ``ReplaySour
 from __future__ import annotations
 
 import bisect
-import ctypes
 import logging
 import math
 import os
@@ -534,18 +533,25 @@ _STARTED = "Ctrl-C to quit"
 _ROOT = str(Path(__file__).resolve().parents[1])
 
 
-def _die_with_parent() -> None:
-    """In the child before exec: end it if the console that started it dies (Linux; elsewhere nothing)."""
-    try:
-        _LIBC.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (AttributeError, OSError):
-        pass
+PARENT_PIPE_ENV = "RETASK_REPLAY_PARENT_PIPE"
+"""Set in a replay process's environment: its stdin is a pipe from the console that started it, and its
+end (that console exited or was killed, whichever thread started the replay) ends the replay too."""
 
 
-try:
-    _LIBC: Any = ctypes.CDLL(None, use_errno=True)
-except OSError:  # pragma: no cover - no C library to ask
-    _LIBC = None
+def watch_parent_pipe(on_end: Any) -> None:
+    """In a replay process (``PARENT_PIPE_ENV`` set): call ``on_end()`` once stdin reaches its end."""
+    if os.environ.get(PARENT_PIPE_ENV) != "1":
+        return
+
+    def watch() -> None:
+        try:
+            while sys.stdin.buffer.read(4096):
+                pass
+        except (OSError, ValueError):
+            pass
+        on_end()
+
+    threading.Thread(target=watch, name="retask-replay-parent", daemon=True).start()
 
 
 class ReplayProcess:
@@ -579,7 +585,7 @@ class ReplayProcess:
             cmd.append("--no-urdf")
         for o in self._origins:
             cmd += ["--allow-origin", o]
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_PIPE_ENV: "1"})
         env["PYTHONPATH"] = os.pathsep.join(p for p in (_ROOT, env.get("PYTHONPATH")) if p)
         env.pop(TOKEN_ENV, None)
         if self._token is not None:
@@ -591,9 +597,9 @@ class ReplayProcess:
     def start(self) -> ReplayProcess:
         cmd, env = self._command()
         try:
-            self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                         stderr=subprocess.STDOUT, text=True, errors="replace",
-                                         preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+            # stdin: a pipe only this process holds; the child ends when it closes (console.app main)
+            self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         stderr=subprocess.STDOUT, text=True, errors="replace", close_fds=True)
         except OSError as e:
             raise RetaskError(f"cannot start the replay console: {e.strerror or e}", kind="state") from None
         threading.Thread(target=self._drain, name="retask-replay-output", daemon=True).start()
@@ -650,7 +656,9 @@ class ReplayProcess:
         if p is None or p.poll() is not None:
             return
         try:
-            p.send_signal(signal.SIGINT)
+            p.stdin.close()  # the child's parent-pipe watcher ends it (Ctrl-C), as if this process had gone
+            if not self._started.is_set():
+                p.send_signal(signal.SIGINT)  # still starting: its watcher is not up yet
             p.wait(STOP_TIMEOUT_S)
         except subprocess.TimeoutExpired:
             p.kill()

@@ -230,6 +230,22 @@ def test_a_log_that_fails_to_open_in_its_process_says_why(make_console, tmp_path
     assert app.replay_app is None
 
 
+def test_a_replay_process_ends_when_the_console_that_started_it_is_gone(tmp_path):
+    log = tmp_path / "small.mcap"
+    _one_message_log(log, {**_state(1), "pad": ""})
+    from conftest import free_port
+
+    child = replay_mod.ReplayProcess(str(log), host="127.0.0.1", port=free_port(), api_port=free_port(),
+                                     token=None, urdf=False).start()
+    try:
+        assert child.alive and child.url and child.api_url
+        child.proc.stdin.close()  # what the parent's death does to the pipe only it held
+        child.proc.wait(90)
+        assert not child.alive
+    finally:
+        child.stop()
+
+
 def test_replay_process_reaches_the_child_with_the_token_in_its_environment_only(monkeypatch):
     p = replay_mod.ReplayProcess("x.mcap", host="127.0.0.1", port=1, api_port=2, token="s3cret")
     cmd, env = p._command()
