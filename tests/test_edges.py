@@ -180,12 +180,12 @@ def test_one_address_holds_at_most_its_cap_and_run_stop_still_gets_a_socket(make
 
 def test_one_address_holds_at_most_its_cap_of_open_api_connections(make_console):
     from conftest import ApiClient
-    from websockets.exceptions import InvalidHandshake
+    from websockets.exceptions import ConnectionClosed, InvalidHandshake
 
     app = make_console(max_per_address=3)
     clients = [ApiClient(app.api_url) for _ in range(3)]
     try:
-        with pytest.raises((InvalidHandshake, OSError, EOFError)):
+        with pytest.raises((InvalidHandshake, ConnectionClosed, OSError, EOFError)):
             ApiClient(app.api_url).ok("state")
         assert _run_stop_from(app.api_port, "127.0.0.2")["ok"] is True  # another address is not affected
         assert all(c.ok("state")["console"]["mode"] for c in clients)  # the three within the cap carry on

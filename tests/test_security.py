@@ -146,7 +146,8 @@ def test_non_loopback_bind_without_token_warns(capsys, tmp_path, args, warned):
     from console.app import main
 
     # a missing scenario makes main() return right after the checks, before anything binds
-    assert main([*args, "--scenario", str(tmp_path / "missing.toml")]) == 2
+    open_access = [] if "--token" in args else ["--no-token"]  # no token at all must be asked for (issue 19)
+    assert main([*args, *open_access, "--scenario", str(tmp_path / "missing.toml")]) == 2
     out = capsys.readouterr()
     assert ("WARNING" in out.err and "(not loopback) without a token" in out.err) == warned, out.err
     assert "s3cret-tok3n" not in out.out + out.err
