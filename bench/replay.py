@@ -1,7 +1,7 @@
 """Opening a large log from a live console (issue 19 §3): what it costs the live robot and the console.
 
 Builds a console-like log of ``--steps`` control steps (/state, /control, /obligations each padded with
-``--pad`` bytes: the default is ~100 MB of JSON in a few MB of zstd, the report's log), starts a live
+``--pad`` small JSON objects, as a real log's many small fields: what costs a reader Python objects), starts a live
 console in this process (lab scenario, real time, no page) and calls ``op_open_replay`` on the log, while a
 listener notes every control step. Measured: ``open_s`` (the call), ``live_gap_max_ms`` (the longest wait
 between two live control steps during the call; the period is 50 ms), ``live_steps_during_open``,
@@ -42,7 +42,7 @@ def _rss_mb(pid: int | str = "self", key: str = "VmRSS") -> float:
     return 0.0
 
 
-def build_log(path: str, steps: int, pad: int) -> float:
+def build_log(path: str, steps: int, npad: int) -> float:
     from sim2d.mcap_log import McapLog
     from sim2d.scenario import load_scenario
 
@@ -52,14 +52,15 @@ def build_log(path: str, steps: int, pad: int) -> float:
     lg.write("/run", 0.0, {"scenario": sc.name, "path": sc.path, "spec": sc.spec_text,
                            "vocabulary": sc.vocabulary.to_dict(), "dt": 0.05})
     size = 0
+    pad = [{"k": i, "v": 0.5 * i, "ok": True} for i in range(npad)]
     for k in range(steps):
         t = k * 0.05
         for topic, payload in (
             ("/state", {"state": {"x": 0.001 * k, "y": 0.0, "theta": 0.0, "d": 0.3, "z": 0.8, "beta": 1.0},
-                        "tip": {}, "entities": {"obj1": [1.0, 1.0, 0.8]}, "held": None, "pad": "s" * pad}),
-            ("/control", {"u": {"v": 0.1}, "v": 0.1, "w": 0.0, "qp_status": "solved", "pad": "c" * pad}),
+                        "tip": {}, "entities": {"obj1": [1.0, 1.0, 0.8]}, "held": None, "pad": pad}),
+            ("/control", {"u": {"v": 0.1}, "v": 0.1, "w": 0.0, "qp_status": "solved", "pad": pad}),
             ("/obligations", {"active": [{"name": "p0", "text": "F[0,30](d_obj < 1)", "robustness": -1.0}],
-                              "pad": "o" * pad}),
+                              "pad": pad}),
         ):
             lg.write(topic, t, payload)
             size += len(json.dumps(payload))
@@ -69,7 +70,7 @@ def build_log(path: str, steps: int, pad: int) -> float:
 
 def main(argv: list[str]) -> int:
     steps = int(_opt(argv, "--steps", "15000"))
-    pad = int(_opt(argv, "--pad", "2200"))
+    pad = int(_opt(argv, "--pad", "60"))
     from console.app import ConsoleApp, make_session
 
     tmp = tempfile.mkdtemp(prefix="retask-bench-replay-")
