@@ -579,7 +579,7 @@ class ReplayProcess:
         self.proc: subprocess.Popen | None = None
 
     def _command(self) -> tuple[list[str], dict]:
-        cmd = [sys.executable, "-m", "console.cli", "console", "--replay", self.path, "--host", self.host,
+        cmd = [sys.executable, "-m", "console.cli", "console", f"--replay={self.path}", "--host", self.host,
                "--port", str(self.port), "--api-port", str(self.api_port)]
         if not self._urdf:
             cmd.append("--no-urdf")
