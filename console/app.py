@@ -57,6 +57,7 @@ from console.wire import (
 )
 from core.errors import RetaskError
 from retask_static import builtin, resolve
+from sim2d.backend import BACKENDS
 from sim2d.jsonable import jsonable
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
@@ -642,6 +643,9 @@ def build_parser() -> argparse.ArgumentParser:
         "repeatable. Default: only the console's own page",
     )
     p.add_argument("--dt", type=float, default=0.05, help="control step in seconds (default %(default)s)")
+    p.add_argument("--backend", choices=BACKENDS, default=None,
+                   help="what moves: pymunk (the 2-D lab) or mujoco (the 3-D Stretch with real dynamics; pip install "
+                        "'retask[mujoco]'); default: the scenario's (pymunk)")
     p.add_argument("--no-urdf", action="store_true", help="draw the Stretch from primitives (faster start)")
     p.add_argument("--paused", action="store_true", help="start paused")
     p.add_argument("-v", "--verbose", action="store_true", help="log more")
@@ -656,9 +660,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: Any = None) -> Any:
-    """Load a scenario file and build the Session (sim2d), logging to ``log`` (an McapLog) if given."""
-    sc = load_scenario(scenario)
+def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: Any = None,
+                 backend: str | None = None) -> Any:
+    """Load a scenario file and build the Session (sim2d) on ``backend`` (None: the scenario's), logging to
+    ``log`` (an McapLog) if given."""
+    sc = load_scenario(scenario).with_backend(backend)
     if spec:
         sc = sc.with_spec(Path(spec).read_text(), path=str(spec))  # errors then name the spec file
     return Session(sc, dt=dt, log=log, predict="thread")
@@ -681,8 +687,8 @@ def replay_scenario_file(log_path: str, run: dict) -> str | None:
 
 
 def replay_session(source: ReplaySource) -> Any:
-    """A Session that only draws the logged run's lab: its scenario file when it is still there, else the
-    built-in scenario of that name, with the log's initial spec. It is never stepped."""
+    """A Session that only draws the logged run's lab: the scenario ``replay_scenario_file`` finds (beside
+    the log, or built in; never a path the log names), with the log's initial spec. It is never stepped."""
     run = source.run or {}
     name = str(run.get("scenario"))[:80]
     found = replay_scenario_file(source.path, run)
@@ -790,7 +796,8 @@ def _open_session(args: argparse.Namespace) -> tuple[ReplaySource | None, Any, A
     try:
         spec = args.spec and resolve("spec", args.spec)
         if replay is None:
-            session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log)
+            session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log,
+                                   backend=args.backend)
     except (RetaskError, OSError) as e:
         if run_log is not None:
             run_log.discard()  # nothing ran: no log file
