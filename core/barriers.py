@@ -12,6 +12,11 @@ import numpy as np
 
 from core.control import KAPPA, Row, max_rate
 
+SAFETY_MARGIN = 0.02
+"""A holding invariant's barrier is h >= SAFETY_MARGIN (in the predicate's units), not h >= 0. Why: the CBF
+condition holds for the commanded planar velocity, but the differential drive turns toward it while it
+moves, and physics integrates that over a 50 ms step; hugging a keep-out while going round it put the
+base 7 mm inside (measured: ``bench/safety.py``). With the margin the predicate itself stays true."""
 LEAD = 1.3  # aim to finish in LEAD x the minimum time at full control
 PAD = 2.0  # seconds added to that: time for a differential drive to turn toward a new goal
 
@@ -58,10 +63,11 @@ def make_schedule(t: float, h: float, eps: float, need: float, lo: float, hi: fl
 
 
 def barrier_row(prop: str, h: float, a: np.ndarray, drift_term: float, sched: Schedule | None, t: float,
-                safety: bool = False) -> Row:
-    """Exponential CBF on b = h - gamma(t):  a u - dgamma/dt >= -kappa (h - gamma) - drift."""
+                safety: bool = False, margin: float = 0.0) -> Row:
+    """Exponential CBF on b = h - gamma(t):  a u - dgamma/dt >= -kappa (h - gamma) - drift; without a
+    schedule gamma is the constant ``margin``."""
     if sched is None:
-        return Row(prop, a, -KAPPA * h - drift_term, safety)
+        return Row(prop, a, -KAPPA * (h - margin) - drift_term, safety)
     g, gdot = sched.gamma(t)
     return Row(prop, a, gdot - KAPPA * (h - g) - drift_term, safety)
 

@@ -10,8 +10,11 @@ h-based, ``<`` and ``>`` predicates are handled alike (h = rhs - lhs or lhs - rh
 
 The QP is  min sum_j w_j (u_j - u_nom_j)^2 + sum(rho2 s_k^2 + rho1 s_k)  s.t.  row_k u + s_k >= rhs_k,
 u_min <= u <= u_max, s >= 0: one penalised slack per barrier, so it is never infeasible; a row whose
-slack is used is reported. Solvers are set up once per shape (m, rows) and warm-started; only the
-matrix values and vectors are updated each step (building matrices costs more than solving).
+slack is used is reported. Safety rows outrank liveness rows lexicographically, not only by weight: when
+the solution uses slack on a safety row, the safety rows alone are solved, and the full problem again with
+each safety slack capped at what the safety rows alone need (``BarrierQP.solve``).
+Solvers are set up once per shape (m, rows) and warm-started; only the matrix values and vectors are
+updated each step (building matrices costs more than solving).
 """
 
 from __future__ import annotations
@@ -83,13 +86,15 @@ class _Solver:
         # column j of G occupies data[j*(r+1) : j*(r+1)+r]
         self.gslices = [slice(j * (r + 1), j * (r + 1) + r) for j in range(m)]
 
-    def solve(self, G: np.ndarray, rhs: np.ndarray, u_nom: np.ndarray, u_min, u_max) -> QPResult:
+    def solve(self, G: np.ndarray, rhs: np.ndarray, u_nom: np.ndarray, u_min, u_max,
+              slack_cap: np.ndarray | None = None) -> QPResult:
         m, r = self.m, self.r
         for j in range(m):
             self.data[self.gslices[j]] = G[:, j]
         self.l[:r] = rhs
         self.l[r:r + m] = u_min
         self.u[r:r + m] = u_max
+        self.u[r + m:] = np.inf if slack_cap is None else slack_cap
         self.q[:m] = -2.0 * self.weights * u_nom
         self.solver.update(q=self.q, l=self.l, u=self.u, Ax=self.data.copy())
         res = self.solver.solve(raise_error=False)
@@ -137,9 +142,39 @@ class BarrierQP:
             if not res.ok:  # a stale warm start can stall ADMM: retry once from a fresh setup
                 solver = self._solvers[shape] = _Solver(self.m, r, self.u_min, self.u_max, shape, self.weights)
                 res = solver.solve(G, rhs, u_nom, self.u_min, self.u_max)
+            if res.ok and any(shape) and not all(shape):
+                res = self._safety_first(rows, shape, solver, G, rhs, u_nom, res)
             return res
         except Exception as exc:  # an OSQP internal error must not stop the robot's loop
             return QPResult(np.zeros(self.m), np.zeros(r), f"error: {exc}", False)
+
+    def _safety_first(self, rows: list[Row], shape: tuple[bool, ...], solver: _Solver, G: np.ndarray,
+                      rhs: np.ndarray, u_nom: np.ndarray, res: QPResult) -> QPResult:
+        """Lexicographic safety: if the solution uses slack on a safety row, re-solve with every safety slack
+        capped at what the safety rows need on their own. Why: slack weights alone let a liveness row with a
+        large right-hand side (an F ramped in near its deadline: gamma's rate is its gap over the time left)
+        buy safety slack, the marginal cost of its own slack growing with it; a liveness pull then moved
+        the robot through a barrier that could hold."""
+        safe = np.fromiter(shape, bool, len(shape))
+        short = _shortfall(G, rhs, res.u)  # exact, from u: OSQP's own slack is loose when a rhs is huge
+        worst = float(short[safe].max(initial=0.0))
+        if worst <= SLACK_TOL:
+            return res
+        alone = self.solve([row for row in rows if row.safety], u_nom)
+        need = _shortfall(G[safe], rhs[safe], alone.u) if alone.ok else None
+        if need is None or float(need.max(initial=0.0)) >= worst - SLACK_TOL:
+            return res  # the safety rows cannot do better on their own: nothing was traded
+        cap = np.full(len(rows), np.inf)
+        cap[safe] = need + 0.5 * SLACK_TOL
+        capped = solver.solve(G, rhs, u_nom, self.u_min, self.u_max, cap)
+        if capped.ok and float(_shortfall(G, rhs, capped.u)[safe].max(initial=0.0)) <= float(need.max()) + SLACK_TOL:
+            return QPResult(capped.u, _shortfall(G, rhs, capped.u), capped.status, True)
+        return QPResult(alone.u, _shortfall(G, rhs, alone.u), alone.status + " (safety rows only)", True)
+
+
+def _shortfall(G: np.ndarray, rhs: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """How far each row a u >= rhs is from holding at ``u`` (the slack it needs), exactly."""
+    return np.maximum(rhs - G @ u, 0.0)
 
 
 def max_rate(a: np.ndarray, drift_term: float, u_min: np.ndarray, u_max: np.ndarray) -> float:

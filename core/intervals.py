@@ -112,12 +112,17 @@ class Bounder:
         self.box = [Iv(float(lo), float(hi)) for lo, hi in box]
         self.env = None if env is None else [float(v) for v in env]
         self._active: set[str] = set()
+        self._lets: dict[str, Iv] = {}
+        self.evals = [0]
+        """Expression nodes evaluated so far, shared by every ``with_box`` copy (linear in the let DAG's size
+        per box: each let is bounded once per box)."""
 
     def with_box(self, box: Sequence[Iv]) -> Bounder:
         b = Bounder.__new__(Bounder)
         b.__dict__.update(self.__dict__)
         b.box = list(box)
         b._active = set()
+        b._lets = {}
         return b
 
     def pred(self, p: A.Pred) -> Iv:
@@ -126,6 +131,7 @@ class Bounder:
         return right - left if p.op in ("<", "<=") else left - right
 
     def expr(self, e) -> Iv:
+        self.evals[0] += 1
         t = type(e)
         if t is A.Num:
             return Iv(float(e.value), float(e.value))
@@ -147,12 +153,18 @@ class Bounder:
         i = self.index.get(n)
         if i is not None:
             return self.box[i]
+        hit = self._lets.get(n)
+        if hit is not None:
+            return hit
         let = self.scope.lets.get(n)
         if let is None or n in self._active:
             return FULL
         self._active.add(n)
         try:
-            return self.expr(let)
+            # Why memoised: a chain of lets each read twice (``let a1 = a0 + a0``) is a DAG; bounding it
+            # per reference cost 2^k (k = 24 hung every Validate for minutes)
+            iv = self._lets[n] = self.expr(let)
+            return iv
         finally:
             self._active.discard(n)
 
@@ -243,3 +255,38 @@ def clause_blocker(b: Bounder, literals: Sequence[tuple[A.Pred, int, frozenset[i
         if literal_bounds(b, pred, sign).hi < 0.0:
             return pred, sign
     return None
+
+
+MAX_CELLS = 400
+"""Boxes ``may_hold`` examines at most (each costs one bound per literal); past it the answer is "may"."""
+MIN_WIDTH = 0.02
+"""Narrowest cell (in the state's units) ``may_hold`` splits: below it a cell that is not refuted counts."""
+
+
+def may_hold(b: Bounder, literals: Sequence[tuple[A.Pred, int, frozenset[int]]], max_cells: int = MAX_CELLS) -> bool:
+    """False only when the literals provably cannot hold together anywhere inside the box: ``clause_blocker``
+    on the whole box, then on halves of it (the widest finite state the literals read is split), depth
+    first, within ``max_cells``. Why the split: ``dist(6.5, 5) > 1.5`` and ``dist(6.5, 5) < 1`` each hold
+    somewhere and, over the whole arena, interval bounds of two planar distances overlap; on cells a
+    quarter metre wide no cell admits both (a keep-out around the goal of an added F)."""
+    deps = sorted({i for _p, _s, d in literals for i in d})
+    todo = [b]
+    cells = 0
+    while todo:
+        cb = todo.pop()
+        cells += 1
+        if clause_blocker(cb, literals) is not None:
+            continue
+        if cells >= max_cells:
+            return True  # out of budget: conservatively possible
+        wide = [(cb.box[i].hi - cb.box[i].lo, i) for i in deps
+                if math.isfinite(cb.box[i].lo) and math.isfinite(cb.box[i].hi)]
+        width, i = max(wide, default=(0.0, -1))
+        if width <= MIN_WIDTH:
+            return True
+        iv, mid = cb.box[i], 0.5 * (cb.box[i].lo + cb.box[i].hi)
+        for half in (Iv(mid, iv.hi), Iv(iv.lo, mid)):
+            box = list(cb.box)
+            box[i] = half
+            todo.append(cb.with_box(box))
+    return False

@@ -16,6 +16,7 @@ a *conflict*. A suggested bound is offered only when a rollout with that bound m
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -44,6 +45,35 @@ class PredictorConfig:
     """Longest look-ahead (s) of one rollout."""
     fix_slack_s: float = 60.0
     """How much later than its deadline an obligation may be met for a bound change to count as a fix."""
+    max_steps: int = 6000
+    """Rollout steps one ``forecast`` (or ``feasibility``) call may take over all its rollouts, bound
+    searches included: its work is bounded like Spot's (the predictor's budget), whatever the task."""
+    timeout_s: float = 20.0
+    """Wall-clock bound of one call besides the step budget (a loaded machine); the forecast says truncated."""
+
+
+class Budget:
+    """What one forecast call may still spend: rollout steps, a deadline, and a cancel event (set by the
+    session when a modification, a Validate or close must not wait behind the prediction)."""
+
+    __slots__ = ("steps", "deadline", "cancel", "spent_out")
+
+    def __init__(self, cfg: PredictorConfig, cancel: threading.Event | None = None):
+        self.steps = cfg.max_steps
+        self.deadline = time.monotonic() + cfg.timeout_s
+        self.cancel = cancel
+        self.spent_out = False
+
+    def spend(self) -> bool:
+        """One rollout step: False (and from then on) once the budget is spent, the deadline passed or cancelled."""
+        if self.spent_out:
+            return False
+        self.steps -= 1
+        if self.steps < 0 or (self.steps % 64 == 0 and time.monotonic() > self.deadline) or (
+                self.cancel is not None and self.cancel.is_set()):
+            self.spent_out = True
+            return False
+        return True
 
 
 @dataclass(frozen=True)
@@ -89,6 +119,11 @@ class Forecast:
     """Proposition name -> the Proposition object judged impossible (a modification replaces the object,
     so a changed predicate is pursued again until the next forecast)."""
     ms: float = 0.0
+    blocked: Mapping[str, str] = field(default_factory=dict)
+    """Reach obligations that cannot be met while a holding invariant holds (core.invariants), with the
+    reason: the entities as they are at the forecast (the executor checks only when the task changes)."""
+    truncated: bool = False
+    """The work budget (``PredictorConfig.max_steps`` / ``timeout_s``) or a cancel ended a rollout early."""
 
     def outcome(self, name: str) -> Outcome | None:
         return next((o for o in self.outcomes if o.name == name), None)
@@ -247,9 +282,10 @@ def _pending(ex, t: float) -> list[tuple[str, float]]:
 
 
 def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str], advance: Advance,
-            cfg: PredictorConfig, env_step: EnvStep | None = None) -> tuple[list[Outcome], float]:
+            cfg: PredictorConfig, env_step: EnvStep | None = None, budget: Budget | None = None
+            ) -> tuple[list[Outcome], float]:
     """Run the (cloned) executor forward; the first outcome per obligation armed now or later, and the
-    time reached. ``ex`` is consumed."""
+    time reached (short of the horizon when ``budget`` ran out). ``ex`` is consumed."""
     first: dict[str, Outcome] = {}
     t0 = t
     t_cap = t + cfg.max_horizon_s
@@ -260,6 +296,8 @@ def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str
     x = np.array(x, float)
     env = np.array(env, float)
     while t <= t_end:
+        if budget is not None and not budget.spend():
+            break
         r = ex.step(t, x, env, ev)
         ev = frozenset(e for e in ev if e in events)  # pulses are gone after the first step
         for name, p in ex.props.items():
@@ -318,23 +356,32 @@ class Predictor:
         """Called once per rollout (the world's state now) for that rollout's ``EnvStep``; None: entities stay."""
         self._fix_cache: dict[tuple, tuple[str | None, str]] = {}
 
-    def forecast(self, ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str] = ()) -> Forecast:
-        """``ex`` is the running executor: it is cloned (under its lock) and never changed."""
+    def forecast(self, ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str] = (),
+                 cancel: threading.Event | None = None) -> Forecast:
+        """``ex`` is the running executor: it is cloned (under its lock) and never changed. The work is
+        bounded by ``PredictorConfig.max_steps``/``timeout_s`` and ends early when ``cancel`` is set
+        (``Forecast.truncated``)."""
         t0 = time.perf_counter()
+        budget = Budget(self.cfg, cancel)
         base = ex.clone()
         imp = impossible_props(base, self.box, env, self.words)
-        base.lost = {n: base.props[n] for n in imp}
+        base.mark_impossible(imp)
+        blocked = {} if base.guard is None else base.guard.blocked(base.task, t, env, skip=base.given_way)
+        base.recheck()  # the rollout checks what gives way with the entities where they are now
         con = conflicts(base, self.box, env, t)
-        outcomes, t_reached = rollout(base.clone(), t, x, env, events, self.advance, self.cfg, self._env_step())
+        outcomes, t_reached = rollout(base.clone(), t, x, env, events, self.advance, self.cfg, self._env_step(),
+                                      budget)
         outcomes = _g_outcomes(outcomes, t_reached)
-        warns = self._warnings(base, t, x, env, events, outcomes, imp, con)
+        warns = self._warnings(base, t, x, env, events, outcomes, imp, con, budget)
         return Forecast(t, base.version, t_reached, tuple(outcomes), imp, tuple(con), tuple(warns),
-                        dict(base.lost), (time.perf_counter() - t0) * 1e3)
+                        {n: base.props[n] for n in imp}, (time.perf_counter() - t0) * 1e3, blocked,
+                        budget.spent_out)
 
     def _env_step(self) -> EnvStep | None:
         return None if self.env_model is None else self.env_model()
 
-    def _warnings(self, ex, t, x, env, events, outcomes, imp, con) -> list[TaskWarning]:
+    def _warnings(self, ex, t, x, env, events, outcomes, imp, con, budget: Budget | None = None
+                  ) -> list[TaskWarning]:
         out: list[TaskWarning] = []
         for name, why in imp.items():
             p = ex.props[name]
@@ -349,8 +396,8 @@ class Predictor:
             for n, other in ((c.a, c.b), (c.b, c.a)):
                 blocked.setdefault(n, f"it conflicts with {ex.props[other].text} until t = {c.end:.1f} s")
         for o in outcomes:
-            if o.missed_at is None or o.name in imp:
-                continue
+            if o.missed_at is None or o.name in imp or o.name in ex.lost:
+                continue  # given up: its own report ("impossible", "lost") speaks for it
             p = ex.props[o.name]
             armed = o.armed_at <= t + 1e-9  # armed now (a pending pulse arms in the rollout's first step)
             kind = "deadline" if armed else "predicted-miss"
@@ -364,13 +411,13 @@ class Predictor:
                     blocked[o.name] = f"it conflicts with {ex.props[n].text} until t = {end:.1f} s"
             sugg, why = (None, blocked[o.name]) if o.name in blocked else (None, "")
             if not why and p.kind in REACH:
-                sugg, why = self._fix(ex, o, t, x, env, events)
+                sugg, why = self._fix(ex, o, t, x, env, events, budget)
             elif not why:
                 why = "a longer window does not help an invariant that breaks"
             out.append(TaskWarning(kind, o.name, f"{p.text} {when}; {why}", sugg, t))
         return out
 
-    def _fix(self, ex, o: Outcome, t, x, env, events) -> tuple[str | None, str]:
+    def _fix(self, ex, o: Outcome, t, x, env, events, budget: Budget | None = None) -> tuple[str | None, str]:
         """(suggested spec text, sentence): a bound the rollout confirms, or why none is offered."""
         p = ex.props[o.name]
         key = (o.name, ex.version, p.bound, round(o.armed_at, 3))
@@ -379,14 +426,18 @@ class Predictor:
             return hit
         if len(self._fix_cache) > 256:
             self._fix_cache.clear()
-        res = self._search_fix(ex, o, t, x, env, events)
-        self._fix_cache[key] = res
+        res = self._search_fix(ex, o, t, x, env, events, budget)
+        if budget is None or not budget.spent_out:  # a search cut short is not an answer to remember
+            self._fix_cache[key] = res
         return res
 
-    def _search_fix(self, ex, o: Outcome, t, x, env, events) -> tuple[str | None, str]:
+    def _search_fix(self, ex, o: Outcome, t, x, env, events, budget: Budget | None = None
+                    ) -> tuple[str | None, str]:
         p = ex.props[o.name]
         loose = A.Bound(p.bound.lo, p.bound.hi + self.cfg.fix_slack_s)
-        met = self._met_with(ex, o, loose, t, x, env, events)
+        met = self._met_with(ex, o, loose, t, x, env, events, budget)
+        if budget is not None and budget.spent_out:
+            return None, "the prediction's work budget ran out before a bound could be checked"
         if met is None:
             return None, f"no bound up to {window_text(loose.lo, loose.hi)} helps in the prediction"
         need = met - o.armed_at
@@ -394,11 +445,12 @@ class Predictor:
         nb = A.Bound(p.bound.lo, max(hi, p.bound.hi + 1.0))
         text, sb = suggest_bound(ex, o.name, 0.0, nb)
         needs = f"needs >= {window_text(p.bound.lo, math.ceil(need))}"
-        if text is None or self._met_with(ex, o, nb, t, x, env, events) is None:
+        if text is None or self._met_with(ex, o, nb, t, x, env, events, budget) is None:
             return None, f"{needs}, but the prediction with that bound still misses; no bound suggested"
         return text, f"{needs}; suggest {window_text(sb.lo, sb.hi)} (checked by the prediction)"
 
-    def _met_with(self, ex, o: Outcome, bound: A.Bound, t, x, env, events) -> float | None:
+    def _met_with(self, ex, o: Outcome, bound: A.Bound, t, x, env, events, budget: Budget | None = None
+                  ) -> float | None:
         """When the obligation is met in a rollout with its proposition (and its Until partner) given ``bound``."""
         c = ex.clone()
         p = c.props[o.name]
@@ -406,23 +458,27 @@ class Predictor:
             if q.path == p.path and q.trigger == p.trigger:
                 c.task.change_prop(n, q.function, bound, q.text)
         cfg = replace(self.cfg, max_horizon_s=max(self.cfg.max_horizon_s, bound.hi + self.cfg.margin_s))
-        outs, _ = rollout(c, t, x, env, events, self.advance, cfg, self._env_step())
+        outs, _ = rollout(c, t, x, env, events, self.advance, cfg, self._env_step(), budget)
         hit = next((q for q in outs if q.name == o.name and abs(q.armed_at - o.armed_at) < 1e-6), None)
         return None if hit is None else hit.met_at
 
 
 def feasibility(predictor: Predictor, ex, t: float, x: np.ndarray, env: np.ndarray,
-                events: Collection[str] = ()) -> tuple[bool, str, str | None]:
+                events: Collection[str] = (), cancel: threading.Event | None = None
+                ) -> tuple[bool, str, str | None]:
     """Validate's verdict on an edited executor (a clone with the modification applied): (feasible, text,
     a confirmed fix as spec text or None)."""
-    fc = predictor.forecast(ex, t, x, env, events)
+    fc = predictor.forecast(ex, t, x, env, events, cancel)
     bad = [w for w in fc.warnings if w.kind in ("impossible", "conflict", "deadline", "predicted-miss")]
     past = [o for o in fc.outcomes if o.kind in REACH and o.missed_at is not None and o.deadline < t]
     lines = [f"{o.text}: the deadline t = {o.deadline:.1f} s is already past (now {t:.1f} s)" for o in past]
     lines += [w.text for w in bad]
+    lines += [f"{why} (it would be reported lost)" for n, why in fc.blocked.items() if n not in ex.lost]
+    note = (f" (the prediction stopped at t = {fc.horizon:.1f} s: its work budget; later obligations are not "
+            "checked)") if fc.truncated else ""
     if lines:
         fix = next((w.suggestion for w in bad if w.suggestion), None)
-        return False, "infeasible: " + " | ".join(dict.fromkeys(lines)), fix
+        return False, "infeasible: " + " | ".join(dict.fromkeys(lines)) + note, fix
     n = sum(1 for o in fc.outcomes if o.met_at is not None)
     return True, (f"feasible: the prediction meets every obligation in view ({n} met by t = {fc.horizon:.1f} s, "
-                  f"{fc.ms:.0f} ms)"), None
+                  f"{fc.ms:.0f} ms){note}"), None

@@ -70,6 +70,8 @@ class StepView:
     forecast: object | None
     """The latest ``core.predict.Forecast`` (any version; preFailure checks it against the task's)."""
     need: Callable[[str], float]
+    lost: tuple[TaskWarning, ...] = ()
+    """The executor's ``lost`` reports (obligations given up, with the reason), raised as they are."""
 
 
 class WarningBoard:
@@ -221,6 +223,7 @@ def pre_failure(v: StepView, board: WarningBoard) -> tuple[TaskWarning, ...]:
     raised.extend(_status_warnings(v, fc is None))
     raised.extend(_what_if(v))
     raised.extend(_slack_warnings(v, board.slack_since))
+    raised.extend(v.lost)
     if not v.qp_ok:
         raised.append(TaskWarning("solver", None, f"QP failed ({v.qp_status}); holding still", None, v.t))
     return board.update(raised)

@@ -16,8 +16,9 @@ import copy
 import math
 import threading
 import time
-from collections.abc import Collection
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from types import MappingProxyType
 from typing import NamedTuple
 
 import numpy as np
@@ -25,9 +26,10 @@ import numpy as np
 from core import ast as A
 from core import modify as _modify
 from core.automata import start_budget_worker, translate, translate_all_with_budget
-from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_needed
+from core.barriers import SAFETY_MARGIN, Schedule, barrier_row, circulate, make_schedule, time_needed
 from core.control import SLACK_TOL, BarrierQP, QPResult, Row, generate_control
 from core.errors import RetaskError
+from core.invariants import InvariantGuard
 from core.model import Model, control_weights
 from core.pick import BIG, PROGRESS_S, RunChoice, choose_props, pick_run
 from core.predicates import Scope
@@ -113,6 +115,81 @@ def _copy_containers(obj):
     return c
 
 
+class _ReadOnly:
+    """A read-only view of one mutable record (a PropState, a TriggerState): attributes read through, its
+    dicts as MappingProxyType and its lists and sets as tuples and frozensets; assignment raises."""
+
+    __slots__ = ("_r",)
+
+    def __init__(self, record: object):
+        object.__setattr__(self, "_r", record)
+
+    def __getattr__(self, k: str):
+        v = getattr(self._r, k)
+        if isinstance(v, dict):
+            return MappingProxyType(v)
+        if isinstance(v, list):
+            return tuple(v)
+        if isinstance(v, set):
+            return frozenset(v)
+        return v
+
+    def __setattr__(self, k: str, v: object) -> None:
+        raise AttributeError(f"read-only view: {k!r} is changed only by its owner (core.taskstate through the "
+                             "executor)")
+
+    def __repr__(self) -> str:
+        return f"ReadOnly({self._r!r})"
+
+
+class _FrozenRecords(Mapping):
+    """Name -> read-only view of a record, over the owner's live dict (nothing copied but what is read)."""
+
+    __slots__ = ("_d",)
+
+    def __init__(self, d: dict):
+        self._d = d
+
+    def __getitem__(self, k: str) -> _ReadOnly:
+        return _ReadOnly(self._d[k])
+
+    def __iter__(self):
+        return iter(self._d)
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+
+class _FrozenRun(NamedTuple):
+    """One run of the list B as readers see it: its components and a copy of its current states."""
+
+    components: tuple[Component, ...]
+    states: tuple[frozenset[int], ...]
+    label: str
+
+
+def _new_props(pm: _modify.PreparedModification) -> list[Prepared]:
+    """The Prepared parts a modification adds (its conjuncts and disjuncts, or the whole new task)."""
+    out = [pr for _add, pr, _c in pm.additions]
+    if pm.replace_all is not None:
+        out.append(pm.replace_all[0])
+    return out
+
+
+def _resolve_props(task: TaskState, refs: Iterable[str]) -> set[str]:
+    """Proposition names from names or texts (as the console shows them); RetaskError for one that is neither."""
+    by_text = {p.text: n for n, p in task.props.items()}
+    out = set()
+    for r in refs:
+        if not isinstance(r, str):
+            raise RetaskError(f"give_way entries are proposition names or texts, got {r!r}", kind="bad_request")
+        n = r if r in task.props else by_text.get(r.strip())
+        if n is None:
+            raise RetaskError(f"give_way: no proposition {r!r} in the modified task", kind="bad_request")
+        out.add(n)
+    return out
+
+
 class _Scores:
     """pickT's view of one step, computed lazily and once per proposition: the literals of the clause its
     robustness came from with h, dh/dx g and dh/dx f at this state; the time they need at full control;
@@ -123,7 +200,7 @@ class _Scores:
                  "_lits", "_scores", "_needs")
 
     def __init__(self, ex: Executor, t: float, x: np.ndarray, env: np.ndarray, judged: tuple[dict, dict, dict]):
-        self.task, self.lost, self.t, self.x, self.env = ex.task, ex.lost, t, x, env
+        self.task, self.lost, self.t, self.x, self.env = ex.task, ex._lost, t, x, env
         self.rob, self.clauses, self.windows = judged
         self.u_min, self.u_max = ex.u_min, ex.u_max
         self.drift = ex.model.drift(x)
@@ -258,10 +335,16 @@ class Executor:
         self.task.register(prepared, t0)
         self.task.start(comps)
         self.last: StepResult | None = None
-        self.forecast = None
-        """The latest ``core.predict.Forecast`` (set by the session, off the control loop); preFailure reads it."""
-        self.lost: dict[str, Proposition] = {}
-        """Obligations the predictor proved impossible: no barrier, no pull, ranked last by pickT."""
+        self._forecast = None
+        self._lost: dict[str, Proposition] = {}
+        """Obligations given up (no barrier, no pull, ranked last by pickT): the union of the three below."""
+        self._impossible: dict[str, Proposition] = {}  # the predictor proved them impossible
+        self._blocked: dict[str, Proposition] = {}  # they cannot be met while a holding G holds
+        self._given_way: dict[str, Proposition] = {}  # invariants the operator let give way (give_way)
+        self._why: dict[str, str] = {}
+        self.guard: InvariantGuard | None = None
+        """The static safety-first checks (core.invariants) for the state box ``set_state_box`` gave."""
+        self._guard_sig: tuple | None = None  # (version, trigger rises) the guard last ran for
         # start Spot's helper process now, in the background, so the first modification does not pay for it
         threading.Thread(target=_warm_budget_worker, name="spot-helper-start", daemon=True).start()
 
@@ -277,6 +360,90 @@ class Executor:
         self.u_max = np.asarray(self.model.u_max, float) * scale
         for qp in (self._qp, self._dry_qp):
             qp.u_min, qp.u_max = self.u_min, self.u_max
+
+    # ------------------------------------------------------------ what is given up (owned here)
+
+    @property
+    def forecast(self):
+        """The latest ``core.predict.Forecast`` handed over by ``adopt_forecast``; preFailure reads it."""
+        return self._forecast
+
+    @property
+    def lost(self) -> Mapping[str, Proposition]:
+        """Obligations given up (read-only): proved impossible by the predictor, unmeetable while a holding
+        invariant holds (core.invariants), or invariants the operator let give way."""
+        return MappingProxyType(self._lost)
+
+    @property
+    def given_way(self) -> frozenset[str]:
+        """Invariants the operator let give way (``give_way`` of a modification)."""
+        return frozenset(self._given_way)
+
+    def lost_reason(self, name: str) -> str | None:
+        return self._why.get(name) if name in self._lost else None
+
+    def set_state_box(self, box: Sequence[tuple[float, float]]) -> None:
+        """The robot's state limits (one (lo, hi) per state variable) the safety-first checks bound over."""
+        with self._lock:
+            self.guard = InvariantGuard(box)
+            self._guard_sig = None
+
+    def recheck(self) -> None:
+        """Run the safety-first checks again at the next step (the world changed: an entity moved)."""
+        self._guard_sig = None
+
+    def adopt_forecast(self, fc) -> None:
+        """Take a forecast made off the loop on a clone (``core.predict``): preFailure reads it, and what it
+        proved impossible or found blocked by a holding invariant is given up. Call with the lock that guards
+        this executor held; a forecast of another version changes nothing but the warnings' fallback."""
+        with self._lock:
+            self._forecast = fc
+            if fc.version != self.task.version:
+                return
+            props = self.task.props
+            self.mark_impossible({n: fc.impossible.get(n, "proved impossible") for n, p in fc.lost.items()
+                                  if props.get(n) is p})
+            self._set_blocked(fc.blocked)
+            self._union_lost()
+
+    def mark_impossible(self, reasons: Mapping[str, str]) -> None:
+        """Give up the obligations the predictor proved impossible (name -> why); replaces the last such set."""
+        props = self.task.props
+        self._impossible = {n: props[n] for n in reasons if n in props}
+        self._why.update({n: f"it cannot be met: {why}" for n, why in reasons.items() if n in props})
+        self._union_lost()
+
+    def _set_blocked(self, blocked: Mapping[str, str]) -> None:
+        props = self.task.props
+        self._blocked = {n: props[n] for n in blocked if n in props}
+        self._why.update({n: why for n, why in blocked.items() if n in props})
+
+    def _union_lost(self) -> None:
+        self._lost = {**self._impossible, **self._blocked, **self._given_way}
+
+    def _guard_step(self, t: float, env: np.ndarray) -> None:
+        """Safety first (core.invariants): a reach obligation that cannot be met while a holding G holds is
+        given up when it is armed or changed (before its pull reaches the invariant's barrier), not when the
+        barrier binds. Runs when the version or a trigger's arming changed, or after ``recheck``."""
+        task = self.task
+        sig = (task.version, tuple([ts.last_rise for ts in task.tstate.values()]))
+        if sig == self._guard_sig or self.guard is None:
+            return
+        self._guard_sig = sig
+        self._set_blocked(self.guard.blocked(task, t, env, skip=self._given_way))
+        self._union_lost()
+
+    def _lost_warnings(self, t: float) -> tuple[TaskWarning, ...]:
+        out = []
+        for n, p in self._lost.items():
+            if n in self._impossible:
+                continue  # the forecast's own "impossible" warning speaks for it
+            st = self.task.pstate.get(n)
+            if st is None or self.task.props.get(n) is not p or st.violated_at is not None or st.met_at is not None:
+                continue
+            out.append(TaskWarning("lost", n, f"{p.text} reported lost: {self._why.get(n, 'given up')}; the "
+                                   "controller no longer pursues it", None, t))
+        return tuple(out)
 
     # ------------------------------------------------------------ the task's state (read-only views)
 
@@ -294,34 +461,38 @@ class Executor:
         """Goes up by one with every change of the spec."""
         return self.task.version
 
-    @property
-    def props(self) -> dict[str, Proposition]:
-        return self.task.props
+    # Why read-only: these were live dicts, so a reader (the session, a console) could write the executor's
+    # state without its owner knowing (``lost`` set from outside dropped barriers). A view of a mutable
+    # record (PropState, TriggerState) is a frozen copy; the owner itself works on ``self.task``.
 
     @property
-    def pstate(self) -> dict[str, PropState]:
-        return self.task.pstate
+    def props(self) -> Mapping[str, Proposition]:
+        return MappingProxyType(self.task.props)
 
     @property
-    def observations(self) -> dict:
-        return self.task.observations
+    def pstate(self) -> Mapping[str, PropState]:
+        return _FrozenRecords(self.task.pstate)
 
     @property
-    def triggers(self) -> dict:
-        return self.task.triggers
+    def observations(self) -> Mapping:
+        return MappingProxyType(self.task.observations)
 
     @property
-    def tstate(self) -> dict:
-        return self.task.tstate
+    def triggers(self) -> Mapping:
+        return MappingProxyType(self.task.triggers)
 
     @property
-    def obs_truth(self) -> dict[str, bool]:
-        return self.task.obs_truth
+    def tstate(self) -> Mapping:
+        return _FrozenRecords(self.task.tstate)
 
     @property
-    def runs(self) -> list[Run]:
-        """The paper's list B."""
-        return self.task.runs
+    def obs_truth(self) -> Mapping[str, bool]:
+        return MappingProxyType(self.task.obs_truth)
+
+    @property
+    def runs(self) -> tuple[Run, ...]:
+        """The paper's list B (frozen copies of each run's current states)."""
+        return tuple(_FrozenRun(tuple(r.components), tuple(r.states), r.label) for r in self.task.runs)
 
     @property
     def spec_text(self) -> str:
@@ -392,8 +563,9 @@ class Executor:
             c.board = WarningBoard()
             c.history = []
             c.task = self.task.copy()
-            c.lost = dict(self.lost)
-            c.forecast = None
+            for k in ("_lost", "_impossible", "_blocked", "_given_way", "_why"):
+                setattr(c, k, dict(getattr(self, k)))
+            c._forecast = None
             return c
 
     # ------------------------------------------------------------ the control step
@@ -413,6 +585,7 @@ class Executor:
         task = self.task
         truth: dict[str, bool] = {event_ap(e): True for e in events}
         task.observe(t, x, env, events, truth)  # observation and arming
+        self._guard_step(t, env)  # safety first: what cannot be met while a holding G holds is given up now
         judged = task.judge(t, x, env, truth)  # window semantics
         task.advance(truth)  # every automaton on the actual valuation
         sc = _Scores(self, t, x, env, judged)
@@ -477,8 +650,8 @@ class Executor:
                 continue
             if p.kind == "U-hold" and task.pstate[p.partner].met_at is not None:
                 continue
-            if self.lost.get(pname) is p:
-                continue  # proved impossible: pulling toward it only costs the obligations that can be met
+            if self._lost.get(pname) is p:
+                continue  # given up: pulling toward it only costs the obligations (and invariants) that can hold
             self._literal_rows(rows, u_nom, t, p, st, w, sc)
         return rows, u_nom
 
@@ -488,17 +661,18 @@ class Executor:
         ramping in first while its window has not started."""
         reach = p.kind in ("F", "U-reach")
         for lit, hv, a, dr in sc.literals(p.name):
-            sched: Schedule | None = st.schedules.get(id(lit))
+            sched: Schedule | None = self.task.schedule(p.name, lit)
             if reach or t < w[0]:
                 if sched is None:
                     eps = 0.5 * lit.goal
                     nd = time_needed(hv, eps, a, dr, self.u_min, self.u_max)
                     hi = w[1] if reach else w[0]
                     sched = make_schedule(t, hv, eps, nd if math.isfinite(nd) else (hi - t), w[0] if reach else t, hi)
-                    st.schedules[id(lit)] = sched
+                    self.task.set_schedule(p.name, lit, sched)
                 rows.add(barrier_row(p.name, hv, a, dr, sched, t, safety=not reach), lit, hv, sched.gamma(t)[0])
             else:
-                rows.add(barrier_row(p.name, hv, a, dr, None, t, safety=True), lit, hv, 0.0)
+                rows.add(barrier_row(p.name, hv, a, dr, None, t, safety=True, margin=SAFETY_MARGIN), lit, hv,
+                         SAFETY_MARGIN)
                 if hv < max(0.3, 2 * lit.goal):
                     rows.near.append(a)
             if reach and hv < lit.goal and (t >= w[0] or sched is None or t >= sched.t_start):
@@ -544,7 +718,8 @@ class Executor:
         satisfied = task.satisfied()
         followed = task.run_props(task.runs[self.followed]) if task.runs else frozenset()
         warnings = pre_failure(StepView(t, task, statuses, slack_rows, qp.ok, qp.status, qrows.bad, satisfied,
-                                        followed, self.forecast, sc.need), self.board)
+                                        followed, self._forecast, sc.need,
+                                        self._lost_warnings(t) if self._lost else ()), self.board)
         res = StepResult(
             t, u, self.followed, tuple(s for s in statuses if s.active), statuses, warnings,
             qp.status, (time.perf_counter() - t_wall) * 1e3, satisfied,
@@ -595,6 +770,7 @@ class Executor:
             out.append(PropStatus(
                 name, p.text, p.kind, st.armed_at, w, None if w is None else w[1], rob[name], sl,
                 name in active_set, st.met_at, st.truth, st.violated_at is not None, scv,
+                self._why.get(name) if self._lost.get(name) is p else None,
             ))
         return tuple(out)
 
@@ -608,24 +784,100 @@ class Executor:
                              timeout_s=self.options.translate_timeout_s, replace_spec=replace_spec)
         return self._check_step(pm)
 
-    def apply(self, prepared: _modify.PreparedModification, t: float | None = None) -> _modify.ModifyResult:
-        """Switch a prepared modification in (call between steps); RetaskError kind "stale" if the spec moved on."""
+    def apply(self, prepared: _modify.PreparedModification, t: float | None = None,
+              give_way: Iterable[str] = ()) -> _modify.ModifyResult:
+        """Switch a prepared modification in (call between steps); RetaskError kind "stale" if the spec moved on,
+        kind "conflict" if two invariants that still hold could no longer hold together and ``give_way``
+        (proposition names or texts) does not name one of each such pair: the one named gives way (lost)."""
         with self._lock:
-            res = _modify.apply(self.task, prepared, self.t if t is None else t)
+            t = self.t if t is None else t
+            gave, _twin = self._invariant_check(prepared, t, give_way, refuse=True)
+            before = set(self._blocked)
+            res = _modify.apply(self.task, prepared, t)
+            self._given_way.update({n: self.task.props[n] for n in gave if n in self.task.props})
+            self._why.update({n: f"it gives way to the invariants it clashes with ({why})" for n, why in gave.items()})
+            self._guard_sig = None
+            if self._last_input is not None:  # safety first now, not at the next step's arming
+                self._guard_step(t, self._last_input[2])
+            fb = [_modify.Feedback("given-way", f"{self.task.props[n].text} gives way: {why}; no longer enforced, "
+                                   "reported lost") for n, why in gave.items() if n in self.task.props]
+            fb += [_modify.Feedback("lost", self._why[n]) for n in self._blocked if n not in before]
+            if fb:
+                res = replace(res, feedback=res.feedback + tuple(fb))
             self._record(res)
             return res
 
     def modify(self, text: str, t: float | None = None, dry_run: bool = False,
-               replace_spec: bool = False) -> _modify.ModifyResult:
+               replace_spec: bool = False, give_way: Iterable[str] = ()) -> _modify.ModifyResult:
         """Validate and (unless dry_run) apply a modification; raises SpecError and changes nothing
-        on bad input."""
+        on bad input. A dry run reports what Apply would refuse (invariants that clash) or give up."""
         prepared = self.prepare(text, replace_spec=replace_spec)
         if not dry_run:
-            return self.apply(prepared, t)
+            return self.apply(prepared, t, give_way)
         lang = _modify.explain(self.task, prepared)  # a dry run also asks Spot what the edit changes (off the lock)
         with self._lock:
-            res = _modify.apply(self.task, prepared, self.t if t is None else t, dry_run=True)
-        return res if lang is None else replace(res, feedback=res.feedback + (lang,))
+            t = self.t if t is None else t
+            res = _modify.apply(self.task, prepared, t, dry_run=True)
+            safety = self._safety_feedback(prepared, t, give_way)
+        return replace(res, feedback=res.feedback + ((lang,) if lang is not None else ()) + safety)
+
+    def _invariant_check(self, pm: _modify.PreparedModification, t: float, give_way: Iterable[str],
+                         refuse: bool) -> tuple[dict[str, str], Executor | None]:
+        """(invariants named to give way -> the clash, the modified twin or None) for ``pm`` switched into a
+        copy of this executor. With ``refuse``, a clash of holding invariants not resolved by ``give_way``
+        raises RetaskError(kind="conflict") naming both; so does a name that resolves no clash."""
+        give_way = list(give_way)
+        gs = sum(p.kind == "G" for p in self.task.props.values()) + sum(
+            p.kind == "G" for pr in _new_props(pm) for p in pr.props)
+        if self.guard is None or (gs < 2 and not give_way):
+            if give_way and refuse:
+                raise RetaskError("give_way names invariants, but this modification makes none clash",
+                                  kind="bad_request")
+            return {}, None
+        twin = self.dry_copy()
+        _modify.apply(twin.task, pm, t)
+        names = _resolve_props(twin.task, give_way)
+        env = None if self._last_input is None else self._last_input[2]
+        skip = set(self._given_way)
+        clashes = self.guard.clashes(twin.task, t, env, skip=skip)
+        open_ = [c for c in clashes if c.a not in names and c.b not in names]
+        if open_ and refuse:
+            raise RetaskError("refused: two invariants that still hold would clash: " + "; ".join(
+                f"{c.text}: confirm which one gives way (give_way: [\"{c.a}\"] or [\"{c.b}\"])" for c in open_),
+                kind="conflict")
+        gave = {n: "; ".join(c.text for c in clashes if n in (c.a, c.b)) for n in names}
+        idle = [n for n, why in gave.items() if not why]
+        if idle and refuse:
+            raise RetaskError(f"give_way names {', '.join(idle)}, which clashes with no holding invariant "
+                              "(nothing needs to give way)", kind="bad_request")
+        twin._given_way.update({n: twin.task.props[n] for n in names})
+        twin._union_lost()
+        return {n: why for n, why in gave.items() if why}, twin
+
+    def _safety_feedback(self, pm: _modify.PreparedModification, t: float, give_way: Iterable[str]
+                         ) -> tuple[_modify.Feedback, ...]:
+        """Validate's safety-first verdict: clashing invariants (Apply refuses them unless one gives way),
+        the ones named to give way, and the obligations that would be given up for a holding invariant."""
+        try:
+            gave, twin = self._invariant_check(pm, t, give_way, refuse=False)
+        except RetaskError as e:
+            return (_modify.Feedback("conflict", e.message),)
+        if self.guard is None:
+            return ()
+        if twin is None:
+            twin = self.dry_copy()
+            _modify.apply(twin.task, pm, t)
+        env = None if self._last_input is None else self._last_input[2]
+        out = []
+        for c in self.guard.clashes(twin.task, t, env, skip=set(twin._given_way)):
+            out.append(_modify.Feedback("conflict", f"{c.text}: Apply is refused unless give_way names the one that "
+                                        f"gives way ([\"{c.a}\"] or [\"{c.b}\"])"))
+        out += [_modify.Feedback("given-way", f"{twin.task.props[n].text} would give way: {why}")
+                for n, why in gave.items()]
+        for n, why in self.guard.blocked(twin.task, t, env, skip=twin._given_way).items():
+            if n not in self._blocked:
+                out.append(_modify.Feedback("lost", f"{why} (would be reported lost at once)"))
+        return tuple(out)
 
     def _record(self, res: _modify.ModifyResult) -> None:
         self.history.append(res)

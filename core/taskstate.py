@@ -132,6 +132,8 @@ class PropStatus:
     violated: bool
     score: float | None = None
     """The robustness pickT ranks by: h for a proposition that holds, else its time slack (None: unbounded)."""
+    lost: str | None = None
+    """Why the executor gave this obligation up (``Executor.lost``): no barrier, no pull; None: pursued."""
 
     def to_dict(self) -> dict:
         def f(v):
@@ -144,7 +146,7 @@ class PropStatus:
             "window": None if self.window is None else [f(self.window[0]), f(self.window[1])],
             "deadline": f(self.deadline), "robustness": f(self.robustness), "slack": f(self.slack),
             "active": self.active, "met_at": f(self.met_at), "truth": self.truth, "violated": self.violated,
-            "score": f(self.score),
+            "score": f(self.score), "lost": self.lost,
         }
 
 
@@ -304,6 +306,15 @@ class TaskState:
         """The commit method: keep only ``run`` (now run 0)."""
         self.runs = [self.runs[run]]
         self.committed = True
+
+    def schedule(self, name: str, key: object):
+        """The barrier schedule of proposition ``name``'s literal ``key`` (None: not made since the last
+        re-initialisation)."""
+        return self.pstate[name].schedules.get(key)
+
+    def set_schedule(self, name: str, key: object, sched: object) -> None:
+        """Keep a schedule made for literal ``key`` until the proposition's barriers are re-initialised."""
+        self.pstate[name].schedules[key] = sched
 
     def activate(self, active: set[str]) -> None:
         """Mark the propositions chosen this step; one that just became active starts fresh barriers."""

@@ -59,6 +59,9 @@ PREDICT_PERIOD_S = 1.0
 """How often (simulated seconds, or wall seconds for the background thread) the forecast is refreshed
 besides right after every event, modification, move and reset."""
 PREDICT_MODES = ("off", "sync", "thread")
+CLOSE_TIMEOUT_S = 5.0
+"""``Session.close`` returns within this (plus one rollout step) whatever the predictor is doing: it cancels
+the forecast in progress, which stops at its next rollout step (each a control step of a clone, ~1-5 ms)."""
 
 
 @dataclass(frozen=True)
@@ -129,7 +132,9 @@ class Session:
         self.run_stop = RunStop()  # outlives reset(): an engaged run-stop stays engaged until released
         self._run_stop_logged = 0
         self._pred_wake = threading.Event()
-        self._pred_lock = threading.Lock()  # one forecast at a time (the thread and a Validate may overlap)
+        self._pred_lock = threading.Lock()  # one background/in-line forecast at a time
+        self._pred_cancels: set[threading.Event] = set()  # one per forecast in progress (refresh or Validate)
+        self._pred_guard = threading.Lock()  # guards only that set, for a few instructions
         self._start()
         self._pred_thread: threading.Thread | None = None
         if predict == "thread":
@@ -182,6 +187,7 @@ class Session:
             "vocabulary": vocab.to_dict(), "dt": self.dt,
         })
         box = state_box(self.model.limits, world.arena)
+        ex.set_state_box(box)  # safety first (core.invariants) over the robot's limits and the arena
         self.predictor = Predictor(box, kinematic_advance(self.model.limits, box), self._predictor_config,
                                    LIMIT_WORDS, self._grasp_model)
         self.forecast_: Forecast | None = None
@@ -362,28 +368,37 @@ class Session:
             self.event_log.append(rec)
             self._log("/event", self.world.t, rec)
 
-    def modify(self, text: str, dry_run: bool = False, *, replace_spec: bool = False, author: str | None = None):
+    def modify(self, text: str, dry_run: bool = False, *, replace_spec: bool = False, author: str | None = None,
+               give_way: tuple[str, ...] | list[str] = ()):
         """Change the running spec (full Ψ_new, or ``& Ψ'`` / ``| Ψ'``). Spot runs outside the lock.
 
         Raises SpecError (bad text) or RetaskError; then nothing changes. Returns the ModifyResult. The
         record of an applied one (``modifications``, the log's ``/modification``) carries its number ``n``
         in this run (1 = the first since the start or a reset), ``author`` (who sent it, if told) and
-        findMods' ``mods``.
+        findMods' ``mods``. ``give_way``: proposition names (or texts) of invariants the operator lets give
+        way where the modification makes holding invariants clash (core.invariants); without it such a
+        modification is refused (kind ``conflict``). Neither waits behind a prediction in progress: that is
+        cancelled (the last forecast stays in force until the next).
         """
         if not isinstance(text, str):
             raise RetaskError("a modification must be spec text")
+        if isinstance(give_way, str) or not all(isinstance(g, str) for g in give_way):
+            raise RetaskError("give_way must be a list of proposition names or texts", kind="bad_request")
+        give_way = tuple(give_way)
+        self._cancel_predictions()
         for _ in range(_STALE_RETRIES):
             with self._lock:
                 ex = self.executor
             if dry_run:
-                res = ex.modify(text, dry_run=True, replace_spec=replace_spec)
-                return replace(res, feedback=res.feedback + (self._feasibility(ex, text, replace_spec),))
+                res = ex.modify(text, dry_run=True, replace_spec=replace_spec, give_way=give_way)
+                fb = self._feasibility(ex, text, replace_spec, give_way)
+                return replace(res, feedback=res.feedback + (fb,))
             pm = ex.prepare(text, replace_spec=replace_spec)
             with self._lock:
                 if self.executor is not ex:
                     raise RetaskError("the session was reset while the modification was prepared; submit it again")
                 try:
-                    res = ex.apply(pm, self.world.t)
+                    res = ex.apply(pm, self.world.t, give_way)
                 except RetaskError as e:
                     if e.kind == "stale":
                         continue
@@ -420,14 +435,35 @@ class Session:
 
     # ------------------------------------------------------------ the predictor (core.predict)
 
-    def close(self, timeout_s: float = 30.0) -> None:
-        """Stop the background predictor and wait for its forecast in progress (a thread still inside OSQP
-        while the interpreter exits aborts the process)."""
+    def close(self, timeout_s: float = CLOSE_TIMEOUT_S) -> None:
+        """Stop the background predictor: its forecast in progress is cancelled (it ends at its next rollout
+        step) and waited for, at most ``timeout_s`` (a thread still inside OSQP while the interpreter exits
+        aborts the process)."""
         self.predict_mode = "off"
+        self._cancel_predictions()
         self._pred_wake.set()
         th, self._pred_thread = self._pred_thread, None
         if th is not None and th is not threading.current_thread():
             th.join(timeout_s)
+
+    def _cancel_predictions(self) -> None:
+        """End every forecast in progress at its next rollout step (a modification, a Validate, close)."""
+        with self._pred_guard:
+            for ev in self._pred_cancels:
+                ev.set()
+
+    def _forecast(self, c, t, x, env, events, edited: bool = False):
+        """One forecast on clone ``c`` (``edited``: Validate's feasibility on an edited clone), cancellable."""
+        ev = threading.Event()
+        with self._pred_guard:
+            self._pred_cancels.add(ev)
+        try:
+            if edited:
+                return feasibility(self.predictor, c, t, x, env, events, ev)
+            return self.predictor.forecast(c, t, x, env, events, ev)
+        finally:
+            with self._pred_guard:
+                self._pred_cancels.discard(ev)
 
     def _mark_dirty(self) -> None:
         self._pred_dirty = True
@@ -459,13 +495,12 @@ class Session:
             ex, c, t, x, env, events = self._predict_inputs()
             self._pred_dirty = False
             self._pred_t, self._pred_steps = t, self.steps
-            fc = self.predictor.forecast(c, t, x, env, events)
+            fc = self._forecast(c, t, x, env, events)
             with self._lock:
                 if self.executor is not ex or ex.version != fc.version:
                     self._pred_dirty = True
                     return None
-                ex.forecast = fc
-                ex.lost = dict(fc.lost)
+                ex.adopt_forecast(fc)  # the executor owns what it gives up
                 self.forecast_ = fc  # its warnings reach the log through /warning, like every warning
             return fc
 
@@ -475,21 +510,22 @@ class Session:
         self._log("/warning", t, {"kind": "predictor", "prop": None, "suggestion": None, "t": t, "raised_at": t,
                                   "text": f"prediction failed: {type(e).__name__}: {e}"})
 
-    def _feasibility(self, ex: Executor, text: str, replace_spec: bool) -> Feedback:
-        """Validate's look-ahead: the predictor on a copy of the task with the edit applied."""
+    def _feasibility(self, ex: Executor, text: str, replace_spec: bool, give_way: tuple[str, ...] = ()) -> Feedback:
+        """Validate's look-ahead: the predictor on a copy of the task with the edit applied. It waits for no
+        background forecast (that one is cancelled) and is bounded by the predictor's work budget."""
         pm = ex.prepare(text, replace_spec=replace_spec)  # translations are cached by the dry run
-        with self._pred_lock:
-            _, c, t, x, env, events = self._predict_inputs(ex)
-            try:
-                c.apply(pm, t)
-                ok, msg, fix = feasibility(self.predictor, c, t, x, env, events)
-            except RetaskError as e:  # e.g. the copy was modified meanwhile, or its state left the model
-                return Feedback("feasibility", f"feasibility not checked: {e.message}")
+        _, c, t, x, env, events = self._predict_inputs(ex)
+        try:
+            c.apply(pm, t, give_way)
+            ok, msg, fix = self._forecast(c, t, x, env, events, edited=True)
+        except RetaskError as e:  # e.g. the copy was modified meanwhile, or its state left the model
+            return Feedback("feasibility", f"feasibility not checked: {e.message}")
         return Feedback("feasible" if ok else "infeasible", msg, fix)
 
     def move(self, entity: str, x: float, y: float) -> None:
         with self._lock:
             self.world.move(entity, x, y)
+            self.executor.recheck()  # what gives way to an invariant may change with where things are
             rec = {"t": self.world.t, "entity": entity, "x": float(x), "y": float(y)}
             self._mark_dirty()
             self.moves.append(rec)
