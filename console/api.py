@@ -82,7 +82,7 @@ OP_FIELDS: dict[str, frozenset[str]] = {
     "subscribe": frozenset({"rate_hz"}),
     "unsubscribe": frozenset(),
     "event": frozenset({"name", "value"}),
-    "modify": frozenset({"spec", "dry_run"}),
+    "modify": frozenset({"spec", "dry_run", "give_way"}),
     "move": frozenset({"entity", "x", "y"}),
     "pause": frozenset(),
     "resume": frozenset(),
@@ -176,6 +176,19 @@ def _flag(*, nullable: bool) -> Any:
     return check
 
 
+MAX_GIVE_WAY = 16
+
+
+def _names(v: Any) -> str | None:
+    """give_way: a list of proposition names or texts (the invariants the operator lets give way)."""
+    if not isinstance(v, list) or len(v) > MAX_GIVE_WAY:
+        return f"must be a list of at most {MAX_GIVE_WAY} proposition names or texts, got {_describe(v)}"
+    for item in v:
+        if not isinstance(item, str) or not item or len(item) > MAX_SPEC_BYTES:
+            return f"entries must be non-empty proposition names or texts, got {_describe(item)}"
+    return None
+
+
 def _choice(options: tuple[str, ...]) -> Any:
     def check(v: Any) -> str | None:
         return None if isinstance(v, str) and v in options else f"must be one of: {', '.join(options)}"
@@ -186,7 +199,7 @@ FIELD_RULES: dict[str, dict[str, Any]] = {
     "subscribe": {"rate_hz": _number(*TELEMETRY_HZ_RANGE)},
     "detail": {"what": _choice(DETAIL_WHAT), "offset": _integer(0, 2**53 - 1), "limit": _integer(1, PAGE_LIMIT)},
     "event": {"name": _text(MAX_ID_CHARS), "value": _flag(nullable=True)},
-    "modify": {"spec": _spec, "dry_run": _flag(nullable=False)},
+    "modify": {"spec": _spec, "dry_run": _flag(nullable=False), "give_way": _names},
     "move": {"entity": _text(MAX_ID_CHARS), "x": _number(-COORD_LIMIT, COORD_LIMIT, closed=False),
              "y": _number(-COORD_LIMIT, COORD_LIMIT, closed=False)},
     "step": {"n": _integer(1, MAX_STEP_N)},
@@ -491,7 +504,8 @@ class ApiServer:
         if op == "event":
             return await loop.run_in_executor(self._pool, c.op_event, msg["name"], msg.get("value"))
         if op == "modify":
-            return await loop.run_in_executor(self._pool, c.op_modify, msg["spec"], msg.get("dry_run", False))
+            return await loop.run_in_executor(self._pool, c.op_modify, msg["spec"], msg.get("dry_run", False),
+                                              msg.get("give_way", ()))
         if op == "revert":
             return await loop.run_in_executor(self._pool, c.op_revert, msg["index"], msg.get("dry_run", False))
         if op == "open_replay":  # starts a replay console (seconds): off this connection's loop

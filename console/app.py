@@ -433,17 +433,19 @@ class ConsoleApp:
         snap = self.loop.refresh()
         return {"t": jsonable(snap.get("t")), "event": name, "value": value}
 
-    def op_modify(self, spec: Any, dry_run: Any = False) -> dict:
+    def op_modify(self, spec: Any, dry_run: Any = False, give_way: Any = ()) -> dict:
         self._refuse_in_replay("modification")
         spec = req_str(spec, "spec", max_len=MAX_SPEC_CHARS)
         if not isinstance(dry_run, bool):
             raise RetaskError("dry_run must be true or false", kind="bad_request")
+        if not isinstance(give_way, (list, tuple)) or not all(isinstance(g, str) for g in give_way):
+            raise RetaskError("give_way must be a list of proposition names or texts", kind="bad_request")
         what = "validating" if dry_run else "applying"
         with self._modify_lock:
             self.busy = f"{what} a modification…"
             t0 = time.perf_counter()
             try:
-                r = self.session.modify(spec, dry_run=dry_run, author=self.who)
+                r = self.session.modify(spec, dry_run=dry_run, author=self.who, give_way=tuple(give_way))
             except RetaskError as e:
                 e = console_error(e)
                 log.info("modify%s refused: %s", " (dry run)" if dry_run else "", e.message)

@@ -62,8 +62,11 @@ class InvariantGuard:
         self._cache[key] = (fa, fb, res)  # the functions kept alive: their ids stay theirs
         return res
 
-    def holding(self, task: TaskState, t: float, skip: Iterable[str] = ()) -> list[tuple[str, object, tuple]]:
-        """(name, proposition, window) of every armed G that still holds at ``t`` and whose window is not over."""
+    def holding(self, task: TaskState, t: float, skip: Iterable[str] = (), potential: bool = False
+                ) -> list[tuple[str, object, tuple]]:
+        """(name, proposition, window) of every armed G that still holds at ``t`` and whose window is not over;
+        with ``potential`` also every G under a trigger not armed now, its window from ``t`` on (the trigger
+        may fire at any instant, so any later window may overlap)."""
         out = []
         skip = set(skip)
         for name, p in task.props.items():
@@ -71,6 +74,9 @@ class InvariantGuard:
                 continue
             st = task.pstate[name]
             w = window(p, st)
+            if w is None and potential and p.trigger is not None:
+                out.append((name, p, (t + p.bound.lo, float("inf"))))
+                continue
             if w is None or t > w[1] or st.violated_at is not None or st.met_at is not None:
                 continue
             out.append((name, p, w))
@@ -99,13 +105,16 @@ class InvariantGuard:
         return out
 
     def clashes(self, task: TaskState, t: float, env, skip: Iterable[str] = ()) -> list[Clash]:
-        """Pairs of holding invariants whose windows overlap (from ``t`` on) while they cannot hold together."""
-        gs = self.holding(task, t, skip)
+        """Pairs of holding invariants whose windows overlap (from ``t`` on) while they cannot hold together,
+        an invariant its trigger may still arm included."""
+        gs = self.holding(task, t, skip, potential=True)
         out = []
         for i, (na, pa, wa) in enumerate(gs):
             for nb, pb, wb in gs[i + 1:]:
                 lo, hi = max(wa[0], wb[0], t), min(wa[1], wb[1])
                 if lo <= hi and self.jointly_impossible(task, pa.function, pb.function, env):
+                    when = (f"from t = {lo:.1f} to {hi:.1f} s" if hi < float("inf")
+                            else "once the trigger arms it")
                     out.append(Clash(na, nb, lo, hi, f"{pa.text} ({na}) and {pb.text} ({nb}) cannot hold together "
-                                                     f"from t = {lo:.1f} to {hi:.1f} s"))
+                                                     f"{when}"))
         return out

@@ -340,6 +340,7 @@ class Executor:
         """Obligations given up (no barrier, no pull, ranked last by pickT): the union of the three below."""
         self._impossible: dict[str, Proposition] = {}  # the predictor proved them impossible
         self._blocked: dict[str, Proposition] = {}  # they cannot be met while a holding G holds
+        self._blocked_at: dict[str, float | None] = {}  # the arming each was given up in
         self._given_way: dict[str, Proposition] = {}  # invariants the operator let give way (give_way)
         self._why: dict[str, str] = {}
         self.guard: InvariantGuard | None = None
@@ -414,8 +415,14 @@ class Executor:
         self._union_lost()
 
     def _set_blocked(self, blocked: Mapping[str, str]) -> None:
-        props = self.task.props
-        self._blocked = {n: props[n] for n in blocked if n in props}
+        """The reach obligations given up for a holding invariant; one given up stays so until it is decided
+        or re-armed (the checks look only at undecided ones), or its proposition changes."""
+        props, pstate = self.task.props, self.task.pstate
+        keep = {n: p for n, p in self._blocked.items() if props.get(n) is p and n not in blocked
+                and (pstate[n].violated_at is not None or pstate[n].met_at is not None)
+                and pstate[n].armed_at == self._blocked_at.get(n)}
+        self._blocked = {**keep, **{n: props[n] for n in blocked if n in props}}
+        self._blocked_at = {n: pstate[n].armed_at for n in self._blocked}
         self._why.update({n: why for n, why in blocked.items() if n in props})
 
     def _union_lost(self) -> None:
@@ -563,7 +570,7 @@ class Executor:
             c.board = WarningBoard()
             c.history = []
             c.task = self.task.copy()
-            for k in ("_lost", "_impossible", "_blocked", "_given_way", "_why"):
+            for k in ("_lost", "_impossible", "_blocked", "_blocked_at", "_given_way", "_why"):
                 setattr(c, k, dict(getattr(self, k)))
             c._forecast = None
             return c
@@ -901,7 +908,7 @@ class Executor:
                 return pm
             twin = self.dry_copy()
         t, x, env, events = last
-        twin.apply(pm, t)
+        _modify.apply(twin.task, pm, t)  # the invariant check is apply's own; this measures the step
         cpu = math.inf
         try:
             with self.dry_lock:
