@@ -50,6 +50,8 @@ class PredictorConfig:
     searches included: its work is bounded like Spot's (the predictor's budget), whatever the task."""
     timeout_s: float = 20.0
     """Wall-clock bound of one call besides the step budget (a loaded machine); the forecast says truncated."""
+    validate_max_steps: int = 1500
+    """The step budget of Validate's look-ahead (``feasibility``): an operator waits for that answer."""
 
 
 class Budget:
@@ -58,8 +60,8 @@ class Budget:
 
     __slots__ = ("steps", "deadline", "cancel", "spent_out")
 
-    def __init__(self, cfg: PredictorConfig, cancel: threading.Event | None = None):
-        self.steps = cfg.max_steps
+    def __init__(self, cfg: PredictorConfig, cancel: threading.Event | None = None, steps: int | None = None):
+        self.steps = cfg.max_steps if steps is None else steps
         self.deadline = time.monotonic() + cfg.timeout_s
         self.cancel = cancel
         self.spent_out = False
@@ -357,12 +359,12 @@ class Predictor:
         self._fix_cache: dict[tuple, tuple[str | None, str]] = {}
 
     def forecast(self, ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str] = (),
-                 cancel: threading.Event | None = None) -> Forecast:
+                 cancel: threading.Event | None = None, max_steps: int | None = None) -> Forecast:
         """``ex`` is the running executor: it is cloned (under its lock) and never changed. The work is
         bounded by ``PredictorConfig.max_steps``/``timeout_s`` and ends early when ``cancel`` is set
         (``Forecast.truncated``)."""
         t0 = time.perf_counter()
-        budget = Budget(self.cfg, cancel)
+        budget = Budget(self.cfg, cancel, max_steps)
         base = ex.clone()
         imp = impossible_props(base, self.box, env, self.words)
         base.mark_impossible(imp)
@@ -468,7 +470,7 @@ def feasibility(predictor: Predictor, ex, t: float, x: np.ndarray, env: np.ndarr
                 ) -> tuple[bool, str, str | None]:
     """Validate's verdict on an edited executor (a clone with the modification applied): (feasible, text,
     a confirmed fix as spec text or None)."""
-    fc = predictor.forecast(ex, t, x, env, events, cancel)
+    fc = predictor.forecast(ex, t, x, env, events, cancel, predictor.cfg.validate_max_steps)
     bad = [w for w in fc.warnings if w.kind in ("impossible", "conflict", "deadline", "predicted-miss")]
     past = [o for o in fc.outcomes if o.kind in REACH and o.missed_at is not None and o.deadline < t]
     lines = [f"{o.text}: the deadline t = {o.deadline:.1f} s is already past (now {t:.1f} s)" for o in past]
