@@ -31,6 +31,8 @@ CASES = {
     "round_it_hugging": (K + " & F[0,80](d_obj < 1)", "& F[0,25](d_obj2 < 1) & F[0,85](dist(4.6, 5.5) < 0.3)",
                          1.0, 40.0),
     "round_it_slow": (K, "& F[0,80](dist(4.6, 4.4) < 0.3)", 0.3, 80.0),
+    "needs_keep_out_unproven": (K, "& F[0,25](d_obj2 < 1.45)", 1.0, 40.0),
+    "needs_keep_out_edge": (K, "& F[0,25](d_obj2 < 1.52)", 1.0, 40.0),
 }
 
 

@@ -86,7 +86,11 @@ def circulate(u_nom: np.ndarray, a: np.ndarray, cols: tuple[int, int]) -> np.nda
     out = u_nom - (inward / float(a @ a)) * a
     n = np.hypot(a[i], a[j])
     ti, tj = -a[j] / n, a[i] / n
-    if out[i] * ti + out[j] * tj < 0.0:
+    # Why a dead band: with the pull straight into the barrier (a goal at a keep-out's centre) the tangential
+    # remainder is rounding noise, its sign flipped every step, and the base was commanded +-full speed
+    # sideways in turn; the differential drive, chasing that, broke through the barrier by 3 cm. Near
+    # head-on the side is fixed (counter-clockwise), so the base slides one way.
+    if out[i] * ti + out[j] * tj < -0.1 * abs(inward) / n:
         ti, tj = -ti, -tj
     out = out.copy()
     out[i] += abs(inward) / n * ti

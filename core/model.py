@@ -31,6 +31,15 @@ def control_weights(model: Model) -> np.ndarray:
     return np.ones(len(model.control_names)) if w is None else np.asarray(w, float)
 
 
+def realized_matrix(model: Model, x: np.ndarray) -> np.ndarray | None:
+    """How the plant actually turns u into xdot where that differs from ``input_matrix`` (a model may define
+    ``realized_input_matrix``, e.g. a differential drive that moves its base only along its heading while
+    the controller commands a holonomic reference point); None: exactly as modelled. Safety rows hold for
+    both (core/runtime)."""
+    f = getattr(model, "realized_input_matrix", None)
+    return None if f is None else np.asarray(f(x), float)
+
+
 def discrete(model: Model, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The paper's (f(x), g(x)) for one step of length dt (explicit Euler)."""
     return x + dt * model.drift(x), dt * model.input_matrix(x)

@@ -30,7 +30,7 @@ from core.barriers import SAFETY_MARGIN, Schedule, barrier_row, circulate, make_
 from core.control import SLACK_TOL, BarrierQP, QPResult, Row, generate_control
 from core.errors import RetaskError
 from core.invariants import InvariantGuard
-from core.model import Model, control_weights
+from core.model import Model, control_weights, realized_matrix
 from core.pick import BIG, PROGRESS_S, RunChoice, choose_props, pick_run
 from core.predicates import Scope
 from core.prefailure import StepView, TaskWarning, WarningBoard, pre_failure
@@ -40,6 +40,8 @@ from core.taskstate import Component, PropState, PropStatus, Run, TaskState
 from core.vocabulary import Vocabulary
 
 NOMINAL_GAIN = 1.0
+TURN_GAIN = 2.0
+"""rad/s of nominal turn per rad of heading error near a safety barrier (``Executor._turn_toward``)."""
 SETTLE_S = 2.0
 
 
@@ -197,7 +199,7 @@ class _Scores:
     and ``windows`` are ``TaskState.judge``'s (windows computed once: ~25 look-ups per step use them)."""
 
     __slots__ = ("task", "lost", "t", "x", "env", "rob", "clauses", "windows", "u_min", "u_max", "drift", "G",
-                 "_lits", "_scores", "_needs")
+                 "_lits", "_scores", "_needs", "_model", "_real")
 
     def __init__(self, ex: Executor, t: float, x: np.ndarray, env: np.ndarray, judged: tuple[dict, dict, dict]):
         self.task, self.lost, self.t, self.x, self.env = ex.task, ex._lost, t, x, env
@@ -205,6 +207,8 @@ class _Scores:
         self.u_min, self.u_max = ex.u_min, ex.u_max
         self.drift = ex.model.drift(x)
         self.G = ex.model.input_matrix(x)
+        self._model = ex.model
+        self._real: np.ndarray | None | bool = False  # not asked yet
         self._lits: dict[str, list] = {}
         self._scores: dict[str, float] = {}
         self._needs: dict[str, float] = {}
@@ -220,6 +224,19 @@ class _Scores:
                 d.append((lit, hv, gr @ self.G, float(gr @ self.drift)))
             self._lits[pname] = d
         return d
+
+    def realized(self, lit: Literal) -> np.ndarray | None:
+        """dh/dx times the plant's realized input matrix (``core.model.realized_matrix``), None when the plant
+        moves as modelled or the two agree for this literal. Why: a differential drive moves its centre
+        along its heading only; a safety row on the commanded velocity let the base through a keep-out by
+        3 cm while it turned (bench/safety.py)."""
+        if self._real is False:
+            self._real = realized_matrix(self._model, self.x)
+        if self._real is None:
+            return None
+        _hv, gr = lit.pred.value_grad(self.x, self.env)
+        a = (gr * lit.sign) @ self._real
+        return None if not np.all(np.isfinite(a)) else a
 
     def need(self, pname: str) -> float:
         n = self._needs.get(pname)
@@ -318,6 +335,11 @@ class Executor:
         G0 = np.asarray(model.input_matrix(np.zeros(len(vocab.state))))
         ix, iy = (vocab.state_index(n) for n in vocab.position)
         self._planar_cols = (int(np.argmax(np.abs(G0[ix]))), int(np.argmax(np.abs(G0[iy]))))
+        ih = vocab.state_index(vocab.heading) if vocab.heading else None
+        self._yaw = None if ih is None or realized_matrix(model, np.zeros(len(vocab.state))) is None else (
+            ih, int(np.argmax(np.abs(G0[ih]))))
+        """(heading state, its control) when the plant realizes motion along its heading only: near a safety
+        barrier the nominal control turns the base toward the direction it is to slide along."""
         self._lock = threading.RLock()
         self.history: list = []
         self.board = WarningBoard()
@@ -346,6 +368,7 @@ class Executor:
         self.guard: InvariantGuard | None = None
         """The static safety-first checks (core.invariants) for the state box ``set_state_box`` gave."""
         self._guard_sig: tuple | None = None  # (version, trigger rises) the guard last ran for
+        self._last_x: np.ndarray | None = None  # this step's state (the heading, for _turn_toward)
         # start Spot's helper process now, in the background, so the first modification does not pay for it
         threading.Thread(target=_warm_budget_worker, name="spot-helper-start", daemon=True).start()
 
@@ -587,6 +610,7 @@ class Executor:
     def _step(self, t: float, x: np.ndarray, env: np.ndarray, events: frozenset[str]) -> StepResult:
         t_wall = time.perf_counter()
         self.t = t
+        self._last_x = x
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(env))):
             raise RetaskError("state or environment contains NaN/inf: run-stop", kind="runstop")
         task = self.task
@@ -680,6 +704,10 @@ class Executor:
             else:
                 rows.add(barrier_row(p.name, hv, a, dr, None, t, safety=True, margin=SAFETY_MARGIN), lit, hv,
                          SAFETY_MARGIN)
+                real = sc.realized(lit)
+                if real is not None:  # the same barrier for the motion the plant really makes of u
+                    rows.add(barrier_row(p.name, hv, real, dr, None, t, safety=True, margin=SAFETY_MARGIN), lit,
+                             hv, SAFETY_MARGIN)
                 if hv < max(0.3, 2 * lit.goal):
                     rows.near.append(a)
             if reach and hv < lit.goal and (t >= w[0] or sched is None or t >= sched.t_start):
@@ -701,11 +729,28 @@ class Executor:
                 if hv < 0.5 * lit.goal:
                     self._pull(u_nom, a, hv, lit.goal)
 
+    def _turn_toward(self, u_nom: np.ndarray) -> np.ndarray:
+        """Turn the heading toward the planar nominal velocity. Why: a safety row on the motion the base
+        really makes (along its heading) forbids driving on while the heading points into the barrier, and
+        the base, commanded to slide along it, stood still against it (a keep-out between it and its goal)."""
+        (ih, cy), (ci, cj) = self._yaw, self._planar_cols
+        dx, dy = float(u_nom[ci]), float(u_nom[cj])
+        if dx * dx + dy * dy < 1e-8:
+            return u_nom
+        err = math.remainder(math.atan2(dy, dx) - float(self._last_x[ih]), 2 * math.pi)
+        if abs(err) > 0.5 * math.pi:  # backing up along the heading serves as well as driving forward
+            err = math.remainder(err + math.pi, 2 * math.pi)
+        out = u_nom.copy()
+        out[cy] += TURN_GAIN * err
+        return out
+
     def _control(self, rows: _RowBuilder, u_nom: np.ndarray) -> tuple[QPRows, QPResult, np.ndarray]:
         """generateControl: circulate around near safety barriers, the QP over the finite rows; holds still
         if the QP fails."""
         for a in rows.near:
             u_nom = circulate(u_nom, a, self._planar_cols)
+        if rows.near and self._yaw is not None and self._last_x is not None:
+            u_nom = self._turn_toward(u_nom)
         qrows = rows.build()
         if not np.all(np.isfinite(u_nom)):
             u_nom = np.zeros(len(self.u_min))

@@ -179,6 +179,14 @@ class StretchModel:
     def input_matrix(self, x: np.ndarray) -> np.ndarray:
         return self._eye
 
+    def realized_input_matrix(self, x: np.ndarray) -> np.ndarray:
+        """The base moves its centre only along its heading (``wheel_command``: v = the commanded planar
+        velocity projected on the heading, the lateral part turns it): the planar block is h h^T."""
+        c, s = math.cos(float(x[2])), math.sin(float(x[2]))
+        m = np.eye(6)
+        m[0, 0], m[0, 1], m[1, 0], m[1, 1] = c * c, c * s, s * c, s * s
+        return m
+
 
 def arm_direction(theta: float) -> tuple[float, float]:
     """Unit vector the arm extends along (heading + pi/2); nan for a non-finite heading (math.sin raises)."""

@@ -129,7 +129,7 @@ def test_the_checker_sees_writes_and_lets_reads_and_own_attributes_be():
 @pytest.mark.parametrize("package", ["sim2d", "console"])
 def test_no_module_outside_core_writes_executor_state(package):
     found = []
-    for f in sorted((ROOT / package).glob("*.py")):
+    for f in sorted((ROOT / package).rglob("*.py")):
         found += [f"{f.relative_to(ROOT).as_posix()}:{w}" for w in state_writes(f.read_text(encoding="utf-8"), str(f))]
     assert found == []
 
