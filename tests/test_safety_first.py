@@ -204,3 +204,19 @@ def test_a_liveness_row_never_buys_slack_on_a_safety_row_that_can_hold():
     assert res.ok
     assert float(rows[0].a @ res.u) >= rows[0].rhs - SLACK_TOL  # the safety row holds at the control given
     assert res.slack[0] <= SLACK_TOL
+
+
+def test_the_api_refuses_a_clash_and_takes_give_way(make_console, api_client):
+    app = make_console(LAB, spec_text="G[0,60](dist(6.5, 5) > 1.5)", viser=False)
+    c = api_client(app)
+    c.ok("step", n=5)
+    dry = c.ok("modify", spec=CLASH, dry_run=True)
+    assert any(f["kind"] == "conflict" for f in dry["feedback"]), dry["feedback"]
+    spec = c.ok("state")["spec"]
+    rep = c.call("modify", spec=CLASH)
+    assert rep["ok"] is False and rep["error"]["kind"] == "conflict" and "give_way" in rep["error"]["message"]
+    assert c.ok("state")["spec"] == spec
+    bad = c.call("modify", spec=CLASH, give_way="p0")
+    assert bad["ok"] is False and bad["error"]["kind"] == "bad_request" and bad["error"].get("field") == "give_way"
+    res = c.ok("modify", spec=CLASH, give_way=["G[20,60](dist(6.5, 5) < 1.2)"])
+    assert any(f["kind"] == "given-way" for f in res["feedback"]), res["feedback"]
