@@ -235,8 +235,11 @@ class _Scores:
         if self._real is None:
             return None
         _hv, gr = lit.pred.value_grad(self.x, self.env)
-        a = (gr * lit.sign) @ self._real
-        return None if not np.all(np.isfinite(a)) else a
+        gr = gr * lit.sign
+        a = gr @ self._real
+        if not np.all(np.isfinite(a)) or np.allclose(a, gr @ self.G, rtol=0.0, atol=1e-12):
+            return None  # the plant moves this literal's variables as modelled (the arm, the gripper)
+        return a
 
     def need(self, pname: str) -> float:
         n = self._needs.get(pname)
@@ -749,8 +752,9 @@ class Executor:
         if the QP fails."""
         for a in rows.near:
             u_nom = circulate(u_nom, a, self._planar_cols)
-        if rows.near and self._yaw is not None and self._last_x is not None:
-            u_nom = self._turn_toward(u_nom)
+        ci, cj = self._planar_cols
+        if self._yaw is not None and any(a[ci] * a[ci] + a[cj] * a[cj] > 1e-12 for a in rows.near):
+            u_nom = self._turn_toward(u_nom)  # only beside a planar barrier (a keep-out), not a held grasp
         qrows = rows.build()
         if not np.all(np.isfinite(u_nom)):
             u_nom = np.zeros(len(self.u_min))
