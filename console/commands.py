@@ -41,6 +41,8 @@ MAX_PATH_CHARS = 4096
 """A log path (open_replay, open_log): longer is no path a console would have written."""
 MAX_INDEX = 2**53 - 1
 """Largest integer a JSON client can send exactly (an offset, a modification's number)."""
+MAX_GIVE_WAY = 16
+"""Invariants one modification may let give way (``modify.give_way``)."""
 SEEK_LIMIT_S = 1e9
 REPLAY_SPEED_MAX = 1e3
 TELEMETRY_HZ_RANGE = (1.0, 60.0)
@@ -66,6 +68,7 @@ DOOR = "door"
 _Name = Annotated[str, msgspec.Meta(min_length=1, max_length=MAX_NAME_CHARS)]
 _Coord = Annotated[float, msgspec.Meta(gt=-COORD_LIMIT, lt=COORD_LIMIT)]
 _Path = Annotated[str, msgspec.Meta(min_length=1, max_length=MAX_PATH_CHARS)]
+_Prop = Annotated[str, msgspec.Meta(min_length=1, max_length=MAX_SPEC_CHARS)]
 
 
 class _Req(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
@@ -129,6 +132,8 @@ class Modify(_Req):
     spec: str
     """At most ``MAX_SPEC_CHARS`` bytes of UTF-8 (checked below: ``too_large``, not ``bad_request``)."""
     dry_run: bool = False
+    give_way: Annotated[tuple[_Prop, ...], msgspec.Meta(max_length=MAX_GIVE_WAY)] = ()
+    """The invariants the operator lets give way to this change (proposition names or texts)."""
 
     def __post_init__(self) -> None:
         size = len(self.spec.encode("utf-8", "surrogatepass"))
@@ -289,7 +294,12 @@ def expected(tp: Any) -> str:
     origin = typing.get_origin(tp)
     if origin is typing.Annotated:
         base, *meta = args
+        if typing.get_origin(base) in (tuple, list):
+            most = [m.max_length for m in meta if isinstance(m, msgspec.Meta) and m.max_length is not None]
+            return expected(base) + "".join(f" (at most {n} entries)" for n in most)
         return expected(base) + "".join(_bounds(m) for m in meta if isinstance(m, msgspec.Meta))
+    if origin in (tuple, list):
+        return f"a list of {expected(args[0])}" if args else "a list"
     if origin is Literal:
         return "one of: " + ", ".join(str(a) for a in args)
     if origin in (typing.Union, types.UnionType):

@@ -14,23 +14,45 @@ record; all are counted in ``ReplaySource.runs``, the one played is ``ReplaySour
 from __future__ import annotations
 
 import bisect
+import logging
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
 import time
-from collections import deque
+from array import array
+from collections import OrderedDict, deque
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from console.loop import PAUSED, RUNNING, LoopThread, time_slack
+from console.wire import TOKEN_ENV
 from core.errors import RetaskError
 from core.parse import parse
 from core.runtime import Executor
-from sim2d.mcap_log import iter_log
+from sim2d.mcap_log import ChunkRef, LogReader, decode
 from sim2d.session import TaskView, task_view
+
+log = logging.getLogger("retask.console.replay")
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 """Playback speeds offered (x real time)."""
 WARNING_SHOW_S = 10.0
 """A logged warning is shown for this long after it was raised (as telemetry shows world warnings)."""
 HISTORY_S = 60.0
+
+
+def _number(v: Any, default: float, path: str) -> float:
+    """A logged number (``default`` when absent); a located error when it is not a finite number."""
+    if v is None:
+        return default
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise RetaskError(f"{path}: a logged number is {str(v)[:40]!r}", kind="bad_log")
+    return float(v)
 
 
 def _mark_text(topic: str, m: dict) -> tuple[str, str] | None:
@@ -49,8 +71,24 @@ def _mark_text(topic: str, m: dict) -> tuple[str, str] | None:
     return None
 
 
+MAX_MARKS = 20_000
+"""Records kept per small topic (events, modifications, warnings, feedback, speed, moves) of the run
+played; past it the oldest are dropped (counted in ``ReplaySource.dropped``): memory stays bounded."""
+CACHE_CHUNKS = 96
+"""Decoded chunks kept (the slack plot's 60 s window is ~40 of the writer's 32 KiB chunks)."""
+_SMALL = ("/event", "/modification", "/warning", "/feedback", "/speed", "/move")
+
+
 class ReplaySource:
-    """The snapshots of one logged run, by control step. Raises RetaskError naming the file if it holds none."""
+    """The snapshots of one logged run, by control step, read by streaming (issue 19 §3).
+
+    Opening walks the file once (``sim2d.mcap_log.LogReader``: every record, chunk and message bounded,
+    every message checked) and keeps only an index: per chunk of the run played, its place in the file,
+    its first and last step time and its step count; the small topics (events, modifications, warnings,
+    feedback, speed, moves; at most MAX_MARKS each) and the ``/run`` record. A step's ``/state``,
+    ``/control`` and ``/obligations`` are read back from their chunk when shown (CACHE_CHUNKS decoded chunks
+    kept). Memory is O(chunks), not O(records). Raises RetaskError naming the file (and the byte, for a
+    malformed or oversized record) if it is no run log or holds no steps."""
 
     def __init__(self, path: str | Path):
         self.path = str(path)
@@ -61,53 +99,178 @@ class ReplaySource:
         self.shown = 0
         """Which run is played (1-based): the first with control steps (a Reset before any step leaves an
         empty run, e.g. a console reset at t = 0)."""
-        rec: dict[str, list[dict]] = {}
-        for topic, _ns, msg in iter_log(self.path):
-            if topic == "/run":
-                self.runs += 1
-                if self.run is None or not rec.get("/state"):
-                    self.run, self.shown, rec = msg, self.runs, {}
-                continue
-            if self.runs != self.shown or not isinstance(msg, dict):
-                continue  # a later run (after a Reset) has its own time axis
-            rec.setdefault(topic, []).append(msg)
-        states = rec.get("/state", [])
-        if self.run is None or not states:
-            raise RetaskError(f"{self.path}: not a retask run log (no /run record or no /state records)")
-        self.times = [float(s["t"]) for s in states]
-        self.states = states
-        self.control = self._by_step(rec.get("/control", []))
-        self.obligations = self._by_step(rec.get("/obligations", []))
-        self.events = rec.get("/event", [])
-        self.modifications = [m for m in rec.get("/modification", []) if m.get("ok", True)]
-        self.warnings = rec.get("/warning", [])
-        self.feedback = rec.get("/feedback", [])
-        self.speeds = rec.get("/speed", [])
-        self.dt = float(self.run.get("dt") or 0.05)
+        self.dropped = 0
+        self._reader = LogReader(self.path)
+        try:
+            self._index()
+        except BaseException:
+            self._reader.close()
+            raise
+        self._cache: OrderedDict[int, list[tuple[str, dict]]] = OrderedDict()
+        self._cache_lock = threading.Lock()
+        self.events = list(self._small["/event"])
+        self.modifications = [m for m in self._small["/modification"] if m.get("ok", True)]
+        self.warnings = list(self._small["/warning"])
+        self.feedback = list(self._small["/feedback"])
+        self.speeds = list(self._small["/speed"])
+        self.dt = _number(self.run.get("dt"), 0.05, self.path)
         # (t, kind, text, who): a modification's author when the log names it, else "log"
         self.marks: list[tuple[float, str, str, str]] = sorted(
-            (float(m.get("t", 0.0)), *kt, str(m.get("author") or "log"))
+            (float(m["t"]), *kt, str(m.get("author") or "log"))
             for topic in ("/event", "/modification", "/warning", "/move", "/speed")
-            for m in rec.get(topic, [])
+            for m in self._small[topic]
             if (kt := _mark_text(topic, m)) is not None
         )
+        del self._small
 
-    def _by_step(self, msgs: list[dict]) -> list[dict | None]:
-        """Records aligned with ``states`` (same t), None where a step has none."""
-        at = {round(float(m["t"]), 9): m for m in msgs if "t" in m}
-        return [at.get(round(t, 9)) for t in self.times]
+    def _index(self) -> None:
+        """One pass over the file: the run played, its chunks (place, first/last step time, step count,
+        where in the chunk the run starts and ends) and its small topics."""
+        self._small: dict[str, deque] = {t: deque(maxlen=MAX_MARKS) for t in _SMALL}
+        refs: list[ChunkRef] = []
+        first, last = array("d"), array("d")  # per chunk: its first and last step time
+        cum = array("q", [0])  # steps before chunk k
+        bounds: list[tuple[int, int | None]] = []  # the run's messages in chunk k: [lo, hi)
+        t_start = math.nan
+        for ref, msgs in self._reader.groups():
+            inside = self.run is not None and self.runs == self.shown  # the chunk starts in the run played
+            lo, hi, n, t0, t1 = 0, None, 0, math.nan, math.nan
+            for j, (topic, ns, data) in enumerate(msgs):
+                if topic == "/run":
+                    run = decode(self.path, topic, ns, data)
+                    self.runs += 1
+                    if self.run is None or cum[-1] + n == 0:  # the first run, or the one played had no steps
+                        self.run, self.shown, inside = run, self.runs, True
+                        refs, bounds, lo, n, t_start = [], [], j + 1, 0, math.nan
+                        del first[:], last[:], cum[1:]
+                        for d in self._small.values():
+                            d.clear()
+                    elif hi is None and self.runs == self.shown + 1:
+                        hi = j  # a later run (after a Reset) has its own time axis: not played
+                    continue
+                if self.run is None or self.runs != self.shown:
+                    continue
+                msg = decode(self.path, topic, ns, data)  # every message of the run is checked, once
+                if topic == "/state":
+                    t1 = float(msg["t"])
+                    t0 = t1 if n == 0 else t0
+                    n += 1
+                    t_start = t1 if math.isnan(t_start) else t_start
+                elif topic in self._small:
+                    d = self._small[topic]
+                    self.dropped += len(d) == d.maxlen
+                    d.append(msg)
+            if inside:
+                prev = last[-1] if len(last) else -math.inf
+                refs.append(ref)
+                bounds.append((lo, hi))
+                first.append(t0 if n else prev)
+                last.append(t1 if n else prev)
+                cum.append(cum[-1] + n)
+        if self.run is None or cum[-1] == 0:
+            raise RetaskError(f"{self.path}: not a retask run log (no /run record or no /state records)")
+        self._refs, self._bounds, self._first, self._last, self._cum = refs, bounds, first, last, cum
+        self.steps = int(cum[-1])
+        self.t_start = float(t_start)
+        self.t_end = float(max(last))
 
-    @property
-    def t_start(self) -> float:
-        return self.times[0]
+    def close(self) -> None:
+        self._reader.close()
 
-    @property
-    def t_end(self) -> float:
-        return self.times[-1]
+    def _chunk(self, k: int) -> list[tuple[str, dict]]:
+        """The run's decoded messages of chunk k (cached), ``(topic, message)`` in file order."""
+        with self._cache_lock:
+            got = self._cache.get(k)
+            if got is not None:
+                self._cache.move_to_end(k)
+                return got
+            lo, hi = self._bounds[k]
+            msgs = self._reader.read(self._refs[k])[lo:hi]
+            got = [(topic, decode(self.path, topic, ns, data)) for topic, ns, data in msgs
+                   if topic in ("/state", "/control", "/obligations")]
+            self._cache[k] = got
+            if len(self._cache) > CACHE_CHUNKS:
+                self._cache.popitem(last=False)
+            return got
+
+    def _where(self, i: int) -> tuple[int, int]:
+        """(chunk, step within it) of step i."""
+        i = min(max(0, int(i)), self.steps - 1)
+        k = bisect.bisect_right(self._cum, i) - 1
+        while self._cum[k + 1] == self._cum[k]:  # a chunk without steps
+            k += 1
+        return k, i - self._cum[k]
+
+    def step(self, i: int) -> tuple[dict, dict | None, dict | None]:
+        """(/state, /control, /obligations) of step i; the latter two None when the log has none for it
+        (they follow their /state, possibly in the next chunk)."""
+        k, j = self._where(i)
+        states = [m for topic, m in self._chunk(k) if topic == "/state"]
+        s = states[j]
+        t9 = round(float(s["t"]), 9)
+        found: dict[str, dict] = {}
+        for kk in (k, k + 1):
+            if kk >= len(self._refs):
+                break
+            for topic, m in self._chunk(kk):
+                if topic != "/state" and topic not in found and round(float(m["t"]), 9) == t9:
+                    found[topic] = m
+            if len(found) == 2:
+                break
+        return s, found.get("/control"), found.get("/obligations")
+
+    def obligations_between(self, lo: int, hi: int) -> Iterator[tuple[float, dict | None]]:
+        """(t, /obligations or None) of steps lo .. hi - 1, in order, reading their chunks one after another."""
+        if hi <= lo:
+            return
+        k, j = self._where(lo)
+        left = hi - lo
+        pending: list[list] = []  # [t9, t, obligations] of steps read, not yet given
+        skip = j  # steps of the first chunk before lo
+        while k < len(self._refs) and (left > 0 or pending):
+            for topic, m in self._chunk(k):
+                if topic == "/state":
+                    if pending and left <= 0:
+                        break
+                    if skip:
+                        skip -= 1
+                        continue
+                    if left > 0:
+                        pending.append([round(float(m["t"]), 9), float(m["t"]), None])
+                        left -= 1
+                elif topic == "/obligations" and pending:
+                    t9 = round(float(m["t"]), 9)
+                    for row in pending:
+                        if row[0] == t9:
+                            row[2] = m
+                while len(pending) > 1:  # a step is complete once the next step's /state is read
+                    _t9, t, ob = pending.pop(0)
+                    yield t, ob
+            k += 1
+            if left <= 0 and len(pending) == 1 and k < len(self._refs):
+                # the last step's obligations may still be in the next chunk
+                for topic, m in self._chunk(k):
+                    if topic == "/obligations" and round(float(m["t"]), 9) == pending[0][0]:
+                        pending[0][2] = m
+                    if topic == "/state":
+                        break
+                break
+        for _t9, t, ob in pending:
+            yield t, ob
+
+    def time(self, i: int) -> float:
+        return float(self.step(i)[0]["t"])
 
     def index(self, t: float) -> int:
         """The last logged step at or before ``t`` (the first one before the start)."""
-        return max(0, bisect.bisect_right(self.times, float(t)) - 1)
+        t = float(t)
+        k = bisect.bisect_right(self._first, t) - 1
+        if k < 0:
+            return 0
+        while k > 0 and self._cum[k + 1] == self._cum[k]:  # a chunk without steps: the step is before it
+            k -= 1
+        times = [float(m["t"]) for topic, m in self._chunk(k) if topic == "/state"]
+        return int(self._cum[k]) + max(0, bisect.bisect_right(times, t) - 1)
 
     def spec_at(self, t: float) -> str:
         spec = str(self.run.get("spec") or "")
@@ -122,17 +285,16 @@ class ReplaySource:
         since = max((float(m["t"]) for m in hist), default=-1.0)
         out = []
         for w in self.warnings:
-            raised = float(w.get("raised_at", w["t"]))
+            raised = _number(w.get("raised_at"), float(w["t"]), self.path)
             if raised > since and 0.0 <= t - raised <= WARNING_SHOW_S:
                 out.append(w)
         return out
 
     def snapshot(self, i: int) -> dict:
         """Step ``i`` as a telemetry snapshot (the keys Session.telemetry gives that the console reads)."""
-        s = self.states[i]
-        t = self.times[i]
-        c = self.control[i] or {}
-        ob = self.obligations[i] or {}
+        s, c, ob = self.step(i)
+        t = float(s["t"])
+        c, ob = c or {}, ob or {}
         vocab = self.run.get("vocabulary") or {}
         latched: dict[str, bool] = {}
         for e in self.events:
@@ -326,10 +488,9 @@ class ReplayLoop(LoopThread):
         lo = max(0, i + 1 - self.plot_t.maxlen)
         self.plot_t.clear()
         props: dict[str, deque] = {}
-        for k in range(lo, i + 1):
-            t = src.times[k]
+        for t, ob in src.obligations_between(lo, i + 1):
             self.plot_t.append(t)
-            for p in (src.obligations[k] or {}).get("active") or ():
+            for p in (ob or {}).get("active") or ():
                 name = str(p.get("name", "?"))
                 props.setdefault(name, deque(maxlen=self.plot_t.maxlen)).append((t, time_slack(p), p.get("robustness")))
                 self.prop_text[name] = str(p.get("text", name))  # the latest: a modification may change it
@@ -361,3 +522,146 @@ class ReplayLoop(LoopThread):
                 if self._t >= self.source.t_end:
                     self._playing = False
             self.refresh()
+
+
+# ---------------------------------------------------------------------------------------------- a replay process
+
+START_TIMEOUT_S = 300.0
+"""How long a replay console may take to come up (imports, the lab, reading the log's index)."""
+STOP_TIMEOUT_S = 10.0
+_STARTED = "Ctrl-C to quit"
+_ROOT = str(Path(__file__).resolve().parents[1])
+
+
+PARENT_PIPE_ENV = "RETASK_REPLAY_PARENT_PIPE"
+"""Set in a replay process's environment: its stdin is a pipe from the console that started it, and its
+end (that console exited or was killed, whichever thread started the replay) ends the replay too."""
+
+
+def watch_parent_pipe(on_end: Any) -> None:
+    """In a replay process (``PARENT_PIPE_ENV`` set): call ``on_end()`` once stdin reaches its end."""
+    if os.environ.get(PARENT_PIPE_ENV) != "1":
+        return
+
+    def watch() -> None:
+        try:
+            while sys.stdin.buffer.read(4096):
+                pass
+        except (OSError, ValueError):
+            pass
+        on_end()
+
+    threading.Thread(target=watch, name="retask-replay-parent", daemon=True).start()
+
+
+class ReplayProcess:
+    """A replay console in a process of its own (issue 19 §3): ``retask console --replay FILE`` on the
+    given ports, with the live console's token (in its environment, never on its command line) or
+    ``--no-token``. The live console's process never reads the log: its control loop, memory and
+    descriptors are not the replay's. ``start()`` waits until the child's page and API are up, or raises
+    the child's own error (a RetaskError naming the file); ``stop()`` ends it. Its output is drained all
+    along (the last lines kept in ``lines``)."""
+
+    def __init__(self, path: str, *, host: str, port: int, api_port: int, token: str | None,
+                 allow_origins: tuple[str, ...] = (), urdf: bool = True, start_timeout_s: float = START_TIMEOUT_S):
+        self.path = str(path)
+        self.host = host
+        self.port, self.api_port = int(port), int(api_port)
+        self.url = self.api_url = ""
+        self.t_start = self.t_end = 0.0
+        self.runs = 0
+        self._token = token
+        self._origins = tuple(allow_origins)
+        self._urdf = urdf
+        self._timeout = float(start_timeout_s)
+        self.lines: deque[str] = deque(maxlen=200)
+        self._started = threading.Event()
+        self.proc: subprocess.Popen | None = None
+
+    def _command(self) -> tuple[list[str], dict]:
+        cmd = [sys.executable, "-m", "console.cli", "console", f"--replay={self.path}", "--host", self.host,
+               "--port", str(self.port), "--api-port", str(self.api_port)]
+        if not self._urdf:
+            cmd.append("--no-urdf")
+        for o in self._origins:
+            cmd += ["--allow-origin", o]
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_PIPE_ENV: "1"})
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (_ROOT, env.get("PYTHONPATH")) if p)
+        env.pop(TOKEN_ENV, None)
+        if self._token is not None:
+            env[TOKEN_ENV] = self._token
+        else:
+            cmd.append("--no-token")
+        return cmd, env
+
+    def start(self) -> ReplayProcess:
+        cmd, env = self._command()
+        try:
+            # stdin: a pipe only this process holds; the child ends when it closes (console.app main)
+            self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         stderr=subprocess.STDOUT, text=True, errors="replace", close_fds=True)
+        except OSError as e:
+            raise RetaskError(f"cannot start the replay console: {e.strerror or e}", kind="state") from None
+        threading.Thread(target=self._drain, name="retask-replay-output", daemon=True).start()
+        deadline = time.monotonic() + self._timeout
+        while not self._started.wait(0.1):
+            ended = self.proc.poll() is not None
+            if ended or time.monotonic() > deadline:
+                self.stop()
+                self.proc.wait(STOP_TIMEOUT_S)
+                time.sleep(0.05)  # the drain thread's last lines
+                raise self._failure(timed_out=not ended)
+        return self
+
+    def _failure(self, timed_out: bool) -> RetaskError:
+        if timed_out:
+            return RetaskError(f"the replay console for {self.path} did not start within {self._timeout:g} s",
+                               kind="state")
+        said = [ln[len("retask console: "):] for ln in self.lines if ln.startswith("retask console: ")]
+        if not said:
+            return RetaskError(f"the replay console for {self.path} ended at start-up (status "
+                               f"{self.proc.returncode if self.proc else '?'})", kind="state")
+        msg = said[-1][len("--replay "):] if said[-1].startswith("--replay ") else said[-1]
+        return RetaskError(msg, kind="bad_log" if msg.startswith(self.path) else "state")
+
+    def _drain(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        for line in self.proc.stdout:
+            line = line.rstrip("\n")
+            self.lines.append(line)
+            log.debug("replay %s: %s", self.proc.pid, line)
+            if not self._started.is_set():
+                self._parse(line)
+        self.proc.stdout.close()
+
+    def _parse(self, line: str) -> None:
+        if m := re.match(r"retask console: open (http\S+)", line):
+            self.url = m.group(1)
+            self.port = int(re.search(r":(\d+)/?$", self.url).group(1))
+        elif m := re.search(r"websocket API at (ws\S+)", line):
+            self.api_url = m.group(1)
+            self.api_port = int(re.search(r":(\d+)/?$", self.api_url).group(1))
+        elif m := re.search(r"replaying .* \(t = (\S+) to (\S+) s, (\d+) runs?", line):
+            self.t_start, self.t_end, self.runs = float(m.group(1)), float(m.group(2)), int(m.group(3))
+        elif _STARTED in line:
+            self._started.set()
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self) -> None:
+        """Ctrl-C to the child (it closes its page and API), killed after STOP_TIMEOUT_S."""
+        p = self.proc
+        if p is None or p.poll() is not None:
+            return
+        try:
+            p.stdin.close()  # the child's parent-pipe watcher ends it (Ctrl-C), as if this process had gone
+            if not self._started.is_set():
+                p.send_signal(signal.SIGINT)  # still starting: its watcher is not up yet
+            p.wait(STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(STOP_TIMEOUT_S)
+        except OSError:
+            pass
