@@ -537,8 +537,8 @@ class RobotNode:
     def op_status(self) -> dict:
         return self.status()
 
-    def op_modify(self, spec: str, dry_run: bool = False) -> dict:
-        return self.modify(spec, dry_run)
+    def op_modify(self, spec: str, dry_run: bool = False, give_way: tuple[str, ...] = ()) -> dict:
+        return self.modify(spec, dry_run, give_way)
 
     def _modify_worker(self) -> None:
         while True:
@@ -553,13 +553,13 @@ class RobotNode:
             else:
                 self._reply(q, commands.name_of(req), res)
 
-    def modify(self, spec: str, dry_run: bool = False) -> dict:
+    def modify(self, spec: str, dry_run: bool = False, give_way: tuple[str, ...] = ()) -> dict:
         """``Session.modify`` as the console does it; returns after the result is in the log (if applied)."""
         with self._modify_lock:
             self.busy = "validating a modification…" if dry_run else "applying a modification…"
             t0 = time.perf_counter()
             try:
-                r = self.session.modify(spec, dry_run=dry_run)
+                r = self.session.modify(spec, dry_run=dry_run, give_way=give_way)
             finally:
                 self.busy = None
             res = jsonable(r)

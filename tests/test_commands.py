@@ -39,6 +39,16 @@ def test_every_declared_command_of_a_door_has_its_handler(door):
     assert missing == [], f"{cls.__name__} lacks handlers for {missing}"
 
 
+@pytest.mark.parametrize("door", sorted(TARGETS))
+def test_every_handler_takes_exactly_the_declared_fields(door):
+    """A field declared for an op (e.g. modify.give_way) reaches its handler on every door that offers it."""
+    for c in commands.COMMANDS.values():
+        if door not in c.doors or c.handler == DOOR:
+            continue
+        params = inspect.signature(getattr(TARGETS[door], c.handler)).parameters
+        assert tuple(params)[1:] == c.fields, (TARGETS[door].__name__, c.handler, tuple(params), c.fields)
+
+
 @pytest.mark.parametrize("cls", [ConsoleApp, RobotNode])
 def test_every_handler_is_a_declared_command(cls):
     """An ``op_*`` with no declaration would be an op some door handles outside the command layer."""
