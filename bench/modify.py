@@ -2,10 +2,12 @@
 Targets: timing and predicate <= 1 ms, conjunction of Psi_avoid <= 20 ms, disjunction of Psi_collect'
 <= 20 ms (<= 1 ms cached). The paper reports 5 / 9 / 230 / 3750 ms.
 
-Warm rows: best of 5 in this process. Cold figures (``first_conjunction_cold_ms``,
-``first_disjunction_cold_ms``): the first modification of a fresh process (median of 3 processes; wall time
-of ``Executor.modify``, translation cache cleared), once Spot's helper, started with the executor, has
-warmed up (``automata.wait_warm``, as ``retask sim`` does before its first modification);
+Warm rows: best (and median; ``cpu_median_ms``: the modifying thread's CPU time) of 5 in this process, each on
+a fresh executor. Cold figures
+(``first_<kind>_cold_ms`` for timing, predicate, conjunction, disjunction): the first modification of a
+fresh process (median of 3 processes; wall time of ``Executor.modify``, translation cache cleared), once
+Spot's helper, started with the executor, has warmed up (``automata.wait_warm``, as ``retask sim`` does
+before its first modification);
 ``helper_warm_ms`` is how long that took after the executor was created. ``first_*_cold_cpu_ms``: the CPU
 time of the modifying thread (Spot's work is in the helper), the figure a loaded machine does not inflate.
 
@@ -50,8 +52,26 @@ def timed_modify(text: str, clear: bool) -> dict:
     ex, x, env = fresh()
     if clear:  # after building the executor, so the addition's translation is really cold
         automata.clear_cache()
+    c0 = time.thread_time()
     res = ex.modify(text, 0.1)
-    return res.ms
+    return {**res.ms, "cpu": (time.thread_time() - c0) * 1e3}  # this thread's CPU: what load does not inflate
+
+
+def _texts() -> dict[str, str]:
+    timing = COLLECT.replace("F[0,30]", "F[0,45]")
+    assert timing != COLLECT
+    predicate = COLLECT.replace("d_obj", "d_obj2").replace("theta_obj", "theta_obj2").replace("obj1.z", "obj2.z")
+    return {"timing": timing, "predicate": predicate, "conjunction": "& " + AVOID, "disjunction": "| " + COLLECT2}
+
+
+def _new_text(name: str, text: str, i: int) -> str:
+    """Run i's text: new where the edit is, as an operator's edit is (the parser reuses unchanged statements
+    and ignores comments, so a changed comment alone would not make the edited statement new)."""
+    if name == "timing":
+        text = text.replace("F[0,45]", f"F[0,{45 + i}]")
+    elif name == "predicate":
+        text = text.replace("d_obj2 < 1", f"d_obj2 < 1.0{i}")
+    return f"{text}\n# {name} run {i}"  # a fresh text each time: the whole-text parse cache never hits
 
 
 def cold_child(kind: str) -> None:
@@ -61,7 +81,7 @@ def cold_child(kind: str) -> None:
     warm = automata.wait_warm(60)
     warm_ms = (time.perf_counter() - t0) * 1e3
     automata.clear_cache()
-    text = "& " + AVOID if kind == "conjunction" else "| " + COLLECT2
+    text = _texts()[kind]
     t1, c1 = time.perf_counter(), time.thread_time()
     res = ex.modify(text, 0.1)
     wall, cpu = (time.perf_counter() - t1) * 1e3, (time.thread_time() - c1) * 1e3
@@ -83,29 +103,32 @@ def main(argv: list[str]) -> None:
     if "--cold-child" in argv:
         cold_child(argv[argv.index("--cold-child") + 1])
         return
-    timing = COLLECT.replace("F[0,30]", "F[0,45]")
-    assert timing != COLLECT
-    predicate = COLLECT.replace("d_obj", "d_obj2").replace("theta_obj", "theta_obj2").replace("obj1.z", "obj2.z")
+    texts = _texts()
     cases = [
-        ("timing", timing, False),
-        ("predicate", predicate, False),
-        ("conjunction", "& " + AVOID, True),
-        ("disjunction", "| " + COLLECT2, True),
-        ("disjunction_cached", "| " + COLLECT2, False),
+        ("timing", texts["timing"], False),
+        ("predicate", texts["predicate"], False),
+        ("conjunction", texts["conjunction"], True),
+        ("disjunction", texts["disjunction"], True),
+        ("disjunction_cached", texts["disjunction"], False),
     ]
     rows, figures = [], {}
     for name, text, clear in cases:
-        best = None
+        best, totals, cpus = None, [], []
         for i in range(5):
-            ms = timed_modify(f"{text}\n# {name} run {i}", clear)  # a fresh text each time: the parse cache never hits
+            ms = timed_modify(_new_text(name, text, i), clear)
+            totals.append(ms["total"])
+            cpus.append(ms["cpu"])
             if best is None or ms["total"] < best["total"]:
                 best = ms
-        rows.append({"kind": name, "total_ms": best["total"], "find_ms": best.get("find", 0.0),
+        rows.append({"kind": name, "total_ms": best["total"], "median_ms": median(totals),
+                     "cpu_median_ms": median(cpus),
+                     "find_ms": best.get("find", 0.0),
                      "translate_ms": best.get("translate", 0.0), "product_ms": best.get("product", 0.0),
                      "apply_ms": best.get("apply", 0.0), "step_check_ms": best.get("step_check", 0.0)})
         figures[f"{name}_ms"] = best["total"]
+        figures[f"{name}_cpu_median_ms"] = median(cpus)
     warm_ms = []
-    for kind in ("conjunction", "disjunction"):
+    for kind in ("timing", "predicate", "conjunction", "disjunction"):
         runs = cold(kind)
         walls = [r["wall_ms"] for r in runs]
         figures[f"first_{kind}_cold_ms"] = median(walls)

@@ -919,9 +919,99 @@ def _parse_cached(text: str, vocab: Vocabulary, source: str, lets: tuple[A.Let, 
     return _parse(text, vocab, source, lets)
 
 
+_SPLIT = re.compile(r"#[^\n]*|[()\[\]&|]")
+_CHUNKS: dict[tuple[str, int, int], tuple] = {}
+_CHUNKS_MAX = 512
+
+
+def _top_operands(text: str) -> list[int] | None:
+    """Offsets of the top-level ``&`` of ``text`` (outside brackets and comments); None if there is none or
+    a top-level ``|`` (which binds looser, so the operands are not the formula's conjuncts)."""
+    cuts: list[int] = []
+    depth = 0
+    for m in _SPLIT.finditer(text):
+        c = text[m.start()]
+        if c == "#":
+            continue
+        if c == "(" or c == "[":
+            depth += 1
+        elif c == ")" or c == "]":
+            depth -= 1
+        elif depth == 0:
+            if c == "|":
+                return None
+            cuts.append(m.start())
+    return cuts or None
+
+
+_LEAD = re.compile(r"(?:[ \t\f\r\n]+|#[^\n]*)*")
+_WS = " \t\f\r\n"
+
+
+def _trim(text: str, a: int, b: int) -> tuple[int, int]:
+    """``text[a:b]`` without its leading and trailing whitespace and comments (which the lexer drops), so
+    an edited comment does not make a statement new. ``#`` only ever starts a comment."""
+    a = _LEAD.match(text, a, b).end()
+    while b > a:
+        while b > a and text[b - 1] in _WS:
+            b -= 1
+        h = text.find("#", max(a, text.rfind("\n", a, b) + 1), b)
+        if h < 0:
+            break
+        b = h
+    return a, b
+
+
+def _run_chunk(text: str, start: int, end: int, line: int, col: int):
+    """One top-level operand parsed alone, at its place (padding keeps every line and column that of
+    ``text``); cached by (operand text, line, column): an unchanged statement of an edited spec is not
+    parsed again. None if it does not parse alone (the whole text is then parsed, for the exact error)."""
+    chunk = text[start:end]
+    if not chunk:
+        return None
+    key = (chunk, line, col)
+    hit = _CHUNKS.get(key)
+    if hit is not None:
+        return hit
+    try:
+        out = _FAST.parse("\n" * (line - 1) + " " * (col - 1) + chunk, "start")
+    except (_Err, SpecError, LarkError, RecursionError, ValueError, OverflowError, TypeError, IndexError):
+        return None
+    if out is None:
+        return None
+    if len(_CHUNKS) >= _CHUNKS_MAX:
+        _CHUNKS.clear()
+    _CHUNKS[key] = out
+    return out
+
+
+def _run_split(text: str, source: str):
+    """``_run(text, "start")``, reusing the parse of unchanged top-level ``&`` operands (an edit changes one
+    or two statements of a spec; parsing the rest again was two thirds of a timing modification). The
+    result is the whole parse's: the same lets, and the same ``SpecAnd`` of the same operands at the same
+    positions. Any operand that fails alone sends the whole text to ``_run``, so errors stay exactly its."""
+    cuts = _top_operands(text) if _FAST is not None else None
+    if cuts is None:
+        return _run(text, "start", source)
+    lets: tuple = ()
+    args = []
+    bounds = [-1, *cuts, len(text)]
+    for i in range(len(bounds) - 1):
+        a, b = _trim(text, bounds[i] + 1, bounds[i + 1])
+        line = text.count("\n", 0, a) + 1
+        col = a - (text.rfind("\n", 0, a) + 1) + 1
+        out = _run_chunk(text, a, b, line, col)
+        if out is None or (i and out[0]):  # a let after an '&' is the whole parse's error to word
+            return _run(text, "start", source)
+        if not i:
+            lets = out[0]
+        args.append(out[1])
+    return lets, A.SpecAnd(tuple(args), args[0].pos)
+
+
 def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] = ()) -> A.Spec:
     _precheck(text, source)
-    lets, formula = _run(text, "start", source)
+    lets, formula = _run_split(text, source)
     try:
         _check_depth((formula, *lets))
         own = [let.name for let in lets]

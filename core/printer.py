@@ -131,11 +131,35 @@ def format_spec(spec: A.Spec) -> str:
     line). Only whitespace differs from the one-line form, so it parses to the same AST."""
     lines = [format_let(let) for let in spec.lets]
     f = spec.formula
-    s = _text(f)
-    if len(s) > WRAP and type(f) in (A.SpecAnd, A.SpecOr):
-        s = _wrapped(f)
+    if type(f) is A.SpecAnd:  # the one-line and the wrapped form from one printing of each operand
+        parts = [_fmt_top(a) for a in f.args]
+        s = " & ".join(parts)
+        if len(s) > WRAP:
+            s = "\n& ".join(parts)
+    else:
+        s = _text(f)
+        if len(s) > WRAP and type(f) is A.SpecOr:
+            s = _wrapped(f)
     lines.append(s)
     return "\n".join(lines)
+
+
+_TOP: dict[int, tuple[object, str]] = {}
+_TOP_MAX = 1024
+
+
+def _fmt_top(n) -> str:
+    """``_fmt(n, TEMP)`` of a top-level conjunct, remembered by identity (the node is kept, so its id is not
+    reused): an edit's unchanged conjuncts are the running spec's nodes (core.parse reuses them), and
+    printing them again was a fifth of a timing modification."""
+    hit = _TOP.get(id(n))
+    if hit is not None and hit[0] is n:
+        return hit[1]
+    s = _fmt(n, TEMP)
+    if len(_TOP) >= _TOP_MAX:
+        _TOP.clear()
+    _TOP[id(n)] = (n, s)
+    return s
 
 
 def _wrapped(f) -> str:
