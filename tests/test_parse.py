@@ -34,7 +34,19 @@ from core.ast import (
     Until,
 )
 from core.errors import SpecError
-from core.parse import _FAST, _GRAMMAR, _PARSER, parse, parse_expr, resolved_lets, vocab_lets
+from core.parse import (
+    _CHUNKS,
+    _FAST,
+    _GRAMMAR,
+    _PARSER,
+    _parse_cached,
+    _run,
+    _run_split,
+    parse,
+    parse_expr,
+    resolved_lets,
+    vocab_lets,
+)
 from core.printer import format_spec
 from core.vocabulary import POINT_ROBOT, Vocabulary
 
@@ -583,3 +595,75 @@ def test_lookalike_characters_get_a_hint(text, col, meant):
     with pytest.raises(SpecError) as ei:
         parse(text)
     assert ei.value.column == col and f"did you mean {meant!r}" in ei.value.message
+
+
+# ---------------------------------------------------------------- unchanged statements are not parsed again
+
+_COLLECT = (SPECS / "collect.stl").read_text()
+_STATEMENT_EDITS = [
+    _COLLECT,
+    _COLLECT.replace("F[0,30]", "F[0,45]") + "\n# edited",
+    _COLLECT.replace("# pick: when", "# pick (a & b | c): when"),  # brackets, & and | inside comments
+    "let near = d_obj - 1\nG(pick -> F[0,30](near < 0)) & G[0,50](d_dep > 0.5) # & (\n",
+    "G[0,5](x > 1)\r\n  &\tF[0,9]((x < 1) & (y > 2)) & (F[0,1](x > 0) | G[0,1](y > 0))",
+    "F[0,5](x > 1) & G[0,5](x > 1) | F[0,2](y > 0)",  # a top-level | : one whole parse
+]
+
+
+@pytest.mark.parametrize("text", _STATEMENT_EDITS)
+def test_statement_reuse_gives_the_whole_parse_with_its_positions(text):
+    """The parse that reuses unchanged & operands equals lark's whole parse, node for node and position for
+    position, whether the operands were parsed before (an edit of a running spec) or not."""
+    vocab = LAB if "d_obj" in text else POINT_ROBOT
+    lets, f = _lark_parse(text)
+    for _ in range(2):  # cold, then with every operand remembered
+        spec = parse(text, vocab, source=f"<edit {len(text)}>")
+        assert spec.formula == f and spec.lets == tuple(lets)
+        assert [(type(n), n.pos) for n in _walk(spec.formula)] == [(type(n), n.pos) for n in _walk(f)]
+        assert [lt.pos for lt in spec.lets] == [lt.pos for lt in lets]
+        text = text + " "  # a new text: the whole-text cache misses, the operands' cache hits
+
+
+def test_an_operand_moved_to_another_line_keeps_its_own_position():
+    a = parse("F[0,5](x > 1) & G[0,5](y > 0)")
+    b = parse("F[0,5](x > 1)\n\n  & G[0,5](y > 0)")
+    assert a == b and a.formula.args[1].pos == Pos(1, 17) and b.formula.args[1].pos == Pos(3, 5)
+
+
+@pytest.mark.parametrize("bad, where", [
+    ("F[0,5](x > 1) & G[0,5](y <)", (1, 27)),
+    ("F[0,5](x > 1)\n& G[0,5](y > 1)\n& G[0,5](q > 1)", (3, 10)),
+    ("F[0,5](x > 1) & let a = 1\nG[0,5](a > 1)", None),
+    ("F[0,5](x > 1) & & G[0,5](y > 1)", None),
+    ("F[0,5](x > 1) & (y > 1)", None),
+])
+def test_errors_after_reused_operands_are_the_whole_parse_errors(bad, where):
+    """An edit that breaks one statement, the others remembered from the running spec, gets exactly the
+    error (message, line, column) the spec parsed from scratch gets."""
+    ok = bad.split("&")[0]
+    parse(ok + "& G[0,5](y > 0)")  # the first operand is remembered
+    with pytest.raises(SpecError) as reused:
+        parse(bad)
+    _CHUNKS.clear()
+    _parse_cached.cache_clear()
+    with pytest.raises(SpecError) as fresh:
+        parse(bad)
+    assert (reused.value.message, reused.value.line, reused.value.column) == (
+        fresh.value.message, fresh.value.line, fresh.value.column)
+    if where is not None:
+        assert (reused.value.line, reused.value.column) == where
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.lists(_ALPHABET, max_size=12).map("".join), min_size=2, max_size=4).map(" & ".join))
+def test_statement_reuse_never_disagrees_with_the_whole_parse(text):
+    try:
+        whole = _run(text, "start", "<s>")
+    except SpecError as e:
+        with pytest.raises(SpecError) as split:
+            _run_split(text, "<s>")
+        assert (split.value.message, split.value.line, split.value.column) == (e.message, e.line, e.column)
+        return
+    lets, f = _run_split(text, "<s>")
+    assert (tuple(lets), f) == (tuple(whole[0]), whole[1])
+    assert [n.pos for n in _walk(f)] == [n.pos for n in _walk(whole[1])]
