@@ -21,6 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from osqp.interface import default_algebra
+
+_ALGEBRA = default_algebra()
+"""Resolved once: ``osqp.OSQP()`` otherwise tries to import every algebra (cuda, mkl) on each construction,
+a third of building a solver for a new QP shape."""
 
 RHO_QUAD = 1.0
 RHO_LIN = 1e2
@@ -76,7 +81,7 @@ class _Solver:
         self.l = np.r_[np.zeros(r), u_min, np.zeros(r)]
         self.u = np.r_[np.full(r, np.inf), u_max, np.full(r, np.inf)]
         self.q = np.r_[np.zeros(m), RHO_LIN * w]
-        self.solver = osqp.OSQP()
+        self.solver = osqp.OSQP(algebra=_ALGEBRA)
         self.solver.setup(self.P, self.q, self.A, self.l, self.u, verbose=False, warm_starting=True,
                           polishing=False, eps_abs=1e-4, eps_rel=1e-4, max_iter=20000,
                           adaptive_rho=True)

@@ -115,11 +115,14 @@ def _check_lets(cur: A.Spec, new: A.Spec) -> None:
                             column=lt.pos.column if lt.pos else None, kind="let")
 
 
-def _functions(changes: tuple[PiChange, ...], scope: Scope) -> tuple[tuple[PiChange, object], ...]:
-    """Each pi change with its compiled new state function (a pair, hold then reach, for an Until)."""
+def _functions(changes: tuple[PiChange, ...], scope: Scope, same_lets: bool) -> tuple[tuple[PiChange, object], ...]:
+    """Each pi change with its compiled new state function (a pair, hold then reach, for an Until); None for
+    a change of bounds only under the running lets (its propositions keep the functions they have)."""
     out = []
     for ch in changes:
-        if ch.target != "temporal":
+        if same_lets and ch.kinds == ("timing",):
+            fn = None
+        elif ch.target != "temporal":
             fn = state_function(ch.new, scope)
         elif isinstance(ch.new, A.Until):
             fn = (state_function(ch.new.left, scope), state_function(ch.new.right, scope))
@@ -158,8 +161,9 @@ def prepare(task: TaskState, vocab: Vocabulary, text: str, translate: Translate,
     deadline = time.monotonic() + timeout_s  # one Spot budget for the whole modification
     additions = tuple((add, prepared, translate(prepared, ms, deadline)) for add, prepared in preps)
     ms.setdefault("translate", 0.0)
+    same_lets = scope.lets == task.scope.lets  # a new spec let may shadow a vocabulary one a predicate uses
     return PreparedModification(version, new_spec, format_spec(new_spec), scope, mods, additions,
-                                _functions(mods.changes, scope), None, ms)
+                                _functions(mods.changes, scope, same_lets), None, ms)
 
 
 # ---------------------------------------------------------------- apply (at a step boundary)
@@ -257,7 +261,10 @@ def modify_prop(task: TaskState, ch: PiChange, fn, names: list[str]) -> None:
             task.change_observation(n, fn, text)
         return
     for n in names:
-        f = (fn[0] if task.props[n].kind == "U-hold" else fn[1]) if isinstance(ch.new, A.Until) else fn
+        if fn is None:  # bounds only: the predicate, and so its compiled function, is the running one
+            f = task.props[n].function
+        else:
+            f = (fn[0] if task.props[n].kind == "U-hold" else fn[1]) if isinstance(ch.new, A.Until) else fn
         task.change_prop(n, f, ch.new.bound, text)
 
 

@@ -664,8 +664,27 @@ def _precheck(text: str, source: str) -> None:
 
 
 def _check_depth(roots: Iterable) -> None:
-    """Iterative, so a pathological chain (x+x+...+x, !!!...) is refused before anything recurses."""
-    stack = [(r, 1) for r in roots]
+    """Iterative, so a pathological chain (x+x+...+x, !!!...) is refused before anything recurses. The
+    operands of a top-level ``&`` checked before (the same nodes: ``_run_split`` reuses them) are not
+    walked again."""
+    stack = []
+    for r in roots:
+        if type(r) is A.SpecAnd:
+            stack.extend((a, 2) for a in r.args if _DEPTH_OK.get(id(a)) is not a)
+        else:
+            stack.append((r, 1))
+    _walk_depth(stack)
+    for r in roots:
+        if type(r) is A.SpecAnd:
+            if len(_DEPTH_OK) >= _CHUNKS_MAX:
+                _DEPTH_OK.clear()
+            _DEPTH_OK.update((id(a), a) for a in r.args)
+
+
+_DEPTH_OK: dict[int, object] = {}
+
+
+def _walk_depth(stack: list) -> None:
     while stack:
         n, d = stack.pop()
         if d > MAX_DEPTH:
@@ -801,6 +820,21 @@ class _Names:
                     )
 
     def spec(self, s) -> None:
+        """Check a temporal formula; operands of a top-level ``&`` checked before against the same names (the
+        same nodes: ``_run_split`` reuses them) are not checked again."""
+        if type(s) is not A.SpecAnd:
+            self._spec(s)
+            return
+        ctx = (self.vocab, self.lets, self.events)
+        for a in s.args:
+            key = (id(a), ctx)
+            if _NAMES_OK.get(key) is not a:
+                self._spec(a)
+                if len(_NAMES_OK) >= _CHUNKS_MAX:
+                    _NAMES_OK.clear()
+                _NAMES_OK[key] = a
+
+    def _spec(self, s) -> None:
         for n in A.skeleton(s):
             t = type(n)
             if t is A.Eventually:
@@ -812,6 +846,9 @@ class _Names:
                 self.state_formula(n.right, "an operand of U")
             elif t is A.Trigger:
                 self.state_formula(n.cond, None)
+
+
+_NAMES_OK: dict[tuple, object] = {}
 
 
 def _let_deps(e, lets, state) -> list[A.Name]:
@@ -868,6 +905,8 @@ def vocab_lets(vocab: Vocabulary) -> dict[str, A.Let]:
 def resolved_lets(spec: A.Spec, vocab: Vocabulary) -> dict[str, A.Expr]:
     """All let definitions in force for ``spec``: the vocabulary's, overridden by the spec's own."""
     lets = dict(vocab_lets(vocab))
+    if not spec.lets:  # checked once per vocabulary (vocab_lets)
+        return {n: let.expr for n, let in lets.items()}
     for let in spec.lets:
         lets[let.name] = let
     try:
@@ -930,14 +969,12 @@ def _top_operands(text: str) -> list[int] | None:
     cuts: list[int] = []
     depth = 0
     for m in _SPLIT.finditer(text):
-        c = text[m.start()]
-        if c == "#":
-            continue
+        c = m.group()
         if c == "(" or c == "[":
             depth += 1
         elif c == ")" or c == "]":
             depth -= 1
-        elif depth == 0:
+        elif depth == 0 and (c == "&" or c == "|"):
             if c == "|":
                 return None
             cuts.append(m.start())
@@ -1031,9 +1068,10 @@ def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] =
         names = _Names(vocab, [*base, *own], A.trigger_events(formula))
         for let in lets:
             names.expr(let.expr)
-        merged = dict(base)
-        merged.update({let.name: let for let in lets})
-        _check_cycles(merged, state)
+        if lets:  # the vocabulary's and the given lets were checked when they were parsed
+            merged = dict(base)
+            merged.update({let.name: let for let in lets})
+            _check_cycles(merged, state)
         names.spec(formula)
     except _Err as e:
         raise _located(e.message, e.pos, text, source, e.expected) from None

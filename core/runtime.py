@@ -113,6 +113,17 @@ def _copy_containers(obj):
     return c
 
 
+def _row_cost(fn, x: np.ndarray, env: np.ndarray) -> float:
+    """CPU milliseconds one step spends on a state function's rows at (x, env): its robustness and every
+    literal's value and gradient (an upper bound: a step builds rows for the attaining clause only)."""
+    c0 = time.thread_time()
+    fn.best(x, env)
+    for clause in fn.clauses:
+        for lit in clause:
+            lit.pred.value_grad(x, env)
+    return (time.thread_time() - c0) * 1e3
+
+
 class _Scores:
     """pickT's view of one step, computed lazily and once per proposition: the literals of the clause its
     robustness came from with h, dh/dx g and dh/dx f at this state; the time they need at full control;
@@ -252,6 +263,7 @@ class Executor:
         self.run_scores: tuple[float, ...] = ()
         self._follow_h: tuple | None = None  # (run, required props, their summed h, score) last step
         self._last_input: tuple | None = None  # (t, x, env, events) of the last step, for dry-run steps
+        self._last_cpu_ms = 0.0  # this executor's CPU time in its last step
         prepared = prep_spec(spec.formula, self.task.scope, self.task.alloc)
         self.task.check_size(len(prepared.props) + len(prepared.observations), self.options.max_propositions, 0)
         comps = self.translate_prepared(prepared)
@@ -400,9 +412,11 @@ class Executor:
 
     def step(self, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str] = ()) -> StepResult:
         with self._lock:
+            c0 = time.thread_time()
             x, env, events = np.array(x, float), np.array(env, float), frozenset(events)  # copies: kept
             res = self._step(t, x, env, events)
             self._last_input = (t, x, env, events)
+            self._last_cpu_ms = (time.thread_time() - c0) * 1e3  # what a predicate change's check adds to
             return res
 
     def _step(self, t: float, x: np.ndarray, env: np.ndarray, events: frozenset[str]) -> StepResult:
@@ -647,6 +661,8 @@ class Executor:
             last = self._last_input
             if last is None or self.task.version != pm.version:  # a stale modification is refused by apply
                 return pm
+            if pm.replace_all is None and not pm.additions:
+                return self._check_rows(pm, last, budget, t0)
             twin = self.dry_copy()
         t, x, env, events = last
         twin.apply(pm, t)
@@ -668,6 +684,41 @@ class Executor:
                               f"current state, over the step budget of {budget:g} ms; simplify it or split the "
                               "task", kind="budget")
         return pm
+
+    def _check_rows(self, pm: _modify.PreparedModification, last: tuple, budget: float,
+                    t0: float) -> _modify.PreparedModification:
+        """The step-budget check of a predicate change (no proposition or automaton is added): the last step's
+        CPU time plus what the changed rows cost more, i.e. each changed proposition's new state function
+        (its robustness and every literal's value and gradient, an upper bound of its rows) timed against
+        the old one on the last step's state. Called with the lock held. A whole trial step on a copy took
+        ~2/3 of the modification and measured, besides, the unchanged 95 % of the step again."""
+        _t, x, env, _events = last
+        extra = 0.0
+        try:
+            for ch, fn in pm.changes:
+                if ch.kinds == ("timing",):
+                    continue  # the same predicate: the same rows
+                new_fns = fn if isinstance(fn, tuple) else (fn,)
+                extra += sum(_row_cost(f, x, env) for f in new_fns)
+                extra -= sum(_row_cost(f, x, env) for f in self._old_functions(ch))
+        except Exception as exc:  # noqa: BLE001 - whatever breaks the rows must not reach the control loop
+            raise RetaskError(f"refused: with this modification the control step fails on the current state "
+                              f"({type(exc).__name__}: {exc})", kind="budget") from None
+        cpu = self._last_cpu_ms + max(extra, 0.0)
+        pm.ms["step_check"] = (time.perf_counter() - t0) * 1e3
+        if cpu > budget:
+            raise RetaskError(f"refused: with this modification one control step takes {cpu:.1f} ms of CPU on the "
+                              f"current state, over the step budget of {budget:g} ms; simplify it or split the "
+                              "task", kind="budget")
+        return pm
+
+    def _old_functions(self, ch) -> list:
+        """The running state functions a pi change replaces."""
+        task = self.task
+        if ch.target == "temporal":
+            return [task.props[n].function for n in task.props_at(ch.old_path)]
+        trig = [tr for tr in task.triggers.values() if tr.path == ch.old_path]
+        return [task.observations[trig[0].observations[ch.index]].function] if trig else []
 
     # ------------------------------------------------------------ reporting
 
