@@ -102,9 +102,10 @@ def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list) -> bool:
             diffs.append(PiChange(op, np_, old, new, "temporal", -1, tuple(kinds)))
         return True
     if isinstance(old, A.Trigger):
-        if _cond_shape(old.cond) != _cond_shape(new.cond):
+        same_cond = old.cond is new.cond  # an unchanged statement: the parser reused the running one's nodes
+        if not same_cond and _cond_shape(old.cond) != _cond_shape(new.cond):
             return False
-        po, pn = A.predicates(old.cond), A.predicates(new.cond)
+        po, pn = ((), ()) if same_cond else (A.predicates(old.cond), A.predicates(new.cond))
         local_d: list = []
         local_p: list = []
         if not _match(old.body, new.body, op + (0,), np_ + (0,), local_d, local_p):

@@ -183,6 +183,40 @@ def test_a_modification_over_the_step_budget_is_refused_with_its_measured_cost()
     assert "step_check" in ok.history[-1].ms
 
 
+_WIDE = " | ".join(f"dist(3,{4 + 0.01 * i}) < 1" for i in range(60))  # 60 clauses: 60 rows' worth of work
+
+
+def test_a_predicate_change_is_checked_on_its_changed_rows_and_refused_over_the_budget(monkeypatch):
+    """A predicate change adds no automaton: its check is the last step's CPU time plus what the changed
+    rows cost more (no trial step on a copy), and it is refused over the budget with nothing changed."""
+
+    def no_copy(self):
+        raise AssertionError("a predicate change must not step a copy of the executor")
+
+    monkeypatch.setattr(Executor, "dry_copy", no_copy)
+    ex = _executor(step_budget_ms=1e-3)
+    before = copy.deepcopy(_fingerprint(ex))
+    base = ex._last_cpu_ms
+    with pytest.raises(RetaskError) as ei:
+        ex.modify(f"G(alarm -> F[0,7]({_WIDE}))", 0.05)
+    msg = ei.value.message
+    assert ei.value.kind == "budget" and "over the step budget of 0.001 ms" in msg, msg
+    assert float(msg.split("step takes ")[1].split(" ms")[0]) > base  # 60 literals cost more than one
+    assert _fingerprint(ex) == before
+    ok = _executor()
+    res = ok.modify(f"G(alarm -> F[0,7]({_WIDE}))", 0.05)
+    assert res.kinds == ("predicate",) and "step_check" in res.ms
+    assert len(ok.props[next(iter(ok.props))].function.clauses) == 60
+
+
+def test_a_bounds_only_change_keeps_the_compiled_predicate():
+    ex = _executor()
+    fn = next(iter(ex.props.values())).function
+    res = ex.modify("G(alarm -> F[0,9](dist(3,4) < 1))", 0.05)
+    p = next(iter(ex.props.values()))
+    assert res.kinds == ("timing",) and p.bound.hi == 9 and p.function is fn
+
+
 def test_the_dry_run_step_leaves_the_running_task_exactly_as_without_it():
     checked = _executor(step_budget_ms=1e9)
     unchecked = _executor(step_budget_ms=None)
