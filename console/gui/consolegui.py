@@ -87,11 +87,15 @@ class ConsoleGui:
             self.access.on_connect(client)
             self.editor.add_client(client)
             self.timeline.add_client(client)
+            if self.open_log is not None:
+                self.open_log.add_client(client)
 
     def _on_disconnect(self, client: Any) -> None:
         self.access.on_disconnect(client)
         self.editor.drop_client(client)
         self.timeline.drop_client(client)
+        if self.open_log is not None:
+            self.open_log.drop_client(client)
 
     def draft_of(self, client_id: Any) -> Draft | None:
         return self.editor.drafts.get(client_id)
@@ -179,6 +183,18 @@ class ConsoleGui:
     @property
     def log_pick(self) -> Any:
         return self.open_log.log_pick if self.open_log is not None else None
+
+    @property
+    def _log_paths(self) -> dict:
+        return self.open_log.paths if self.open_log is not None else {}
+
+    @property
+    def b_open_replay(self) -> Any:
+        return self.open_log.b_open_replay if self.open_log is not None else None
+
+    @property
+    def _log_opts(self) -> tuple[str, ...]:
+        return self.open_log._log_opts if self.open_log is not None else ()
 
     @property
     def selected(self) -> str | None:
