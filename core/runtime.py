@@ -642,7 +642,12 @@ class Executor:
         prepared = self.prepare(text, replace_spec=replace_spec)
         if not dry_run:
             return self.apply(prepared, t)
-        lang = _modify.explain(self.task, prepared)  # a dry run also asks Spot what the edit changes (off the lock)
+        return self.dry_run(prepared, t)
+
+    def dry_run(self, prepared: _modify.PreparedModification, t: float | None = None) -> _modify.ModifyResult:
+        """What applying a prepared modification would do (nothing changes), with Spot's language verdict
+        (computed off the lock). The same ``prepared`` may then be applied, or tried on a clone."""
+        lang = _modify.explain(self.task, prepared)
         with self._lock:
             res = _modify.apply(self.task, prepared, self.t if t is None else t, dry_run=True)
         return res if lang is None else replace(res, feedback=res.feedback + (lang,))

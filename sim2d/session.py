@@ -388,8 +388,9 @@ class Session:
             with self._lock:
                 ex = self.executor
             if dry_run:
-                res = ex.modify(text, dry_run=True, replace_spec=replace_spec)
-                return replace(res, feedback=res.feedback + (self._feasibility(ex, text, replace_spec),))
+                pm = ex.prepare(text, replace_spec=replace_spec)  # once: the dry run and the look-ahead share it
+                res = ex.dry_run(pm)
+                return replace(res, feedback=res.feedback + (self._feasibility(ex, pm),))
             pm = ex.prepare(text, replace_spec=replace_spec)
             with self._lock:
                 if self.executor is not ex:
@@ -487,9 +488,8 @@ class Session:
         self._log("/warning", t, {"kind": "predictor", "prop": None, "suggestion": None, "t": t, "raised_at": t,
                                   "text": f"prediction failed: {type(e).__name__}: {e}"})
 
-    def _feasibility(self, ex: Executor, text: str, replace_spec: bool) -> Feedback:
-        """Validate's look-ahead: the predictor on a copy of the task with the edit applied."""
-        pm = ex.prepare(text, replace_spec=replace_spec)  # translations are cached by the dry run
+    def _feasibility(self, ex: Executor, pm) -> Feedback:
+        """Validate's look-ahead: the predictor on a copy of the task with the prepared edit applied."""
         with self._pred_lock:
             _, c, t, x, env, events = self._predict_inputs(ex)
             try:

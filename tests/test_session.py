@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from core.errors import RetaskError, SpecError
+from core.runtime import Executor
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
 
@@ -73,6 +74,21 @@ def test_bad_events_change_nothing(lab):
             s.event(name, val)
     tel = s.telemetry()
     assert tel["events"]["latched"] == [] and tel["events"]["pending"] == []
+
+
+def test_validate_prepares_once_for_the_dry_run_and_the_look_ahead(lab, monkeypatch):
+    """Validate (a dry run) parses, matches and translates the edit once: the language verdict and the
+    feasibility look-ahead on a clone use the same prepared modification."""
+    s = Session(lab, PICK)
+    s.event("pick")
+    s.step(4)
+    calls = []
+    real = Executor.prepare
+    monkeypatch.setattr(Executor, "prepare", lambda self, *a, **k: calls.append(a) or real(self, *a, **k))
+    dry = s.modify("G(pick -> F[0,30](d_obj < 0.8))", dry_run=True)
+    assert dry.dry_run and dry.kinds == ("predicate",) and len(calls) == 1
+    assert {f.kind for f in dry.feedback} & {"feasible", "infeasible", "feasibility"}
+    assert s.modifications == [] and "F[0,30]" in s.executor.spec_text
 
 
 def test_modify_and_bad_modify(lab):
