@@ -5,6 +5,8 @@ executor_*: the same k obligations as Event-based STL on the point robot, throug
 step: what the runtime does per control step on the automata -- component masks from the observed events,
 the edges consistent with them (what each still needs from the controlled p_i), one full valuation,
 ``step`` and ``distance`` -- median over 2000 random steps. Targets at k = 20: prep <= 100 ms, step <= 2 ms.
+k = 50 as well: the executor's step grows at most linearly in k (``executor_step_k50_over_linear_from_k20``:
+the step at k = 50 over 2.5 times the step at k = 20, <= 1 when it is).
 A monolithic translation has 2^k states: Spot took 19 ms at k = 4, 213 ms at k = 6 and 12.6 s at k = 8
 when this layer was designed (the reason the product is implicit).
 
@@ -99,9 +101,12 @@ def main(argv: list[str]) -> None:
         steps = int(argv[argv.index("--steps") + 1])
     rng = random.Random(0)
     A.translate("G(warm -> F up)")  # load Spot's translator once, outside the figures
-    rows = [run(k, steps, rng) for k in range(2, 21, 2)]
+    rows = [run(k, steps, rng) for k in [*range(2, 21, 2), 50]]
+    by_k = {r["k"]: r for r in rows}
+    # at most linear in k: the step at k = 50 against 2.5 times the step at k = 20 (<= 1: sublinear)
+    growth = by_k[50]["executor_step_median_ms"] / (2.5 * by_k[20]["executor_step_median_ms"])
     title = f"k independent G(e_i -> F p_i): cold per-conjunct prep, per-step automaton work ({steps} steps)"
-    emit({"rows": rows}, argv, cols=["k", "implicit_states", "prep_ms", "step_median_ms", "step_p95_ms",
+    emit({"rows": rows, "executor_step_k50_over_linear_from_k20": round(growth, 3)}, argv, cols=["k", "implicit_states", "prep_ms", "step_median_ms", "step_p95_ms",
                                      "executor_prep_ms", "executor_step_median_ms", "executor_step_p99_ms"],
          title=title)
 
