@@ -106,7 +106,8 @@ def main(argv: list[str]) -> None:
     # at most linear in k: the step at k = 50 against 2.5 times the step at k = 20 (<= 1: sublinear)
     growth = by_k[50]["executor_step_median_ms"] / (2.5 * by_k[20]["executor_step_median_ms"])
     title = f"k independent G(e_i -> F p_i): cold per-conjunct prep, per-step automaton work ({steps} steps)"
-    emit({"rows": rows, "executor_step_k50_over_linear_from_k20": round(growth, 3)}, argv, cols=["k", "implicit_states", "prep_ms", "step_median_ms", "step_p95_ms",
+    figures = {"rows": rows, "executor_step_k50_over_linear_from_k20": round(growth, 3)}
+    emit(figures, argv, cols=["k", "implicit_states", "prep_ms", "step_median_ms", "step_p95_ms",
                                      "executor_prep_ms", "executor_step_median_ms", "executor_step_p99_ms"],
          title=title)
 
