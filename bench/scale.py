@@ -6,7 +6,7 @@ step: what the runtime does per control step on the automata -- component masks 
 the edges consistent with them (what each still needs from the controlled p_i), one full valuation,
 ``step`` and ``distance`` -- median over 2000 random steps. Targets at k = 20: prep <= 100 ms, step <= 2 ms.
 k = 50 as well: the executor's step grows at most linearly in k (``executor_step_k50_over_linear_from_k20``:
-the step at k = 50 over 2.5 times the step at k = 20, <= 1 when it is).
+its CPU time at k = 50 over 2.5 times that at k = 20, <= 1 when it is; wall times on a loaded machine are not).
 A monolithic translation has 2^k states: Spot took 19 ms at k = 4, 213 ms at k = 6 and 12.6 s at k = 8
 when this layer was designed (the reason the product is implicit).
 
@@ -62,7 +62,7 @@ def run(k: int, steps: int, rng: random.Random) -> dict:
         return options
 
     ts = timed(one_step, steps)
-    ex_prep, ex_step = executor_figures(k, rng)
+    ex_prep, ex_step, ex_cpu = executor_figures(k, rng)
     return {
         "k": k,
         "components": len(comps),
@@ -73,10 +73,11 @@ def run(k: int, steps: int, rng: random.Random) -> dict:
         "executor_prep_ms": round(ex_prep, 3),
         "executor_step_median_ms": round(median(ex_step), 4),
         "executor_step_p99_ms": round(percentile(ex_step, 99), 4),
+        "executor_step_cpu_median_ms": round(median(ex_cpu), 4),  # this thread's CPU: what load does not inflate
     }
 
 
-def executor_figures(k: int, rng: random.Random, steps: int = 400) -> tuple[float, list[float]]:
+def executor_figures(k: int, rng: random.Random, steps: int = 400) -> tuple[float, list[float], list[float]]:
     """The whole control step (truth, automata, pickT, CBF-QP, preFailure) with k armed-able obligations
     G(e_i -> F[0,40](dist(i, 1) < 0.5)) on the point robot; prep = parse + abstract + translate, cold."""
     text = " & ".join(f"G(e{i} -> F[0,40](dist({i}, 1) < 0.5))" for i in range(k))
@@ -86,13 +87,15 @@ def executor_figures(k: int, rng: random.Random, steps: int = 400) -> tuple[floa
     prep_ms = (time.perf_counter() - t0) * 1e3
     x = np.zeros(2)
     env = np.zeros(0)
-    out = []
+    out, cpu = [], []
     for j in range(steps):
         ev = {f"e{i}" for i in range(k) if rng.random() < 0.01}
+        c0 = time.thread_time()
         r = ex.step(j * 0.05, x, env, ev)
+        cpu.append((time.thread_time() - c0) * 1e3)
         out.append(r.step_ms)
         x = x + 0.05 * r.u
-    return prep_ms, out
+    return prep_ms, out, cpu
 
 
 def main(argv: list[str]) -> None:
@@ -104,11 +107,12 @@ def main(argv: list[str]) -> None:
     rows = [run(k, steps, rng) for k in [*range(2, 21, 2), 50]]
     by_k = {r["k"]: r for r in rows}
     # at most linear in k: the step at k = 50 against 2.5 times the step at k = 20 (<= 1: sublinear)
-    growth = by_k[50]["executor_step_median_ms"] / (2.5 * by_k[20]["executor_step_median_ms"])
+    growth = by_k[50]["executor_step_cpu_median_ms"] / (2.5 * by_k[20]["executor_step_cpu_median_ms"])
     title = f"k independent G(e_i -> F p_i): cold per-conjunct prep, per-step automaton work ({steps} steps)"
     figures = {"rows": rows, "executor_step_k50_over_linear_from_k20": round(growth, 3)}
     emit(figures, argv, cols=["k", "implicit_states", "prep_ms", "step_median_ms", "step_p95_ms",
-                                     "executor_prep_ms", "executor_step_median_ms", "executor_step_p99_ms"],
+                                     "executor_prep_ms", "executor_step_median_ms", "executor_step_p99_ms",
+                                     "executor_step_cpu_median_ms"],
          title=title)
 
 
