@@ -114,14 +114,15 @@ def _copy_containers(obj):
     return c
 
 
-def _row_cost(fn, x: np.ndarray, env: np.ndarray) -> float:
-    """CPU milliseconds one step spends on a state function's rows at (x, env): its robustness and every
+def _row_cost(fns: list, x: np.ndarray, env: np.ndarray) -> float:
+    """CPU milliseconds one step spends on state functions' rows at (x, env): each one's robustness and every
     literal's value and gradient (an upper bound: a step builds rows for the attaining clause only)."""
     c0 = time.thread_time()
-    fn.best(x, env)
-    for clause in fn.clauses:
-        for lit in clause:
-            lit.pred.value_grad(x, env)
+    for fn in fns:
+        fn.best(x, env)
+        for clause in fn.clauses:
+            for lit in clause:
+                lit.pred.value_grad(x, env)
     return (time.thread_time() - c0) * 1e3
 
 
@@ -704,14 +705,13 @@ class Executor:
         the old one on the last step's state. Called with the lock held. A whole trial step on a copy took
         ~2/3 of the modification and measured, besides, the unchanged 95 % of the step again."""
         _t, x, env, _events = last
-        extra = 0.0
+        new_fns, old_fns = [], []
+        for ch, fn in pm.changes:
+            if fn is not None:  # None: bounds only, the same rows
+                new_fns.extend(fn if isinstance(fn, tuple) else (fn,))
+                old_fns.extend(self._old_functions(ch))
         try:
-            for ch, fn in pm.changes:
-                if ch.kinds == ("timing",):
-                    continue  # the same predicate: the same rows
-                new_fns = fn if isinstance(fn, tuple) else (fn,)
-                extra += sum(_row_cost(f, x, env) for f in new_fns)
-                extra -= sum(_row_cost(f, x, env) for f in self._old_functions(ch))
+            extra = _row_cost(new_fns, x, env) - _row_cost(old_fns, x, env)
         except Exception as exc:  # noqa: BLE001 - whatever breaks the rows must not reach the control loop
             raise RetaskError(f"refused: with this modification the control step fails on the current state "
                               f"({type(exc).__name__}: {exc})", kind="budget") from None
