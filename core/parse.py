@@ -645,7 +645,7 @@ def _precheck(text: str, source: str) -> None:
         p = len(text.encode("utf-8", "replace")[:MAX_BYTES].decode("utf-8", "ignore"))
         ln, col = text.count("\n", 0, p) + 1, p - (text.rfind("\n", 0, p) + 1) + 1
         raise SpecError(f"spec text is over {MAX_BYTES // 1024} KiB", line=ln, column=col, source=source, kind="spec")
-    if _BLANK.fullmatch(text):
+    if _BLANK.match(text).end() == len(text):  # (fullmatch backtracks through every comment before failing)
         raise _located("empty spec", A.Pos(1, 1), text, source, f"a temporal formula, {_EXAMPLE}")
     if text.count("(") + text.count("[") <= MAX_DEPTH:
         return  # cannot nest deeper than the limit
@@ -849,6 +849,22 @@ class _Names:
 
 
 _NAMES_OK: dict[tuple, object] = {}
+_EVENTS: dict[int, tuple[object, frozenset[str]]] = {}
+
+
+def _trigger_events(f) -> frozenset[str]:
+    """``A.trigger_events(f)``, remembered per top-level ``&`` operand (by identity, the node kept)."""
+    if type(f) is not A.SpecAnd:
+        return A.trigger_events(f)
+    out: set[str] = set()
+    for a in f.args:
+        hit = _EVENTS.get(id(a))
+        if hit is None or hit[0] is not a:
+            if len(_EVENTS) >= _CHUNKS_MAX:
+                _EVENTS.clear()
+            hit = _EVENTS[id(a)] = (a, A.trigger_events(a))
+        out |= hit[1]
+    return frozenset(out)
 
 
 def _let_deps(e, lets, state) -> list[A.Name]:
@@ -958,7 +974,8 @@ def _parse_cached(text: str, vocab: Vocabulary, source: str, lets: tuple[A.Let, 
     return _parse(text, vocab, source, lets)
 
 
-_SPLIT = re.compile(r"#[^\n]*|[()\[\]&|]")
+_COMMENT = re.compile(r"#[^\n]*")
+_JOIN = re.compile(r"[&|]")
 _CHUNKS: dict[tuple[str, int, int], tuple] = {}
 _CHUNKS_MAX = 512
 
@@ -966,18 +983,19 @@ _CHUNKS_MAX = 512
 def _top_operands(text: str) -> list[int] | None:
     """Offsets of the top-level ``&`` of ``text`` (outside brackets and comments); None if there is none or
     a top-level ``|`` (which binds looser, so the operands are not the formula's conjuncts)."""
+    if "#" in text:  # comments blanked (same offsets): brackets and joins inside them do not count
+        text = _COMMENT.sub(lambda m: " " * len(m.group()), text)
     cuts: list[int] = []
-    depth = 0
-    for m in _SPLIT.finditer(text):
-        c = m.group()
-        if c == "(" or c == "[":
-            depth += 1
-        elif c == ")" or c == "]":
-            depth -= 1
-        elif depth == 0 and (c == "&" or c == "|"):
-            if c == "|":
+    depth, prev = 0, 0
+    for m in _JOIN.finditer(text):  # the depth at each & or |, counted by str.count between them
+        i = m.start()
+        depth += (text.count("(", prev, i) + text.count("[", prev, i) - text.count(")", prev, i)
+                  - text.count("]", prev, i))
+        prev = i
+        if depth == 0:
+            if text[i] == "|":
                 return None
-            cuts.append(m.start())
+            cuts.append(i)
     return cuts or None
 
 
@@ -1065,7 +1083,7 @@ def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] =
         base = vocab_lets(vocab)
         if given:
             base = {**base, **{let.name: let for let in given}}
-        names = _Names(vocab, [*base, *own], A.trigger_events(formula))
+        names = _Names(vocab, [*base, *own], _trigger_events(formula))
         for let in lets:
             names.expr(let.expr)
         if lets:  # the vocabulary's and the given lets were checked when they were parsed
