@@ -976,6 +976,7 @@ def _parse_cached(text: str, vocab: Vocabulary, source: str, lets: tuple[A.Let, 
 
 _COMMENT = re.compile(r"#[^\n]*")
 _JOIN = re.compile(r"[&|]")
+_SIGNS = re.compile(r"[()\[\]&|]")
 _CHUNKS: dict[tuple[str, int, int], tuple] = {}
 _CHUNKS_MAX = 512
 
@@ -983,7 +984,8 @@ _CHUNKS_MAX = 512
 def _top_operands(text: str) -> list[int] | None:
     """Offsets of the top-level ``&`` of ``text`` (outside brackets and comments); None if there is none or
     a top-level ``|`` (which binds looser, so the operands are not the formula's conjuncts)."""
-    if "#" in text:  # comments blanked (same offsets): brackets and joins inside them do not count
+    if "#" in text and _SIGNS.search("".join(_COMMENT.findall(text))):
+        # comments with brackets or joins blanked (same offsets): they do not count
         text = _COMMENT.sub(lambda m: " " * len(m.group()), text)
     cuts: list[int] = []
     depth, prev = 0, 0
