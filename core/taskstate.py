@@ -483,12 +483,14 @@ class TaskState:
         their places in the new spec; a new version."""
         for n in props:
             p = self.props[n]
-            if p.path in path_map:
-                self.props[n] = replace(p, path=path_map[p.path])
+            new = path_map.get(p.path, p.path)
+            if new != p.path:  # Why: most keep their place, and a dataclass replace is ~10 us each
+                self.props[n] = replace(p, path=new)
         for n in triggers:
             tr = self.triggers[n]
-            if tr.path in path_map:
-                self.triggers[n] = replace(tr, path=path_map[tr.path])
+            new = path_map.get(tr.path, tr.path)
+            if new != tr.path:
+                self.triggers[n] = replace(tr, path=new)
         self._new_version(spec, text, scope)
 
     def restart(self, spec: A.Spec, text: str, scope: Scope, prepared: Prepared, disjuncts: list[list[Component]],
