@@ -44,6 +44,11 @@ SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 WARNING_SHOW_S = 10.0
 """A logged warning is shown for this long after it was raised (as telemetry shows world warnings)."""
 HISTORY_S = 60.0
+TRAIL_STEPS = 6000
+"""Steps of the logged path the scene draws up to the time shown (5 min at 20 Hz)."""
+TRAIL_POINTS = 1500
+TRAIL_STEP_M = 0.03
+"""The path keeps a point once the robot moved this far from the last one (as the live scene's trail)."""
 
 
 def _number(v: Any, default: float, path: str) -> float:
@@ -258,6 +263,26 @@ class ReplaySource:
         for _t9, t, ob in pending:
             yield t, ob
 
+    def positions_between(self, lo: int, hi: int) -> Iterator[tuple[float, float]]:
+        """The robot's logged (x, y) at steps lo .. hi - 1, in order, reading their chunks one after another."""
+        if hi <= lo:
+            return
+        k, j = self._where(lo)
+        left = hi - lo
+        while k < len(self._refs) and left > 0:
+            for topic, m in self._chunk(k):
+                if topic != "/state":
+                    continue
+                if j:
+                    j -= 1
+                    continue
+                st = m.get("state") or {}
+                yield _number(st.get("x"), 0.0, self.path), _number(st.get("y"), 0.0, self.path)
+                left -= 1
+                if left <= 0:
+                    return
+            k += 1
+
     def time(self, i: int) -> float:
         return float(self.step(i)[0]["t"])
 
@@ -322,7 +347,8 @@ class ReplaySource:
             "spec": self.spec_at(t),
             "events": {"declared": declared, "latched": sorted(n for n, v in latched.items() if v), "pending": []},
             "active": list(ob.get("active") or []),
-            "props": [],
+            # every proposition's state at this step (a log without "inactive" has the active ones only)
+            "props": list(ob.get("active") or []) + list(ob.get("inactive") or []),
             "warnings": self._warnings_at(t, hist),
             "outcome": {"held": held, "placed_on": {}, "text": f"holding {held}" if held else "nothing grasped"},
             "barriers": [],
@@ -358,6 +384,11 @@ class ReplayTask:
         self._built: dict[str, TaskView] = {}
         self.world = session.world
         self.scenario = session.scenario
+
+    @property
+    def trail(self) -> list[tuple[float, float]]:
+        """The logged path up to the replayed time (the scene draws it instead of the path it saw)."""
+        return self._loop.trail_points()
 
     @property
     def task(self) -> TaskView:
@@ -400,7 +431,10 @@ class ReplayLoop(LoopThread):
         self.plot_t: deque[float] = deque(maxlen=n_hist)
         self.plot_props: dict[str, deque] = {}
         self.prop_text: dict[str, str] = {}
-        self.trail: deque = deque(maxlen=3000)
+        self.trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
+        """The logged path up to the step shown (the scene draws it: ``ReplayTask.trail``)."""
+        self._trail_i = -1  # the last step in ``trail``
+        self._trail_lock = threading.Lock()
         self.refresh()
 
     # ------------------------------------------------------------------ playback
@@ -461,6 +495,9 @@ class ReplayLoop(LoopThread):
             self._t = source.t_start
             self._anchor = (time.monotonic(), self._t)
             self.prop_text.clear()
+        with self._trail_lock:
+            self.trail.clear()
+            self._trail_i = -1
         self.refresh()
 
     def step(self, n: int = 1) -> tuple[Any, int]:
@@ -476,6 +513,7 @@ class ReplayLoop(LoopThread):
         i = src.index(self._t)
         snap = src.snapshot(i)
         self._fill_plot(i)
+        self._fill_trail(i)
         snap["console"] = self.loop_status()
         snap["console"]["wall"] = time.monotonic()
         snap["replay"] = self.replay_status()
@@ -495,6 +533,26 @@ class ReplayLoop(LoopThread):
                 props.setdefault(name, deque(maxlen=self.plot_t.maxlen)).append((t, time_slack(p), p.get("robustness")))
                 self.prop_text[name] = str(p.get("text", name))  # the latest: a modification may change it
         self.plot_props = props
+
+    def _fill_trail(self, i: int) -> None:
+        """The robot's path over the last TRAIL_STEPS steps up to step i, from the log: extended while the
+        playback goes on, rebuilt after a seek. Why: the scene drew the path it had seen, so a seek drew a
+        straight line from the start to the time shown instead of the logged detours (issue 21 §4)."""
+        with self._trail_lock:
+            if i == self._trail_i:
+                return
+            lo = max(0, i + 1 - TRAIL_STEPS)
+            if not (self._trail_i < i and self._trail_i + 1 >= lo):
+                self.trail.clear()
+                self._trail_i = lo - 1
+            for x, y in self.source.positions_between(self._trail_i + 1, i + 1):
+                if not self.trail or math.hypot(x - self.trail[-1][0], y - self.trail[-1][1]) > TRAIL_STEP_M:
+                    self.trail.append((x, y))
+            self._trail_i = i
+
+    def trail_points(self) -> list[tuple[float, float]]:
+        with self._trail_lock:
+            return list(self.trail)
 
     def replay_status(self) -> dict:
         src = self.source

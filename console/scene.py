@@ -770,7 +770,10 @@ class SceneView:
                 self._last_robot = now
                 self.robot.set_joints(d, z, beta)
                 self.robot_updates += 1
-            if not self.trail_pts or math.hypot(x - self.trail_pts[-1][0], y - self.trail_pts[-1][1]) > 0.03:
+            logged = getattr(self.session, "trail", None)  # a replay: the log's path up to the time shown
+            if logged is not None:
+                self.trail_pts = deque(logged, maxlen=self.trail_pts.maxlen)
+            elif not self.trail_pts or math.hypot(x - self.trail_pts[-1][0], y - self.trail_pts[-1][1]) > 0.03:
                 self.trail_pts.append((x, y))
         self._update_entities(snap, now)
         slow = now - self._last_slow >= 0.25

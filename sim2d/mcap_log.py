@@ -7,7 +7,8 @@ the run plus ``t``):
     /state         robot state by name, gripper tip, entity positions, held object   (every control step,
                    all taken at the instant the executor observed, before the step)
     /control       u by name, unicycle (v, w), followed automaton, QP status, step ms (every control step)
-    /obligations   active propositions with window, deadline, robustness and slack   (every control step)
+    /obligations   active propositions with window, deadline, robustness and slack, and the inactive ones
+                   (waiting or met)                                                  (every control step)
     /event         an event set, latched or pulsed
     /modification  a modification: text, kinds, ok, time split, resulting spec
     /warning       a pre-failure warning when it appears (t: since when; raised_at: the step reporting it)
@@ -86,7 +87,7 @@ SCHEMAS: dict[str, dict] = {
     "/obligations": {
         "title": "retask.Obligations",
         "type": "object",
-        "properties": {"t": _NUM, "active": {"type": "array"}},
+        "properties": {"t": _NUM, "active": {"type": "array"}, "inactive": {"type": "array"}},
     },
     "/event": {
         "title": "retask.Event",

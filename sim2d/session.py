@@ -309,7 +309,10 @@ class Session:
                 "satisfied_so_far": r.satisfied_so_far,
             },
         )
-        log.write("/obligations", t, {"active": [jsonable(p.to_dict()) for p in r.active]})
+        # Why "inactive" too: a replay's Phases need every proposition's state (waiting, armed, met), and
+        # the active ones alone left every phase "waiting · not armed" at any replayed time (issue 21 §4)
+        log.write("/obligations", t, {"active": [jsonable(p.to_dict()) for p in r.active],
+                                      "inactive": [jsonable(p.to_dict()) for p in r.props if not p.active]})
         keys = set()
         for wn in r.warnings:
             key = (wn.kind, wn.prop, wn.t)

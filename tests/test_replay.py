@@ -6,6 +6,7 @@ The run is demo1 cut to 6 s (lab_far: pick at t = 1 s, a timing modification at 
 
 from __future__ import annotations
 
+import math
 import re
 import threading
 import time
@@ -251,3 +252,41 @@ def test_a_warning_shows_from_when_it_was_raised_until_a_modification(run_log):
     assert warn in loop.snapshot()["warnings"]
     loop.seek(mod["t"] + 0.1)
     assert warn not in loop.snapshot()["warnings"]
+
+
+def test_phases_and_trail_show_the_log_at_the_seeked_time(run_log):
+    """Issue 21 §4: at any seek time the snapshot's propositions are the logged ones (waiting, armed and met,
+    so Phases agrees with the scene), and the trail is the logged path up to that time, not a straight line
+    from where the scene last was."""
+    from console.gui.text import obligation_tag
+    from console.phases import build_lanes
+    from console.replay import ReplayTask
+    from core.parse import parse
+
+    logged = read_log(run_log)
+    states, obs = logged["/state"], logged["/obligations"]
+    src = ReplaySource(run_log)
+    session = replay_session(src)
+    loop = ReplayLoop(src)
+    task = ReplayTask(session, loop)
+    k = len(states) - 1
+    loop.seek(states[k]["t"])
+    snap = loop.snapshot()
+    assert snap["props"] == obs[k]["active"] + obs[k]["inactive"]
+    armed = [p for p in snap["props"] if p.get("armed_at") is not None]
+    assert armed, "no proposition armed at the end of the run"
+    lanes = build_lanes(parse(snap["spec"], session.scenario.vocabulary).formula, snap["props"], snap["t"],
+                        obligation_tag)
+    assert any(n.state != "waiting" for lane in lanes for n in lane.nodes)
+    # the trail: logged positions only, from the first step to the one shown, with the path's turns in it
+    path = [(s["state"]["x"], s["state"]["y"]) for s in states[: k + 1]]
+    trail = task.trail
+    assert trail[0] == path[0] and set(trail) <= set(path) and len(trail) > 2
+    assert math.hypot(trail[-1][0] - path[-1][0], trail[-1][1] - path[-1][1]) <= 0.03 + 1e-9
+    # seeking back and forward again rebuilds it to the time shown
+    mid = k // 2
+    loop.seek(states[mid]["t"])
+    back = task.trail
+    assert set(back) <= set(path[: mid + 1]) and len(back) < len(trail)
+    loop.seek(states[k]["t"])
+    assert task.trail == trail
