@@ -23,6 +23,8 @@ class BannerPanel:
             "RUN-STOP  (Esc)", color="red", hint="stop the robot now (keys: Esc, or Space outside text boxes)"
         )
         self.b_stop.on_click(self._on_run_stop)
+        # Why: a replay has no robot, and RUN-STOP offered to stop one (issue 21 §4); Pause pauses the playback
+        self.b_stop.visible = host.app.replay is None
         self.page = g.add_html("")  # the page script, once the link box exists (install_page)
         self.acks_html = g.add_html(_acks_html([]))
         self._acks_lock = threading.Lock()
@@ -60,7 +62,8 @@ class BannerPanel:
 
     def update(self, snap: dict) -> None:
         con, mode, warnings, active = facts(snap)
-        html_, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy)
+        replay = self.host.app.replay is not None
+        html_, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy, replay=replay)
         if getattr(self.host.app, "open_access", False):  # started with --no-token: every viewer is told
             html_ = html_[: -len("</div>")] + OPEN_ACCESS_HTML + "</div>"
         self.banner.content = html_

@@ -30,6 +30,8 @@ class RobotPanel:
                 initial_value=SPEED_PERCENT_MAX,
                 hint="share of the base and joint velocity bounds the controller may use",
             )
+        if self.app.replay is not None:  # Why: a replay has no robot to step, reset or slow (issue 21 §4)
+            self.b_step.visible = self.b_reset.visible = self.speed.visible = False
         self.b_pause.on_click(self._on_pause)
         self.b_resume.on_click(host.queued("Resume", lambda ev: _mode_text(self.app.op_resume())))
         self.b_step.on_click(host.queued("Step 1", lambda ev: _step_text(self.app.op_step(1))))

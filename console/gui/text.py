@@ -301,11 +301,21 @@ OPEN_ACCESS_HTML = (
 """The banner's last line when the console was started with ``--no-token`` (issue 19 §4)."""
 
 
+REPLAY_FOOT_HTML = (
+    "<div data-testid='retask-replay-state' style='font-size:0.8em;margin-top:4px'>"
+    "REPLAY of a log: <b>nothing is sent to a robot</b> — Play / Pause and the time slider move the playback</div>"
+)
+"""The banner's last line in a replay, instead of the RUN-STOP state (there is no robot to stop)."""
+
+
 def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
-                busy: str | None = None) -> tuple[str, str | None]:
+                busy: str | None = None, replay: bool = False) -> tuple[str, str | None]:
     """The banner (the single most important thing, most urgent first: a stop, a failure, a risk, what the
     console is doing, a note, paused, progress) with the RUN-STOP state under it, and the spec that
-    'Apply suggested fix' applies (None: no such button)."""
+    'Apply suggested fix' applies (None: no such button). ``replay``: the log's state at the replayed time in
+    a replay's words (Play, no robot, no fix to apply: issue 21 §4)."""
+    if replay:
+        warnings = [dict(w, suggestion=None) for w in warnings]
     top = min(warnings, key=lambda w: WARNING_RANK.get(w.get("kind"), 9), default=None)
     t_fmt = t_format(con.get("dt"))  # every t to the control step's resolution
     fix = None
@@ -325,9 +335,13 @@ def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
         html_, fix = _banner("yellow", f"Note: {top.get('text')}", "nothing is failing now"), top.get("suggestion")
     elif mode == "paused":
         done = "Task complete — p" if active and not _pending(active) else "P"  # the news first
-        html_ = _banner("grey", f"{done}aused at t = {_num(snap.get('t'), t_fmt)} s", "Press Resume to run.")
+        at = f"aused at t = {_num(snap.get('t'), t_fmt)} s"
+        html_ = (_banner("grey", f"{done}{at} of the replayed log", "Press Play to play the log from here.")
+                 if replay else _banner("grey", f"{done}{at}", "Press Resume to run."))
     else:
         html_ = _progress_banner(snap, active)
+    if replay:
+        return html_[: -len("</div>")] + REPLAY_FOOT_HTML + "</div>", None
     stop = "ENGAGED — Resume releases it" if mode == "run-stopped" else "off — Esc or Space stops the robot"
     foot = (
         "<div data-testid='retask-runstop-state' style='font-size:0.8em;margin-top:4px'>"
