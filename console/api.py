@@ -93,7 +93,7 @@ OP_FIELDS: dict[str, frozenset[str]] = {
     "reset": frozenset(),
     "run_stop": frozenset({"reason"}),
     "speed": frozenset({"percent"}),
-    "seek": frozenset({"t"}),
+    "seek": frozenset({"t", "run"}),
     "replay_speed": frozenset({"speed"}),
     "revert": frozenset({"index", "dry_run"}),
     "open_replay": frozenset({"path"}),
@@ -506,7 +506,9 @@ class ApiServer:
             return c.op_resume()
         if op == "reset":
             return await loop.run_in_executor(self._pool, c.op_reset)
-        if op == "seek":  # replay only (console.replay): no Session, nothing to wait on
+        if op == "seek":  # replay only (console.replay): no Session; another run reads the log's index again
+            if msg.get("run") is not None:
+                return await loop.run_in_executor(self._pool, c.op_seek, msg["t"], msg["run"])
             return c.op_seek(msg["t"])
         if op == "replay_speed":
             return c.op_replay_speed(msg["speed"])

@@ -325,10 +325,26 @@ class ConsoleApp:
             raise RetaskError("not replaying a log: start the console with --replay run.mcap", kind="state")
         return self.loop
 
-    def op_seek(self, t: Any) -> dict:
-        """Replay only: show the logged run at sim time ``t`` (clamped to the run)."""
-        shown = self._replay_loop().seek(req_num(t, "t", limit=1e9))
+    def op_seek(self, t: Any, run: Any = None) -> dict:
+        """Replay only: show the logged run at sim time ``t`` (clamped to the run); with ``run`` (1-based),
+        that run of the log first (a console's log holds one run per Reset, each with its own task time)."""
+        loop = self._replay_loop()
+        t = req_num(t, "t", limit=1e9)
+        if run is not None:
+            if isinstance(run, bool) or not isinstance(run, int):
+                raise RetaskError(f"run must be a whole number, got {str(run)[:40]!r}", kind="bad_request")
+            if run != self.replay.shown:
+                self._play(loop, ReplaySource(self.replay.path, run=run))  # RetaskError if the log has no such run
+        shown = loop.seek(t)
         return {**self.loop.replay_status(), "t": shown}
+
+    def _play(self, loop: ReplayLoop, src: ReplaySource) -> None:
+        """Play ``src`` from its start (paused), its marks on the timeline."""
+        self.replay = src
+        self.timeline.clear()
+        for t, kind, text, who in src.marks:
+            self.timeline.add(t, kind, text, who)
+        loop.load(src)
 
     def op_open_log(self, path: Any) -> dict:
         """Replay only: play another log of the same scenario (the scene shows this scenario's lab)."""
@@ -342,11 +358,7 @@ class ConsoleApp:
                 f"`retask console --replay {path}` for it",
                 kind="bad_request",
             )
-        self.replay = src
-        self.timeline.clear()
-        for t, kind, text, who in src.marks:
-            self.timeline.add(t, kind, text, who)
-        loop.load(src)
+        self._play(loop, src)
         return loop.replay_status()
 
     def log_files(self) -> list[str]:

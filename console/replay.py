@@ -7,8 +7,10 @@ dicts the live ControlLoop publishes, indexed by the logged control steps; ``Rep
 ``speed`` x real time with play / pause / seek. Nothing reaches a Session: there is no stepping, and the
 console refuses every mutating op while it replays (``ConsoleApp.replay``).
 
-Only one run of a log is played, the first with control steps (a console's Reset starts a new ``/run``
-record; all are counted in ``ReplaySource.runs``, the one played is ``ReplaySource.shown``).
+One run of a log is played at a time: the first with control steps, or the one asked for
+(``ReplaySource(path, run=k)``; the API's ``seek`` with ``run``, the Replay folder's Run dropdown). A
+console's Reset starts a new ``/run`` record; all are counted in ``ReplaySource.runs`` (their steps in
+``run_steps``), the one played is ``ReplaySource.shown``.
 """
 
 from __future__ import annotations
@@ -95,15 +97,21 @@ class ReplaySource:
     kept). Memory is O(chunks), not O(records). Raises RetaskError naming the file (and the byte, for a
     malformed or oversized record) if it is no run log or holds no steps."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, run: int | None = None):
         self.path = str(path)
         if not Path(self.path).is_file():
             raise RetaskError(f"{self.path}: no such log file")
+        if run is not None and (isinstance(run, bool) or not isinstance(run, int) or run < 1):
+            raise RetaskError(f"{self.path}: run must be a whole number from 1, got {str(run)[:40]!r}",
+                              kind="bad_request")
+        self._want = run
         self.run: dict | None = None
         self.runs = 0
         self.shown = 0
-        """Which run is played (1-based): the first with control steps (a Reset before any step leaves an
-        empty run, e.g. a console reset at t = 0)."""
+        """Which run is played (1-based): ``run`` if given, else the first with control steps (a Reset before
+        any step leaves an empty run, e.g. a console reset at t = 0)."""
+        self.run_steps: list[int] = []
+        """Control steps (``/state`` records) of each run of the file, in order (the operator picks one)."""
         self.dropped = 0
         self._reader = LogReader(self.path)
         try:
@@ -144,15 +152,22 @@ class ReplaySource:
                 if topic == "/run":
                     run = decode(self.path, topic, ns, data)
                     self.runs += 1
-                    if self.run is None or cum[-1] + n == 0:  # the first run, or the one played had no steps
+                    self.run_steps.append(0)
+                    if self._want is None:  # the first run, or the one played had no steps
+                        take = self.run is None or cum[-1] + n == 0
+                    else:
+                        take = self.runs == self._want
+                    if take:
                         self.run, self.shown, inside = run, self.runs, True
                         refs, bounds, lo, n, t_start = [], [], j + 1, 0, math.nan
                         del first[:], last[:], cum[1:]
                         for d in self._small.values():
                             d.clear()
-                    elif hi is None and self.runs == self.shown + 1:
-                        hi = j  # a later run (after a Reset) has its own time axis: not played
+                    elif hi is None and self.run is not None and self.runs == self.shown + 1:
+                        hi = j  # a later run (after a Reset) has its own task time: not played with this one
                     continue
+                if topic == "/state" and self.run_steps:
+                    self.run_steps[-1] += 1
                 if self.run is None or self.runs != self.shown:
                     continue
                 msg = decode(self.path, topic, ns, data)  # every message of the run is checked, once
@@ -172,6 +187,9 @@ class ReplaySource:
                 first.append(t0 if n else prev)
                 last.append(t1 if n else prev)
                 cum.append(cum[-1] + n)
+        if self._want is not None and (self.run is None or cum[-1] == 0):
+            raise RetaskError(f"{self.path}: there is no run {self._want} with control steps (the log holds "
+                              f"{self.runs} run{'s' if self.runs != 1 else ''})", kind="bad_request")
         if self.run is None or cum[-1] == 0:
             raise RetaskError(f"{self.path}: not a retask run log (no /run record or no /state records)")
         self._refs, self._bounds, self._first, self._last, self._cum = refs, bounds, first, last, cum
@@ -557,7 +575,7 @@ class ReplayLoop(LoopThread):
     def replay_status(self) -> dict:
         src = self.source
         return {"path": src.path, "t": self._t, "t_start": src.t_start, "t_end": src.t_end, "speed": self.speed,
-                "playing": self._playing, "runs": src.runs, "run": src.shown}
+                "playing": self._playing, "runs": src.runs, "run": src.shown, "run_steps": list(src.run_steps)}
 
     def loop_status(self) -> dict:
         return {"mode": self.mode, "run_stop_reason": None, "dt": self.dt, "steps": self.source.index(self._t),

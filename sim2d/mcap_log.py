@@ -1,7 +1,8 @@
 """MCAP run log: JSON messages with JSON schemas (opens in Foxglove), durable where it matters.
 
 Topics (sim time ``t`` in seconds is in every message; MCAP log times are the wall clock at the start of
-the run plus ``t``):
+the log plus ``t``; a later run of the same file (a Reset's ``/run``) starts RUN_GAP_S after the previous
+run's last record, so the runs follow each other on the log's time axis while each keeps its own ``t``):
 
     /run           the start (and every reset): scenario, vocabulary, initial spec, dt
     /state         robot state by name, gripper tip, entity positions, held object   (every control step,
@@ -135,6 +136,10 @@ SCHEMAS: dict[str, dict] = {
 }
 
 
+RUN_GAP_S = 1.0
+"""Log time between the last record of a run and the next run's /run (after a Reset): the runs of one file
+never share a log time, each keeps its own task time ``t`` in its payloads."""
+
 LOG_FILE_MODE = 0o600
 """Log files are the owner's only: they hold every spec and edit (and who made it)."""
 
@@ -230,6 +235,7 @@ class McapLog:
         self._raw_specs: dict[str, tuple[str, str, bytes, str]] = {}
         """Channels of messages encoded elsewhere (add_channel), registered again in every part."""
         self._seq = 0
+        self._last_ns: int | None = None  # the latest log time written (a new /run starts after it)
         self.count = 0
         self.dropped = 0
         self.error: str | None = None
@@ -334,7 +340,17 @@ class McapLog:
         msg = dict(payload)
         msg["t"] = float(t)
         data = json.dumps(msg, default=json_default, allow_nan=False, separators=(",", ":")).encode()
+        if topic == "/run":
+            self._new_run(float(t))
         self._add(False, topic, self.log_time_ns(t), data)
+
+    def _new_run(self, t: float) -> None:
+        """A ``/run`` after other records (a Reset): the run's log times start RUN_GAP_S after the last record
+        written, its payloads keep their own task time. Why: every run of a console's log started at the
+        same log time, so Foxglove drew them on top of each other (issue 21 §4)."""
+        with self._lock:
+            if self._last_ns is not None:
+                self._t0 = self._last_ns + int(RUN_GAP_S * 1e9) - int(round(t * 1e9))
 
     def _add(self, raw: bool, topic: str, ns: int, data: bytes) -> None:
         """Append one encoded message to the current part (JSON channel, or ``raw``: one of add_channel's)."""
@@ -348,6 +364,7 @@ class McapLog:
                 cid = (self._raw if raw else self._channels)[topic]  # this part's channel ids
                 self._w.add_message(channel_id=cid, log_time=ns, data=data, publish_time=ns, sequence=self._seq)
                 self.count += 1
+                self._last_ns = ns if self._last_ns is None else max(ns, self._last_ns)
                 if self.max_bytes is not None and self._f.size >= self.max_bytes:
                     self._rotate()
             except OSError as e:

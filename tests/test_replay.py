@@ -212,7 +212,7 @@ def test_a_console_log_replays_its_first_run(make_console, tmp_path):
     logged = read_log(path)
     assert len(logged["/run"]) == 2
     src = ReplaySource(path)
-    assert src.runs == 2 and src.steps == 20  # the first run's 20 steps; the second has its own axis
+    assert src.runs == 2 and src.steps == 20  # the first run's 20 steps; the second is played on its own
     loop = ReplayLoop(src)
     loop.seek(src.time(12))
     assert loop.snapshot()["state"] == logged["/state"][12]["state"]
@@ -290,3 +290,86 @@ def test_phases_and_trail_show_the_log_at_the_seeked_time(run_log):
     assert set(back) <= set(path[: mid + 1]) and len(back) < len(trail)
     loop.seek(states[k]["t"])
     assert task.trail == trail
+
+
+def _reset_log(make_console, path: Path) -> None:
+    """A console log with Resets: run 1 of 20 steps, run 2 empty (two Resets in a row), run 3 of 5, run 4 of 7."""
+    from sim2d.scenario import load_scenario
+    from sim2d.session import Session
+
+    lg = McapLog(path)
+    app = make_console(session=Session(load_scenario(LAB_FAR), log=lg), viser=False)
+    app.op_step(10)
+    app.op_event("pick")
+    app.op_step(10)
+    app.op_reset()
+    app.op_reset()
+    app.op_step(5)
+    app.op_reset()
+    app.op_event("pick")
+    app.op_step(7)
+    app.stop()
+    lg.close()
+
+
+def test_the_runs_of_a_console_log_follow_each_other_on_its_time_axis(make_console, tmp_path):
+    """Issue 21 §4: never two records of different runs at the same log time (Foxglove drew the runs on top
+    of each other); each run keeps its own task time in its payloads, and the monitor judges the last one."""
+    from mcap.reader import make_reader
+
+    from sim2d.mcap_log import iter_log
+    from sim2d.monitor import MONITOR_TOPICS, check_file, check_records
+
+    path = tmp_path / "resets.mcap"
+    _reset_log(make_console, path)
+    runs: list[list[tuple[str, int]]] = []
+    with open(path, "rb") as f:  # every channel in file order, the Foxglove /tf and /scene too
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            if channel.topic == "/run":
+                runs.append([])
+            runs[-1].append((channel.topic, message.log_time))
+    assert len(runs) == 4
+    assert {"/tf", "/state"} <= {topic for topic, _ in runs[0]}
+    for before, after in zip(runs, runs[1:], strict=False):
+        assert max(ns for _, ns in before) < min(ns for _, ns in after)
+    logged = list(iter_log(path))
+    starts = [i for i, (topic, _, _) in enumerate(logged) if topic == "/run"]
+    first_state = [next(m for topic, _, m in logged[i:] if topic == "/state") for i in starts[2:]]
+    assert [m["t"] for m in first_state] == [0.0, 0.0]  # task time from 0 in every run
+    last = [(topic, m) for topic, _, m in logged[starts[-1]:] if topic in MONITOR_TOPICS]
+    assert check_file(str(path)).to_dict() == check_records(last).to_dict()
+
+
+def test_replay_plays_the_run_the_operator_picks(make_console, api_client, tmp_path):
+    path = tmp_path / "resets.mcap"
+    _reset_log(make_console, path)
+    logged = read_log(path)
+    states = logged["/state"]
+    by_run = [states[:20], [], states[20:25], states[25:]]
+    src = ReplaySource(path)
+    assert (src.runs, src.shown, src.steps, src.run_steps) == (4, 1, 20, [20, 0, 5, 7])
+    third = ReplaySource(path, run=3)
+    assert third.shown == 3 and third.steps == 5 and third.t_end == by_run[2][-1]["t"]
+    assert [third.snapshot(i)["state"] for i in range(5)] == [s["state"] for s in by_run[2]]
+    with pytest.raises(RetaskError, match="no run 2 with control steps"):
+        ReplaySource(path, run=2)
+    app = ConsoleApp(replay_session(src), port=free_port(), api_port=free_port(), viser=False, paused=True,
+                     replay=src)
+    app.start()
+    try:
+        api = api_client(app)
+        r = api.ok("seek", t=1e6, run=4)
+        assert (r["run"], r["runs"], r["t"], r["t_end"]) == (4, 4, by_run[3][-1]["t"], by_run[3][-1]["t"])
+        st = api.ok("state")
+        assert st["state"] == by_run[3][-1]["state"] and st["replay"]["run"] == 4
+        assert [e["name"] for e in app.replay.events] == ["pick"]  # run 4's own event, not run 1's
+        assert [k for _, k, _, _ in app.replay.marks].count("event") == 1
+        api.ok("seek", t=0.0, run=3)
+        assert app.replay.events == [] and api.ok("state")["replay"]["t_end"] == by_run[2][-1]["t"]
+        for bad in ({"run": 2}, {"run": 9}, {"run": "2"}, {"run": 0}):
+            rep = api.call("seek", t=0.0, **bad)
+            assert rep["ok"] is False and rep["error"]["kind"] == "bad_request", (bad, rep)
+        assert api.ok("state")["replay"]["run"] == 3  # a refused pick leaves the run shown
+        assert app.session.steps == 0
+    finally:
+        app.stop()

@@ -15,6 +15,10 @@ NO_LOGS = "(no logs in the runs folder)"
 REPLAY_NONE = "A replay opens beside this console, on a page of its own."
 
 
+def _run_options(runs: int) -> tuple[str, ...]:
+    return tuple(f"run {k}" for k in range(1, max(1, runs) + 1))
+
+
 class ReplayPanel:
     """Play / Pause are the Robot folder's Resume / Pause; a replay changes nothing, so ``update`` turns
     off every control that would (``controls()``: the ops refuse them too)."""
@@ -30,6 +34,10 @@ class ReplayPanel:
                 "Replay t [s]", min=src.t_start, max=max(src.t_end, src.t_start + src.dt), step=src.dt,
                 initial_value=src.t_start, hint="drag (or arrow keys) to show the logged run at this time",
             )
+            self.replay_run = g.add_dropdown(
+                "Run", _run_options(src.runs), initial_value=f"run {src.shown}",
+                hint="a console's log holds one run per Reset, each from its own t = 0: play this one",
+            )
             self.replay_speed = g.add_dropdown(
                 "Replay speed", tuple(f"{x:g}x" for x in SPEEDS), initial_value="1x", hint="x real time"
             )
@@ -38,6 +46,7 @@ class ReplayPanel:
         self._shown: float | None = None
         self.replay_t.on_update(self._on_replay_t)
         self.replay_speed.on_update(self._on_replay_speed)
+        self.replay_run.on_update(self._on_replay_run)
         self.b_open_log.on_click(host.queued("Open log", lambda ev: self._open_log(self.replay_path.value)))
 
     async def _on_replay_t(self, ev: Any) -> None:
@@ -52,9 +61,30 @@ class ReplayPanel:
         x = float(str(self.replay_speed.value).rstrip("x"))
         self.host.submit(ev, f"Replay speed {x:g}x", lambda: f"{self.app.op_replay_speed(x)['speed']:g}x real time")
 
+    async def _on_replay_run(self, ev: Any) -> None:
+        if ev.client is None:
+            return
+        k = int(str(self.replay_run.value).split()[-1])
+        if not self.host.allowed(ev):  # the run shown is every viewer's: a locked choice is put back
+            self.replay_run.value = f"run {self.app.replay.shown}"
+            return
+        self.host.submit(ev, f"Replay run {k}", lambda: self._play_run(k))
+
+    def _play_run(self, k: int) -> str:
+        r = self.app.op_seek(0.0, run=k)
+        self._fit_slider(r)
+        return f"playing run {r['run']} of {r['runs']} (t = {r['t_start']:.2f}–{r['t_end']:.2f} s)"
+
+    def _span(self, r: dict) -> tuple[float, float]:
+        t0 = float(r["t_start"])
+        return t0, max(float(r["t_end"]), t0 + float(self.app.replay.dt))
+
+    def _fit_slider(self, r: dict) -> None:
+        self.replay_t.min, self.replay_t.max = self._span(r)
+
     def _open_log(self, path: str) -> str:
         r = self.app.op_open_log(path)
-        self.replay_t.min, self.replay_t.max = r["t_start"], max(r["t_end"], r["t_start"] + self.app.replay.dt)
+        self._fit_slider(r)
         return f"replaying {r['path']}"
 
     def update(self, snap: dict) -> None:
@@ -68,10 +98,16 @@ class ReplayPanel:
             f"<span data-testid='retask-replay-t'>t = {float(snap.get('t') or 0.0):.2f} s</span> of "
             f"{float(r.get('t_start') or 0):.2f}–{float(r.get('t_end') or 0):.2f} s · "
             f"{'playing' if r.get('playing') else 'paused'} at {float(r.get('speed') or 1):g}x"
-            + (f" · this log holds {r['runs']} runs (after Resets); run {r.get('run', 1)} is shown (the first "
-               "with steps)" if r.get("runs", 1) > 1
-               else "") + "</div>"
+            + (f" · <span data-testid='retask-replay-run'>run {r.get('run', 1)} of {r['runs']}</span> (one per "
+               "Reset; pick another in Run)" if r.get("runs", 1) > 1 else "") + "</div>"
         )
+        runs, shown = int(r.get("runs") or 1), f"run {r.get('run', 1)}"
+        if self.replay_run.options != _run_options(runs):  # another log opened
+            self.replay_run.options = _run_options(runs)
+        if self.replay_run.value != shown:
+            self.replay_run.value = shown
+        if (self.replay_t.min, self.replay_t.max) != self._span(r):
+            self._fit_slider(r)  # another run (the API's seek with run) has its own time span
         if self._shown is None or abs(t - self._shown) > 1e-9:
             self._shown = t
             self.replay_t.value = min(max(t, self.replay_t.min), self.replay_t.max)
