@@ -16,7 +16,10 @@ from _viser_probe import wait_until
 from test_replay import LAB_FAR, sim_log
 
 from console.app import replay_session
+from console.gui.text import obligation_tag
+from console.phases import build_lanes
 from console.replay import ReplaySource
+from core.parse import parse
 
 pytestmark = pytest.mark.browser
 
@@ -65,9 +68,44 @@ def test_page_shows_the_replayed_time_and_scrubbing_moves_it(page, api, console)
                "the status line at the start")
 
 
+def test_panels_show_the_log_at_the_slider_time_in_a_replays_words(page, api, console):
+    """Issue 21 §4: at the slider's time Phases shows the logged propositions' states (not every phase
+    "waiting"), the scene's trail is the logged path, and the banner speaks of a replay: Play, no robot, no
+    RUN-STOP."""
+    src = console.replay
+    slider = page.locator(SLIDER).first
+    slider.focus()
+    page.keyboard.press("End")
+    end = f"t = {src.t_end:.2f} s"
+    wait_until(lambda: shown_t(page) == end, WAIT, f"the page showing {end}")
+    snap = api.ok("state")
+    lanes = build_lanes(parse(snap["spec"], console.session.scenario.vocabulary).formula, snap["props"],
+                        snap["t"], obligation_tag)
+    expected = [n.state for lane in lanes for n in lane.nodes]
+    assert any(s != "waiting" for s in expected), expected
+    nodes = page.locator("[data-testid=retask-phases] [data-testid=retask-phase-node]")
+
+    def states() -> list[str]:
+        return [nodes.nth(i).get_attribute("data-state") for i in range(nodes.count())]
+
+    wait_until(lambda: states() == expected, WAIT, f"Phases showing {expected}")
+    # the scene draws the logged path up to the time shown, not a jump from where it last was
+    logged = console.loop.trail_points()
+    assert len(logged) > 2
+    wait_until(lambda: list(console.scene.trail_pts) == logged, WAIT, "the scene's trail being the log's path")
+    banner = page.locator("[data-testid=retask-replay-state]").first
+    wait_until(lambda: "nothing is sent to a robot" in banner.inner_text(), WAIT, "the banner's replay line")
+    top = page.locator("div:has(> [data-testid=retask-replay-state])").first.inner_text()
+    assert "Press Play" in top and "Resume" not in top and "RUN-STOP" not in top
+    assert page.get_by_role("button", name="RUN-STOP  (Esc)").count() == 0
+
+
 def test_play_advances_the_page_and_robot_controls_are_disabled(page, api, console):
-    for name in ("pick", "Apply", "Validate", "Step 1", "Reset…"):
+    for name in ("pick", "Apply", "Validate"):
         assert page.get_by_role("button", name=name, exact=True).first.is_disabled(), name
+    for name in ("Step 1", "Reset…", "RUN-STOP  (Esc)"):  # a replay has no robot: these are not offered
+        assert page.get_by_role("button", name=name, exact=True).count() == 0, name
+    assert page.locator("label:text-is('Speed limit [%]')").count() == 0
     api.ok("seek", t=0.0)
     wait_until(lambda: shown_t(page) == "t = 0.00 s", WAIT, "the page at t = 0")
     # the playback speed from its dropdown: the replay plays at half speed and the page says so
