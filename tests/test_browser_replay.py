@@ -13,7 +13,7 @@ import shutil
 import pytest
 from _browser import open_pages, wait_ready
 from _viser_probe import wait_until
-from test_replay import LAB_FAR, sim_log
+from test_replay import LAB_FAR, _reset_log, sim_log
 
 from console.app import replay_session
 from console.gui.text import obligation_tag
@@ -120,3 +120,30 @@ def test_play_advances_the_page_and_robot_controls_are_disabled(page, api, conso
     api.ok("pause")
     assert api.ok("state")["console"]["mode"] == "paused"
     assert console.session.steps == 0  # nothing stepped a Session
+
+
+def test_the_operator_picks_the_run_of_a_log_with_resets(page, api, console, make_console, tmp_path):
+    """Issue 21 §4: a console's log with Resets holds several runs; the Replay folder's Run dropdown plays
+    the one picked (last in this module: it opens another log)."""
+    path = tmp_path / "resets.mcap"
+    _reset_log(make_console, path)
+    box = page.locator("div.mantine-Flex-root:has(label:text-is('Log file')) input").first
+    box.fill(str(path))
+    box.press("Enter")
+    wait_until(lambda: console.gui.replay.replay_path.value == str(path), WAIT, "the typed path reaching the console")
+    page.get_by_role("button", name="Open log", exact=True).click()
+    run_line = page.locator("[data-testid=retask-replay-run]").first
+    wait_until(lambda: run_line.count() and run_line.inner_text() == "run 1 of 4", WAIT, "the page saying run 1 of 4")
+    page.locator("div.mantine-Flex-root:has(label:text-is('Run')) input").first.click()
+    page.get_by_role("option", name="run 3", exact=True).click()
+    wait_until(lambda: api.ok("state")["replay"]["run"] == 3, WAIT, "the replay playing run 3")
+    wait_until(lambda: run_line.inner_text() == "run 3 of 4", WAIT, "the page saying run 3 of 4")
+    third = ReplaySource(path, run=3)
+    r = api.ok("state")["replay"]
+    assert (r["t_start"], r["t_end"]) == (third.t_start, third.t_end)
+    slider = page.locator(SLIDER).first
+    slider.focus()
+    page.keyboard.press("End")  # the slider spans run 3 now
+    end = f"t = {third.t_end:.2f} s"
+    wait_until(lambda: shown_t(page) == end, WAIT, f"the page showing {end}")
+    assert api.ok("state")["state"] == third.snapshot(third.steps - 1)["state"]
