@@ -98,6 +98,15 @@ def test_panels_show_the_log_at_the_slider_time_in_a_replays_words(page, api, co
     top = page.locator("div:has(> [data-testid=retask-replay-state])").first.inner_text()
     assert "Press Play" in top and "Resume" not in top and "RUN-STOP" not in top
     assert page.get_by_role("button", name="RUN-STOP  (Esc)").count() == 0
+    # the timeline lists what the log holds up to the time shown, not what happens later
+    marks = page.locator("[data-testid=retask-timeline] [data-testid=retask-mark]")
+
+    def mark_ts() -> list[float]:
+        return [float(marks.nth(i).get_attribute("data-t")) for i in range(marks.count())]
+
+    wait_until(lambda: any(t > 2.0 for t in mark_ts()), WAIT, "marks after t = 2 s at the end of the run")
+    api.ok("seek", t=2.0)
+    wait_until(lambda: mark_ts() and max(mark_ts()) <= 2.0, WAIT, "only the marks up to t = 2 s")
 
 
 def test_play_advances_the_page_and_robot_controls_are_disabled(page, api, console):

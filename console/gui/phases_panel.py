@@ -70,7 +70,8 @@ class PhasesPanel:
         props = [p for p in snap.get("props") or [] if isinstance(p, dict)]
         t = float(snap.get("t") or 0.0)
         lanes = build_lanes(tree, props, t, obligation_tag)
-        self._marks(lanes, t, props)
+        if self.host.app.replay is None:  # Why: a replay's seeks back and forth marked each phase change again
+            self._marks(lanes, t, props)
         scores = {i: v for i, v in enumerate(snap.get("run_scores") or []) if isinstance(v, (int, float))}
         followed = snap.get("followed")
         if len(scores) > 1 and followed != self._followed and self._followed is not None:

@@ -135,13 +135,21 @@ class TimelinePanel:
         if finite.size:  # uPlot cannot auto-range series with gaps (NaN): set the range ourselves
             lo = min(-1.0, 5.0 * math.floor(float(finite.min()) / 5.0))
             hi = max(5.0, 5.0 * math.ceil(float(finite.max()) / 5.0))
-        data = with_marks(t_arr, cols[1:], self.app.timeline.marks())
+        data = with_marks(t_arr, cols[1:], self._marks(ts[-1]))
         rng = (lo, hi, *plot_x_range(float(data[0][0]), float(data[0][-1])))
         if rng != self._plot_range:
             self.plot.scales = _plot_scales(*rng)
             self._plot_range = rng
         self.plot.data = data
 
+
+    def _marks(self, t: Any) -> list:
+        """The timeline's marks; in a replay those up to the replayed time ``t`` (issue 21 §4: the page shows
+        the log as it was then, not what happens later)."""
+        marks = self.app.timeline.marks()
+        if self.app.replay is None or not isinstance(t, (int, float)):
+            return marks
+        return [m for m in marks if m.t <= float(t) + 1e-9]
 
     def _history(self, snap: dict) -> list[dict]:
         """The modifications shown, each with its number ``n`` (a log written before records carried it
@@ -151,7 +159,7 @@ class TimelinePanel:
 
     def update(self, snap: dict) -> None:
         self._update_plot()
-        shown = timeline_html(self.app.timeline.marks())
+        shown = timeline_html(self._marks(snap.get("t")))
         if shown != self._shown:
             self.timeline_html.content = shown
             self._shown = shown
