@@ -16,8 +16,9 @@ import copy
 import math
 import threading
 import time
-from collections.abc import Collection
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from types import MappingProxyType
 from typing import NamedTuple
 
 import numpy as np
@@ -25,11 +26,12 @@ import numpy as np
 from core import ast as A
 from core import modify as _modify
 from core.automata import start_budget_worker, translate, translate_all_with_budget
-from core.barriers import Schedule, barrier_row, circulate, make_schedule, time_needed
+from core.barriers import SAFETY_MARGIN, Schedule, barrier_row, circulate, make_schedule, time_needed
 from core.clock import past, reached
 from core.control import SLACK_TOL, BarrierQP, QPResult, Row, generate_control
 from core.errors import RetaskError
-from core.model import Model, control_weights
+from core.invariants import InvariantGuard
+from core.model import Model, control_weights, realized_matrix
 from core.pick import BIG, PROGRESS_S, RunChoice, choose_props, pick_run
 from core.predicates import Scope
 from core.prefailure import StepView, TaskWarning, WarningBoard, pre_failure
@@ -39,6 +41,8 @@ from core.taskstate import Component, PropState, PropStatus, Run, TaskState
 from core.vocabulary import Vocabulary
 
 NOMINAL_GAIN = 1.0
+TURN_GAIN = 2.0
+"""rad/s of nominal turn per rad of heading error near a safety barrier (``Executor._turn_toward``)."""
 SETTLE_S = 2.0
 
 
@@ -114,6 +118,81 @@ def _copy_containers(obj):
     return c
 
 
+class _ReadOnly:
+    """A read-only view of one mutable record (a PropState, a TriggerState): attributes read through, its
+    dicts as MappingProxyType and its lists and sets as tuples and frozensets; assignment raises."""
+
+    __slots__ = ("_r",)
+
+    def __init__(self, record: object):
+        object.__setattr__(self, "_r", record)
+
+    def __getattr__(self, k: str):
+        v = getattr(self._r, k)
+        if isinstance(v, dict):
+            return MappingProxyType(v)
+        if isinstance(v, list):
+            return tuple(v)
+        if isinstance(v, set):
+            return frozenset(v)
+        return v
+
+    def __setattr__(self, k: str, v: object) -> None:
+        raise AttributeError(f"read-only view: {k!r} is changed only by its owner (core.taskstate through the "
+                             "executor)")
+
+    def __repr__(self) -> str:
+        return f"ReadOnly({self._r!r})"
+
+
+class _FrozenRecords(Mapping):
+    """Name -> read-only view of a record, over the owner's live dict (nothing copied but what is read)."""
+
+    __slots__ = ("_d",)
+
+    def __init__(self, d: dict):
+        self._d = d
+
+    def __getitem__(self, k: str) -> _ReadOnly:
+        return _ReadOnly(self._d[k])
+
+    def __iter__(self):
+        return iter(self._d)
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+
+class _FrozenRun(NamedTuple):
+    """One run of the list B as readers see it: its components and a copy of its current states."""
+
+    components: tuple[Component, ...]
+    states: tuple[frozenset[int], ...]
+    label: str
+
+
+def _new_props(pm: _modify.PreparedModification) -> list[Prepared]:
+    """The Prepared parts a modification adds (its conjuncts and disjuncts, or the whole new task)."""
+    out = [pr for _add, pr, _c in pm.additions]
+    if pm.replace_all is not None:
+        out.append(pm.replace_all[0])
+    return out
+
+
+def _resolve_props(task: TaskState, refs: Iterable[str]) -> set[str]:
+    """Proposition names from names or texts (as the console shows them); RetaskError for one that is neither."""
+    by_text = {p.text: n for n, p in task.props.items()}
+    out = set()
+    for r in refs:
+        if not isinstance(r, str):
+            raise RetaskError(f"give_way entries are proposition names or texts, got {r!r}", kind="bad_request")
+        n = r if r in task.props else by_text.get(r.strip())
+        if n is None:
+            raise RetaskError(f"give_way: no proposition {r!r} in the modified task", kind="bad_request")
+        out.add(n)
+    return out
+
+
 class _Scores:
     """pickT's view of one step, computed lazily and once per proposition: the literals of the clause its
     robustness came from with h, dh/dx g and dh/dx f at this state; the time they need at full control;
@@ -121,14 +200,16 @@ class _Scores:
     and ``windows`` are ``TaskState.judge``'s (windows computed once: ~25 look-ups per step use them)."""
 
     __slots__ = ("task", "lost", "t", "x", "env", "rob", "clauses", "windows", "u_min", "u_max", "drift", "G",
-                 "_lits", "_scores", "_needs")
+                 "_lits", "_scores", "_needs", "_model", "_real")
 
     def __init__(self, ex: Executor, t: float, x: np.ndarray, env: np.ndarray, judged: tuple[dict, dict, dict]):
-        self.task, self.lost, self.t, self.x, self.env = ex.task, ex.lost, t, x, env
+        self.task, self.lost, self.t, self.x, self.env = ex.task, ex._lost, t, x, env
         self.rob, self.clauses, self.windows = judged
         self.u_min, self.u_max = ex.u_min, ex.u_max
         self.drift = ex.model.drift(x)
         self.G = ex.model.input_matrix(x)
+        self._model = ex.model
+        self._real: np.ndarray | None | bool = False  # not asked yet
         self._lits: dict[str, list] = {}
         self._scores: dict[str, float] = {}
         self._needs: dict[str, float] = {}
@@ -144,6 +225,22 @@ class _Scores:
                 d.append((lit, hv, gr @ self.G, float(gr @ self.drift)))
             self._lits[pname] = d
         return d
+
+    def realized(self, lit: Literal) -> np.ndarray | None:
+        """dh/dx times the plant's realized input matrix (``core.model.realized_matrix``), None when the plant
+        moves as modelled or the two agree for this literal. Why: a differential drive moves its centre
+        along its heading only; a safety row on the commanded velocity let the base through a keep-out by
+        3 cm while it turned (bench/safety.py)."""
+        if self._real is False:
+            self._real = realized_matrix(self._model, self.x)
+        if self._real is None:
+            return None
+        _hv, gr = lit.pred.value_grad(self.x, self.env)
+        gr = gr * lit.sign
+        a = gr @ self._real
+        if not np.all(np.isfinite(a)) or np.allclose(a, gr @ self.G, rtol=0.0, atol=1e-12):
+            return None  # the plant moves this literal's variables as modelled (the arm, the gripper)
+        return a
 
     def need(self, pname: str) -> float:
         n = self._needs.get(pname)
@@ -242,6 +339,11 @@ class Executor:
         G0 = np.asarray(model.input_matrix(np.zeros(len(vocab.state))))
         ix, iy = (vocab.state_index(n) for n in vocab.position)
         self._planar_cols = (int(np.argmax(np.abs(G0[ix]))), int(np.argmax(np.abs(G0[iy]))))
+        ih = vocab.state_index(vocab.heading) if vocab.heading else None
+        self._yaw = None if ih is None or realized_matrix(model, np.zeros(len(vocab.state))) is None else (
+            ih, int(np.argmax(np.abs(G0[ih]))))
+        """(heading state, its control) when the plant realizes motion along its heading only: near a safety
+        barrier the nominal control turns the base toward the direction it is to slide along."""
         self._lock = threading.RLock()
         self.history: list = []
         self.board = WarningBoard()
@@ -259,10 +361,18 @@ class Executor:
         self.task.register(prepared, t0)
         self.task.start(comps)
         self.last: StepResult | None = None
-        self.forecast = None
-        """The latest ``core.predict.Forecast`` (set by the session, off the control loop); preFailure reads it."""
-        self.lost: dict[str, Proposition] = {}
-        """Obligations the predictor proved impossible: no barrier, no pull, ranked last by pickT."""
+        self._forecast = None
+        self._lost: dict[str, Proposition] = {}
+        """Obligations given up (no barrier, no pull, ranked last by pickT): the union of the three below."""
+        self._impossible: dict[str, Proposition] = {}  # the predictor proved them impossible
+        self._blocked: dict[str, Proposition] = {}  # they cannot be met while a holding G holds
+        self._blocked_at: dict[str, float | None] = {}  # the arming each was given up in
+        self._given_way: dict[str, Proposition] = {}  # invariants the operator let give way (give_way)
+        self._why: dict[str, str] = {}
+        self.guard: InvariantGuard | None = None
+        """The static safety-first checks (core.invariants) for the state box ``set_state_box`` gave."""
+        self._guard_sig: tuple | None = None  # (version, trigger rises) the guard last ran for
+        self._last_x: np.ndarray | None = None  # this step's state (the heading, for _turn_toward)
         # start Spot's helper process now, in the background, so the first modification does not pay for it
         threading.Thread(target=_warm_budget_worker, name="spot-helper-start", daemon=True).start()
 
@@ -278,6 +388,96 @@ class Executor:
         self.u_max = np.asarray(self.model.u_max, float) * scale
         for qp in (self._qp, self._dry_qp):
             qp.u_min, qp.u_max = self.u_min, self.u_max
+
+    # ------------------------------------------------------------ what is given up (owned here)
+
+    @property
+    def forecast(self):
+        """The latest ``core.predict.Forecast`` handed over by ``adopt_forecast``; preFailure reads it."""
+        return self._forecast
+
+    @property
+    def lost(self) -> Mapping[str, Proposition]:
+        """Obligations given up (read-only): proved impossible by the predictor, unmeetable while a holding
+        invariant holds (core.invariants), or invariants the operator let give way."""
+        return MappingProxyType(self._lost)
+
+    @property
+    def given_way(self) -> frozenset[str]:
+        """Invariants the operator let give way (``give_way`` of a modification)."""
+        return frozenset(self._given_way)
+
+    def lost_reason(self, name: str) -> str | None:
+        return self._why.get(name) if name in self._lost else None
+
+    def set_state_box(self, box: Sequence[tuple[float, float]]) -> None:
+        """The robot's state limits (one (lo, hi) per state variable) the safety-first checks bound over."""
+        with self._lock:
+            self.guard = InvariantGuard(box)
+            self._guard_sig = None
+
+    def recheck(self) -> None:
+        """Run the safety-first checks again at the next step (the world changed: an entity moved)."""
+        self._guard_sig = None
+
+    def adopt_forecast(self, fc) -> None:
+        """Take a forecast made off the loop on a clone (``core.predict``): preFailure reads it, and what it
+        proved impossible or found blocked by a holding invariant is given up. Call with the lock that guards
+        this executor held; a forecast of another version changes nothing but the warnings' fallback."""
+        with self._lock:
+            self._forecast = fc
+            if fc.version != self.task.version:
+                return
+            props = self.task.props
+            self.mark_impossible({n: fc.impossible.get(n, "proved impossible") for n, p in fc.lost.items()
+                                  if props.get(n) is p})
+            self._set_blocked(fc.blocked)
+            self._union_lost()
+
+    def mark_impossible(self, reasons: Mapping[str, str]) -> None:
+        """Give up the obligations the predictor proved impossible (name -> why); replaces the last such set."""
+        props = self.task.props
+        self._impossible = {n: props[n] for n in reasons if n in props}
+        self._why.update({n: f"it cannot be met: {why}" for n, why in reasons.items() if n in props})
+        self._union_lost()
+
+    def _set_blocked(self, blocked: Mapping[str, str]) -> None:
+        """The reach obligations given up for a holding invariant; one given up stays so until it is decided
+        or re-armed (the checks look only at undecided ones), or its proposition changes."""
+        props, pstate = self.task.props, self.task.pstate
+        keep = {n: p for n, p in self._blocked.items() if props.get(n) is p and n not in blocked
+                and (pstate[n].violated_at is not None or pstate[n].met_at is not None)
+                and pstate[n].armed_at == self._blocked_at.get(n)}
+        self._blocked = {**keep, **{n: props[n] for n in blocked if n in props}}
+        self._blocked_at = {n: pstate[n].armed_at for n in self._blocked}
+        self._why.update({n: why for n, why in blocked.items() if n in props})
+
+    def _union_lost(self) -> None:
+        self._lost = {**self._impossible, **self._blocked, **self._given_way}
+
+    def _guard_step(self, t: float, env: np.ndarray) -> None:
+        """Safety first (core.invariants): a reach obligation that cannot be met while a holding G holds is
+        given up when it is armed or changed (before its pull reaches the invariant's barrier), not when the
+        barrier binds. Runs when the version or a trigger's arming changed, or after ``recheck``."""
+        task = self.task
+        sig = (task.version, tuple([ts.last_rise for ts in task.tstate.values()]))
+        if sig == self._guard_sig or self.guard is None:
+            return
+        self._guard_sig = sig
+        self._set_blocked(self.guard.blocked(task, t, env, skip=self._given_way))
+        self._union_lost()
+
+    def _lost_warnings(self, t: float) -> tuple[TaskWarning, ...]:
+        out = []
+        for n, p in self._lost.items():
+            if n in self._impossible:
+                continue  # the forecast's own "impossible" warning speaks for it
+            st = self.task.pstate.get(n)
+            if st is None or self.task.props.get(n) is not p or st.violated_at is not None or st.met_at is not None:
+                continue
+            out.append(TaskWarning("lost", n, f"{p.text} reported lost: {self._why.get(n, 'given up')}; the "
+                                   "controller no longer pursues it", None, t))
+        return tuple(out)
 
     # ------------------------------------------------------------ the task's state (read-only views)
 
@@ -295,34 +495,38 @@ class Executor:
         """Goes up by one with every change of the spec."""
         return self.task.version
 
-    @property
-    def props(self) -> dict[str, Proposition]:
-        return self.task.props
+    # Why read-only: these were live dicts, so a reader (the session, a console) could write the executor's
+    # state without its owner knowing (``lost`` set from outside dropped barriers). A view of a mutable
+    # record (PropState, TriggerState) is a frozen copy; the owner itself works on ``self.task``.
 
     @property
-    def pstate(self) -> dict[str, PropState]:
-        return self.task.pstate
+    def props(self) -> Mapping[str, Proposition]:
+        return MappingProxyType(self.task.props)
 
     @property
-    def observations(self) -> dict:
-        return self.task.observations
+    def pstate(self) -> Mapping[str, PropState]:
+        return _FrozenRecords(self.task.pstate)
 
     @property
-    def triggers(self) -> dict:
-        return self.task.triggers
+    def observations(self) -> Mapping:
+        return MappingProxyType(self.task.observations)
 
     @property
-    def tstate(self) -> dict:
-        return self.task.tstate
+    def triggers(self) -> Mapping:
+        return MappingProxyType(self.task.triggers)
 
     @property
-    def obs_truth(self) -> dict[str, bool]:
-        return self.task.obs_truth
+    def tstate(self) -> Mapping:
+        return _FrozenRecords(self.task.tstate)
 
     @property
-    def runs(self) -> list[Run]:
-        """The paper's list B."""
-        return self.task.runs
+    def obs_truth(self) -> Mapping[str, bool]:
+        return MappingProxyType(self.task.obs_truth)
+
+    @property
+    def runs(self) -> tuple[Run, ...]:
+        """The paper's list B (frozen copies of each run's current states)."""
+        return tuple(_FrozenRun(tuple(r.components), tuple(r.states), r.label) for r in self.task.runs)
 
     @property
     def spec_text(self) -> str:
@@ -393,8 +597,9 @@ class Executor:
             c.board = WarningBoard()
             c.history = []
             c.task = self.task.copy()
-            c.lost = dict(self.lost)
-            c.forecast = None
+            for k in ("_lost", "_impossible", "_blocked", "_blocked_at", "_given_way", "_why"):
+                setattr(c, k, dict(getattr(self, k)))
+            c._forecast = None
             return c
 
     # ------------------------------------------------------------ the control step
@@ -409,11 +614,13 @@ class Executor:
     def _step(self, t: float, x: np.ndarray, env: np.ndarray, events: frozenset[str]) -> StepResult:
         t_wall = time.perf_counter()
         self.t = t
+        self._last_x = x
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(env))):
             raise RetaskError("state or environment contains NaN/inf: run-stop", kind="runstop")
         task = self.task
         truth: dict[str, bool] = {event_ap(e): True for e in events}
         task.observe(t, x, env, events, truth)  # observation and arming
+        self._guard_step(t, env)  # safety first: what cannot be met while a holding G holds is given up now
         judged = task.judge(t, x, env, truth)  # window semantics
         task.advance(truth)  # every automaton on the actual valuation
         sc = _Scores(self, t, x, env, judged)
@@ -478,8 +685,8 @@ class Executor:
                 continue
             if p.kind == "U-hold" and task.pstate[p.partner].met_at is not None:
                 continue
-            if self.lost.get(pname) is p:
-                continue  # proved impossible: pulling toward it only costs the obligations that can be met
+            if self._lost.get(pname) is p:
+                continue  # given up: pulling toward it only costs the obligations (and invariants) that can hold
             self._literal_rows(rows, u_nom, t, p, st, w, sc)
         return rows, u_nom
 
@@ -489,17 +696,22 @@ class Executor:
         ramping in first while its window has not started."""
         reach = p.kind in ("F", "U-reach")
         for lit, hv, a, dr in sc.literals(p.name):
-            sched: Schedule | None = st.schedules.get(id(lit))
+            sched: Schedule | None = self.task.schedule(p.name, lit)
             if reach or not reached(t, w[0]):
                 if sched is None:
                     eps = 0.5 * lit.goal
                     nd = time_needed(hv, eps, a, dr, self.u_min, self.u_max)
                     hi = w[1] if reach else w[0]
                     sched = make_schedule(t, hv, eps, nd if math.isfinite(nd) else (hi - t), w[0] if reach else t, hi)
-                    st.schedules[id(lit)] = sched
+                    self.task.set_schedule(p.name, lit, sched)
                 rows.add(barrier_row(p.name, hv, a, dr, sched, t, safety=not reach), lit, hv, sched.gamma(t)[0])
             else:
-                rows.add(barrier_row(p.name, hv, a, dr, None, t, safety=True), lit, hv, 0.0)
+                rows.add(barrier_row(p.name, hv, a, dr, None, t, safety=True, margin=SAFETY_MARGIN), lit, hv,
+                         SAFETY_MARGIN)
+                real = sc.realized(lit)
+                if real is not None:  # the same barrier for the motion the plant really makes of u
+                    rows.add(barrier_row(p.name, hv, real, dr, None, t, safety=True, margin=SAFETY_MARGIN), lit,
+                             hv, SAFETY_MARGIN)
                 if hv < max(0.3, 2 * lit.goal):
                     rows.near.append(a)
             if reach and hv < lit.goal and (reached(t, w[0]) or sched is None or t >= sched.t_start):
@@ -521,11 +733,29 @@ class Executor:
                 if hv < 0.5 * lit.goal:
                     self._pull(u_nom, a, hv, lit.goal)
 
+    def _turn_toward(self, u_nom: np.ndarray) -> np.ndarray:
+        """Turn the heading toward the planar nominal velocity. Why: a safety row on the motion the base
+        really makes (along its heading) forbids driving on while the heading points into the barrier, and
+        the base, commanded to slide along it, stood still against it (a keep-out between it and its goal)."""
+        (ih, cy), (ci, cj) = self._yaw, self._planar_cols
+        dx, dy = float(u_nom[ci]), float(u_nom[cj])
+        if dx * dx + dy * dy < 1e-8:
+            return u_nom
+        err = math.remainder(math.atan2(dy, dx) - float(self._last_x[ih]), 2 * math.pi)
+        if abs(err) > 0.5 * math.pi:  # backing up along the heading serves as well as driving forward
+            err = math.remainder(err + math.pi, 2 * math.pi)
+        out = u_nom.copy()
+        out[cy] += TURN_GAIN * err
+        return out
+
     def _control(self, rows: _RowBuilder, u_nom: np.ndarray) -> tuple[QPRows, QPResult, np.ndarray]:
         """generateControl: circulate around near safety barriers, the QP over the finite rows; holds still
         if the QP fails."""
         for a in rows.near:
             u_nom = circulate(u_nom, a, self._planar_cols)
+        ci, cj = self._planar_cols
+        if self._yaw is not None and any(a[ci] * a[ci] + a[cj] * a[cj] > 1e-12 for a in rows.near):
+            u_nom = self._turn_toward(u_nom)  # only beside a planar barrier (a keep-out), not a held grasp
         qrows = rows.build()
         if not np.all(np.isfinite(u_nom)):
             u_nom = np.zeros(len(self.u_min))
@@ -545,7 +775,8 @@ class Executor:
         satisfied = task.satisfied()
         followed = task.run_props(task.runs[self.followed]) if task.runs else frozenset()
         warnings = pre_failure(StepView(t, task, statuses, slack_rows, qp.ok, qp.status, qrows.bad, satisfied,
-                                        followed, self.forecast, sc.need), self.board)
+                                        followed, self._forecast, sc.need,
+                                        self._lost_warnings(t) if self._lost else ()), self.board)
         res = StepResult(
             t, u, self.followed, tuple(s for s in statuses if s.active), statuses, warnings,
             qp.status, (time.perf_counter() - t_wall) * 1e3, satisfied,
@@ -596,6 +827,7 @@ class Executor:
             out.append(PropStatus(
                 name, p.text, p.kind, st.armed_at, w, None if w is None else w[1], rob[name], sl,
                 name in active_set, st.met_at, st.truth, st.missed, scv, self._queued(p, st),
+                self._why.get(name) if self._lost.get(name) is p else None,
             ))
         return tuple(out)
 
@@ -614,24 +846,100 @@ class Executor:
                              timeout_s=self.options.translate_timeout_s, replace_spec=replace_spec)
         return self._check_step(pm)
 
-    def apply(self, prepared: _modify.PreparedModification, t: float | None = None) -> _modify.ModifyResult:
-        """Switch a prepared modification in (call between steps); RetaskError kind "stale" if the spec moved on."""
+    def apply(self, prepared: _modify.PreparedModification, t: float | None = None,
+              give_way: Iterable[str] = ()) -> _modify.ModifyResult:
+        """Switch a prepared modification in (call between steps); RetaskError kind "stale" if the spec moved on,
+        kind "conflict" if two invariants that still hold could no longer hold together and ``give_way``
+        (proposition names or texts) does not name one of each such pair: the one named gives way (lost)."""
         with self._lock:
-            res = _modify.apply(self.task, prepared, self.t if t is None else t)
+            t = self.t if t is None else t
+            gave, _twin = self._invariant_check(prepared, t, give_way, refuse=True)
+            before = set(self._blocked)
+            res = _modify.apply(self.task, prepared, t)
+            self._given_way.update({n: self.task.props[n] for n in gave if n in self.task.props})
+            self._why.update({n: f"it gives way to the invariants it clashes with ({why})" for n, why in gave.items()})
+            self._guard_sig = None
+            if self._last_input is not None:  # safety first now, not at the next step's arming
+                self._guard_step(t, self._last_input[2])
+            fb = [_modify.Feedback("given-way", f"{self.task.props[n].text} gives way: {why}; no longer enforced, "
+                                   "reported lost") for n, why in gave.items() if n in self.task.props]
+            fb += [_modify.Feedback("lost", self._why[n]) for n in self._blocked if n not in before]
+            if fb:
+                res = replace(res, feedback=res.feedback + tuple(fb))
             self._record(res)
             return res
 
     def modify(self, text: str, t: float | None = None, dry_run: bool = False,
-               replace_spec: bool = False) -> _modify.ModifyResult:
+               replace_spec: bool = False, give_way: Iterable[str] = ()) -> _modify.ModifyResult:
         """Validate and (unless dry_run) apply a modification; raises SpecError and changes nothing
-        on bad input."""
+        on bad input. A dry run reports what Apply would refuse (invariants that clash) or give up."""
         prepared = self.prepare(text, replace_spec=replace_spec)
         if not dry_run:
-            return self.apply(prepared, t)
+            return self.apply(prepared, t, give_way)
         lang = _modify.explain(self.task, prepared)  # a dry run also asks Spot what the edit changes (off the lock)
         with self._lock:
-            res = _modify.apply(self.task, prepared, self.t if t is None else t, dry_run=True)
-        return res if lang is None else replace(res, feedback=res.feedback + (lang,))
+            t = self.t if t is None else t
+            res = _modify.apply(self.task, prepared, t, dry_run=True)
+            safety = self._safety_feedback(prepared, t, give_way)
+        return replace(res, feedback=res.feedback + ((lang,) if lang is not None else ()) + safety)
+
+    def _invariant_check(self, pm: _modify.PreparedModification, t: float, give_way: Iterable[str],
+                         refuse: bool) -> tuple[dict[str, str], Executor | None]:
+        """(invariants named to give way -> the clash, the modified twin or None) for ``pm`` switched into a
+        copy of this executor. With ``refuse``, a clash of holding invariants not resolved by ``give_way``
+        raises RetaskError(kind="conflict") naming both; so does a name that resolves no clash."""
+        give_way = list(give_way)
+        gs = sum(p.kind == "G" for p in self.task.props.values()) + sum(
+            p.kind == "G" for pr in _new_props(pm) for p in pr.props)
+        if self.guard is None or (gs < 2 and not give_way):
+            if give_way and refuse:
+                raise RetaskError("give_way names invariants, but this modification makes none clash",
+                                  kind="bad_request")
+            return {}, None
+        twin = self.dry_copy()
+        _modify.apply(twin.task, pm, t)
+        names = _resolve_props(twin.task, give_way)
+        env = None if self._last_input is None else self._last_input[2]
+        skip = set(self._given_way)
+        clashes = self.guard.clashes(twin.task, t, env, skip=skip)
+        open_ = [c for c in clashes if c.a not in names and c.b not in names]
+        if open_ and refuse:
+            raise RetaskError("refused: two invariants that still hold would clash: " + "; ".join(
+                f"{c.text}: confirm which one gives way (give_way: [\"{c.a}\"] or [\"{c.b}\"])" for c in open_),
+                kind="conflict")
+        gave = {n: "; ".join(c.text for c in clashes if n in (c.a, c.b)) for n in names}
+        idle = [n for n, why in gave.items() if not why]
+        if idle and refuse:
+            raise RetaskError(f"give_way names {', '.join(idle)}, which clashes with no holding invariant "
+                              "(nothing needs to give way)", kind="bad_request")
+        twin._given_way.update({n: twin.task.props[n] for n in names})
+        twin._union_lost()
+        return {n: why for n, why in gave.items() if why}, twin
+
+    def _safety_feedback(self, pm: _modify.PreparedModification, t: float, give_way: Iterable[str]
+                         ) -> tuple[_modify.Feedback, ...]:
+        """Validate's safety-first verdict: clashing invariants (Apply refuses them unless one gives way),
+        the ones named to give way, and the obligations that would be given up for a holding invariant."""
+        try:
+            gave, twin = self._invariant_check(pm, t, give_way, refuse=False)
+        except RetaskError as e:
+            return (_modify.Feedback("conflict", e.message),)
+        if self.guard is None:
+            return ()
+        if twin is None:
+            twin = self.dry_copy()
+            _modify.apply(twin.task, pm, t)
+        env = None if self._last_input is None else self._last_input[2]
+        out = []
+        for c in self.guard.clashes(twin.task, t, env, skip=set(twin._given_way)):
+            out.append(_modify.Feedback("conflict", f"{c.text}: Apply is refused unless give_way names the one that "
+                                        f"gives way ([\"{c.a}\"] or [\"{c.b}\"])"))
+        out += [_modify.Feedback("given-way", f"{twin.task.props[n].text} would give way: {why}")
+                for n, why in gave.items()]
+        for n, why in self.guard.blocked(twin.task, t, env, skip=twin._given_way).items():
+            if n not in self._blocked:
+                out.append(_modify.Feedback("lost", f"{why} (would be reported lost at once)"))
+        return tuple(out)
 
     def _record(self, res: _modify.ModifyResult) -> None:
         self.history.append(res)
@@ -655,7 +963,7 @@ class Executor:
                 return pm
             twin = self.dry_copy()
         t, x, env, events = last
-        twin.apply(pm, t)
+        _modify.apply(twin.task, pm, t)  # the invariant check is apply's own; this measures the step
         cpu = math.inf
         try:
             with self.dry_lock:
