@@ -14,6 +14,11 @@ from pathlib import Path
 
 import pytest
 
+# Why: with PYTHONDONTWRITEBYTECODE set (this machine sets it) every run re-compiled the project and
+# re-ran pytest's assertion rewriting over all of tests/ (~14 k lines): most of a 30-50 s collection at
+# load 10+. The caches go to __pycache__ (git-ignored), written atomically, so parallel runs are safe.
+sys.dont_write_bytecode = False
+
 ROOT = Path(__file__).resolve().parent.parent
 
 # ---------------------------------------------------------------------------------------------- console

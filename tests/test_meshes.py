@@ -3,13 +3,19 @@ the clustering cell, with at most MAX_FACES triangles (issue 10 §2: what every 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import trimesh
 
 from console.meshes import MAX_FACES, cluster_vertices, lighten, lighten_scene
 
+if TYPE_CHECKING:
+    import trimesh
+
 
 def _sphere(subdivisions: int = 6) -> trimesh.Trimesh:
+    import trimesh  # Why here: 1-2 s of import, paid by these tests, not by every collection
+
     m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=0.1)
     m.visual.face_colors = (10, 120, 200, 255)
     return m
@@ -43,6 +49,8 @@ def test_clustering_merges_vertices_within_a_cell_and_drops_collapsed_faces():
 
 
 def test_a_scene_is_lightened_in_place():
+    import trimesh
+
     scene = trimesh.Scene({"fine": _sphere(), "small": _sphere(2)})
     before, after = lighten_scene(scene)
     assert before == 81_920 + 320 and after == sum(len(g.faces) for g in scene.geometry.values()) < before
