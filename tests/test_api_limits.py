@@ -142,7 +142,7 @@ def _num(s: str) -> float:
     return float(s.replace(" ", "").replace("\u202f", "").replace(",", ""))
 
 
-def test_docs_state_the_limits_the_code_enforces():
+def test_docs_state_the_limits_the_code_enforces(c):
     rows = _doc_limits()
     m = re.fullmatch(r"([\d ,]+) / s per connection, burst ([\d ,]+)", rows["request rate"])
     assert m, rows["request rate"]
@@ -161,7 +161,11 @@ def test_docs_state_the_limits_the_code_enforces():
     m = re.fullmatch(r"(\d+) – (\d+) Hz \(default (\d+)\)", rows["telemetry rate"])
     assert m and tuple(map(float, m.groups())) == (*api.TELEMETRY_HZ_RANGE, api.TELEMETRY_HZ_DEFAULT)
     m = re.fullmatch(r"string ≤ (\d+) characters or integer \\\|id\\\| < 2\^(\d+)", rows["`id`"])
-    assert m and int(m[1]) == api.MAX_ID_CHARS and not api._valid_id(2 ** int(m[2])) and api._valid_id(2 ** 52)
+    assert m and int(m[1]) == api.MAX_ID_CHARS
+    big, ok = 2 ** int(m[2]), 2 ** (int(m[2]) - 1)  # through the API: the limit the docs state is enforced
+    assert c.raw(json.dumps({"id": big, "op": "ping"}))["error"]["kind"] == "bad_request"
+    assert c.raw(json.dumps({"id": ok, "op": "ping"})) == {"id": ok, "ok": True, "result": {"pong": True}}
+    assert c.raw(json.dumps({"id": "x" * (api.MAX_ID_CHARS + 1), "op": "ping"}))["error"]["kind"] == "bad_request"
     m = re.fullmatch(r"([\d ,]+) lines / s for the whole server, burst ([\d ,]+); the rest counted",
                      rows["refused-request log"])
     assert m and (_num(m[1]), _num(m[2])) == (api.REFUSED_LOG_PER_S, api.REFUSED_LOG_BURST)
