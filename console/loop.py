@@ -30,6 +30,7 @@ from collections import deque
 from typing import Any
 
 from core.errors import RetaskError
+from sim2d.rings import reach_slack as time_slack  # the console's name for it (one copy: sim2d.rings)
 
 log = logging.getLogger("retask.console.loop")
 
@@ -49,18 +50,6 @@ def _finite(v: Any) -> float | None:
     except (TypeError, ValueError):
         return None
     return f if math.isfinite(f) else None
-
-
-def time_slack(p: Any) -> float | None:
-    """Seconds to spare of a reach obligation (F or the reach side of U) that is not met yet, else None.
-
-    The core's ``PropStatus.slack`` is always seconds (None when there is no pending deadline); this keeps
-    the console to reach obligations, the ones a deadline warning is about.
-    """
-    sl = _finite(_get(p, "slack"))
-    if sl is None or _get(p, "kind") not in ("F", "U-reach") or _get(p, "met_at") is not None:
-        return None
-    return sl
 
 
 def _get(obj: Any, name: str, default: Any = None) -> Any:

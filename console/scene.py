@@ -34,28 +34,25 @@ from console.loop import time_slack
 from console.meshes import lighten_scene
 from core import ast as A
 from core.printer import format_formula
+from sim2d.rings import AMBER as AMBER
+from sim2d.rings import FLOOR as FLOOR
+from sim2d.rings import GREEN as GREEN
+from sim2d.rings import GREY, planar_circle, slack_colour
+from sim2d.rings import RED as RED
+from sim2d.rings import RING_CONTRAST_MIN as RING_CONTRAST_MIN
+from sim2d.rings import SLACK_TIGHT_S as SLACK_TIGHT_S
+from sim2d.rings import contrast_ratio as contrast_ratio
 from sim2d.stretch import DEFAULT_LIMITS, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
 from sim2d.world import arena_walls
 
 log = logging.getLogger("retask.console.scene")
 
-FLOOR = (235, 235, 230)
-"""The floor's colour: every ring colour keeps a contrast of at least RING_CONTRAST_MIN against it."""
-RING_CONTRAST_MIN = 3.0
-"""WCAG 2's minimum for graphics (1.4.11). Why: the old green (2.5:1) and amber (1.8:1) rings nearly
-vanished on the light floor, so a ring that turned from red to amber or green after a fix looked gone."""
-GREEN = (20, 130, 50)
-AMBER = (180, 100, 0)
-RED = (200, 30, 30)
-GREY = (110, 110, 110)
 BLUE = (40, 110, 220)
 HIGHLIGHT = (200, 40, 200)
 """The ring (and entity) of the obligation selected in the panel, or clicked in the scene."""
 RING_HIT = (0.9, 1.1)
 """Inner and outer radius (a share of the ring's) of the clickable band under each barrier ring: viser's
 line segments take no clicks, a mesh does."""
-SLACK_TIGHT_S = 5.0
-"""Slack (seconds) below which a goal is drawn amber."""
 
 ENTITY_COLOURS = {
     "object": [(210, 40, 40), (40, 90, 210), (150, 60, 200), (20, 150, 150)],
@@ -69,31 +66,6 @@ LABEL_STACK_M = 0.3
 HANDLE_MIN_SCALE = 0.6
 """Smallest drag handle (m): the old 0.35 m arrows were hard to grab beside a 0.1 m object."""
 STRETCH_URDF = "SE3/stretch_description_SE3_eoa_wrist_dw3_tool_sg3.urdf"
-
-
-def contrast_ratio(a: tuple[int, int, int], b: tuple[int, int, int]) -> float:
-    """WCAG 2 contrast ratio of two sRGB colours (1 = the same, 21 = black on white)."""
-
-    def lum(c: tuple[int, int, int]) -> float:
-        ch = [v / 255 for v in c]
-        lin = [v / 12.92 if v <= 0.04045 else ((v + 0.055) / 1.055) ** 2.4 for v in ch]
-        return 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
-
-    hi, lo = sorted((lum(a), lum(b)), reverse=True)
-    return (hi + 0.05) / (lo + 0.05)
-
-
-def slack_colour(slack: float | None, robustness: float | None) -> tuple[int, int, int]:
-    """Green / amber / red for an obligation: by time slack when known, else by the sign of h."""
-    if slack is not None and math.isfinite(slack):
-        if slack < 0:
-            return RED
-        if slack < SLACK_TIGHT_S:
-            return AMBER
-        return GREEN
-    if robustness is not None and math.isfinite(robustness):
-        return GREEN if robustness >= 0 else RED
-    return GREY
 
 
 def _paint(lines: Any, colour: tuple[int, int, int]) -> None:
@@ -145,33 +117,6 @@ def _cone_mesh(radius: float, height: float, n: int = 24) -> tuple[np.ndarray, n
 # ---------------------------------------------------------------------------------------------- geometry
 
 
-MAX_LET_DEPTH = 20
-"""Lets referring to lets: how deep a distance is looked for (a valid spec has no cycles; this bounds it)."""
-
-
-def _number(e: Any) -> float | None:
-    """The value of a literal (``2``, ``-1.5``), else None."""
-    if isinstance(e, A.Num):
-        return float(e.value)
-    if isinstance(e, A.Neg) and isinstance(e.arg, A.Num):
-        return -float(e.arg.value)
-    return None
-
-
-def _planar_centre(expr: Any, lets: Mapping[str, Any], depth: int = 0) -> tuple | None:
-    """``("entity", E)`` or ``("point", x, y)`` if expr is a planar distance (through lets), else None."""
-    if isinstance(expr, A.Name) and expr.name in lets and depth < MAX_LET_DEPTH:
-        return _planar_centre(lets[expr.name], lets, depth + 1)
-    if not (isinstance(expr, A.Call) and expr.func == "dist"):
-        return None
-    if len(expr.args) == 1 and isinstance(expr.args[0], A.Name):
-        return ("entity", expr.args[0].name)
-    xy = [_number(a) for a in expr.args]
-    if len(xy) == 2 and None not in xy:
-        return ("point", xy[0], xy[1])
-    return None
-
-
 def _names_read(expr: Any, lets: Mapping[str, Any]) -> set[str]:
     """The names ``expr`` reads (state variables, entities), looking through the lets it uses."""
     out: set[str] = set()
@@ -192,21 +137,17 @@ def _names_read(expr: Any, lets: Mapping[str, Any]) -> set[str]:
 def analyse_formula(formula: Any, lets: Mapping[str, Any]) -> tuple[list[dict], list[dict]]:
     """Split a proposition's state formula into planar circles and non-planar gauges.
 
-    circle: ``{"center": ("entity", E) | ("point", x, y), "r": r, "inside": bool, "pred": text}``;
+    circle: ``{"center": ("entity", E) | ("point", x, y), "r": r, "inside": bool, "pred": text, "circle":
+    sim2d.rings.Circle}`` (``sim2d.rings.planar_circle``: the same rings as the Foxglove log);
     gauge: ``{"vars": ["d", ...], "pred": text}`` (the joints it reads). ``lets``: every let in force,
     parsed (``sim2d.session.TaskView.lets``); ``pred`` is the predicate as the barriers name it.
     """
     circles, gauges = [], []
     for p in A.predicates(formula):
         text = format_formula(p)
-        r_right, r_left = _number(p.right), _number(p.left)
-        c = None
-        if r_right is not None:
-            c, r, inside = _planar_centre(p.left, lets), r_right, p.op in ("<", "<=")
-        elif r_left is not None:
-            c, r, inside = _planar_centre(p.right, lets), r_left, p.op in (">", ">=")
-        if c is not None and math.isfinite(r) and r >= 0:
-            circles.append({"center": c, "r": r, "inside": inside, "pred": text})
+        c = planar_circle(p, lets)
+        if c is not None:
+            circles.append({"center": c.centre, "r": c.r, "inside": c.inside, "pred": text, "circle": c})
             continue
         names = _names_read(p.left, lets) | _names_read(p.right, lets)
         gauges.append({"vars": [j for j in JOINT_NAMES if j in names], "pred": text})
@@ -510,7 +451,7 @@ class SceneView:
                 )
         s.add_box(
             "/floor/plane",
-            color=(235, 235, 230),
+            color=FLOOR,
             dimensions=(w, h, 0.01),
             position=(w / 2, h / 2, -0.006),
             receive_shadow=0.3,
@@ -858,11 +799,7 @@ class SceneView:
             if v is None:
                 v = self.props[key] = self._ring(key, name, colour)
             r = c["r"]
-            gamma = gammas.get((name, c["pred"]))
-            r_safe = r
-            if isinstance(gamma, (int, float)) and math.isfinite(gamma):
-                r_safe = r - gamma if c["inside"] else r + gamma
-            r_safe = max(0.01, min(r_safe, 100.0))
+            r_safe = c["circle"].safe_radius(gammas.get((name, c["pred"])))
             cx, cy = centre
             v["zero"].position = (cx, cy, 0.015)
             v["zero"].scale = (max(r, 0.01), max(r, 0.01), 1.0)

@@ -46,6 +46,8 @@ from core import ast as A
 from core.parse import resolved_lets
 from core.runtime import StepResult
 from core.vocabulary import Vocabulary
+from sim2d import rings
+from sim2d.rings import rgba
 from sim2d.scenario import Scenario
 
 TF_TOPIC = "/tf"
@@ -53,17 +55,14 @@ SCENE_TOPIC = "/scene"
 WORLD, BASE, LIFT, GRIPPER = "world", "base_link", "lift", "gripper"
 PERIOD_S = 0.1
 """Sim seconds between two scene messages (10 Hz: a 100 s run adds ~1000 of each)."""
-SLACK_TIGHT_S = 5.0
-"""Slack below which a barrier ring is amber (as in the console's scene)."""
 RING_SEGMENTS = 32
 """Points of a ring (a ring is ~1 KB of a scene message; the discs are one primitive each)."""
 _UNIT = tuple((math.cos(2 * math.pi * k / RING_SEGMENTS), math.sin(2 * math.pi * k / RING_SEGMENTS))
               for k in range(RING_SEGMENTS))
 
-GREEN, AMBER, RED = (0.16, 0.67, 0.27, 1.0), (0.92, 0.63, 0.08, 1.0), (0.84, 0.16, 0.16, 1.0)
-GREY = (0.5, 0.5, 0.5, 1.0)
-GOAL = (0.5, 0.5, 0.5, 0.25)
-KEEP_OUT = (0.84, 0.16, 0.16, 0.25)
+GREY = rgba(rings.GREY)
+GOAL = rgba(rings.GREY, 0.25)
+KEEP_OUT = rgba(rings.RED, 0.25)
 PALETTE = {
     "object": [(0.82, 0.16, 0.16, 1.0), (0.16, 0.35, 0.82, 1.0), (0.59, 0.24, 0.78, 1.0)],
     "depot": [(0.59, 0.43, 0.24, 1.0), (0.43, 0.55, 0.27, 1.0)],
@@ -72,44 +71,6 @@ PALETTE = {
 
 
 # ---------------------------------------------------------------------------------------------- geometry
-
-
-def planar_circle(pred: A.Pred, lets: dict[str, A.Expr]) -> tuple[tuple, float, int] | None:
-    """``(centre, r, c)`` when ``pred`` compares a planar distance with a number, h = c * (dist - r);
-    centre is ``("entity", E)`` or ``("point", x, y)``. None for any other predicate (d, z, beta, ...)."""
-    if isinstance(pred.right, A.Num):
-        dist_side, r, dist_left = pred.left, float(pred.right.value), True
-    elif isinstance(pred.left, A.Num):
-        dist_side, r, dist_left = pred.right, float(pred.left.value), False
-    else:
-        return None
-    centre = _distance_centre(dist_side, lets)
-    if centre is None or not (math.isfinite(r) and r >= 0):
-        return None
-    # h = right - left for < and <=, left - right for > and >=
-    c = (-1 if dist_left else 1) if pred.op in ("<", "<=") else (1 if dist_left else -1)
-    return centre, r, c
-
-
-def _distance_centre(e: A.Expr, lets: dict[str, A.Expr], depth: int = 0) -> tuple | None:
-    while isinstance(e, A.Name) and e.name in lets and depth < 32:
-        e, depth = lets[e.name], depth + 1
-    if not (isinstance(e, A.Call) and e.func == "dist"):
-        return None
-    if len(e.args) == 1 and isinstance(e.args[0], A.Name):
-        return ("entity", e.args[0].name)
-    if len(e.args) == 2 and all(isinstance(a, A.Num) for a in e.args):
-        return ("point", float(e.args[0].value), float(e.args[1].value))
-    return None
-
-
-def ring_colour(slack: float | None, robustness: float | None) -> tuple[float, float, float, float]:
-    """Green / amber / red by time slack when there is a deadline, else by the sign of h (grey: unknown)."""
-    if slack is not None and math.isfinite(slack):
-        return RED if slack < 0 else AMBER if slack < SLACK_TIGHT_S else GREEN
-    if robustness is not None and math.isfinite(robustness):
-        return GREEN if robustness >= 0 else RED
-    return GREY
 
 
 # ---------------------------------------------------------------------------------------------- messages
@@ -207,7 +168,7 @@ def _lab(arena: tuple[float, float], walls) -> SceneEntity:
     w, h = arena
     lab = SceneEntity(frame_id=WORLD, id="lab/floor")
     lab.cubes.append(CubePrimitive(pose=_pose(w / 2, h / 2, -0.01), size=Vector3(x=w, y=h, z=0.02),
-                                   color=_rgba((0.85, 0.85, 0.82, 1.0))))
+                                   color=_rgba(rgba(rings.FLOOR))))
     for wall in walls:
         (ax, ay), (bx, by) = wall.a, wall.b
         mid = _pose((ax + bx) / 2, (ay + by) / 2, 0.25, math.atan2(by - ay, bx - ax))
@@ -306,10 +267,10 @@ class FoxgloveScene:
         status = {p.name: p for p in result.active}
         out, seen, per_prop = [], set(), {}
         for b in result.barriers:
-            circle = planar_circle(b.pred, lets)
+            circle = rings.planar_circle(b.pred, lets)
             if circle is None:
                 continue
-            centre, r, c = circle
+            centre, r, c = circle.centre, circle.r, circle.sign
             cxy = _centre(centre, world)
             key = (b.prop, centre, r, c * b.sign)
             if cxy is None or key in seen:
@@ -317,7 +278,7 @@ class FoxgloveScene:
             seen.add(key)
             k = per_prop[b.prop] = per_prop.get(b.prop, -1) + 1
             p = status.get(b.prop)
-            colour = ring_colour(getattr(p, "slack", None), getattr(p, "robustness", None))
+            colour = rgba(rings.obligation_colour(p) if p is not None else rings.GREY)
             out.append(_ring_entity(f"ring/{b.prop}/{k}", cxy, r, c * b.sign, b.gamma, colour))
         return out
 
@@ -333,7 +294,7 @@ def _ring_entity(eid: str, cxy: tuple[float, float], r: float, sc: int, gamma: f
     """h = sc * (dist - r) >= gamma: sc < 0 is a reach (goal disc r, barrier ring r - gamma), sc > 0 a
     keep-out (red disc r, barrier ring r + gamma)."""
     cx, cy = cxy
-    safe = max(0.01, r + sc * gamma) if math.isfinite(gamma) else r
+    safe = rings.Circle(("point", cx, cy), r, sc).safe_radius(gamma)
     e = SceneEntity(frame_id=WORLD, id=eid)
     e.cylinders.append(CylinderPrimitive(pose=_pose(cx, cy, 0.005), size=Vector3(x=2 * r, y=2 * r, z=0.01),
                                          bottom_scale=1.0, top_scale=1.0, color=_rgba(KEEP_OUT if sc > 0 else GOAL)))

@@ -18,8 +18,9 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from core import ast as A
-from sim2d.foxglove_scene import planar_circle
+from sim2d.foxglove_scene import KEEP_OUT
 from sim2d.mcap_log import read_log
+from sim2d.rings import Circle, planar_circle
 from sim2d.runner import run
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
@@ -132,7 +133,7 @@ def test_entities_and_rings_match_the_trace(log):
             assert (disc.pose.position.x, disc.pose.position.y) == pytest.approx(centre, abs=1e-9)
             r, dist = disc.size.x / 2, math.dist(robot, centre)
             # the barrier ring is the edge of the current safe set {h >= gamma(t)}: the robot is inside it
-            if disc.color.r > 0.8:  # a keep-out: Ψ_avoid's dist(cone) > 0.3 around a moved cone
+            if (disc.color.r, disc.color.g, disc.color.b, disc.color.a) == pytest.approx(KEEP_OUT):  # keep-out: Ψ_avoid
                 seen_keep_out += 1
                 assert r == pytest.approx(0.3) and r - 1e-9 <= r_safe <= dist + 0.02, (t, r_safe, dist)
                 assert any(centre == pytest.approx(tuple(st["entities"][c][:2])) for c in ("cone1", "cone2"))
@@ -163,11 +164,13 @@ def test_vanished_entities_are_deleted(log):
 def test_planar_circle_reads_distances_through_lets_and_both_orders():
     d = A.Call("dist", (A.Name("obj1"),))
     lets = {"d_obj": d, "alias": A.Name("d_obj")}
-    assert planar_circle(A.Pred(d, "<", A.Num(1.0)), lets) == (("entity", "obj1"), 1.0, -1)
-    assert planar_circle(A.Pred(A.Name("alias"), ">", A.Num(0.3)), lets) == (("entity", "obj1"), 0.3, 1)
-    assert planar_circle(A.Pred(A.Num(2.0), ">", A.Name("d_obj")), lets) == (("entity", "obj1"), 2.0, -1)
+    assert planar_circle(A.Pred(d, "<", A.Num(1.0)), lets) == Circle(("entity", "obj1"), 1.0, -1)
+    assert planar_circle(A.Pred(A.Name("alias"), ">", A.Num(0.3)), lets) == Circle(("entity", "obj1"), 0.3, 1)
+    assert planar_circle(A.Pred(A.Num(2.0), ">", A.Name("d_obj")), lets) == Circle(("entity", "obj1"), 2.0, -1)
     pt = A.Call("dist", (A.Num(3.0), A.Num(4.0)))
-    assert planar_circle(A.Pred(A.Num(0.5), "<=", pt), lets) == (("point", 3.0, 4.0), 0.5, 1)
+    assert planar_circle(A.Pred(A.Num(0.5), "<=", pt), lets) == Circle(("point", 3.0, 4.0), 0.5, 1)
+    neg = A.Call("dist", (A.Neg(A.Num(1.0)), A.Num(2.0)))  # dist(-(1), 2)
+    assert planar_circle(A.Pred(neg, ">", A.Num(1.0)), lets) == Circle(("point", -1.0, 2.0), 1.0, 1)
     assert planar_circle(A.Pred(A.Name("d"), ">", A.Num(0.2)), lets) is None  # the arm, not the plane
     assert planar_circle(A.Pred(d, "<", A.Name("d")), lets) is None
 
@@ -191,7 +194,7 @@ def test_ring_geometry_agrees_with_the_barriers_h():
             circle = planar_circle(b.pred, lets)
             if circle is None:
                 continue
-            (_, name), rad, c = circle
+            (_, name), rad, c = circle.centre, circle.r, circle.sign
             e = s.world.entities_[name]
             assert b.h == pytest.approx(b.sign * c * (math.hypot(x - e.x, y - e.y) - rad), abs=1e-9)
             checked += 1
