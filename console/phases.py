@@ -55,14 +55,9 @@ class Lane:
 
 
 def _obligations(spec: Any) -> list[Any]:
-    """The F/G/U nodes of a spec in reading order (a trigger's body included, nested triggers flattened)."""
-    if isinstance(spec, (A.Eventually, A.Always, A.Until)):
-        return [spec]
-    if isinstance(spec, A.Trigger):
-        return _obligations(spec.body)
-    if isinstance(spec, (A.SpecAnd, A.SpecOr)):
-        return [n for a in spec.args for n in _obligations(a)]
-    return []
+    """The F/G/U nodes of a spec in reading order (a trigger's body included, nested triggers flattened):
+    ``core.ast.skeleton``'s pre-order walk, not a second copy of it."""
+    return [n for n in A.skeleton(spec) if isinstance(n, (A.Eventually, A.Always, A.Until))]
 
 
 def _conjuncts(spec: Any) -> list[Any]:

@@ -61,3 +61,15 @@ def test_a_disjunction_marks_the_followed_alternative():
     # each armed node names its proposition for the page script that links it to its ring (_link_html)
     named = [n for lane in lanes for n in lane.nodes if n.names]
     assert named and all(f"data-retask-ob='{n.names[-1]}'" in page for n in named)
+
+
+def test_a_lane_lists_nested_obligations_in_reading_order():
+    """Nested triggers are flattened into their lane, in reading order (``core.ast.skeleton``'s walk)."""
+    s = make_session(str(LAB))
+    text = ("G(pick -> (F[0,5](d_obj < 1) & G((d > 0.5) -> (G[0,3](d < 1) & ((z > 0.1) U[0,6] (d_obj < 0.5))))"
+            " & F[0,9](z > 0.3)))")
+    tree = parse(text, s.scenario.vocabulary).formula
+    (lane,) = build_lanes(tree, [], 0.0, obligation_tag)
+    assert lane.when == "pick"
+    assert [n.text for n in lane.nodes] == ["F[0,5](d_obj < 1)", "G[0,3](d < 1)", "(z > 0.1) U[0,6] (d_obj < 0.5)",
+                                            "F[0,9](z > 0.3)"]
