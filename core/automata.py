@@ -138,10 +138,10 @@ class Automaton:
 
     # -- construction-time analysis ------------------------------------------------------------------
     def _analyse(self, full: int) -> None:
-        """SCCs (Tarjan, iterative), per-set distances (backward BFS), reachability DP over SCCs."""
+        """SCCs (``spot.scc_info``), per-set distances (backward BFS), reachability DP over SCCs."""
         n, out = self._n, self._out
         succ = [sorted({e.dst for e in row}) for row in out]
-        scc, sccs = _tarjan(succ)
+        scc, sccs = _sccs(self._twa)
         acc_scc = _accepting_sccs(out, scc, len(sccs), full)
         pred: list[list[int]] = [[] for _ in range(n)]
         for s in range(n):
@@ -437,56 +437,15 @@ def _compile_edges(twa, cubes_of, full: int, always: bool | None) -> tuple[tuple
     return tuple(out), num_edges
 
 
-def _tarjan(succ: Sequence[Sequence[int]]) -> tuple[list[int], list[list[int]]]:
-    """Strongly connected components, iterative Tarjan: (component of each state, the components in
-    reverse topological order, sinks first)."""
-    n = len(succ)
-    index = [-1] * n
-    low = [0] * n
-    on_stack = [False] * n
-    scc = [-1] * n
-    stack: list[int] = []
-    sccs: list[list[int]] = []
-    counter = 0
-    for root in range(n):
-        if index[root] != -1:
-            continue
-        work = [(root, 0)]
-        index[root] = low[root] = counter
-        counter += 1
-        stack.append(root)
-        on_stack[root] = True
-        while work:
-            v, i = work[-1]
-            sv = succ[v]
-            if i < len(sv):
-                work[-1] = (v, i + 1)
-                w = sv[i]
-                if index[w] == -1:
-                    index[w] = low[w] = counter
-                    counter += 1
-                    stack.append(w)
-                    on_stack[w] = True
-                    work.append((w, 0))
-                elif on_stack[w] and index[w] < low[v]:
-                    low[v] = index[w]
-                continue
-            work.pop()
-            if work:
-                u = work[-1][0]
-                if low[v] < low[u]:
-                    low[u] = low[v]
-            if low[v] == index[v]:
-                comp = []
-                while True:
-                    w = stack.pop()
-                    on_stack[w] = False
-                    scc[w] = len(sccs)
-                    comp.append(w)
-                    if w == v:
-                        break
-                sccs.append(comp)
-    return scc, sccs
+_SCC_OPTIONS = spot.scc_info_options_PROCESS_UNREACHABLE_STATES | spot.scc_info_options_TRACK_STATES
+
+
+def _sccs(twa) -> tuple[list[int], list[list[int]]]:
+    """Strongly connected components by Spot (``spot.scc_info``, unreachable states included): (component
+    of each state, the states of each component), numbered in reverse topological order (no edge leads to
+    a higher number: sinks first). Why Spot's: a hand-written Tarjan was a second implementation to trust."""
+    si = spot.scc_info(twa, twa.get_init_state_number(), None, None, _SCC_OPTIONS)
+    return [si.scc_of(s) for s in range(twa.num_states())], [list(si.states_of(c)) for c in range(si.scc_count())]
 
 
 def _accepting_sccs(out, scc: list[int], nsccs: int, full: int) -> tuple[bool, ...]:

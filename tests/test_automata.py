@@ -575,3 +575,36 @@ def test_budget_wait_does_not_block_other_threads():
     t.join()
     # an in-process Spot call holds the GIL for the whole second (0 ticks); a loaded machine still gives dozens
     assert ticks >= 5, ticks
+
+
+def _closure(aut, s: int) -> set[int]:
+    seen, todo = {s}, [s]
+    while todo:
+        for e in aut.edges_from(todo.pop()):
+            if e.dst not in seen:
+                seen.add(e.dst)
+                todo.append(e.dst)
+    return seen
+
+
+@pytest.mark.parametrize("ltl", [
+    "G(a -> F b) & F c", "GF a & GF b", "(a U b) & G(c -> X !c)", "F G a | G F b", "G(a -> X(b U c))",
+    "G(p0 -> F p1) & G(p2 -> F p3) & F G !p4",
+])
+def test_scc_tables_agree_with_a_brute_force_walk(ltl):
+    """The SCC analysis (Spot's scc_info) against plain reachability over the compiled edges: what each
+    state reaches, and whether its component is accepting (its inner edges carry every set)."""
+    auts = [A.translate(ltl)]
+    auts.append(A.product(auts[0], A.translate("G F a | F G !b")))
+    for aut in auts:
+        reach = {s: _closure(aut, s) for s in range(aut.num_states)}
+        full = (1 << aut.num_sets) - 1
+        for s in range(aut.num_states):
+            assert aut.reachable([s]) == frozenset(reach[s]), (ltl, s)
+            comp = {t for t in reach[s] if s in reach[t]}
+            marks = 0
+            for t in comp:
+                for e in aut.edges_from(t):
+                    if e.dst in comp:
+                        marks |= e.marks
+            assert aut.is_accepting_scc(s) == (full != 0 and marks & full == full), (ltl, s)
