@@ -77,7 +77,7 @@ class ViserProbe:
         with self._lock:
             return [m for m in self.messages if m.get("type") == kind]
 
-    def wait_for(self, pred, timeout: float = 30.0, what: str = "message") -> dict:
+    def wait_for(self, pred, timeout: float = 90.0, what: str = "message") -> dict:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             with self._lock:

@@ -34,14 +34,20 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+WAIT_S = 90.0
+"""How long a test waits for a condition before it fails: generous, since a wait ends as soon as its
+condition holds (a loaded 2-core CI machine is slow, never wrong)."""
+
+
 class ApiClient:
     """Synchronous client for the console's JSON websocket API (docs/api.md).
 
     ``call(op, **fields)`` sends one request and returns its reply; telemetry messages that arrive in
-    between are kept in ``self.telemetry``.
+    between are kept in ``self.telemetry``. A reply is waited for up to ``timeout`` (WAIT_S): at load 30 a
+    dry run queued behind four others took over 30 s (tests/test_runstop.py failed on it).
     """
 
-    def __init__(self, url: str, token: str | None = None, timeout: float = 30.0):
+    def __init__(self, url: str, token: str | None = None, timeout: float = WAIT_S):
         from websockets.sync.client import connect
 
         self.ws = connect(url, max_size=None, open_timeout=10, compression=None)
@@ -164,11 +170,6 @@ def api_client():
             c.close()
         except Exception:
             pass
-
-
-WAIT_S = 90.0
-"""How long a test waits for a condition before it fails: generous, since a wait ends as soon as its
-condition holds (a loaded 2-core CI machine is slow, never wrong)."""
 
 
 def wait_until(fn, what: str = "condition", timeout: float = WAIT_S):

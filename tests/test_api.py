@@ -311,7 +311,7 @@ def test_flood_is_rate_limited_past_the_burst_and_others_keep_streaming(app, api
         burst, extra = int(RATE_BURST), 50
         for i in range(burst + extra):
             a.send_raw(json.dumps({"id": i, "op": "ping"}))
-        replies = [a.reply(timeout=30) for _ in range(burst + extra)]
+        replies = [a.reply() for _ in range(burst + extra)]
         assert [r["id"] for r in replies] == list(range(burst + extra))
         assert [r["ok"] for r in replies] == [True] * burst + [False] * extra
         refused = {(r["error"]["kind"], r["error"]["message"]) for r in replies[burst:]}

@@ -95,7 +95,7 @@ def test_refused_requests_are_logged_through_one_global_rate_limit(make_console,
             for i in range(n):
                 cl.send_raw(json.dumps({"id": i, "op": "pause"}))
         for cl in clients:
-            reps = [cl.reply(timeout=30) for _ in range(n)]
+            reps = [cl.reply() for _ in range(n)]
             assert {r["error"]["kind"] for r in reps} == {"unauthorized"}
 
     def counts() -> tuple[int, int]:

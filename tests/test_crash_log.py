@@ -30,8 +30,10 @@ DEMO3 = ROOT / "static" / "scripts" / "demo3.toml"
 COLLECT = (ROOT / "static" / "specs" / "collect.stl").read_text(encoding="utf-8")
 AVOID = "G[0,{b}](dist(cone1) > 0.3 & dist(cone2) > 0.3)"
 MAGIC = b"\x89MCAP0\r\n"
-KILL_AFTER_STATES = 800
-"""/state records (40 s simulated: 19 modifications) readable in the file before the SIGKILL."""
+KILL_AFTER_STATES = 720
+"""/state records (36 s simulated: 18 modifications) readable in the file before the SIGKILL."""
+WAIT_S = 600.0
+"""How long the runner may take to log them (at load 30 it logged 460 in 180 s): ends when they are there."""
 
 
 def _script(tmp_path: Path, until: float, every: float = 2.0) -> tuple[Path, list[tuple[float, str]]]:
@@ -68,16 +70,17 @@ def test_sigkill_mid_run_leaves_a_readable_log_with_every_accepted_modification(
     peek = tmp_path / "peek.mcap"
 
     def logged_states() -> int:  # what a reader gets from the file now (a copy: the runner keeps writing)
-        if not log.exists() or log.stat().st_size < 200_000:  # far fewer (not worth reading; the CPU is shared)
+        # ~750 bytes a state: below 400 kB there are far fewer (not worth reading: the CPU is shared)
+        if not log.exists() or log.stat().st_size < 400_000:
             return 0
         peek.write_bytes(log.read_bytes())
         return len(read_log(peek)["/state"])
 
     try:
-        deadline = time.monotonic() + 180
+        deadline = time.monotonic() + WAIT_S
         while (n_before := logged_states()) < KILL_AFTER_STATES:
             assert proc.poll() is None, proc.stderr.read().decode(errors="replace")
-            assert time.monotonic() < deadline, f"only {n_before} states logged in 180 s"
+            assert time.monotonic() < deadline, f"only {n_before} states logged in {WAIT_S:g} s"
             time.sleep(0.5)
         assert proc.poll() is None, "the runner finished before it could be killed"
         wall = time.monotonic() - started

@@ -25,7 +25,7 @@ REPLY_TIMEOUT = 20.0  # s: a run-stop reply that has not come by then is waiting
 HOLD = 60.0  # s: the longest any held work waits for the test to release it
 
 
-def wait_for(fn, timeout: float = 30.0, what: str = "condition"):
+def wait_for(fn, timeout: float = 90.0, what: str = "condition"):
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
         v = fn()

@@ -69,12 +69,12 @@ def test_a_long_modification_history_keeps_default_clients_connected(make_consol
         ws.send(json.dumps({"id": 1, "op": "subscribe", "rate_hz": 20}))
         seen = 0
         while seen < 10:
-            raw = ws.recv(timeout=30)
+            raw = ws.recv(timeout=90)
             assert len(raw.encode()) < MAX_TELEMETRY_BYTES
             msg = json.loads(raw)
             seen += msg.get("type") == "telemetry"
         ws.send(json.dumps({"id": 2, "op": "ping"}))
-        while "type" in (m := json.loads(ws.recv(timeout=30))):
+        while "type" in (m := json.loads(ws.recv(timeout=90))):
             pass
         assert m == {"id": 2, "ok": True, "result": {"pong": True}}
 
