@@ -30,7 +30,6 @@ from __future__ import annotations
 import atexit
 import json
 import os
-import re
 import select
 import subprocess
 import sys
@@ -112,7 +111,7 @@ class Automaton:
         num_sets, full, always = _acceptance(twa)
         aps = tuple(str(ap) for ap in twa.ap())
         name_bit = {name: 1 << i for i, name in enumerate(aps)}
-        out, num_edges = _compile_edges(twa, _cube_reader(twa, aps, name_bit), full, always)
+        out, num_edges = _compile_edges(twa, _cube_reader(twa), full, always)
         setattr_ = object.__setattr__
         setattr_(self, "_twa", twa)
         setattr_(self, "_aps", aps)
@@ -336,9 +335,6 @@ def _union(per_state: Sequence[int], states: Iterable[int]) -> int:
     return bits
 
 
-_PLAIN_AP = re.compile(r"^[^<>:,\s](?:[^<>:,]*[^<>:,\s])?$")
-
-
 def _cubes(cond, var_bit: Mapping[int, int]) -> tuple[tuple[int, int], ...]:
     """A BDD label as an irredundant sum of cubes (``spot.minato_isop``), each (must-true, must-false)."""
     if cond.id() == 1:  # bddtrue
@@ -364,24 +360,6 @@ def _cubes(cond, var_bit: Mapping[int, int]) -> tuple[tuple[int, int], ...]:
     return tuple(out)
 
 
-def _cubes_fmt(d, cond, name_bit: Mapping[str, int]) -> tuple[tuple[int, int], ...]:
-    """Same cubes as :func:`_cubes`, parsed from ``spot.bdd_format_isop`` (``<a:1, b:0><c:1>``)."""
-    text = spot.bdd_format_isop(d, cond)
-    if text == "T":
-        return ((0, 0),)
-    out = []
-    for cube in text[1:-1].split("><"):
-        pos = neg = 0
-        for lit in cube.split(", "):
-            name, _, v = lit.rpartition(":")
-            if v == "1":
-                pos |= name_bit[name]
-            else:
-                neg |= name_bit[name]
-        out.append((pos, neg))
-    return tuple(out)
-
-
 # -- construction steps (module functions: each reads plain lists, none touches an Automaton) -------------
 def _acceptance(twa) -> tuple[int, int, bool | None]:
     """(number of sets, the mask of all sets, True/False when every/no edge is accepting, else None)."""
@@ -393,14 +371,12 @@ def _acceptance(twa) -> tuple[int, int, bool | None]:
     return twa.num_sets(), (1 << twa.num_sets()) - 1, None
 
 
-def _cube_reader(twa, aps: tuple[str, ...], name_bit: Mapping[str, int]):
-    """The function from an edge label (BDD) to its cubes for this automaton's propositions.
-
-    Spot prints a whole ISOP in one call ("<a:1, b:0><c:1>"); parsing that is ~2x faster than walking
-    each cube's BDD through the binding. Names that would confuse the parse use the walk."""
+def _cube_reader(twa):
+    """The function from an edge label (BDD) to its cubes for this automaton's propositions: a walk of
+    Spot's ISOP (``spot.minato_isop``) through the BDD binding. Why not parse ``bdd_format_isop``'s printed
+    text (~2x faster): it was a second reader of the same cubes, one that depended on Spot's print format
+    and on the names of the propositions."""
     d = twa.get_dict()
-    if all(_PLAIN_AP.match(a) for a in aps):
-        return lambda cond: _cubes_fmt(d, cond, name_bit)
     var_bit = {d.varnum(ap): 1 << i for i, ap in enumerate(twa.ap())}
     return lambda cond: _cubes(cond, var_bit)
 

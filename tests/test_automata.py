@@ -608,3 +608,4 @@ def test_scc_tables_agree_with_a_brute_force_walk(ltl):
                     if e.dst in comp:
                         marks |= e.marks
             assert aut.is_accepting_scc(s) == (full != 0 and marks & full == full), (ltl, s)
+
