@@ -19,6 +19,7 @@ import sys
 import time
 
 import spot
+from spot import buddy
 
 TRANSLATE_OPTIONS: tuple[str, ...] = ("Buchi", "deterministic", "high")
 """Transition-based Büchi, deterministic when Spot can. 'high' costs ~0.1 ms more than 'low' per small
@@ -38,14 +39,24 @@ def _build(runs: list[list[str]]):
     return total
 
 
-def _word_text(w) -> str | None:
+def _word_text(w) -> dict | None:
+    """The word as Spot prints it (``text``) and as letters: ``prefix`` and ``cycle`` lists, each letter a
+    list of ``[ap, value]`` literals (after ``simplify`` a letter is one cube; ``bdd_satone`` makes sure).
+    Why the letters: the console reads them, not regexes over the printed text."""
     if w is None:
         return None
     w.simplify()
-    return str(w)
+    d = w.get_dict()
+
+    def letter(b) -> list:
+        f = spot.bdd_to_formula(buddy.bdd_satone(b), d)
+        lits = list(f) if f._is(spot.op_And) else [f]
+        return [[str(x[0]), False] if x._is(spot.op_Not) else [str(x), True] for x in lits if not x._is(spot.op_tt)]
+
+    return {"text": str(w), "prefix": [letter(b) for b in w.prefix], "cycle": [letter(b) for b in w.cycle]}
 
 
-def _xword(req: dict) -> str | None:
+def _xword(req: dict) -> dict | None:
     """A word accepted by exactly one side (``mode`` "exclusive"), or by a and not b ("minus",
     "minus_conj"), in Spot's word syntax; None when there is none."""
     mode = req.get("mode")

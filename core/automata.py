@@ -53,6 +53,7 @@ __all__ = [
     "clear_cache",
     "exclusive_word",
     "exclusive_word_with_budget",
+    "LassoWord",
     "from_hoa",
     "product",
     "start_budget_worker",
@@ -973,14 +974,31 @@ def _result(item: tuple[str, str], resp: dict, max_states: int | None) -> Automa
     return RetaskError(msg, kind="automaton")
 
 
+class LassoWord(NamedTuple):
+    """A lasso word from Spot: ``prefix`` then ``cycle`` repeated forever; each letter a tuple of literals
+    ``(ap, value)`` (one cube); ``text`` is Spot's own print of it (``a & !b; cycle{b}``)."""
+
+    prefix: tuple[tuple[tuple[str, bool], ...], ...]
+    cycle: tuple[tuple[tuple[str, bool], ...], ...]
+    text: str
+
+
+def _lasso(word: dict) -> LassoWord:
+    def letters(part: list) -> tuple[tuple[tuple[str, bool], ...], ...]:
+        return tuple(tuple((str(ap), bool(v)) for ap, v in letter) for letter in part)
+
+    return LassoWord(letters(word["prefix"]), letters(word["cycle"]), str(word["text"]))
+
+
 def exclusive_word_with_budget(a: list[list[str]], b: list[list[str]], timeout_s: float,
-                               mode: str = "exclusive") -> str | None:
+                               mode: str = "exclusive") -> LassoWord | None:
     """A word accepted by exactly one of two specs, each given as a disjunction (outer list) of conjunctions
     (inner lists) of LTL formulas (Spot's word syntax), computed in the helper process under a time budget
     from per-formula translations and products; None when the languages are equal. ``mode="minus"``: a word
     of a that b rejects (only b is complemented), None if a is contained in b; ``mode="minus_conj"``: the
     same for a b that is a single conjunction, complementing its conjuncts one by one.
-    Raises RetaskError(kind="budget") on timeout."""
+    The word comes as letters (``LassoWord``), not as text to parse. Raises RetaskError(kind="budget") on
+    timeout."""
     global _worker
     with _worker_lock:
         if _worker is None or _worker.proc.poll() is not None:
@@ -993,7 +1011,7 @@ def exclusive_word_with_budget(a: list[list[str]], b: list[list[str]], timeout_s
             raise RetaskError(f"language comparison did not finish within {timeout_s:g} s", kind="budget")
     if not resp["ok"]:
         raise RetaskError(f"Spot failed comparing languages: {resp.get('error', '')}", kind="automaton")
-    return resp["word"]
+    return None if resp["word"] is None else _lasso(resp["word"])
 
 
 # -- products and language helpers ------------------------------------------------------------------

@@ -13,13 +13,12 @@ and the modification history.
 
 from __future__ import annotations
 
-import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from core import ast as A
-from core.automata import exclusive_word_with_budget
+from core.automata import LassoWord, exclusive_word_with_budget
 from core.errors import RetaskError, SpecError
 from core.findmods import Addition, FoundMods, PiChange, find_mods, shorthand
 from core.parse import parse
@@ -305,18 +304,17 @@ def apply(task: TaskState, pm: PreparedModification, t: float, dry_run: bool = F
 DISJ_COMPARE_MAX = 4
 """Largest number of components a language comparison against several running automata is attempted for
 (one running automaton is compared conjunct by conjunct, which stays cheap)."""
-_LIT = re.compile(r"(!?)\b(e_[A-Za-z0-9_]+|[po]\d+)\b")
 
 
-def _readable_word(word: str, props: dict, observations: dict, focus: set[str] | None = None,
+def _readable_word(word: LassoWord, props: dict, observations: dict, focus: set[str] | None = None,
                    tag: set[str] | None = None) -> str:
-    """Spot's ``prefix; cycle{...}`` word over abstract APs, in the operator's terms: "first …; then …; from
-    then on, at every step: …" (with a cycle of several letters: "repeating: …"). Inside the repeating part
-    a reach obligation not met is *never* met. With ``focus``, only the literals over those APs (the added
-    part's), the rest being whatever the running spec does."""
+    """Spot's lasso word over abstract APs (its letters, ``core.automata.LassoWord``), in the operator's
+    terms: "first …; then …; from then on, at every step: …" (with a cycle of several letters: "repeating:
+    …"). Inside the repeating part a reach obligation not met is *never* met. With ``focus``, only the
+    literals over those APs (the added part's), the rest being whatever the running spec does."""
 
-    def lit(m: re.Match, forever: bool) -> str:
-        neg, name = m.group(1) == "!", m.group(2)
+    def lit(name: str, value: bool, forever: bool) -> str:
+        neg = not value
         if name.startswith("e_"):
             return f"no {name[2:]}" if neg else name[2:]
         if name in observations:
@@ -329,21 +327,18 @@ def _readable_word(word: str, props: dict, observations: dict, focus: set[str] |
             return f"{text} {('never met' if forever else 'not yet met') if neg else 'met'}"
         return f"{text} {'broken' if neg else 'holds'}"
 
-    def letter(part: str, forever: bool = False) -> str:
+    def letter(literals: tuple[tuple[str, bool], ...], forever: bool = False) -> str:
         seen: list[str] = []
-        for lt in part.split(" & "):
-            m = _LIT.search(lt)
-            if focus is not None and m is not None and m.group(2) not in focus:
+        for name, value in literals:
+            if focus is not None and name not in focus:
                 continue
-            r = _LIT.sub(lambda mm: lit(mm, forever), lt.strip())
+            r = lit(name, value, forever)
             if r not in seen:
                 seen.append(r)
         return ", ".join(seen) or "anything"
 
-    prefix, _, cycle = word.partition("cycle{")  # the cycle's letters are ";"-separated too
-    out = [("first: " if not i else "then: ") + letter(step)
-           for i, step in enumerate(s for s in (x.strip() for x in prefix.split(";")) if s)]
-    parts = [letter(p, forever=True) for p in cycle.rstrip().removesuffix("}").split(";") if p.strip()]
+    out = [("first: " if not i else "then: ") + letter(step) for i, step in enumerate(word.prefix)]
+    parts = [letter(p, forever=True) for p in word.cycle]
     if len(parts) == 1:
         out.append(f"{'from then on, at every step' if out else 'at every step'}: {parts[0]}")
     elif parts:

@@ -341,11 +341,15 @@ def test_spots_word_reads_as_first_then_forever():
     obligation not met in the repeating part is never met; before it, only not yet met."""
     from types import SimpleNamespace as NS
 
+    from core.automata import LassoWord
     from core.modify import _readable_word
 
     props = {"p0": NS(text="F[0,30](d_obj < 1)", kind="F"), "p1": NS(text="G(d_cone > 0.5)", kind="G")}
-    text = _readable_word("e_pick & !p0; !p0; cycle{!p0 & p1; !p1}", props, {})
+    word = LassoWord(((("e_pick", True), ("p0", False)), (("p0", False),)),
+                     ((("p0", False), ("p1", True)), (("p1", False),)), "e_pick & !p0; !p0; cycle{!p0 & p1; !p1}")
+    text = _readable_word(word, props, {})
     assert text == ("first: pick, F[0,30](d_obj < 1) not yet met; then: F[0,30](d_obj < 1) not yet met; "
                     "from then on, repeating: F[0,30](d_obj < 1) never met, G(d_cone > 0.5) holds; "
                     "G(d_cone > 0.5) broken")
-    assert _readable_word("cycle{p0}", props, {}) == "at every step: F[0,30](d_obj < 1) met"
+    assert _readable_word(LassoWord((), ((("p0", True),),), "cycle{p0}"), props, {}) == (
+        "at every step: F[0,30](d_obj < 1) met")

@@ -32,9 +32,17 @@ def test_spot_errors_are_answers_not_crashes():
 def test_words_exclusive_and_minus():
     one = {"op": "xword", "a": [["G(a -> F b)"]], "b": [["G(a -> F b)", "G !c"]]}
     r = W.answer({**one, "mode": "exclusive"})
-    assert r["ok"] and "c" in r["word"]
-    w = spot.parse_word(r["word"]).as_automaton()
+    assert r["ok"] and "c" in r["word"]["text"]
+    w = spot.parse_word(r["word"]["text"]).as_automaton()
     assert not translate("G(a -> F b) & G !c").twa.intersects(w)  # the word is a's, not b's
+    # the letters are the same word: printed back, Spot reads a word that a accepts and b does not
+    def part(letters):
+        return "; ".join(" & ".join(ap if v else f"!{ap}" for ap, v in lt) or "1" for lt in letters)
+
+    mine = spot.parse_word(f"{part(r['word']['prefix'])}{'; ' if r['word']['prefix'] else ''}"
+                           f"cycle{{{part(r['word']['cycle'])}}}").as_automaton()
+    assert translate("G(a -> F b)").twa.intersects(mine) and not translate("G(a -> F b) & G !c").twa.intersects(mine)
+    assert any(("c", True) in map(tuple, lt) for lt in r["word"]["prefix"] + r["word"]["cycle"])
     assert W.answer({**one, "mode": "minus_conj"})["word"] is not None
     assert W.answer({"op": "xword", "a": one["b"], "b": one["a"], "mode": "minus"})["word"] is None  # b <= a
 
