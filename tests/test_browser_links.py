@@ -124,21 +124,25 @@ def test_clicking_a_ring_or_an_entity_in_the_scene_selects_its_row(page, console
     _row(page, reach).wait_for(timeout=WAIT * 1000)
     page.get_by_text("History").last.scroll_into_view_if_needed()  # the rows out of view first
     sx, sy = _ring_point(page, console, api, reach)
-    page.mouse.click(sx, sy)
-    wait_until(lambda: console.gui.selected == reach, WAIT, "the clicked ring's obligation selected")
-    wait_until(lambda: _row(page, reach).get_attribute("data-selected") == "true", WAIT, "its row marked")
-    wait_until(lambda: _row(page, reach).is_visible() and _in_view(page, _row(page, reach)), WAIT,
-               "its row scrolled into view")
-    page.get_by_text("Selected obligation").first.wait_for(timeout=WAIT * 1000)
-    wait_until(lambda: _marked(console, "obj1"), WAIT, "obj1 magenta")
-    # the entity itself: cone1's body selects the keep-out whose ring is around it
-    c = api.ok("state")["entities"]["cone1"]
-    sx, sy = _screen(page, console, (c["x"], c["y"], 0.2))
-    page.mouse.click(sx, sy)
-    wait_until(lambda: console.gui.selected == cone, WAIT, "cone1 clicked: its keep-out selected")
-    wait_until(lambda: _row(page, cone).get_attribute("data-selected") == "true", WAIT, "the keep-out row marked")
-    wait_until(lambda: _marked(console, "cone1") and not _marked(console, "obj1"), WAIT, "cone1 magenta, obj1 not")
-    console.gui.select(None)
+    try:
+        page.mouse.click(sx, sy)
+        # first: the notification closes itself 4 s after it is shown (at load 15 the waits below took longer)
+        page.get_by_text("Selected obligation").first.wait_for(timeout=WAIT * 1000)
+        wait_until(lambda: console.gui.selected == reach, WAIT, "the clicked ring's obligation selected")
+        wait_until(lambda: _row(page, reach).get_attribute("data-selected") == "true", WAIT, "its row marked")
+        wait_until(lambda: _row(page, reach).is_visible() and _in_view(page, _row(page, reach)), WAIT,
+                   "its row scrolled into view")
+        wait_until(lambda: _marked(console, "obj1"), WAIT, "obj1 magenta")
+        # the entity itself: cone1's body selects the keep-out whose ring is around it
+        c = api.ok("state")["entities"]["cone1"]
+        sx, sy = _screen(page, console, (c["x"], c["y"], 0.2))
+        page.mouse.click(sx, sy)
+        wait_until(lambda: console.gui.selected == cone, WAIT, "cone1 clicked: its keep-out selected")
+        wait_until(lambda: _row(page, cone).get_attribute("data-selected") == "true", WAIT, "the keep-out row marked")
+        wait_until(lambda: _marked(console, "cone1") and not _marked(console, "obj1"), WAIT,
+                   "cone1 magenta, obj1 not")
+    finally:
+        console.gui.select(None)  # why finally: a selection left behind turns the next test's ring magenta
 
 
 def _in_view(page, loc) -> bool:
