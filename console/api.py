@@ -36,6 +36,7 @@ from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed, InvalidOrigin
 
 from console.fanout import TelemetryFanout
+from console.guard import HEADER_S, MAX_CONNECTIONS_PER_ADDRESS, MAX_PENDING_PER_ADDRESS, capped_connection
 from console.guard import peer as peer_name
 from console.loop import MAX_STEP_N
 from console.ratelimit import TokenBucket
@@ -84,7 +85,7 @@ OP_FIELDS: dict[str, frozenset[str]] = {
     "subscribe": frozenset({"rate_hz"}),
     "unsubscribe": frozenset(),
     "event": frozenset({"name", "value"}),
-    "modify": frozenset({"spec", "dry_run"}),
+    "modify": frozenset({"spec", "dry_run", "give_way"}),
     "move": frozenset({"entity", "x", "y"}),
     "pause": frozenset(),
     "resume": frozenset(),
@@ -178,6 +179,19 @@ def _flag(*, nullable: bool) -> Any:
     return check
 
 
+MAX_GIVE_WAY = 16
+
+
+def _names(v: Any) -> str | None:
+    """give_way: a list of proposition names or texts (the invariants the operator lets give way)."""
+    if not isinstance(v, list) or len(v) > MAX_GIVE_WAY:
+        return f"must be a list of at most {MAX_GIVE_WAY} proposition names or texts, got {_describe(v)}"
+    for item in v:
+        if not isinstance(item, str) or not item or len(item) > MAX_SPEC_BYTES:
+            return f"entries must be non-empty proposition names or texts, got {_describe(item)}"
+    return None
+
+
 def _choice(options: tuple[str, ...]) -> Any:
     def check(v: Any) -> str | None:
         return None if isinstance(v, str) and v in options else f"must be one of: {', '.join(options)}"
@@ -188,7 +202,7 @@ FIELD_RULES: dict[str, dict[str, Any]] = {
     "subscribe": {"rate_hz": _number(*TELEMETRY_HZ_RANGE)},
     "detail": {"what": _choice(DETAIL_WHAT), "offset": _integer(0, 2**53 - 1), "limit": _integer(1, PAGE_LIMIT)},
     "event": {"name": _text(MAX_ID_CHARS), "value": _flag(nullable=True)},
-    "modify": {"spec": _spec, "dry_run": _flag(nullable=False)},
+    "modify": {"spec": _spec, "dry_run": _flag(nullable=False), "give_way": _names},
     "move": {"entity": _text(MAX_ID_CHARS), "x": _number(-COORD_LIMIT, COORD_LIMIT, closed=False),
              "y": _number(-COORD_LIMIT, COORD_LIMIT, closed=False)},
     "step": {"n": _integer(1, MAX_STEP_N)},
@@ -270,10 +284,15 @@ class ApiServer:
     def __init__(
         self, console: Any, host: str = "127.0.0.1", port: int = 8081, *, workers: int = 4, origins: Any = None,
         clock: Callable[[], float] = time.monotonic,
+        max_per_address: int = MAX_CONNECTIONS_PER_ADDRESS, header_s: float = HEADER_S,
+        max_pending_per_address: int = MAX_PENDING_PER_ADDRESS,
     ):
         self.console = console
         self.clock = clock  # the rate limits' clock (tests pass a fake one: no race against the machine)
         self.origins = origins  # None: any Origin (tests of the bare server); the console passes its policy
+        # console.guard: each address's open connections are capped and its headers timed (issue 19 §4)
+        self._connection = capped_connection(max_per_address, header_s, max_pending_per_address)
+        self.header_s = float(header_s)
         self.host = host
         self.port = port
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -335,6 +354,8 @@ class ApiServer:
             max_size=MAX_FRAME_BYTES,
             max_queue=32,
             origins=self.origins,  # a foreign web page's upgrade is refused (403) before any op
+            create_connection=self._connection,
+            open_timeout=self.header_s,
             compression=None,
             ping_interval=20,
             ping_timeout=20,
@@ -481,7 +502,8 @@ class ApiServer:
         if op == "event":
             return await loop.run_in_executor(self._pool, c.op_event, msg["name"], msg.get("value"))
         if op == "modify":
-            return await loop.run_in_executor(self._pool, c.op_modify, msg["spec"], msg.get("dry_run", False))
+            return await loop.run_in_executor(self._pool, c.op_modify, msg["spec"], msg.get("dry_run", False),
+                                              msg.get("give_way", ()))
         if op == "revert":
             return await loop.run_in_executor(self._pool, c.op_revert, msg["index"], msg.get("dry_run", False))
         if op == "open_replay":  # starts a replay console (seconds): off this connection's loop

@@ -7,7 +7,7 @@ from typing import Any
 
 from console.actions import DONE
 from console.gui.page import page_html
-from console.gui.text import SHOWN_ACKS, T_FMT, _acks_html, _banner, _num, banner_html, facts
+from console.gui.text import OPEN_ACCESS_HTML, SHOWN_ACKS, T_FMT, _acks_html, _banner, _num, banner_html, facts
 
 
 class BannerPanel:
@@ -60,7 +60,10 @@ class BannerPanel:
 
     def update(self, snap: dict) -> None:
         con, mode, warnings, active = facts(snap)
-        self.banner.content, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy)
+        html_, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy)
+        if getattr(self.host.app, "open_access", False):  # started with --no-token: every viewer is told
+            html_ = html_[: -len("</div>")] + OPEN_ACCESS_HTML + "</div>"
+        self.banner.content = html_
         self.fix = fix
         if self.fix_button is not None:
             self.fix_button.visible = fix is not None

@@ -80,34 +80,58 @@ class ReplayPanel:
 
 
 class OpenLogPanel:
-    """Open log in a live console: the page links to the replay's own page."""
+    """Open log in a live console: the page links to the replay's own page. The picked log is shared (the
+    buttons' right changes it); each browser types its own path (``add_client``: a box only it has)."""
 
     def __init__(self, host: Any):
         self.host = host
         self.app = host.app
         g = host.gui
-        with g.add_folder("Replay a log", expand_by_default=False):
+        self.folder = g.add_folder("Replay a log", expand_by_default=False)
+        with self.folder:
             self._log_opts = self._log_options()
             self.log_pick = g.add_dropdown("Log", self._log_opts, initial_value=self._log_opts[0],
                                            hint="a run log of the runs folder, newest first")
-            self.log_path = g.add_text("or a path", "", hint="any MCAP run log (retask sim --log, a console)")
+            self._picked = self._log_opts[0]
+            self._path_order = self.log_pick.order + 0.5  # each browser's own "or a path" box goes here
             self.b_open_replay = g.add_button(
                 "Open replay", hint="plays the log in a replay console of its own: nothing is sent to a robot"
             )
             self.open_log_md = g.add_html(_p(REPLAY_NONE))
             self.b_close_replay = g.add_button("Close replay", visible=False, hint="close the replay's page and API")
+        self.paths: dict[int, Any] = {}  # client id -> its own "or a path" box
         self._log_refresh = 0
         self._open_log_shown: str | None = None
-        self.b_open_replay.on_click(host.queued("Open replay", lambda ev: self._open_replay()))
+        self.log_pick.on_update(self._on_pick)
+        self.b_open_replay.on_click(host.queued("Open replay", lambda ev: self._open_replay(ev)))
         self.b_close_replay.on_click(host.queued(
             "Close replay", lambda ev: "closed" if self.app.close_replay() else "no replay was open"))
+
+    def add_client(self, client: Any) -> None:
+        """This browser's own "or a path" box (like its draft editor). Why: it was one shared widget, so a
+        locked browser's text reached every viewer and won over the log another one picked."""
+        with self.folder:
+            self.paths[client.client_id] = client.gui.add_text(
+                "or a path", "", hint="any MCAP run log (retask sim --log, a console); this browser's only",
+                order=self._path_order)
+
+    def drop_client(self, client: Any) -> None:
+        self.paths.pop(client.client_id, None)
+
+    async def _on_pick(self, ev: Any) -> None:
+        """The picked log is every viewer's: choosing it takes the buttons' right (a locked choice is put back)."""
+        if ev.client is not None and not self.host.allowed(ev):
+            self.log_pick.value = self._picked
+            return
+        self._picked = self.log_pick.value
 
     def _log_options(self) -> tuple[str, ...]:
         return tuple(self.app.log_files()) or (NO_LOGS,)
 
-    def _open_replay(self) -> str:
-        typed = str(self.log_path.value).strip()
-        path = typed or str(self.log_pick.value)
+    def _open_replay(self, ev: Any) -> str:
+        box = self.paths.get(getattr(ev, "client_id", None))
+        typed = str(box.value).strip() if box is not None else ""
+        path = typed or str(self._picked)
         if path == NO_LOGS:
             raise RetaskError("no log chosen: pick one of the runs folder or type a path", kind="bad_request")
         r = self.app.op_open_replay(path)
@@ -121,10 +145,10 @@ class OpenLogPanel:
             if opts != self._log_opts:
                 self._log_opts = opts
                 self.log_pick.options = opts
-        rep = self.app.replay_app
-        shown = _replay_link_html(rep.replay.path, rep.port) if rep is not None and rep.replay else _p(REPLAY_NONE)
+                self._picked = self.log_pick.value
+        rep = self.app.replay_app  # a replay process (console.replay.ReplayProcess)
+        shown = _replay_link_html(rep.path, rep.port) if rep is not None and rep.alive else _p(REPLAY_NONE)
         if shown != self._open_log_shown:
             self.open_log_md.content = shown
             self._open_log_shown = shown
             self.b_close_replay.visible = rep is not None
-

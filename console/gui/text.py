@@ -19,6 +19,7 @@ from console.scene import GREEN as SCENE_GREEN
 from console.scene import GREY as SCENE_GREY
 from console.scene import HIGHLIGHT as SCENE_HIGHLIGHT
 from console.scene import RED as SCENE_RED
+from core.clock import past
 from core.parse import MAX_BYTES as MAX_SPEC_BYTES
 
 TIGHT_SLACK_S = 5.0
@@ -259,7 +260,7 @@ def obligation_tag(p: dict, t: float) -> tuple[str, str]:
     time slack before the deadline) is AT RISK."""
     kind, dl, sl = p.get("kind"), p.get("deadline"), time_slack(p)
     reach = kind in ("F", "U-reach")
-    passed = isinstance(dl, (int, float)) and t > dl
+    passed = isinstance(dl, (int, float)) and past(t, dl)  # core.clock: at the deadline itself it is not late
     if p.get("violated"):
         return ("LATE", "red") if reach and (passed or dl is None) else ("VIOLATED", "red")
     if p.get("met_at") is not None:
@@ -291,6 +292,13 @@ WARNING_RANK = {"violation": 0, "solver": 1, "impossible": 2, "conflict": 2, "de
 _FAILING = ("violation", "solver")
 _AT_RISK = ("deadline", "impossible", "conflict", "predicted-miss")
 _WARNING = (*_AT_RISK, "qp-slack", "grasp-empty")
+
+
+OPEN_ACCESS_HTML = (
+    "<div data-testid='retask-open-access' style='font-size:0.8em;margin-top:2px'><b>OPEN ACCESS</b> "
+    "(--no-token): anyone who can reach this page or the API may change the task</div>"
+)
+"""The banner's last line when the console was started with ``--no-token`` (issue 19 §4)."""
 
 
 def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
