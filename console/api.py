@@ -74,6 +74,9 @@ READ_OPS = frozenset({"state", "detail", "subscribe", "unsubscribe", "ping"})
 MUTATING_OPS = frozenset({"event", "modify", "move", "pause", "resume", "step", "reset", "run_stop", "speed",
                           "seek", "replay_speed", "revert", "open_replay"})
 ALL_OPS = READ_OPS | MUTATING_OPS
+SAFE_OPS = frozenset({"run_stop"})
+"""Mutating ops every client of an allowed origin may send without the token: stopping is the safe
+direction (the release, ``resume``, needs the token). The log and the timeline name who sent it."""
 # allowed keys per op (besides id, op, token)
 OP_FIELDS: dict[str, frozenset[str]] = {
     "state": frozenset(),
@@ -451,7 +454,10 @@ class ApiServer:
             for f in REQUIRED_FIELDS.get(op, ()):
                 if f not in msg:
                     raise ApiError("bad_request", f'{op} needs "{f}"')
-            if op in MUTATING_OPS and not self.console.check_token(msg.get("token")):
+            authorised = op not in MUTATING_OPS or self.console.check_token(msg.get("token"))
+            if op in SAFE_OPS:
+                state["who"] = f"API {peer_name(ws)}" + ("" if authorised else " (without the token)")
+            elif not authorised:
                 self.refused_log.note(
                     logging.WARNING, "api: %s refused (missing or wrong token) from %s", op, peer_name(ws)
                 )
@@ -513,7 +519,7 @@ class ApiServer:
         if op == "replay_speed":
             return c.op_replay_speed(msg["speed"])
         if op == "run_stop":  # never waits: no lock, no pool (see ConsoleApp.op_run_stop)
-            return c.op_run_stop(msg.get("reason"))
+            return c.acting(state.get("who") or "API", lambda: c.op_run_stop(msg.get("reason")))
         raise ApiError("unknown_op", op)  # unreachable: ALL_OPS checked
 
     def _json_snapshot(self) -> dict:

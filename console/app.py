@@ -499,10 +499,12 @@ class ConsoleApp:
         if reason is None:
             reason = "operator pressed run-stop"
         reason = req_str(reason, "reason", max_len=500)
+        # Why who is in the reason: every viewer may stop (the safe direction), so the log says who did
+        given, reason = reason, f"{reason} — by {self.who}"
         self.loop.run_stop(reason)
         if self.replay is not None:  # no robot: the playback pauses, the log's timeline is left as recorded
             return {"mode": self.loop.mode, "run_stop_reason": None, "t": jsonable(self.loop.t), "replay": True}
-        self._mark("run-stop", reason)  # a deque append: nothing RUN-STOP could wait on
+        self._mark("run-stop", given)  # a deque append: nothing RUN-STOP could wait on
         # t read without the session lock (a float attribute): the simulated time at the engagement
         return {"mode": self.loop.mode, "run_stop_reason": self.loop.run_stop_reason, "t": jsonable(self.session.t)}
 
@@ -675,19 +677,53 @@ def main(argv: list[str] | None = None) -> int:
     gc.freeze()
     _announce(app, replay, token, run_log)
     signal.signal(signal.SIGTERM, _interrupt)  # a service manager's stop closes the log like Ctrl-C
+    why = "the process ended"
     try:
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
-        print("\nretask console: stopping", flush=True)
+        why = _signal_name[0]
+        print(f"\nretask console: stopping ({why}): run-stop first", flush=True)
     finally:
-        app.stop()
+        _shutdown(app, run_log, why)
+    return 0  # not reached: _shutdown ends the process
+
+
+SHUTDOWN_S = 2.0
+"""Ctrl-C or SIGTERM ends the process within this many seconds, whatever is still running."""
+_signal_name = ["Ctrl-C"]
+
+
+def _shutdown(app: ConsoleApp, run_log: Any, why: str) -> None:
+    """Run-stop the robot first (never waits), record it in the log, stop the console with a deadline, close
+    the log, and end the process (``os._exit``): a predictor, a replay, the Spot helper, a Validate in the
+    API's pool or a thread viser left behind keeps it alive no longer (it once took 13 minutes)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):  # a second Ctrl-C must not break the shutdown half-way
+        signal.signal(sig, signal.SIG_IGN)
+    deadline = time.monotonic() + SHUTDOWN_S
+    reason = f"console shutting down ({why})"
+    try:
+        app.loop.run_stop(reason)
         if run_log is not None:
-            run_log.close()
-            st = run_log.status()
-            print(f"retask console: log {', '.join(st['paths'])}: {st['records']} records"
-                  + (f"; {st['error']}" if st["error"] else ""), flush=True)
-    return 0
+            run_log.write("/warning", float(app.session.t),
+                          {"kind": "runstop", "prop": None, "text": reason, "suggestion": None})
+    except Exception:
+        log.exception("shutdown: run-stop")
+    stopper = threading.Thread(target=app.stop, name="retask-shutdown", daemon=True)
+    stopper.start()
+    stopper.join(max(0.1, deadline - time.monotonic() - 0.5))  # the log's close gets the rest
+    if stopper.is_alive():
+        print("retask console: the console did not stop in time; ending anyway (the robot is run-stopped)",
+              flush=True)
+    if run_log is not None:
+        run_log.close()
+        st = run_log.status()
+        print(f"retask console: log {', '.join(st['paths'])}: {st['records']} records"
+              + (f"; {st['error']}" if st["error"] else ""), flush=True)
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _check_arguments(args: argparse.Namespace) -> str | None:
@@ -779,4 +815,5 @@ def _announce(app: ConsoleApp, replay: ReplaySource | None, token: str | None, r
 
 
 def _interrupt(signum: int, frame: Any) -> None:
+    _signal_name[0] = signal.Signals(signum).name
     raise KeyboardInterrupt

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import re
 import shutil
-import time
 
 import pytest
 from _browser import SPEC_BOX, TOKEN_BOX, open_pages, screenshot_failed
@@ -74,10 +73,17 @@ def test_page_is_locked_until_the_token_is_entered(pages, api):
         pytest.skip("this page was already unlocked by an earlier test")
     page.get_by_role("button", name="pick", exact=True).click()
     wait_text(page, "Enter the operator token")
+    assert api.ok("state")["events"]["pending"] == []
+    # stopping is the safe direction: a locked page's RUN-STOP stops the robot (named on the log as locked),
+    # and only the operator's right releases it (issue 21 §1: it used to say "Locked" and leave it running)
     page.get_by_role("button", name="RUN-STOP").click()
-    time.sleep(0.3)
-    st = api.ok("state")
-    assert st["events"]["pending"] == [] and st["console"]["mode"] == "paused"
+    wait_until(lambda: api.ok("state")["console"]["mode"] == "run-stopped", what="a locked page's RUN-STOP")
+    assert "(locked)" in api.ok("state")["console"]["run_stop_reason"]
+    page.get_by_role("button", name="Release run-stop and resume").click()
+    page.locator("[data-testid=retask-ack][data-status=refused]", has_text="Resume").first.wait_for(timeout=90_000)
+    assert api.ok("state")["console"]["mode"] == "run-stopped"
+    api.ok("resume")
+    api.ok("pause")
     page.locator(TOKEN_BOX).fill("wrong")
     page.get_by_role("button", name="Unlock").click()
     wait_text(page, "Wrong token.")

@@ -82,3 +82,13 @@ def test_play_advances_the_page_and_robot_controls_are_disabled(page, api, conso
     api.ok("pause")
     assert api.ok("state")["console"]["mode"] == "paused"
     assert console.session.steps == 0  # nothing stepped a Session
+
+
+def test_a_replay_says_at_the_button_that_it_has_no_robot_to_stop(page):
+    """Issue 21 §1/§4: a page that cannot stop a robot says so where RUN-STOP is; its words are the log's."""
+    button = page.get_by_role("button", name="No robot here (replay)")
+    button.wait_for(timeout=WAIT * 1000)
+    assert button.is_disabled()
+    assert page.locator("button:has-text('RUN-STOP')").count() == 0
+    state = page.locator("[data-testid=retask-runstop-state]").first.inner_text()
+    assert "no robot here — this page replays a log" in state, state

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from _lab import LAB
 
-from console.gui import _md_inline, _num, banner_html, format_error, obligation_tag
+from console.gui import RELEASE_LABEL, _md_inline, _num, banner_html, format_error, obligation_tag
 from console.phases import Lane, Node, lanes_html, node_state
 from console.scene import drag_readout
 from console.telemetry import clip
@@ -44,9 +44,9 @@ def test_inline_code_in_a_table_escapes_the_bar_the_gfm_way():
 # ---------------------------------------------------------------------------------------------- the banner
 
 
-def _banner(snap=None, con=None, mode="running", warnings=(), active=(), busy=None):
+def _banner(snap=None, con=None, mode="running", warnings=(), active=(), busy=None, replay=False):
     html_, fix = banner_html({"t": 12.345, **(snap or {})}, {"dt": 0.05, **(con or {})}, mode, list(warnings),
-                             list(active), busy)
+                             list(active), busy, replay)
     level = re.search(r"data-level='(\w+)'", html_)[1]
     title = html.unescape(re.search(r"<b>(.*?)</b>", html_)[1])
     return level, title, html.unescape(html_), fix
@@ -67,7 +67,23 @@ def test_a_stop_outranks_everything_and_says_how_to_go_on():
     assert "non-finite control. Press Reset" in html_
     level, title, html_, _ = _banner(con={"run_stop_reason": "operator pressed run-stop"}, mode="run-stopped")
     assert (level, title) == ("red", "RUN-STOP ENGAGED — the robot is stopped")
-    assert "RUN-STOP: <b>ENGAGED — Resume releases it</b>" in html_
+    # the banner names the button by the label it has then (it said "Resume releases it")
+    assert "RUN-STOP: <b>ENGAGED — 'Release run-stop and resume' releases it</b>" in html_
+    assert RELEASE_LABEL == "Release run-stop and resume"
+
+
+def test_the_banner_gives_the_mode_and_the_next_deadline_as_a_time():
+    active = [_ob(deadline=30.0), _ob(deadline=20.0, met_at=3.0), _ob(deadline=45.0)]
+    html_ = _banner(active=active)[2]
+    assert "running · t = 12.35 s · next deadline t = 30.0 s (in 17.7 s)" in html_  # the met one is not next
+    assert "paused · t = 12.35 s · no deadline pending" in _banner(mode="paused")[2]
+
+
+def test_a_replay_banner_has_the_logs_words_and_no_robot_to_stop():
+    level, title, html_, _ = _banner(mode="paused", replay=True)
+    assert title == "Paused at t = 12.35 s" and "Press Play to play the log." in html_
+    assert "RUN-STOP: <b>no robot here — this page replays a log</b>" in html_
+    assert "replay paused · t = 12.35 s" in html_
 
 
 def test_the_most_urgent_warning_is_shown_with_its_fix():

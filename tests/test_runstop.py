@@ -224,7 +224,7 @@ def test_run_stop_ends_a_long_step_batch_early(make_console, api_client):
     res = rep["result"]
     # 5000 steps are 250 s of simulated time; the batch stopped at the step boundary after the run-stop
     assert res["steps"] < 2500 and res["t"] < 125.0, res
-    assert res["mode"] == "run-stopped" and res["run_stop_reason"] == "test: stop the batch"
+    assert res["mode"] == "run-stopped" and res["run_stop_reason"].startswith("test: stop the batch — by API ")
     assert app.session.steps == res["steps"]
     assert res["t"] == pytest.approx(app.session.t)
     wait_for(lambda: still(stopper.ok("state")), what="still")

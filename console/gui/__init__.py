@@ -13,6 +13,7 @@ from console.gui.access import OperatorAccess
 from console.gui.consolegui import ConsoleGui
 from console.gui.editor import SPEC_LABEL, Draft
 from console.gui.text import (
+    RELEASE_LABEL,
     T_FMT,
     TIGHT_SLACK_S,
     _md_inline,
@@ -35,7 +36,8 @@ from console.gui.text import (
 from console.gui.timeline_panel import ModPicker, _at_times, plot_x_range
 
 __all__ = [
-    "SPEC_LABEL", "T_FMT", "TIGHT_SLACK_S", "ConsoleGui", "Draft", "ModPicker", "OperatorAccess", "_at_times",
+    "RELEASE_LABEL", "SPEC_LABEL", "T_FMT", "TIGHT_SLACK_S", "ConsoleGui", "Draft", "ModPicker", "OperatorAccess",
+    "_at_times",
     "_md_inline", "_num", "_pending", "_verdict", "banner_html", "error_note", "event_names", "format_error",
     "format_modify", "mods_lines", "notify", "obligation_tag", "oversize", "oversize_message", "plot_x_range",
     "result_note", "t_format",

@@ -4,7 +4,7 @@
 // those names is in SEL below, so a viser upgrade that renames one is fixed here.
 //
 // CFG (set by page.py before this text): stop (the RUN-STOP button's id), pick (the hidden link box's id),
-// lightLabel (the light-mode checkbox's label), lightFrameMs.
+// lightLabel (the light-mode checkbox's label), lightFrameMs, staleMs (no heartbeat this long: lost).
 (function (CFG) {
   if (window.__retaskPage) { return; }
   window.__retaskPage = 1;
@@ -15,7 +15,13 @@
     stopButton: "button[id='" + CFG.stop + "']",
     pickLabel: "label[for='" + CFG.pick + "']",
     checkbox: 'input[type=checkbox]',
-    // our own markers (console/gui/text.py, obligations.py, editor.py)
+    // viser's connection status icon (ControlPanel.tsx: a tabler cloud-check while the websocket is open)
+    connected: 'svg.tabler-icon-cloud-check',
+    // the panel's scrolling element (Mantine ScrollArea)
+    scroller: '.mantine-ScrollArea-viewport',
+    // our own markers (console/gui/text.py, banner.py, obligations.py, editor.py)
+    banner: '[data-testid=retask-banner]',
+    beat: '[data-retask-beat]',
     obligation: '[data-retask-ob]',
     obligations: '[data-testid=retask-obligations]',
     selectedRow: 'tr[data-selected=true]',
@@ -29,7 +35,14 @@
     'padding:0!important;margin:0!important}' +
     SEL.stopButton + '{--button-height:52px;height:52px;font-size:18px;box-shadow:0 2px 8px rgba(0,0,0,.35)}' +
     'div:has(> ' + SEL.row + ' ' + SEL.pickLabel + '){display:none!important}' +
-    SEL.obligation + '{cursor:pointer}' + SEL.obligation + ':hover{background:#f6e3f6}';
+    'div:has(> ' + SEL.beat + '){display:none!important}' +
+    SEL.obligation + '{cursor:pointer}' + SEL.obligation + ':hover{background:#f6e3f6}' +
+    // the banner's own element stays at the top of the scrolling panel (pinBanner below moves it)
+    'div:has(> ' + SEL.banner + '){position:relative;z-index:50;background:var(--mantine-color-body,#fff)}' +
+    '#retask-lost{position:fixed;top:0;left:0;right:0;z-index:3000;pointer-events:none;display:none;' +
+    'background:#b71c1c;color:#fff;font:bold 18px sans-serif;padding:10px 16px;text-align:center}' +
+    '#retask-lost-stop{position:fixed;bottom:74px;left:16px;width:230px;z-index:3000;pointer-events:none;' +
+    'display:none;background:#212121;color:#fff;font:13px sans-serif;padding:6px 8px;border-radius:4px}';
   var style = document.createElement('style');
   style.setAttribute('data-retask', 'page');
   style.textContent = css;
@@ -81,6 +94,57 @@
     if (auto && !autoDone) { autoDone = true; if (!b.checked) { b.click(); } }
     window.__retaskLight = b.checked;
   }, 300);
+
+  // ---- the banner pinned: the panel scrolls (Mantine's ScrollArea, with an overflow:hidden element between
+  // it and the banner, so CSS sticky cannot work): its element is shifted down by as much as the panel has
+  // scrolled past it, on every scroll and every 250 ms (content above it may change size)
+  var pinBanner = function () {
+    var b = document.querySelector(SEL.banner);
+    var w = b && b.parentElement;
+    var v = b && b.closest(SEL.scroller);
+    if (!w || !v) { return; }
+    var cur = w.__retaskShift || 0;
+    var natural = w.getBoundingClientRect().top - cur;
+    var shift = Math.max(0, Math.round(v.getBoundingClientRect().top - natural));
+    if (shift != cur) {
+      w.__retaskShift = shift;
+      w.style.transform = shift ? 'translateY(' + shift + 'px)' : '';
+      w.style.boxShadow = shift ? '0 2px 6px rgba(0,0,0,.25)' : '';
+    }
+  };
+  document.addEventListener('scroll', pinBanner, true);
+  window.addEventListener('resize', pinBanner);
+  setInterval(pinBanner, 250);
+
+  // ---- a page that loses its console says so: viser's websocket closed (its status icon gone), or no
+  // heartbeat from the console (BannerPanel bumps data-retask-beat at every panel update) for staleMs
+  var lost = document.createElement('div');
+  lost.id = 'retask-lost';
+  lost.setAttribute('data-testid', 'retask-disconnected');
+  document.body.appendChild(lost);
+  var lostStop = document.createElement('div');
+  lostStop.id = 'retask-lost-stop';
+  lostStop.textContent = 'No connection to the console: this button cannot stop the robot from here.';
+  document.body.appendChild(lostStop);
+  var beat = '', beatAt = Date.now(), wasUp = false;
+  setInterval(function () {
+    var e = document.querySelector(SEL.beat);
+    var now = Date.now();
+    var v = e ? e.getAttribute('data-retask-beat') : '';
+    if (v != beat) { beat = v; beatAt = now; }
+    var up = !!document.querySelector(SEL.connected);
+    wasUp = wasUp || up;
+    var text = '';
+    if (wasUp && !up) {
+      text = 'DISCONNECTED — robot state unknown';
+    } else if (beat && now - beatAt > CFG.staleMs) {
+      text = 'DISCONNECTED — robot state unknown (no word from the console for ' +
+        Math.round((now - beatAt) / 1000) + ' s)';
+    }
+    lost.textContent = text;
+    lost.style.display = lostStop.style.display = text ? 'block' : 'none';
+    document.documentElement.toggleAttribute('data-retask-lost', !!text);
+  }, 200);
 
   // ---- rows and phase nodes linked to the scene: "hover:NAME#n" / "click:NAME#n" into the hidden box
   var n = 0, hov = '';

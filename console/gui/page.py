@@ -15,6 +15,9 @@ from importlib.resources import files
 LIGHT_LABEL = "Light render mode"
 LIGHT_FRAME_MS = 60
 """In light mode the page draws a frame at most every this many ms (requestAnimationFrame deferred)."""
+STALE_MS = 3000
+"""No heartbeat from the console for this long and the page says it has lost the console (a closed websocket
+says so at once). Why not 1 s: at load 10+ a live console's panel update can be a second late."""
 PICK_LABEL = "retask-link"
 """The hidden text box through which the page tells the console which obligation row is hovered or clicked."""
 
@@ -28,6 +31,7 @@ def page_script() -> str:
 
 def page_html(stop_uuid: str, pick_uuid: str) -> str:
     """The HTML that installs the page script with the RUN-STOP button's and the link box's ids."""
-    cfg = {"stop": stop_uuid, "pick": pick_uuid, "lightLabel": LIGHT_LABEL, "lightFrameMs": LIGHT_FRAME_MS}
+    cfg = {"stop": stop_uuid, "pick": pick_uuid, "lightLabel": LIGHT_LABEL, "lightFrameMs": LIGHT_FRAME_MS,
+           "staleMs": STALE_MS}
     js = f"({page_script().strip().rstrip(';')})({json.dumps(cfg)});"
     return f"<img alt='' src='data:,' style='display:none' onerror=\"{html.escape(js, quote=True)}\">"

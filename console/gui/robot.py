@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from console.actions import DONE, REFUSED
-from console.gui.text import T_FMT, _mode_text, _num, _step_text, _verdict, event_names, facts, t_format
+from console.gui.text import RELEASE_LABEL, T_FMT, _mode_text, _num, _step_text, _verdict, event_names, facts, t_format
 from console.wire import SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from core.errors import RetaskError
 
@@ -43,7 +43,7 @@ class RobotPanel:
         self.b_resume.disabled = mode == "running"
         self.b_step.disabled = mode != "paused" or replay
         self.b_resume.label = (
-            "Play" if replay else "Release run-stop and resume" if mode == "run-stopped" else "Resume"
+            "Play" if replay else RELEASE_LABEL if mode == "run-stopped" else "Resume"
         )
         rate = con.get("step_rate_hz")
         sms = snap.get("step_ms") if isinstance(snap.get("step_ms"), dict) else {}
@@ -102,7 +102,7 @@ class RobotPanel:
         if draft is not None:
             draft.show("", None)
         if r.get("mode") == "run-stopped":
-            return "back to the start; RUN-STOP is still engaged (Resume releases it)"
+            return f"back to the start; RUN-STOP is still engaged ('{RELEASE_LABEL}' releases it)"
         return "back to the start; paused (Resume to run)"
 
     async def _on_speed(self, ev: Any) -> None:

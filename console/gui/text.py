@@ -293,20 +293,25 @@ _AT_RISK = ("deadline", "impossible", "conflict", "predicted-miss")
 _WARNING = (*_AT_RISK, "qp-slack", "grasp-empty")
 
 
+RELEASE_LABEL = "Release run-stop and resume"
+"""The Resume button's label while a run-stop is engaged (the banner names it by this text)."""
+
+
 def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
-                busy: str | None = None) -> tuple[str, str | None]:
+                busy: str | None = None, replay: bool = False) -> tuple[str, str | None]:
     """The banner (the single most important thing, most urgent first: a stop, a failure, a risk, what the
-    console is doing, a note, paused, progress) with the RUN-STOP state under it, and the spec that
-    'Apply suggested fix' applies (None: no such button)."""
+    console is doing, a note, paused, progress) with the RUN-STOP state and the mode, t and next deadline
+    under it, and the spec that 'Apply suggested fix' applies (None: no such button). In a replay there is
+    no robot: its words are the log's (Play, no RUN-STOP)."""
     top = min(warnings, key=lambda w: WARNING_RANK.get(w.get("kind"), 9), default=None)
     t_fmt = t_format(con.get("dt"))  # every t to the control step's resolution
     fix = None
-    if snap.get("stopped"):
+    if snap.get("stopped") and not replay:
         html_ = _banner("red", "SIMULATOR RUN-STOP — the robot is stopped",
                         f"{snap.get('stopped')}. Press Reset to start again.")
-    elif mode == "run-stopped":
+    elif mode == "run-stopped" and not replay:
         html_ = _banner("red", "RUN-STOP ENGAGED — the robot is stopped",
-                        f"{con.get('run_stop_reason') or ''}. Press 'Release run-stop and resume' to continue.")
+                        f"{con.get('run_stop_reason') or ''}. Press '{RELEASE_LABEL}' to continue.")
     elif snap.get("telemetry_error"):
         html_ = _banner("red", "Telemetry error", str(snap["telemetry_error"]))
     elif top is not None and top.get("kind") in (*_FAILING, *_WARNING):
@@ -315,17 +320,42 @@ def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
         html_ = _banner("blue", busy.capitalize())
     elif top is not None:
         html_, fix = _banner("yellow", f"Note: {top.get('text')}", "nothing is failing now"), top.get("suggestion")
-    elif mode == "paused":
+    elif mode in ("paused", "run-stopped"):  # run-stopped here: a replay's playback paused by Esc
         done = "Task complete — p" if active and not _pending(active) else "P"  # the news first
-        html_ = _banner("grey", f"{done}aused at t = {_num(snap.get('t'), t_fmt)} s", "Press Resume to run.")
+        html_ = _banner("grey", f"{done}aused at t = {_num(snap.get('t'), t_fmt)} s",
+                        "Press Play to play the log." if replay else "Press Resume to run.")
     else:
         html_ = _progress_banner(snap, active)
-    stop = "ENGAGED — Resume releases it" if mode == "run-stopped" else "off — Esc or Space stops the robot"
+    if replay:
+        stop = "no robot here — this page replays a log"
+    elif mode == "run-stopped":
+        stop = f"ENGAGED — '{RELEASE_LABEL}' releases it"
+    else:
+        stop = "off — Esc or Space stops the robot"
     foot = (
         "<div data-testid='retask-runstop-state' style='font-size:0.8em;margin-top:4px'>"
-        f"RUN-STOP: <b>{stop}</b></div>"
+        f"RUN-STOP: <b>{html.escape(stop)}</b></div>"
+        "<div data-testid='retask-banner-state' style='font-size:0.8em'>"
+        f"{html.escape(state_line(snap, mode, active, t_fmt, replay))}</div>"
     )
     return html_[: -len("</div>")] + foot + "</div>", fix  # the footer inside the banner's own box
+
+
+def next_deadline(active: list, t: float) -> dict | None:
+    """The pending reach obligation due soonest (its deadline not passed), None if there is none."""
+    due = [p for p in _pending(active) if isinstance(p.get("deadline"), (int, float))
+           and math.isfinite(p["deadline"]) and p["deadline"] >= t and not p.get("violated")]
+    return min(due, key=lambda p: p["deadline"], default=None)
+
+
+def state_line(snap: dict, mode: str, active: list, t_fmt: str = T_FMT, replay: bool = False) -> str:
+    """"running · t = 12.30 s · next deadline t = 30.0 s (in 17.7 s)": the mode and the next deadline as a time."""
+    t = snap.get("t") if isinstance(snap.get("t"), (int, float)) else 0.0
+    word = ("replay " + ("playing" if mode == "running" else "paused")) if replay else mode
+    nxt = next_deadline(active, t)
+    due = (f"next deadline t = {_num(nxt['deadline'])} s (in {_num(nxt['deadline'] - t)} s)"
+           if nxt is not None else "no deadline pending")
+    return f"{word} · t = {_num(t, t_fmt)} s · {due}"
 
 
 def _warning_banner(top: dict, t_fmt: str = T_FMT) -> str:
