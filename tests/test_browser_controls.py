@@ -143,7 +143,7 @@ def test_run_stop_is_pinned_bound_to_escape_and_reset_asks_first(page, api):
     api.ok("reset")
 
 
-def test_speed_limit_slider_and_entity_fields(page, api):
+def test_speed_limit_slider_and_entity_fields(page, api, console):
     api.ok("reset")
     slider = page.locator("div.mantine-Flex-root:has(label:text-is('Speed limit [%]')) [role=slider]").first
     before = last_seq(page)
@@ -151,21 +151,50 @@ def test_speed_limit_slider_and_entity_fields(page, api):
     page.keyboard.press("Home")  # keyboard: to the minimum, 10 %
     wait_ack(page, "Speed limit 10", before)
     wait_until(lambda: api.ok("state")["speed_scale"] == 0.1, WAIT, "speed 10 % in the session")
-    # an entity's numeric fields: type x, Enter
+    # an entity's numeric fields: type x and y, then Move: one move (x alone moved it before y was typed)
     e0 = api.ok("state")["entities"]["dep2"]
-    x_box = page.locator("div.mantine-Flex-root:has(label:text-is('dep2 x, y [m]')) input").first
-    new_x = round(e0["x"] - 0.5, 2)
-    before = last_seq(page)
+    row = page.locator("div.mantine-Flex-root:has(label:text-is('dep2 x, y [m]'))")
+    x_box, y_box = row.locator("input").nth(0), row.locator("input").nth(1)
+    new_x, new_y = round(e0["x"] - 0.5, 2), round(e0["y"] - 0.25, 2)
+    moves0 = [m for m in console.timeline.marks() if m.kind == "move"]
     x_box.fill(str(new_x))
-    wait_ack(page, "Move dep2", before)
-    wait_until(lambda: abs(api.ok("state")["entities"]["dep2"]["x"] - new_x) < 1e-6, WAIT, "dep2 moved")
-    assert api.ok("state")["entities"]["dep2"]["y"] == pytest.approx(e0["y"], abs=1e-3)
-    # a move the world refuses (outside the arena) is acknowledged as refused, and the field goes back
+    x_box.press("Tab")
+    y_box.fill(str(new_y))
+    y_box.press("Tab")
+    assert api.ok("state")["entities"]["dep2"]["x"] == pytest.approx(e0["x"], abs=1e-3)  # typing moves nothing
     before = last_seq(page)
+    page.get_by_role("button", name="Move dep2", exact=True).click()
+    wait_ack(page, "Move dep2", before)
+    st = api.ok("state")["entities"]["dep2"]
+    assert (st["x"], st["y"]) == (pytest.approx(new_x, abs=1e-6), pytest.approx(new_y, abs=1e-6))
+    moves = [m for m in console.timeline.marks() if m.kind == "move"][len(moves0):]
+    assert len(moves) == 1 and moves[0].who.startswith("browser "), moves
+    # a move the world refuses (outside the arena) is acknowledged as refused, and the field goes back
     x_box.fill("-5")
+    x_box.press("Tab")
+    before = last_seq(page)
+    page.get_by_role("button", name="Move dep2", exact=True).click()
     refused = wait_ack(page, "Move dep2", before, status="refused")
     assert "dep2" in refused["text"].split(": refused", 1)[1], refused  # the world says why
     wait_until(lambda: abs(float(x_box.input_value()) - new_x) < 1e-3, WAIT, "the field shows dep2 again")
+
+
+def test_the_world_moving_an_entity_is_never_acknowledged_or_logged_as_the_operators(page, api, console):
+    """Issue 21 §2: while obj1 was carried (moving every step), the page's echo of the positions it was
+    shown came back as "Move obj1: refused — held by the gripper", and two moves nobody made were logged."""
+    api.ok("reset")
+    before = last_seq(page)
+    moves0 = len([m for m in console.timeline.marks() if m.kind == "move"])
+    e0 = api.ok("state")["entities"]["obj1"]
+    for i in range(40):  # the world moves obj1 about as fast as a carried object moves
+        api.ok("move", entity="obj1", x=e0["x"] + 0.05 * (i % 10), y=e0["y"])
+    row = page.locator("div.mantine-Flex-root:has(label:text-is('obj1 x, y [m]'))")
+    last_x = e0["x"] + 0.05 * 9
+    wait_until(lambda: abs(float(row.locator("input").first.input_value()) - last_x) < 1e-2, WAIT,
+               "the field follows the world")
+    assert [a for a in acks(page) if a["seq"] > before and "Move obj1" in a["text"]] == []
+    marks = [m for m in console.timeline.marks() if m.kind == "move"][moves0:]
+    assert len(marks) == 40 and all(m.who == "API" for m in marks), [m.who for m in marks]
     api.ok("speed", percent=100)
     api.ok("reset")
 

@@ -87,11 +87,13 @@ class ConsoleGui:
             self.access.on_connect(client)
             self.editor.add_client(client)
             self.timeline.add_client(client)
+            self.entities.add_client(client)
 
     def _on_disconnect(self, client: Any) -> None:
         self.access.on_disconnect(client)
         self.editor.drop_client(client)
         self.timeline.drop_client(client)
+        self.entities.drop_client(client)
 
     def draft_of(self, client_id: Any) -> Draft | None:
         return self.editor.drafts.get(client_id)
@@ -143,7 +145,7 @@ class ConsoleGui:
         out = [self.robot.b_reset, self.robot.speed, *self.events.buttons]
         if self.top.fix_button is not None:
             out.append(self.top.fix_button)
-        for d in (*self.editor.drafts.values(), *self.timeline.pickers.values()):
+        for d in (*self.editor.drafts.values(), *self.timeline.pickers.values(), *self.entities.editors.values()):
             out.extend(d.buttons)
         return out
 

@@ -3,6 +3,8 @@ movable entity) and Events (one button per event of the running spec)."""
 
 from __future__ import annotations
 
+import threading
+from collections import deque
 from typing import Any
 
 from console.actions import DONE, REFUSED
@@ -115,61 +117,112 @@ class RobotPanel:
 
 
 class EntitiesPanel:
+    """Entities: per browser (``client.gui``, like a draft), x, y fields per movable entity and a "Move" button
+    that commits both as one move. The fields follow the world until that browser types into them.
+
+    Why per browser and a button: shared fields moved the entity on every field's update — x then y typed
+    made two moves, and the browser's echo of positions the server showed it (an object carried by the
+    gripper moves every step) came back as "moves" nobody made, refused and acknowledged as the operator's."""
+
     def __init__(self, host: Any):
         self.host = host
         self.folder = host.gui.add_folder("Entities")
-        self._inputs: dict[str, Any] = {}
-        self._sent: dict[str, tuple[float, float]] = {}
+        with self.folder:
+            self.help = host.gui.add_markdown("Type where an entity should be, then Move (or drag it in the scene).")
+        self.editors: dict[int, _EntityEditor] = {}
+        self._lock = threading.Lock()
 
-    def _on_entity_xy(self, name: str, handle: Any) -> Any:
-        async def cb(ev: Any) -> None:
-            x, y = (round(float(v), 3) for v in handle.value)
-            shown = self._sent.get(name)
-            if shown is not None and abs(shown[0] - x) < 1e-3 and abs(shown[1] - y) < 1e-3:
-                return  # the browser echoing the position the server showed it: not an operator's move
-            self._sent[name] = (x, y)
-            self.host.submit(ev, f"Move {name}", lambda: self._do_move(name, x, y))
+    def add_client(self, client: Any) -> None:
+        with self._lock:
+            self.editors[client.client_id] = _EntityEditor(self, client)
+        self.update(self.host.app.loop.snapshot())
 
-        return cb
-
-    def _do_move(self, name: str, x: float, y: float) -> str:
-        try:
-            self.host.app.op_move(name, x, y)
-        except RetaskError:  # refused (a wall, the arena): the field shows where the entity really is again
-            e = (self.host.app.loop.snapshot().get("entities") or {}).get(name) or {}
-            if isinstance(e.get("x"), (int, float)) and isinstance(e.get("y"), (int, float)):
-                xy = (round(float(e["x"]), 3), round(float(e["y"]), 3))
-                self._sent[name] = xy  # before the value goes out: its echo is not a new move
-                self._inputs[name].value = xy
-            raise
-        return f"to ({x:.2f}, {y:.2f}) m"
-
+    def drop_client(self, client: Any) -> None:
+        with self._lock:
+            self.editors.pop(client.client_id, None)
 
     def update(self, snap: dict) -> None:
-        """x/y fields per movable entity (beside the scene's drag handles); they follow the world unless a
-        move typed in one is still on its way."""
         ents = snap.get("entities")
         if not isinstance(ents, dict):
             return
+        shown = {}
         for name, e in ents.items():
             if not isinstance(e, dict) or name == "robot" or not e.get("movable", True):
                 continue
             try:
-                xy = (round(float(e["x"]), 3), round(float(e["y"]), 3))
+                shown[name] = (round(float(e["x"]), 3), round(float(e["y"]), 3))
             except (KeyError, TypeError, ValueError):
                 continue
-            h = self._inputs.get(name)
-            if h is None:
-                with self.folder:
-                    h = self.host.gui.add_vector2(
-                        f"{name} x, y [m]", initial_value=xy, step=0.05, hint=f"type where {name} should be"
-                    )
-                h.on_update(self._on_entity_xy(name, h))
-                self._inputs[name] = h
-                self._sent[name] = xy
-            elif self._sent.get(name) != xy:
-                h.value = xy
-                self._sent[name] = xy
+        with self._lock:
+            editors = list(self.editors.values())
+        for ed in editors:
+            ed.show(shown)
+
+
+class _EntityEditor:
+    """One browser's fields: ``typed`` holds the entities whose fields that browser changed (not followed)."""
+
+    def __init__(self, panel: EntitiesPanel, client: Any):
+        self.panel = panel
+        self.client = client
+        self.fields: dict[str, Any] = {}
+        self.buttons: list[Any] = []
+        self.shown: dict[str, deque] = {}  # recent positions sent to the page: their echoes are not typing
+        self.typed: set[str] = set()
+        self._lock = threading.Lock()
+
+    def show(self, where: dict[str, tuple[float, float]]) -> None:
+        with self._lock:
+            for name, xy in where.items():
+                f = self.fields.get(name)
+                if f is None:
+                    self._add(name, xy)
+                elif name not in self.typed and self.shown[name][-1] != xy:
+                    self.shown[name].append(xy)
+                    f.value = xy
+
+    def _add(self, name: str, xy: tuple[float, float]) -> None:
+        g = self.client.gui
+        with self.panel.folder:
+            f = g.add_vector2(f"{name} x, y [m]", initial_value=xy, step=0.05, hint=f"type where {name} should be")
+            b = g.add_button(f"Move {name}", hint=f"move {name} to the x, y above (one move)")
+        self.fields[name] = f
+        self.buttons.append(b)
+        self.shown[name] = deque([xy], maxlen=64)
+        f.on_update(self._on_typed(name, f))
+        b.on_click(self.panel.host.queued(f"Move {name}", lambda ev: self._move(name)))
+
+    def _on_typed(self, name: str, field: Any) -> Any:
+        async def cb(ev: Any) -> None:
+            xy = tuple(round(float(v), 3) for v in field.value)
+            with self._lock:
+                if not any(abs(xy[0] - s[0]) < 1e-3 and abs(xy[1] - s[1]) < 1e-3 for s in self.shown[name]):
+                    self.typed.add(name)  # the operator's own: the field stops following the world
+
+        return cb
+
+    def _move(self, name: str) -> str:
+        x, y = (round(float(v), 3) for v in self.fields[name].value)
+        try:
+            self.panel.host.app.op_move(name, x, y)
+        except RetaskError:  # refused (a wall, the arena): the field shows where the entity really is again
+            world = self._world(name)
+            with self._lock:
+                self.typed.discard(name)
+                if world is not None:
+                    self.shown[name].append(world)
+                    self.fields[name].value = world
+            raise
+        with self._lock:  # the field shows the new place already: follow the world from there
+            self.typed.discard(name)
+            self.shown[name].append((x, y))
+        return f"to ({x:.2f}, {y:.2f}) m"
+
+    def _world(self, name: str) -> tuple[float, float] | None:
+        e = (self.panel.host.app.loop.snapshot().get("entities") or {}).get(name) or {}
+        if isinstance(e.get("x"), (int, float)) and isinstance(e.get("y"), (int, float)):
+            return round(float(e["x"]), 3), round(float(e["y"]), 3)
+        return None
 
 
 class EventsPanel:
