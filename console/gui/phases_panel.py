@@ -4,14 +4,17 @@ changes it marks on the timeline."""
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from typing import Any
 
 from console.gui.links import SceneLinks
 from console.gui.text import _p, obligation_tag
-from console.phases import build_lanes, lanes_html
+from console.phases import Lane, Node, build_lanes, lanes_html, node_state
 from core.parse import parse
 
 log = logging.getLogger("retask.console.gui")
+
+DECIDED = ("met", "LATE", "VIOLATED")
 
 
 class PhasesPanel:
@@ -33,6 +36,10 @@ class PhasesPanel:
         self._names: dict[str, str] = {}
         self._label_of: dict[str, str] = {}  # proposition name -> its Highlight option
         self._seen: dict[tuple, str] = {}
+        self._decided: dict[str, str] = {}
+        """Proposition name -> its text when its outcome was decided (met, late, violated): a later predicate
+        or bound change (modifyProp, in place, same name) does not rewrite what was met or missed."""
+        self._names_at: dict[tuple[int, int], tuple[str, ...]] = {}  # (lane, node) -> its propositions
         links.on_select = self._show_selected
 
     def _show_selected(self, name: str | None) -> None:
@@ -69,7 +76,7 @@ class PhasesPanel:
             return
         props = [p for p in snap.get("props") or [] if isinstance(p, dict)]
         t = float(snap.get("t") or 0.0)
-        lanes = build_lanes(tree, props, t, obligation_tag)
+        lanes = self._as_decided(build_lanes(tree, props, t, obligation_tag), props, t)
         self._marks(lanes, t, props)
         scores = {i: v for i, v in enumerate(snap.get("run_scores") or []) if isinstance(v, (int, float))}
         followed = snap.get("followed")
@@ -94,6 +101,41 @@ class PhasesPanel:
             self._opts = tuple(opts)
             self.highlight.options = self._opts
 
+    def _as_decided(self, lanes: list[Lane], props: list[dict], t: float) -> list[Lane]:
+        """Each decided node with the text it was decided under (issue 21 §2: after d_obj → d_obj2 Phases read
+        "met F[0,30](d_obj2 < 1)" though the robot never went to obj2)."""
+        if t == 0.0:
+            self._decided.clear()
+        for p in props:
+            name = str(p.get("name"))
+            if p.get("met_at") is not None or p.get("violated"):
+                self._decided.setdefault(name, str(p.get("text")))
+            else:
+                self._decided.pop(name, None)  # armed again (a trigger rose): a new outcome to come
+        if t == 0.0:
+            self._names_at.clear()
+        by_name = {str(p.get("name")): p for p in props}
+        out = []
+        for i, lane in enumerate(lanes):
+            nodes = []
+            for j, n in enumerate(lane.nodes):
+                before = self._names_at.get((i, j), ())
+                if not n.names and before and all(m in by_name for m in before):
+                    # the spec's text moved on (a predicate or bound change) but the core kept this obligation
+                    # as it was decided (or as it runs): the node is that proposition, under its own text
+                    ps = [by_name[m] for m in before]
+                    state, dl, detail = node_state(ps, t, obligation_tag)
+                    main = next((p for p in ps if p.get("kind") == "U-reach"), ps[0])
+                    n = Node(str(main.get("text")), before, state, dl, detail)
+                    n = replace(n, detail=f"{detail} · the spec now reads {lane.nodes[j].text}")
+                was = self._decided.get(n.names[-1]) if n.names else None
+                if was is not None and was != n.text and n.state in DECIDED:
+                    n = replace(n, text=was, detail=f"{n.detail} · since changed to {n.text}")
+                self._names_at[(i, j)] = n.names
+                nodes.append(n)
+            out.append(replace(lane, nodes=tuple(nodes)))
+        return out
+
     def _marks(self, lanes: list, t: float, props: list[dict]) -> None:
         """Phase changes on the timeline: an obligation armed, met, at risk, late or violated. Armed and met
         are marked when they happened (the propositions' armed_at / met_at), not when this update saw them."""
@@ -102,7 +144,7 @@ class PhasesPanel:
         by_name = {p.get("name"): p for p in props}
         for i, lane in enumerate(lanes):
             for n in lane.nodes:
-                key = (i, n.text)
+                key = (i, n.names[-1]) if n.names else (i, n.text)  # a proposition keeps its name
                 coarse = "armed" if n.state in ("ok", "tight") else n.state
                 if self._seen.get(key, "waiting") != coarse and coarse != "waiting":
                     p = by_name.get(n.names[-1]) if n.names else None
