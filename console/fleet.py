@@ -594,7 +594,12 @@ def launch(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", required=True)
     p.add_argument("--fleet")
     p.add_argument("--logs", help="directory for one MCAP log per robot")
+    p.add_argument("--port", type=int, default=zlink.DEFAULT_PORT, metavar="BASE",
+                   help="robot i listens on 127.0.0.1:BASE+i (default %(default)s)")
     args = p.parse_args(argv)
+    if not 0 < args.port < 65536 - 256:
+        print(f"retask fleet: --port must be between 1 and {65535 - 256}", file=sys.stderr)
+        return 2
     args.scenario = resolve("scenario", args.scenario)
     try:
         sc = load_scenario(args.scenario)
@@ -606,15 +611,17 @@ def launch(argv: list[str] | None = None) -> int:
         return 2
     fleet = args.fleet or sc.name
     procs = []
-    for fr in sc.fleet:
+    eps = [f"tcp/127.0.0.1:{args.port + i}" for i in range(len(sc.fleet))]
+    for i, fr in enumerate(sc.fleet):
         cmd = [sys.executable, "-m", "console.cli", "robot", "--scenario", args.scenario, "--robot", fr.name,
-               "--fleet", fleet]
+               "--fleet", fleet, "--listen", eps[i], *(a for j, ep in enumerate(eps) if j != i
+                                                       for a in ("--connect", ep))]
         if args.logs:
             os.makedirs(args.logs, exist_ok=True)
             cmd += ["--log", os.path.join(args.logs, f"{fr.name}.mcap")]
         procs.append(subprocess.Popen(cmd))
-    print(f"retask fleet: {fleet}: {', '.join(f.name for f in sc.fleet)} started; "
-          f"console: retask console --fleet {fleet}", flush=True)
+    print(f"retask fleet: {fleet}: {', '.join(f.name for f in sc.fleet)} started on {', '.join(eps)}; "
+          f"console: retask console --fleet {fleet} --connect {eps[0]}", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:

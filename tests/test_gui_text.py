@@ -68,3 +68,21 @@ def test_a_mismatch_error_does_not_point_at_a_replace_the_console_does_not_offer
 @pytest.mark.parametrize(("dt", "shown"), [(0.05, "1.25"), (0.001, "1.250"), (0.1, "1.2"), (None, "1.25")])
 def test_t_to_the_control_steps_resolution(dt, shown):
     assert t_format(dt).format(1.25) == shown
+
+
+def test_a_verdict_does_not_repeat_its_kind_and_an_infeasible_toast_says_infeasible():
+    """Issue 21 §6: the page read "feasible: feasible: …", and the toast of an infeasible verdict was titled
+    "Validate: valid — nothing changed yet"."""
+    from console.gui import format_modify, result_note
+
+    bad = {"kinds": ["timing"], "t": 1.0, "feedback": [
+        {"kind": "infeasible", "text": "infeasible: F[0,2](d_obj < 1): the deadline t = 2.0 s is already past"}]}
+    md = format_modify(bad, dry_run=True)
+    assert "**infeasible:** F[0,2](d_obj &lt; 1): the deadline" in md and "infeasible: infeasible" not in md
+    title, body, colour = result_note(bad, "Validate", dry_run=True)
+    assert title == "Validate: valid but predicted infeasible — nothing changed yet (timing)"
+    assert body.startswith("F[0,2](d_obj < 1)") and colour == "orange"
+    good = {"kinds": ["timing"], "t": 1.0, "feedback": [{"kind": "feasible", "text": "feasible: the prediction "
+                                                                                  "meets every obligation"}]}
+    assert "**feasible:** the prediction meets" in format_modify(good, dry_run=True)
+    assert result_note(good, "Validate", dry_run=True)[0] == "Validate: valid — nothing changed yet (timing)"

@@ -214,7 +214,7 @@ def format_modify(res: dict, dry_run: bool, t_fmt: str = T_FMT) -> str:
     t = _num(res.get("t"), t_fmt)
     out = [f"{head}: {kinds} modification (at t = {t} s).", *mods_lines(res.get("mods"))]
     for f in res.get("feedback") or []:
-        out.append(f"- **{html.escape(str(f.get('kind')))}:** {html.escape(str(f.get('text')))}")
+        out.append(f"- **{html.escape(str(f.get('kind')))}:** {html.escape(_without_kind(f))}")
     ms = res.get("ms") or {}
     if ms:
         parts = " · ".join(f"{k} {_num(v, '{:.1f}')} ms" for k, v in ms.items() if k != "total")
@@ -237,13 +237,20 @@ def error_note(err: dict) -> str:
     return text[:NOTE_CHARS] + " — the running task is unchanged."
 
 
+def _without_kind(f: dict) -> str:
+    """A feedback's text without its kind repeated in front ("feasible: feasible: …" on the page)."""
+    text, kind = str(f.get("text")), str(f.get("kind"))
+    return text[len(kind) + 1:].lstrip() if text.startswith(kind + ":") else text
+
+
 def result_note(res: dict, what: str, dry_run: bool) -> tuple[str, str, str]:
     """(title, body, colour) of the notification that repeats Validate's or Apply's result where the operator
     is looking (the full result stays under the editor)."""
     kinds = ", ".join(res.get("kinds") or []) or "no change"
-    fb = {f.get("kind"): str(f.get("text")) for f in res.get("feedback") or []}
+    fb = {f.get("kind"): _without_kind(f) for f in res.get("feedback") or []}
     infeasible = "infeasible" in fb
-    title = f"{what}: {'valid — nothing changed yet' if dry_run else 'applied'} ({kinds})"
+    verdict = "valid but predicted infeasible" if infeasible else "valid"
+    title = f"{what}: {verdict + ' — nothing changed yet' if dry_run else 'applied'} ({kinds})"
     body = fb.get("infeasible") or fb.get("language") or fb.get("feasible") or f"{kinds} modification"
     body = body if len(body) <= NOTE_CHARS else body[: NOTE_CHARS - 1] + "…"
     return title, body, "orange" if infeasible else ("blue" if dry_run else "green")
