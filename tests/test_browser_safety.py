@@ -140,3 +140,27 @@ def test_a_page_that_loses_its_console_says_so(page, make_console):
         assert pg.get_by_text("this button cannot stop the robot").is_visible()
     finally:
         ctx.close()
+
+
+def test_wording_and_layout_legend_notifications_and_light_mode(page, console):
+    """Issue 21 §6: no unnamed "–" legend entries; notifications not over the scene's top-left (where the
+    "Software WebGL" toast and every other one covered it); unticking light mode turns it off in the page."""
+    legend = page.locator(".u-legend .u-series")
+    legend.first.wait_for(timeout=WAIT * 1e3)
+    wait_until(lambda: all(t.strip() not in ("", "–") for t in page.locator(".u-legend .u-series:visible .u-label")
+                           .all_inner_texts()), WAIT, "no blank or '–' entry shown in the plot's legend")
+    # a notification (a locked viewer's click is told off) lands beside the panel, low in the scene
+    page.get_by_role("button", name="pick", exact=True).click()
+    note = page.locator(".mantine-Notification-root", has_text="Locked").first
+    note.wait_for(timeout=WAIT * 1e3)
+    area = page.locator(SCROLLER).first.bounding_box()
+    wait_until(lambda: note.bounding_box()["y"] > 400 and note.bounding_box()["x"] + note.bounding_box()["width"]
+               <= area["x"] + 1, WAIT, "the notification at the scene's bottom-right")
+    # light mode: the page ticks it for software WebGL; unticking it must turn it off in this page too
+    box = page.locator("div.mantine-Flex-root:has(label:text-is('Light render mode')) input[type=checkbox]").first
+    if not box.is_checked():
+        box.check()
+    wait_until(lambda: page.evaluate("() => window.__retaskLight") is True, WAIT, "light mode on")
+    box.uncheck()
+    wait_until(lambda: page.evaluate("() => window.__retaskLight") is False, WAIT, "light mode off in the page")
+    wait_until(lambda: not console.light, WAIT, "the scene back to full mode")

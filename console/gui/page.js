@@ -19,6 +19,11 @@
     connected: 'svg.tabler-icon-cloud-check',
     // the panel's scrolling element (Mantine ScrollArea)
     scroller: '.mantine-ScrollArea-viewport',
+    // viser's notifications (Mantine Notifications, top-left of the scene by inline style)
+    notifications: '.mantine-Notifications-root',
+    // uPlot's legend (the timeline plot): one row per series, its label in .u-label
+    legendRow: '.u-legend .u-series',
+    legendLabel: '.u-label',
     // our own markers (console/gui/text.py, banner.py, obligations.py, editor.py)
     banner: '[data-testid=retask-banner]',
     beat: '[data-retask-beat]',
@@ -39,6 +44,9 @@
     SEL.obligation + '{cursor:pointer}' + SEL.obligation + ':hover{background:#f6e3f6}' +
     // the banner's own element stays at the top of the scrolling panel (pinBanner below moves it)
     'div:has(> ' + SEL.banner + '){position:relative;z-index:50;background:var(--mantine-color-body,#fff)}' +
+    // notifications at the scene's bottom-right, beside the panel: they covered the scene's top-left
+    SEL.notifications + '{top:auto!important;bottom:16px!important;left:auto!important;' +
+    'right:calc(var(--retask-panel-w,400px) + 16px)!important}' +
     '#retask-lost{position:fixed;top:0;left:0;right:0;z-index:3000;pointer-events:none;display:none;' +
     'background:#b71c1c;color:#fff;font:bold 18px sans-serif;padding:10px 16px;text-align:center}' +
     '#retask-lost-stop{position:fixed;bottom:74px;left:16px;width:230px;z-index:3000;pointer-events:none;' +
@@ -103,6 +111,10 @@
     var w = b && b.parentElement;
     var v = b && b.closest(SEL.scroller);
     if (!w || !v) { return; }
+    var pw = Math.max(0, Math.round(window.innerWidth - v.getBoundingClientRect().left)) + 'px';
+    if (document.documentElement.style.getPropertyValue('--retask-panel-w') != pw) {
+      document.documentElement.style.setProperty('--retask-panel-w', pw);
+    }
     var cur = w.__retaskShift || 0;
     var natural = w.getBoundingClientRect().top - cur;
     var shift = Math.max(0, Math.round(v.getBoundingClientRect().top - natural));
@@ -145,6 +157,15 @@
     lost.style.display = lostStop.style.display = text ? 'block' : 'none';
     document.documentElement.toggleAttribute('data-retask-lost', !!text);
   }, 200);
+
+  // ---- the plot's legend without the unused slack series (their label is blank: timeline_panel.UNUSED)
+  setInterval(function () {
+    document.querySelectorAll(SEL.legendRow).forEach(function (r) {
+      var l = r.querySelector(SEL.legendLabel);
+      var blank = !!l && l.textContent.trim() == '';
+      if ((r.style.display == 'none') != blank) { r.style.display = blank ? 'none' : ''; }
+    });
+  }, 500);
 
   // ---- rows and phase nodes linked to the scene: "hover:NAME#n" / "click:NAME#n" into the hidden box
   var n = 0, hov = '';

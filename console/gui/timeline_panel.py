@@ -25,17 +25,20 @@ from core.parse import parse
 from core.printer import format_spec
 
 MAX_PLOT_SERIES = 4
+UNUSED = " "
+"""The label of a slack series with no obligation (blank: page.js hides blank legend entries)."""
 PLOT_X_STEP_S = 5.0
 """The timeline plot's x axis ends on whole multiples of this many seconds (see plot_x_range)."""
 
 
 def _plot_series(names: tuple[str, ...]) -> tuple:
-    """The timeline plot's series: t, then always MAX_PLOT_SERIES slack lines (unused ones labelled '–'),
-    then one point series per timeline mark kind (console.timeline.mark_series)."""
+    """The timeline plot's series: t, then always MAX_PLOT_SERIES slack lines (an unused one has no label: the
+    page script hides its legend entry, which read "–"), then one point series per timeline mark kind
+    (console.timeline.mark_series)."""
     palette = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]
     series = [uplot.Series(label="t [s]")]
     for i in range(MAX_PLOT_SERIES):
-        label = names[i][:40] if i < len(names) else ("no active obligation" if i == 0 else "–")
+        label = names[i][:40] if i < len(names) else ("no active obligation" if i == 0 else UNUSED)
         series.append(uplot.Series(label=label, stroke=palette[i % len(palette)], width=2))
     return (*series, *mark_series())
 
