@@ -21,7 +21,13 @@ updates either way). Measured:
 - ``{full,light}_click_update_ms``: from a click on the ``pick`` button to the page showing its
   acknowledgement (median over ``--clicks`` clicks; goal in light mode <= 300 ms).
 
-Usage: ``python bench/console.py [--json] [--seconds S] [--events N] [--clicks N] [--urdf] [--no-throttle]``.
+- ``first_paint_ms`` / ``panel_ready_ms``: from opening the page to the banner shown / the editor's buttons
+  there (issue 21 §3: banner <= 2 s, panel <= 5 s at low load);
+- ``validate_{cold,warm}_ms`` (and ``_p95_ms``): from a click on Validate (feasibility included) to the
+  verdict shown in the page; cold: a bound not validated before, warm: the same text again (``--validates``).
+
+Usage: ``python bench/console.py [--json] [--seconds S] [--events N] [--clicks N] [--validates N] [--urdf]
+[--no-throttle]``.
 """
 
 from __future__ import annotations
@@ -119,6 +125,54 @@ CLICK_TO_ACK = """async (n) => {
 }"""
 
 
+VALIDATE_TO_VERDICT = """async ([texts]) => {
+  const box = document.querySelector('textarea');  // the Spec editor: the page's one textarea
+  const setter = Object.getOwnPropertyDescriptor(HTMLTextAreaElement.prototype, 'value').set;
+  const button = () => Array.from(document.querySelectorAll('button')).find(b => b.textContent.trim() === 'Validate');
+  const seq = () => {
+    const e = document.querySelector('[data-testid=retask-result-end]');
+    return e ? e.dataset.seq : '';
+  };
+  const out = [];
+  for (const text of texts) {
+    setter.call(box, text);
+    box.dispatchEvent(new Event('input', {bubbles: true}));
+    await new Promise(r => setTimeout(r, 400));  // the edit reaches the server before the click
+    const before = seq();
+    const t0 = performance.now();
+    button().click();
+    await new Promise((resolve) => {
+      const obs = new MutationObserver(() => { if (seq() !== before) { obs.disconnect(); resolve(); } });
+      obs.observe(document.body, {subtree: true, childList: true, characterData: true, attributes: true});
+      setTimeout(() => { obs.disconnect(); resolve(); }, 60000);
+    });
+    out.push(performance.now() - t0);
+    await new Promise(r => setTimeout(r, 300));
+  }
+  return out;
+}"""
+
+
+def validate_latency(browser, port: int, spec: str, n: int) -> dict:
+    """Validate (feasibility included), click -> verdict shown in the page (issue 21 §3): cold (a bound not
+    validated before: the predictor runs on a new task) and warm (the same text again)."""
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    t0 = time.perf_counter()
+    page.goto(f"http://127.0.0.1:{port}/")
+    page.locator("[data-testid=retask-banner]").wait_for(timeout=120_000)
+    first_paint = (time.perf_counter() - t0) * 1e3
+    page.get_by_role("button", name="Load running spec").wait_for(timeout=120_000)
+    ready = (time.perf_counter() - t0) * 1e3
+    cold = [spec.replace("F[0,30](d_obj < 1)", f"F[0,{31 + i}](d_obj < 1)", 1) for i in range(n)]
+    lat_cold = page.evaluate(VALIDATE_TO_VERDICT, [cold])
+    lat_warm = page.evaluate(VALIDATE_TO_VERDICT, [[cold[-1]] * n])
+    page.close()
+    p95 = lambda xs: sorted(xs)[int(0.95 * (len(xs) - 1))]  # noqa: E731
+    return {"first_paint_ms": first_paint, "panel_ready_ms": ready,
+            "validate_cold_ms": median(lat_cold), "validate_cold_p95_ms": p95(lat_cold),
+            "validate_warm_ms": median(lat_warm), "validate_warm_p95_ms": p95(lat_warm)}
+
+
 def page_modes(browser, port: int, seconds: float, clicks: int) -> dict:
     """Page frame rate and click -> acknowledgement latency, full render mode and light mode."""
     out = {}
@@ -150,6 +204,7 @@ def main(argv: list[str]) -> int:
     seconds = float(argv[argv.index("--seconds") + 1]) if "--seconds" in argv else 10.0
     trials = int(argv[argv.index("--events") + 1]) if "--events" in argv else 10
     clicks = int(argv[argv.index("--clicks") + 1]) if "--clicks" in argv else 5
+    validates = int(argv[argv.index("--validates") + 1]) if "--validates" in argv else 5
     port, api_port = free_port(), free_port()
     cmd = [
         sys.executable,
@@ -197,6 +252,7 @@ def main(argv: list[str]) -> int:
             lat, ack = event_latency(url, trials)
             page.close()
             modes = page_modes(browser, port, min(seconds, 5.0), clicks)
+            modes.update(validate_latency(browser, port, st1["spec"], validates))
             browser.close()
         span = w1 - w0
         figures = {
@@ -248,6 +304,15 @@ def main(argv: list[str]) -> int:
                      "target": "<= 300 ms" if mode == "light" else ""},
                 )
             ),
+            {"figure": "first paint (banner shown)", "value": f"{figures['first_paint_ms']:.0f} ms",
+             "target": "<= 2000 ms"},
+            {"figure": "panel ready", "value": f"{figures['panel_ready_ms']:.0f} ms", "target": "<= 5000 ms"},
+            {"figure": "Validate click -> verdict (cold, median / p95)",
+             "value": f"{figures['validate_cold_ms']:.0f} / {figures['validate_cold_p95_ms']:.0f} ms",
+             "target": "p95 <= 300 ms (low load)"},
+            {"figure": "Validate click -> verdict (warm, median / p95)",
+             "value": f"{figures['validate_warm_ms']:.0f} / {figures['validate_warm_p95_ms']:.0f} ms",
+             "target": "p95 <= 300 ms (low load)"},
         ]
         if "--json" in argv:
             figures.pop("rows")
