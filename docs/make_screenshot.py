@@ -66,6 +66,10 @@ def main(out: str) -> int:
             page.get_by_role("option", name=re.compile(r"#1 t = .*timing")).click()
             page.get_by_text("The running spec (- before, + after):").wait_for(timeout=120_000)
             page.locator("[data-testid=retask-phases]").evaluate("e => e.scrollIntoView({block: 'start'})")
+            # the banner is pinned over the top of the scrolled panel: the phase view just below it
+            page.evaluate("() => { const b = document.querySelector('[data-testid=retask-banner]');"
+                          " document.querySelector('.mantine-ScrollArea-viewport')"
+                          ".scrollBy(0, -b.getBoundingClientRect().height - 12); }")
             page.wait_for_timeout(1000)  # the scroll's last frame
             page.screenshot(path=out)
             browser.close()
