@@ -417,7 +417,7 @@ def test_clients_that_come_and_go_leak_nothing(app, api_client):
 # ---------------------------------------------------------------------------------------------- token
 
 
-def test_token_is_required_for_mutating_ops_and_never_logged(make_console, api_client, caplog):
+def test_token_is_required_for_mutating_ops_but_run_stop_and_never_logged(make_console, api_client, caplog):
     caplog.set_level(logging.DEBUG)
     app = make_console(LAB, token=TOKEN, viser=False)
     anon = api_client(app)  # no token
@@ -432,7 +432,6 @@ def test_token_is_required_for_mutating_ops_and_never_logged(make_console, api_c
         ("resume", {}),
         ("step", {"n": 1}),
         ("reset", {}),
-        ("run_stop", {}),
     ]:
         rep = anon.call(op, **fields)
         assert rep["ok"] is False and rep["error"]["kind"] == "unauthorized", (op, rep)
@@ -440,7 +439,13 @@ def test_token_is_required_for_mutating_ops_and_never_logged(make_console, api_c
         assert rep["ok"] is False and rep["error"]["kind"] == "unauthorized", (op, rep)
         assert TOKEN not in json.dumps(rep)
     assert app.loop.mode == "paused" and app.loop.steps == 0
+    # stopping is the safe direction: any client may run_stop (named in the reason), only the token releases
+    rep = anon.raw(json.dumps({"id": "s", "op": "run_stop", "token": "wrong"}))
+    assert rep["ok"] is True and rep["result"]["mode"] == "run-stopped", rep
+    assert rep["result"]["run_stop_reason"].endswith("(without the token)") and TOKEN not in json.dumps(rep)
     op = api_client(app, token=TOKEN)
+    op.ok("resume")
+    op.ok("pause")
     assert op.ok("step", n=3)["steps"] == 3
     assert op.ok("event", name="pick")["event"] == "pick"
     assert op.ok("modify", spec="& F[0,50](d_obj < 3)", dry_run=True)["dry_run"] is True
