@@ -22,16 +22,16 @@ class _Proc:
 def test_fleet_port_moves_every_robot_and_the_console_command(monkeypatch, capsys):
     _Proc.made = []
     monkeypatch.setattr(fleet.subprocess, "Popen", _Proc)
-    assert fleet.launch(["--scenario", "lab_fleet", "--port", "7600"]) == 0
+    assert fleet.launch(["--scenario", "lab_fleet", "--port", "7600", "--insecure"]) == 0
     cmds = _Proc.made
     assert len(cmds) >= 2
     for i, cmd in enumerate(cmds):
         assert cmd[cmd.index("--listen") + 1] == f"tcp/127.0.0.1:{7600 + i}", cmd
         connects = [cmd[k + 1] for k, a in enumerate(cmd) if a == "--connect"]
         assert connects == [f"tcp/127.0.0.1:{7600 + j}" for j in range(len(cmds)) if j != i], cmd
-    assert "retask console --fleet lab_fleet --connect tcp/127.0.0.1:7600" in capsys.readouterr().out
+    assert "retask console --fleet lab_fleet --connect tcp/127.0.0.1:7600 --insecure" in capsys.readouterr().out
 
 
 def test_fleet_port_out_of_range_is_refused(capsys):
-    assert fleet.launch(["--scenario", "lab_fleet", "--port", "0"]) == 2
+    assert fleet.launch(["--scenario", "lab_fleet", "--port", "0", "--insecure"]) == 2
     assert "--port must be between 1 and" in capsys.readouterr().err

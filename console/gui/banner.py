@@ -9,6 +9,7 @@ from typing import Any
 from console.actions import DONE
 from console.gui.page import page_html
 from console.gui.text import (
+    OPEN_ACCESS_HTML,
     RELEASE_LABEL,
     SHOWN_ACKS,
     T_FMT,
@@ -85,7 +86,10 @@ class BannerPanel:
     def update(self, snap: dict) -> None:
         con, mode, warnings, active = facts(snap)
         replay = self.host.app.replay is not None
-        self.banner.content, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy, replay)
+        html_, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy, replay)
+        if getattr(self.host.app, "open_access", False):  # started with --no-token: every viewer is told
+            html_ = html_[: -len("</div>")] + OPEN_ACCESS_HTML + "</div>"
+        self.banner.content = html_
         self._show_stop(mode, replay)
         self._beats += 1
         self.beat.content = f"<i data-retask-beat='{self._beats}' hidden></i>"
