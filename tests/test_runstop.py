@@ -184,10 +184,10 @@ def test_run_stop_is_answered_and_in_effect_while_slow_modifications_are_queued(
     start_moving(app)
     real, release, entered = app.op_modify, threading.Event(), []
 
-    def slow_modify(spec, dry_run=False):
+    def slow_modify(spec, dry_run=False, give_way=()):  # op_modify's signature (give_way: the API passes it)
         entered.append(spec)
         release.wait(HOLD)
-        return real(spec, dry_run)
+        return real(spec, dry_run, give_way)
 
     app.op_modify = slow_modify
     editors = [api_client(app) for _ in range(8)]
