@@ -680,6 +680,8 @@ def launch(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", required=True)
     p.add_argument("--fleet")
     p.add_argument("--logs", help="directory for one MCAP log per robot")
+    p.add_argument("--port", type=int, default=zlink.DEFAULT_PORT, metavar="BASE",
+                   help="robot i listens on 127.0.0.1:BASE+i (default %(default)s)")
     p.add_argument("--backend", choices=BACKENDS, default=None,
                    help="what moves in every robot (default: the scenario's)")
     sec = p.add_mutually_exclusive_group()
@@ -688,6 +690,9 @@ def launch(argv: list[str] | None = None) -> int:
                      "<fleet>; made there, with one console c1, if missing)")
     sec.add_argument("--insecure", action="store_true", help="plain TCP, no authentication")
     args = p.parse_args(argv)
+    if not 0 < args.port < 65536 - 256:
+        print(f"retask fleet: --port must be between 1 and {65535 - 256}", file=sys.stderr)
+        return 2
     args.scenario = resolve("scenario", args.scenario)
     try:
         sc = load_scenario(args.scenario)
@@ -707,18 +712,21 @@ def launch(argv: list[str] | None = None) -> int:
                   "; console c1)", flush=True)
         sec_args = ["--certs", str(d)]
     procs = []
-    for fr in sc.fleet:
+    scheme = "tcp" if args.insecure else "tls"
+    eps = [f"{scheme}/127.0.0.1:{args.port + i}" for i in range(len(sc.fleet))]
+    for i, fr in enumerate(sc.fleet):
         cmd = [sys.executable, "-m", "console.cli", "robot", "--scenario", args.scenario, "--robot", fr.name,
-               "--fleet", fleet, *sec_args]
+               "--fleet", fleet, *sec_args, "--listen", eps[i],
+               *(a for j, ep in enumerate(eps) if j != i for a in ("--connect", ep))]
         if args.backend:
             cmd += ["--backend", args.backend]
         if args.logs:
             os.makedirs(args.logs, exist_ok=True)
             cmd += ["--log", os.path.join(args.logs, f"{fr.name}.mcap")]
         procs.append(subprocess.Popen(cmd))
-    print(f"retask fleet: {fleet}: {', '.join(f.name for f in sc.fleet)} started"
+    print(f"retask fleet: {fleet}: {', '.join(f.name for f in sc.fleet)} started on {', '.join(eps)}"
           f"{' INSECURE (plain TCP, nothing authenticated)' if args.insecure else ' (TLS, mutual authentication)'}"
-          f"; console: retask console --fleet {fleet} {' '.join(sec_args)}", flush=True)
+          f"; console: retask console --fleet {fleet} --connect {eps[0]} {' '.join(sec_args)}", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:

@@ -156,3 +156,13 @@ def test_the_operator_picks_the_run_of_a_log_with_resets(page, api, console, mak
     end = f"t = {third.t_end:.2f} s"
     wait_until(lambda: shown_t(page) == end, WAIT, f"the page showing {end}")
     assert api.ok("state")["state"] == third.snapshot(third.steps - 1)["state"]
+
+
+def test_a_replay_says_at_the_button_that_it_has_no_robot_to_stop(page):
+    """Issue 21 §1/§4: a page that cannot stop a robot says so where RUN-STOP is; its words are the log's."""
+    button = page.get_by_role("button", name="No robot here (replay)")
+    button.wait_for(timeout=WAIT * 1000)
+    assert button.is_disabled()
+    assert page.locator("button:has-text('RUN-STOP')").count() == 0
+    state = page.locator("[data-testid=retask-runstop-state]").first.inner_text()
+    assert "no robot here — this page replays a log" in state, state
