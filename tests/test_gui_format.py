@@ -81,8 +81,9 @@ def test_the_banner_gives_the_mode_and_the_next_deadline_as_a_time():
 
 def test_a_replay_banner_has_the_logs_words_and_no_robot_to_stop():
     level, title, html_, _ = _banner(mode="paused", replay=True)
-    assert title == "Paused at t = 12.35 s" and "Press Play to play the log." in html_
-    assert "RUN-STOP: <b>no robot here — this page replays a log</b>" in html_
+    assert title == "Paused at t = 12.35 s of the replayed log" and "Press Play to play the log from here." in html_
+    assert "<b>no robot here — this page replays a log</b>" in html_ and "RUN-STOP" not in html_
+    assert "REPLAY of a log: <b>nothing is sent to a robot</b>" in html_
     assert "replay paused · t = 12.35 s" in html_
 
 
