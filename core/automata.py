@@ -30,7 +30,6 @@ from __future__ import annotations
 import atexit
 import json
 import os
-import re
 import select
 import subprocess
 import sys
@@ -54,6 +53,7 @@ __all__ = [
     "clear_cache",
     "exclusive_word",
     "exclusive_word_with_budget",
+    "LassoWord",
     "from_hoa",
     "product",
     "start_budget_worker",
@@ -112,7 +112,7 @@ class Automaton:
         num_sets, full, always = _acceptance(twa)
         aps = tuple(str(ap) for ap in twa.ap())
         name_bit = {name: 1 << i for i, name in enumerate(aps)}
-        out, num_edges = _compile_edges(twa, _cube_reader(twa, aps, name_bit), full, always)
+        out, num_edges = _compile_edges(twa, _cube_reader(twa), full, always)
         setattr_ = object.__setattr__
         setattr_(self, "_twa", twa)
         setattr_(self, "_aps", aps)
@@ -138,10 +138,10 @@ class Automaton:
 
     # -- construction-time analysis ------------------------------------------------------------------
     def _analyse(self, full: int) -> None:
-        """SCCs (Tarjan, iterative), per-set distances (backward BFS), reachability DP over SCCs."""
+        """SCCs (``spot.scc_info``), per-set distances (backward BFS), reachability DP over SCCs."""
         n, out = self._n, self._out
         succ = [sorted({e.dst for e in row}) for row in out]
-        scc, sccs = _tarjan(succ)
+        scc, sccs = _sccs(self._twa)
         acc_scc = _accepting_sccs(out, scc, len(sccs), full)
         pred: list[list[int]] = [[] for _ in range(n)]
         for s in range(n):
@@ -336,9 +336,6 @@ def _union(per_state: Sequence[int], states: Iterable[int]) -> int:
     return bits
 
 
-_PLAIN_AP = re.compile(r"^[^<>:,\s](?:[^<>:,]*[^<>:,\s])?$")
-
-
 def _cubes(cond, var_bit: Mapping[int, int]) -> tuple[tuple[int, int], ...]:
     """A BDD label as an irredundant sum of cubes (``spot.minato_isop``), each (must-true, must-false)."""
     if cond.id() == 1:  # bddtrue
@@ -364,24 +361,6 @@ def _cubes(cond, var_bit: Mapping[int, int]) -> tuple[tuple[int, int], ...]:
     return tuple(out)
 
 
-def _cubes_fmt(d, cond, name_bit: Mapping[str, int]) -> tuple[tuple[int, int], ...]:
-    """Same cubes as :func:`_cubes`, parsed from ``spot.bdd_format_isop`` (``<a:1, b:0><c:1>``)."""
-    text = spot.bdd_format_isop(d, cond)
-    if text == "T":
-        return ((0, 0),)
-    out = []
-    for cube in text[1:-1].split("><"):
-        pos = neg = 0
-        for lit in cube.split(", "):
-            name, _, v = lit.rpartition(":")
-            if v == "1":
-                pos |= name_bit[name]
-            else:
-                neg |= name_bit[name]
-        out.append((pos, neg))
-    return tuple(out)
-
-
 # -- construction steps (module functions: each reads plain lists, none touches an Automaton) -------------
 def _acceptance(twa) -> tuple[int, int, bool | None]:
     """(number of sets, the mask of all sets, True/False when every/no edge is accepting, else None)."""
@@ -393,14 +372,12 @@ def _acceptance(twa) -> tuple[int, int, bool | None]:
     return twa.num_sets(), (1 << twa.num_sets()) - 1, None
 
 
-def _cube_reader(twa, aps: tuple[str, ...], name_bit: Mapping[str, int]):
-    """The function from an edge label (BDD) to its cubes for this automaton's propositions.
-
-    Spot prints a whole ISOP in one call ("<a:1, b:0><c:1>"); parsing that is ~2x faster than walking
-    each cube's BDD through the binding. Names that would confuse the parse use the walk."""
+def _cube_reader(twa):
+    """The function from an edge label (BDD) to its cubes for this automaton's propositions: a walk of
+    Spot's ISOP (``spot.minato_isop``) through the BDD binding. Why not parse ``bdd_format_isop``'s printed
+    text (~2x faster): it was a second reader of the same cubes, one that depended on Spot's print format
+    and on the names of the propositions."""
     d = twa.get_dict()
-    if all(_PLAIN_AP.match(a) for a in aps):
-        return lambda cond: _cubes_fmt(d, cond, name_bit)
     var_bit = {d.varnum(ap): 1 << i for i, ap in enumerate(twa.ap())}
     return lambda cond: _cubes(cond, var_bit)
 
@@ -437,56 +414,15 @@ def _compile_edges(twa, cubes_of, full: int, always: bool | None) -> tuple[tuple
     return tuple(out), num_edges
 
 
-def _tarjan(succ: Sequence[Sequence[int]]) -> tuple[list[int], list[list[int]]]:
-    """Strongly connected components, iterative Tarjan: (component of each state, the components in
-    reverse topological order, sinks first)."""
-    n = len(succ)
-    index = [-1] * n
-    low = [0] * n
-    on_stack = [False] * n
-    scc = [-1] * n
-    stack: list[int] = []
-    sccs: list[list[int]] = []
-    counter = 0
-    for root in range(n):
-        if index[root] != -1:
-            continue
-        work = [(root, 0)]
-        index[root] = low[root] = counter
-        counter += 1
-        stack.append(root)
-        on_stack[root] = True
-        while work:
-            v, i = work[-1]
-            sv = succ[v]
-            if i < len(sv):
-                work[-1] = (v, i + 1)
-                w = sv[i]
-                if index[w] == -1:
-                    index[w] = low[w] = counter
-                    counter += 1
-                    stack.append(w)
-                    on_stack[w] = True
-                    work.append((w, 0))
-                elif on_stack[w] and index[w] < low[v]:
-                    low[v] = index[w]
-                continue
-            work.pop()
-            if work:
-                u = work[-1][0]
-                if low[v] < low[u]:
-                    low[u] = low[v]
-            if low[v] == index[v]:
-                comp = []
-                while True:
-                    w = stack.pop()
-                    on_stack[w] = False
-                    scc[w] = len(sccs)
-                    comp.append(w)
-                    if w == v:
-                        break
-                sccs.append(comp)
-    return scc, sccs
+_SCC_OPTIONS = spot.scc_info_options_PROCESS_UNREACHABLE_STATES | spot.scc_info_options_TRACK_STATES
+
+
+def _sccs(twa) -> tuple[list[int], list[list[int]]]:
+    """Strongly connected components by Spot (``spot.scc_info``, unreachable states included): (component
+    of each state, the states of each component), numbered in reverse topological order (no edge leads to
+    a higher number: sinks first). Why Spot's: a hand-written Tarjan was a second implementation to trust."""
+    si = spot.scc_info(twa, twa.get_init_state_number(), None, None, _SCC_OPTIONS)
+    return [si.scc_of(s) for s in range(twa.num_states())], [list(si.states_of(c)) for c in range(si.scc_count())]
 
 
 def _accepting_sccs(out, scc: list[int], nsccs: int, full: int) -> tuple[bool, ...]:
@@ -1038,14 +974,31 @@ def _result(item: tuple[str, str], resp: dict, max_states: int | None) -> Automa
     return RetaskError(msg, kind="automaton")
 
 
+class LassoWord(NamedTuple):
+    """A lasso word from Spot: ``prefix`` then ``cycle`` repeated forever; each letter a tuple of literals
+    ``(ap, value)`` (one cube); ``text`` is Spot's own print of it (``a & !b; cycle{b}``)."""
+
+    prefix: tuple[tuple[tuple[str, bool], ...], ...]
+    cycle: tuple[tuple[tuple[str, bool], ...], ...]
+    text: str
+
+
+def _lasso(word: dict) -> LassoWord:
+    def letters(part: list) -> tuple[tuple[tuple[str, bool], ...], ...]:
+        return tuple(tuple((str(ap), bool(v)) for ap, v in letter) for letter in part)
+
+    return LassoWord(letters(word["prefix"]), letters(word["cycle"]), str(word["text"]))
+
+
 def exclusive_word_with_budget(a: list[list[str]], b: list[list[str]], timeout_s: float,
-                               mode: str = "exclusive") -> str | None:
+                               mode: str = "exclusive") -> LassoWord | None:
     """A word accepted by exactly one of two specs, each given as a disjunction (outer list) of conjunctions
     (inner lists) of LTL formulas (Spot's word syntax), computed in the helper process under a time budget
     from per-formula translations and products; None when the languages are equal. ``mode="minus"``: a word
     of a that b rejects (only b is complemented), None if a is contained in b; ``mode="minus_conj"``: the
     same for a b that is a single conjunction, complementing its conjuncts one by one.
-    Raises RetaskError(kind="budget") on timeout."""
+    The word comes as letters (``LassoWord``), not as text to parse. Raises RetaskError(kind="budget") on
+    timeout."""
     global _worker
     with _worker_lock:
         if _worker is None or _worker.proc.poll() is not None:
@@ -1058,7 +1011,7 @@ def exclusive_word_with_budget(a: list[list[str]], b: list[list[str]], timeout_s
             raise RetaskError(f"language comparison did not finish within {timeout_s:g} s", kind="budget")
     if not resp["ok"]:
         raise RetaskError(f"Spot failed comparing languages: {resp.get('error', '')}", kind="automaton")
-    return resp["word"]
+    return None if resp["word"] is None else _lasso(resp["word"])
 
 
 # -- products and language helpers ------------------------------------------------------------------

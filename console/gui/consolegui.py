@@ -87,6 +87,7 @@ class ConsoleGui:
             self.access.on_connect(client)
             self.editor.add_client(client)
             self.timeline.add_client(client)
+            self.entities.add_client(client)
             if self.open_log is not None:
                 self.open_log.add_client(client)
 
@@ -94,6 +95,7 @@ class ConsoleGui:
         self.access.on_disconnect(client)
         self.editor.drop_client(client)
         self.timeline.drop_client(client)
+        self.entities.drop_client(client)
         if self.open_log is not None:
             self.open_log.drop_client(client)
 
@@ -147,7 +149,7 @@ class ConsoleGui:
         out = [self.robot.b_reset, self.robot.speed, *self.events.buttons]
         if self.top.fix_button is not None:
             out.append(self.top.fix_button)
-        for d in (*self.editor.drafts.values(), *self.timeline.pickers.values()):
+        for d in (*self.editor.drafts.values(), *self.timeline.pickers.values(), *self.entities.editors.values()):
             out.extend(d.buttons)
         return out
 
