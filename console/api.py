@@ -300,13 +300,16 @@ class ApiServer:
                 raise ApiError("rate_limited", RATE_MESSAGE)
             op = msg.get("op")
             cmd = commands.command(op if isinstance(op, str) else None, commands.API)
-            if cmd.right is Right.OPERATOR and not self.console.check_token(msg.get("token")):
+            authorised = cmd.right is Right.NONE or self.console.check_token(msg.get("token"))
+            if cmd.right is Right.VIEWER:  # RUN-STOP: every viewer's; the log and the timeline name who sent it
+                state["who"] = f"API {peer_name(ws)}" + ("" if authorised else " (without the token)")
+            elif not authorised:
                 self.refused_log.note(
                     logging.WARNING, "api: %s refused (missing or wrong token) from %s", op, peer_name(ws)
                 )
                 raise ApiError("unauthorized", f'{op} needs the operator token ("token" field)')
             req = commands.decode(op, {k: v for k, v in msg.items() if k not in _ENVELOPE}, commands.API)
-            result = await self._dispatch(ws, cmd, req)
+            result = await self._dispatch(ws, cmd, req, state)
             return dumps({"id": req_id, "ok": True, "result": result})
         except ApiError as e:
             return dumps({"id": req_id, "ok": False, "error": e.to_dict()})
@@ -325,7 +328,7 @@ class ApiServer:
                 }
             )
 
-    async def _dispatch(self, ws: Any, cmd: commands.Command, req: Any) -> Any:
+    async def _dispatch(self, ws: Any, cmd: commands.Command, req: Any, state: dict) -> Any:
         """The ops this door answers itself, then the command layer's handler on the lane its ``via`` names."""
         if isinstance(req, commands.Ping):
             return {"pong": True}
@@ -338,7 +341,9 @@ class ApiServer:
             return {"subscribed": True, "rate_hz": req.rate_hz}
         if isinstance(req, commands.Unsubscribe):
             return {"subscribed": False, "was_subscribed": self.fanout.remove(ws)}
-        if cmd.via is Via.NOW:  # run_stop: no lock, no pool (see ConsoleApp.op_run_stop); replay-only ops
+        if cmd.right is Right.VIEWER:  # run_stop: no lock, no pool (see ConsoleApp.op_run_stop)
+            return self.console.acting(state.get("who") or "API", lambda: commands.execute(self.console, req))
+        if cmd.via is Via.NOW:  # replay-only ops and resume: nothing to wait on
             return commands.execute(self.console, req)
         # pause waits at most one control period for the step in progress: a pool slow work never occupies
         pool = self._control_pool if cmd.via is Via.CONTROL else self._pool

@@ -321,10 +321,23 @@ class ConsoleApp:
             raise RetaskError("not replaying a log: start the console with --replay run.mcap", kind="state")
         return self.loop
 
-    def op_seek(self, t: float) -> dict:
-        """Replay only: show the logged run at sim time ``t`` (clamped to the run)."""
-        shown = self._replay_loop().seek(t)
+    def op_seek(self, t: float, run: int | None = None) -> dict:
+        """Replay only: show the logged run at sim time ``t`` (clamped to the run); with ``run`` (1-based),
+        that run of the log first (a console's log holds one run per Reset, each with its own task time)."""
+        loop = self._replay_loop()
+        if run is not None:
+            if run != self.replay.shown:
+                self._play(loop, ReplaySource(self.replay.path, run=run))  # RetaskError if the log has no such run
+        shown = loop.seek(t)
         return {**self.loop.replay_status(), "t": shown}
+
+    def _play(self, loop: ReplayLoop, src: ReplaySource) -> None:
+        """Play ``src`` from its start (paused), its marks on the timeline."""
+        self.replay = src
+        self.timeline.clear()
+        for t, kind, text, who in src.marks:
+            self.timeline.add(t, kind, text, who)
+        loop.load(src)
 
     def op_open_log(self, path: str) -> dict:
         """Replay only: play another log of the same scenario (the scene shows this scenario's lab)."""
@@ -337,11 +350,7 @@ class ConsoleApp:
                 f"`retask console --replay {path}` for it",
                 kind="bad_request",
             )
-        self.replay = src
-        self.timeline.clear()
-        for t, kind, text, who in src.marks:
-            self.timeline.add(t, kind, text, who)
-        loop.load(src)
+        self._play(loop, src)
         return loop.replay_status()
 
     def log_files(self) -> list[str]:
@@ -509,10 +518,12 @@ class ConsoleApp:
         """RUN-STOP: engages the Session's latch and returns at once (no lock, no pool, no Session call)."""
         if not reason or not reason.strip():  # Why: a blank reason is no reason to refuse a stop
             reason = "operator pressed run-stop"
+        # Why who is in the reason: every viewer may stop (the safe direction), so the log says who did
+        given, reason = reason, f"{reason} — by {self.who}"
         self.loop.run_stop(reason)
         if self.replay is not None:  # no robot: the playback pauses, the log's timeline is left as recorded
             return {"mode": self.loop.mode, "run_stop_reason": None, "t": jsonable(self.loop.t), "replay": True}
-        self._mark("run-stop", reason)  # a deque append: nothing RUN-STOP could wait on
+        self._mark("run-stop", given)  # a deque append: nothing RUN-STOP could wait on
         # t read without the session lock (a float attribute): the simulated time at the engagement
         return {"mode": self.loop.mode, "run_stop_reason": self.loop.run_stop_reason, "t": jsonable(self.session.t)}
 
@@ -716,21 +727,55 @@ def main(argv: list[str] | None = None) -> int:
     gc.freeze()
     _announce(app, replay, token, run_log)
     signal.signal(signal.SIGTERM, _interrupt)  # a service manager's stop closes the log like Ctrl-C
+    why = "the process ended"
     if replay is not None:  # a live console's replay process ends with that console (console.replay)
         watch_parent_pipe(lambda: os.kill(os.getpid(), signal.SIGINT))
     try:
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
-        print("\nretask console: stopping", flush=True)
+        why = _signal_name[0]
+        print(f"\nretask console: stopping ({why}): run-stop first", flush=True)
     finally:
-        app.stop()
+        _shutdown(app, run_log, why)
+    return 0  # not reached: _shutdown ends the process
+
+
+SHUTDOWN_S = 2.0
+"""Ctrl-C or SIGTERM ends the process within this many seconds, whatever is still running."""
+_signal_name = ["Ctrl-C"]
+
+
+def _shutdown(app: ConsoleApp, run_log: Any, why: str) -> None:
+    """Run-stop the robot first (never waits), record it in the log, stop the console with a deadline, close
+    the log, and end the process (``os._exit``): a predictor, a replay, the Spot helper, a Validate in the
+    API's pool or a thread viser left behind keeps it alive no longer (it once took 13 minutes)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):  # a second Ctrl-C must not break the shutdown half-way
+        signal.signal(sig, signal.SIG_IGN)
+    deadline = time.monotonic() + SHUTDOWN_S
+    reason = f"console shutting down ({why})"
+    try:
+        app.loop.run_stop(reason)
         if run_log is not None:
-            run_log.close()
-            st = run_log.status()
-            print(f"retask console: log {', '.join(st['paths'])}: {st['records']} records"
-                  + (f"; {st['error']}" if st["error"] else ""), flush=True)
-    return 0
+            run_log.write("/warning", float(app.session.t),
+                          {"kind": "runstop", "prop": None, "text": reason, "suggestion": None})
+    except Exception:
+        log.exception("shutdown: run-stop")
+    stopper = threading.Thread(target=app.stop, name="retask-shutdown", daemon=True)
+    stopper.start()
+    stopper.join(max(0.1, deadline - time.monotonic() - 0.5))  # the log's close gets the rest
+    if stopper.is_alive():
+        print("retask console: the console did not stop in time; ending anyway (the robot is run-stopped)",
+              flush=True)
+    if run_log is not None:
+        run_log.close()
+        st = run_log.status()
+        print(f"retask console: log {', '.join(st['paths'])}: {st['records']} records"
+              + (f"; {st['error']}" if st["error"] else ""), flush=True)
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _check_arguments(args: argparse.Namespace) -> str | None:
@@ -833,4 +878,5 @@ def _announce(app: ConsoleApp, replay: ReplaySource | None, token: str | None, r
 
 
 def _interrupt(signum: int, frame: Any) -> None:
+    _signal_name[0] = signal.Signals(signum).name
     raise KeyboardInterrupt

@@ -169,6 +169,8 @@ class Reset(_Req):
 
 class Seek(_Req):
     t: Annotated[float, msgspec.Meta(ge=-SEEK_LIMIT_S, le=SEEK_LIMIT_S)]
+    run: Annotated[int, msgspec.Meta(ge=1, le=MAX_INDEX)] | None = None
+    """Which of the log's runs (1-based); another one than shown reads the log's index again (``SLOW``)."""
 
 
 class ReplaySpeed(_Req):
@@ -232,7 +234,7 @@ COMMANDS: dict[str, Command] = {c.name: c for c in (
     _cmd("speed", Speed, Right.OPERATOR, Via.BRIEF, _CONSOLE),
     _cmd("step", Step, Right.OPERATOR, Via.SLOW, _CONSOLE),
     _cmd("reset", Reset, Right.OPERATOR, Via.SLOW, _CONSOLE),
-    _cmd("seek", Seek, Right.OPERATOR, Via.NOW, _CONSOLE),
+    _cmd("seek", Seek, Right.OPERATOR, Via.SLOW, _CONSOLE),
     _cmd("replay_speed", ReplaySpeed, Right.OPERATOR, Via.NOW, _CONSOLE),
     _cmd("open_replay", OpenReplay, Right.OPERATOR, Via.SLOW, _CONSOLE),
     _cmd("open_log", OpenLog, Right.OPERATOR, Via.SLOW, (GUI,)),

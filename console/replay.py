@@ -7,8 +7,10 @@ dicts the live ControlLoop publishes, indexed by the logged control steps; ``Rep
 ``speed`` x real time with play / pause / seek. Nothing reaches a Session: there is no stepping, and the
 console refuses every mutating op while it replays (``ConsoleApp.replay``).
 
-Only one run of a log is played, the first with control steps (a console's Reset starts a new ``/run``
-record; all are counted in ``ReplaySource.runs``, the one played is ``ReplaySource.shown``).
+One run of a log is played at a time: the first with control steps, or the one asked for
+(``ReplaySource(path, run=k)``; the API's ``seek`` with ``run``, the Replay folder's Run dropdown). A
+console's Reset starts a new ``/run`` record; all are counted in ``ReplaySource.runs`` (their steps in
+``run_steps``), the one played is ``ReplaySource.shown``.
 """
 
 from __future__ import annotations
@@ -44,6 +46,11 @@ SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 WARNING_SHOW_S = 10.0
 """A logged warning is shown for this long after it was raised (as telemetry shows world warnings)."""
 HISTORY_S = 60.0
+TRAIL_STEPS = 6000
+"""Steps of the logged path the scene draws up to the time shown (5 min at 20 Hz)."""
+TRAIL_POINTS = 1500
+TRAIL_STEP_M = 0.03
+"""The path keeps a point once the robot moved this far from the last one (as the live scene's trail)."""
 
 
 def _number(v: Any, default: float, path: str) -> float:
@@ -90,15 +97,21 @@ class ReplaySource:
     kept). Memory is O(chunks), not O(records). Raises RetaskError naming the file (and the byte, for a
     malformed or oversized record) if it is no run log or holds no steps."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, run: int | None = None):
         self.path = str(path)
         if not Path(self.path).is_file():
             raise RetaskError(f"{self.path}: no such log file")
+        if run is not None and (isinstance(run, bool) or not isinstance(run, int) or run < 1):
+            raise RetaskError(f"{self.path}: run must be a whole number from 1, got {str(run)[:40]!r}",
+                              kind="bad_request")
+        self._want = run
         self.run: dict | None = None
         self.runs = 0
         self.shown = 0
-        """Which run is played (1-based): the first with control steps (a Reset before any step leaves an
-        empty run, e.g. a console reset at t = 0)."""
+        """Which run is played (1-based): ``run`` if given, else the first with control steps (a Reset before
+        any step leaves an empty run, e.g. a console reset at t = 0)."""
+        self.run_steps: list[int] = []
+        """Control steps (``/state`` records) of each run of the file, in order (the operator picks one)."""
         self.dropped = 0
         self._reader = LogReader(self.path)
         try:
@@ -139,15 +152,22 @@ class ReplaySource:
                 if topic == "/run":
                     run = decode(self.path, topic, ns, data)
                     self.runs += 1
-                    if self.run is None or cum[-1] + n == 0:  # the first run, or the one played had no steps
+                    self.run_steps.append(0)
+                    if self._want is None:  # the first run, or the one played had no steps
+                        take = self.run is None or cum[-1] + n == 0
+                    else:
+                        take = self.runs == self._want
+                    if take:
                         self.run, self.shown, inside = run, self.runs, True
                         refs, bounds, lo, n, t_start = [], [], j + 1, 0, math.nan
                         del first[:], last[:], cum[1:]
                         for d in self._small.values():
                             d.clear()
-                    elif hi is None and self.runs == self.shown + 1:
-                        hi = j  # a later run (after a Reset) has its own time axis: not played
+                    elif hi is None and self.run is not None and self.runs == self.shown + 1:
+                        hi = j  # a later run (after a Reset) has its own task time: not played with this one
                     continue
+                if topic == "/state" and self.run_steps:
+                    self.run_steps[-1] += 1
                 if self.run is None or self.runs != self.shown:
                     continue
                 msg = decode(self.path, topic, ns, data)  # every message of the run is checked, once
@@ -167,6 +187,9 @@ class ReplaySource:
                 first.append(t0 if n else prev)
                 last.append(t1 if n else prev)
                 cum.append(cum[-1] + n)
+        if self._want is not None and (self.run is None or cum[-1] == 0):
+            raise RetaskError(f"{self.path}: there is no run {self._want} with control steps (the log holds "
+                              f"{self.runs} run{'s' if self.runs != 1 else ''})", kind="bad_request")
         if self.run is None or cum[-1] == 0:
             raise RetaskError(f"{self.path}: not a retask run log (no /run record or no /state records)")
         self._refs, self._bounds, self._first, self._last, self._cum = refs, bounds, first, last, cum
@@ -258,6 +281,26 @@ class ReplaySource:
         for _t9, t, ob in pending:
             yield t, ob
 
+    def positions_between(self, lo: int, hi: int) -> Iterator[tuple[float, float]]:
+        """The robot's logged (x, y) at steps lo .. hi - 1, in order, reading their chunks one after another."""
+        if hi <= lo:
+            return
+        k, j = self._where(lo)
+        left = hi - lo
+        while k < len(self._refs) and left > 0:
+            for topic, m in self._chunk(k):
+                if topic != "/state":
+                    continue
+                if j:
+                    j -= 1
+                    continue
+                st = m.get("state") or {}
+                yield _number(st.get("x"), 0.0, self.path), _number(st.get("y"), 0.0, self.path)
+                left -= 1
+                if left <= 0:
+                    return
+            k += 1
+
     def time(self, i: int) -> float:
         return float(self.step(i)[0]["t"])
 
@@ -322,7 +365,8 @@ class ReplaySource:
             "spec": self.spec_at(t),
             "events": {"declared": declared, "latched": sorted(n for n, v in latched.items() if v), "pending": []},
             "active": list(ob.get("active") or []),
-            "props": [],
+            # every proposition's state at this step (a log without "inactive" has the active ones only)
+            "props": list(ob.get("active") or []) + list(ob.get("inactive") or []),
             "warnings": self._warnings_at(t, hist),
             "outcome": {"held": held, "placed_on": {}, "text": f"holding {held}" if held else "nothing grasped"},
             "barriers": [],
@@ -358,6 +402,11 @@ class ReplayTask:
         self._built: dict[str, TaskView] = {}
         self.world = session.world
         self.scenario = session.scenario
+
+    @property
+    def trail(self) -> list[tuple[float, float]]:
+        """The logged path up to the replayed time (the scene draws it instead of the path it saw)."""
+        return self._loop.trail_points()
 
     @property
     def task(self) -> TaskView:
@@ -400,7 +449,10 @@ class ReplayLoop(LoopThread):
         self.plot_t: deque[float] = deque(maxlen=n_hist)
         self.plot_props: dict[str, deque] = {}
         self.prop_text: dict[str, str] = {}
-        self.trail: deque = deque(maxlen=3000)
+        self.trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
+        """The logged path up to the step shown (the scene draws it: ``ReplayTask.trail``)."""
+        self._trail_i = -1  # the last step in ``trail``
+        self._trail_lock = threading.Lock()
         self.refresh()
 
     # ------------------------------------------------------------------ playback
@@ -461,6 +513,9 @@ class ReplayLoop(LoopThread):
             self._t = source.t_start
             self._anchor = (time.monotonic(), self._t)
             self.prop_text.clear()
+        with self._trail_lock:
+            self.trail.clear()
+            self._trail_i = -1
         self.refresh()
 
     def step(self, n: int = 1) -> tuple[Any, int]:
@@ -476,6 +531,7 @@ class ReplayLoop(LoopThread):
         i = src.index(self._t)
         snap = src.snapshot(i)
         self._fill_plot(i)
+        self._fill_trail(i)
         snap["console"] = self.loop_status()
         snap["console"]["wall"] = time.monotonic()
         snap["replay"] = self.replay_status()
@@ -496,10 +552,30 @@ class ReplayLoop(LoopThread):
                 self.prop_text[name] = str(p.get("text", name))  # the latest: a modification may change it
         self.plot_props = props
 
+    def _fill_trail(self, i: int) -> None:
+        """The robot's path over the last TRAIL_STEPS steps up to step i, from the log: extended while the
+        playback goes on, rebuilt after a seek. Why: the scene drew the path it had seen, so a seek drew a
+        straight line from the start to the time shown instead of the logged detours (issue 21 §4)."""
+        with self._trail_lock:
+            if i == self._trail_i:
+                return
+            lo = max(0, i + 1 - TRAIL_STEPS)
+            if not (self._trail_i < i and self._trail_i + 1 >= lo):
+                self.trail.clear()
+                self._trail_i = lo - 1
+            for x, y in self.source.positions_between(self._trail_i + 1, i + 1):
+                if not self.trail or math.hypot(x - self.trail[-1][0], y - self.trail[-1][1]) > TRAIL_STEP_M:
+                    self.trail.append((x, y))
+            self._trail_i = i
+
+    def trail_points(self) -> list[tuple[float, float]]:
+        with self._trail_lock:
+            return list(self.trail)
+
     def replay_status(self) -> dict:
         src = self.source
         return {"path": src.path, "t": self._t, "t_start": src.t_start, "t_end": src.t_end, "speed": self.speed,
-                "playing": self._playing, "runs": src.runs, "run": src.shown}
+                "playing": self._playing, "runs": src.runs, "run": src.shown, "run_steps": list(src.run_steps)}
 
     def loop_status(self) -> dict:
         return {"mode": self.mode, "run_stop_reason": None, "dt": self.dt, "steps": self.source.index(self._t),

@@ -13,13 +13,12 @@ and the modification history.
 
 from __future__ import annotations
 
-import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from core import ast as A
-from core.automata import exclusive_word_with_budget
+from core.automata import LassoWord, exclusive_word_with_budget
 from core.errors import RetaskError, SpecError
 from core.findmods import Addition, FoundMods, PiChange, find_mods, shorthand
 from core.parse import parse
@@ -115,11 +114,14 @@ def _check_lets(cur: A.Spec, new: A.Spec) -> None:
                             column=lt.pos.column if lt.pos else None, kind="let")
 
 
-def _functions(changes: tuple[PiChange, ...], scope: Scope) -> tuple[tuple[PiChange, object], ...]:
-    """Each pi change with its compiled new state function (a pair, hold then reach, for an Until)."""
+def _functions(changes: tuple[PiChange, ...], scope: Scope, same_lets: bool) -> tuple[tuple[PiChange, object], ...]:
+    """Each pi change with its compiled new state function (a pair, hold then reach, for an Until); None for
+    a change of bounds only under the running lets (its propositions keep the functions they have)."""
     out = []
     for ch in changes:
-        if ch.target != "temporal":
+        if same_lets and ch.kinds == ("timing",):
+            fn = None
+        elif ch.target != "temporal":
             fn = state_function(ch.new, scope)
         elif isinstance(ch.new, A.Until):
             fn = (state_function(ch.new.left, scope), state_function(ch.new.right, scope))
@@ -158,8 +160,9 @@ def prepare(task: TaskState, vocab: Vocabulary, text: str, translate: Translate,
     deadline = time.monotonic() + timeout_s  # one Spot budget for the whole modification
     additions = tuple((add, prepared, translate(prepared, ms, deadline)) for add, prepared in preps)
     ms.setdefault("translate", 0.0)
+    same_lets = scope.lets == task.scope.lets  # a new spec let may shadow a vocabulary one a predicate uses
     return PreparedModification(version, new_spec, format_spec(new_spec), scope, mods, additions,
-                                _functions(mods.changes, scope), None, ms)
+                                _functions(mods.changes, scope, same_lets), None, ms)
 
 
 # ---------------------------------------------------------------- apply (at a step boundary)
@@ -257,7 +260,10 @@ def modify_prop(task: TaskState, ch: PiChange, fn, names: list[str]) -> None:
             task.change_observation(n, fn, text)
         return
     for n in names:
-        f = (fn[0] if task.props[n].kind == "U-hold" else fn[1]) if isinstance(ch.new, A.Until) else fn
+        if fn is None:  # bounds only: the predicate, and so its compiled function, is the running one
+            f = task.props[n].function
+        else:
+            f = (fn[0] if task.props[n].kind == "U-hold" else fn[1]) if isinstance(ch.new, A.Until) else fn
         task.change_prop(n, f, ch.new.bound, text)
 
 
@@ -305,18 +311,17 @@ def apply(task: TaskState, pm: PreparedModification, t: float, dry_run: bool = F
 DISJ_COMPARE_MAX = 4
 """Largest number of components a language comparison against several running automata is attempted for
 (one running automaton is compared conjunct by conjunct, which stays cheap)."""
-_LIT = re.compile(r"(!?)\b(e_[A-Za-z0-9_]+|[po]\d+)\b")
 
 
-def _readable_word(word: str, props: dict, observations: dict, focus: set[str] | None = None,
+def _readable_word(word: LassoWord, props: dict, observations: dict, focus: set[str] | None = None,
                    tag: set[str] | None = None) -> str:
-    """Spot's ``prefix; cycle{...}`` word over abstract APs, in the operator's terms: "first …; then …; from
-    then on, at every step: …" (with a cycle of several letters: "repeating: …"). Inside the repeating part
-    a reach obligation not met is *never* met. With ``focus``, only the literals over those APs (the added
-    part's), the rest being whatever the running spec does."""
+    """Spot's lasso word over abstract APs (its letters, ``core.automata.LassoWord``), in the operator's
+    terms: "first …; then …; from then on, at every step: …" (with a cycle of several letters: "repeating:
+    …"). Inside the repeating part a reach obligation not met is *never* met. With ``focus``, only the
+    literals over those APs (the added part's), the rest being whatever the running spec does."""
 
-    def lit(m: re.Match, forever: bool) -> str:
-        neg, name = m.group(1) == "!", m.group(2)
+    def lit(name: str, value: bool, forever: bool) -> str:
+        neg = not value
         if name.startswith("e_"):
             return f"no {name[2:]}" if neg else name[2:]
         if name in observations:
@@ -329,21 +334,18 @@ def _readable_word(word: str, props: dict, observations: dict, focus: set[str] |
             return f"{text} {('never met' if forever else 'not yet met') if neg else 'met'}"
         return f"{text} {'broken' if neg else 'holds'}"
 
-    def letter(part: str, forever: bool = False) -> str:
+    def letter(literals: tuple[tuple[str, bool], ...], forever: bool = False) -> str:
         seen: list[str] = []
-        for lt in part.split(" & "):
-            m = _LIT.search(lt)
-            if focus is not None and m is not None and m.group(2) not in focus:
+        for name, value in literals:
+            if focus is not None and name not in focus:
                 continue
-            r = _LIT.sub(lambda mm: lit(mm, forever), lt.strip())
+            r = lit(name, value, forever)
             if r not in seen:
                 seen.append(r)
         return ", ".join(seen) or "anything"
 
-    prefix, _, cycle = word.partition("cycle{")  # the cycle's letters are ";"-separated too
-    out = [("first: " if not i else "then: ") + letter(step)
-           for i, step in enumerate(s for s in (x.strip() for x in prefix.split(";")) if s)]
-    parts = [letter(p, forever=True) for p in cycle.rstrip().removesuffix("}").split(";") if p.strip()]
+    out = [("first: " if not i else "then: ") + letter(step) for i, step in enumerate(word.prefix)]
+    parts = [letter(p, forever=True) for p in word.cycle]
     if len(parts) == 1:
         out.append(f"{'from then on, at every step' if out else 'at every step'}: {parts[0]}")
     elif parts:

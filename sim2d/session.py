@@ -315,7 +315,10 @@ class Session:
                 "satisfied_so_far": r.satisfied_so_far,
             },
         )
-        log.write("/obligations", t, {"active": [jsonable(p.to_dict()) for p in r.active]})
+        # Why "inactive" too: a replay's Phases need every proposition's state (waiting, armed, met), and
+        # the active ones alone left every phase "waiting · not armed" at any replayed time (issue 21 §4)
+        log.write("/obligations", t, {"active": [jsonable(p.to_dict()) for p in r.active],
+                                      "inactive": [jsonable(p.to_dict()) for p in r.props if not p.active]})
         keys = set()
         for wn in r.warnings:
             key = (wn.kind, wn.prop, wn.t)
@@ -402,9 +405,9 @@ class Session:
             with self._lock:
                 ex = self.executor
             if dry_run:
-                res = ex.modify(text, dry_run=True, replace_spec=replace_spec, give_way=give_way)
-                fb = self._feasibility(ex, text, replace_spec, give_way)
-                return replace(res, feedback=res.feedback + (fb,))
+                pm = ex.prepare(text, replace_spec=replace_spec)  # once: the dry run and the look-ahead share it
+                res = ex.dry_run(pm, give_way=give_way)
+                return replace(res, feedback=res.feedback + (self._feasibility(ex, pm, give_way),))
             pm = ex.prepare(text, replace_spec=replace_spec)
             with self._lock:
                 if self.executor is not ex:
@@ -522,10 +525,9 @@ class Session:
         self._log("/warning", t, {"kind": "predictor", "prop": None, "suggestion": None, "t": t, "raised_at": t,
                                   "text": f"prediction failed: {type(e).__name__}: {e}"})
 
-    def _feasibility(self, ex: Executor, text: str, replace_spec: bool, give_way: tuple[str, ...] = ()) -> Feedback:
-        """Validate's look-ahead: the predictor on a copy of the task with the edit applied. It waits for no
-        background forecast (that one is cancelled) and is bounded by the predictor's work budget."""
-        pm = ex.prepare(text, replace_spec=replace_spec)  # translations are cached by the dry run
+    def _feasibility(self, ex: Executor, pm, give_way: tuple[str, ...] = ()) -> Feedback:
+        """Validate's look-ahead: the predictor on a copy of the task with the prepared edit applied. It waits
+        for no background forecast (that one is cancelled) and is bounded by the predictor's work budget."""
         _, c, t, x, env, events = self._predict_inputs(ex)
         try:
             c.apply(pm, t, give_way)

@@ -73,12 +73,16 @@ def test_page_is_locked_until_the_token_is_entered(pages, api):
         pytest.skip("this page was already unlocked by an earlier test")
     page.get_by_role("button", name="pick", exact=True).click()
     wait_text(page, "Enter the operator token")
-    st = api.ok("state")
-    assert st["events"]["pending"] == [] and st["console"]["mode"] == "paused"
-    # ... except RUN-STOP: the safe-direction act every viewer may take (console.commands, Right.VIEWER)
+    assert api.ok("state")["events"]["pending"] == []
+    # stopping is the safe direction: a locked page's RUN-STOP stops the robot (named on the log as locked),
+    # and only the operator's right releases it (issue 21 §1: it used to say "Locked" and leave it running)
     page.get_by_role("button", name="RUN-STOP").click()
     wait_until(lambda: api.ok("state")["console"]["mode"] == "run-stopped", what="a locked page's RUN-STOP")
-    api.ok("resume")  # the release is the operator's (the API, with the token)
+    assert "(locked)" in api.ok("state")["console"]["run_stop_reason"]
+    page.get_by_role("button", name="Release run-stop and resume").click()
+    page.locator("[data-testid=retask-ack][data-status=refused]", has_text="Resume").first.wait_for(timeout=90_000)
+    assert api.ok("state")["console"]["mode"] == "run-stopped"
+    api.ok("resume")
     api.ok("pause")
     page.locator(TOKEN_BOX).fill("wrong")
     page.get_by_role("button", name="Unlock").click()
