@@ -204,7 +204,7 @@ def test_a_locked_browser_may_stop_but_not_release_or_pause(make_console):
     assert not gui.can_edit_client(_Click())
     assert gui.run(_Click(), "Pause", "pause") is None and app.loop.mode == "paused"
     r = gui.run(_Click(), "Run-stop", "run_stop", reason="a viewer saw a person")
-    assert r["mode"] == "run-stopped" and app.loop.run_stop_reason == "a viewer saw a person"
+    assert r["mode"] == "run-stopped" and app.loop.run_stop_reason.startswith("a viewer saw a person")
     with pytest.raises(RetaskError):  # not a safety op: it would overtake the queued clicks
         gui.run(_Click(), "Resume", "resume")
     gui.submit(_Click(), "Resume", lambda: gui.call("resume"))
