@@ -9,12 +9,19 @@ innermost first (parentheses, then conjunction, then disjunction); the aligned d
 pi changes. For the paper's example this gives B = [B x B1, B2]. The shorthand ``& Psi'`` / ``| Psi'``
 needs no search: ``shorthand`` builds Psi_new and its result together.
 
+A changed ``let`` is a predicate change (the paper's Psi_{mu->mu'}) of every proposition and trigger
+predicate that reads it, directly or through another let: their text is the same, their mu is not. The
+caller names the changed lets (``changed_lets`` on the definitions in force before and after); each such
+occurrence becomes a PiChange whose ``lets`` says why, and goes through the same modifyProp path as an
+edited predicate, so the spec shown, the executor and the monitor read one set of definitions.
+
 It reads two specs and nothing else: no running state, no Spot, no compiled predicates (core.modify turns
 its result into a prepared modification against the task's state).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from core import ast as A
@@ -45,13 +52,17 @@ class PiChange:
     target: str  # 'temporal' or 'trigger'
     index: int  # predicate index inside the trigger condition (target 'trigger')
     kinds: tuple[str, ...]  # subset of ('predicate', 'timing')
+    lets: tuple[str, ...] = ()
+    """The redefined lets this proposition reads (a predicate change with the same text)."""
 
     def describe(self) -> str:
-        return f"{format_formula(self.old)} -> {format_formula(self.new)}"
+        old, new = format_formula(self.old), format_formula(self.new)
+        via = f" (redefined: {', '.join(self.lets)})" if self.lets else ""
+        return (f"{old} -> {new}" if old != new else old) + via
 
     def to_dict(self) -> dict:
         return {"target": self.target, "kinds": list(self.kinds), "old": format_formula(self.old),
-                "new": format_formula(self.new)}
+                "new": format_formula(self.new), "lets": list(self.lets)}
 
 
 @dataclass(frozen=True)
@@ -78,6 +89,32 @@ class FoundMods:
 # ---------------------------------------------------------------- findMods
 
 
+def changed_lets(old: Mapping[str, A.Expr], new: Mapping[str, A.Expr]) -> frozenset[str]:
+    """The let names whose meaning differs between two sets of definitions in force (``Scope.lets``): defined
+    differently, defined in one only, or reading such a name (through any chain of lets)."""
+    changed = {n for n in old.keys() | new.keys() if old.get(n) != new.get(n)}
+    grew = True
+    while grew:  # the closure over "reads a changed let"; let graphs are acyclic (core.parse refuses cycles)
+        grew = False
+        for n, e in new.items():
+            if n not in changed and any(type(m) is A.Name and m.name in changed for m in A.value_nodes(e)):
+                changed.add(n)
+                grew = True
+    return frozenset(changed)
+
+
+def _reads(node, lets: frozenset[str] | set[str]) -> tuple[str, ...]:
+    """The names in ``lets`` that the expressions below ``node`` read, in first-use order."""
+    if not lets:
+        return ()
+    out: list[str] = []
+    for p in A.predicates(node):  # a Pred itself, or every predicate of a formula
+        for n in A.value_nodes(p):
+            if type(n) is A.Name and n.name in lets and n.name not in out:
+                out.append(n.name)
+    return tuple(out)
+
+
 def _cond_shape(f: A.StateFormula) -> tuple:
     """The trigger condition with predicates blanked: events and Boolean structure must match. Pre-order
     with each node's operand count (a predicate's: none) determines the tree."""
@@ -86,7 +123,8 @@ def _cond_shape(f: A.StateFormula) -> tuple:
                  for n in A.walk(f, stop=(A.Pred,)))
 
 
-def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list) -> bool:
+def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list, lets: frozenset[str] = frozenset()) -> bool:
+    """``new`` is ``old`` up to changed predicates and bounds (``lets``: the redefined let names)."""
     if type(old) is not type(new):
         return False
     if isinstance(old, (A.Eventually, A.Always, A.Until)):
@@ -95,11 +133,12 @@ def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list) -> bool:
             kinds.append("timing")
         same_body = (old.body == new.body) if not isinstance(old, A.Until) else (
             old.left == new.left and old.right == new.right)
-        if not same_body:
+        read = _reads(new, lets)
+        if not same_body or read:
             kinds.append("predicate")
         pmap.append((op, np_))
         if kinds:
-            diffs.append(PiChange(op, np_, old, new, "temporal", -1, tuple(kinds)))
+            diffs.append(PiChange(op, np_, old, new, "temporal", -1, tuple(kinds), read))
         return True
     if isinstance(old, A.Trigger):
         if _cond_shape(old.cond) != _cond_shape(new.cond):
@@ -107,11 +146,12 @@ def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list) -> bool:
         po, pn = A.predicates(old.cond), A.predicates(new.cond)
         local_d: list = []
         local_p: list = []
-        if not _match(old.body, new.body, op + (0,), np_ + (0,), local_d, local_p):
+        if not _match(old.body, new.body, op + (0,), np_ + (0,), local_d, local_p, lets):
             return False
         for i, (a, b) in enumerate(zip(po, pn)):
-            if a != b:
-                diffs.append(PiChange(op, np_, a, b, "trigger", i, ("predicate",)))
+            read = _reads(b, lets)
+            if a != b or read:
+                diffs.append(PiChange(op, np_, a, b, "trigger", i, ("predicate",), read))
         pmap.append((op, np_))
         diffs.extend(local_d)
         pmap.extend(local_p)
@@ -121,7 +161,7 @@ def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list) -> bool:
             return False
         local_d, local_p = [], []
         for i, (a, b) in enumerate(zip(old.args, new.args)):
-            if not _match(a, b, op + (i,), np_ + (i,), local_d, local_p):
+            if not _match(a, b, op + (i,), np_ + (i,), local_d, local_p, lets):
                 return False
         diffs.extend(local_d)
         pmap.extend(local_p)
@@ -129,10 +169,10 @@ def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list) -> bool:
     return False
 
 
-def _locate(old: A.Spec_, new: A.Spec_, np_: Path):
+def _locate(old: A.Spec_, new: A.Spec_, np_: Path, lets: frozenset[str] = frozenset()):
     diffs: list = []
     pmap: list = []
-    if _match(old, new, (), np_, diffs, pmap):
+    if _match(old, new, (), np_, diffs, pmap, lets):
         return diffs, pmap, []
     if isinstance(new, (A.SpecAnd, A.SpecOr)):
         op = "&" if isinstance(new, A.SpecAnd) else "|"
@@ -144,7 +184,7 @@ def _locate(old: A.Spec_, new: A.Spec_, np_: Path):
             for i, a in enumerate(old.args):
                 while j < len(new.args):
                     dd, pp = [], []
-                    if _match(a, new.args[j], (i,), np_ + (j,), dd, pp):
+                    if _match(a, new.args[j], (i,), np_ + (j,), dd, pp, lets):
                         used.append(j)
                         d2.extend(dd)
                         p2.extend(pp)
@@ -157,7 +197,7 @@ def _locate(old: A.Spec_, new: A.Spec_, np_: Path):
                 adds = [Addition(op, b, np_ + (k,)) for k, b in enumerate(new.args) if k not in used]
                 return d2, p2, adds
         for j, arg in enumerate(new.args):
-            r = _locate(old, arg, np_ + (j,))
+            r = _locate(old, arg, np_ + (j,), lets)
             if r is not None:
                 d, p, adds = r
                 adds = adds + [Addition(op, b, np_ + (k,)) for k, b in enumerate(new.args) if k != j]
@@ -191,9 +231,12 @@ def _divergence(old, new):
     return new, "does not match the running spec"
 
 
-def find_mods(old: A.Spec_, new: A.Spec_, source_text: str = "", source: str = "<modification>") -> FoundMods:
-    """The paper's findMods(Psi, Psi_new); raises SpecError pointing where Psi_new leaves Psi."""
-    r = _locate(old, new, ())
+def find_mods(old: A.Spec_, new: A.Spec_, source_text: str = "", source: str = "<modification>",
+              lets: frozenset[str] = frozenset()) -> FoundMods:
+    """The paper's findMods(Psi, Psi_new); raises SpecError pointing where Psi_new leaves Psi. ``lets``: the
+    let names whose definition Psi_new changes (``changed_lets``): every aligned proposition or trigger
+    predicate reading one is a predicate change even where its text is the same."""
+    r = _locate(old, new, (), lets)
     if r is None:
         node, msg = _divergence(old, new)
         pos = getattr(node, "pos", None)

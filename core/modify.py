@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from core import ast as A
 from core.automata import exclusive_word_with_budget
 from core.errors import RetaskError, SpecError
-from core.findmods import Addition, FoundMods, PiChange, find_mods, shorthand
+from core.findmods import Addition, FoundMods, PiChange, changed_lets, find_mods, shorthand
 from core.parse import parse
 from core.predicates import Scope
 from core.prep import Prepared, prep_spec, state_function
@@ -106,13 +106,21 @@ def _parse_new(cur: A.Spec, vocab: Vocabulary, text: str) -> tuple[A.Spec, Found
     return A.Spec(cur.lets + add.lets, formula, text), mods
 
 
-def _check_lets(cur: A.Spec, new: A.Spec) -> None:
-    old_lets = {lt.name: lt.expr for lt in cur.lets}
-    for lt in new.lets:
-        if lt.name in old_lets and old_lets[lt.name] != lt.expr:
-            raise SpecError(f"changing the definition of '{lt.name}' is not an online modification; edit "
-                            "the predicates that use it, or replace the spec", line=lt.pos.line if lt.pos else None,
-                            column=lt.pos.column if lt.pos else None, kind="let")
+def _let_changes(task: TaskState, vocab: Vocabulary, new: A.Spec, shorthand_op: bool) -> tuple[Scope, frozenset[str]]:
+    """The new spec's scope and the lets whose meaning it changes (a predicate change of every proposition
+    reading them, core.findmods). Why the shorthand refuses one: ``& Psi'`` adds Psi'; a let redefined in
+    it would silently change what the running propositions mean (and what the monitor reads), so it is a
+    located error asking for the full spec, where the change is explicit."""
+    scope = Scope.for_spec(new, vocab)
+    changed = changed_lets(task.scope.lets, scope.lets)
+    if shorthand_op and changed:
+        lt = next((lt for lt in new.lets if lt.name in changed and lt.pos is not None), None)
+        name = lt.name if lt else sorted(changed)[0]
+        raise SpecError(f"'{name}' is already defined in the running spec; '& ...' / '| ...' only adds: to "
+                        "redefine it, send the whole spec with the new 'let' (a predicate change of every "
+                        "proposition that reads it)", line=lt.pos.line if lt else None,
+                        column=lt.pos.column if lt else None, kind="let")
+    return scope, changed
 
 
 def _functions(changes: tuple[PiChange, ...], scope: Scope) -> tuple[tuple[PiChange, object], ...]:
@@ -139,9 +147,10 @@ def prepare(task: TaskState, vocab: Vocabulary, text: str, translate: Translate,
     t0 = time.perf_counter()
     version, cur = task.version, task.spec
     new_spec, mods = _parse_new(cur, vocab, text)
-    if not replace_spec:
-        _check_lets(cur, new_spec)
-    scope = Scope.for_spec(new_spec, vocab)
+    if replace_spec:
+        scope = Scope.for_spec(new_spec, vocab)
+    else:
+        scope, changed = _let_changes(task, vocab, new_spec, mods is not None)
     if replace_spec:
         ms["find"] = (time.perf_counter() - t0) * 1e3
         prepared = prep_spec(new_spec.formula, scope, task.alloc)
@@ -150,7 +159,7 @@ def prepare(task: TaskState, vocab: Vocabulary, text: str, translate: Translate,
         return PreparedModification(version, new_spec, format_spec(new_spec), scope, None, (), (), (prepared, comps),
                                     ms)
     if mods is None:
-        mods = find_mods(cur.formula, new_spec.formula, text)
+        mods = find_mods(cur.formula, new_spec.formula, text, lets=changed)
     ms["find"] = (time.perf_counter() - t0) * 1e3
     preps = [(add, prep_spec(add.formula, scope, task.alloc, base_path=add.path, split_or=add.op == "|"))
              for add in mods.additions]

@@ -7,12 +7,18 @@ fewer required propositions. A component-wise (implicit) product picks per compo
 no controlled proposition, so the product's best move is the tuple of the components' best moves.
 
 chooseProps (over the list B of automata from disjunctions): follow the automaton whose move is most
-robust; ``re-evaluate`` (default, the paper's second method) does so every step, ``commit`` keeps the
-first choice and drops the others. Re-evaluating has hysteresis: the followed automaton is kept while it
-is progressing on time (see ``Executor._progress``; a negative score, i.e. behind a deadline, is not on
-time), and otherwise until another one is better by SWITCH_MARGIN. Without it a cheaper alternative
-offered while the robot was aligned took over for a few steps, the base turned away, and the followed
-branch, back again, closed the gripper on nothing (its align obligation already counted as met).
+robust; ``re-evaluate`` (default, the paper's second method, Sec. IV-C: "re-evaluate each B at every time
+step and execute the one with maximum instantaneous robustness") does so every step, ``commit`` keeps the
+first choice and drops the others. Re-evaluating has hysteresis, and the switch still follows robustness:
+another automaton takes over only when its score (seconds of slack, or robustness) exceeds the followed
+one's by SWITCH_MARGIN, and never, while the followed one is progressing on time, because the other has
+nothing at stake (score BIG: no proposition required now, so no robustness to compare). Why both: without
+the margin a cheaper alternative (same score, fewer edges) offered while the robot was aligned took over
+for a few steps, the base turned away and the followed branch, back again, closed the gripper on nothing;
+that alternative required nothing yet (BIG). Without the robustness switch (a progressing branch kept
+whatever the other's score) the robot carried object 1 to a depot 4.4 m away while an added alternative
+offered one 2 m away (13 s more slack): the paper's demo chooses the depot "based on the time remaining
+and the location of the depots" (Sec. V-C).
 """
 
 from __future__ import annotations
@@ -88,15 +94,17 @@ def _rank(c: RunChoice) -> tuple:
 def choose_props(choices: list[RunChoice], current: int | None = None, progressing: bool = False) -> RunChoice:
     """Follow the most robust automaton: viable first, then highest score, then shortest, then oldest.
 
-    ``current`` (the automaton followed last step) is kept while ``progressing`` with a score >= 0 (not
-    behind its deadlines), or while no other is better by SWITCH_MARGIN; it is left at once when it is no
-    longer viable or its deadline is lost."""
+    ``current`` (the automaton followed last step) is kept while no other is better by SWITCH_MARGIN, and,
+    while ``progressing`` with a score >= 0 (not behind its deadlines), against one that has nothing at
+    stake now (score BIG); it is left at once when it is no longer viable or its deadline is lost."""
     best = max(choices, key=_rank)
     if current is None or not 0 <= current < len(choices) or best.run == current:
         return best
     cur = choices[current]
     if best.viable and not cur.viable or cur.score <= -BIG:
         return best
-    if (progressing and cur.score >= 0.0) or best.score < cur.score + SWITCH_MARGIN:
-        return cur  # on track (progressing, no time lost), or the other is not better by the margin
+    if best.score < cur.score + SWITCH_MARGIN:
+        return cur  # the other is not more robust by the margin (a tie on score, cheaper: no reason to turn)
+    if progressing and cur.score >= 0.0 and best.score >= BIG:
+        return cur  # on track, and the other requires nothing yet: no robustness says leave
     return best

@@ -40,8 +40,8 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Iterable
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -432,8 +432,9 @@ class _Judge:
     """Evaluates the version tree on the trace. Times compare exactly as the executor's do (t_e + a <= t
     <= t_e + b on the same floats), so a sample on a window's edge is judged alike."""
 
-    def __init__(self, ev: _Eval, root: _Node):
+    def __init__(self, ev: _Eval, root: _Node, shown: Mapping | None = None):
         self.ev = ev
+        self.shown = shown or {}  # a leaf with its lets inlined -> as the spec wrote it (for the text)
         self.t = ev.tr.t
         self.n = len(self.t)
         self._series_cache: dict[int, tuple] = {}
@@ -582,7 +583,8 @@ class _Judge:
         g = k + jj if jj is not None else min(k, self.n - 1)
         window = (float(te + lo[g]), float(te + hi[g]))
         vf = self._version_at(n, float(self.t[g]) if self.n else te)
-        ob = Obligation(format_formula(vf), kind, float(te), window, st, met, vio, self.labels[id(n)])
+        text = format_formula(self.shown.get(vf, vf))
+        ob = Obligation(text, kind, float(te), window, st, met, vio, self.labels[id(n)])
         ok = st in (MET, SUPERSEDED) or (kind == "G" and st == PENDING)
         return _Res(ok, st != VIOLATED, None if j is None else k + j, (ob,))
 
@@ -595,8 +597,8 @@ class _Judge:
         return f
 
 
-def _judge(root: _Node, spec: A.Spec, vocab: Vocabulary, trace: Trace) -> MonitorResult:
-    j = _Judge(_Eval(spec, vocab, trace), root)
+def _judge(root: _Node, spec: A.Spec, vocab: Vocabulary, trace: Trace, shown: Mapping | None = None) -> MonitorResult:
+    j = _Judge(_Eval(spec, vocab, trace), root, shown)
     r = j.judge(root, None)
     branches: tuple = ()
     if root.kind == "or":
@@ -615,8 +617,44 @@ def check_versions(versions: list[Version], vocab: Vocabulary, trace: Trace) -> 
     """Judge a run by its spec's versions: the initial spec, then each modification at its time."""
     if not versions:
         raise RetaskError("monitor: no spec")
-    root, spec, _start = _history(list(versions))
-    return _judge(root, spec, vocab, trace)
+    shown: dict = {}
+    inlined = []
+    for v in versions:
+        spec, leaves = _inline(v.spec, vocab)
+        shown.update(leaves)
+        inlined.append(Version(v.t, spec, v.kinds))
+    root, spec, _start = _history(inlined)
+    return _judge(root, spec, vocab, trace, shown)
+
+
+def _inline(spec: A.Spec, vocab: Vocabulary) -> tuple[A.Spec, dict]:
+    """``spec`` with every let reference replaced by its definition in force in that version (and no lets),
+    and each inlined F/G/U leaf -> the leaf as written. Why: a version is judged with its own definitions;
+    a redefined let changes the inlined leaf, so it is a predicate change from its time like an edited
+    predicate (one set of lets for every version judged earlier samples with the latest definitions)."""
+    lets = resolved_lets(spec, vocab)
+    memo: dict[str, A.Expr] = {}
+
+    def sub(node):
+        if type(node) is A.Name and node.name in lets:
+            if node.name not in memo:
+                memo[node.name] = sub(lets[node.name])
+            return memo[node.name]
+        if A.is_entity_call(node) or not hasattr(node, "__dataclass_fields__") or type(node) is A.Bound:
+            return node
+        kw = {}
+        for fd in fields(node):
+            v = getattr(node, fd.name)
+            if isinstance(v, tuple):
+                kw[fd.name] = tuple(sub(a) for a in v)
+            elif hasattr(v, "__dataclass_fields__") and fd.name != "pos":
+                kw[fd.name] = sub(v)
+        return replace(node, **kw) if kw else node
+
+    formula = sub(spec.formula)
+    leaves = {b: a for a, b in zip(A.skeleton(spec.formula), A.skeleton(formula))
+              if isinstance(a, (A.Eventually, A.Always, A.Until))}
+    return A.Spec((), formula, spec.source), leaves
 
 
 MONITOR_TOPICS = ("/run", "/state", "/modification")

@@ -92,7 +92,11 @@ def test_the_followed_run_is_kept_unless_another_is_better_by_the_margin():
     far = [_choice(0, 1.0), _choice(1, 1.0 + 1.1 * SWITCH_MARGIN)]
     assert choose_props(near, current=0).run == 0
     assert choose_props(far, current=0).run == 1
-    assert choose_props(far, current=0, progressing=True).run == 0  # on time and progressing: kept
+    # progressing does not outweigh robustness (issue 18.4: depot 2 with 13 s more slack was never taken) ...
+    assert choose_props(far, current=0, progressing=True).run == 1
+    idle = [_choice(0, 1.0), _choice(1, BIG)]  # ... but an alternative with nothing at stake is no reason
+    assert choose_props(idle, current=0, progressing=True).run == 0  # to leave one on track
+    assert choose_props(idle, current=0).run == 1  # (not progressing: it is)
     late = [_choice(0, -0.5), _choice(1, -0.5 + 1.1 * SWITCH_MARGIN)]
     assert choose_props(late, current=0, progressing=True).run == 1  # behind its deadline: not on time
 

@@ -281,7 +281,8 @@ def test_choose_props_hysteresis():
     assert choose_props(near, current=0).run == 0  # better, but not by the margin
     far = [c(0, 1.0), c(1, 1.0 + 2 * SWITCH_MARGIN)]
     assert choose_props(far, current=0).run == 1
-    assert choose_props(far, current=0, progressing=True).run == 0  # never while the followed one progresses
+    assert choose_props(far, current=0, progressing=True).run == 1  # robustness decides (issue 18.4)
+    assert choose_props([c(0, 1.0), c(1, 1e9)], current=0, progressing=True).run == 0  # nothing at stake
     late = [c(0, -2.0), c(1, -2.0 + 2 * SWITCH_MARGIN)]
     assert choose_props(late, current=0, progressing=True).run == 1  # ... unless it is behind its deadline
     assert choose_props([c(0, 5.0, viable=False), c(1, 0.0)], current=0, progressing=True).run == 1
