@@ -113,13 +113,14 @@ def _let_changes(task: TaskState, vocab: Vocabulary, new: A.Spec, shorthand_op: 
     located error asking for the full spec, where the change is explicit."""
     scope = Scope.for_spec(new, vocab)
     changed = changed_lets(task.scope.lets, scope.lets)
-    if shorthand_op and changed:
-        lt = next((lt for lt in new.lets if lt.name in changed and lt.pos is not None), None)
-        name = lt.name if lt else sorted(changed)[0]
+    redefined = changed & task.scope.lets.keys()  # a new name cannot be read by the running propositions
+    if shorthand_op and redefined:
+        lt = next((lt for lt in new.lets if lt.name in redefined and lt.pos is not None), None)
+        name = lt.name if lt else sorted(redefined)[0]
         raise SpecError(f"'{name}' is already defined in the running spec; '& ...' / '| ...' only adds: to "
                         "redefine it, send the whole spec with the new 'let' (a predicate change of every "
                         "proposition that reads it)", line=lt.pos.line if lt else None,
-                        column=lt.pos.column if lt else None, kind="let")
+                        column=lt.pos.column if lt else None, kind="let", source="<modification>")
     return scope, changed
 
 

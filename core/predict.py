@@ -394,8 +394,12 @@ class Predictor:
         nb = A.Bound(p.bound.lo, max(hi, p.bound.hi + 1.0))
         text, sb = suggest_bound(ex, o.name, 0.0, nb)
         needs = f"needs >= {window_text(p.bound.lo, math.ceil(need))}"
+        if math.ceil(need) <= p.bound.hi:  # Why: "needs [0, 20]" of a [0, 40] window contradicts itself
+            needs = (f"with a longer window the prediction meets it {need:.1f} s after arming (on another course: "
+                     f"its window {window_text(p.bound.lo, p.bound.hi)} is long enough for that)")
         if text is None or self._met_with(ex, o, nb, t, x, env, events) is None:
-            return None, f"{needs}, but the prediction with that bound still misses; no bound suggested"
+            nbt = window_text(nb.lo, nb.hi)
+            return None, f"{needs}, but with {nbt} the prediction still misses; no bound suggested"
         return text, f"{needs}; suggest {window_text(sb.lo, sb.hi)} (checked by the prediction)"
 
     def _met_with(self, ex, o: Outcome, bound: A.Bound, t, x, env, events) -> float | None:

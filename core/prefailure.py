@@ -123,13 +123,31 @@ def suggest_bound(task: SpecHolder, pname: str, extra: float, bound: A.Bound | N
     return format_spec(A.Spec(task.spec.lets, formula)), new_bound
 
 
+_PREDICTED = ("deadline", "predicted-miss", "impossible")
+
+
+def _needed(task: TaskState, fc) -> frozenset[str] | None:
+    """The propositions whose predicted miss matters: with alternatives (the list B) of which the rollout
+    meets one (none of its propositions missed or impossible), only those of the alternatives it meets;
+    None (all matter) with one run, or when every alternative is predicted to fail (the disjunction is at
+    risk: each alternative's warnings say why)."""
+    if len(task.runs) < 2:
+        return None
+    missed = {o.name for o in fc.outcomes if o.missed_at is not None} | set(fc.impossible)
+    ok = [props for props in map(task.run_props, task.runs) if not props & missed]
+    return frozenset().union(*ok) if ok else None
+
+
 def _forecast_warnings(task: TaskState, fc) -> list[TaskWarning]:
     """The predictor's warnings that still apply: an obligation met or violated since is dropped (the
-    violation warning speaks for it), and so is one re-armed since the prediction."""
+    violation warning speaks for it), and so is one re-armed since the prediction. Why ``_needed``: a
+    predicted miss in an alternative the disjunction does not need is noise (the depot-1 branch warned for
+    30 s while the robot, rightly, delivered to depot 2)."""
     out = []
+    needed = _needed(task, fc)
     for w in fc.warnings:
         st = task.pstate.get(w.prop) if w.prop is not None else None
-        if st is None:
+        if st is None or (needed is not None and w.kind in _PREDICTED and w.prop not in needed):
             continue
         if w.kind in ("deadline", "impossible") and (st.violated_at is not None or st.met_at is not None
                                                      or st.armed_at is None):
