@@ -161,6 +161,57 @@ def api_client():
             pass
 
 
+WAIT_S = 90.0
+"""How long a test waits for a condition before it fails: generous, since a wait ends as soon as its
+condition holds (a loaded 2-core CI machine is slow, never wrong)."""
+
+
+def wait_until(fn, what: str = "condition", timeout: float = WAIT_S):
+    """Poll ``fn()`` until it returns something true and return that; AssertionError naming ``what``
+    after ``timeout`` seconds. Why: a test that sleeps a fixed time, or counts another thread's work,
+    fails on a loaded machine; one that waits for the condition it needs does not."""
+    deadline = time.monotonic() + timeout
+    while True:
+        v = fn()
+        if v:
+            return v
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(0.02)
+
+
+class FakeClock:
+    """A clock that stands still until a test moves it: ``clock()`` is ``clock.t``; ``advance(dt)``."""
+
+    def __init__(self, t: float = 1000.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, dt: float) -> None:
+        self.t += dt
+
+
+@pytest.fixture
+def clocked_api():
+    """Factory: ``clocked_api(app, clock) -> ws URL`` of a second ApiServer around ``app`` whose rate limits
+    run on ``clock`` (a ``FakeClock``): a flood's outcome is then exact, whatever the machine's speed."""
+    from console.api import ApiServer
+
+    servers = []
+
+    def start(app, clock) -> str:
+        srv = ApiServer(app, host="127.0.0.1", port=free_port(), clock=clock)
+        srv.start()
+        servers.append(srv)
+        return f"ws://127.0.0.1:{srv.port}"
+
+    yield start
+    for srv in servers:
+        srv.stop()
+
+
 # ---------------------------------------------------------------------------------------------- a console process
 
 STARTED = "Ctrl-C to quit"
