@@ -6,19 +6,19 @@ one whose required (positive controlled) propositions have the highest minimal r
 fewer required propositions. A component-wise (implicit) product picks per component: components share
 no controlled proposition, so the product's best move is the tuple of the components' best moves.
 
-chooseProps (over the list B of automata from disjunctions): follow the automaton whose move is most
-robust; ``re-evaluate`` (default, the paper's second method, Sec. IV-C: "re-evaluate each B at every time
-step and execute the one with maximum instantaneous robustness") does so every step, ``commit`` keeps the
-first choice and drops the others. Re-evaluating has hysteresis, and the switch still follows robustness:
-another automaton takes over only when its score (seconds of slack, or robustness) exceeds the followed
-one's by SWITCH_MARGIN, and never, while the followed one is progressing on time, because the other has
-nothing at stake (score BIG: no proposition required now, so no robustness to compare). Why both: without
-the margin a cheaper alternative (same score, fewer edges) offered while the robot was aligned took over
-for a few steps, the base turned away and the followed branch, back again, closed the gripper on nothing;
-that alternative required nothing yet (BIG). Without the robustness switch (a progressing branch kept
-whatever the other's score) the robot carried object 1 to a depot 4.4 m away while an added alternative
-offered one 2 m away (13 s more slack): the paper's demo chooses the depot "based on the time remaining
-and the location of the depots" (Sec. V-C).
+chooseProps (over the list B of automata from disjunctions): follow the automaton whose move is most robust;
+``re-evaluate`` (default, the paper's second method, Sec. IV-C: "at each timestep we re-evaluate each B and
+always choose to execute the B with maximum instantaneous robustness") does so every step, ``commit`` keeps
+the first choice and drops the others. Re-evaluating has hysteresis, and the switch still follows robustness:
+another automaton takes over only when its score (seconds of slack, or robustness) exceeds the followed one's
+by SWITCH_MARGIN, and never, while the followed one is progressing on time, because the other has nothing at
+stake (score BIG: no proposition required now, so no robustness to compare). Why both: without the margin a
+cheaper alternative (same score, fewer edges) offered while the robot was aligned took over for a few steps,
+the base turned away and the followed branch, back again, closed the gripper on nothing; that alternative
+required nothing yet (BIG). Without the robustness switch (a progressing branch kept whatever the other's
+score) the robot carried object 1 to a depot 4.4 m away while an added alternative offered one 2 m away (13 s
+more slack): the paper's demo chooses the depot "based on the time remaining and the location of the depots"
+(Sec. V-C 4).
 """
 
 from __future__ import annotations
