@@ -33,6 +33,7 @@ def main(argv: list[str]) -> None:
               for op in OPS}
     walls, dips, failing = [], [], []
     agreements = holding = applied = refused = 0
+    worst_h = float("inf")
     t0 = time.perf_counter()
     for s in range(seed, seed + runs):
         t1 = time.perf_counter()
@@ -40,6 +41,7 @@ def main(argv: list[str]) -> None:
         walls.append(time.perf_counter() - t1)
         agreements += o.agree
         holding += o.holding_g
+        worst_h = min(worst_h, o.worst_h)
         dips += [d[2] for d in o.dips]
         for op in {e[1] for e in o.edits}:
             row = per_op[op]
@@ -66,7 +68,7 @@ def main(argv: list[str]) -> None:
         "edits_refused": refused,
         "holding_invariants": holding,
         "barrier_violations": len(dips),
-        "worst_dip_m": min(dips, default=0.0),
+        "holding_worst_h_m": worst_h if worst_h != float("inf") else None,
         "barrier_tol_m": BARRIER_TOL,
         "failing_seeds": failing,
         "run_median_s": median(walls),

@@ -59,6 +59,8 @@ class Outcome:
     dips: list = field(default_factory=list)
     """(prop text, armed_at, worst h) of every holding G whose h went below -BARRIER_TOL."""
     holding_g: int = 0
+    worst_h: float = float("inf")
+    """The lowest h of any holding G (inf: none held)."""
 
     @property
     def agree(self) -> bool:
@@ -253,6 +255,7 @@ def run_case(seed: int, sc: Scenario | None = None, ops: tuple[str, ...] = OPS, 
             checks.pop(0)
             out.checks.append((round(s.t, 2), check_records(rec.messages).satisfied_so_far, r.satisfied_so_far))
     out.holding_g = sum(1 for v in inv.values() if v[1] >= 0.0)
+    out.worst_h = min((v[2] for v in inv.values() if v[1] >= 0.0), default=float("inf"))
     out.dips = [(v[0], k[1], round(v[2], 4)) for k, v in inv.items() if v[1] >= 0.0 and v[2] < -BARRIER_TOL]
     return out
 
