@@ -21,6 +21,9 @@ from _common import emit, median  # _common also puts the repository on sys.path
 from sim2d.scenario import load_scenario
 from tests._campaign import BARRIER_TOL, LAB, OPS, run_case
 
+NEAR_M = 0.1
+"""A run whose holding invariant came within this of its barrier (h < NEAR_M): one where the barrier bound."""
+
 
 def _arg(argv: list[str], name: str, default: int) -> int:
     return int(argv[argv.index(name) + 1]) if name in argv else default
@@ -33,7 +36,7 @@ def main(argv: list[str]) -> None:
               for op in OPS}
     walls, dips, failing = [], [], []
     agreements = holding = applied = refused = 0
-    worst_h = float("inf")
+    worst_h, near = float("inf"), 0
     t0 = time.perf_counter()
     for s in range(seed, seed + runs):
         t1 = time.perf_counter()
@@ -42,6 +45,7 @@ def main(argv: list[str]) -> None:
         agreements += o.agree
         holding += o.holding_g
         worst_h = min(worst_h, o.worst_h)
+        near += o.worst_h < NEAR_M
         dips += [d[2] for d in o.dips]
         for op in {e[1] for e in o.edits}:
             row = per_op[op]
@@ -69,6 +73,8 @@ def main(argv: list[str]) -> None:
         "holding_invariants": holding,
         "barrier_violations": len(dips),
         "holding_worst_h_m": worst_h if worst_h != float("inf") else None,
+        "runs_near_barrier": near,
+        "near_barrier_m": NEAR_M,
         "barrier_tol_m": BARRIER_TOL,
         "failing_seeds": failing,
         "run_median_s": median(walls),
