@@ -27,10 +27,19 @@ from pathlib import Path
 from typing import Any
 
 from console.api import ApiServer
-from console.guard import HELLO_S, STALL_S, OriginPolicy, guarded_viser, own_origins
+from console.guard import (
+    HEADER_S,
+    HELLO_S,
+    MAX_CONNECTIONS_PER_ADDRESS,
+    MAX_PENDING_PER_ADDRESS,
+    STALL_S,
+    OriginPolicy,
+    guarded_viser,
+    own_origins,
+)
 from console.gui import ConsoleGui
 from console.loop import MAX_STEP_N, ControlLoop
-from console.replay import ReplayLoop, ReplaySource, ReplayTask
+from console.replay import ReplayLoop, ReplayProcess, ReplaySource, ReplayTask, watch_parent_pipe
 from console.runlog import RUNS_DIR, add_log_arguments, open_run_log
 from console.scene import SceneView
 from console.timeline import Timeline, spec_before
@@ -47,7 +56,8 @@ from console.wire import (
     token_matches,
 )
 from core.errors import RetaskError
-from retask_static import resolve
+from retask_static import builtin, resolve
+from sim2d.backend import BACKENDS
 from sim2d.jsonable import jsonable
 from sim2d.scenario import load_scenario
 from sim2d.session import Session
@@ -82,6 +92,9 @@ class ConsoleApp:
         client_stall_s: float = STALL_S,
         client_hello_s: float = HELLO_S,
         replay: ReplaySource | None = None,
+        max_per_address: int = MAX_CONNECTIONS_PER_ADDRESS,
+        max_pending_per_address: int = MAX_PENDING_PER_ADDRESS,
+        header_s: float = HEADER_S,
     ):
         self.session = session
         self.replay = replay
@@ -92,10 +105,15 @@ class ConsoleApp:
         if token is not None and not isinstance(token, str):
             raise TypeError("token must be a string")
         self._token = token or None
+        self.open_access = False
+        """Started with ``--no-token`` (main): the page's banner says so (issue 19 §4)."""
         self.origin_policy = OriginPolicy(allow_origins)  # raises ValueError on a malformed origin
         self._allow_origins = tuple(allow_origins)
         self.client_stall_s = float(client_stall_s)  # console.guard: bounds per viser client
         self.client_hello_s = float(client_hello_s)
+        self.max_per_address = int(max_per_address)  # console.guard: both ports, per remote address
+        self.max_pending_per_address = int(max_pending_per_address)
+        self.header_s = float(header_s)
         self.use_urdf = urdf
         self.scene_hz = scene_hz
         self.gui_hz = gui_hz
@@ -119,8 +137,9 @@ class ConsoleApp:
         self._notified: dict = {}
         self.timeline = Timeline()  # events, modifications, run-stops, … with who made them (issue 14 §2)
         self._actor = threading.local()
-        self.replay_app: ConsoleApp | None = None
-        """A live console's replay of a log (op_open_replay): its own page, API and Session."""
+        self.replay_app: ReplayProcess | None = None
+        """A live console's replay of a log (op_open_replay): a console process of its own (its page, API
+        and Session), so that opening a log never touches this console's robot (issue 19 §3)."""
         self._replay_lock = threading.Lock()
         if replay is not None:
             for t, kind, text, who in replay.marks:
@@ -150,7 +169,9 @@ class ConsoleApp:
             return self
         self._started = True
         self.origin_policy.set_own(own_origins(self.host, self.port))
-        self.api = ApiServer(self, host=self.host, port=self.api_port, origins=self.origin_policy)
+        self.api = ApiServer(self, host=self.host, port=self.api_port, origins=self.origin_policy,
+                             max_per_address=self.max_per_address, header_s=self.header_s,
+                             max_pending_per_address=self.max_pending_per_address)
         self.api.start()
         if self.use_viser:
             self.server = guarded_viser(
@@ -159,6 +180,9 @@ class ConsoleApp:
                 self.origin_policy,
                 stall_s=self.client_stall_s,
                 hello_s=self.client_hello_s,
+                header_s=self.header_s,
+                max_per_address=self.max_per_address,
+                max_pending_per_address=self.max_pending_per_address,
                 label="retask",
                 verbose=self.verbose,
             )
@@ -338,19 +362,22 @@ class ConsoleApp:
         return [str(p) for p in files[:MAX_LOGS_LISTED]]
 
     def op_open_replay(self, path: Any) -> dict:
-        """Open a log in a replay console of its own beside this one: its own page and API on free ports
-        near this console's, its own Session (the log's lab) that nothing steps, the same token. This
-        console, its robot and its log are untouched; the replay refuses every op that would command a
-        robot (``_refuse_in_replay``). One replay at a time: opening another closes the previous one."""
+        """Open a log in a replay console of its own beside this one: a process of its own (``retask console
+        --replay``, console.replay.ReplayProcess) with its page and API on free ports near this console's,
+        its own Session (the log's lab) that nothing steps, the same token. This console's process never
+        reads the log, so its robot, memory and descriptors are untouched (issue 19 §3); the replay refuses
+        every op that would command a robot (``_refuse_in_replay``). One replay at a time: opening another
+        closes the previous one. Returns when the replay's page and API are up (or with its error)."""
         if self.replay is not None:
             raise RetaskError("this console is a replay already: its Open log control opens another log here",
                               kind="state")
         path = req_str(path, "path", max_len=4096)
+        full = os.path.abspath(path)
+        if not Path(full).is_file():  # the quick refusals here; the child reads the log
+            raise RetaskError(f"{path}: no such log file", kind="bad_request")
         own = getattr(self.session, "log", None)
         if own is not None:
             own.sync()  # this console's own log: its records so far on disk (not only its completed chunks)
-        src = ReplaySource(path)  # RetaskError naming the file when it is none, or not a run log
-        session = replay_session(src)
         with self._replay_lock:
             if self._stop.is_set():
                 raise RetaskError("the console is stopping", kind="state")
@@ -359,21 +386,21 @@ class ConsoleApp:
                 self.replay_app = None
             avoid = {self.port, self.api_port}
             page = _free_port(self.host, self.port + 2, avoid)
-            app = ConsoleApp(
-                session, host=self.host, port=page, api_port=_free_port(self.host, page + 1, avoid | {page}),
-                token=self._token, urdf=self.use_urdf, paused=True, scene_hz=self.scene_hz, gui_hz=self.gui_hz,
-                viser=self.use_viser, verbose=self.verbose, allow_origins=self._allow_origins, replay=src,
-                client_stall_s=self.client_stall_s, client_hello_s=self.client_hello_s,
+            child = ReplayProcess(
+                path, host=self.host, port=page, api_port=_free_port(self.host, page + 1, avoid | {page}),
+                token=self._token, allow_origins=self._allow_origins, urdf=self.use_urdf,
             )
-            try:
-                app.start()
-            except OSError as e:
-                app.stop()
-                raise RetaskError(f"cannot start the replay console: {e.strerror or e}", kind="state") from None
-            self.replay_app = app
-        log.info("replay of %s opened at %s", src.path, app.url)
-        return {"path": src.path, "url": app.url, "api_url": app.api_url, "port": app.port,
-                "api_port": app.api_port, "t_start": src.t_start, "t_end": src.t_end, "runs": src.runs}
+            self.replay_app = child
+        try:
+            child.start()  # waits on a pipe: this console's loop, memory and descriptors are not the replay's
+        except RetaskError:
+            with self._replay_lock:
+                if self.replay_app is child:
+                    self.replay_app = None
+            raise
+        log.info("replay of %s opened at %s (process %s)", path, child.url, child.proc.pid)
+        return {"path": path, "url": child.url, "api_url": child.api_url, "port": child.port,
+                "api_port": child.api_port, "t_start": child.t_start, "t_end": child.t_end, "runs": child.runs}
 
     def close_replay(self) -> bool:
         """Close the replay console op_open_replay opened (its page and API go away); False if none was open."""
@@ -601,6 +628,12 @@ def build_parser() -> argparse.ArgumentParser:
         f"/proc/PID/cmdline: prefer ${TOKEN_ENV} or --token-file)",
     )
     tok.add_argument("--token-file", default=None, metavar="PATH", help="read the token from this file (chmod 600)")
+    tok.add_argument(
+        "--no-token",
+        action="store_true",
+        help="open access: no token, anyone who can reach the ports may change the task (the page says so). "
+        "Without a token and without this flag the console refuses to start",
+    )
     p.add_argument(
         "--allow-origin",
         action="append",
@@ -610,6 +643,9 @@ def build_parser() -> argparse.ArgumentParser:
         "repeatable. Default: only the console's own page",
     )
     p.add_argument("--dt", type=float, default=0.05, help="control step in seconds (default %(default)s)")
+    p.add_argument("--backend", choices=BACKENDS, default=None,
+                   help="what moves: pymunk (the 2-D lab) or mujoco (the 3-D Stretch with real dynamics; pip install "
+                        "'retask[mujoco]'); default: the scenario's (pymunk)")
     p.add_argument("--no-urdf", action="store_true", help="draw the Stretch from primitives (faster start)")
     p.add_argument("--paused", action="store_true", help="start paused")
     p.add_argument("-v", "--verbose", action="store_true", help="log more")
@@ -624,24 +660,47 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: Any = None) -> Any:
-    """Load a scenario file and build the Session (sim2d), logging to ``log`` (an McapLog) if given."""
-    sc = load_scenario(scenario)
+def make_session(scenario: str, spec: str | None = None, dt: float = 0.05, log: Any = None,
+                 backend: str | None = None) -> Any:
+    """Load a scenario file and build the Session (sim2d) on ``backend`` (None: the scenario's), logging to
+    ``log`` (an McapLog) if given."""
+    sc = load_scenario(scenario).with_backend(backend)
     if spec:
         sc = sc.with_spec(Path(spec).read_text(), path=str(spec))  # errors then name the spec file
     return Session(sc, dt=dt, log=log, predict="thread")
 
 
-def replay_session(source: ReplaySource) -> Any:
-    """A Session that only draws the logged run's lab: its scenario file when it is still there, else the
-    built-in scenario of that name, with the log's initial spec. It is never stepped."""
-    run = source.run or {}
+def replay_scenario_file(log_path: str, run: dict) -> str | None:
+    """The scenario file a logged run is replayed on, found only where the log's owner put it: the file of
+    the run's ``path`` *name* in the log's own folder (the runs folder), else a built-in scenario of the
+    run's name. Why: a crafted ``/run`` record named any file (``"path": "/etc/…"``), which the console
+    parsed as a scenario and echoed the keys of in its error."""
     path = run.get("path")
+    if isinstance(path, str) and path:
+        beside = Path(log_path).resolve().parent / Path(path).name
+        if beside.suffix == ".toml" and beside.is_file():
+            return str(beside)
+    name = run.get("scenario")
+    if isinstance(name, str) and (b := builtin("scenario", name)) is not None:
+        return str(b)
+    return None
+
+
+def replay_session(source: ReplaySource) -> Any:
+    """A Session that only draws the logged run's lab: the scenario ``replay_scenario_file`` finds (beside
+    the log, or built in; never a path the log names), with the log's initial spec. It is never stepped."""
+    run = source.run or {}
+    name = str(run.get("scenario"))[:80]
+    found = replay_scenario_file(source.path, run)
+    if found is None:
+        raise RetaskError(
+            f"{source.path}: the run's scenario {name!r} is neither built in nor a file beside the log "
+            "(copy its scenario file next to the log to replay it)", kind="bad_log")
     try:
-        sc = load_scenario(path if path and Path(path).is_file() else resolve("scenario", str(run.get("scenario"))))
+        sc = load_scenario(found)
     except (RetaskError, OSError) as e:
         msg = e.message if isinstance(e, RetaskError) else str(e)
-        raise RetaskError(f"{source.path}: cannot load the run's scenario {run.get('scenario')!r}: {msg}") from None
+        raise RetaskError(f"{source.path}: cannot load the run's scenario {name!r}: {msg}", kind="bad_log") from None
     if run.get("spec"):
         sc = sc.with_spec(str(run["spec"]), path=f"{source.path} /run")
     return Session(sc, dt=source.dt)
@@ -675,6 +734,8 @@ def main(argv: list[str] | None = None) -> int:
     gc.freeze()
     _announce(app, replay, token, run_log)
     signal.signal(signal.SIGTERM, _interrupt)  # a service manager's stop closes the log like Ctrl-C
+    if replay is not None:  # a live console's replay process ends with that console (console.replay)
+        watch_parent_pipe(lambda: os.kill(os.getpid(), signal.SIGINT))
     try:
         while True:
             time.sleep(1.0)
@@ -703,6 +764,11 @@ def _check_arguments(args: argparse.Namespace) -> str | None:
         raise _Refused(str(e)) from None
     for note in notes:
         print(note, file=sys.stderr)
+    if token is None and not args.no_token:
+        raise _Refused(
+            f"no operator token: set ${TOKEN_ENV}, pass --token-file PATH, or pass --no-token for open access "
+            "(anyone who can reach the page or the API may then change the robot's task)"
+        )
     if not is_loopback(args.host) and not token:
         print(
             f"WARNING: binding to {args.host} (not loopback) without a token: anyone who can reach this "
@@ -730,7 +796,8 @@ def _open_session(args: argparse.Namespace) -> tuple[ReplaySource | None, Any, A
     try:
         spec = args.spec and resolve("spec", args.spec)
         if replay is None:
-            session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log)
+            session = make_session(resolve("scenario", args.scenario), spec, args.dt, log=run_log,
+                                   backend=args.backend)
     except (RetaskError, OSError) as e:
         if run_log is not None:
             run_log.discard()  # nothing ran: no log file
@@ -752,6 +819,7 @@ def _start(args: argparse.Namespace, session: Any, token: str | None, replay: Re
         verbose=args.verbose,
         replay=replay,
     )
+    app.open_access = token is None
     try:
         return app.start()
     except OSError as e:
@@ -765,11 +833,15 @@ def _announce(app: ConsoleApp, replay: ReplaySource | None, token: str | None, r
     """Where the page and the API are, and what this console does (stdout: scripts wait for the first line)."""
     print(f"retask console: open {app.url}", flush=True)
     if replay is not None:
-        print(f"retask console: replaying {replay.path} (t = {replay.t_start:.2f} to {replay.t_end:.2f} s); "
+        print(f"retask console: replaying {replay.path} (t = {replay.t_start:.3f} to {replay.t_end:.3f} s, "
+              f"{replay.runs} run{'s' if replay.runs != 1 else ''} in the log, run {replay.shown} played); "
               "nothing is sent to a robot", flush=True)
     print(f"retask console: websocket API at {app.api_url} (see docs/api.md)", flush=True)
     if token:
         print("retask console: mutating ops need the operator token (not shown)", flush=True)
+    else:
+        print("retask console: OPEN ACCESS (--no-token): anyone who can reach these ports may change the task",
+              flush=True)
     others = [o for o in app.origin_policy.browser_origins if o not in own_origins(app.host, app.port)]
     if others:
         print(f"retask console: also accepting pages from {', '.join(others)}", flush=True)
