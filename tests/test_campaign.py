@@ -13,10 +13,10 @@ SEEDS = range(20)
 """Deterministic: a seed is a run (tests/_campaign.py)."""
 UNTIL_S = 30.0
 """Checkpoints at 10, 20 and 30 s: two thirds of the bench's run, to stay well under a minute at load."""
-CLEAR_PATHS = True
-"""Keep-outs off the robot's routes. Why: a liveness F behind its deadline pulls the robot through a holding
-keep-out on its route (QP slack; bench/campaign.py finds it, e.g. -0.021 m), which is issue 18 §1 (a G is
-never given up for a liveness conjunct), fixed on another branch: set False once that is merged."""
+CLEAR_PATHS = False
+"""Keep-outs anywhere, on the robot's routes too (True: off them, bench/campaign.py --clear-paths). Before issue
+18 §1 (safety first) was merged, a liveness F behind its deadline pulled the robot through a holding keep-out on
+its route (-0.0205 m, bench seeds 43 and 161); these seeds now hold either way."""
 
 
 @pytest.fixture(scope="module")
