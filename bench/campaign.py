@@ -6,7 +6,7 @@ edit) at random times. Checked per run: the monitor's satisfied_so_far from the 
 executor's at t = 10, 20, 30, 40 s (agreement), and no G that holds when its window opens dips below
 -BARRIER_TOL while the followed alternative needs it (invariants). A seed is a run: ``--seed S --runs N``
 runs seeds S .. S+N-1, and a failing seed is reproduced by ``--seed <it> --runs 1 --verbose``.
-``--clear-paths``: the CI test's generator (keep-outs off the robot's routes; issue 18 §1 is the rest).
+``--clear-paths``: keep-outs off the robot's routes (so no liveness obligation has to pass one).
 
     .venv/bin/python bench/campaign.py [--runs N] [--seed S] [--clear-paths] [--json] [--verbose]
 """
