@@ -645,7 +645,7 @@ def _precheck(text: str, source: str) -> None:
         p = len(text.encode("utf-8", "replace")[:MAX_BYTES].decode("utf-8", "ignore"))
         ln, col = text.count("\n", 0, p) + 1, p - (text.rfind("\n", 0, p) + 1) + 1
         raise SpecError(f"spec text is over {MAX_BYTES // 1024} KiB", line=ln, column=col, source=source, kind="spec")
-    if _BLANK.fullmatch(text):
+    if _BLANK.match(text).end() == len(text):  # (fullmatch backtracks through every comment before failing)
         raise _located("empty spec", A.Pos(1, 1), text, source, f"a temporal formula, {_EXAMPLE}")
     if text.count("(") + text.count("[") <= MAX_DEPTH:
         return  # cannot nest deeper than the limit
@@ -664,8 +664,27 @@ def _precheck(text: str, source: str) -> None:
 
 
 def _check_depth(roots: Iterable) -> None:
-    """Iterative, so a pathological chain (x+x+...+x, !!!...) is refused before anything recurses."""
-    stack = [(r, 1) for r in roots]
+    """Iterative, so a pathological chain (x+x+...+x, !!!...) is refused before anything recurses. The
+    operands of a top-level ``&`` checked before (the same nodes: ``_run_split`` reuses them) are not
+    walked again."""
+    stack = []
+    for r in roots:
+        if type(r) is A.SpecAnd:
+            stack.extend((a, 2) for a in r.args if _DEPTH_OK.get(id(a)) is not a)
+        else:
+            stack.append((r, 1))
+    _walk_depth(stack)
+    for r in roots:
+        if type(r) is A.SpecAnd:
+            if len(_DEPTH_OK) >= _CHUNKS_MAX:
+                _DEPTH_OK.clear()
+            _DEPTH_OK.update((id(a), a) for a in r.args)
+
+
+_DEPTH_OK: dict[int, object] = {}
+
+
+def _walk_depth(stack: list) -> None:
     while stack:
         n, d = stack.pop()
         if d > MAX_DEPTH:
@@ -801,6 +820,21 @@ class _Names:
                     )
 
     def spec(self, s) -> None:
+        """Check a temporal formula; operands of a top-level ``&`` checked before against the same names (the
+        same nodes: ``_run_split`` reuses them) are not checked again."""
+        if type(s) is not A.SpecAnd:
+            self._spec(s)
+            return
+        ctx = (self.vocab, self.lets, self.events)
+        for a in s.args:
+            key = (id(a), ctx)
+            if _NAMES_OK.get(key) is not a:
+                self._spec(a)
+                if len(_NAMES_OK) >= _CHUNKS_MAX:
+                    _NAMES_OK.clear()
+                _NAMES_OK[key] = a
+
+    def _spec(self, s) -> None:
         for n in A.skeleton(s):
             t = type(n)
             if t is A.Eventually:
@@ -812,6 +846,25 @@ class _Names:
                 self.state_formula(n.right, "an operand of U")
             elif t is A.Trigger:
                 self.state_formula(n.cond, None)
+
+
+_NAMES_OK: dict[tuple, object] = {}
+_EVENTS: dict[int, tuple[object, frozenset[str]]] = {}
+
+
+def _trigger_events(f) -> frozenset[str]:
+    """``A.trigger_events(f)``, remembered per top-level ``&`` operand (by identity, the node kept)."""
+    if type(f) is not A.SpecAnd:
+        return A.trigger_events(f)
+    out: set[str] = set()
+    for a in f.args:
+        hit = _EVENTS.get(id(a))
+        if hit is None or hit[0] is not a:
+            if len(_EVENTS) >= _CHUNKS_MAX:
+                _EVENTS.clear()
+            hit = _EVENTS[id(a)] = (a, A.trigger_events(a))
+        out |= hit[1]
+    return frozenset(out)
 
 
 def _let_deps(e, lets, state) -> list[A.Name]:
@@ -868,6 +921,8 @@ def vocab_lets(vocab: Vocabulary) -> dict[str, A.Let]:
 def resolved_lets(spec: A.Spec, vocab: Vocabulary) -> dict[str, A.Expr]:
     """All let definitions in force for ``spec``: the vocabulary's, overridden by the spec's own."""
     lets = dict(vocab_lets(vocab))
+    if not spec.lets:  # checked once per vocabulary (vocab_lets)
+        return {n: let.expr for n, let in lets.items()}
     for let in spec.lets:
         lets[let.name] = let
     try:
@@ -919,9 +974,101 @@ def _parse_cached(text: str, vocab: Vocabulary, source: str, lets: tuple[A.Let, 
     return _parse(text, vocab, source, lets)
 
 
+_COMMENT = re.compile(r"#[^\n]*")
+_JOIN = re.compile(r"[&|]")
+_SIGNS = re.compile(r"[()\[\]&|]")
+_CHUNKS: dict[tuple[str, int, int], tuple] = {}
+_CHUNKS_MAX = 512
+
+
+def _top_operands(text: str) -> list[int] | None:
+    """Offsets of the top-level ``&`` of ``text`` (outside brackets and comments); None if there is none or
+    a top-level ``|`` (which binds looser, so the operands are not the formula's conjuncts)."""
+    if "#" in text and _SIGNS.search("".join(_COMMENT.findall(text))):
+        # comments with brackets or joins blanked (same offsets): they do not count
+        text = _COMMENT.sub(lambda m: " " * len(m.group()), text)
+    cuts: list[int] = []
+    depth, prev = 0, 0
+    for m in _JOIN.finditer(text):  # the depth at each & or |, counted by str.count between them
+        i = m.start()
+        depth += (text.count("(", prev, i) + text.count("[", prev, i) - text.count(")", prev, i)
+                  - text.count("]", prev, i))
+        prev = i
+        if depth == 0:
+            if text[i] == "|":
+                return None
+            cuts.append(i)
+    return cuts or None
+
+
+_LEAD = re.compile(r"(?:[ \t\f\r\n]+|#[^\n]*)*")
+_WS = " \t\f\r\n"
+
+
+def _trim(text: str, a: int, b: int) -> tuple[int, int]:
+    """``text[a:b]`` without its leading and trailing whitespace and comments (which the lexer drops), so
+    an edited comment does not make a statement new. ``#`` only ever starts a comment."""
+    a = _LEAD.match(text, a, b).end()
+    while b > a:
+        while b > a and text[b - 1] in _WS:
+            b -= 1
+        h = text.find("#", max(a, text.rfind("\n", a, b) + 1), b)
+        if h < 0:
+            break
+        b = h
+    return a, b
+
+
+def _run_chunk(text: str, start: int, end: int, line: int, col: int):
+    """One top-level operand parsed alone, at its place (padding keeps every line and column that of
+    ``text``); cached by (operand text, line, column): an unchanged statement of an edited spec is not
+    parsed again. None if it does not parse alone (the whole text is then parsed, for the exact error)."""
+    chunk = text[start:end]
+    if not chunk:
+        return None
+    key = (chunk, line, col)
+    hit = _CHUNKS.get(key)
+    if hit is not None:
+        return hit
+    try:
+        out = _FAST.parse("\n" * (line - 1) + " " * (col - 1) + chunk, "start")
+    except (_Err, SpecError, LarkError, RecursionError, ValueError, OverflowError, TypeError, IndexError):
+        return None
+    if out is None:
+        return None
+    if len(_CHUNKS) >= _CHUNKS_MAX:
+        _CHUNKS.clear()
+    _CHUNKS[key] = out
+    return out
+
+
+def _run_split(text: str, source: str):
+    """``_run(text, "start")``, reusing the parse of unchanged top-level ``&`` operands (an edit changes one
+    or two statements of a spec; parsing the rest again was two thirds of a timing modification). The
+    result is the whole parse's: the same lets, and the same ``SpecAnd`` of the same operands at the same
+    positions. Any operand that fails alone sends the whole text to ``_run``, so errors stay exactly its."""
+    cuts = _top_operands(text) if _FAST is not None else None
+    if cuts is None:
+        return _run(text, "start", source)
+    lets: tuple = ()
+    args = []
+    bounds = [-1, *cuts, len(text)]
+    for i in range(len(bounds) - 1):
+        a, b = _trim(text, bounds[i] + 1, bounds[i + 1])
+        line = text.count("\n", 0, a) + 1
+        col = a - (text.rfind("\n", 0, a) + 1) + 1
+        out = _run_chunk(text, a, b, line, col)
+        if out is None or (i and out[0]):  # a let after an '&' is the whole parse's error to word
+            return _run(text, "start", source)
+        if not i:
+            lets = out[0]
+        args.append(out[1])
+    return lets, A.SpecAnd(tuple(args), args[0].pos)
+
+
 def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] = ()) -> A.Spec:
     _precheck(text, source)
-    lets, formula = _run(text, "start", source)
+    lets, formula = _run_split(text, source)
     try:
         _check_depth((formula, *lets))
         own = [let.name for let in lets]
@@ -938,12 +1085,13 @@ def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] =
         base = vocab_lets(vocab)
         if given:
             base = {**base, **{let.name: let for let in given}}
-        names = _Names(vocab, [*base, *own], A.trigger_events(formula))
+        names = _Names(vocab, [*base, *own], _trigger_events(formula))
         for let in lets:
             names.expr(let.expr)
-        merged = dict(base)
-        merged.update({let.name: let for let in lets})
-        _check_cycles(merged, state)
+        if lets:  # the vocabulary's and the given lets were checked when they were parsed
+            merged = dict(base)
+            merged.update({let.name: let for let in lets})
+            _check_cycles(merged, state)
         names.spec(formula)
     except _Err as e:
         raise _located(e.message, e.pos, text, source, e.expected) from None

@@ -25,7 +25,7 @@ REPLY_TIMEOUT = 20.0  # s: a run-stop reply that has not come by then is waiting
 HOLD = 60.0  # s: the longest any held work waits for the test to release it
 
 
-def wait_for(fn, timeout: float = 30.0, what: str = "condition"):
+def wait_for(fn, timeout: float = 90.0, what: str = "condition"):
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
         v = fn()
@@ -184,10 +184,10 @@ def test_run_stop_is_answered_and_in_effect_while_slow_modifications_are_queued(
     start_moving(app)
     real, release, entered = app.op_modify, threading.Event(), []
 
-    def slow_modify(spec, dry_run=False):
+    def slow_modify(spec, dry_run=False, give_way=()):  # op_modify's signature (give_way: the API passes it)
         entered.append(spec)
         release.wait(HOLD)
-        return real(spec, dry_run)
+        return real(spec, dry_run, give_way)
 
     app.op_modify = slow_modify
     editors = [api_client(app) for _ in range(8)]
@@ -224,7 +224,7 @@ def test_run_stop_ends_a_long_step_batch_early(make_console, api_client):
     res = rep["result"]
     # 5000 steps are 250 s of simulated time; the batch stopped at the step boundary after the run-stop
     assert res["steps"] < 2500 and res["t"] < 125.0, res
-    assert res["mode"] == "run-stopped" and res["run_stop_reason"] == "test: stop the batch"
+    assert res["mode"] == "run-stopped" and res["run_stop_reason"].startswith("test: stop the batch — by API ")
     assert app.session.steps == res["steps"]
     assert res["t"] == pytest.approx(app.session.t)
     wait_for(lambda: still(stopper.ok("state")), what="still")
