@@ -141,7 +141,8 @@ def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list, lets: frozens
             diffs.append(PiChange(op, np_, old, new, "temporal", -1, tuple(kinds), read))
         return True
     if isinstance(old, A.Trigger):
-        same_cond = old.cond is new.cond  # an unchanged statement: the parser reused the running one's nodes
+        # an unchanged statement: the parser reused the running one's nodes (not when a let it may read changed)
+        same_cond = old.cond is new.cond and not lets
         if not same_cond and _cond_shape(old.cond) != _cond_shape(new.cond):
             return False
         po, pn = ((), ()) if same_cond else (A.predicates(old.cond), A.predicates(new.cond))
