@@ -169,8 +169,10 @@ def test_console_discovers_every_robot_with_its_status(fleet):
     for n in NAMES:
         assert rows[n]["condition"] == "live" and rows[n]["mode"] == "running"
         assert rows[n]["banner"]["colour"] == "green"
-    # r1 and r2 keep away from a peer from t = 0 (an active G); r3 waits for its alarm
-    assert [rows[n]["phase"] for n in NAMES] == ["working", "working", "idle"]
+    # r1 and r2 keep away from a peer from t = 0 (an active G); r3 waits for its alarm. Waited for: a status
+    # published before a robot's first control step has no active obligation yet ("idle"), seen at load 16-50
+    expected = ["working", "working", "idle"]
+    assert c.wait_for(lambda c: [_status(c, n).get("phase") for n in NAMES] == expected, WAIT), c.overview()
     info = c.request("r2", "info")
     assert info.ok and info.result["robots"] == list(NAMES) and info.result["arena"] == [12.0, 8.0]
     assert info.result["entities"]["r1"]["kind"] == "peer"
