@@ -20,11 +20,11 @@ from pathlib import Path
 
 from _common import _ROOT, emit, median, percentile
 
-from sim2d.backend import BACKENDS, arena_walls, seg_point_dist
-from sim2d.mcap_log import read_log
-from sim2d.runner import run
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.interface import BACKENDS, arena_walls, seg_point_dist
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import read_log
+from sim2d.task.runner import run
+from sim2d.task.session import Session
 
 ROOT = Path(_ROOT)
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

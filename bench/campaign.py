@@ -18,7 +18,7 @@ import time
 
 from _common import emit, median  # _common also puts the repository on sys.path
 
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 from tests._campaign import BARRIER_TOL, LAB, OPS, run_case
 
 NEAR_M = 0.1

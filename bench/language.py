@@ -11,7 +11,7 @@ from _common import emit
 
 from core.parse import _parse, parse
 from core.predicates import Scope, compile_predicate
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 
 
 def best_us(fn, number: int, repeat: int = 7) -> float:

@@ -21,9 +21,9 @@ sys.path.insert(0, str(ROOT))
 
 from core import intervals  # noqa: E402
 from core.predict import PredictorConfig, impossible_props  # noqa: E402
-from sim2d.scenario import load_scenario  # noqa: E402
-from sim2d.session import Session  # noqa: E402
-from sim2d.stretch import LIMIT_WORDS, state_box  # noqa: E402
+from sim2d.robot.scenario import load_scenario  # noqa: E402
+from sim2d.robot.stretch import LIMIT_WORDS, state_box  # noqa: E402
+from sim2d.task.session import Session  # noqa: E402
 
 CAP = 2_000_000
 """Evaluations after which a static check is abandoned (2^k code would take hours at k = 24)."""

@@ -14,9 +14,9 @@ from pathlib import Path
 
 from _common import emit, median, percentile, timed
 
-from sim2d.mcap_log import McapLog
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog
+from sim2d.task.session import Session
 
 COLLECT = Path("static/specs/collect.stl").read_text(encoding="utf-8")
 

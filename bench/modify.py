@@ -28,8 +28,8 @@ from _common import emit, median
 from core import automata
 from core.parse import parse
 from core.runtime import Executor
-from sim2d.scenario import load_scenario
-from sim2d.stretch import StretchModel
+from sim2d.robot.scenario import load_scenario
+from sim2d.robot.stretch import StretchModel
 
 COLLECT = open("static/specs/collect.stl").read()
 COLLECT2 = open("static/specs/collect_dep2.stl").read()

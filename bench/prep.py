@@ -17,7 +17,7 @@ import json, sys, time
 sys.path.insert(0, sys.argv[1])
 from core.check import check_text
 import core.automata, core.parse, core.predicates, core.prep, core.printer  # imports are not prep
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 voc = load_scenario(sys.argv[1] + "/static/scenarios/lab.toml").vocabulary
 text = open(sys.argv[1] + "/static/specs/collect.stl").read()
 t0 = time.perf_counter()

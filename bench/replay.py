@@ -43,8 +43,8 @@ def _rss_mb(pid: int | str = "self", key: str = "VmRSS") -> float:
 
 
 def build_log(path: str, steps: int, npad: int) -> float:
-    from sim2d.mcap_log import McapLog
-    from sim2d.scenario import load_scenario
+    from sim2d.robot.scenario import load_scenario
+    from sim2d.task.mcap_log import McapLog
 
     sc = load_scenario(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                     "static", "scenarios", "lab.toml"))

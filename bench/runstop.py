@@ -54,7 +54,7 @@ def serve(port: int, step_ms: float, modify_ms: float) -> None:
     logging.basicConfig(level=logging.ERROR)  # not a warning line per run-stop
     from console.app import ConsoleApp, make_session
     from core.runtime import Executor
-    from sim2d.session import Session
+    from sim2d.task.session import Session
 
     if step_ms > 0:
         real_step = Executor.step

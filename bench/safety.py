@@ -20,8 +20,8 @@ sys.path.insert(0, str(ROOT))
 
 from core.barriers import SAFETY_MARGIN  # noqa: E402
 from core.predict import PredictorConfig  # noqa: E402
-from sim2d.scenario import load_scenario  # noqa: E402
-from sim2d.session import Session  # noqa: E402
+from sim2d.robot.scenario import load_scenario  # noqa: E402
+from sim2d.task.session import Session  # noqa: E402
 
 K = "G[0,90](dist(6.5, 5) > 1.5)"
 CASES = {

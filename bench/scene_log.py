@@ -1,4 +1,4 @@
-"""Cost of the log's Foxglove scene (sim2d/foxglove_scene.py): the time of one /tf + /scene write and the
+"""Cost of the log's Foxglove scene (sim2d/task/foxglove_scene.py): the time of one /tf + /scene write and the
 share of the log's bytes it takes, on demo 3 (cones moved, pick, Ψ_avoid: three rings most of the run).
 Target: a scene write <= 1 ms median (it runs every other 50 ms step), the scene < 1 kB per message in the
 compressed file."""
@@ -13,8 +13,8 @@ import time
 from _common import emit, median, percentile
 from mcap.reader import make_reader
 
-from sim2d import foxglove_scene
-from sim2d.runner import run
+from sim2d.task import foxglove_scene
+from sim2d.task.runner import run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -11,8 +11,8 @@ from _common import emit, median, percentile
 
 from core.parse import parse
 from core.runtime import Executor
-from sim2d.scenario import load_scenario
-from sim2d.stretch import StretchModel
+from sim2d.robot.scenario import load_scenario
+from sim2d.robot.stretch import StretchModel
 
 DT = 0.05
 

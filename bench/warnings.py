@@ -23,8 +23,8 @@ import sys
 
 from _common import emit, median
 
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.session import Session
 
 SCENARIO = "static/scenarios/lab.toml"
 LEAD_S = 3.0

@@ -44,7 +44,7 @@ from console.ratelimit import TokenBucket
 from console.telemetry import page, summarize
 from console.wire import error_dict
 from core.errors import RetaskError
-from sim2d.jsonable import jsonable
+from sim2d.task.jsonable import jsonable
 
 log = logging.getLogger("retask.console.api")
 

@@ -53,10 +53,10 @@ from console.wire import (
 )
 from core.errors import RetaskError
 from retask_static import builtin, resolve
-from sim2d.backend import BACKENDS
-from sim2d.jsonable import jsonable
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.interface import BACKENDS
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.jsonable import jsonable
+from sim2d.task.session import Session
 
 log = logging.getLogger("retask.console")
 

@@ -19,9 +19,9 @@ def main(argv: list[str] | None = None) -> int:
     # viser or Zenoh, ``retask sim`` no viser: the console's imports take seconds). A start-up choice,
     # not a circle: none of these modules imports console.cli (tests/test_layers.py checks both).
     if cmd == "check":
-        from sim2d.checkcli import main as run
+        from sim2d.task.checkcli import main as run
     elif cmd == "sim":
-        from sim2d.runner import main as run
+        from sim2d.task.runner import main as run
     elif cmd == "console" and any(a == "--fleet" or a.startswith("--fleet=") for a in rest):
         from console.fleet import main as run
     elif cmd == "console":

@@ -46,9 +46,9 @@ from console.gui import OperatorAccess, notify, oversize, oversize_message
 from console.wire import TOKEN_ENV, fleet_token, is_loopback, token_matches
 from core.errors import RetaskError
 from retask_static import resolve
-from sim2d.backend import BACKENDS
-from sim2d.scenario import load_scenario
-from sim2d.stretch import HEADING_NAME, POSITION_NAMES
+from sim2d.robot.interface import BACKENDS
+from sim2d.robot.scenario import load_scenario
+from sim2d.robot.stretch import HEADING_NAME, POSITION_NAMES
 
 log = logging.getLogger("retask.fleet")
 

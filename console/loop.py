@@ -30,7 +30,7 @@ from collections import deque
 from typing import Any
 
 from core.errors import RetaskError
-from sim2d.rings import reach_slack as time_slack  # the console's name for it (one copy: sim2d.rings)
+from sim2d.task.rings import reach_slack as time_slack  # the console's name for it (one copy: sim2d.task.rings)
 
 log = logging.getLogger("retask.console.loop")
 

@@ -2,7 +2,7 @@
 
 Why a source with the loop's face: the scene, the GUI and the API read the console through
 ``app.loop`` (``snapshot()``, ``mode``, ``plot_t``/``plot_props``, listeners). ``ReplaySource`` turns an
-MCAP run log (``sim2d.mcap_log``, written by ``retask sim --log`` or by the console) into the same snapshot
+MCAP run log (``sim2d.task.mcap_log``, written by ``retask sim --log`` or by the console) into the same snapshot
 dicts the live ControlLoop publishes, indexed by the logged control steps; ``ReplayLoop`` plays them at
 ``speed`` x real time with play / pause / seek. Nothing reaches a Session: there is no stepping, and the
 console refuses every mutating op while it replays (``ConsoleApp.replay``).
@@ -36,8 +36,8 @@ from console.wire import TOKEN_ENV
 from core.errors import RetaskError
 from core.parse import parse
 from core.runtime import Executor
-from sim2d.mcap_log import ChunkRef, LogReader, decode
-from sim2d.session import TaskView, task_view
+from sim2d.task.mcap_log import ChunkRef, LogReader, decode
+from sim2d.task.session import TaskView, task_view
 
 log = logging.getLogger("retask.console.replay")
 
@@ -89,7 +89,7 @@ _SMALL = ("/event", "/modification", "/warning", "/feedback", "/speed", "/move")
 class ReplaySource:
     """The snapshots of one logged run, by control step, read by streaming (issue 19 §3).
 
-    Opening walks the file once (``sim2d.mcap_log.LogReader``: every record, chunk and message bounded,
+    Opening walks the file once (``sim2d.task.mcap_log.LogReader``: every record, chunk and message bounded,
     every message checked) and keeps only an index: per chunk of the run played, its place in the file,
     its first and last step time and its step count; the small topics (events, modifications, warnings,
     feedback, speed, moves; at most MAX_MARKS each) and the ``/run`` record. A step's ``/state``,

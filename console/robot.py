@@ -1,6 +1,6 @@
 """``retask robot``: one robot of a fleet as a process — its Session and control loop, its MCAP log, Zenoh I/O.
 
-The robot runs exactly what the single-robot console runs: a ``sim2d.session.Session`` stepped by a
+The robot runs exactly what the single-robot console runs: a ``sim2d.task.session.Session`` stepped by a
 ``console.loop.ControlLoop`` at real time. Zenoh only carries requests in and state out (keys in
 ``console.zlink``), so a modification sent over Zenoh goes through ``Session.modify`` — validated, switched
 in at a step boundary and written to the log — and the reply leaves only after that call has returned.
@@ -51,12 +51,12 @@ from console.loop import ControlLoop, time_slack
 from console.wire import error_dict, fleet_token
 from core.errors import RetaskError
 from retask_static import resolve
-from sim2d.backend import BACKENDS, PEER
-from sim2d.jsonable import jsonable
-from sim2d.mcap_log import McapLog
-from sim2d.scenario import Scenario, load_scenario
-from sim2d.session import Session
-from sim2d.stretch import STATE_NAMES
+from sim2d.robot.interface import BACKENDS, PEER
+from sim2d.robot.scenario import Scenario, load_scenario
+from sim2d.robot.stretch import STATE_NAMES
+from sim2d.task.jsonable import jsonable
+from sim2d.task.mcap_log import McapLog
+from sim2d.task.session import Session
 
 log = logging.getLogger("retask.robot")
 

@@ -5,7 +5,7 @@ unless told not to: ``--log PATH`` picks the file, ``--no-log`` turns it off, ``
 size at which it continues in a new file (``run.1.mcap``, ``run.2.mcap``, …). The default file is
 ``runs/retask-YYYYmmddTHHMMSSZ.mcap`` (UTC) in the working directory, never overwriting an earlier run.
 What the log guarantees (accepted modifications fsynced before they are acknowledged, write errors never
-stopping the run) is ``sim2d.mcap_log``'s.
+stopping the run) is ``sim2d.task.mcap_log``'s.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from core.errors import RetaskError
-from sim2d.mcap_log import McapLog
+from sim2d.task.mcap_log import McapLog
 
 RUNS_DIR = Path("runs")
 DEFAULT_MAX_MB = 256.0

@@ -34,16 +34,16 @@ from console.loop import time_slack
 from console.meshes import lighten_scene
 from core import ast as A
 from core.printer import format_formula
-from sim2d.rings import AMBER as AMBER
-from sim2d.rings import FLOOR as FLOOR
-from sim2d.rings import GREEN as GREEN
-from sim2d.rings import GREY, planar_circle, slack_colour
-from sim2d.rings import RED as RED
-from sim2d.rings import RING_CONTRAST_MIN as RING_CONTRAST_MIN
-from sim2d.rings import SLACK_TIGHT_S as SLACK_TIGHT_S
-from sim2d.rings import contrast_ratio as contrast_ratio
-from sim2d.stretch import DEFAULT_LIMITS, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
-from sim2d.world import arena_walls
+from sim2d.robot.pymunk_lab import arena_walls
+from sim2d.robot.stretch import DEFAULT_LIMITS, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
+from sim2d.task.rings import AMBER as AMBER
+from sim2d.task.rings import FLOOR as FLOOR
+from sim2d.task.rings import GREEN as GREEN
+from sim2d.task.rings import GREY, planar_circle, slack_colour
+from sim2d.task.rings import RED as RED
+from sim2d.task.rings import RING_CONTRAST_MIN as RING_CONTRAST_MIN
+from sim2d.task.rings import SLACK_TIGHT_S as SLACK_TIGHT_S
+from sim2d.task.rings import contrast_ratio as contrast_ratio
 
 log = logging.getLogger("retask.console.scene")
 
@@ -138,9 +138,9 @@ def analyse_formula(formula: Any, lets: Mapping[str, Any]) -> tuple[list[dict], 
     """Split a proposition's state formula into planar circles and non-planar gauges.
 
     circle: ``{"center": ("entity", E) | ("point", x, y), "r": r, "inside": bool, "pred": text, "circle":
-    sim2d.rings.Circle}`` (``sim2d.rings.planar_circle``: the same rings as the Foxglove log);
+    sim2d.task.rings.Circle}`` (``sim2d.task.rings.planar_circle``: the same rings as the Foxglove log);
     gauge: ``{"vars": ["d", ...], "pred": text}`` (the joints it reads). ``lets``: every let in force,
-    parsed (``sim2d.session.TaskView.lets``); ``pred`` is the predicate as the barriers name it.
+    parsed (``sim2d.task.session.TaskView.lets``); ``pred`` is the predicate as the barriers name it.
     """
     circles, gauges = [], []
     for p in A.predicates(formula):

@@ -132,7 +132,7 @@ def spec_diff(before: str, after: str) -> str:
 
 
 def spec_before(mods: list[dict], n: int, start_spec: str) -> str:
-    """The spec running before modification #n (records with ``n`` as sim2d.session keeps them); the run's
+    """The spec running before modification #n (records with ``n`` as sim2d.task.session keeps them); the run's
     starting spec before #1. RetaskError (bad_request) naming what is kept when there is no such #n."""
     numbers = [m.get("n") for m in mods if isinstance(m, dict)]
     if n not in numbers:

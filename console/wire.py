@@ -5,7 +5,7 @@ them), the error dictionary a reply or the GUI shows, and the operator token. ``
 ``console.api``, ``console.gui``, ``console.robot`` and ``console.fleet`` all import it; it imports nothing
 of the console, so none of them needs the composition root (``console.app`` imports ``console.api`` and
 ``console.gui`` to build them: importing the root back from them would be a circle).
-JSON values themselves come from ``sim2d.jsonable``.
+JSON values themselves come from ``sim2d.task.jsonable``.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ from typing import Any
 import zenoh
 
 from core.errors import RetaskError
-from sim2d.jsonable import json_default
+from sim2d.task.jsonable import json_default
 
 PREFIX = "retask"
 STATE, STATUS, ALIVE, CMD, STOP = "state", "status", "alive", "cmd", "stop"

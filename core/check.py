@@ -1,6 +1,6 @@
 """The check behind ``retask check``: parse, validate, abstract and translate a spec against a vocabulary.
 
-Why a module of its own: the command line (``sim2d.checkcli``, which reads scenario files) and
+Why a module of its own: the command line (``sim2d.task.checkcli``, which reads scenario files) and
 ``bench/prep.py`` report the same figures, so both call ``check_text``; it needs no files or worlds.
 """
 

@@ -8,7 +8,7 @@ spec with a ``let`` redefined). Everything is drawn from one ``random.Random(see
 drawn when it is applied, from the running spec then, which the seed determines, so a seed is a run.
 
 Two properties are checked:
-- agreement: at every checkpoint, the monitor's ``satisfied_so_far`` (sim2d.monitor, from the log records
+- agreement: at every checkpoint, the monitor's ``satisfied_so_far`` (sim2d.task.monitor, from the log records
   alone) equals the executor's;
 - invariants: a G obligation that holds when its window opens (h >= 0 at its first sample in the window)
   has h >= -BARRIER_TOL at every sample of its window while the followed alternative needs it (h: the
@@ -23,10 +23,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from core.errors import RetaskError, SpecError
-from sim2d.monitor import check_records
-from sim2d.runner import _Records
-from sim2d.scenario import Scenario, load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import Scenario, load_scenario
+from sim2d.task.monitor import check_records
+from sim2d.task.runner import _Records
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

@@ -16,9 +16,9 @@ import sys
 from pathlib import Path
 
 from core import automata
-from sim2d.mcap_log import McapLog
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

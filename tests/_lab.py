@@ -3,7 +3,7 @@ from the scenario the console runs (a hand-written copy once lacked z_obj, z_obj
 
 from pathlib import Path
 
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 
 LAB_TOML = Path(__file__).resolve().parent.parent / "static" / "scenarios" / "lab.toml"
 LAB = load_scenario(LAB_TOML).vocabulary

@@ -101,7 +101,7 @@ class ApiClient:
 class _ConsoleFactory:
     """``factory(scenario=LAB, token=None, *, spec_text=None, session=None, **ConsoleApp kwargs) -> app``.
 
-    Starts a ConsoleApp on free ports around the real ``sim2d.session.Session``, paused by default and
+    Starts a ConsoleApp on free ports around the real ``sim2d.task.session.Session``, paused by default and
     drawn with primitives (no URDF) for speed. ``close()`` stops every app it started.
     """
 
@@ -110,8 +110,8 @@ class _ConsoleFactory:
 
     def __call__(self, scenario=LAB, token=None, *, spec_text=None, session=None, **kw):
         from console.app import ConsoleApp
-        from sim2d.scenario import load_scenario
-        from sim2d.session import Session
+        from sim2d.robot.scenario import load_scenario
+        from sim2d.task.session import Session
 
         if session is None:
             sc = load_scenario(scenario) if isinstance(scenario, (str, Path)) else scenario

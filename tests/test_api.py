@@ -128,7 +128,7 @@ def test_event_arms_the_pick_obligation(c):
 def test_speed_limit_scales_the_velocity_bounds_the_qp_uses(c):
     """At 30 % the commanded base/joint velocities stay within 30 % of the model's bounds and the robot
     covers less ground in the same steps; the limit survives a reset; bad values are refused by field."""
-    from sim2d.stretch import CONTROL_NAMES, StretchModel
+    from sim2d.robot.stretch import CONTROL_NAMES, StretchModel
 
     def drive() -> tuple[float, float]:
         c.ok("reset")

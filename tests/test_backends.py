@@ -1,4 +1,4 @@
-"""The robot interface (sim2d/backend.py) on both backends, and what must hold on MuJoCo (issue 22).
+"""The robot interface (sim2d/robot/interface.py) on both backends, and what must hold on MuJoCo (issue 22).
 
 MuJoCo's tests share one module-scoped world per scenario (the model compiles once) and run a few short
 simulated motions, so they stay well inside CI's time on a loaded 2-core box."""
@@ -20,14 +20,14 @@ from conftest import ApiClient, console_process, free_port
 from console.app import build_parser
 from console.replay import ReplayLoop, ReplaySource
 from core.errors import RetaskError
-from sim2d.backend import EntitySpec, RobotBackend, RobotStart
-from sim2d.mcap_log import read_log
-from sim2d.monitor import check_file
-from sim2d.mujoco_world import MujocoWorld
-from sim2d.runner import _physical, run
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
-from sim2d.world import World
+from sim2d.robot.interface import EntitySpec, RobotBackend, RobotStart
+from sim2d.robot.mujoco_stretch import MujocoWorld
+from sim2d.robot.pymunk_lab import World
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import read_log
+from sim2d.task.monitor import check_file
+from sim2d.task.runner import _physical, run
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parent.parent
 LAB = ROOT / "static" / "scenarios" / "lab.toml"
@@ -163,9 +163,9 @@ def test_mujoco_grasps_carries_and_places_on_a_depot():
 
 
 def test_default_path_never_imports_mujoco():
-    code = ("import sys\nfrom sim2d.scenario import load_scenario\nfrom sim2d.session import Session\n"
+    code = ("import sys\nfrom sim2d.robot.scenario import load_scenario\nfrom sim2d.task.session import Session\n"
             f"s = Session(load_scenario({str(LAB)!r}))\ns.step(3)\n"
-            "import sim2d.runner, sim2d.mujoco_world\n"
+            "import sim2d.task.runner, sim2d.robot.mujoco_stretch\n"
             "print(json.dumps([s.world.name, 'mujoco' in sys.modules]))")
     out = subprocess.run([sys.executable, "-c", "import json\n" + code], cwd=ROOT, capture_output=True, text=True,
                          timeout=120)
@@ -175,7 +175,7 @@ def test_default_path_never_imports_mujoco():
 
 def test_missing_mujoco_is_an_error_naming_what_to_install():
     code = ("import sys\nsys.modules['mujoco'] = None  # as if not installed\n"
-            "from core.errors import RetaskError\nfrom sim2d.runner import run\n"
+            "from core.errors import RetaskError\nfrom sim2d.task.runner import run\n"
             f"try:\n    run({str(LAB)!r}, until=0.1, backend='mujoco', predict='off')\n"
             "except RetaskError as e:\n    print(e.kind, '|', e.message)\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)

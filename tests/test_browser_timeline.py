@@ -19,9 +19,9 @@ from conftest import LAB, ApiClient
 from test_browser_controls import _screenshot_on_failure, acks, last_seq, wait_ack  # noqa: F401 (autouse fixture)
 
 from console.timeline import KIND_COLOURS, MARK_KINDS, lane
-from sim2d.mcap_log import McapLog
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog
+from sim2d.task.session import Session
 
 pytestmark = pytest.mark.browser
 
@@ -173,8 +173,10 @@ def test_open_log_in_a_live_console_opens_a_replay_page_that_never_commands_the_
         wait_ready(rp)
         rp.locator("[data-testid=retask-replay]").wait_for(timeout=WAIT * 1000)
         assert "nothing is sent to a robot" in rp.locator("[data-testid=retask-replay]").inner_text()
-        for name in ("pick", "Apply", "Validate", "Step 1", "Reset…"):
+        for name in ("pick", "Apply", "Validate"):
             assert rp.get_by_role("button", name=name, exact=True).first.is_disabled(), name
+        for name in ("Step 1", "Reset…", "RUN-STOP  (Esc)"):  # a replay has no robot: not offered (issue 21 §4)
+            assert rp.get_by_role("button", name=name, exact=True).count() == 0, name
         rp.get_by_role("button", name="Play", exact=True).click()
         rc = ApiClient(console.replay_app.api_url)  # the replay is a process of its own (issue 19 §3)
         try:

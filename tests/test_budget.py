@@ -13,8 +13,8 @@ import pytest
 from core.automata import clear_cache, start_budget_worker
 from core.errors import RetaskError
 from core.runtime import ExecutorOptions
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB_TOML = ROOT / "static" / "scenarios" / "lab.toml"

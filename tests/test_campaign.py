@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 from tests._campaign import BARRIER_TOL, LAB, OPS, run_case
 
 SEEDS = range(20)

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from sim2d.checkcli import main
+from sim2d.task.checkcli import main
 
 LAB = "static/scenarios/lab.toml"
 

@@ -21,7 +21,7 @@ from console.gui.consolegui import ConsoleGui
 from console.robot import RobotNode
 from console.wire import COORD_LIMIT, MAX_SPEC_CHARS, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from core.errors import RetaskError
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 
 TARGETS = {API: ConsoleApp, GUI: ConsoleApp, ZENOH: RobotNode}
 """Whose ``op_*`` methods a door's commands run."""

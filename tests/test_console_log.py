@@ -15,9 +15,9 @@ from conftest import ApiClient, console_process, free_port
 from console.app import build_parser, main
 from console.runlog import open_run_log
 from core.errors import RetaskError
-from sim2d.mcap_log import McapLog, part_path, read_log
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog, part_path, read_log
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

@@ -270,7 +270,7 @@ def test_retask_sim_runs_its_first_modification_on_a_warm_helper(tmp_path):
     script.write_text('until = 0.5\n\n[[action]]\nt = 0.05\nmodify = "& G[0,50](dist(cone1) > 0.3)"\n')
     code = textwrap.dedent(f"""
         from core import automata
-        from sim2d import runner, session
+        from sim2d.task import runner, session
         seen = []
         real = session.Session.modify
         def modify(self, text, *a, **k):

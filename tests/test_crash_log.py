@@ -2,7 +2,7 @@
 chunk and holds every accepted modification logged before the kill.
 
 The runner goes ~100x faster than real time and writes /state, /control and /obligations every step, so
-its 32 KiB zstd chunks fill every few simulated seconds (sim2d/mcap_log.py: each chunk reaches the OS as
+its 32 KiB zstd chunks fill every few simulated seconds (sim2d/task/mcap_log.py: each chunk reaches the OS as
 soon as it is written). The script is demo3 (cones moved, pick, the Ψ_avoid conjunction) plus a timing
 modification every 2 simulated seconds, with ``--until`` far beyond what the test waits for; the process
 is killed once its log, read back as it grows, holds ``KILL_AFTER_STATES`` control steps (a condition on
@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sim2d.mcap_log import read_log
-from sim2d.runner import load_script
+from sim2d.task.mcap_log import read_log
+from sim2d.task.runner import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

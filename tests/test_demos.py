@@ -2,7 +2,7 @@
 
 Each demo runs headless with an MCAP log; satisfaction is recomputed here from the logged states and
 entity positions (distances and bearings by hand, trigger rising edges by hand), independently of the
-executor's bookkeeping and of sim2d.monitor. The physical outcome (object grasped, carried, released
+executor's bookkeeping and of sim2d.task.monitor. The physical outcome (object grasped, carried, released
 onto a depot) is checked separately from the STL verdict.
 """
 
@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim2d.mcap_log import read_log
-from sim2d.monitor import check_file
-from sim2d.runner import run
+from sim2d.task.mcap_log import read_log
+from sim2d.task.monitor import check_file
+from sim2d.task.runner import run
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

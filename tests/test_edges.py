@@ -13,7 +13,7 @@ import pytest
 
 from console.app import build_parser, main
 from console.wire import MAX_TOKEN_FILE_BYTES, TOKEN_ENV, resolve_token
-from sim2d.mcap_log import McapLog
+from sim2d.task.mcap_log import McapLog
 
 
 def _args(*argv):
@@ -217,8 +217,8 @@ def test_the_replay_dialogs_path_box_is_each_browsers_own_and_a_locked_one_chang
     from _viser_probe import ViserProbe, wait_until
     from conftest import LAB
 
-    from sim2d.scenario import load_scenario
-    from sim2d.session import Session
+    from sim2d.robot.scenario import load_scenario
+    from sim2d.task.session import Session
 
     token = "dialog-token"
     runs = tmp_path / "runs"

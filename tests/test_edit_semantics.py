@@ -13,10 +13,10 @@ from core.findmods import changed_lets, find_mods
 from core.parse import parse, resolved_lets
 from core.predict import Outcome, Predictor
 from core.printer import format_formula
-from sim2d.monitor import check_records
-from sim2d.runner import _Records
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.monitor import check_records
+from sim2d.task.runner import _Records
+from sim2d.task.session import Session
 from tests._lab import LAB as LAB_VOCAB
 
 ROOT = Path(__file__).resolve().parents[1]

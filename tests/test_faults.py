@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from core.errors import RetaskError
-from sim2d.mcap_log import McapLog, read_log
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog, read_log
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB_TOML = ROOT / "static" / "scenarios" / "lab.toml"

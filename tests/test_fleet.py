@@ -22,8 +22,8 @@ from conftest import ROOT, free_port
 from console import fleetcerts, zlink
 from console.fleet import ALL, FleetClient, FleetConsole
 from console.robot import RobotNode
-from sim2d.mcap_log import read_log
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import read_log
 
 NAMES = ("r1", "r2", "r3")
 CONSOLES = ("c1", "c2")

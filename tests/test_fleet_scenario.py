@@ -14,9 +14,9 @@ from console.robot import PeerTracker
 from core.errors import RetaskError
 from core.parse import parse
 from retask_static import resolve
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
-from sim2d.world import EntitySpec, RobotStart, World
+from sim2d.robot.pymunk_lab import EntitySpec, RobotStart, World
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.session import Session
 
 FLEET = ROOT / "static" / "scenarios" / "lab_fleet.toml"
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

@@ -31,7 +31,7 @@ from test_fleet import SCENARIO, make_certs, security
 from console import zlink
 from console.fleet import FleetClient, FleetConsole
 from console.robot import RobotNode
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 
 WAIT = 90.0
 FLEET = "ttrust"

@@ -18,12 +18,12 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from core import ast as A
-from sim2d.foxglove_scene import KEEP_OUT
-from sim2d.mcap_log import read_log
-from sim2d.rings import Circle, planar_circle
-from sim2d.runner import run
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.foxglove_scene import KEEP_OUT
+from sim2d.task.mcap_log import read_log
+from sim2d.task.rings import Circle, planar_circle
+from sim2d.task.runner import run
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parent.parent
 LAB = ROOT / "static" / "scenarios" / "lab.toml"
@@ -214,7 +214,7 @@ def test_ring_geometry_agrees_with_the_barriers_h():
 
 
 def test_every_part_of_a_rotated_log_carries_the_scene_channels(tmp_path):
-    from sim2d.mcap_log import McapLog
+    from sim2d.task.mcap_log import McapLog
 
     sc = load_scenario(LAB)
     with McapLog(tmp_path / "run.mcap", max_bytes=60_000) as lg:

@@ -21,9 +21,9 @@ from core.model import PointRobot
 from core.parse import parse
 from core.runtime import Executor
 from core.vocabulary import POINT_ROBOT
-from sim2d.mcap_log import McapLog, read_log
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog, read_log
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB_TOML = ROOT / "static" / "scenarios" / "lab.toml"

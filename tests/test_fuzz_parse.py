@@ -24,7 +24,7 @@ from core.errors import SpecError
 from core.parse import parse
 from core.printer import format_spec
 from core.vocabulary import POINT_ROBOT
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB_TOML = ROOT / "static" / "scenarios" / "lab.toml"

@@ -19,7 +19,7 @@ from console.scene import drag_readout
 from console.telemetry import clip
 from console.timeline import Mark, spec_diff, timeline_html
 from core.parse import parse
-from sim2d.jsonable import json_default, jsonable
+from sim2d.task.jsonable import json_default, jsonable
 
 # ---------------------------------------------------------------------------------------------- numbers
 

@@ -12,9 +12,9 @@ import _corpus as C
 import pytest
 
 from core.errors import RetaskError, SpecError
-from sim2d.runner import load_script, run
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.runner import load_script, run
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB_TOML = ROOT / "static" / "scenarios" / "lab.toml"

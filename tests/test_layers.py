@@ -1,4 +1,6 @@
-"""Dependencies point one way, core <- sim2d <- console: importing a layer never loads a layer above it;
+"""Dependencies point one way, core <- sim2d.robot <- sim2d.task <- console (sim2d.robot: the robot interface and
+the backends behind it; sim2d.task: session, runner, log and monitor above it): importing a layer never loads a
+layer above it;
 the project's modules import each other without a circle; and no function imports a project module to
 get round one (the command line's per-command imports in console/cli.py are the one exception: they
 choose what a command loads, see there)."""
@@ -7,7 +9,6 @@ from __future__ import annotations
 
 import ast
 import json
-import pkgutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +16,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-ABOVE = {"core": ("sim2d", "console", "retask_static"), "sim2d": ("console",)}
+ABOVE = {"core": ("sim2d", "console", "retask_static"), "sim2d.robot": ("sim2d.task", "console"),
+         "sim2d": ("console",)}
 PACKAGES = ("core", "sim2d", "console")
 PROJECT = (*PACKAGES, "retask_static")
 LAZY_OK = {"console/cli.py"}
@@ -23,11 +25,12 @@ LAZY_OK = {"console/cli.py"}
 
 
 def _loaded_above(package: str) -> list[str]:
-    mods = [f"{package}.{m.name}" for m in pkgutil.iter_modules([str(ROOT / package)])]
+    mods = sorted(m for m in _modules() if m == package or m.startswith(package + "."))  # sub-packages too
+    above = ABOVE[package]
     code = (
         "import importlib, json, sys\n"
         f"for m in {mods!r}: importlib.import_module(m)\n"
-        f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {ABOVE[package]!r})))"
+        f"print(json.dumps(sorted(m for m in sys.modules if any(m == a or m.startswith(a + '.') for a in {above!r}))))"
     )
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -180,7 +183,7 @@ def test_the_import_reader_sees_module_level_and_function_level_imports(tmp_path
 
 def test_no_import_circle_between_project_modules():
     graph, _ = _imports(_modules())
-    assert graph["console.app"] >= {"console.api", "console.gui", "sim2d.session"}  # the graph is read
+    assert graph["console.app"] >= {"console.api", "console.gui", "sim2d.task.session"}  # the graph is read
     assert _cycles(graph) == []
 
 
@@ -192,9 +195,9 @@ def test_no_function_imports_a_project_module(package):
 
 # ---------------------------------------------------------------------------------------------- robot backends
 
-BACKEND_MODULES = ("sim2d.world", "sim2d.mujoco_world")
-"""The implementations of sim2d.backend.RobotBackend (the things that move)."""
-BACKEND_MAY_IMPORT = {"sim2d.backend", "sim2d.stretch"}
+BACKEND_MODULES = ("sim2d.robot.pymunk_lab", "sim2d.robot.mujoco_stretch")
+"""The implementations of sim2d.robot.interface.RobotBackend (the things that move)."""
+BACKEND_MAY_IMPORT = {"sim2d.robot.interface", "sim2d.robot.stretch"}
 """What a backend may import of the project besides core: the interface and the Stretch's names and limits."""
 
 

@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from mcap.reader import NonSeekingReader
 
-from sim2d.mcap_log import McapLog, read_log
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog, read_log
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

@@ -321,8 +321,8 @@ def test_validate_asks_spot_what_the_edit_changes():
 
 
 def test_validate_compares_a_disjunction_against_a_large_running_spec():
-    from sim2d.scenario import load_scenario
-    from sim2d.stretch import StretchModel
+    from sim2d.robot.scenario import load_scenario
+    from sim2d.robot.stretch import StretchModel
 
     sc = load_scenario("static/scenarios/lab.toml")
     v = sc.vocabulary

@@ -11,9 +11,9 @@ from conftest import LAB, ApiClient
 from test_replay import sim_log
 
 from console.replay import ReplaySource
-from sim2d.mcap_log import McapLog
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog
+from sim2d.task.session import Session
 
 TOKEN = "replay-token"
 

@@ -12,9 +12,9 @@ import pytest
 from core.parse import parse
 from core.predict import PredictorConfig, conflicts, impossible_props
 from core.runtime import Executor
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
-from sim2d.stretch import LIMIT_WORDS, state_box
+from sim2d.robot.scenario import load_scenario
+from sim2d.robot.stretch import LIMIT_WORDS, state_box
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

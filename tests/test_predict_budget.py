@@ -1,4 +1,4 @@
-"""Nothing waits behind the predictor (core/intervals.py, core/predict.py, sim2d/session.py): a let chain is
+"""Nothing waits behind the predictor (core/intervals.py, core/predict.py, sim2d/task/session.py): a let chain is
 bounded once per let (linear in its length, not 2^k), a forecast's work is bounded, a modification and a
 Validate cancel the forecast in progress instead of waiting for it, and ``Session.close`` ends a long one."""
 
@@ -12,9 +12,9 @@ import pytest
 import core.predict as predict
 from core import intervals
 from core.predict import PredictorConfig, impossible_props
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
-from sim2d.stretch import LIMIT_WORDS, state_box
+from sim2d.robot.scenario import load_scenario
+from sim2d.robot.stretch import LIMIT_WORDS, state_box
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

@@ -19,10 +19,10 @@ from core.model import PointRobot
 from core.parse import parse
 from core.runtime import Executor
 from core.vocabulary import POINT_ROBOT
-from sim2d.monitor import Trace, check
-from sim2d.runner import _Records
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.monitor import Trace, check
+from sim2d.task.runner import _Records
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = np.zeros(0)
@@ -183,7 +183,7 @@ def test_far_run_predicts_and_reports_the_first_instance_miss(far_run):
     assert viol and 31.0 <= viol[0].t <= 31.1
     last = far_run["last"]
     assert not last.satisfied_so_far and last.props[0].met_at is not None  # the second instance was met
-    from sim2d.monitor import check_records
+    from sim2d.task.monitor import check_records
 
     r = check_records(far_run["records"])
     assert [(o.armed_at, o.status) for o in r.obligations] == [(1.0, "violated"), (12.0, "met")]

@@ -19,7 +19,7 @@ from console.app import ConsoleApp, main, replay_session
 from console.cli import main as retask
 from console.replay import ReplayLoop, ReplaySource
 from core.errors import RetaskError
-from sim2d.mcap_log import McapLog, read_log
+from sim2d.task.mcap_log import McapLog, read_log
 
 LAB_FAR = ROOT / "static" / "scenarios" / "lab_far.toml"
 DEMO1 = ROOT / "static" / "scripts" / "demo1.toml"
@@ -196,8 +196,8 @@ def test_live_console_has_no_seek(make_console):
 
 def test_a_console_log_replays_its_first_run(make_console, tmp_path):
     """The console's own log (same Session logging, plus a /run record per Reset) opens too."""
-    from sim2d.scenario import load_scenario
-    from sim2d.session import Session
+    from sim2d.robot.scenario import load_scenario
+    from sim2d.task.session import Session
 
     path = tmp_path / "console.mcap"
     lg = McapLog(path)
@@ -294,8 +294,8 @@ def test_phases_and_trail_show_the_log_at_the_seeked_time(run_log):
 
 def _reset_log(make_console, path: Path) -> None:
     """A console log with Resets: run 1 of 20 steps, run 2 empty (two Resets in a row), run 3 of 5, run 4 of 7."""
-    from sim2d.scenario import load_scenario
-    from sim2d.session import Session
+    from sim2d.robot.scenario import load_scenario
+    from sim2d.task.session import Session
 
     lg = McapLog(path)
     app = make_console(session=Session(load_scenario(LAB_FAR), log=lg), viser=False)
@@ -317,8 +317,8 @@ def test_the_runs_of_a_console_log_follow_each_other_on_its_time_axis(make_conso
     of each other); each run keeps its own task time in its payloads, and the monitor judges the last one."""
     from mcap.reader import make_reader
 
-    from sim2d.mcap_log import iter_log
-    from sim2d.monitor import MONITOR_TOPICS, check_file, check_records
+    from sim2d.task.mcap_log import iter_log
+    from sim2d.task.monitor import MONITOR_TOPICS, check_file, check_records
 
     path = tmp_path / "resets.mcap"
     _reset_log(make_console, path)

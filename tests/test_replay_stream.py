@@ -14,14 +14,14 @@ import pytest
 from conftest import LAB
 
 import console.replay as replay_mod
-import sim2d.mcap_log as mcap_log
+import sim2d.task.mcap_log as mcap_log
 from console.app import replay_session
 from console.replay import ReplayLoop, ReplaySource
 from core.errors import RetaskError
-from sim2d.mcap_log import MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES, McapLog, part_path, read_log
-from sim2d.monitor import check_file
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES, McapLog, part_path, read_log
+from sim2d.task.monitor import check_file
+from sim2d.task.session import Session
 
 PAD = 2000
 """Bytes of padding per record: the big log is ~100 MB of JSON in a few MB of file (as in the report)."""

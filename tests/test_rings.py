@@ -1,4 +1,4 @@
-"""One copy of the level-set rings (sim2d/rings.py): the console's page and the Foxglove log of the same
+"""One copy of the level-set rings (sim2d/task/rings.py): the console's page and the Foxglove log of the same
 run draw the same rings (which predicates, where, how big, what colour), and every ring colour keeps its
 contrast against the floor."""
 
@@ -15,10 +15,10 @@ from console.loop import time_slack
 from console.scene import analyse_formula, slack_colour
 from core import ast as A
 from core.printer import format_formula
-from sim2d import rings
-from sim2d.mcap_log import McapLog
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task import rings
+from sim2d.task.mcap_log import McapLog
+from sim2d.task.session import Session
 
 SPEC = (
     "let near = dist(1.5, 2) ;\n"

@@ -11,9 +11,9 @@ import pytest
 from core.errors import RetaskError
 from core.parse import parse
 from core.vocabulary import Vocabulary
-from sim2d.mcap_log import McapLog, read_log
-from sim2d.monitor import Trace, check
-from sim2d.runner import load_script, main, run
+from sim2d.task.mcap_log import McapLog, read_log
+from sim2d.task.monitor import Trace, check
+from sim2d.task.runner import load_script, main, run
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = str(ROOT / "static" / "scenarios" / "lab.toml")
@@ -153,7 +153,7 @@ def test_mcap_log_round_trip(tmp_path):
     assert st["t"] == pytest.approx(1.25) and set(st["state"]) == {"x", "y", "theta", "d", "z", "beta"}
     assert "pick" in msgs["/state"][20]["events"] and "pick" not in msgs["/state"][21]["events"]
     # the trace rebuilt from the log gives the same verdicts as the runner's in-memory trace
-    vocab = __import__("sim2d.scenario", fromlist=["load_scenario"]).load_scenario(LAB).vocabulary
+    vocab = __import__("sim2d.robot.scenario", fromlist=["load_scenario"]).load_scenario(LAB).vocabulary
     tr = Trace.from_records(msgs["/state"], vocab.state)
     res = check(parse(sm["final"]["spec"], vocab), vocab, tr)
     assert [o.to_dict() for o in res.obligations] == sm["obligations"]

@@ -18,8 +18,8 @@ import pytest
 from conftest import LAB
 
 from core.errors import RetaskError
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.session import Session
 
 REPLY_TIMEOUT = 20.0  # s: a run-stop reply that has not come by then is waiting behind the held work
 HOLD = 60.0  # s: the longest any held work waits for the test to release it

@@ -16,8 +16,8 @@ from core.barriers import SAFETY_MARGIN
 from core.control import SLACK_TOL, BarrierQP, Row
 from core.errors import RetaskError
 from core.predict import PredictorConfig
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

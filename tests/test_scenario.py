@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from core.errors import RetaskError
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"
@@ -194,7 +194,7 @@ def test_extends_overrides_and_inherits(tmp_path):
 
 def test_a_scalar_where_a_table_belongs_is_named(tmp_path):
     from core.errors import RetaskError
-    from sim2d.scenario import load_scenario
+    from sim2d.robot.scenario import load_scenario
 
     f = tmp_path / "s.toml"
     f.write_text('name = "x"\narena = 6\n[robot]\nx = 1\ny = 1\n')

@@ -10,8 +10,8 @@ from conftest import LAB, wait_until
 
 from console.scene import AMBER, GREEN, GREY, RED, analyse_formula, slack_colour
 from core.printer import format_formula
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.session import Session
 
 SPEC = (
     "let near = dist(1.5, 2) ;\n"

@@ -71,7 +71,7 @@ def _violations(path: Path, root: Path = ROOT) -> list[tuple[str, int, str]]:
 
 def test_the_scan_sees_every_package_file_and_would_catch_each_pattern(tmp_path):
     assert len(PACKAGE_FILES) > 20 and all(p.exists() for p in PACKAGE_FILES)
-    assert {"core/parse.py", "sim2d/session.py", "console/api.py", "run_console.py"} <= {
+    assert {"core/parse.py", "sim2d/task/session.py", "console/api.py", "run_console.py"} <= {
         str(p.relative_to(ROOT)) for p in PACKAGE_FILES}
     bad = tmp_path / "bad.py"
     bad.write_text("import pickle\nfrom marshal import loads\nimport yaml\nimport builtins\nimport importlib\n"

@@ -12,8 +12,8 @@ import pytest
 
 from core.errors import RetaskError, SpecError
 from core.runtime import Executor
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"
@@ -265,7 +265,7 @@ def test_trace_matches_the_world(lab):
 
 
 def test_session_logs_are_bounded():
-    from sim2d.session import BoundedList
+    from sim2d.task.session import BoundedList
 
     b = BoundedList(100)
     for i in range(1000):
@@ -275,8 +275,8 @@ def test_session_logs_are_bounded():
 
 
 def test_telemetry_carries_the_barriers_of_the_last_step():
-    from sim2d.scenario import load_scenario
-    from sim2d.session import Session
+    from sim2d.robot.scenario import load_scenario
+    from sim2d.task.session import Session
 
     s = Session(load_scenario("static/scenarios/lab.toml"))
     s.step()

@@ -13,7 +13,7 @@ import time
 import pytest
 from conftest import ROOT, ApiClient, console_process, free_port
 
-from sim2d.mcap_log import read_log
+from sim2d.task.mcap_log import read_log
 
 MAGIC = b"\x89MCAP0\r\n"
 COLLECT = (ROOT / "static" / "specs" / "collect.stl").read_text()

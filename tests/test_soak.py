@@ -29,9 +29,9 @@ import pytest
 from core.automata import start_budget_worker
 from core.errors import RetaskError
 from core.runtime import ExecutorOptions
-from sim2d.mcap_log import McapLog, read_log
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog, read_log
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB_SC = load_scenario(ROOT / "static" / "scenarios" / "lab.toml")

@@ -14,8 +14,8 @@ from core.model import PointRobot
 from core.parse import parse
 from core.runtime import Executor
 from core.vocabulary import POINT_ROBOT
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.session import Session
 from tests.test_layers import ROOT
 
 LAB = ROOT / "static" / "scenarios" / "lab.toml"

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from core.model import Model
-from sim2d.stretch import (
+from sim2d.robot.pymunk_lab import RobotStart, World
+from sim2d.robot.stretch import (
     CONTROL_NAMES,
     DEFAULT_LIMITS,
     STATE_NAMES,
@@ -22,7 +23,6 @@ from sim2d.stretch import (
     wheel_command,
     wheel_speeds,
 )
-from sim2d.world import RobotStart, World
 
 L = DEFAULT_LIMITS
 

@@ -1,4 +1,4 @@
-"""The verdict after modifications (issue 13.1): sim2d.monitor judges a run by its spec's versions, from the
+"""The verdict after modifications (issue 13.1): sim2d.task.monitor judges a run by its spec's versions, from the
 log records alone, and agrees with the executor's ``satisfied_so_far``."""
 
 from __future__ import annotations
@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 
 from core.errors import SpecError
-from sim2d.mcap_log import McapLog, read_log
-from sim2d.monitor import check_file, check_records
-from sim2d.runner import _Records, run
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.mcap_log import McapLog, read_log
+from sim2d.task.monitor import check_file, check_records
+from sim2d.task.runner import _Records, run
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "static" / "scenarios" / "lab.toml"
@@ -320,7 +320,7 @@ def test_a_trigger_firing_again_keeps_what_the_earlier_instance_left_open():
 
     from core.parse import parse
     from core.vocabulary import Vocabulary
-    from sim2d.monitor import Trace, check
+    from sim2d.task.monitor import Trace, check
 
     voc = Vocabulary(state=("x", "y"), events=("e",))
     n = 12
@@ -370,7 +370,7 @@ def test_trigger_predicates_are_debounced_as_the_executor_does():
 
     from core.parse import parse
     from core.vocabulary import Vocabulary
-    from sim2d.monitor import Trace, check
+    from sim2d.task.monitor import Trace, check
 
     voc = Vocabulary(state=("x", "y"), events=())
     xs = np.array([0.0, 1.0] + [0.99, 1.0] * 5 + [0.5, 1.0], float)  # band of x > 1: 0.125

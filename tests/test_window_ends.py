@@ -16,10 +16,10 @@ from core.parse import parse
 from core.predict import Predictor, PredictorConfig
 from core.runtime import Executor
 from core.vocabulary import POINT_ROBOT
-from sim2d.monitor import Trace, Version, check_records, check_versions
-from sim2d.runner import _Records
-from sim2d.scenario import load_scenario
-from sim2d.session import Session
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.monitor import Trace, Version, check_records, check_versions
+from sim2d.task.runner import _Records
+from sim2d.task.session import Session
 
 ROOT = Path(__file__).resolve().parents[1]
 DT = 0.05

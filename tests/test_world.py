@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from core.errors import RetaskError
-from sim2d.stretch import DEFAULT_LIMITS
-from sim2d.world import EntitySpec, RobotStart, Wall, World
+from sim2d.robot.pymunk_lab import EntitySpec, RobotStart, Wall, World
+from sim2d.robot.stretch import DEFAULT_LIMITS
 
 L = DEFAULT_LIMITS
 S = L.planar_speed

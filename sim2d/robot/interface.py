@@ -2,13 +2,14 @@
 
 One control step of the paper's Algo. 1 reads the robot's state vector and the entities, computes u, and
 hands u to whatever moves for one control period. :class:`RobotBackend` is that boundary; the pymunk lab
-(``sim2d.world.World``, ``"pymunk"``) and the 3-D Stretch in MuJoCo (``sim2d.mujoco_world.MujocoWorld``,
-``"mujoco"``) implement it, and nothing above it (``sim2d.session``, the runner, the console) knows which one
+(``sim2d.robot.pymunk_lab.World``, ``"pymunk"``) and the 3-D Stretch in MuJoCo
+(``sim2d.robot.mujoco_stretch.MujocoWorld``,
+``"mujoco"``) implement it, and nothing above it (``sim2d.task.session``, the runner, the console) knows which one
 runs. A third backend (a real Stretch through ``hello-robot-stretch-body``, a ROS 2 driver) implements the
 same members; docs/design.md lists what each must guarantee.
 
 The frozen value types a backend is built from (``EntitySpec``, ``Wall``, ``RobotStart``) and the running
-``Entity`` it reports live here, so a backend imports this module, ``sim2d.stretch`` and ``core`` only.
+``Entity`` it reports live here, so a backend imports this module, ``sim2d.robot.stretch`` and ``core`` only.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from sim2d.stretch import StretchLimits
+from sim2d.robot.stretch import StretchLimits
 
 BACKENDS = ("pymunk", "mujoco")
 """The backends a session, ``retask sim``, ``retask console`` and ``retask robot`` take by name."""
@@ -148,7 +149,7 @@ class RobotBackend(Protocol):
     - RUN-STOP: while ``halt`` is set the backend commands u = 0, checked at every physics substep (or
       every driver cycle), so a latch engaged during a step is obeyed inside it; ``commanded()`` and
       ``unicycle()`` then report zero.
-    - ``state()`` is the measured state vector (sim2d.stretch units), ``entities_`` the measured entities;
+    - ``state()`` is the measured state vector (sim2d.robot.stretch units), ``entities_`` the measured entities;
       ``held`` / ``Entity.placed_on`` / ``last_event`` ("grasp obj1", "release obj1 on dep1",
       "grasp-empty: ...") report grasping; ``contacts`` counts contacts begun per obstacle kind and
       ``in_contact`` holds the kinds touched now; ``limits`` are the joint ranges and rates it enforces.

@@ -1,7 +1,7 @@
 """The 2-D lab in pymunk: a differential-drive Stretch base, walls, cones, objects and depots.
 
 - The base is a dynamic circle driven through ``body.velocity_func`` with the unicycle command from
-  :func:`sim2d.stretch.wheel_command`, recomputed every substep (setting ``body.velocity`` from outside the
+  :func:`sim2d.robot.stretch.wheel_command`, recomputed every substep (setting ``body.velocity`` from outside the
   step lets the body sink into and tunnel through obstacles). Walls (segments) and cones (static
   circles) collide physically; every contact that begins is counted in ``World.contacts``.
 - Arm extension d, lift z and gripper aperture beta are kinematic joints: rates clipped to their speed limits,
@@ -29,7 +29,7 @@ import pymunk
 
 from core.clock import step_time
 from core.errors import RetaskError
-from sim2d.backend import (
+from sim2d.robot.interface import (
     KINDS,
     PEER,
     Entity,
@@ -41,7 +41,7 @@ from sim2d.backend import (
     env_filler,
     seg_point_dist,
 )
-from sim2d.stretch import (
+from sim2d.robot.stretch import (
     DEFAULT_LIMITS,
     StretchLimits,
     arm_direction,
@@ -59,7 +59,7 @@ _seg_point_dist = seg_point_dist  # (the scenario reader's name for it)
 
 class World:
     """One lab: physics, joints, grasping. Not thread-safe on its own (the Session holds the lock).
-    The first implementation of ``sim2d.backend.RobotBackend`` (``"pymunk"``)."""
+    The first implementation of ``sim2d.robot.interface.RobotBackend`` (``"pymunk"``)."""
 
     name = "pymunk"
 
@@ -322,7 +322,7 @@ class World:
     # ------------------------------------------------------------ queries
 
     def state(self) -> np.ndarray:
-        """Robot state ``[x, y, theta, d, z, beta]`` (see sim2d.stretch for units)."""
+        """Robot state ``[x, y, theta, d, z, beta]`` (see sim2d.robot.stretch for units)."""
         x, y = self.body.position
         return np.array([x, y, self.body.angle, self.d, self.z, self.beta], dtype=float)
 

@@ -53,7 +53,7 @@ from core.errors import RetaskError, SpecError
 from core.parse import parse, resolved_lets
 from core.printer import format_formula
 from core.vocabulary import Vocabulary
-from sim2d.mcap_log import iter_log
+from sim2d.task.mcap_log import iter_log
 
 MET, VIOLATED, PENDING = "met", "violated", "pending"
 
@@ -697,8 +697,8 @@ def check_file(path: str) -> MonitorResult:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sim2d.monitor RUN.mcap [--json]``: the verdict from the log alone (exit 0 satisfied, 1 not)."""
-    ap = argparse.ArgumentParser(prog="python -m sim2d.monitor", description=main.__doc__)
+    """``python -m sim2d.task.monitor RUN.mcap [--json]``: the verdict from the log alone (exit 0 satisfied, 1 not)."""
+    ap = argparse.ArgumentParser(prog="python -m sim2d.task.monitor", description=main.__doc__)
     ap.add_argument("log")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)

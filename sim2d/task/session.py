@@ -38,12 +38,9 @@ from core.modify import Feedback
 from core.parse import parse, resolved_lets
 from core.predict import Forecast, Predictor, PredictorConfig, feasibility
 from core.runtime import Executor, ExecutorOptions, StepResult
-from sim2d.backend import RobotBackend
-from sim2d.foxglove_scene import FoxgloveScene
-from sim2d.jsonable import jsonable
-from sim2d.monitor import Trace
-from sim2d.scenario import Scenario
-from sim2d.stretch import (
+from sim2d.robot.interface import RobotBackend
+from sim2d.robot.scenario import Scenario
+from sim2d.robot.stretch import (
     CONTROL_NAMES,
     LIMIT_WORDS,
     STATE_NAMES,
@@ -53,6 +50,9 @@ from sim2d.stretch import (
     state_box,
     tip_position,
 )
+from sim2d.task.foxglove_scene import FoxgloveScene
+from sim2d.task.jsonable import jsonable
+from sim2d.task.monitor import Trace
 
 _EVENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _STALE_RETRIES = 3
@@ -123,7 +123,7 @@ class Session:
         self.options = options or ExecutorOptions()
         self.model = StretchModel(scenario.limits)
         self.log = log
-        if log is not None:  # each rotated file starts with a /run of its own (sim2d.mcap_log, issue 19 §3)
+        if log is not None:  # each rotated file starts with a /run of its own (sim2d.task.mcap_log, issue 19 §3)
             log.part_records = self._part_records
         self._scene: FoxgloveScene | None = None  # the log's 3-D scene for Foxglove, made with the log
         self.accel_limit = accel_limit
@@ -160,7 +160,7 @@ class Session:
             for a in attrs:
                 layout[vocab.env_index(ent, a)] = (ent, a)
         self.world: RobotBackend = world
-        """The thing that moves (sim2d.backend): every call above goes through its protocol."""
+        """The thing that moves (sim2d.robot.interface): every call above goes through its protocol."""
         self.executor = ex
         self.task = task_view(ex)
         """The running task for readers without the lock (see TaskView); replaced at every modification."""
@@ -343,7 +343,7 @@ class Session:
 
     def _part_records(self) -> list[tuple[str, float, dict]]:
         """A rotated log file's first record: this run's /run with the spec running now, so that the file
-        judges (sim2d.monitor) and replays alone, from its start. Called by the log while it writes."""
+        judges (sim2d.task.monitor) and replays alone, from its start. Called by the log while it writes."""
         return [("/run", self.world.t, jsonable(dict(self._run_record, spec=self.executor.spec_text)))]
 
     def _log(self, topic: str, t: float, payload: dict) -> None:
@@ -563,7 +563,7 @@ class Session:
     # ------------------------------------------------------------ reporting
 
     def trace(self):
-        """The recorded run (``record=True``) as a ``sim2d.monitor.Trace``: what the executor observed."""
+        """The recorded run (``record=True``) as a ``sim2d.task.monitor.Trace``: what the executor observed."""
         with self._lock:
             if not self.record:
                 raise RetaskError("this session does not record its trace (Session(..., record=True))")

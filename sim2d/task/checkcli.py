@@ -21,7 +21,7 @@ from core.check import check_text
 from core.errors import RetaskError, SpecError
 from core.vocabulary import POINT_ROBOT, Vocabulary
 from retask_static import resolve
-from sim2d.scenario import load_scenario
+from sim2d.robot.scenario import load_scenario
 
 _DIRECTIVE = re.compile(r"^\s*#\s*scenario:\s*(\S+)\s*$")
 

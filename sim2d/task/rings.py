@@ -1,6 +1,6 @@
 """Level-set rings: which predicates are circles on the floor, how big the barrier ring is, what colour an
 obligation's ring is. One copy for the console's 3-D page (console/scene.py) and the Foxglove scene of the
-MCAP log (sim2d/foxglove_scene.py).
+MCAP log (sim2d/task/foxglove_scene.py).
 
 Why one copy: the two had drifted. The page read a ``Neg(Num)`` literal (``dist(-(1), 2)``) and the log
 did not, lets were followed 20 deep on the page and 32 in the log, the log coloured a ring by any slack

@@ -1,8 +1,9 @@
 """The Stretch in 3-D with real dynamics: MuJoCo, built at start-up from Hello Robot's SE3 URDF.
 
-``MujocoWorld`` implements ``sim2d.backend.RobotBackend`` (``"mujoco"``). The controller's commands go to
+``MujocoWorld`` implements ``sim2d.robot.interface.RobotBackend`` (``"mujoco"``). The controller's commands go to
 actuators and the state comes back from the simulation; the executor, the log and the monitor see the same
-state vector and entities as with the pymunk lab (sim2d/world.py), in the same units (sim2d/stretch.py).
+state vector and entities as with the pymunk lab (sim2d/robot/pymunk_lab.py), in the same units
+(sim2d/robot/stretch.py).
 
 The model (``build_model``):
 - The robot is ``hello-robot-stretch-urdf``'s SE3 URDF, compiled with ``discardvisual`` (its ``.dae`` visual
@@ -29,7 +30,7 @@ The model (``build_model``):
   (zero range in the URDF) follow it through equality constraints.
 - Grasp: a weld constraint, not finger contact. Why: the URDF's finger joints have a zero range, so its
   fingers cannot close on anything. Closing below ``grasp_beta`` with an object within the grasp tolerances
-  of the tip (the pymunk world's rule, sim2d/stretch.py) activates a weld between the tip and the object (it
+  of the tip (the pymunk world's rule, sim2d/robot/stretch.py) activates a weld between the tip and the object (it
   is pulled onto the tip); while held it is part of the arm and, like the arm's links, touches nothing (a
   held object pushed into a depot's side blocked the base's turn: the spec's ``abs(z - dep1.z) < 0.1`` lets
   the controller carry it up to 10 cm below the top). Opening above ``release_beta`` deactivates the weld and
@@ -58,7 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import RetaskError
-from sim2d.backend import (
+from sim2d.robot.interface import (
     KINDS,
     PEER,
     Entity,
@@ -70,7 +71,7 @@ from sim2d.backend import (
     env_filler,
     seg_point_dist,
 )
-from sim2d.stretch import (
+from sim2d.robot.stretch import (
     DEFAULT_LIMITS,
     StretchLimits,
     arm_direction,
@@ -337,7 +338,7 @@ def build_model(arena, entities: Iterable[EntitySpec], walls: Iterable[Wall], li
 
 
 class MujocoWorld:
-    """One lab in MuJoCo: ``sim2d.backend.RobotBackend`` for the 3-D Stretch (see the module docstring).
+    """One lab in MuJoCo: ``sim2d.robot.interface.RobotBackend`` for the 3-D Stretch (see the module docstring).
     Not thread-safe on its own (the Session holds the lock); ``halt`` is polled at every physics step."""
 
     name = "mujoco"
@@ -515,7 +516,7 @@ class MujocoWorld:
         """Apply u = [vx, vy, omega, vd, vz, vbeta] for one control period ``dt`` (u = 0 while halted).
 
         The base's (vx, vy, omega) becomes a unicycle command (v, w) with the pymunk world's feedback
-        linearisation (``sim2d.stretch.wheel_command``, recomputed at every physics step from the measured
+        linearisation (``sim2d.robot.stretch.wheel_command``, recomputed at every physics step from the measured
         heading); (v, w) and the joint rates are the servos' set-points; the servos' force limits and the
         robot's inertia decide what happens."""
         u = np.asarray(u, dtype=float)
@@ -705,7 +706,7 @@ class MujocoWorld:
     # ------------------------------------------------------------ queries
 
     def state(self) -> np.ndarray:
-        """Robot state ``[x, y, theta, d, z, beta]`` measured in the simulation (sim2d.stretch units)."""
+        """Robot state ``[x, y, theta, d, z, beta]`` measured in the simulation (sim2d.robot.stretch units)."""
         x, y, th = self._pose()
         q, qp = self._q, self.data.qpos
         return np.array([x, y, th, qp[q["retask_reach"]], qp[q["retask_lift"]], qp[q["retask_grip"]] * 100.0])
@@ -814,7 +815,7 @@ class MujocoWorld:
 
     def set_peer(self, name: str, x: float, y: float, *, obstacle: bool) -> bool:
         """Place peer robot ``name`` at (x, y); ``obstacle`` makes its body collide with the base (see
-        ``sim2d.world.World.set_peer`` for why only when stale, and never while it overlaps the base)."""
+        ``sim2d.robot.pymunk_lab.World.set_peer`` for why only when stale, and never while it overlaps the base)."""
         e = self.entity(name)
         if e.kind != PEER:
             raise RetaskError(f"{name} is not a peer robot")

@@ -16,7 +16,7 @@ run's last record, so the runs follow each other on the log's time axis while ea
     /feedback      operator feedback of a modification
     /move          an entity moved by the operator / script
     /world         grasp and release events of the gripper
-    /tf, /scene    the robot's frames and the lab in Foxglove's protobuf schemas (sim2d/foxglove_scene.py)
+    /tf, /scene    the robot's frames and the lab in Foxglove's protobuf schemas (sim2d/task/foxglove_scene.py)
 
 Durability: the high-rate topics go into zstd chunks of ``chunk_size`` bytes, each handed to the OS as
 soon as it is complete, so a crash of the process loses at most the chunk being filled. A record that
@@ -57,7 +57,7 @@ from mcap.writer import MCAP0_MAGIC as MAGIC
 from mcap.writer import CompressionType, Writer
 
 from core.errors import RetaskError
-from sim2d.jsonable import json_default
+from sim2d.task.jsonable import json_default
 
 log = logging.getLogger("retask.log")
 
@@ -398,7 +398,7 @@ class McapLog:
 
     def add_channel(self, topic: str, schema_name: str, schema_encoding: str, schema: bytes, encoding: str) -> None:
         """A channel beside the JSON ones for messages encoded elsewhere (Foxglove's protobuf scene,
-        sim2d/foxglove_scene.py); written with :meth:`write_bytes`, skipped by :func:`iter_log`."""
+        sim2d/task/foxglove_scene.py); written with :meth:`write_bytes`, skipped by :func:`iter_log`."""
         with self._lock:
             if topic in self._channels or topic in self._raw_specs:
                 raise RetaskError(f"log topic {topic!r} exists already")

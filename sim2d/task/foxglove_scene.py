@@ -46,9 +46,9 @@ from core import ast as A
 from core.parse import resolved_lets
 from core.runtime import StepResult
 from core.vocabulary import Vocabulary
-from sim2d import rings
-from sim2d.rings import rgba
-from sim2d.scenario import Scenario
+from sim2d.robot.scenario import Scenario
+from sim2d.task import rings
+from sim2d.task.rings import rgba
 
 TF_TOPIC = "/tf"
 SCENE_TOPIC = "/scene"
@@ -181,7 +181,7 @@ def _lab(arena: tuple[float, float], walls) -> SceneEntity:
 
 
 class FoxgloveScene:
-    """Writes ``/tf`` and ``/scene`` into an open :class:`sim2d.mcap_log.McapLog` every ``period`` sim seconds.
+    """Writes ``/tf`` and ``/scene`` into an open :class:`sim2d.task.mcap_log.McapLog` every ``period`` sim seconds.
 
     ``write(world, result, spec)`` is called by the Session after each logged step; it returns at once
     between two scene times, so the control loop pays only on the steps that draw.

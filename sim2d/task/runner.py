@@ -19,8 +19,8 @@ A script is TOML::
     move = {entity = "dep2", x = 1.0, y = 0.5}
 
 Each action runs before the first control step at or after its time. ``satisfied`` in the summary comes
-from ``sim2d.monitor`` judging the run from its log records alone (independently of the executor): the
-spec's versions, each modification from its time on (see sim2d/monitor.py), every armed obligation met in
+from ``sim2d.task.monitor`` judging the run from its log records alone (independently of the executor): the
+spec's versions, each modification from its time on (see sim2d/task/monitor.py), every armed obligation met in
 its window, no G violated. ``executor.satisfied_so_far`` is the executor's own word (nothing violated);
 ``monitor_satisfied_so_far`` the monitor's on the same question.
 
@@ -40,13 +40,13 @@ from core.automata import wait_warm
 from core.clock import reached
 from core.errors import RetaskError, SpecError
 from retask_static import resolve
-from sim2d.backend import BACKENDS
-from sim2d.jsonable import jsonable
-from sim2d.mcap_log import McapLog
-from sim2d.monitor import MONITOR_TOPICS, check_records
-from sim2d.scenario import Reader, load_scenario, read_toml
-from sim2d.session import Session, warning_record
-from sim2d.stretch import STATE_NAMES
+from sim2d.robot.interface import BACKENDS
+from sim2d.robot.scenario import Reader, load_scenario, read_toml
+from sim2d.robot.stretch import STATE_NAMES
+from sim2d.task.jsonable import jsonable
+from sim2d.task.mcap_log import McapLog
+from sim2d.task.monitor import MONITOR_TOPICS, check_records
+from sim2d.task.session import Session, warning_record
 
 DEFAULT_UNTIL = 100.0
 MAX_UNTIL = 24 * 3600.0

@@ -8,7 +8,7 @@ Layout (see ``static/scenarios/lab.toml``)::
 
     [arena]            width = 16.0, height = 9.0                      (metres; walls all round)
     [[walls]]          a = [x, y], b = [x, y], thickness = 0.1          (interior walls)
-    [robot]            x, y, theta (rad), d (m), z (m), beta (cm)       (see sim2d.stretch for units)
+    [robot]            x, y, theta (rad), d (m), z (m), beta (cm)       (see sim2d.robot.stretch for units)
     [[robot]]          name, x, y, theta, d, z, beta, spec | spec_file  (a fleet: one table per robot, instead
                        of [robot]; a robot without a spec runs the scenario's; see ``Scenario.for_robot``)
     [entities.NAME]    kind = "object" | "depot" | "cone", x, y, z, radius, height
@@ -35,10 +35,10 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-from sim2d.backend import BACKENDS, DEFAULT_BACKEND, RobotBackend
-from sim2d.mujoco_world import MujocoWorld
-from sim2d.stretch import DEFAULT_LIMITS, HEADING_NAME, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
-from sim2d.world import KINDS, PEER, EntitySpec, RobotStart, Wall, World, _seg_point_dist
+from sim2d.robot.interface import BACKENDS, DEFAULT_BACKEND, RobotBackend
+from sim2d.robot.mujoco_stretch import MujocoWorld
+from sim2d.robot.pymunk_lab import KINDS, PEER, EntitySpec, RobotStart, Wall, World, _seg_point_dist
+from sim2d.robot.stretch import DEFAULT_LIMITS, HEADING_NAME, JOINT_NAMES, POSITION_NAMES, STATE_NAMES, StretchLimits
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _MAX_EXTENDS = 8
@@ -73,7 +73,8 @@ class Scenario:
     fleet: tuple[FleetRobot, ...] = ()
     """The ``[[robot]]`` tables; empty for a single-robot scenario."""
     backend: str = DEFAULT_BACKEND
-    """The robot backend it runs on (``sim2d.backend.BACKENDS``); ``with_backend`` / ``--backend`` override it."""
+    """The robot backend it runs on (``sim2d.robot.interface.BACKENDS``); ``with_backend`` / ``--backend``
+    override it."""
     vocabulary: Vocabulary = field(default=None, compare=False)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
@@ -96,7 +97,7 @@ class Scenario:
 
     def world(self, dt: float = 0.05, **kw) -> RobotBackend:
         """The robot backend this scenario names (``backend``), built at its start: the pymunk lab, or the
-        3-D Stretch in MuJoCo (``sim2d.mujoco_world``, which imports mujoco only then)."""
+        3-D Stretch in MuJoCo (``sim2d.robot.mujoco_stretch``, which imports mujoco only then)."""
         if self.backend == "mujoco":
             return MujocoWorld(self.arena, self.robot, self.entities, self.walls, limits=self.limits, dt=dt, **kw)
         return World(self.arena, self.robot, self.entities, self.walls, limits=self.limits, dt=dt, **kw)

@@ -1,0 +1,1 @@
+"""The robot backends: the interface (interface.py) and the things that move behind it."""

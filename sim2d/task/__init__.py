@@ -1,0 +1,1 @@
+"""The task above the robot interface: session, runner, log, monitor (any backend)."""
