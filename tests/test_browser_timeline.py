@@ -155,6 +155,7 @@ def test_a_modification_shows_its_diff_and_reverts_through_validate_and_apply(pa
 
 def test_open_log_in_a_live_console_opens_a_replay_page_that_never_commands_the_robot(page, console, api):
     own = console.session.log.current
+    api.ok("step", n=2)  # a log a replay opens has /state records (alone, -k, no earlier test stepped)
     before = api.ok("state")
     assert console.gui.log_pick.value == own  # the console's own log offered first
     page.get_by_text("Replay a log", exact=True).click()  # a folder closed by default
