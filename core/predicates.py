@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import lru_cache
 from types import MappingProxyType
 from typing import Any
 
@@ -209,16 +210,29 @@ def _backend(n: int) -> type[_Grad]:
 LIST_MAX_N = 4
 
 
+@lru_cache(maxsize=16)
+def _arith(cls: type[_Grad], n: int) -> _Grad:
+    """One gradient arithmetic per (backend, n), shared by every compiled predicate: its zero and unit vectors
+    are never mutated, and building them (six ``np.eye`` rows at n = 6) was a third of a compile."""
+    return cls(n)
+
+
+_HEAVY = {"dist": 3, "bearing": 5, "hypot": 2, "atan2": 2}
+"""Operations a call runs beyond its own node (dist: two differences, their squares, a root; bearing: a
+distance, an atan2 and a wrap), for ``ops``."""
+
+
 class _Compiler:
     def __init__(self, scope: Scope, grad: type[_Grad] | None = None):
         self.scope = scope
         self.vocab = scope.vocab
         self.n = len(scope.vocab.state)
-        self.G = (grad or _backend(self.n))(self.n)
+        self.G = _arith(grad or _backend(self.n), self.n)
         self.state = {s: i for i, s in enumerate(scope.vocab.state)}
         self.lets: dict[str, _Node] = {}  # let name -> its node (inline or a frame-slot read)
         self.prog: list[tuple[int, int, Callable, Callable | None]] = []  # (value slot, grad slot, f, fg)
         self.nslot = 0
+        self.ops = 0  # compiled operations (constants folded, a let counted once): the evaluation's size
 
     def err(self, msg: str, node) -> SpecError:
         pos = getattr(node, "pos", None)
@@ -227,6 +241,12 @@ class _Compiler:
     # -- leaves
 
     def expr(self, e) -> _Node:
+        node = self._expr(e)
+        if node.const is None and (type(e) is not Name or e.name in self.state):  # a let's nodes count once
+            self.ops += 1
+        return node
+
+    def _expr(self, e) -> _Node:
         t = type(e)
         if t is Num:
             return _const(float(e.value))
@@ -427,6 +447,8 @@ class _Compiler:
 
     def call(self, c: Call) -> _Node:
         fn = c.func
+        if fn in _HEAVY:
+            self.ops += _HEAVY[fn]
         if fn == "dist":
             if len(c.args) == 1:
                 ent = self.entity(c.args[0], c)
@@ -817,6 +839,9 @@ class CompiledExpr:
     uses_env: bool
     _f: Callable = field(repr=False)
     _fg: Callable | None = field(repr=False)
+    ops: int = field(default=1, compare=False)
+    """How many compiled operations one evaluation runs (constants folded, each let once): what the
+    step-budget check of a predicate change counts (core.runtime)."""
 
     def value(self, x: np.ndarray, env: np.ndarray | None = None) -> float:
         return float(self._f(_as_list(x), _as_list(env) if self.uses_env else None))
@@ -853,7 +878,7 @@ def compile_expr(expr: Expr, scope: Scope) -> CompiledExpr:
     comp = _Compiler(scope)
     comp.compile_lets([expr])
     node = comp.expr(expr)
-    return CompiledExpr(expr, len(scope.vocab.state), node.deps, node.env, *comp.framed(node))
+    return CompiledExpr(expr, len(scope.vocab.state), node.deps, node.env, *comp.framed(node), ops=max(comp.ops, 1))
 
 
 def compile_predicate(pred: Pred, scope: Scope, *, _grad: type[_Grad] | None = None) -> CompiledPredicate:
@@ -869,4 +894,4 @@ def compile_predicate(pred: Pred, scope: Scope, *, _grad: type[_Grad] | None = N
         node = comp.binop("-", left, right, pred)
     else:
         raise SpecError(f"unknown comparison '{pred.op}'", source="<predicate>")
-    return CompiledPredicate(pred, comp.n, node.deps, node.env, *comp.framed(node))
+    return CompiledPredicate(pred, comp.n, node.deps, node.env, *comp.framed(node), ops=comp.ops + 1)

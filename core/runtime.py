@@ -205,6 +205,23 @@ def _row_cost(fns: list, x: np.ndarray, env: np.ndarray) -> float:
     return (time.thread_time() - c0) * 1e3
 
 
+def _row_ops(fns: Iterable) -> int:
+    """What ``_row_cost`` runs, counted: the compiled operations of every literal of every function."""
+    return sum(lit.pred.ops for fn in fns for clause in fn.clauses for lit in clause)
+
+
+def _op_cost_ms(fns: list, n: int, m: int) -> float:
+    """CPU milliseconds per compiled operation of a step's rows, measured once on ``fns`` (the task's own
+    functions, at a generic state x = 0.25, env = 1, away from the singular points of dist and bearing; the
+    smallest of three passes): the unit of the step-budget check of a predicate change, which then costs a
+    sum, not a measurement."""
+    ops = _row_ops(fns)
+    if not ops:
+        return 0.0
+    x, env = np.full(n, 0.25), np.ones(m)
+    return min(_row_cost(fns, x, env) for _ in range(3)) / ops
+
+
 class _Scores:
     """pickT's view of one step, computed lazily and once per proposition: the literals of the clause its
     robustness came from with h, dh/dx g and dh/dx f at this state; the time they need at full control;
@@ -373,6 +390,10 @@ class Executor:
         comps = self.translate_prepared(prepared)
         self.task.register(prepared, t0)
         self.task.start(comps)
+        self._op_ms = _op_cost_ms([*(p.function for p in self.task.props.values()),
+                                   *(o.function for o in self.task.observations.values())],
+                                  len(vocab.state), vocab.env_size)
+        """CPU ms per compiled operation of the rows (``_op_cost_ms``), for the step-budget check."""
         self.last: StepResult | None = None
         self._forecast = None
         self._lost: dict[str, Proposition] = {}
@@ -985,7 +1006,7 @@ class Executor:
             if last is None or self.task.version != pm.version:  # a stale modification is refused by apply
                 return pm
             if pm.replace_all is None and not pm.additions:
-                return self._check_rows(pm, last, budget, t0)
+                return self._check_rows(pm, budget, t0)
             twin = self.dry_copy()
         t, x, env, events = last
         _modify.apply(twin.task, pm, t)  # the invariant check is apply's own; this measures the step
@@ -1008,24 +1029,21 @@ class Executor:
                               "task", kind="budget")
         return pm
 
-    def _check_rows(self, pm: _modify.PreparedModification, last: tuple, budget: float,
-                    t0: float) -> _modify.PreparedModification:
-        """The step-budget check of a predicate change (no proposition or automaton is added): the last step's
-        CPU time plus what the changed rows cost more, i.e. each changed proposition's new state function
-        (its robustness and every literal's value and gradient, an upper bound of its rows) timed against
-        the old one on the last step's state. Called with the lock held. A whole trial step on a copy took
-        ~2/3 of the modification and measured, besides, the unchanged 95 % of the step again."""
-        _t, x, env, _events = last
+    def _check_rows(self, pm: _modify.PreparedModification, budget: float, t0: float
+                    ) -> _modify.PreparedModification:
+        """The step-budget check of a predicate change (no proposition or automaton is added), computed, not
+        measured: the last step's CPU time plus what the changed rows cost more, i.e. the compiled operations
+        of each changed proposition's new state function (its robustness and every literal's value and
+        gradient, an upper bound of its rows) less the old one's, at the CPU cost per operation measured on
+        this task when the executor was made (``_op_ms``). Called with the lock held. Timing the rows on the
+        last state instead took a fifth of the modification (four CPU-clock reads, each a system call
+        here), and a whole trial step on a copy before that two thirds, measuring the unchanged 95 % again."""
         new_fns, old_fns = [], []
         for ch, fn in pm.changes:
             if fn is not None:  # None: bounds only, the same rows
                 new_fns.extend(fn if isinstance(fn, tuple) else (fn,))
                 old_fns.extend(self._old_functions(ch))
-        try:
-            extra = _row_cost(new_fns, x, env) - _row_cost(old_fns, x, env)
-        except Exception as exc:  # noqa: BLE001 - whatever breaks the rows must not reach the control loop
-            raise RetaskError(f"refused: with this modification the control step fails on the current state "
-                              f"({type(exc).__name__}: {exc})", kind="budget") from None
+        extra = (_row_ops(new_fns) - _row_ops(old_fns)) * self._op_ms
         cpu = self._last_cpu_ms + max(extra, 0.0)
         pm.ms["step_check"] = (time.perf_counter() - t0) * 1e3
         if cpu > budget:
