@@ -95,7 +95,7 @@ def _parse_new(cur: A.Spec, vocab: Vocabulary, text: str) -> tuple[A.Spec, Found
     which its construction already knows (None: a full spec, for findMods to match)."""
     stripped = text.lstrip()
     if stripped[:1] not in ("&", "|"):
-        return parse(text, vocab, source="<modification>"), None
+        return parse(text, vocab, source="<modification>", base=cur.source), None
     op = stripped[0]
     i = text.index(op)
     # the operator blanked, not cut: error positions stay those of the operator's text; the running
@@ -110,6 +110,8 @@ def _let_changes(task: TaskState, vocab: Vocabulary, new: A.Spec, shorthand_op: 
     reading them, core.findmods). Why the shorthand refuses one: ``& Psi'`` adds Psi'; a let redefined in
     it would silently change what the running propositions mean (and what the monitor reads), so it is a
     located error asking for the full spec, where the change is explicit."""
+    if new.lets == task.spec.lets and task.scope.vocab is vocab:  # the same lets in force: the same scope
+        return task.scope, frozenset()
     scope = Scope.for_spec(new, vocab)
     changed = changed_lets(task.scope.lets, scope.lets)
     redefined = changed & task.scope.lets.keys()  # a new name cannot be read by the running propositions
@@ -190,7 +192,6 @@ def _top_conjunct(formula: A.Spec_, path: A.Path) -> A.Spec_:
 
 def _relevance(task: TaskState, pm: PreparedModification) -> list[tuple[PiChange, object, list[str], bool]]:
     """For each pi change: the names it affects and whether a forward-reachable edge still needs them."""
-    reach = task.reachable_names()
     out = []
     for ch, fn in pm.changes:
         if ch.target == "temporal":
@@ -198,7 +199,7 @@ def _relevance(task: TaskState, pm: PreparedModification) -> list[tuple[PiChange
         else:
             trig = [tr for tr in task.triggers.values() if tr.path == ch.old_path]
             names = [trig[0].observations[ch.index]] if trig else []
-        relevant = any(n in reach for n in names)
+        relevant = task.reaches(names)
         out.append((ch, fn, names, relevant))
     return out
 

@@ -28,6 +28,7 @@ except ImportError:  # pragma: no cover - another lark version
 from core import ast as A
 from core.errors import SpecError
 from core.printer import format_formula
+from core.renumber import renumber
 from core.vocabulary import POINT_ROBOT, Vocabulary
 
 __all__ = [
@@ -953,25 +954,27 @@ def _run(text: str, start: str, source: str):
 
 
 def parse(text: str, vocab: Vocabulary = POINT_ROBOT, *, source: str = "<spec>",
-          lets: tuple[A.Let, ...] = ()) -> A.Spec:
+          lets: tuple[A.Let, ...] = (), base: str | None = None) -> A.Spec:
     """Parse and validate a whole spec (``let`` lines then one temporal formula) against ``vocab``.
 
     ``Spec.lets`` holds the spec's own ``let`` lines; ``resolved_lets`` adds the vocabulary's defaults.
     ``lets``: definitions already parsed and checked (the running spec's, for an edit that adds to it),
     usable in ``text`` like the vocabulary's and overriding them, but not part of the result's own lets.
+    ``base``: the text of the spec this one edits (a modification's running spec), a hint only: a statement
+    of it changed only in numbers is renumbered instead of parsed (core.renumber); the result is the same.
     Results are cached by (text, vocab, source, lets): specs are immutable, and modify/dry-run re-parse often.
     """
     if type(text) is str:
         try:
-            return _parse_cached(text, vocab, source, lets)
+            return _parse_cached(text, vocab, source, lets, base)
         except TypeError:  # an unhashable vocabulary-like object: parse without the cache
             pass
-    return _parse(text, vocab, source, lets)
+    return _parse(text, vocab, source, lets, base)
 
 
 @lru_cache(maxsize=64)
-def _parse_cached(text: str, vocab: Vocabulary, source: str, lets: tuple[A.Let, ...]) -> A.Spec:
-    return _parse(text, vocab, source, lets)
+def _parse_cached(text: str, vocab: Vocabulary, source: str, lets: tuple[A.Let, ...], base: str | None) -> A.Spec:
+    return _parse(text, vocab, source, lets, base)
 
 
 _COMMENT = re.compile(r"#[^\n]*")
@@ -1019,10 +1022,12 @@ def _trim(text: str, a: int, b: int) -> tuple[int, int]:
     return a, b
 
 
-def _run_chunk(text: str, start: int, end: int, line: int, col: int):
+def _run_chunk(text: str, start: int, end: int, line: int, col: int, was: tuple | None = None):
     """One top-level operand parsed alone, at its place (padding keeps every line and column that of
     ``text``); cached by (operand text, line, column): an unchanged statement of an edited spec is not
-    parsed again. None if it does not parse alone (the whole text is then parsed, for the exact error)."""
+    parsed again. ``was``: the operand at this place in the spec edited (its key), from which an edit of
+    numbers only is built without parsing (core.renumber). None if it does not parse alone (the whole text
+    is then parsed, for the exact error)."""
     chunk = text[start:end]
     if not chunk:
         return None
@@ -1030,10 +1035,14 @@ def _run_chunk(text: str, start: int, end: int, line: int, col: int):
     hit = _CHUNKS.get(key)
     if hit is not None:
         return hit
-    try:
-        out = _FAST.parse("\n" * (line - 1) + " " * (col - 1) + chunk, "start")
-    except (_Err, SpecError, LarkError, RecursionError, ValueError, OverflowError, TypeError, IndexError):
-        return None
+    out = None
+    if was is not None and was[1:] == key[1:] and was in _CHUNKS:
+        out = renumber(was[0], _CHUNKS[was], chunk)
+    if out is None:
+        try:
+            out = _FAST.parse("\n" * (line - 1) + " " * (col - 1) + chunk, "start")
+        except (_Err, SpecError, LarkError, RecursionError, ValueError, OverflowError, TypeError, IndexError):
+            return None
     if out is None:
         return None
     if len(_CHUNKS) >= _CHUNKS_MAX:
@@ -1042,33 +1051,46 @@ def _run_chunk(text: str, start: int, end: int, line: int, col: int):
     return out
 
 
-def _run_split(text: str, source: str):
+_LAYOUTS: dict[str, tuple[tuple[str, int, int], ...]] = {}
+"""Per spec text parsed by operands: its operands' keys in ``_CHUNKS``, in order (what an edit of it is
+compared with, operand by operand)."""
+
+
+def _run_split(text: str, source: str, base: str | None = None):
     """``_run(text, "start")``, reusing the parse of unchanged top-level ``&`` operands (an edit changes one
-    or two statements of a spec; parsing the rest again was two thirds of a timing modification). The
+    or two statements of a spec; parsing the rest again was two thirds of a timing modification) and, for
+    an operand of ``base`` (the text edited) changed only in its numbers, its parse renumbered. The
     result is the whole parse's: the same lets, and the same ``SpecAnd`` of the same operands at the same
     positions. Any operand that fails alone sends the whole text to ``_run``, so errors stay exactly its."""
     cuts = _top_operands(text) if _FAST is not None else None
     if cuts is None:
         return _run(text, "start", source)
+    before = _LAYOUTS.get(base, ()) if base is not None else ()
     lets: tuple = ()
     args = []
+    keys = []
     bounds = [-1, *cuts, len(text)]
     for i in range(len(bounds) - 1):
         a, b = _trim(text, bounds[i] + 1, bounds[i + 1])
         line = text.count("\n", 0, a) + 1
         col = a - (text.rfind("\n", 0, a) + 1) + 1
-        out = _run_chunk(text, a, b, line, col)
+        out = _run_chunk(text, a, b, line, col, before[i] if i < len(before) else None)
         if out is None or (i and out[0]):  # a let after an '&' is the whole parse's error to word
             return _run(text, "start", source)
         if not i:
             lets = out[0]
         args.append(out[1])
+        keys.append((text[a:b], line, col))
+    if len(_LAYOUTS) >= _CHUNKS_MAX:
+        _LAYOUTS.clear()
+    _LAYOUTS[text] = tuple(keys)
     return lets, A.SpecAnd(tuple(args), args[0].pos)
 
 
-def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] = ()) -> A.Spec:
+def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] = (), base: str | None = None
+           ) -> A.Spec:
     _precheck(text, source)
-    lets, formula = _run_split(text, source)
+    lets, formula = _run_split(text, source, base)
     try:
         _check_depth((formula, *lets))
         own = [let.name for let in lets]

@@ -189,6 +189,15 @@ class PropStatus:
         }
 
 
+def _changed(record, **fields):
+    """``dataclasses.replace`` of a frozen record without ``__post_init__`` (a proposition, an observation):
+    a tenth of its cost (~10 us each), which was a third of applying a change of one bound."""
+    new = object.__new__(type(record))
+    new.__dict__.update(record.__dict__)
+    new.__dict__.update(fields)
+    return new
+
+
 def window(p: Proposition, st: PropState) -> tuple[float, float] | None:
     """The absolute window of an armed proposition (None while unarmed); a U's hold side runs from the
     arming to the bound's end."""
@@ -260,6 +269,17 @@ class TaskState:
             for c, s in zip(run.components, run.states):
                 out |= c.reachable_names(s)
         return frozenset(out)
+
+    def reaches(self, names: list[str]) -> bool:
+        """Whether some of ``names`` is on an edge reachable from the current states of some run (what
+        ``reachable_names`` would contain, without building it)."""
+        want = set(names)
+        for run in self.runs:
+            for c, s in zip(run.components, run.states):
+                m = c.aut.reachable_mask(s)
+                if any(m & b for b, n in c.bits if n in want):
+                    return True
+        return False
 
     def props_at(self, path: Path) -> list[str]:
         return [n for n, p in self.props.items() if p.path == path]
@@ -471,11 +491,11 @@ class TaskState:
     def change_prop(self, name: str, function: StateFunction, bound: A.Bound, text: str) -> None:
         """modifyProp on one proposition: new predicate/bound in place, barriers re-initialised; its automata
         and its arming time stay."""
-        self.props[name] = replace(self.props[name], function=function, bound=bound, text=text)
+        self.props[name] = _changed(self.props[name], function=function, bound=bound, text=text)
         self.pstate[name].schedules.clear()
 
     def change_observation(self, name: str, function: StateFunction, text: str) -> None:
-        self.observations[name] = replace(self.observations[name], function=function, text=text)
+        self.observations[name] = _changed(self.observations[name], function=function, text=text)
 
     def switch(self, spec: A.Spec, text: str, scope: Scope, path_map: dict[Path, Path], props: set[str],
                triggers: set[str]) -> None:
@@ -484,13 +504,13 @@ class TaskState:
         for n in props:
             p = self.props[n]
             new = path_map.get(p.path, p.path)
-            if new != p.path:  # Why: most keep their place, and a dataclass replace is ~10 us each
-                self.props[n] = replace(p, path=new)
+            if new != p.path:  # Why: most keep their place
+                self.props[n] = _changed(p, path=new)
         for n in triggers:
             tr = self.triggers[n]
             new = path_map.get(tr.path, tr.path)
             if new != tr.path:
-                self.triggers[n] = replace(tr, path=new)
+                self.triggers[n] = _changed(tr, path=new)
         self._new_version(spec, text, scope)
 
     def restart(self, spec: A.Spec, text: str, scope: Scope, prepared: Prepared, disjuncts: list[list[Component]],
