@@ -123,8 +123,40 @@ def _cond_shape(f: A.StateFormula) -> tuple:
                  for n in A.walk(f, stop=(A.Pred,)))
 
 
+_PLACES: dict[int, tuple[A.Spec_, tuple[Path, ...]]] = {}
+
+
+def _places(node: A.Spec_) -> tuple[Path, ...]:
+    """The paths (relative to ``node``) of its temporal operators and triggers, in ``_match``'s order;
+    remembered per node (by identity, the node kept)."""
+    hit = _PLACES.get(id(node))
+    if hit is not None and hit[0] is node:
+        return hit[1]
+    out: list[Path] = []
+
+    def walk(n, p: Path) -> None:
+        t = type(n)
+        if t is A.Trigger:
+            out.append(p)
+            walk(n.body, p + (0,))
+        elif t is A.SpecAnd or t is A.SpecOr:
+            for i, a in enumerate(n.args):
+                walk(a, p + (i,))
+        else:
+            out.append(p)
+
+    walk(node, ())
+    if len(_PLACES) >= 1024:
+        _PLACES.clear()
+    _PLACES[id(node)] = (node, tuple(out))
+    return _PLACES[id(node)][1]
+
+
 def _match(old, new, op: Path, np_: Path, diffs: list, pmap: list, lets: frozenset[str] = frozenset()) -> bool:
     """``new`` is ``old`` up to changed predicates and bounds (``lets``: the redefined let names)."""
+    if old is new and not lets:  # the parser kept the running statement: it matches itself, unchanged
+        pmap.extend((op + p, np_ + p) for p in _places(old))
+        return True
     if type(old) is not type(new):
         return False
     if isinstance(old, (A.Eventually, A.Always, A.Until)):

@@ -129,15 +129,16 @@ def _functions(changes: tuple[PiChange, ...], scope: Scope, same_lets: bool) -> 
     """Each pi change with its compiled new state function (a pair, hold then reach, for an Until); None for
     a change of bounds only under the running lets (its propositions keep the functions they have)."""
     out = []
+    cache: dict = {}  # one compile per predicate of the modification
     for ch in changes:
         if same_lets and ch.kinds == ("timing",):
             fn = None
         elif ch.target != "temporal":
-            fn = state_function(ch.new, scope)
+            fn = state_function(ch.new, scope, cache)
         elif isinstance(ch.new, A.Until):
-            fn = (state_function(ch.new.left, scope), state_function(ch.new.right, scope))
+            fn = (state_function(ch.new.left, scope, cache), state_function(ch.new.right, scope, cache))
         else:
-            fn = state_function(ch.new.body, scope)
+            fn = state_function(ch.new.body, scope, cache)
         out.append((ch, fn))
     return tuple(out)
 

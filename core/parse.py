@@ -671,7 +671,7 @@ def _check_depth(roots: Iterable) -> None:
     stack = []
     for r in roots:
         if type(r) is A.SpecAnd:
-            stack.extend((a, 2) for a in r.args if _DEPTH_OK.get(id(a)) is not a)
+            stack.extend((a, 2) for a in r.args if not _passed(a, _DEPTH_OK))
         else:
             stack.append((r, 1))
     _walk_depth(stack)
@@ -683,6 +683,28 @@ def _check_depth(roots: Iterable) -> None:
 
 
 _DEPTH_OK: dict[int, object] = {}
+_FROM: dict[int, tuple[object, object]] = {}
+"""A renumbered operand (by identity, kept) -> the operand it was built from: the same names, events and
+depth (core.renumber changes numbers only), so the checks the old one passed stand for it."""
+
+
+def _renumbered(new, old) -> None:
+    if len(_FROM) >= _CHUNKS_MAX:
+        _FROM.clear()
+    _FROM[id(new)] = (new, old)
+
+
+def _passed(a, done: dict, key=None) -> bool:
+    """Whether operand ``a`` (or the operand it was renumbered from) is in ``done`` (by identity;
+    ``key(node)`` gives its key there, its id by default)."""
+    key = key or id
+    if done.get(key(a)) is a:
+        return True
+    src = _FROM.get(id(a))
+    if src is None or src[0] is not a or done.get(key(src[1])) is not src[1]:
+        return False
+    done[key(a)] = a
+    return True
 
 
 def _walk_depth(stack: list) -> None:
@@ -829,7 +851,7 @@ class _Names:
         ctx = (self.vocab, self.lets, self.events)
         for a in s.args:
             key = (id(a), ctx)
-            if _NAMES_OK.get(key) is not a:
+            if not _passed(a, _NAMES_OK, lambda n, ctx=ctx: (id(n), ctx)):
                 self._spec(a)
                 if len(_NAMES_OK) >= _CHUNKS_MAX:
                     _NAMES_OK.clear()
@@ -861,9 +883,11 @@ def _trigger_events(f) -> frozenset[str]:
     for a in f.args:
         hit = _EVENTS.get(id(a))
         if hit is None or hit[0] is not a:
+            src = _FROM.get(id(a))
+            was = _EVENTS.get(id(src[1])) if src is not None and src[0] is a else None
             if len(_EVENTS) >= _CHUNKS_MAX:
                 _EVENTS.clear()
-            hit = _EVENTS[id(a)] = (a, A.trigger_events(a))
+            hit = _EVENTS[id(a)] = (a, was[1] if was is not None and was[0] is src[1] else A.trigger_events(a))
         out |= hit[1]
     return frozenset(out)
 
@@ -1038,6 +1062,8 @@ def _run_chunk(text: str, start: int, end: int, line: int, col: int, was: tuple 
     out = None
     if was is not None and was[1:] == key[1:] and was in _CHUNKS:
         out = renumber(was[0], _CHUNKS[was], chunk)
+        if out is not None:
+            _renumbered(out[1], _CHUNKS[was][1])
     if out is None:
         try:
             out = _FAST.parse("\n" * (line - 1) + " " * (col - 1) + chunk, "start")
@@ -1051,9 +1077,44 @@ def _run_chunk(text: str, start: int, end: int, line: int, col: int, was: tuple 
     return out
 
 
-_LAYOUTS: dict[str, tuple[tuple[str, int, int], ...]] = {}
-"""Per spec text parsed by operands: its operands' keys in ``_CHUNKS``, in order (what an edit of it is
-compared with, operand by operand)."""
+_LAYOUTS: dict[str, tuple[tuple[tuple[str, int, int], int, int], ...]] = {}
+"""Per spec text parsed by operands: each operand's key in ``_CHUNKS`` and its offsets (start, end) in the
+text, in order (what an edit of that text is compared with, operand by operand)."""
+
+
+def _first_difference(a: str, b: str) -> int:
+    """The length of the common prefix of ``a`` and ``b`` (halving slices: a dozen C comparisons)."""
+    lo, hi = 0, min(len(a), len(b))
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if a[lo:mid] == b[lo:mid]:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+def _one_operand(text: str, base: str, before: tuple):
+    """``_run_split``'s result when ``text`` is ``base`` with one operand changed in numbers only (and blanks or
+    comments added at the end): every other operand, and each one's place, is then ``base``'s, so only that
+    one is looked at (renumbered). None in any other case (the operands are then cut and looked up)."""
+    d = _first_difference(text, base)
+    j = next((i for i, (_k, a, b) in enumerate(before) if a <= d < b), None)
+    if j is None:
+        return None
+    key, a, b = before[j]
+    if len(text) < len(base) or not text.startswith(base[b:], b) or (
+            len(text) > len(base) and _LEAD.match(text, len(base)).end() != len(text)):
+        return None
+    parts = [_CHUNKS.get(k) for k, _a, _b in before]
+    if any(p is None for p in parts):
+        return None
+    out = _run_chunk(text, a, b, key[1], key[2], key)
+    if out is None or (j and out[0]):
+        return None
+    parts[j] = out
+    _LAYOUTS[text] = before[:j] + (((text[a:b], key[1], key[2]), a, b),) + before[j + 1:]
+    return parts[0][0], A.SpecAnd(tuple(p[1] for p in parts), parts[0][1].pos)
 
 
 def _run_split(text: str, source: str, base: str | None = None):
@@ -1062,10 +1123,14 @@ def _run_split(text: str, source: str, base: str | None = None):
     an operand of ``base`` (the text edited) changed only in its numbers, its parse renumbered. The
     result is the whole parse's: the same lets, and the same ``SpecAnd`` of the same operands at the same
     positions. Any operand that fails alone sends the whole text to ``_run``, so errors stay exactly its."""
+    before = _LAYOUTS.get(base, ()) if base is not None else ()
+    if before and len(_LAYOUTS) < _CHUNKS_MAX:
+        hit = _one_operand(text, base, before)
+        if hit is not None:
+            return hit
     cuts = _top_operands(text) if _FAST is not None else None
     if cuts is None:
         return _run(text, "start", source)
-    before = _LAYOUTS.get(base, ()) if base is not None else ()
     lets: tuple = ()
     args = []
     keys = []
@@ -1074,13 +1139,13 @@ def _run_split(text: str, source: str, base: str | None = None):
         a, b = _trim(text, bounds[i] + 1, bounds[i + 1])
         line = text.count("\n", 0, a) + 1
         col = a - (text.rfind("\n", 0, a) + 1) + 1
-        out = _run_chunk(text, a, b, line, col, before[i] if i < len(before) else None)
+        out = _run_chunk(text, a, b, line, col, before[i][0] if i < len(before) else None)
         if out is None or (i and out[0]):  # a let after an '&' is the whole parse's error to word
             return _run(text, "start", source)
         if not i:
             lets = out[0]
         args.append(out[1])
-        keys.append((text[a:b], line, col))
+        keys.append(((text[a:b], line, col), a, b))
     if len(_LAYOUTS) >= _CHUNKS_MAX:
         _LAYOUTS.clear()
     _LAYOUTS[text] = tuple(keys)

@@ -170,8 +170,10 @@ def _goal(pred: A.Pred) -> float:
     return min(max(0.25 * scale, 1e-3), 0.5)
 
 
-def state_function(phi: A.StateFormula, scope: Scope) -> StateFunction:
-    """Compile a predicate-only state formula to DNF over compiled predicates."""
+def state_function(phi: A.StateFormula, scope: Scope, cache: dict | None = None) -> StateFunction:
+    """Compile a predicate-only state formula to DNF over compiled predicates. ``cache``: predicates already
+    compiled under the same ``scope`` (shared by the functions of one modification: the same predicate in
+    a trigger condition and in a body is compiled once)."""
 
     def dnf(f: A.StateFormula, neg: bool) -> list[list[tuple[A.Pred, int]]]:
         if isinstance(f, A.Pred):
@@ -191,7 +193,8 @@ def state_function(phi: A.StateFormula, scope: Scope) -> StateFunction:
             return out
         raise TypeError(f"events are not allowed in this formula: {f!r}")
 
-    cache: dict[A.Pred, CompiledPredicate] = {}
+    if cache is None:
+        cache = {}
     clauses = []
     for clause in dnf(phi, False):
         lits = []

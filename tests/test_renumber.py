@@ -105,10 +105,10 @@ def test_an_edit_beyond_numbers_is_parsed():
 
 def _operand(old, new):
     """The first statement of each text and the old one's parse, as core.parse hands them over."""
-    key = P._LAYOUTS[old][0]
+    key = P._LAYOUTS[old][0][0]
     a = next(i for i, (x, y) in enumerate(zip(old, new)) if x != y)
     line = old.count("\n", 0, a) + 1
-    ko = next(k for k in P._LAYOUTS[old] if k[1] == line)
+    ko = next(k for k, _a, _b in P._LAYOUTS[old] if k[1] == line)
     end = new.find("\n", new.rfind("\n", 0, a) + 1)
     start = new.rfind("\n", 0, a) + 1 + ko[2] - 1
     del key
