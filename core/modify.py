@@ -57,10 +57,16 @@ class ModifyResult:
     dry_run: bool
 
     def to_dict(self) -> dict:
-        return {"ok": self.ok, "kinds": list(self.kinds), "mods": self.mods.to_dict() if self.mods else None,
-                "feedback": [f.to_dict() for f in self.feedback],
-                "ms": {k: round(v, 3) for k, v in self.ms.items()}, "spec": self.spec_text,
-                "t": round(self.t, 6), "dry_run": self.dry_run}
+        """The result as JSON values, printed once per result (the session's record, the log, the reply and
+        every snapshot's history share it): a shallow copy of one dict; do not mutate what it holds."""
+        d = self.__dict__.get("_dict")
+        if d is None:
+            d = {"ok": self.ok, "kinds": list(self.kinds), "mods": self.mods.to_dict() if self.mods else None,
+                 "feedback": [f.to_dict() for f in self.feedback],
+                 "ms": {k: round(v, 3) for k, v in self.ms.items()}, "spec": self.spec_text,
+                 "t": round(self.t, 6), "dry_run": self.dry_run}
+            object.__setattr__(self, "_dict", d)  # not a field: equality, replace() and repr leave it out
+        return dict(d)
 
 
 @dataclass(frozen=True)

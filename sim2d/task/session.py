@@ -346,9 +346,10 @@ class Session:
         judges (sim2d.task.monitor) and replays alone, from its start. Called by the log while it writes."""
         return [("/run", self.world.t, jsonable(dict(self._run_record, spec=self.executor.spec_text)))]
 
-    def _log(self, topic: str, t: float, payload: dict) -> None:
+    def _log(self, topic: str, t: float, payload: dict, converted: bool = False) -> None:
+        """``converted``: ``payload`` is JSON values already (built from ``jsonable`` output)."""
         if self.log is not None:
-            self.log.write(topic, t, jsonable(payload))
+            self.log.write(topic, t, payload if converted else jsonable(payload))
 
     def _sync_log(self) -> None:
         """Records so far on disk (fsync) before anyone hears of them: called under the session lock, so
@@ -395,15 +396,12 @@ class Session:
         modification is refused (kind ``conflict``). Neither waits behind a prediction in progress: that is
         cancelled (the last forecast stays in force until the next).
         """
-        if not isinstance(text, str):
-            raise RetaskError("a modification must be spec text")
         if isinstance(give_way, str) or not all(isinstance(g, str) for g in give_way):
             raise RetaskError("give_way must be a list of proposition names or texts", kind="bad_request")
         give_way = tuple(give_way)
         self._cancel_predictions()
         for _ in range(_STALE_RETRIES):
-            with self._lock:
-                ex = self.executor
+            ex = self.executor  # one reference read, no lock: a reset meanwhile is caught under the lock below
             if dry_run:
                 pm = ex.prepare(text, replace_spec=replace_spec)  # once: the dry run and the look-ahead share it
                 res = ex.dry_run(pm, give_way=give_way)
@@ -441,11 +439,11 @@ class Session:
             "spec": res.spec_text,
         }
         self.modifications.append(rec)
-        self._log("/modification", t, rec)
+        self._log("/modification", t, rec, converted=True)  # its parts are ``d``'s, JSON values already
         for fb in d["feedback"]:
             f = {"t": t, **fb}
             self.feedback.append(f)
-            self._log("/feedback", t, f)
+            self._log("/feedback", t, f, converted=True)
         self._sync_log()  # an accepted modification is on disk before modify() returns
 
     # ------------------------------------------------------------ the predictor (core.predict)
