@@ -1114,7 +1114,16 @@ def _one_operand(text: str, base: str, before: tuple):
         return None
     parts[j] = out
     _LAYOUTS[text] = before[:j] + (((text[a:b], key[1], key[2]), a, b),) + before[j + 1:]
+    if len(_SAME_NAMES) >= _CHUNKS_MAX:
+        _SAME_NAMES.clear()
+    _SAME_NAMES[text] = base
     return parts[0][0], A.SpecAnd(tuple(p[1] for p in parts), parts[0][1].pos)
+
+
+_SAME_NAMES: dict[str, str] = {}
+"""A text ``_one_operand`` built from a base text -> that base: the same names, lets, events and depth."""
+_CHECKED: dict[str, tuple[Vocabulary, tuple]] = {}
+"""A text whose checks passed -> (the vocabulary, the given lets) they passed with."""
 
 
 def _run_split(text: str, source: str, base: str | None = None):
@@ -1156,6 +1165,10 @@ def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] =
            ) -> A.Spec:
     _precheck(text, source)
     lets, formula = _run_split(text, source, base)
+    was = _CHECKED.get(base) if base is not None and _SAME_NAMES.get(text) == base else None
+    if was is not None and was[0] is vocab and was[1] == given:
+        # numbers only changed in one operand: the checks below read names, depth and events, all the base's
+        return A.Spec(lets, formula, source=text)
     try:
         _check_depth((formula, *lets))
         own = [let.name for let in lets]
@@ -1187,6 +1200,9 @@ def _parse(text: str, vocab: Vocabulary, source: str, given: tuple[A.Let, ...] =
     except (RecursionError, ValueError, OverflowError, TypeError, KeyError, IndexError, AttributeError) as e:
         # a safety net for the contract (only SpecError escapes); the fuzz tests never reach it
         raise SpecError(f"cannot check spec: {type(e).__name__}: {e}", source=source) from None
+    if len(_CHECKED) >= _CHUNKS_MAX:
+        _CHECKED.clear()
+    _CHECKED[text] = (vocab, given)
     return A.Spec(lets, formula, source=text)
 
 
