@@ -30,6 +30,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from typing import Any
 
 from websockets.asyncio.server import serve
@@ -153,7 +154,8 @@ class ApiServer:
         self.connections = 0  # currently open
         self.total_connections = 0
         self._tel_cache: tuple[int, str] | None = None
-        self.fanout = TelemetryFanout(self._telemetry_text, lambda: self.console.loop.version, MAX_PUSH_HZ)
+        self.fanout = TelemetryFanout(self._telemetry_text, lambda: self.console.loop.version, MAX_PUSH_HZ,
+                                      busy=self._foreground)
         self.refused_log = _RefusedLog(clock=clock)
         self._json_cache: tuple[int, dict] | None = None
 
@@ -232,7 +234,8 @@ class ApiServer:
         try:
             async for raw in ws:
                 if _is_run_stop(raw):  # the safety path: answered now, ahead of this client's queued requests
-                    await _send(ws, await self._handle_raw(ws, raw, state, None))
+                    with self._foreground():
+                        await _send(ws, await self._handle_raw(ws, raw, state, None))
                 elif len(raw) > MAX_MESSAGE_BYTES:  # refused without keeping the frame while it waits its turn
                     await queue.put(_Ready(await self._handle_raw(ws, raw, state, bucket)))
                 else:
@@ -348,6 +351,11 @@ class ApiServer:
         # pause waits at most one control period for the step in progress: a pool slow work never occupies
         pool = self._control_pool if cmd.via is Via.CONTROL else self._pool
         return await asyncio.get_running_loop().run_in_executor(pool, commands.execute, self.console, req)
+
+    def _foreground(self) -> AbstractContextManager:
+        """A busy section of the task's foreground gate (the background predictor pauses meanwhile)."""
+        fg = getattr(getattr(self.console, "session", None), "foreground", None)
+        return nullcontext() if fg is None else fg.busy()
 
     def _json_snapshot(self) -> dict:
         """The latest snapshot as JSON values, converted once per loop version (telemetry and detail share it)."""

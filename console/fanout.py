@@ -17,6 +17,7 @@ import asyncio
 import dataclasses
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from typing import Any
 
 from websockets.asyncio.server import broadcast
@@ -43,8 +44,10 @@ class TelemetryFanout:
     ``max_push_hz`` a second, and the latest again whenever its heartbeat passes without one.
     """
 
-    def __init__(self, text: Callable[[int], str], version: Callable[[], int], max_push_hz: float):
+    def __init__(self, text: Callable[[int], str], version: Callable[[], int], max_push_hz: float,
+                 busy: Callable[[], AbstractContextManager] = nullcontext):
         self._text = text
+        self._busy = busy  # each push is foreground work: the predictor pauses meanwhile (sim2d.task.foreground)
         self._version = version
         self._min_gap = 1.0 / max_push_hz
         self._subs: dict[Any, _Sub] = {}
@@ -78,7 +81,8 @@ class TelemetryFanout:
             version = self._version()
             due = [ws for ws, s in self._subs.items() if self._next(s, version) <= now]
             if due:
-                await self._push(due, version, now)
+                with self._busy():
+                    await self._push(due, version, now)
                 continue
             wait = min((self._next(s, version) for s in self._subs.values()), default=None)
             try:

@@ -59,18 +59,24 @@ class Budget:
     """What one forecast call may still spend: rollout steps, a deadline, and a cancel event (set by the
     session when a modification, a Validate or close must not wait behind the prediction)."""
 
-    __slots__ = ("steps", "deadline", "cancel", "spent_out")
+    __slots__ = ("steps", "deadline", "cancel", "spent_out", "pace")
 
-    def __init__(self, cfg: PredictorConfig, cancel: threading.Event | None = None, steps: int | None = None):
+    def __init__(self, cfg: PredictorConfig, cancel: threading.Event | None = None, steps: int | None = None,
+                 pace: Callable[[], float] | None = None):
         self.steps = cfg.max_steps if steps is None else steps
         self.deadline = time.monotonic() + cfg.timeout_s
         self.cancel = cancel
         self.spent_out = False
+        self.pace = pace
+        """Called before each step; returns the seconds it waited (background work yielding to foreground
+        work, see sim2d.task.foreground), which move the deadline: waiting is not work."""
 
     def spend(self) -> bool:
         """One rollout step: False (and from then on) once the budget is spent, the deadline passed or cancelled."""
         if self.spent_out:
             return False
+        if self.pace is not None:
+            self.deadline += self.pace()
         self.steps -= 1
         if self.steps < 0 or (self.steps % 64 == 0 and time.monotonic() > self.deadline) or (
                 self.cancel is not None and self.cancel.is_set()):
@@ -380,12 +386,13 @@ class Predictor:
         self._fix_cache: dict[tuple, tuple[str | None, str]] = {}
 
     def forecast(self, ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str] = (),
-                 cancel: threading.Event | None = None, max_steps: int | None = None) -> Forecast:
+                 cancel: threading.Event | None = None, max_steps: int | None = None,
+                 pace: Callable[[], float] | None = None) -> Forecast:
         """``ex`` is the running executor: it is cloned (under its lock) and never changed. The work is
         bounded by ``PredictorConfig.max_steps``/``timeout_s`` and ends early when ``cancel`` is set
-        (``Forecast.truncated``)."""
+        (``Forecast.truncated``); ``pace`` is called between rollout steps (see ``Budget.pace``)."""
         t0 = time.perf_counter()
-        budget = Budget(self.cfg, cancel, max_steps)
+        budget = Budget(self.cfg, cancel, max_steps, pace)
         base = ex.clone()
         imp = impossible_props(base, self.box, env, self.words)
         base.mark_impossible(imp)

@@ -50,6 +50,7 @@ from sim2d.robot.stretch import (
     state_box,
     tip_position,
 )
+from sim2d.task.foreground import Foreground
 from sim2d.task.foxglove_scene import FoxgloveScene
 from sim2d.task.jsonable import jsonable
 from sim2d.task.monitor import Trace
@@ -142,6 +143,9 @@ class Session:
         self._pred_guard = threading.Lock()  # guards only that set, for a few instructions
         self._start()
         self._pred_thread: threading.Thread | None = None
+        self.foreground = Foreground()
+        """Latency-critical work (the API's telemetry push) marks itself busy here; the background predictor
+        pauses between rollout steps meanwhile (sim2d.task.foreground: why)."""
         if predict == "thread":
             self._pred_thread = threading.Thread(target=_predict_loop, args=(weakref.ref(self), self._pred_wake),
                                                  name="retask-predictor", daemon=True)
@@ -468,14 +472,18 @@ class Session:
                 ev.set()
 
     def _forecast(self, c, t, x, env, events, edited: bool = False):
-        """One forecast on clone ``c`` (``edited``: Validate's feasibility on an edited clone), cancellable."""
+        """One forecast on clone ``c`` (``edited``: Validate's feasibility on an edited clone), cancellable.
+        On the background predictor's thread it yields to foreground work (``self.foreground``) between its
+        steps; anywhere else (Validate, ``sync`` mode on the control loop) someone waits on it: no pauses."""
         ev = threading.Event()
         with self._pred_guard:
             self._pred_cancels.add(ev)
         try:
             if edited:
                 return feasibility(self.predictor, c, t, x, env, events, ev)
-            return self.predictor.forecast(c, t, x, env, events, ev)
+            background = self._pred_thread is not None and threading.current_thread() is self._pred_thread
+            return self.predictor.forecast(c, t, x, env, events, ev, pace=self.foreground.pause if background
+                                           else None)
         finally:
             with self._pred_guard:
                 self._pred_cancels.discard(ev)
