@@ -532,6 +532,51 @@ def test_fast_driver_matches_lark(name):
     assert [n.pos for n in _walk(f)] == [n.pos for n in _walk(_lark_parse(text)[1])]
 
 
+def _corpus() -> list[tuple[str, str]]:
+    """Every spec text the project ships: the spec files, the scenarios' specs, the scripts' modifications."""
+    import tomllib
+
+    static = SPECS.parent
+    out = [(p.name, p.read_text()) for p in sorted(SPECS.glob("*.stl"))]
+    for p in sorted((static / "scenarios").glob("*.toml")) + sorted((static / "scripts").glob("*.toml")):
+        def walk(v, where):
+            if isinstance(v, dict):
+                for k, x in v.items():
+                    if k in ("spec", "modify") and isinstance(x, str):
+                        out.append((f"{where}.{k}", x))
+                    else:
+                        walk(x, f"{where}.{k}")
+            elif isinstance(v, list):
+                for i, x in enumerate(v):
+                    walk(x, f"{where}[{i}]")
+        walk(tomllib.loads(p.read_text()), p.name)
+    return out
+
+
+def test_fast_driver_matches_lark_on_the_whole_corpus():
+    """The fast driver (core/lalr.py reads lark's internals) agrees with lark's own loop on every spec text
+    the project ships (results and source positions); a text lark refuses, the driver hands back to lark."""
+    corpus = _corpus()
+    assert len(corpus) >= 10, [n for n, _ in corpus]  # the corpus was found (5 files, scenarios, scripts)
+    parsed = 0
+    for name, text in corpus:
+        try:
+            want = _lark_parse(text)
+        except Exception as e:
+            try:
+                got = _FAST.parse(text, "start")
+            except Exception as f:
+                assert type(f) is type(e), name
+            else:
+                assert got is None, name
+            continue
+        got = _FAST.parse(text, "start")
+        assert got == want, name
+        assert [n.pos for n in _walk(got[1])] == [n.pos for n in _walk(want[1])], name
+        parsed += 1
+    assert parsed >= 8
+
+
 def _walk(n):
     out = [n]
     for attr in ("args", "body", "cond", "left", "right", "arg", "bound"):
