@@ -25,7 +25,8 @@ POINT = (
     "& G[-0,inf](r + c > -10) & ((x < 1) U[2,9.5](y > 1e1))\n"
     "& F[1.25,30](--x < 4 | y ^ 2 > 0.5)"
 )
-CASES = [(open("static/specs/collect.stl").read(), LAB), (open("static/specs/collect_dep2.stl").read(), LAB), (POINT, POINT_ROBOT)]
+CASES = [(open("static/specs/collect.stl").read(), LAB), (open("static/specs/collect_dep2.stl").read(), LAB),
+         (POINT, POINT_ROBOT)]
 _NUM = re.compile(r"(?<![A-Za-z0-9_.])(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 
 
@@ -54,35 +55,32 @@ def _outcome(text, vocab, base=None):
 
 
 @pytest.mark.parametrize("case", range(len(CASES)))
-def test_a_numbers_only_edit_equals_the_parse_of_its_text(case):
+def test_a_numbers_only_edit_equals_the_parse_of_its_text(case, monkeypatch):
     text, vocab = CASES[case]
     rng = random.Random(case)
-    toks = list(_NUM.finditer(text))
+    toks = [m for m in _NUM.finditer(text) if "#" not in text[text.rfind("\n", 0, m.start()) + 1:m.start()]]
+    built: list[bool] = []
+
+    def spy(*a):
+        out = R.renumber(*a)
+        built.append(out is not None)
+        return out
+
+    monkeypatch.setattr(P, "renumber", spy)
     renumbered = 0
     for trial in range(60):
         new = text
         for m in rng.sample(toks, k=min(len(toks), 1 + trial % 3)):
-            if "#" in text[text.rfind("\n", 0, m.start()) + 1:m.start()]:
-                continue  # in a comment
             new = new[:m.start()] + _same_length(m.group(), rng) + new[m.end():]
+        if trial % 2:
+            new += f"\n# edit {trial}"  # a comment added at the end, as an editor's note
         if new == text:
             continue
         want = _outcome(new, vocab)
         _fresh(text, vocab)  # the running spec, parsed (its operands are the ones an edit is built from)
-        calls = []
-        real = R.renumber
-
-        def spy(*a):
-            out = real(*a)
-            calls.append(out is not None)
-            return out
-
-        P.renumber = spy
-        try:
-            got = _outcome(new, vocab, base=text)
-        finally:
-            P.renumber = real
-        renumbered += any(calls)
+        built.clear()
+        got = _outcome(new, vocab, base=text)
+        renumbered += any(built)
         if want[0] == "ok":
             assert got[0] == "ok" and got[1] == want[1] and got[2] == want[2], new
         else:
@@ -90,26 +88,26 @@ def test_a_numbers_only_edit_equals_the_parse_of_its_text(case):
     assert renumbered > 10  # most of these edits were built without parsing
 
 
-def test_an_edit_beyond_numbers_is_parsed():
+def test_an_edit_beyond_numbers_is_parsed(monkeypatch):
+    """Another length, not only numbers, a bound the parser refuses, an edit of two operands: parsed, the
+    same outcome as without the running spec."""
     text, vocab = CASES[0]
-    _fresh(text, vocab)
-    for new in (text.replace("F[0,30]", "F[0,300]"),  # another length
-                text.replace("d_obj < 1 ->", "d_obj < 2 -> "),  # not only numbers
-                text.replace("F[0,30]", "F[40,30]")):  # a bound the parser refuses
+    built: list[bool] = []
+
+    def spy(*a):
+        out = R.renumber(*a)
+        built.append(out is not None)
+        return out
+
+    monkeypatch.setattr(P, "renumber", spy)
+    edits = [(text.replace("F[0,30]", "F[0,300]"), False), (text.replace("d_obj < 1 ->", "d_obj < 2 -> "), False),
+             (text.replace("F[0,30]", "F[40,30]"), False),
+             (text.replace("F[0,30]", "F[0,31]").replace("F[0,15]", "F[0,16]"), True),  # each operand alone
+             (text.replace("F[0,30](d_obj < 1))", "F[0,30](d_obj < 1)) & G[0,5](x > 0)"), False)]
+    for new, renumbered in edits:
         want = _outcome(new, vocab)
         _fresh(text, vocab)
-        assert R.renumber(*_operand(text, new)) is None
+        built.clear()
         got = _outcome(new, vocab, base=text)
-        assert got[0] == want[0] and (got[1:] == want[1:] if want[0] == "error" else got[1] == want[1])
-
-
-def _operand(old, new):
-    """The first statement of each text and the old one's parse, as core.parse hands them over."""
-    key = P._LAYOUTS[old][0][0]
-    a = next(i for i, (x, y) in enumerate(zip(old, new)) if x != y)
-    line = old.count("\n", 0, a) + 1
-    ko = next(k for k, _a, _b in P._LAYOUTS[old] if k[1] == line)
-    end = new.find("\n", new.rfind("\n", 0, a) + 1)
-    start = new.rfind("\n", 0, a) + 1 + ko[2] - 1
-    del key
-    return ko[0], P._CHUNKS[ko], new[start:end if end >= 0 else None]
+        assert got[0] == want[0] and (got[1:] == want[1:] if want[0] == "error" else got[1] == want[1]), new
+        assert any(built) == renumbered, new
