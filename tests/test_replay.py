@@ -241,6 +241,44 @@ def test_the_scene_draws_the_rings_of_the_spec_running_at_the_replayed_time(run_
     assert session.steps == 0
 
 
+def test_the_replayed_rings_come_from_the_spec_alone_no_executor_is_built(run_log, monkeypatch):
+    """Issue 20 §5: the rings of the replayed spec come from its abstraction (parse + prep), computed once
+    per spec; reading them builds no Executor (Spot, a QP, a thread), before or after a modification."""
+    from console.replay import ReplayTask
+    from core import runtime
+    from sim2d.task.session import spec_view, task_view
+
+    logged = read_log(run_log)
+    mod = next(m for m in logged["/modification"] if m["ok"])
+    src = ReplaySource(run_log)
+    session = replay_session(src)  # the replay console's own (idle) session: built before counting
+    built: list[str] = []
+    real_init = runtime.Executor.__init__
+
+    def counting(self, *a, **k):
+        built.append("executor")
+        real_init(self, *a, **k)
+
+    monkeypatch.setattr(runtime.Executor, "__init__", counting)
+    loop = ReplayLoop(src)
+    task = ReplayTask(session, loop)
+    views = []
+    for t in (src.t_start, mod["t"] - 0.5, mod["t"] + 0.5, src.t_end, mod["t"] - 0.5):
+        loop.seek(t)
+        views.append(task.task)
+    assert built == []
+    assert views[0] is views[1] is views[4] and views[2] is views[3] and views[2] is not views[1]
+    monkeypatch.setattr(runtime.Executor, "__init__", real_init)
+    # the same propositions, formulas and lets as an executor started on each spec would publish
+    vocab = session.scenario.vocabulary
+    for view in (views[0], views[2]):
+        ex = runtime.Executor(view.spec, vocab, session.model, session.options)
+        want = task_view(ex)
+        assert view.spec_text == want.spec_text and view.props == want.props and view.props
+        assert dict(view.lets) == dict(want.lets)
+        assert spec_view(view.spec, vocab).props == view.props
+
+
 def test_a_warning_shows_from_when_it_was_raised_until_a_modification(run_log):
     logged = read_log(run_log)
     mod = next(m for m in logged["/modification"] if m["ok"])

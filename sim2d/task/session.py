@@ -36,8 +36,12 @@ from core.ast import Expr, Spec, StateFormula
 from core.errors import RetaskError
 from core.modify import Feedback
 from core.parse import parse, resolved_lets
+from core.predicates import Scope
 from core.predict import Forecast, Predictor, PredictorConfig, feasibility
+from core.prep import NameAllocator, prep_spec
+from core.printer import format_spec
 from core.runtime import Executor, ExecutorOptions, StepResult
+from core.vocabulary import Vocabulary
 from sim2d.robot.interface import RobotBackend
 from sim2d.robot.scenario import Scenario
 from sim2d.robot.stretch import (
@@ -85,6 +89,15 @@ def task_view(ex: Executor) -> TaskView:
     """The TaskView of an executor's current task (call it with the lock that guards ``ex`` held)."""
     props = tuple((name, p.function.formula) for name, p in ex.props.items())
     return TaskView(ex.spec, ex.spec_text, props, MappingProxyType(resolved_lets(ex.spec, ex.vocab)))
+
+
+def spec_view(spec: Spec, vocab: Vocabulary) -> TaskView:
+    """The TaskView an executor started on ``spec`` would publish, from the spec's abstraction alone
+    (``core.prep.prep_spec`` with a fresh allocator, as ``Executor`` starts: the same proposition names;
+    no automaton, no QP, no thread). What a replay's scene draws for the spec running at the replayed time."""
+    prepared = prep_spec(spec.formula, Scope.for_spec(spec, vocab), NameAllocator())
+    props = tuple((p.name, p.function.formula) for p in prepared.props)
+    return TaskView(spec, format_spec(spec), props, MappingProxyType(resolved_lets(spec, vocab)))
 
 
 @dataclass(frozen=True)
