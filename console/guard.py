@@ -30,8 +30,10 @@ broadcast buffer's windows are therefore cut at ``WINDOW_BYTES`` of payload (a s
 :func:`_bound_windows`), and the URDF's meshes are light copies (console.meshes), so no single message is
 near that size. A stalled client then holds < 1 MB (bench/stalled.py, tests/test_access.py).
 
-If viser stops calling ``serve`` that way, :func:`guarded_viser` raises instead of starting an
-unguarded server (fail closed); the tests exercise each guarantee on the real server.
+Both hooks, and every other viser private the console reads, live in console.viser_adapter, which
+checks them before the server is built: a viser that lacks one, or stops calling ``serve`` that way,
+makes :func:`guarded_viser` raise instead of starting an unguarded server (fail closed); the tests
+exercise each guarantee on the real server.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ import logging
 import threading
 import time
 import tracemalloc
-from collections.abc import AsyncIterator, Callable, Iterator, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -52,9 +54,10 @@ import msgspec
 import numpy as np
 import viser
 import websockets.asyncio.server as ws_server
-from viser import _messages
 from websockets.exceptions import ConnectionClosed
 from websockets.protocol import State
+
+from console import viser_adapter
 
 log = logging.getLogger("retask.console.guard")
 
@@ -461,25 +464,18 @@ def peer(conn: Any) -> str:
 _construct_lock = threading.Lock()
 
 
-@contextlib.contextmanager
-def _serve_with(overrides: dict, calls: list) -> Iterator[None]:
-    """Within this block, ``websockets.asyncio.server.serve`` (what viser's server thread calls at
-    start-up) gets ``overrides``; callers that pass those arguments themselves (the JSON API) are not
+def _serve_with(overrides: dict, calls: list) -> contextlib.AbstractContextManager:
+    """Within this block, the ``serve`` viser's server thread calls at start-up gets ``overrides`` (through
+    console.viser_adapter's patch); callers that pass those arguments themselves (the JSON API) are not
     touched."""
-    original = ws_server.serve
 
-    def serve(*args: Any, **kwargs: Any) -> Any:
-        if "origins" not in kwargs:
-            kwargs.update(overrides)
-            calls.append(kwargs.get("port", args[2] if len(args) > 2 else None))
-            args = (_forgetting(args[0]), *args[1:])
-        return original(*args, **kwargs)
+    def adapt(args: tuple, kwargs: dict) -> tuple[tuple, dict] | None:
+        if "origins" in kwargs:
+            return None
+        calls.append(kwargs.get("port", args[2] if len(args) > 2 else None))
+        return (_forgetting(args[0]), *args[1:]), {**kwargs, **overrides}
 
-    ws_server.serve = serve
-    try:
-        yield
-    finally:
-        ws_server.serve = original
+    return viser_adapter.patched_serve(adapt)
 
 
 def _forgetting(handler: Callable[[Any], Any]) -> Callable[[Any], Any]:
@@ -513,15 +509,17 @@ def guarded_viser(
         "create_connection": connection,
         "open_timeout": header_s + hello_s + 10.0,  # websockets' bound on the upgrade, which includes the hello
     }
+    viser_adapter.check()  # ViserMismatch naming each viser private missing: refuse, never run unguarded
     with _construct_lock, _serve_with(overrides, calls):
         server = viser.ViserServer(host=host, port=port, **kw)
     if not calls:
         server.stop()
-        raise RuntimeError("viser did not start its websocket through websockets' serve(): refusing to run unguarded")
-    _close_share_tunnel(server, _messages)
+        raise viser_adapter.ViserMismatch("viser did not start its websocket through websockets' serve(): refusing "
+                                          "to run unguarded")
     try:
-        _bound_windows(server._websock_server._broadcast_buffer, WINDOW_BYTES)
-    except (AttributeError, RuntimeError):
+        _close_share_tunnel(server)
+        _bound_windows(server, WINDOW_BYTES)
+    except viser_adapter.ViserMismatch:
         server.stop()
         raise
     connection.windows_bounded = True
@@ -561,35 +559,24 @@ async def split_windows(windows: AsyncIterator[Sequence[Any]], budget: int) -> A
         await windows.aclose()  # type: ignore[attr-defined]
 
 
-def _bound_windows(buffer: Any, budget: int) -> None:
-    """Make every window the broadcast ``buffer`` hands a client's sender at most ``budget`` payload
-    bytes (viser's own cap is 128 messages, whatever their size). Raises if viser's buffer no longer has
-    the ``window_generator`` this wraps."""
-    original: Callable[..., Any] = getattr(buffer, "window_generator", None)  # type: ignore[assignment]
-    if not callable(original):
-        raise RuntimeError("viser's message buffer has no window_generator: refusing to run unbounded")
-
-    def window_generator(client_id: int, backlog_done_message: Any = None) -> AsyncIterator[list[Any]]:
-        return split_windows(original(client_id, backlog_done_message=backlog_done_message), budget)
-
-    buffer.window_generator = window_generator
+def _bound_windows(server: Any, budget: int) -> None:
+    """Make every window viser's broadcast buffer hands a client's sender at most ``budget`` payload bytes
+    (viser's own cap is 128 messages, whatever their size). Raises ViserMismatch if viser's buffer no
+    longer has the ``window_generator`` this wraps."""
+    viser_adapter.wrap_windows(server, lambda windows: split_windows(windows, budget))
 
 
-def _close_share_tunnel(server: Any, messages: Any) -> None:
+def _close_share_tunnel(server: Any) -> None:
     """The share request never arrives (not in INBOUND_ALLOWED); also take viser's handlers away and make
     ``request_share_url`` a refusal, so nothing in this process can open the tunnel either."""
-    ws = server._websock_server
-    for cls in (messages.ShareUrlRequest, messages.ShareUrlDisconnect):
-        if cls in ws._incoming_handlers:
-            ws.unregister_handler(cls)
 
     def refuse(*_a: Any, **_k: Any) -> None:
         log.warning("viser's public tunnel was requested; this console never opens it")
         return None
 
-    server.request_share_url = refuse
+    viser_adapter.close_share_tunnel(server, refuse)
 
 
 def viser_connections(server: Any) -> dict[int, GuardedConnection]:
     """{client id: connection} of the viser clients connected now (for status and tests)."""
-    return {cid: c for cid, c in dict(server._websock_server._live_connections).items()}
+    return viser_adapter.live_connections(server)

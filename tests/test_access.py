@@ -496,7 +496,7 @@ def test_drag_gate_without_a_client_is_refused(locked):
     ent = app.scene.entities["dep1"]
     target = SimpleNamespace(position=np.array([ent["x"] + 1.0, ent["y"], 0.0]))
     n = app.scene.refused_drags
-    app.scene._gate_drag("dep1", SimpleNamespace(client=None, target=target, phase="end"))
+    app.scene.entity_layer.gate_drag("dep1", SimpleNamespace(client=None, target=target, phase="end"))
     assert app.scene.refused_drags == n + 1
     assert tuple(target.position) == (ent["x"], ent["y"], 0.0)
 

@@ -187,15 +187,16 @@ def test_dragging_an_entity_moves_it_through_the_session(unlocked, console, api)
     goal = np.array([e0["x"] - 0.7, e0["y"] + 0.4, 0.0])
     notes = []
     locked = NS(client_id=-12345, add_notification=lambda title, body, **kw: notes.append((title, body)))
-    console.scene._on_drag("dep2", NS(phase="end", client=locked, target=NS(position=goal)))
+    console.scene.entity_layer.on_drag("dep2", NS(phase="end", client=locked, target=NS(position=goal)))
     assert api.ok("state")["entities"]["dep2"]["x"] == e0["x"]
     assert notes and notes[0][0] == "Locked"
     client = console.server.get_clients()[next(iter(console.gui._unlocked))]
-    console.scene._on_drag("dep2", NS(phase="end", client=client, target=NS(position=goal)))
+    console.scene.entity_layer.on_drag("dep2", NS(phase="end", client=client, target=NS(position=goal)))
     e1 = api.ok("state")["entities"]["dep2"]
     assert (round(e1["x"], 6), round(e1["y"], 6)) == (round(goal[0], 6), round(goal[1], 6))
     # outside the arena: refused, the entity stays where it was
-    console.scene._on_drag("dep2", NS(phase="end", client=client, target=NS(position=np.array([-3.0, 1.0, 0]))))
+    outside = NS(phase="end", client=client, target=NS(position=np.array([-3.0, 1.0, 0])))
+    console.scene.entity_layer.on_drag("dep2", outside)
     assert api.ok("state")["entities"]["dep2"]["x"] == e1["x"]
     api.ok("reset")
 

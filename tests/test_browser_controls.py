@@ -213,10 +213,10 @@ def test_drag_shows_the_coordinates_under_the_handle_then_the_name(page, console
     e0 = api.ok("state")["entities"]["dep2"]
     label = console.scene.entities["dep2"]["label"]
     goal = np.array([e0["x"] - 0.4, e0["y"] + 0.3, 0.0])
-    console.scene._on_drag("dep2", NS(phase="update", client=None, target=NS(position=goal)))
+    console.scene.entity_layer.on_drag("dep2", NS(phase="update", client=None, target=NS(position=goal)))
     assert label.text == drag_readout("dep2", goal[0], goal[1]) == f"dep2 ({goal[0]:.2f}, {goal[1]:.2f}) m"
     client = next(iter(console.server.get_clients().values()))
-    console.scene._on_drag("dep2", NS(phase="end", client=client, target=NS(position=goal)))
+    console.scene.entity_layer.on_drag("dep2", NS(phase="end", client=client, target=NS(position=goal)))
     assert label.text == "dep2"
     e1 = api.ok("state")["entities"]["dep2"]
     assert (round(e1["x"], 6), round(e1["y"], 6)) == (round(goal[0], 6), round(goal[1], 6))

@@ -51,7 +51,7 @@ def run(tmp_path_factory):
 
 
 def _page_rings(s, r) -> dict:
-    """{(prop, centre xy, r): (safe radius, colour)} the way console/scene.py draws this step: circles from
+    """{(prop, centre xy, r): (safe radius, colour)} the way console/scene/rings.py draws this step: circles from
     the published task's formulas, gamma from the step's barrier of that predicate, colour by time slack."""
     ents = s.world.entities_
     out = {}

@@ -20,6 +20,7 @@ from console.gui.text import (
     facts,
     notify,
 )
+from console.viser_adapter import gui_uuid
 
 log = logging.getLogger("retask.console.gui")
 
@@ -59,7 +60,7 @@ class BannerPanel:
         )
 
     def install_page(self, pick_uuid: str) -> None:
-        self.page.content = page_html(self.b_stop._impl.uuid, pick_uuid)
+        self.page.content = page_html(gui_uuid(self.b_stop), pick_uuid)
 
     async def _on_run_stop(self, ev: Any) -> None:
         """Never queued: a coroutine, so viser runs it on its event loop, not its thread pool (clicks waiting

@@ -36,6 +36,7 @@ from console.gui.replay_panel import OpenLogPanel, ReplayPanel
 from console.gui.robot import EntitiesPanel, EventsPanel, RobotPanel
 from console.gui.text import T_FMT, notify, t_format
 from console.gui.timeline_panel import HistoryPanel, TimelinePanel
+from console.viser_adapter import gui_uuid
 from core.errors import RetaskError
 
 log = logging.getLogger("retask.console.gui")
@@ -60,7 +61,7 @@ class ConsoleGui:
         # the page, top to bottom (viser lays widgets out in the order they are made)
         self.top = BannerPanel(self)
         self.links = SceneLinks(self)
-        self.top.install_page(self.links.pick_box._impl.uuid)
+        self.top.install_page(gui_uuid(self.links.pick_box))
         self.top.add_fix_button()
         self.replay = ReplayPanel(self, self._replay_controls) if app.replay is not None else None
         self.robot = RobotPanel(self)
