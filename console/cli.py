@@ -33,6 +33,14 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"retask: unknown command {cmd!r}\n{USAGE}", file=sys.stderr)
         return 2
+    if cmd == "console":  # before anything starts: a viser without the privates the console reads is refused
+        from console.viser_adapter import ViserMismatch, check
+
+        try:
+            check(urdf="--no-urdf" not in rest and run.__module__ == "console.app")
+        except ViserMismatch as e:
+            print(f"retask console: {e}", file=sys.stderr)
+            return 2
     return run(rest)
 
 

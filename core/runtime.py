@@ -1044,6 +1044,18 @@ class Executor:
 
     # ------------------------------------------------------------ reporting
 
+    def automata(self) -> list[dict]:
+        """Each run's automata now: label, and per component its size, current states and LTL (what a
+        console's telemetry shows; cheaper than ``snapshot``, which also converts props and history)."""
+        with self._lock:
+            return [
+                {"label": r.label,
+                 "components": [{"states": c.aut.num_states, "edges": c.aut.num_edges,
+                                 "current": sorted(s), "ltl": c.conj.ltl}
+                                for c, s in zip(r.components, r.states)]}
+                for r in self.task.runs
+            ]
+
     def snapshot(self) -> dict:
         with self._lock:
             last = self.last
@@ -1053,13 +1065,7 @@ class Executor:
                 "events": list(self.events),
                 "followed": self.followed,
                 "run_scores": list(self.run_scores),
-                "automata": [
-                    {"label": r.label,
-                     "components": [{"states": c.aut.num_states, "edges": c.aut.num_edges,
-                                     "current": sorted(s), "ltl": c.conj.ltl}
-                                    for c, s in zip(r.components, r.states)]}
-                    for r in self.task.runs
-                ],
+                "automata": self.automata(),
                 "props": [p.to_dict() for p in (last.props if last else ())],
                 "warnings": [w.to_dict() for w in self.board.current()],
                 "satisfied_so_far": self.task.satisfied(),

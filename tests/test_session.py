@@ -241,6 +241,22 @@ def test_telemetry_is_json_and_complete(lab):
     assert tel["tip"]["x"] == pytest.approx(x["x"] - x["d"] * math.sin(x["theta"]))
 
 
+def test_telemetry_reads_the_automata_without_the_executors_whole_snapshot(lab, monkeypatch):
+    """Issue 20 §5: telemetry (20 Hz, under the session lock) kept two keys of ``Executor.snapshot()``,
+    which also converts every proposition, warning and history entry; it reads those two alone now."""
+    s = Session(lab)
+    s.event("pick")
+    s.step(20)
+    whole = s.executor.snapshot()
+    calls = []
+    real = Executor.snapshot
+    monkeypatch.setattr(Executor, "snapshot", lambda self: calls.append(self) or real(self))
+    tel = s.telemetry()
+    assert calls == []
+    assert tel["automata"] == whole["automata"] and tel["automata"][0]["components"]
+    assert tel["run_scores"] == whole["run_scores"]
+
+
 def test_step_stats_count_every_step_and_the_executor_is_part_of_it(lab):
     """The statistics the runner reports (how fast a step is: bench/, not here)."""
     s = Session(lab)

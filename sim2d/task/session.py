@@ -603,7 +603,6 @@ class Session:
             tip = w.tip()
             r = self.last
             v, om = w.unicycle()
-            snap = ex.snapshot()
             placed = {n: e.placed_on for n, e in w.entities_.items() if e.placed_on is not None}
             out = {
                 "t": w.t,
@@ -634,8 +633,10 @@ class Session:
                 "feedback": self.feedback[-10:],
                 "last_modification": self.modifications[-1] if self.modifications else None,
                 "history": self.modifications[-50:],
-                "automata": snap.get("automata", []),
-                "run_scores": snap.get("run_scores", []),
+                # the two keys of the executor's state it shows, read alone (ex.snapshot() also converted
+                # every proposition, warning and history entry, to be dropped: issue 20 §5)
+                "automata": ex.automata(),
+                "run_scores": list(ex.run_scores),
                 # a recent window: telemetry runs at 20 Hz under the lock, and all of a long run is 200 000
                 # samples (step_stats() has those for the runner's summary)
                 "step_ms": _stats(_recent(self._step_ms)),
