@@ -3,8 +3,8 @@
 Update budget (render thread, ``SceneView.update`` at 10-30 Hz): the robot base pose and everything planar
 every frame (cheap property writes; viser drops writes of unchanged values); the robot's joints at
 ``robot_hz`` (<= 15 Hz); the trail and the labels at a few Hz. ``ViserUrdf.update_cfg`` recomputes every
-joint of the Stretch (~10-14 ms), so the URDF robot writes only the lift, arm and finger frames itself and
-falls back to ``update_cfg`` when ViserUrdf's internals are not what this module expects.
+joint of the Stretch (~10-14 ms), so the URDF robot writes only the lift, arm and finger frames itself
+(found through console.viser_adapter; ``update_cfg`` only for a URDF without those joints).
 
 Level sets: for each active proposition whose predicates are planar distances (``dist(E) < r``,
 ``dist(px, py) > r``, or ``let`` names for them) the zero level set of h is a circle on the floor, drawn
