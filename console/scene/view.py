@@ -163,7 +163,7 @@ class SceneView:
         self.robot_kind = "primitives (light mode)" if on else "urdf"
         self._last_robot = -1.0
 
-    # ------------------------------------------------------------------ static lab
+    # ------------------------------------------------------------------ clicks
 
     def _clicked(self, entity: str | None = None, prop: str | None = None) -> Callable[[Any], Any]:
         """A scene node's click callback: tells ``on_pick`` which entity or obligation was clicked (on viser's
