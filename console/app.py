@@ -28,6 +28,7 @@ from typing import Any
 
 from console import commands
 from console.api import ApiServer
+from console.edits import EditOps, EditTiming
 from console.guard import (
     HEADER_S,
     HELLO_S,
@@ -43,7 +44,7 @@ from console.loop import ControlLoop
 from console.replay import ReplayLoop, ReplayProcess, ReplaySource, ReplayTask, watch_parent_pipe
 from console.runlog import RUNS_DIR, add_log_arguments, open_run_log
 from console.scene import SceneView
-from console.timeline import Timeline, spec_before
+from console.timeline import Timeline
 from console.wire import (
     TOKEN_ENV,
     console_error,
@@ -66,7 +67,7 @@ MAX_LOGS_LISTED = 30
 """Open-log offers at most this many of the newest logs of the runs folder."""
 
 
-class ConsoleApp:
+class ConsoleApp(EditOps):
     """The console around one Session: ``start()`` brings up viser, the API and the loop; ``stop()``."""
 
     def __init__(
@@ -137,6 +138,7 @@ class ConsoleApp:
         """A live console's replay of a log (op_open_replay): a console process of its own (its page, API
         and Session), so that opening a log never touches this console's robot (issue 19 §3)."""
         self._replay_lock = threading.Lock()
+        self.edits = EditTiming()  # Validate's recent times and the hold for an edit (console.edits)
         if replay is not None:
             for t, kind, text, who in replay.marks:
                 self.timeline.add(t, kind, text, who)
@@ -414,19 +416,6 @@ class ConsoleApp:
         app.stop()
         return True
 
-    def revert_spec(self, n: Any) -> str:
-        """The spec from before modification #n of this run (``n`` in its record): what reverting it restores."""
-        self._refuse_in_replay("revert")
-        if isinstance(n, bool) or not isinstance(n, int):
-            raise RetaskError("index must be an integer: a modification's number n (history)", kind="bad_request")
-        return spec_before(list(self.session.modifications), n, self.session.scenario.spec_text)
-
-    def op_revert(self, index: int, dry_run: bool = False) -> dict:
-        """Undo modification #index: a new modification back to the spec before it, through op_modify (the
-        same findMods, feedback, log and timeline; findMods may refuse, e.g. to drop a conjunct)."""
-        res = self.op_modify(self.revert_spec(index), dry_run)
-        return {**res, "reverted": index}
-
     def op_replay_speed(self, speed: float) -> dict:
         """Replay only: playback speed, x real time (one of console.replay.SPEEDS)."""
         loop = self._replay_loop()
@@ -436,6 +425,7 @@ class ConsoleApp:
     def op_state(self) -> dict:
         out = jsonable(self.loop.snapshot())
         out["render"] = self.render_stats()
+        out["hold"] = self.hold_status()
         return out
 
     def render_stats(self) -> dict:
@@ -479,6 +469,7 @@ class ConsoleApp:
             res = jsonable(r)
             if isinstance(res, dict):
                 res.setdefault("wall_ms", wall_ms)
+            self._after_modify(res, dry_run, wall_ms)  # console.edits: Validate's time; Apply ends a hold
             if not dry_run:
                 log.info("modification applied: kinds=%s in %.1f ms", res.get("kinds"), wall_ms)
                 self._mark("modification", ", ".join(res.get("kinds") or []) or "applied")

@@ -5,8 +5,8 @@ its limits (``msgspec.Meta``) — plus what each door needs to know about it, in
 
 - ``right``: ``NONE`` (reading), ``VIEWER`` (RUN-STOP: the safe-direction act every viewer may take, with or
   without the operator token) or ``OPERATOR`` (everything that changes the robot, releasing a stop included);
-- ``safety``: RUN-STOP and pause never queue behind other work (the page runs them on the click, the API
-  answers ``run_stop`` the moment its frame is read);
+- ``safety``: RUN-STOP, pause and hold (a pause for an edit) never queue behind other work (the page runs
+  them on the click, the API answers ``run_stop`` the moment its frame is read);
 - ``via``: how it leaves the caller's thread — ``NOW`` (on it: takes no lock a control step holds),
   ``CONTROL`` (waits at most one control period: a lane that slow work never occupies), ``BRIEF`` (the
   session lock for a moment) or ``SLOW`` (may take seconds: Spot, a batch of steps, a replay console);
@@ -123,6 +123,14 @@ class Resume(_Req):
     pass
 
 
+class Hold(_Req):
+    """Pause for an edit (issue 21 §3): Apply (an applied modification) or ``release_hold`` resumes."""
+
+
+class ReleaseHold(_Req):
+    pass
+
+
 class Event(_Req):
     name: _Name
     value: bool | None = None
@@ -227,6 +235,8 @@ COMMANDS: dict[str, Command] = {c.name: c for c in (
     _cmd("run_stop", RunStop, Right.VIEWER, Via.NOW, _ALL, safety=True),
     _cmd("pause", Pause, Right.OPERATOR, Via.CONTROL, _ALL, safety=True),
     _cmd("resume", Resume, Right.OPERATOR, Via.NOW, _ALL),
+    _cmd("hold", Hold, Right.OPERATOR, Via.CONTROL, _CONSOLE, safety=True),
+    _cmd("release_hold", ReleaseHold, Right.OPERATOR, Via.NOW, _CONSOLE),
     _cmd("event", Event, Right.OPERATOR, Via.BRIEF, _ALL),
     _cmd("move", Move, Right.OPERATOR, Via.BRIEF, _ALL),
     _cmd("modify", Modify, Right.OPERATOR, Via.SLOW, _ALL),

@@ -228,6 +228,17 @@ class ControlLoop(LoopThread):
             log.warning("run-stop released by operator (was: %s)", reason)
         self._publish_mode()
 
+    def resume_paused(self) -> bool:
+        """Run again if paused, never releasing a run-stop (the end of a hold for an edit); True if it runs.
+        A stop engaged at the same moment still wins: ``mode`` reads the latch first."""
+        with self._cv:
+            if self._latch.engaged or self._mode != PAUSED:
+                return False
+            self._mode = RUNNING
+            self._cv.notify_all()
+        self._publish_mode()
+        return True
+
     def run_stop(self, reason: str = "operator pressed run-stop") -> None:
         """Stop the robot now and latch until ``resume``; returns at once, whatever is running or queued.
 

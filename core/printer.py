@@ -125,21 +125,23 @@ def format_let(let: A.Let) -> str:
     return f"let {let.name} = {_text(let.expr)}"
 
 
-def format_spec(spec: A.Spec) -> str:
-    """Lets one per line, then the formula; a long top-level &/| chain gets one operand per line, and so
-    does a long conjunction under a top-level | (a task after a disjunction still reads one conjunct a
-    line). Only whitespace differs from the one-line form, so it parses to the same AST."""
+def format_spec(spec: A.Spec, wrap: int | None = None) -> str:
+    """Lets one per line, then the formula; a top-level &/| chain longer than ``wrap`` characters (default
+    ``WRAP``; 0: always) gets one operand per line, and so does a long conjunction under a top-level | (a
+    task after a disjunction still reads one conjunct a line). Only whitespace differs from the one-line
+    form, so it parses to the same AST."""
+    wrap = WRAP if wrap is None else wrap
     lines = [format_let(let) for let in spec.lets]
     f = spec.formula
     if type(f) is A.SpecAnd:  # the one-line and the wrapped form from one printing of each operand
         parts = [_fmt_top(a) for a in f.args]
         s = " & ".join(parts)
-        if len(s) > WRAP:
+        if len(s) > wrap:
             s = "\n& ".join(parts)
     else:
         s = _text(f)
-        if len(s) > WRAP and type(f) is A.SpecOr:
-            s = _wrapped(f)
+        if len(s) > wrap and type(f) is A.SpecOr:
+            s = _wrapped(f, wrap)
     lines.append(s)
     return "\n".join(lines)
 
@@ -162,9 +164,9 @@ def _fmt_top(n) -> str:
     return s
 
 
-def _wrapped(f) -> str:
+def _wrapped(f, wrap: int = WRAP) -> str:
     if type(f) is A.SpecAnd:
         return "\n& ".join(_fmt(a, TEMP) for a in f.args)
     return "\n| ".join(
-        _wrapped(a) if type(a) is A.SpecAnd and len(_text(a)) > WRAP else _fmt(a, AND) for a in f.args
+        _wrapped(a, wrap) if type(a) is A.SpecAnd and len(_text(a)) > wrap else _fmt(a, AND) for a in f.args
     )

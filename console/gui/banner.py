@@ -86,7 +86,8 @@ class BannerPanel:
     def update(self, snap: dict) -> None:
         con, mode, warnings, active = facts(snap)
         replay = self.host.app.replay is not None
-        html_, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy, replay=replay)
+        hold = getattr(self.host.app, "hold_status", lambda: None)()
+        html_, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy, replay=replay, hold=hold)
         if getattr(self.host.app, "open_access", False):  # started with --no-token: every viewer is told
             html_ = html_[: -len("</div>")] + OPEN_ACCESS_HTML + "</div>"
         self.banner.content = html_

@@ -164,6 +164,7 @@ class ConsoleGui:
             out.append(self.top.fix_button)
         for d in (*self.editor.drafts.values(), *self.timeline.pickers.values(), *self.entities.editors.values()):
             out.extend(d.buttons)
+            out.extend(getattr(d, "hold_buttons", ()))
         return out
 
     def _show_acks(self) -> None:

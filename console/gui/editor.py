@@ -6,8 +6,11 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+from console.actions import DONE
 from console.gui.text import (
+    T_FMT,
     _md_inline,
+    _num,
     _spec_html,
     error_note,
     format_error,
@@ -23,6 +26,15 @@ from core.errors import RetaskError
 log = logging.getLogger("retask.console.gui")
 
 SPEC_LABEL = "Spec"
+HOLD_LABEL = "Hold the robot while I edit"
+HOLD_HINT = "pause the robot now (never queued); Apply or 'Cancel edit' resumes it"
+CANCEL_LABEL = "Cancel edit (resume)"
+
+
+def _hold_text(r: dict) -> str:
+    if not r.get("held"):
+        return "no hold to cancel"
+    return "hold ended; running again" if r.get("resumed") else f"hold ended; the robot stays {r.get('mode')}"
 
 
 class EditorPanel:
@@ -46,6 +58,9 @@ class EditorPanel:
         self.drafts.pop(client.client_id, None)
 
     def update(self, snap: dict) -> None:
+        held = self.host.app.edits.hold is not None
+        for d in list(self.drafts.values()):
+            d.show_hold(held)
         spec = str(snap.get("spec") or "")
         if spec != self._last_spec:
             self.spec_md.content = _spec_html(spec)
@@ -74,6 +89,8 @@ class EditorPanel:
                  "it first.", None)
             raise RetaskError("Validate predicted this edit infeasible: press Apply again to apply it anyway",
                               kind="state")
+        if draft is not None and view is None:
+            draft.show_late(self.host.app.late_for(text) if dry_run else [])
         show("_Validating…_" if dry_run else "_Applying…_", None)
         busy = shown.buttons if shown is not None else []
         for b in busy:
@@ -126,11 +143,16 @@ class Draft:
         self.b_validate = g.add_button("Validate", hint="dry run: shows what would change; changes nothing")
         self.b_apply = g.add_button("Apply", color="blue", hint="apply the edit to the running task")
         self.b_load = g.add_button("Load running spec", hint="copy the running spec into the editor")
+        self.late = g.add_markdown("")  # "this verdict may come too late" (console.edits.late_edits)
+        self.b_hold = g.add_button(HOLD_LABEL, color="yellow", hint=HOLD_HINT)
+        self.b_cancel = g.add_button(CANCEL_LABEL, visible=False, hint="end the hold: the robot runs again")
         self.result = g.add_markdown("")
         self.b_suggest = g.add_button("Apply suggestion", color="orange", visible=False)
         self.anchor = g.add_html("")  # a new result bumps its data-seq: the page scrolls it into view
         self._shown = 0
         self.buttons = [self.b_validate, self.b_apply, self.b_suggest]
+        self.hold_buttons = [self.b_hold, self.b_cancel]
+        """Never disabled while a Validate runs (holding is what an operator may want then); off in a replay."""
         self.editor.on_update(self._on_edit)
         # through the GUI's action queue: in click order with every other click, each acknowledged
         self.b_validate.on_click(
@@ -138,6 +160,8 @@ class Draft:
         )
         self.b_apply.on_click(gui.queued("Apply", lambda ev: gui.apply_text(ev, self.editor.value, "Apply")))
         self.b_load.on_click(self._on_load)
+        self.b_hold.on_click(self._on_hold)
+        self.b_cancel.on_click(gui.queued("Cancel edit", lambda ev: _hold_text(gui.call("release_hold"))))
         self.b_suggest.on_click(
             gui.queued("Apply suggestion", lambda ev: gui.apply_text(ev, self.suggestion, "Suggestion"))
         )
@@ -158,6 +182,28 @@ class Draft:
         spec = str(self.gui.app.loop.snapshot().get("spec") or "")
         self._accepted = spec
         self.editor.value = spec
+
+    def _on_hold(self, ev: Any) -> None:
+        """Not queued (the pause path, console.commands ``hold``: a safety op): on viser's thread pool, as
+        Pause, since it may wait one control period for a step in progress."""
+        r = self.gui.run(ev, "Hold", "hold")
+        if r is not None:
+            h = r.get("hold") or {}
+            self.gui.actions.record("Hold", DONE, f"paused for an edit at t = {_num(h.get('t'), T_FMT)} s; Apply "
+                                    "or Cancel resumes", getattr(ev, "client_id", None))
+
+    def show_hold(self, held: bool) -> None:
+        self.b_cancel.visible = held
+        self.b_hold.visible = not held
+
+    def show_late(self, late: list) -> None:
+        """Say so when the verdict would come too late for what the edit changes, and offer the hold."""
+        if not late:
+            self.late.content = ""
+            return
+        items = "\n".join(f"- {_md_inline(x.words())}" for x in late)
+        self.late.content = (f"**This verdict may come too late:**\n{items}\n\nPress **{HOLD_LABEL}** to pause "
+                             "the robot now; Apply or Cancel resumes it.")
 
     def show(self, markdown: str, suggestion: str | None) -> None:
         """The result under this browser's editor; a final one (not "_Validating…_", not cleared) is scrolled

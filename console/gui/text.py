@@ -318,11 +318,12 @@ REPLAY_FOOT_HTML = (
 
 
 def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
-                busy: str | None = None, replay: bool = False) -> tuple[str, str | None]:
+                busy: str | None = None, replay: bool = False, hold: dict | None = None) -> tuple[str, str | None]:
     """The banner (the single most important thing, most urgent first: a stop, a failure, a risk, what the
     console is doing, a note, paused, progress) with the RUN-STOP state and the mode, t and next deadline
     under it, and the spec that 'Apply suggested fix' applies (None: no such button). ``replay``: the log's
-    state at the replayed time in a replay's words (Play, no robot, no fix to apply: issue 21 §4)."""
+    state at the replayed time in a replay's words (Play, no robot, no fix to apply: issue 21 §4). ``hold``:
+    the robot paused for an edit (console.edits.Hold as a dict): its own line under the RUN-STOP state."""
     if replay:
         warnings = [dict(w, suggestion=None) for w in warnings]
     top = min(warnings, key=lambda w: WARNING_RANK.get(w.get("kind"), 9), default=None)
@@ -342,6 +343,9 @@ def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
         html_ = _banner("blue", busy.capitalize())
     elif top is not None:
         html_, fix = _banner("yellow", f"Note: {top.get('text')}", "nothing is failing now"), top.get("suggestion")
+    elif hold is not None and mode == "paused" and not replay:
+        html_ = _banner("blue", f"Held for an edit at t = {_num(hold.get('t'), t_fmt)} s",
+                        "Apply (or Cancel edit) in the editor resumes the robot.")
     elif mode in ("paused", "run-stopped"):  # run-stopped here: a replay's playback paused by Esc
         done = "Task complete — p" if active and not _pending(active) else "P"  # the news first
         at = f"aused at t = {_num(snap.get('t'), t_fmt)} s"
@@ -361,6 +365,11 @@ def banner_html(snap: dict, con: dict, mode: str, warnings: list, active: list,
         "<div data-testid='retask-banner-state' style='font-size:0.8em'>"
         f"{html.escape(state_line(snap, mode, active, t_fmt, replay))}</div>"
     )
+    if hold is not None and not replay:
+        resumes = "Apply or Cancel edit resumes it" if hold.get("resumes") else "it stays paused after the edit"
+        foot += ("<div data-testid='retask-hold-state' style='font-size:0.8em'><b>HELD for an edit</b> by "
+                 f"{html.escape(str(hold.get('who')))} since t = {_num(hold.get('t'), t_fmt)} s — "
+                 f"{html.escape(resumes)}</div>")
     if replay:  # no robot, no fix to apply: the log's words (issue 21 §4)
         return html_[: -len("</div>")] + foot + REPLAY_FOOT_HTML + "</div>", None
     return html_[: -len("</div>")] + foot + "</div>", fix  # the footer inside the banner's own box

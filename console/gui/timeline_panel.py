@@ -248,9 +248,18 @@ class ModPicker:
         else:
             diff = spec_diff(self.panel.formatted(before), str(h.get("spec")))
             lines.append("\nThe running spec (- before, + after):\n\n" + _md_code(diff))
+        ok = before is not None
+        if ok:
+            try:  # what reverting it now would do (console.edits.revert_plan), in plain words
+                plan = self.panel.app.revert_plan(self.n)
+                lines.append(f"\n**Reverting it now** ({plan.how}): {_md_inline(plan.words)}\n\n"
+                             + _md_code(plan.diff))
+            except RetaskError as e:
+                ok = False
+                lines.append(f"\n**Not revertible:** {_md_inline(e.message)}")
         self.diff.content = "\n".join(lines)
         for b in self.buttons:
-            b.visible = before is not None
+            b.visible = ok
 
     def _on_revert(self, dry_run: bool) -> Any:
         async def cb(ev: Any) -> None:
