@@ -136,10 +136,11 @@ def test_a_door_offers_only_its_ops():
 
 def test_rights_and_lanes():
     """RUN-STOP is every viewer's; releasing it (resume) and everything else that acts is the operator's;
-    the two safety ops never queue and run_stop waits on nothing."""
+    the safety ops (RUN-STOP, pause and a hold for an edit) never queue and run_stop waits on nothing."""
     c = commands.COMMANDS
     assert c["run_stop"].right is Right.VIEWER and c["resume"].right is Right.OPERATOR
-    assert {n for n, x in c.items() if x.safety} == {"run_stop", "pause"}
+    assert {n for n, x in c.items() if x.safety} == {"run_stop", "pause", "hold"}
+    assert c["hold"].via is c["pause"].via and c["hold"].right is Right.OPERATOR
     assert c["run_stop"].via is commands.Via.NOW
     assert {n for n, x in c.items() if x.right is Right.VIEWER} == {"run_stop"}
 
