@@ -11,7 +11,14 @@ before its first modification);
 ``helper_warm_ms`` is how long that took after the executor was created. ``first_*_cold_cpu_ms``: the CPU
 time of the modifying thread (Spot's work is in the helper), the figure a loaded machine does not inflate.
 
-    python bench/modify.py [--json]
+Validate (issue 21 §3): ``Session.modify(dry_run=True)`` with the predictor's feasibility look-ahead, on
+Ψ_collect mid-run (pick armed 2 s before). ``validate_cold_ms`` (``_max_ms``): the first Validate of a fresh
+process (median of 3 processes); ``validate_warm_ms`` / ``validate_warm_p95_ms``: ``--validates`` Validates
+in this process, each a bound not validated before (``validate_warm_cpu_ms``: this thread's CPU, median);
+``validate_conjunction_warm_p95_ms``: the same for ``& Ψ_avoid`` (a 100 s invariant: a longer look-ahead).
+Target: p95 <= 300 ms at low load, <= 1 s at load 4.
+
+    python bench/modify.py [--json] [--validates N]
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ import sys
 import time
 
 import numpy as np
-from _common import emit, median
+from _common import emit, median, percentile
 
 from core import automata
 from core.parse import parse
@@ -89,6 +96,50 @@ def cold_child(kind: str) -> None:
                       "helper_warm_ms": warm_ms}))
 
 
+def _session():
+    from sim2d.task.session import Session
+
+    s = Session(load_scenario("static/scenarios/lab.toml"), predict="off")  # Validate runs its own look-ahead
+    s.step(1)
+    s.event("pick")
+    s.step(40)
+    return s
+
+
+def _validate(s, text: str) -> tuple[float, float, str]:
+    """(wall ms, this thread's CPU ms, the feasibility verdict's kind) of one Validate."""
+    t0, c0 = time.perf_counter(), time.thread_time()
+    res = s.modify(text, dry_run=True)
+    return (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3, res.feedback[-1].kind
+
+
+def validate_child() -> None:
+    s = _session()
+    wall, cpu, kind = _validate(s, COLLECT.replace("F[0,30]", "F[0,44]"))
+    print(json.dumps({"wall_ms": wall, "cpu_ms": cpu, "kind": kind}))
+
+
+def validate_figures(n: int) -> dict:
+    here = os.path.abspath(__file__)
+    cold_runs = []
+    for _ in range(3):
+        p = subprocess.run([sys.executable, here, "--validate-child"], capture_output=True, text=True, check=True,
+                           cwd=os.path.dirname(os.path.dirname(here)))
+        cold_runs.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    s = _session()
+    _validate(s, COLLECT.replace("F[0,30]", "F[0,44]"))  # this process's first one is the cold figure
+    warm = [_validate(s, COLLECT.replace("F[0,30]", f"F[0,{46 + i}]")) for i in range(n)]
+    conj = [_validate(s, f"& {AVOID}\n# run {i}") for i in range(max(3, n // 4))]
+    walls = [w for w, _, _ in warm]
+    return {"validate_cold_ms": median([r["wall_ms"] for r in cold_runs]),
+            "validate_cold_max_ms": max(r["wall_ms"] for r in cold_runs),
+            "validate_warm_ms": median(walls), "validate_warm_p95_ms": percentile(walls, 95),
+            "validate_warm_cpu_ms": median([c for _, c, _ in warm]),
+            "validate_conjunction_warm_ms": median([w for w, _, _ in conj]),
+            "validate_conjunction_warm_p95_ms": percentile([w for w, _, _ in conj], 95),
+            "validate_verdicts": sorted({k for _, _, k in warm + conj}), "validates": n}
+
+
 def cold(kind: str, runs: int = 3) -> list[dict]:
     here = os.path.abspath(__file__)
     out = []
@@ -102,6 +153,9 @@ def cold(kind: str, runs: int = 3) -> list[dict]:
 def main(argv: list[str]) -> None:
     if "--cold-child" in argv:
         cold_child(argv[argv.index("--cold-child") + 1])
+        return
+    if "--validate-child" in argv:
+        validate_child()
         return
     texts = _texts()
     cases = [
@@ -136,6 +190,8 @@ def main(argv: list[str]) -> None:
         figures[f"first_{kind}_cold_cpu_ms"] = median([r["cpu_ms"] for r in runs])  # this process, not Spot's
         warm_ms += [r["helper_warm_ms"] for r in runs]
     figures["helper_warm_ms"] = median(warm_ms)
+    figures.update(validate_figures(int(argv[argv.index("--validates") + 1]) if "--validates" in argv else 20))
+    figures["load_1min"] = os.getloadavg()[0]
     emit({"rows": rows, **figures}, argv, title="modification time by kind (best of 5, mid-run)")
 
 

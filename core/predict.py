@@ -336,7 +336,7 @@ def rollout(ex, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str
     while not past(t, t_end):
         if budget is not None and not budget.spend():
             break
-        r = ex.step(t, x, env, ev)
+        r = ex.step(t, x, env, ev, report=False)
         ev = frozenset(e for e in ev if e in events)  # pulses are gone after the first step
         for dl in _note_outcomes(ex, first, t0):
             t_end = min(t_cap, max(t_end, dl + cfg.margin_s))

@@ -617,16 +617,20 @@ class Executor:
 
     # ------------------------------------------------------------ the control step
 
-    def step(self, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str] = ()) -> StepResult:
+    def step(self, t: float, x: np.ndarray, env: np.ndarray, events: Collection[str] = (), *,
+             report: bool = True) -> StepResult:
+        """One control step. ``report=False`` (the predictor's rollout, which reads only ``u`` and the task's
+        state): no propositions' statuses, barriers or preFailure in the result (a fifth of a step's work)."""
         with self._lock:
             c0 = time.thread_time()
             x, env, events = np.array(x, float), np.array(env, float), frozenset(events)  # copies: kept
-            res = self._step(t, x, env, events)
+            res = self._step(t, x, env, events, report)
             self._last_input = (t, x, env, events)
             self._last_cpu_ms = (time.thread_time() - c0) * 1e3  # what a predicate change's check adds to
             return res
 
-    def _step(self, t: float, x: np.ndarray, env: np.ndarray, events: frozenset[str]) -> StepResult:
+    def _step(self, t: float, x: np.ndarray, env: np.ndarray, events: frozenset[str], report: bool = True
+              ) -> StepResult:
         t_wall = time.perf_counter()
         self.t = t
         self._last_x = x
@@ -646,6 +650,9 @@ class Executor:
         rows, u_nom = self._barriers(t, active, sc)
         self._settle(t, best, active_set, sc, u_nom)
         qrows, qp, u = self._control(rows, u_nom)
+        if not report:
+            return StepResult(t, u, self.followed, (), (), (), qp.status, (time.perf_counter() - t_wall) * 1e3,
+                              task.satisfied(), ())
         return self._status(t, t_wall, sc, active_set, qrows, qp, u)
 
     def _choose(self, t: float, truth: dict[str, bool], sc: _Scores) -> RunChoice:

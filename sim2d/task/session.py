@@ -140,6 +140,7 @@ class Session:
         self._pred_lock = threading.Lock()  # one background/in-line forecast at a time
         self._pred_cancels: set[threading.Event] = set()  # one per forecast in progress (refresh or Validate)
         self._pred_guard = threading.Lock()  # guards only that set, for a few instructions
+        self._editing = 0  # Validates in progress (modify dry runs): the background predictor waits for them
         self._start()
         self._pred_thread: threading.Thread | None = None
         if predict == "thread":
@@ -405,9 +406,15 @@ class Session:
             with self._lock:
                 ex = self.executor
             if dry_run:
-                pm = ex.prepare(text, replace_spec=replace_spec)  # once: the dry run and the look-ahead share it
-                res = ex.dry_run(pm, give_way=give_way)
-                return replace(res, feedback=res.feedback + (self._feasibility(ex, pm, give_way),))
+                with self._pred_guard:
+                    self._editing += 1  # the background predictor starts no forecast meanwhile (_predict_loop)
+                try:
+                    pm = ex.prepare(text, replace_spec=replace_spec)  # once: the dry run and the look-ahead share it
+                    res = ex.dry_run(pm, give_way=give_way)
+                    return replace(res, feedback=res.feedback + (self._feasibility(ex, pm, give_way),))
+                finally:
+                    with self._pred_guard:
+                        self._editing -= 1
             pm = ex.prepare(text, replace_spec=replace_spec)
             with self._lock:
                 if self.executor is not ex:
@@ -717,6 +724,8 @@ def _predict_loop(ref: weakref.ref, wake: threading.Event) -> None:
         if s is None or s.predict_mode != "thread":
             return
         try:
+            if s._editing:  # a Validate's look-ahead has the CPU (issue 21 §3): the next period, then
+                continue
             if s._pred_dirty or s.steps != s._pred_steps:
                 s.refresh_forecast()
         except Exception as e:  # noqa: BLE001 - a failed forecast must not end the predictor
