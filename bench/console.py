@@ -21,8 +21,9 @@ updates either way). Measured:
 - ``{full,light}_click_update_ms``: from a click on the ``pick`` button to the page showing its
   acknowledgement (median over ``--clicks`` clicks; goal in light mode <= 300 ms).
 
-- ``first_paint_ms`` / ``panel_ready_ms``: from opening the page to the banner shown / the editor's buttons
-  there (issue 21 §3: banner <= 2 s, panel <= 5 s at low load);
+- ``banner_ms``, ``first_paint_ms`` / ``panel_ready_ms``: from opening the page to the banner shown, to the
+  banner and the RUN-STOP button both on screen / the editor's buttons there (issue 21 §3: banner and
+  RUN-STOP <= 2 s, panel <= 5 s at low load);
 - ``validate_{cold,warm}_ms`` (and ``_p95_ms``): from a click on Validate (feasibility included) to the
   verdict shown in the page; cold: a bound not validated before, warm: the same text again (``--validates``).
 
@@ -35,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import shutil
 import subprocess
 import sys
@@ -160,7 +162,9 @@ def validate_latency(browser, port: int, spec: str, n: int) -> dict:
     t0 = time.perf_counter()
     page.goto(f"http://127.0.0.1:{port}/")
     page.locator("[data-testid=retask-banner]").wait_for(timeout=120_000)
-    first_paint = (time.perf_counter() - t0) * 1e3
+    banner = (time.perf_counter() - t0) * 1e3
+    page.get_by_role("button", name=re.compile("RUN-STOP")).first.wait_for(state="visible", timeout=120_000)
+    first_paint = (time.perf_counter() - t0) * 1e3  # the banner and RUN-STOP both on screen
     page.get_by_role("button", name="Load running spec").wait_for(timeout=120_000)
     ready = (time.perf_counter() - t0) * 1e3
     cold = [spec.replace("F[0,30](d_obj < 1)", f"F[0,{31 + i}](d_obj < 1)", 1) for i in range(n)]
@@ -168,7 +172,7 @@ def validate_latency(browser, port: int, spec: str, n: int) -> dict:
     lat_warm = page.evaluate(VALIDATE_TO_VERDICT, [[cold[-1]] * n])
     page.close()
     p95 = lambda xs: sorted(xs)[int(0.95 * (len(xs) - 1))]  # noqa: E731
-    return {"first_paint_ms": first_paint, "panel_ready_ms": ready,
+    return {"banner_ms": banner, "first_paint_ms": first_paint, "panel_ready_ms": ready,
             "validate_cold_ms": median(lat_cold), "validate_cold_p95_ms": p95(lat_cold),
             "validate_warm_ms": median(lat_warm), "validate_warm_p95_ms": p95(lat_warm)}
 
@@ -270,6 +274,7 @@ def main(argv: list[str]) -> int:
             "browser_clients": clients,
             "robot_model": robot_model,
             "raf_throttled": "--no-throttle" not in argv,
+            "load_1min": os.getloadavg()[0],
             **modes,
         }
         figures["rows"] = [
@@ -306,7 +311,7 @@ def main(argv: list[str]) -> int:
                      "target": "<= 300 ms" if mode == "light" else ""},
                 )
             ),
-            {"figure": "first paint (banner shown)", "value": f"{figures['first_paint_ms']:.0f} ms",
+            {"figure": "first paint (banner and RUN-STOP shown)", "value": f"{figures['first_paint_ms']:.0f} ms",
              "target": "<= 2000 ms"},
             {"figure": "panel ready", "value": f"{figures['panel_ready_ms']:.0f} ms", "target": "<= 5000 ms"},
             {"figure": "Validate click -> verdict (cold, median / p95)",

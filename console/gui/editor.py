@@ -114,7 +114,8 @@ class EditorPanel:
         sugg = next((f.get("suggestion") for f in res.get("feedback") or [] if f.get("suggestion")), None)
         show(format_modify(res, dry_run, self.host.t_fmt), sugg)
         notify(ev, *result_note(res, what, dry_run))
-        self.host.update(self.host.app.loop.snapshot())
+        if not dry_run:  # a dry run changed nothing the panels show (why: a whole update held the GIL ~50 ms)
+            self.host.update(self.host.app.loop.snapshot())
         kinds = ", ".join(res.get("kinds") or []) or "no change"
         return f"valid ({kinds}); nothing changed yet" if dry_run else f"applied ({kinds})"
 
