@@ -295,7 +295,12 @@ class EditOps:
         return {"held": h is not None, "resumed": resumed}
 
     def hold_status(self) -> dict | None:
+        """The hold in force, or None; a hold whose robot runs again (Resume pressed meanwhile, e.g. to
+        release a run-stop) is over."""
         h = self.edits.hold
+        if h is not None and self.loop.mode == "running":
+            self.edits.release()
+            return None
         return None if h is None else h.to_dict()
 
     def _after_modify(self, res: Any, dry_run: bool, wall_ms: float) -> None:

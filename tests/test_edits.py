@@ -61,8 +61,11 @@ def test_cancel_resumes_a_held_robot_but_never_releases_a_run_stop(make_console,
     api.ok("run_stop", reason="test: person in the lab")
     r = api.ok("release_hold")
     assert r["held"] is True and r["resumed"] is False and r["mode"] == "run-stopped"
-    # a robot the operator had paused stays paused after the edit
+    # Resume (releasing the stop) ends the hold too: the banner does not show a hold of a running robot
+    api.ok("hold")
     api.ok("resume")
+    assert api.ok("state")["hold"] is None
+    # a robot the operator had paused stays paused after the edit
     api.ok("pause")
     assert api.ok("hold")["hold"]["resumes"] is False
     api.ok("modify", spec="& " + AVOID)
