@@ -25,6 +25,8 @@ from websockets.protocol import State
 
 SLICE = 16
 """Subscribers written between two yields to the event loop."""
+FANOUT_DUTY = 0.5
+"""Largest share of the API loop's time telemetry pushes take (each push is followed by a rest)."""
 BACKLOG_BYTES = 512 << 10
 """A subscriber with more unsent bytes than this is skipped (a telemetry message is < 256 KiB)."""
 
@@ -55,6 +57,7 @@ class TelemetryFanout:
         self.seq = 0
         self.pushes = 0
         self.skipped = 0  # (subscriber, push) pairs left out because the subscriber had not drained
+        self.busy_s = 0.0  # wall seconds spent pushing (the rest after each push keeps it <= FANOUT_DUTY)
 
     def add(self, ws: Any, rate_hz: float) -> None:
         """Subscribe ``ws`` (or change its rate); the first message goes out at once."""
@@ -83,6 +86,14 @@ class TelemetryFanout:
             if due:
                 with self._busy():
                     await self._push(due, version, now)
+                # Why: pushes re-arm as soon as they end (200 subscribers at 60 Hz asked for 12 000 sends a
+                # second), so the fanout took the whole loop and a run_stop frame waited in its gaps (bench/
+                # runstop.py subs: p99 104 ms on a quiet machine). It rests as long as it pushed: at most
+                # FANOUT_DUTY of the loop's time, whatever the machine's speed; subscribers then get the
+                # latest a little later, RUN-STOP never waits for them.
+                spent = time.monotonic() - now
+                self.busy_s += spent
+                await asyncio.sleep(spent * (1.0 - FANOUT_DUTY) / FANOUT_DUTY)
                 continue
             wait = min((self._next(s, version) for s in self._subs.values()), default=None)
             try:
