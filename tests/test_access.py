@@ -402,8 +402,10 @@ def test_stalled_clients_hold_under_2_mb_each_and_nothing_once_dropped(make_cons
         wait_until(lambda: not set(ws._client_state_from_id) & set(conns), 90, "the stalled clients dropped")
         assert all(c.stalled for c in conns.values())
         conns.clear()  # this test's own references would keep the connections alive
-        # with the GC off: a window's copies left in a reference cycle would stay (~0.5 MB a client)
-        wait_until(lambda: traced_send_path_bytes() - base <= 3 * (48 << 10), 60, "their send-path memory freed")
+        # with the GC off: a window's copies left in a reference cycle would stay (~0.5 MB a client). The
+        # bound leaves room for what the loop and viser's buffer allocate meanwhile for everyone else (at
+        # load 12-20 that alone came to 143-146 KB, against the 147 KB this allowed before: a flake)
+        wait_until(lambda: traced_send_path_bytes() - base <= 3 * (128 << 10), 60, "their send-path memory freed")
     finally:
         tracemalloc.stop()
         gc.enable()
