@@ -20,6 +20,7 @@ from console.gui.text import (
     facts,
     notify,
 )
+from console.viser_adapter import gui_uuid
 
 log = logging.getLogger("retask.console.gui")
 
@@ -59,7 +60,7 @@ class BannerPanel:
         )
 
     def install_page(self, pick_uuid: str) -> None:
-        self.page.content = page_html(self.b_stop._impl.uuid, pick_uuid)
+        self.page.content = page_html(gui_uuid(self.b_stop), pick_uuid)
 
     async def _on_run_stop(self, ev: Any) -> None:
         """Never queued: a coroutine, so viser runs it on its event loop, not its thread pool (clicks waiting
@@ -86,7 +87,8 @@ class BannerPanel:
     def update(self, snap: dict) -> None:
         con, mode, warnings, active = facts(snap)
         replay = self.host.app.replay is not None
-        html_, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy, replay=replay)
+        hold = getattr(self.host.app, "hold_status", lambda: None)()
+        html_, fix = banner_html(snap, con, mode, warnings, active, self.host.app.busy, replay=replay, hold=hold)
         if getattr(self.host.app, "open_access", False):  # started with --no-token: every viewer is told
             html_ = html_[: -len("</div>")] + OPEN_ACCESS_HTML + "</div>"
         self.banner.content = html_

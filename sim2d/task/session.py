@@ -36,8 +36,12 @@ from core.ast import Expr, Spec, StateFormula
 from core.errors import RetaskError
 from core.modify import Feedback
 from core.parse import parse, resolved_lets
+from core.predicates import Scope
 from core.predict import Forecast, Predictor, PredictorConfig, feasibility
+from core.prep import NameAllocator, prep_spec
+from core.printer import format_spec
 from core.runtime import Executor, ExecutorOptions, StepResult
+from core.vocabulary import Vocabulary
 from sim2d.robot.interface import RobotBackend
 from sim2d.robot.scenario import Scenario
 from sim2d.robot.stretch import (
@@ -86,6 +90,15 @@ def task_view(ex: Executor) -> TaskView:
     """The TaskView of an executor's current task (call it with the lock that guards ``ex`` held)."""
     props = tuple((name, p.function.formula) for name, p in ex.props.items())
     return TaskView(ex.spec, ex.spec_text, props, MappingProxyType(resolved_lets(ex.spec, ex.vocab)))
+
+
+def spec_view(spec: Spec, vocab: Vocabulary) -> TaskView:
+    """The TaskView an executor started on ``spec`` would publish, from the spec's abstraction alone
+    (``core.prep.prep_spec`` with a fresh allocator, as ``Executor`` starts: the same proposition names;
+    no automaton, no QP, no thread). What a replay's scene draws for the spec running at the replayed time."""
+    prepared = prep_spec(spec.formula, Scope.for_spec(spec, vocab), NameAllocator())
+    props = tuple((p.name, p.function.formula) for p in prepared.props)
+    return TaskView(spec, format_spec(spec), props, MappingProxyType(resolved_lets(spec, vocab)))
 
 
 @dataclass(frozen=True)
@@ -141,6 +154,7 @@ class Session:
         self._pred_lock = threading.Lock()  # one background/in-line forecast at a time
         self._pred_cancels: set[threading.Event] = set()  # one per forecast in progress (refresh or Validate)
         self._pred_guard = threading.Lock()  # guards only that set, for a few instructions
+        self._editing = 0  # Validates in progress (modify dry runs): the background predictor waits for them
         self._start()
         self._pred_thread: threading.Thread | None = None
         self.foreground = Foreground()
@@ -407,9 +421,15 @@ class Session:
         for _ in range(_STALE_RETRIES):
             ex = self.executor  # one reference read, no lock: a reset meanwhile is caught under the lock below
             if dry_run:
-                pm = ex.prepare(text, replace_spec=replace_spec)  # once: the dry run and the look-ahead share it
-                res = ex.dry_run(pm, give_way=give_way)
-                return replace(res, feedback=res.feedback + (self._feasibility(ex, pm, give_way),))
+                with self._pred_guard:
+                    self._editing += 1  # the background predictor starts no forecast meanwhile (_predict_loop)
+                try:
+                    pm = ex.prepare(text, replace_spec=replace_spec)  # once: the dry run and the look-ahead share it
+                    res = ex.dry_run(pm, give_way=give_way)
+                    return replace(res, feedback=res.feedback + (self._feasibility(ex, pm, give_way),))
+                finally:
+                    with self._pred_guard:
+                        self._editing -= 1
             pm = ex.prepare(text, replace_spec=replace_spec)
             with self._lock:
                 if self.executor is not ex:
@@ -596,7 +616,6 @@ class Session:
             tip = w.tip()
             r = self.last
             v, om = w.unicycle()
-            snap = ex.snapshot()
             placed = {n: e.placed_on for n, e in w.entities_.items() if e.placed_on is not None}
             out = {
                 "t": w.t,
@@ -627,8 +646,10 @@ class Session:
                 "feedback": self.feedback[-10:],
                 "last_modification": self.modifications[-1] if self.modifications else None,
                 "history": self.modifications[-50:],
-                "automata": snap.get("automata", []),
-                "run_scores": snap.get("run_scores", []),
+                # the two keys of the executor's state it shows, read alone (ex.snapshot() also converted
+                # every proposition, warning and history entry, to be dropped: issue 20 §5)
+                "automata": ex.automata(),
+                "run_scores": list(ex.run_scores),
                 # a recent window: telemetry runs at 20 Hz under the lock, and all of a long run is 200 000
                 # samples (step_stats() has those for the runner's summary)
                 "step_ms": _stats(_recent(self._step_ms)),
@@ -723,6 +744,8 @@ def _predict_loop(ref: weakref.ref, wake: threading.Event) -> None:
         if s is None or s.predict_mode != "thread":
             return
         try:
+            if s._editing:  # a Validate's look-ahead has the CPU (issue 21 §3): the next period, then
+                continue
             if s._pred_dirty or s.steps != s._pred_steps:
                 s.refresh_forecast()
         except Exception as e:  # noqa: BLE001 - a failed forecast must not end the predictor
