@@ -178,8 +178,12 @@ class ControlLoop(LoopThread):
         self.errors = 0
         self.step_ms: deque[float] = deque(maxlen=400)
         self.last_result: Any = None
-        n_hist = max(10, int(history_s / self.dt))
+        n_hist = 2 * max(5, int(history_s / self.dt / 2))  # even: a full history thins to every other sample
         self.plot_t: deque[float] = deque(maxlen=n_hist)
+        """The plot's sample times: the whole run, every ``_plot_stride``-th step (issue 21 §6: the timeline
+        covered only the last minute). Full, every other sample goes and the stride doubles."""
+        self._plot_stride = 1
+        self._plot_n = 0
         self.plot_props: dict[str, deque] = {}  # name -> deque of (t, slack, robustness)
         self.prop_text: dict[str, str] = {}
         self.trail: deque[tuple[float, float]] = deque(maxlen=3000)
@@ -292,6 +296,7 @@ class ControlLoop(LoopThread):
             self.session.reset()
             self.plot_t.clear()
             self.plot_props.clear()
+            self._plot_stride, self._plot_n = 1, 0
             self.trail.clear()
             self.step_ms.clear()
             self.last_result = None
@@ -359,6 +364,11 @@ class ControlLoop(LoopThread):
         t = _finite(_get(r, "t"))
         if t is None:
             return
+        n, self._plot_n = self._plot_n, self._plot_n + 1
+        if n % self._plot_stride:
+            return
+        if len(self.plot_t) == self.plot_t.maxlen:
+            self._thin_plot()
         self.plot_t.append(t)
         for p in _get(r, "active", ()) or ():
             name = str(_get(p, "name", "?"))
@@ -374,6 +384,16 @@ class ControlLoop(LoopThread):
             t_min = self.plot_t[0]
             for name in [n for n, dq in self.plot_props.items() if dq and dq[-1][0] < t_min]:
                 del self.plot_props[name]
+
+    def _thin_plot(self) -> None:
+        """Every other sample of the plot's history kept, the stride doubled: the history still starts at the
+        run's start, evenly spaced. New deques (the GUI thread copies the old ones meanwhile)."""
+        kept = list(self.plot_t)[::2]
+        keep = set(kept)
+        self._plot_stride *= 2
+        self.plot_t = deque(kept, maxlen=self.plot_t.maxlen)
+        for name, dq in list(self.plot_props.items()):
+            self.plot_props[name] = deque((r for r in dq if r[0] in keep), maxlen=dq.maxlen)
 
     def _take_refresh_request(self) -> bool:
         with self._cv:

@@ -35,8 +35,9 @@ KEEP = 2000
 MARK_KINDS = tuple(KIND_COLOURS)
 """The plot's mark series, in this order after the slack series (one lane each, the first on top)."""
 MARK_SCALE = "marks"
-_LANE_SPAN = 3.0
-"""The marks scale spans this many times the lanes: the lanes take the top third of the plot."""
+_LANE_SPAN = 2.0
+"""The marks scale spans this many times the lanes: the lanes take the top half of the plot (a third left
+too little room between lanes for the names the lane axis writes beside them)."""
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,12 @@ def mark_series() -> tuple[uplot.Series, ...]:
 def mark_scale() -> uplot.Scale:
     n = len(MARK_KINDS)
     return uplot.Scale(auto=False, range=(n + 1 - _LANE_SPAN * (n + 1), n + 1))
+
+
+def lane_axis() -> uplot.Axis:
+    """An axis on the plot's right naming each lane at its height (issue 21 §6: the dots were unlabelled)."""
+    return uplot.Axis(scale=MARK_SCALE, side=1, splits=tuple(lane(k) for k in MARK_KINDS), values=MARK_KINDS,
+                      grid={"show": False}, ticks={"show": False}, font="10px sans-serif", size=78, gap=4)
 
 
 def lane(kind: str) -> float:

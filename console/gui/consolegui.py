@@ -36,6 +36,7 @@ from console.gui.replay_panel import OpenLogPanel, ReplayPanel
 from console.gui.robot import EntitiesPanel, EventsPanel, RobotPanel
 from console.gui.text import T_FMT, notify, t_format
 from console.gui.timeline_panel import HistoryPanel, TimelinePanel
+from console.gui.view import ViewScale
 from core.errors import RetaskError
 
 log = logging.getLogger("retask.console.gui")
@@ -81,6 +82,9 @@ class ConsoleGui:
         server.on_client_disconnect(self._on_disconnect)
         server.on_client_connect(self.light.add_client)
         server.on_client_disconnect(self.light.drop_client)
+        self.view = ViewScale()
+        server.on_client_connect(self.view.add_client)
+        server.on_client_disconnect(self.view.drop_client)
 
     # ------------------------------------------------------------------ clients and rights
 

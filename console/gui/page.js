@@ -4,7 +4,8 @@
 // those names is in SEL below, so a viser upgrade that renames one is fixed here.
 //
 // CFG (set by page.py before this text): stop (the RUN-STOP button's id), pick (the hidden link box's id),
-// lightLabel (the light-mode checkbox's label), lightFrameMs, staleMs (no heartbeat this long: lost).
+// lightLabel (the light-mode checkbox's label), lightFrameMs, softToastMs, staleMs (no heartbeat this long:
+// lost), viewLabel (this browser's hidden view box), baseWidth, maxScale (the panel's scale with the window).
 (function (CFG) {
   if (window.__retaskPage) { return; }
   window.__retaskPage = 1;
@@ -21,6 +22,11 @@
     scroller: '.mantine-ScrollArea-viewport',
     // viser's notifications (Mantine Notifications, top-left of the scene by inline style)
     notifications: '.mantine-Notifications-root',
+    notification: '.mantine-Notification-root',
+    notificationTitle: '.mantine-Notification-title',
+    notificationClose: '.mantine-Notification-closeButton',
+    // viser's BrowserWarning.tsx
+    softToastTitle: 'Software WebGL rendering detected',
     // uPlot's legend (the timeline plot): one row per series, its label in .u-label
     legendRow: '.u-legend .u-series',
     legendLabel: '.u-label',
@@ -36,9 +42,10 @@
   // ---- styles: the pinned RUN-STOP (over the scene's bottom-left corner, outside the scrolling panel;
   // viser's notifications take the top-left), the hidden link box, the clickable rows
   var css =
-    'div:has(> ' + SEL.stopButton + '){position:fixed;bottom:16px;left:16px;z-index:1000;width:230px;' +
+    // (in rem: 230 px wide, 52 px high, 18 px text at viser's root size, growing with the page's scale)
+    'div:has(> ' + SEL.stopButton + '){position:fixed;bottom:16px;left:16px;z-index:1000;width:15.55rem;' +
     'padding:0!important;margin:0!important}' +
-    SEL.stopButton + '{--button-height:52px;height:52px;font-size:18px;box-shadow:0 2px 8px rgba(0,0,0,.35)}' +
+    SEL.stopButton + '{--button-height:3.5rem;height:3.5rem;font-size:1.22rem;box-shadow:0 2px 8px rgba(0,0,0,.35)}' +
     'div:has(> ' + SEL.row + ' ' + SEL.pickLabel + '){display:none!important}' +
     'div:has(> ' + SEL.beat + '){display:none!important}' +
     SEL.obligation + '{cursor:pointer}' + SEL.obligation + ':hover{background:#f6e3f6}' +
@@ -49,7 +56,7 @@
     'right:calc(var(--retask-panel-w,400px) + 16px)!important}' +
     '#retask-lost{position:fixed;top:0;left:0;right:0;z-index:3000;pointer-events:none;display:none;' +
     'background:#b71c1c;color:#fff;font:bold 18px sans-serif;padding:10px 16px;text-align:center}' +
-    '#retask-lost-stop{position:fixed;bottom:74px;left:16px;width:230px;z-index:3000;pointer-events:none;' +
+    '#retask-lost-stop{position:fixed;bottom:calc(3.5rem + 22px);left:16px;width:15.55rem;z-index:3000;pointer-events:none;' +
     'display:none;background:#212121;color:#fff;font:13px sans-serif;padding:6px 8px;border-radius:4px}';
   var style = document.createElement('style');
   style.setAttribute('data-retask', 'page');
@@ -73,11 +80,31 @@
   }, true);
 
   // ---- light render mode: tick this browser's box when WebGL is software (unless ?render=full), and
-  // while it is ticked draw at most one frame every lightFrameMs
+  // while it is ticked draw at most one frame every lightFrameMs. A frame that comes sooner is skipped (its
+  // callbacks wait for the next one), never delayed by a timer: waiting lightFrameMs after each frame added
+  // the cap to the render time, and light mode drew fewer frames than full mode (14.6 vs 19.4 fps). Every
+  // callback of one frame gets that frame's timestamp, so the frame drawn runs all of them.
   var raf0 = window.requestAnimationFrame.bind(window);
+  var caf0 = window.cancelAnimationFrame.bind(window);
+  var lastFrame = -1e9, rafIds = {}, rafNext = 0;
   window.requestAnimationFrame = function (cb) {
-    if (window.__retaskLight) { return setTimeout(function () { raf0(cb); }, CFG.lightFrameMs); }
-    return raf0(cb);
+    if (!window.__retaskLight) { return raf0(cb); }
+    var id = --rafNext;  // our ids are negative: the browser's are positive
+    var run = function (ts) {
+      if (window.__retaskLight && ts != lastFrame && ts - lastFrame < CFG.lightFrameMs) {
+        rafIds[id] = raf0(run);
+        return;
+      }
+      delete rafIds[id];
+      lastFrame = ts;
+      cb(ts);
+    };
+    rafIds[id] = raf0(run);
+    return id;
+  };
+  window.cancelAnimationFrame = function (id) {
+    if (id < 0) { caf0(rafIds[id]); delete rafIds[id]; return; }
+    caf0(id);
   };
   var soft = false;
   try {
@@ -89,19 +116,50 @@
   } catch (e) { /* no WebGL: nothing to decide */ }
   var auto = soft && !/render=full/.test(location.search);
   var autoDone = false;
-  var lightBox = function () {
+  var labelled = function (label, sel) {  // the input of viser's row labelled so
     var f = Array.from(document.querySelectorAll(SEL.row)).find(function (d) {
       var l = d.querySelector('label');
-      return l && l.textContent.trim() == CFG.lightLabel;
+      return l && l.textContent.trim() == label;
     });
-    return f && f.querySelector(SEL.checkbox);
+    return f && f.querySelector(sel);
+  };
+  var lightBox = function () { return labelled(CFG.lightLabel, SEL.checkbox); };
+  // viser's own "Software WebGL rendering detected" toast never closes by itself and covered the scene: once
+  // light mode is chosen for that reason (its box says why) it is closed after softToastMs
+  var autoAt = 0;
+  var closeSoftToast = function () {
+    document.querySelectorAll(SEL.notification).forEach(function (nt) {
+      var t = nt.querySelector(SEL.notificationTitle);
+      var x = nt.querySelector(SEL.notificationClose);
+      if (t && x && t.textContent.indexOf(SEL.softToastTitle) == 0) { x.click(); }
+    });
   };
   setInterval(function () {
     var b = lightBox();
     if (!b) { return; }
-    if (auto && !autoDone) { autoDone = true; if (!b.checked) { b.click(); } }
+    if (auto && !autoDone) { autoDone = true; autoAt = Date.now(); if (!b.checked) { b.click(); } }
     window.__retaskLight = b.checked;
+    if (autoAt && Date.now() - autoAt > CFG.softToastMs) { closeSoftToast(); }
   }, 300);
+
+  // ---- the panel and its text scale with the window (at 1920 px the panel stayed 384 px wide with ~11 px
+  // text): the root font size (viser's 92.5 %, every Mantine size is in rem) times the scale, and the panel's
+  // width told to the console through this browser's hidden view box (viser docks it at a width in px)
+  var viewScale = 0, viewN = 0;
+  var scalePage = function () {
+    var s = Math.max(1, Math.min(CFG.maxScale, window.innerWidth / CFG.baseWidth));
+    s = Math.round(s * 100) / 100;
+    var i = labelled(CFG.viewLabel, 'input');
+    if (!i || (s == viewScale && i.value.split('#')[0] == String(s))) { return; }
+    document.documentElement.style.fontSize = s > 1 ? (92.5 * s).toFixed(2) + '%' : '';
+    viewScale = s;
+    var row = i.closest(SEL.row);
+    if (row && row.parentElement) { row.parentElement.style.display = 'none'; }
+    Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, 'value').set.call(i, s + '#' + (++viewN));
+    i.dispatchEvent(new Event('input', { bubbles: true }));
+  };
+  window.addEventListener('resize', scalePage);
+  setInterval(scalePage, 500);
 
   // ---- the banner pinned: the panel scrolls (Mantine's ScrollArea, with an overflow:hidden element between
   // it and the banner, so CSS sticky cannot work): its element is shifted down by as much as the panel has

@@ -13,8 +13,16 @@ from functools import cache
 from importlib.resources import files
 
 LIGHT_LABEL = "Light render mode"
-LIGHT_FRAME_MS = 60
-"""In light mode the page draws a frame at most every this many ms (requestAnimationFrame deferred)."""
+LIGHT_FRAME_MS = 30
+"""In light mode the page draws at most one frame in this many ms (a sooner one is skipped, never delayed:
+the cap of 60 ms, waited after each frame, made light mode slower than full mode on software WebGL)."""
+SOFT_TOAST_MS = 8000
+"""viser's "Software WebGL rendering detected" toast is closed this long after light mode was chosen for it."""
+VIEW_LABEL = "retask-view"
+"""Each browser's hidden box through which the page tells the console the panel's scale (console/gui/view.py)."""
+BASE_WIDTH_PX = 1440
+"""Up to this window width the panel keeps viser's size; wider, it and its text grow with the window."""
+MAX_SCALE = 1.6
 STALE_MS = 3000
 """No heartbeat from the console for this long and the page says it has lost the console (a closed websocket
 says so at once). Why not 1 s: at load 10+ a live console's panel update can be a second late."""
@@ -32,6 +40,7 @@ def page_script() -> str:
 def page_html(stop_uuid: str, pick_uuid: str) -> str:
     """The HTML that installs the page script with the RUN-STOP button's and the link box's ids."""
     cfg = {"stop": stop_uuid, "pick": pick_uuid, "lightLabel": LIGHT_LABEL, "lightFrameMs": LIGHT_FRAME_MS,
-           "staleMs": STALE_MS}
+           "softToastMs": SOFT_TOAST_MS, "staleMs": STALE_MS, "viewLabel": VIEW_LABEL, "baseWidth": BASE_WIDTH_PX,
+           "maxScale": MAX_SCALE}
     js = f"({page_script().strip().rstrip(';')})({json.dumps(cfg)});"
     return f"<img alt='' src='data:,' style='display:none' onerror=\"{html.escape(js, quote=True)}\">"

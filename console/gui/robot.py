@@ -130,7 +130,10 @@ class EntitiesPanel:
         self.host = host
         self.folder = host.gui.add_folder("Entities")
         with self.folder:
-            self.help = host.gui.add_markdown("Type where an entity should be, then Move (or drag it in the scene).")
+            self.help = host.gui.add_markdown(
+                "Type where an entity should be, then Move (or drag it by its red, green or blue handle in the "
+                "scene: the legend under Obligations says which is which)."
+            )
         self.editors: dict[int, _EntityEditor] = {}
         self._lock = threading.Lock()
 

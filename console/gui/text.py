@@ -45,6 +45,11 @@ def t_format(dt: float | None) -> str:
     return "{:." + str(max(1, min(4, math.ceil(-math.log10(dt) - 1e-9)))) + "f}"
 
 
+HANDLE_X, HANDLE_Y, HANDLE_XY = (255, 32, 96), (32, 223, 128), (32, 128, 255)
+"""The colours of viser's drag handles (drei's PivotControls: its x and y arrows, the xy plane's square), the
+red, green and blue marks on every entity: the scene legend names them (issue 21 §6: they were unexplained)."""
+
+
 def _swatch(rgb: tuple[int, int, int], text: str, thin: bool = False) -> str:
     h = "2px" if thin else "5px"
     return (
@@ -61,6 +66,10 @@ LEGEND_HTML = (
     + _swatch(SCENE_RED, "at risk, late or not holding")
     + _swatch(SCENE_HIGHLIGHT, "selected (click or hover a row; click a ring or an entity in the scene)")
     + _swatch(SCENE_BLUE, "robot's trail", thin=True)
+    + "<br><b>Handles on each entity</b> (drag them to move it):"
+    + _swatch(HANDLE_X, "arrow: along x", thin=True)
+    + _swatch(HANDLE_Y, "arrow: along y", thin=True)
+    + _swatch(HANDLE_XY, "square: anywhere on the floor")
     + "</div>"
 )
 """What the scene's rings and colours mean (the same constants the scene draws with)."""
@@ -147,7 +156,7 @@ def _spec_html(spec: str) -> str:
     """The running spec, wrapped (long conjuncts stay readable in the narrow panel), HTML-escaped."""
     return (
         "<pre data-testid='retask-running-spec' style='white-space:pre-wrap;word-break:break-word;"
-        "font-size:12px;line-height:1.35;background:#f6f8fa;border-radius:4px;padding:6px 8px;margin:0'>"
+        "font-size:0.81rem;line-height:1.35;background:#f6f8fa;border-radius:4px;padding:6px 8px;margin:0'>"
         f"{html.escape(spec)}</pre>"
     )
 

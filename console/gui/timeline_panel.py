@@ -13,6 +13,7 @@ from console.gui.text import T_FMT, _md_code, _md_inline, _nan, _num, facts, mod
 from console.timeline import (
     MARK_KINDS,
     MARK_SCALE,
+    lane_axis,
     mark_scale,
     mark_series,
     spec_before,
@@ -27,6 +28,8 @@ from core.printer import format_spec
 MAX_PLOT_SERIES = 4
 UNUSED = " "
 """The label of a slack series with no obligation (blank: page.js hides blank legend entries)."""
+PLOT_TITLE = ("Time slack of active obligations [s] (below 0: at risk) since the run's start; the timeline's "
+              "marks on top, each lane named on the right")
 PLOT_X_STEP_S = 5.0
 """The timeline plot's x axis ends on whole multiples of this many seconds (see plot_x_range)."""
 
@@ -103,8 +106,9 @@ class TimelinePanel:
             data,
             _plot_series(names),
             scales=_plot_scales(-5.0, 30.0),
-            title="Time slack of active obligations [s] (below 0: at risk); the timeline's marks on top",
-            aspect=2.0,
+            axes=(uplot.Axis(scale="x"), uplot.Axis(scale="y"), lane_axis()),
+            title=PLOT_TITLE,
+            aspect=1.3,
             legend=uplot.Legend(show=True),
         )
 
