@@ -10,8 +10,11 @@ import pytest
 from conftest import LAB
 
 from console.gui import _at_times
+from console.loop import ControlLoop
 from console.timeline import MARK_KINDS, Mark, lane, spec_before, with_marks
 from core.errors import RetaskError
+from sim2d.robot.scenario import load_scenario
+from sim2d.task.session import Session
 
 TOKEN = "timeline-token"
 
@@ -103,3 +106,28 @@ def test_a_slack_series_is_sampled_at_the_plots_times():
     got = _at_times(rows, np.array([0.0, 0.05, 0.1, 0.2, 0.3, 0.35]))
     assert got[0] == 1.0 and got[2] == 4.0 and got[4] == 5.0
     assert np.isnan(got[[1, 3, 5]]).all()
+
+
+def test_the_plot_history_covers_the_whole_run_evenly_spaced():
+    """Issue 21 §6: the plot kept only the last minute. A full history keeps every other sample and records
+    every other step from then on: it starts at the run's first step, evenly spaced, each obligation's rows at
+    the plot's own times (a row at no plot time would be a gap on the page)."""
+    session = Session(load_scenario(LAB))
+    loop = ControlLoop(session, paused=True, history_s=1.0)  # 20 samples at dt = 0.05 s
+    try:
+        loop.step(1)
+        first = loop.plot_t[0]
+        session.event("pick")
+        loop.step(99)
+        ts = list(loop.plot_t)
+        assert ts[0] == first and len(ts) <= loop.plot_t.maxlen
+        gaps = np.diff(ts)
+        assert np.allclose(gaps, gaps[0]) and gaps[0] >= 0.05 * 4 - 1e-9, gaps  # 100 steps in <= 20 samples
+        for rows in loop.plot_props.values():
+            assert {r[0] for r in rows} <= set(ts)
+        assert loop.plot_props  # the reach obligation pick armed is among them
+        loop.reset()
+        loop.step(3)
+        assert len(loop.plot_t) == 3  # a reset starts the history afresh at full resolution
+    finally:
+        loop.close()
