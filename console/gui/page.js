@@ -5,7 +5,8 @@
 //
 // CFG (set by page.py before this text): stop (the RUN-STOP button's id), pick (the hidden link box's id),
 // lightLabel (the light-mode checkbox's label), lightFrameMs, softToastMs, staleMs (no heartbeat this long:
-// lost), viewLabel (this browser's hidden view box), baseWidth, maxScale (the panel's scale with the window).
+// lost), viewLabel (this browser's hidden view box), baseWidth, maxScale, panelPx (the panel's scale with the
+// window and its width at scale 1).
 (function (CFG) {
   if (window.__retaskPage) { return; }
   window.__retaskPage = 1;
@@ -145,12 +146,17 @@
   // ---- the panel and its text scale with the window (at 1920 px the panel stayed 384 px wide with ~11 px
   // text): the root font size (viser's 92.5 %, every Mantine size is in rem) times the scale, and the panel's
   // width told to the console through this browser's hidden view box (viser docks it at a width in px)
-  var viewScale = 0, viewN = 0;
+  // (sent again every 2 s while the panel is not at its width: viser's dock once kept the wider width)
+  var viewScale = 0, viewN = 0, viewSent = 0;
   var scalePage = function () {
     var s = Math.max(1, Math.min(CFG.maxScale, window.innerWidth / CFG.baseWidth));
     s = Math.round(s * 100) / 100;
     var i = labelled(CFG.viewLabel, 'input');
-    if (!i || (s == viewScale && i.value.split('#')[0] == String(s))) { return; }
+    if (!i) { return; }
+    var v = document.querySelector(SEL.scroller);
+    var off = v && Math.abs(v.getBoundingClientRect().width - Math.round(CFG.panelPx * s)) > 4;
+    if (s == viewScale && !(off && Date.now() - viewSent > 2000)) { return; }
+    viewSent = Date.now();
     document.documentElement.style.fontSize = s > 1 ? (92.5 * s).toFixed(2) + '%' : '';
     viewScale = s;
     var row = i.closest(SEL.row);

@@ -23,6 +23,8 @@ VIEW_LABEL = "retask-view"
 BASE_WIDTH_PX = 1440
 """Up to this window width the panel keeps viser's size; wider, it and its text grow with the window."""
 MAX_SCALE = 1.6
+PANEL_PX = 384
+"""The panel's width at scale 1: viser's control_width="large" (24 em of 16 px)."""
 STALE_MS = 3000
 """No heartbeat from the console for this long and the page says it has lost the console (a closed websocket
 says so at once). Why not 1 s: at load 10+ a live console's panel update can be a second late."""
@@ -41,6 +43,6 @@ def page_html(stop_uuid: str, pick_uuid: str) -> str:
     """The HTML that installs the page script with the RUN-STOP button's and the link box's ids."""
     cfg = {"stop": stop_uuid, "pick": pick_uuid, "lightLabel": LIGHT_LABEL, "lightFrameMs": LIGHT_FRAME_MS,
            "softToastMs": SOFT_TOAST_MS, "staleMs": STALE_MS, "viewLabel": VIEW_LABEL, "baseWidth": BASE_WIDTH_PX,
-           "maxScale": MAX_SCALE}
+           "maxScale": MAX_SCALE, "panelPx": PANEL_PX}
     js = f"({page_script().strip().rstrip(';')})({json.dumps(cfg)});"
     return f"<img alt='' src='data:,' style='display:none' onerror=\"{html.escape(js, quote=True)}\">"

@@ -10,10 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from console.gui.page import MAX_SCALE, VIEW_LABEL
-
-PANEL_PX = 384
-"""The panel's width at scale 1: viser's control_width="large" (24 em of 16 px)."""
+from console.gui.page import MAX_SCALE, PANEL_PX, VIEW_LABEL
 
 
 def panel_width(raw: str) -> int | None:
@@ -38,7 +35,7 @@ class ViewScale:
         @box.on_update
         async def _(ev: Any) -> None:
             w = panel_width(box.value)
-            if w is not None and self.widths.get(client.client_id) != w:
+            if w is not None:  # every time: the page sends again when the panel did not take its width
                 self.widths[client.client_id] = w
                 client.gui.main_panel.set_width(w)
 
