@@ -2,7 +2,7 @@
 
 import sys
 
-from console.app import main
+from console.startup import main
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))

@@ -71,7 +71,8 @@ def build_log(path: str, steps: int, npad: int) -> float:
 def main(argv: list[str]) -> int:
     steps = int(_opt(argv, "--steps", "15000"))
     pad = int(_opt(argv, "--pad", "60"))
-    from console.app import ConsoleApp, make_session
+    from console.app import ConsoleApp
+    from console.startup import make_session
 
     tmp = tempfile.mkdtemp(prefix="retask-bench-replay-")
     path = os.path.join(tmp, "big.mcap")

@@ -52,7 +52,8 @@ def serve(port: int, step_ms: float, modify_ms: float) -> None:
     import logging
 
     logging.basicConfig(level=logging.ERROR)  # not a warning line per run-stop
-    from console.app import ConsoleApp, make_session
+    from console.app import ConsoleApp
+    from console.startup import make_session
     from core.runtime import Executor
     from sim2d.task.session import Session
 

@@ -32,8 +32,9 @@ import tracemalloc
 
 from _common import emit, free_port  # _common also puts the repository on sys.path
 
-from console.app import DEFAULT_SCENARIO, ConsoleApp, make_session
+from console.app import ConsoleApp
 from console.guard import STALL_S, TRIM_AFTER_S, traced_send_path_bytes, viser_connections
+from console.startup import DEFAULT_SCENARIO, make_session
 from retask_static import resolve
 from tests._viser_probe import stalled_socket
 

@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     elif cmd == "console" and any(a == "--fleet" or a.startswith("--fleet=") for a in rest):
         from console.fleet import main as run
     elif cmd == "console":
-        from console.app import main as run
+        from console.startup import main as run
     elif cmd == "robot":
         from console.robot import main as run
     elif cmd == "fleet":

@@ -66,3 +66,19 @@ def open_run_log(args: argparse.Namespace) -> McapLog | None:
             except RetaskError as e:
                 raise RetaskError(f"{e.message} (pass --log PATH or --no-log)") from None
     raise RetaskError(f"{path.parent}: no free log file name for {path.name} (pass --log PATH or --no-log)")
+
+
+MAX_LOGS_LISTED = 30
+"""Open log offers at most this many of the newest logs of the runs folder."""
+
+
+def list_logs(own: str | None) -> list[str]:
+    """The newest MCAP logs of the runs folder — the folder of ``own`` (a console's current log file), else
+    ``runs/`` — newest first, at most ``MAX_LOGS_LISTED`` (a console's Open log)."""
+    folder = Path(own).parent if own else RUNS_DIR
+    try:
+        files = [p for p in folder.glob("*.mcap") if p.is_file()]
+        files.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+    except OSError:  # the folder went away: nothing to offer, a typed path still works
+        return []
+    return [str(p) for p in files[:MAX_LOGS_LISTED]]

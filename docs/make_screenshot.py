@@ -16,7 +16,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from console.app import ConsoleApp, make_session  # noqa: E402
+from console.app import ConsoleApp  # noqa: E402
+from console.startup import make_session  # noqa: E402
 from retask_static import resolve  # noqa: E402
 
 _MARK_DRAWN = """t => Object.values((window.__viserTestpoints || {}).uplots || {}).some(({chart}) => {

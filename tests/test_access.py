@@ -137,7 +137,7 @@ def test_origins_are_normalised_as_browsers_send_them(given, want):
 def test_a_malformed_allow_origin_is_refused_with_its_text(bad, capsys, tmp_path):
     with pytest.raises(ValueError):
         OriginPolicy([bad])
-    from console.app import main
+    from console.startup import main
 
     assert main(["--allow-origin", bad, "--scenario", str(tmp_path / "missing.toml")]) == 2
     assert "origin" in capsys.readouterr().err
@@ -416,7 +416,7 @@ def test_stalled_clients_hold_under_2_mb_each_and_nothing_once_dropped(make_cons
 
 
 def _args(*argv):
-    from console.app import build_parser
+    from console.startup import build_parser
 
     return build_parser().parse_args(list(argv))
 

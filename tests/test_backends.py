@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from conftest import ApiClient, console_process, free_port
 
-from console.app import build_parser
 from console.replay import ReplayLoop, ReplaySource
+from console.startup import build_parser
 from core.errors import RetaskError
 from sim2d.robot.interface import EntitySpec, RobotBackend, RobotStart
 from sim2d.robot.mujoco_stretch import MujocoWorld

@@ -15,10 +15,10 @@ from _browser import open_pages, wait_ready
 from _viser_probe import wait_until
 from test_replay import LAB_FAR, _reset_log, sim_log
 
-from console.app import replay_session
 from console.gui.text import obligation_tag
 from console.phases import build_lanes
 from console.replay import ReplaySource
+from console.startup import replay_session
 from core.parse import parse
 
 pytestmark = pytest.mark.browser

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import ApiClient, console_process, free_port
 
-from console.app import build_parser, main
 from console.runlog import open_run_log
+from console.startup import build_parser, main
 from core.errors import RetaskError
 from sim2d.robot.scenario import load_scenario
 from sim2d.task.mcap_log import McapLog, part_path, read_log

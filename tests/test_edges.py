@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from console.app import build_parser, main
+from console.startup import build_parser, main
 from console.wire import MAX_TOKEN_FILE_BYTES, TOKEN_ENV, resolve_token
 from sim2d.task.mcap_log import McapLog
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from conftest import LAB
 
-from console.app import make_session
 from console.gui import obligation_tag
 from console.phases import build_lanes, lanes_html
+from console.startup import make_session
 from core.parse import parse
 
 

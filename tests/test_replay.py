@@ -15,9 +15,10 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, ApiClient, console_process, free_port
 
-from console.app import ConsoleApp, main, replay_session
+from console.app import ConsoleApp
 from console.cli import main as retask
 from console.replay import ReplayLoop, ReplaySource
+from console.startup import main, replay_session
 from core.errors import RetaskError
 from sim2d.task.mcap_log import McapLog, read_log
 

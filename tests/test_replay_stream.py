@@ -15,8 +15,8 @@ from conftest import LAB
 
 import console.replay as replay_mod
 import sim2d.task.mcap_log as mcap_log
-from console.app import replay_session
 from console.replay import ReplayLoop, ReplaySource
+from console.startup import replay_session
 from core.errors import RetaskError
 from sim2d.robot.scenario import load_scenario
 from sim2d.task.mcap_log import MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES, McapLog, part_path, read_log

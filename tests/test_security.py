@@ -120,7 +120,9 @@ def test_the_spot_helper_treats_a_formula_as_data(tmp_path):
 
 def test_default_binds_are_loopback():
     from console.api import ApiServer
-    from console.app import ConsoleApp, build_parser, is_loopback
+    from console.app import ConsoleApp
+    from console.startup import build_parser
+    from console.wire import is_loopback
 
     assert inspect.signature(ConsoleApp.__init__).parameters["host"].default == "127.0.0.1"
     assert inspect.signature(ApiServer.__init__).parameters["host"].default == "127.0.0.1"
@@ -143,7 +145,7 @@ def test_default_binds_are_loopback():
     (["--host", "localhost"], False),
 ])
 def test_non_loopback_bind_without_token_warns(capsys, tmp_path, args, warned):
-    from console.app import main
+    from console.startup import main
 
     # a missing scenario makes main() return right after the checks, before anything binds
     open_access = [] if "--token" in args else ["--no-token"]  # no token at all must be asked for (issue 19)
