@@ -47,7 +47,7 @@ from _common import (  # _common also puts the repository on sys.path
 )
 
 from console import fleetcerts
-from console.fleet import FleetClient
+from console.fleetlink import FleetClient
 
 
 def _scenario(n: int, path: Path) -> list[str]:

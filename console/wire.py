@@ -2,7 +2,8 @@
 
 The limits of a request's fields (``console.commands`` declares every op's fields with them and checks
 them), the error dictionary a reply or the GUI shows, and the operator token. ``console.app`` (the composition root),
-``console.api``, ``console.gui``, ``console.robot`` and ``console.fleet`` all import it; it imports nothing
+``console.api``, ``console.gui``, the robot's (``console.robot``, ``console.robotdoor``) and the fleet console's
+(``console.fleet``, ``console.fleetpage``) modules all import it; it imports nothing
 of the console, so none of them needs the composition root (``console.app`` imports ``console.api`` and
 ``console.gui`` to build them: importing the root back from them would be a circle).
 JSON values themselves come from ``sim2d.task.jsonable``.

@@ -1,6 +1,7 @@
 """The fleet's wire on Zenoh: session configuration, key names and the JSON request/reply shape.
 
-Why one module: the robot process (``console.robot``) and the console side (``console.fleet``) must agree on
+Why one module: the robot process (``console.robotlink``, ``console.robotdoor``) and the console side
+(``console.fleetlink``) must agree on
 every key and message; both import them from here. Zenoh (``eclipse-zenoh``) is the bus; nothing here
 relays or queues messages itself.
 

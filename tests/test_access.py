@@ -503,7 +503,7 @@ def test_drag_gate_without_a_client_is_refused(locked):
 
 def test_the_fleet_console_page_is_guarded_the_same_way():
     """`retask console --fleet` serves its own viser page: the same Origin check and inbound allowlist."""
-    from console.fleet import FleetConsole
+    from console.fleetpage import FleetConsole
 
     port = free_port()
     con = FleetConsole(SimpleNamespace(token=None), port=port, allow_origins=["http://10.0.0.7:8090"])  # not started

@@ -19,6 +19,7 @@ from console.app import ConsoleApp
 from console.commands import API, DOOR, GUI, ZENOH, Right
 from console.gui.consolegui import ConsoleGui
 from console.robot import RobotNode
+from console.robotdoor import RobotDoor
 from console.wire import COORD_LIMIT, MAX_SPEC_CHARS, SPEED_PERCENT_MAX, SPEED_PERCENT_MIN
 from core.errors import RetaskError
 from sim2d.robot.scenario import load_scenario
@@ -99,7 +100,7 @@ def _calls(fn) -> set[str]:
     return out
 
 
-@pytest.mark.parametrize("door", [ApiServer._handle_raw, RobotNode._serve_cmd, RobotNode._serve_stop, ConsoleGui.call,
+@pytest.mark.parametrize("door", [ApiServer._handle_raw, RobotDoor.serve_cmd, RobotDoor.serve_stop, ConsoleGui.call,
                                   ConsoleApp._drag_move])
 def test_every_front_door_decodes_through_the_layer(door):
     assert "commands.decode" in _calls(door), door.__qualname__
@@ -145,7 +146,7 @@ def test_rights_and_lanes():
 
 
 class _Query:
-    """A Zenoh query as RobotNode._serve_* use it: a payload, then one reply or error."""
+    """A Zenoh query as RobotDoor.serve_* use it: a payload, then one reply or error."""
 
     def __init__(self, msg: dict):
         self.payload = json.dumps(msg).encode()
@@ -176,7 +177,7 @@ def node():
 ])
 def test_the_robot_refuses_what_the_declaration_refuses(node, msg, field, kind):
     q = _Query(msg)
-    node._serve_cmd(q)
+    node.door.serve_cmd(q)
     ((ok, body),) = q.replies
     assert not ok and body["error"]["field"] == field and body["error"]["kind"] == kind, body
     assert node.loop.mode == "paused"
@@ -184,7 +185,7 @@ def test_the_robot_refuses_what_the_declaration_refuses(node, msg, field, kind):
 
 def test_the_robot_runs_a_declared_op_through_its_handler(node):
     q = _Query({"op": "event", "name": "alarm"})
-    node._serve_cmd(q)
+    node.door.serve_cmd(q)
     ((ok, body),) = q.replies
     assert ok and body["result"]["event"] == "alarm" and body["op"] == "event"
 

@@ -20,7 +20,8 @@ from _viser_probe import ViserProbe, wait_until
 from conftest import ROOT, free_port
 
 from console import fleetcerts, zlink
-from console.fleet import ALL, FleetClient, FleetConsole
+from console.fleetlink import FleetClient
+from console.fleetpage import ALL, FleetConsole
 from console.robot import RobotNode
 from sim2d.robot.scenario import load_scenario
 from sim2d.task.mcap_log import read_log

@@ -10,7 +10,7 @@ from conftest import ROOT
 
 from console import zlink
 from console.cli import main
-from console.robot import PeerTracker
+from console.robotwatch import PeerTracker
 from core.errors import RetaskError
 from core.parse import parse
 from retask_static import resolve

@@ -29,7 +29,8 @@ from conftest import ROOT, free_port
 from test_fleet import SCENARIO, make_certs, security
 
 from console import zlink
-from console.fleet import FleetClient, FleetConsole
+from console.fleetlink import FleetClient
+from console.fleetpage import FleetConsole
 from console.robot import RobotNode
 from sim2d.robot.scenario import load_scenario
 
@@ -320,7 +321,7 @@ def test_a_robot_that_loses_its_console_holds_itself_and_stays_held(tmp_path):
         wait_until(lambda: node.session.t > t0 + 3.0, WAIT, "r1 running with no console")  # never armed
         assert node.loop.mode == "running"
         c = FleetClient("tdead", connect=[ep], security=security(certs, "c1", "tdead"))
-        wait_until(lambda: node._console_at is not None, WAIT, "r1 hears the console")
+        wait_until(lambda: node.deadman.heard_at is not None, WAIT, "r1 hears the console")
         t1 = node.session.t
         wait_until(lambda: node.session.t > t1 + 7.0, WAIT, "r1 running on, its console beating")
         assert node.loop.mode == "running"  # 7 s of sim time under a 3 s deadman: the beats arrive
@@ -330,8 +331,8 @@ def test_a_robot_that_loses_its_console_holds_itself_and_stays_held(tmp_path):
         assert node.loop.run_stop_reason.startswith("deadman: no console heard for")
         c = FleetClient("tdead", connect=[ep], token=TOKEN, security=security(certs, "c2", "tdead"))
         assert c.wait_for(lambda c: c.condition("r1") == "live", WAIT)
-        beat = node._console_at
-        wait_until(lambda: node._console_at != beat, WAIT, "r1 hears the new console")
+        beat = node.deadman.heard_at
+        wait_until(lambda: node.deadman.heard_at != beat, WAIT, "r1 hears the new console")
         assert node.loop.mode == "run-stopped"  # heard again: still held
         assert c.request("r1", "resume", timeout=WAIT).ok and node.loop.mode == "running"
     finally:

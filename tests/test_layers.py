@@ -183,7 +183,7 @@ def test_the_import_reader_sees_module_level_and_function_level_imports(tmp_path
 
 def test_no_import_circle_between_project_modules():
     graph, _ = _imports(_modules())
-    assert graph["console.app"] >= {"console.api", "console.gui", "sim2d.task.session"}  # the graph is read
+    assert graph["console.app"] >= {"console.api", "console.gui", "console.taskops"}  # the graph is read
     assert _cycles(graph) == []
 
 
