@@ -409,18 +409,25 @@ class _NoFrameLogger(logging.LoggerAdapter):
         super().log(level, msg, *args, **kwargs)
 
 
+_AT_ONCE = frozenset(n for n, c in commands.COMMANDS.items() if c.safety and c.via is Via.NOW)
+"""The ops a frame is answered for the moment it is read (the declaration's safety ops that wait on nothing:
+``run_stop``), ahead of the connection's queued requests."""
+
+
 def _is_run_stop(raw: Any) -> bool:
-    """Is this frame a ``run_stop`` request? (Parsed here only when it mentions run_stop: cheap for the rest.)"""
+    """Is this frame a request for an ``_AT_ONCE`` op (``run_stop``)? (Parsed here only when it mentions one:
+    cheap for the rest.)"""
     if isinstance(raw, str):
-        if "run_stop" not in raw or len(raw) > MAX_MESSAGE_BYTES:
+        if len(raw) > MAX_MESSAGE_BYTES or not any(n in raw for n in _AT_ONCE):
             return False
-    elif not isinstance(raw, (bytes, bytearray, memoryview)) or b"run_stop" not in raw or len(raw) > MAX_MESSAGE_BYTES:
+    elif not isinstance(raw, (bytes, bytearray, memoryview)) or len(raw) > MAX_MESSAGE_BYTES or \
+            not any(n.encode() in raw for n in _AT_ONCE):
         return False
     try:
         msg = json.loads(raw)
     except (ValueError, RecursionError):
         return False
-    return isinstance(msg, dict) and msg.get("op") == "run_stop"
+    return isinstance(msg, dict) and msg.get("op") in _AT_ONCE
 
 
 async def _send(ws: Any, reply: str | None) -> None:

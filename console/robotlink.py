@@ -64,8 +64,8 @@ class RobotLink:
             self._pub_status = z.declare_publisher(k(zlink.STATUS))
             cmd = z.declare_queryable(k(zlink.CMD))
             stop = z.declare_queryable(k(zlink.STOP))
-            sub = z.declare_subscriber(f"{zlink.PREFIX}/{n.fleet}/*/{zlink.STATE}", self._peer_state)
-            beat = z.declare_subscriber(f"{zlink.CONSOLE_PREFIX}/{n.fleet}/*", lambda _sample: n.deadman.beat())
+            sub = z.declare_subscriber(f"{zlink.PREFIX}/{n.fleet}/*/{zlink.STATE}", self.on_peer_state)
+            beat = z.declare_subscriber(f"{zlink.CONSOLE_PREFIX}/{n.fleet}/*", self.on_console_beat)
             token = z.liveliness().declare_token(k(zlink.ALIVE))
             self._decl = [sub, beat, token, cmd, stop]
             self._z = z
@@ -130,9 +130,14 @@ class RobotLink:
         except zenoh.ZError:  # the session is being closed under us (partition)
             pass
 
-    # ------------------------------------------------------------------ in: peers
+    # ------------------------------------------------------------------ in: peers and consoles
 
-    def _peer_state(self, sample: Any) -> None:
+    def on_console_beat(self, sample: Any) -> None:
+        """A console's heartbeat (``retask-console/<fleet>/<console>``; with certificates only consoles' pass)."""
+        self.node.deadman.beat()
+
+    def on_peer_state(self, sample: Any) -> None:
+        """A peer's state message: where it is, for this robot's world (``PeerTracker.heard``)."""
         n = self.node
         name = zlink.robot_of(sample.key_expr, n.fleet)
         if name is None or name == n.robot:

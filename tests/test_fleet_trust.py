@@ -74,10 +74,10 @@ def trust(tmp_path_factory):
     r2 = RobotNode(load_scenario(scen), "r2", FLEET, listen=[eps["r2"]], connect=[eps["r1"]], token=TOKEN,
                    security=security(certs, "r2", FLEET, "robot"), deadman_s=0)
     r2_in, beats = Recorder(), Recorder()
-    peer_state, beat = r2._peer_state, r2._console_beat
+    peer_state, beat = r2.link.on_peer_state, r2.link.on_console_beat
     # what r2's session delivers (after its access control), then r2's own handling
-    r2._peer_state = lambda s: (r2_in(s), peer_state(s))
-    r2._console_beat = lambda s: (beats(s), beat(s))
+    r2.link.on_peer_state = lambda s: (r2_in(s), peer_state(s))
+    r2.link.on_console_beat = lambda s: (beats(s), beat(s))
     r2.start()
     c = FleetClient(FLEET, connect=[eps["r1"]], listen=[eps["c1"]], token=TOKEN,
                     security=security(certs, "c1", FLEET))
@@ -243,8 +243,8 @@ def test_the_same_attack_works_on_an_insecure_fleet(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     r2 = RobotNode(load_scenario(scen), "r2", "tins", listen=[ep], deadman_s=0)
     seen = Recorder()
-    peer_state = r2._peer_state
-    r2._peer_state = lambda s: (seen(s), peer_state(s))
+    peer_state = r2.link.on_peer_state
+    r2.link.on_peer_state = lambda s: (seen(s), peer_state(s))
     r2.start()
     c_ep = f"tcp/127.0.0.1:{free_port()}"
     c = FleetClient("tins", connect=[ep], listen=[c_ep])
