@@ -150,6 +150,7 @@ class ApiServer:
         self._pool = concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="retask-api")
         # pause only: a pool that slow modifications or a step batch never occupy
         self._control_pool = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="retask-api-control")
+        self._lanes = commands.Lanes(control=self._control_pool, brief=self._pool, slow=self._pool)
         self.connections = 0  # currently open
         self.total_connections = 0
         self._tel_cache: tuple[int, str] | None = None
@@ -341,13 +342,13 @@ class ApiServer:
             return {"subscribed": True, "rate_hz": req.rate_hz}
         if isinstance(req, commands.Unsubscribe):
             return {"subscribed": False, "was_subscribed": self.fanout.remove(ws)}
-        if cmd.right is Right.VIEWER:  # run_stop: no lock, no pool (see ConsoleApp.op_run_stop)
-            return self.console.acting(state.get("who") or "API", lambda: commands.execute(self.console, req))
-        if cmd.via is Via.NOW:  # replay-only ops and resume: nothing to wait on
-            return commands.execute(self.console, req)
-        # pause waits at most one control period for the step in progress: a pool slow work never occupies
-        pool = self._control_pool if cmd.via is Via.CONTROL else self._pool
-        return await asyncio.get_running_loop().run_in_executor(pool, commands.execute, self.console, req)
+        # the op's lane is its declaration's: NOW on this loop (run_stop: no lock, no pool; resume, the replay's
+        # speed), CONTROL (pause: at most one control period) on a pool slow work never occupies, the rest on
+        # the pool; run_stop names who sent it (every viewer may stop: the log says who did)
+        who = state.get("who") if cmd.right is Right.VIEWER else None
+        fut = commands.submit(self.console, req, self._lanes,
+                              (lambda call: self.console.acting(who or "API", call)) if who else None)
+        return fut.result() if fut.done() else await asyncio.wrap_future(fut)
 
     def _json_snapshot(self) -> dict:
         """The latest snapshot as JSON values, converted once per loop version (telemetry and detail share it)."""

@@ -9,25 +9,31 @@ its limits (``msgspec.Meta``) — plus what each door needs to know about it, in
   answers ``run_stop`` the moment its frame is read);
 - ``via``: how it leaves the caller's thread — ``NOW`` (on it: takes no lock a control step holds),
   ``CONTROL`` (waits at most one control period: a lane that slow work never occupies), ``BRIEF`` (the
-  session lock for a moment) or ``SLOW`` (may take seconds: Spot, a batch of steps, a replay console);
+  session lock for a moment) or ``SLOW`` (may take seconds: Spot, a batch of steps, a replay console). A door
+  names one :class:`Lanes` — an executor per ``Via`` (``INLINE``: the caller's thread; a thread pool; one
+  worker) — and :func:`submit` runs a request on the lane its declaration's ``via`` picks;
 - ``doors``: which front doors offer it, and ``handler``: ``op_<name>`` of the door's target (the
   ConsoleApp for the API and the page, the RobotNode for Zenoh) or ``DOOR`` (the door answers it itself,
   e.g. the API's ``subscribe``).
 
 :func:`decode` turns a JSON object into the typed request or raises a ``RetaskError`` naming the field
-(``bad_request``; ``too_large`` for an oversized spec; ``unknown_op``); :func:`execute` calls its handler.
+(``bad_request``; ``too_large`` for an oversized spec; ``unknown_op``); :func:`execute` calls its handler,
+:func:`submit` on the lane of its ``via``.
 Adding an op: one ``Struct`` and one ``Command`` here, plus its handler (``tests/test_commands.py`` checks
 that no door handles an op this module does not declare, and docs/api.md's table against ``COMMANDS``).
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import enum
+import functools
 import json
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Protocol
 
 import msgspec
 
@@ -361,3 +367,51 @@ def execute(target: Any, req: _Req) -> Any:
 
 
 _BY_TYPE = {c.request: c for c in COMMANDS.values()}
+
+
+# ---------------------------------------------------------------------------------------------- lanes
+
+
+class Lane(Protocol):
+    """Where a call runs: ``submit(fn)`` returns the Future of ``fn()`` (a ``concurrent.futures.Executor``)."""
+
+    def submit(self, fn: Callable[[], Any], /) -> concurrent.futures.Future: ...
+
+
+class _Inline:
+    """The caller's own thread: ``submit`` runs ``fn`` before it returns (a done Future)."""
+
+    def submit(self, fn: Callable[[], Any], /) -> concurrent.futures.Future:
+        f: concurrent.futures.Future = concurrent.futures.Future()
+        try:
+            f.set_result(fn())
+        except BaseException as e:  # the Future carries it to the door, as a pool's would
+            f.set_exception(e)
+        return f
+
+
+INLINE: Lane = _Inline()
+"""The lane of a door's ``NOW`` ops (and any other it runs where the request arrived)."""
+
+
+@dataclass(frozen=True)
+class Lanes:
+    """A door's lanes, one per ``Via``: how its ops leave the thread the request arrived on. A lane may
+    serve several kinds (the Zenoh robot answers all but ``SLOW`` on its query thread); ``NOW`` is always
+    ``INLINE``, so RUN-STOP waits on nothing."""
+
+    control: Lane
+    brief: Lane
+    slow: Lane
+
+    def of(self, via: Via) -> Lane:
+        return {Via.NOW: INLINE, Via.CONTROL: self.control, Via.BRIEF: self.brief, Via.SLOW: self.slow}[via]
+
+
+def submit(target: Any, req: _Req, lanes: Lanes, around: Callable[[Callable[[], Any]], Any] | None = None
+           ) -> concurrent.futures.Future:
+    """Run the request's handler on ``target`` on the lane its declaration's ``via`` names (``around(call)``,
+    if given, runs the call, e.g. with who acts named); the Future of its result. The one way a door's op
+    leaves the thread it arrived on."""
+    call = functools.partial(execute, target, req)
+    return lanes.of(_BY_TYPE[type(req)].via).submit(functools.partial(around, call) if around else call)

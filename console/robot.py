@@ -132,7 +132,6 @@ class RobotNode:
 
     def start(self) -> RobotNode:
         self.rejoin()
-        self.door.start()
         threading.Thread(target=self._heartbeat, name="retask-robot-heartbeat", daemon=True).start()
         self.loop.start()
         return self

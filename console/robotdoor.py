@@ -1,20 +1,20 @@
 """The fleet robot's front door on Zenoh: the queries on ``retask/<fleet>/<robot>/cmd`` and ``.../stop``.
 
 Every request is decoded by the command layer (``console.commands``, door ``ZENOH``) and run by its handler
-on the robot (``RobotNode.op_*``, through ``commands.execute``); its right is checked here (``authorise``:
-with a token, every operator op needs it) and every failure is a reply — the robot carries on. One thread
-per queryable drains Zenoh's channel (``drain``), so a run-stop on ``stop`` never queues behind a request on
-``cmd``; a ``Via.SLOW`` request (a modification: Spot can take seconds) goes to the modification worker, so
-events, moves and pause keep being served meanwhile. A reply leaves on this robot's own key, never the
-query's (``reply``).
+on the robot (``RobotNode.op_*``) on the lane its declaration's ``via`` names (``commands.submit``, this
+door's ``LANES``: everything on the query's own thread but ``Via.SLOW``, a modification — Spot can take
+seconds — which goes to the modification worker, one thread in arrival order, so events, moves and pause
+keep being served meanwhile). Its right is checked here (``authorise``: with a token, every operator op
+needs it) and every failure is a reply — the robot carries on. One thread per queryable drains Zenoh's
+channel (``drain``), so a run-stop on ``stop`` never queues behind a request on ``cmd``. A reply leaves on
+this robot's own key, never the query's (``reply``).
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import hmac
 import logging
-import queue
-import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -34,15 +34,13 @@ class RobotDoor:
         self.node = node
         """The handlers' target (``console.robot.RobotNode``): its ``op_*``, ``loop``, ``robot``, ``fleet``,
         ``token``."""
-        self._slow: queue.Queue = queue.Queue()
-        self._worker: threading.Thread | None = None
-
-    def start(self) -> None:
-        self._worker = threading.Thread(target=self._work, name="retask-robot-modify", daemon=True)
-        self._worker.start()
+        self._worker = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="retask-robot-modify")
+        self.lanes = commands.Lanes(control=commands.INLINE, brief=commands.INLINE, slow=self._worker)
+        """How this door's ops leave the query's thread: ``SLOW`` to the modification worker, the rest on it."""
 
     def close(self) -> None:
-        self._slow.put(None)
+        """The worker takes no more requests; the one running finishes, those queued are cancelled."""
+        self._worker.shutdown(wait=False, cancel_futures=True)
 
     def drain(self, qable: Any, fn: Callable[[Any], None]) -> None:
         """Serve one queryable's queries with ``fn`` until it is undeclared (a partition or close)."""
@@ -97,11 +95,11 @@ class RobotDoor:
             self.node.loop.run_stop("RUN-STOP (malformed request)")
             self.reply(q, "run_stop", zlink.STOP, error=e)
             return
-        self.reply(q, "run_stop", zlink.STOP, commands.execute(self.node, req))
+        self.answer(q, "run_stop", zlink.STOP, commands.submit(self.node, req, self.lanes))
 
     def serve_cmd(self, q: Any) -> None:
-        """A request on ``.../cmd``: decoded by the command layer; a ``SLOW`` one (a modification: Spot can
-        take seconds) goes to the modification worker, the rest are answered on this thread."""
+        """A request on ``.../cmd``: decoded by the command layer, run on the lane of its ``via`` and
+        answered when it is done (a ``SLOW`` one by the modification worker, the rest on this thread)."""
         op = None
         try:
             msg = zlink.decode_request(q.payload)
@@ -111,14 +109,24 @@ class RobotDoor:
                 raise zlink.bad_field("op", f"{op} has its own key .../{zlink.STOP}")
             self.authorise(cmd, msg)
             req = commands.decode(op, {k: v for k, v in msg.items() if k != "op"}, commands.ZENOH)
-            if cmd.via is Via.SLOW:
-                self._slow.put((q, req))  # the worker replies
-                return
-            result = commands.execute(self.node, req)
+            fut = commands.submit(self.node, req, self.lanes)  # a worker closed with the robot raises here
         except Exception as e:  # every failure is a reply; the robot carries on
             self.reply(q, op, zlink.CMD, error=e)
             return
-        self.reply(q, op, zlink.CMD, result)
+        self.answer(q, cmd.name, zlink.CMD, fut)
+
+    def answer(self, q: Any, op: str, leaf: str, fut: concurrent.futures.Future) -> None:
+        """Reply to ``q`` with ``fut``'s outcome once it is done (now, if it ran on this thread)."""
+
+        def done(f: concurrent.futures.Future) -> None:
+            if f.cancelled():  # the robot is closing: the worker dropped it
+                self.reply(q, op, leaf, error=RetaskError("the robot is shutting down", kind="state"))
+            elif f.exception() is not None:
+                self.reply(q, op, leaf, error=f.exception())
+            else:
+                self.reply(q, op, leaf, f.result())
+
+        fut.add_done_callback(done)
 
     def authorise(self, cmd: commands.Command, msg: dict) -> None:
         """With a token, every operator op needs it (the consoles' API rule: the same rights whatever the way
@@ -129,17 +137,3 @@ class RobotDoor:
             return
         if not isinstance(given, str) or not hmac.compare_digest(given.encode(), token.encode()):
             raise zlink.bad_field("token", f"{cmd.name} needs the operator token of this robot", "unauthorized")
-
-    def _work(self) -> None:
-        """The modification worker: ``SLOW`` requests in arrival order, each answered when it is done."""
-        while True:
-            item = self._slow.get()
-            if item is None:
-                return
-            q, req = item
-            try:
-                res = commands.execute(self.node, req)
-            except Exception as e:
-                self.reply(q, commands.name_of(req), zlink.CMD, error=e)
-            else:
-                self.reply(q, commands.name_of(req), zlink.CMD, res)
