@@ -17,6 +17,7 @@ import asyncio
 import dataclasses
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from typing import Any
 
 from websockets.asyncio.server import broadcast
@@ -24,6 +25,8 @@ from websockets.protocol import State
 
 SLICE = 16
 """Subscribers written between two yields to the event loop."""
+FANOUT_DUTY = 0.5
+"""Largest share of the API loop's time telemetry pushes take (each push is followed by a rest)."""
 BACKLOG_BYTES = 512 << 10
 """A subscriber with more unsent bytes than this is skipped (a telemetry message is < 256 KiB)."""
 
@@ -43,8 +46,10 @@ class TelemetryFanout:
     ``max_push_hz`` a second, and the latest again whenever its heartbeat passes without one.
     """
 
-    def __init__(self, text: Callable[[int], str], version: Callable[[], int], max_push_hz: float):
+    def __init__(self, text: Callable[[int], str], version: Callable[[], int], max_push_hz: float,
+                 busy: Callable[[], AbstractContextManager] = nullcontext):
         self._text = text
+        self._busy = busy  # each push is foreground work: the predictor pauses meanwhile (sim2d.task.foreground)
         self._version = version
         self._min_gap = 1.0 / max_push_hz
         self._subs: dict[Any, _Sub] = {}
@@ -52,6 +57,7 @@ class TelemetryFanout:
         self.seq = 0
         self.pushes = 0
         self.skipped = 0  # (subscriber, push) pairs left out because the subscriber had not drained
+        self.busy_s = 0.0  # wall seconds spent pushing (the rest after each push keeps it <= FANOUT_DUTY)
 
     def add(self, ws: Any, rate_hz: float) -> None:
         """Subscribe ``ws`` (or change its rate); the first message goes out at once."""
@@ -78,7 +84,16 @@ class TelemetryFanout:
             version = self._version()
             due = [ws for ws, s in self._subs.items() if self._next(s, version) <= now]
             if due:
-                await self._push(due, version, now)
+                with self._busy():
+                    await self._push(due, version, now)
+                # Why: pushes re-arm as soon as they end (200 subscribers at 60 Hz asked for 12 000 sends a
+                # second), so the fanout took the whole loop and a run_stop frame waited in its gaps (bench/
+                # runstop.py subs: p99 104 ms on a quiet machine). It rests as long as it pushed: at most
+                # FANOUT_DUTY of the loop's time, whatever the machine's speed; subscribers then get the
+                # latest a little later, RUN-STOP never waits for them.
+                spent = time.monotonic() - now
+                self.busy_s += spent
+                await asyncio.sleep(spent * (1.0 - FANOUT_DUTY) / FANOUT_DUTY)
                 continue
             wait = min((self._next(s, version) for s in self._subs.values()), default=None)
             try:
