@@ -258,10 +258,10 @@ def test_the_same_attack_works_on_an_insecure_fleet(tmp_path):
         def fooled(c) -> bool:
             rogue.put(zlink.key("tins", "r1", zlink.STATE), _fake("r1"))
             rogue.put(zlink.key("tins", "r9", zlink.STATE), _fake("r9"))
-            return "r9" in c.names() and seen.rogue() != []
+            r1 = c.view("r1")  # r9 is listed from its liveliness token alone: wait for r1's fake state too
+            return "r9" in c.names() and seen.rogue() != [] and (r1 is not None and r1.state or {}).get("x") == FAKE_X
 
         assert c.wait_for(fooled, WAIT)
-        assert (c.view("r1").state or {}).get("x") == FAKE_X
         out = c.run_stop_all("insecure", timeout=WAIT)
         assert "r1" in out["stopped"] and not out["authenticated"]
         q.undeclare()
