@@ -151,6 +151,7 @@ class ApiServer:
         self._pool = concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="retask-api")
         # pause only: a pool that slow modifications or a step batch never occupy
         self._control_pool = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="retask-api-control")
+        self._lanes = commands.Lanes(control=self._control_pool, brief=self._pool, slow=self._pool)
         self.connections = 0  # currently open
         self.total_connections = 0
         self._tel_cache: tuple[int, str] | None = None
@@ -344,13 +345,13 @@ class ApiServer:
             return {"subscribed": True, "rate_hz": req.rate_hz}
         if isinstance(req, commands.Unsubscribe):
             return {"subscribed": False, "was_subscribed": self.fanout.remove(ws)}
-        if cmd.right is Right.VIEWER:  # run_stop: no lock, no pool (see ConsoleApp.op_run_stop)
-            return self.console.acting(state.get("who") or "API", lambda: commands.execute(self.console, req))
-        if cmd.via is Via.NOW:  # replay-only ops and resume: nothing to wait on
-            return commands.execute(self.console, req)
-        # pause waits at most one control period for the step in progress: a pool slow work never occupies
-        pool = self._control_pool if cmd.via is Via.CONTROL else self._pool
-        return await asyncio.get_running_loop().run_in_executor(pool, commands.execute, self.console, req)
+        # the op's lane is its declaration's: NOW on this loop (run_stop: no lock, no pool; resume, the replay's
+        # speed), CONTROL (pause: at most one control period) on a pool slow work never occupies, the rest on
+        # the pool; run_stop names who sent it (every viewer may stop: the log says who did)
+        who = state.get("who") if cmd.right is Right.VIEWER else None
+        fut = commands.submit(self.console, req, self._lanes,
+                              (lambda call: self.console.acting(who or "API", call)) if who else None)
+        return fut.result() if fut.done() else await asyncio.wrap_future(fut)
 
     def _foreground(self) -> AbstractContextManager:
         """A busy section of the task's foreground gate (the background predictor pauses meanwhile)."""
@@ -417,18 +418,25 @@ class _NoFrameLogger(logging.LoggerAdapter):
         super().log(level, msg, *args, **kwargs)
 
 
+_AT_ONCE = frozenset(n for n, c in commands.COMMANDS.items() if c.safety and c.via is Via.NOW)
+"""The ops a frame is answered for the moment it is read (the declaration's safety ops that wait on nothing:
+``run_stop``), ahead of the connection's queued requests."""
+
+
 def _is_run_stop(raw: Any) -> bool:
-    """Is this frame a ``run_stop`` request? (Parsed here only when it mentions run_stop: cheap for the rest.)"""
+    """Is this frame a request for an ``_AT_ONCE`` op (``run_stop``)? (Parsed here only when it mentions one:
+    cheap for the rest.)"""
     if isinstance(raw, str):
-        if "run_stop" not in raw or len(raw) > MAX_MESSAGE_BYTES:
+        if len(raw) > MAX_MESSAGE_BYTES or not any(n in raw for n in _AT_ONCE):
             return False
-    elif not isinstance(raw, (bytes, bytearray, memoryview)) or b"run_stop" not in raw or len(raw) > MAX_MESSAGE_BYTES:
+    elif not isinstance(raw, (bytes, bytearray, memoryview)) or len(raw) > MAX_MESSAGE_BYTES or \
+            not any(n.encode() in raw for n in _AT_ONCE):
         return False
     try:
         msg = json.loads(raw)
     except (ValueError, RecursionError):
         return False
-    return isinstance(msg, dict) and msg.get("op") == "run_stop"
+    return isinstance(msg, dict) and msg.get("op") in _AT_ONCE
 
 
 async def _send(ws: Any, reply: str | None) -> None:

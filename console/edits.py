@@ -23,6 +23,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
+from console.runops import mode_of
 from console.timeline import spec_before, spec_diff
 from core import ast as A
 from core.errors import RetaskError
@@ -281,13 +282,13 @@ class EditOps:
         running = self.loop.mode == "running"
         self.loop.pause()
         self.edits.take_hold(Hold(self.who, float(self.session.t), running))
-        return {**self._mode(), "hold": self.hold_status()}
+        return {**mode_of(self.loop), "hold": self.hold_status()}
 
     def op_release_hold(self) -> dict:
         """Cancel the edit: the hold ends and a robot that was running when held runs again (a run-stop
         stays engaged: only its own release ends it)."""
         self._refuse_in_replay("release hold")
-        return {**self._end_hold(), **self._mode()}
+        return {**self._end_hold(), **mode_of(self.loop)}
 
     def _end_hold(self) -> dict:
         h = self.edits.release()

@@ -137,7 +137,7 @@ def test_origins_are_normalised_as_browsers_send_them(given, want):
 def test_a_malformed_allow_origin_is_refused_with_its_text(bad, capsys, tmp_path):
     with pytest.raises(ValueError):
         OriginPolicy([bad])
-    from console.app import main
+    from console.startup import main
 
     assert main(["--allow-origin", bad, "--scenario", str(tmp_path / "missing.toml")]) == 2
     assert "origin" in capsys.readouterr().err
@@ -418,7 +418,7 @@ def test_stalled_clients_hold_under_2_mb_each_and_nothing_once_dropped(make_cons
 
 
 def _args(*argv):
-    from console.app import build_parser
+    from console.startup import build_parser
 
     return build_parser().parse_args(list(argv))
 
@@ -505,7 +505,7 @@ def test_drag_gate_without_a_client_is_refused(locked):
 
 def test_the_fleet_console_page_is_guarded_the_same_way():
     """`retask console --fleet` serves its own viser page: the same Origin check and inbound allowlist."""
-    from console.fleet import FleetConsole
+    from console.fleetpage import FleetConsole
 
     port = free_port()
     con = FleetConsole(SimpleNamespace(token=None), port=port, allow_origins=["http://10.0.0.7:8090"])  # not started

@@ -29,7 +29,8 @@ from conftest import ROOT, free_port
 from test_fleet import SCENARIO, make_certs, security
 
 from console import zlink
-from console.fleet import FleetClient, FleetConsole
+from console.fleetlink import FleetClient
+from console.fleetpage import FleetConsole
 from console.robot import RobotNode
 from sim2d.robot.scenario import load_scenario
 
@@ -73,10 +74,10 @@ def trust(tmp_path_factory):
     r2 = RobotNode(load_scenario(scen), "r2", FLEET, listen=[eps["r2"]], connect=[eps["r1"]], token=TOKEN,
                    security=security(certs, "r2", FLEET, "robot"), deadman_s=0)
     r2_in, beats = Recorder(), Recorder()
-    peer_state, beat = r2._peer_state, r2._console_beat
+    peer_state, beat = r2.link.on_peer_state, r2.link.on_console_beat
     # what r2's session delivers (after its access control), then r2's own handling
-    r2._peer_state = lambda s: (r2_in(s), peer_state(s))
-    r2._console_beat = lambda s: (beats(s), beat(s))
+    r2.link.on_peer_state = lambda s: (r2_in(s), peer_state(s))
+    r2.link.on_console_beat = lambda s: (beats(s), beat(s))
     r2.start()
     c = FleetClient(FLEET, connect=[eps["r1"]], listen=[eps["c1"]], token=TOKEN,
                     security=security(certs, "c1", FLEET))
@@ -242,8 +243,8 @@ def test_the_same_attack_works_on_an_insecure_fleet(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     r2 = RobotNode(load_scenario(scen), "r2", "tins", listen=[ep], deadman_s=0)
     seen = Recorder()
-    peer_state = r2._peer_state
-    r2._peer_state = lambda s: (seen(s), peer_state(s))
+    peer_state = r2.link.on_peer_state
+    r2.link.on_peer_state = lambda s: (seen(s), peer_state(s))
     r2.start()
     c_ep = f"tcp/127.0.0.1:{free_port()}"
     c = FleetClient("tins", connect=[ep], listen=[c_ep])
@@ -257,10 +258,10 @@ def test_the_same_attack_works_on_an_insecure_fleet(tmp_path):
         def fooled(c) -> bool:
             rogue.put(zlink.key("tins", "r1", zlink.STATE), _fake("r1"))
             rogue.put(zlink.key("tins", "r9", zlink.STATE), _fake("r9"))
-            return "r9" in c.names() and seen.rogue() != []
+            r1 = c.view("r1")  # r9 is listed from its liveliness token alone: wait for r1's fake state too
+            return "r9" in c.names() and seen.rogue() != [] and (r1 is not None and r1.state or {}).get("x") == FAKE_X
 
         assert c.wait_for(fooled, WAIT)
-        assert (c.view("r1").state or {}).get("x") == FAKE_X
         out = c.run_stop_all("insecure", timeout=WAIT)
         assert "r1" in out["stopped"] and not out["authenticated"]
         q.undeclare()
@@ -320,7 +321,7 @@ def test_a_robot_that_loses_its_console_holds_itself_and_stays_held(tmp_path):
         wait_until(lambda: node.session.t > t0 + 3.0, WAIT, "r1 running with no console")  # never armed
         assert node.loop.mode == "running"
         c = FleetClient("tdead", connect=[ep], security=security(certs, "c1", "tdead"))
-        wait_until(lambda: node._console_at is not None, WAIT, "r1 hears the console")
+        wait_until(lambda: node.deadman.heard_at is not None, WAIT, "r1 hears the console")
         t1 = node.session.t
         wait_until(lambda: node.session.t > t1 + 7.0, WAIT, "r1 running on, its console beating")
         assert node.loop.mode == "running"  # 7 s of sim time under a 3 s deadman: the beats arrive
@@ -330,8 +331,8 @@ def test_a_robot_that_loses_its_console_holds_itself_and_stays_held(tmp_path):
         assert node.loop.run_stop_reason.startswith("deadman: no console heard for")
         c = FleetClient("tdead", connect=[ep], token=TOKEN, security=security(certs, "c2", "tdead"))
         assert c.wait_for(lambda c: c.condition("r1") == "live", WAIT)
-        beat = node._console_at
-        wait_until(lambda: node._console_at != beat, WAIT, "r1 hears the new console")
+        beat = node.deadman.heard_at
+        wait_until(lambda: node.deadman.heard_at != beat, WAIT, "r1 hears the new console")
         assert node.loop.mode == "run-stopped"  # heard again: still held
         assert c.request("r1", "resume", timeout=WAIT).ok and node.loop.mode == "running"
     finally:

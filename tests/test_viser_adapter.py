@@ -61,16 +61,16 @@ def test_the_guarded_server_is_not_built_on_a_mismatched_viser(monkeypatch):
 
 def test_the_console_command_refuses_to_start_with_the_missing_private_named(monkeypatch, capsys):
     started = []
-    import console.app
+    import console.startup
 
-    monkeypatch.setattr(console.app, "main", lambda argv: started.append(argv) or 0)
+    monkeypatch.setattr(console.startup, "main", lambda argv: started.append(argv) or 0)
     _without_broadcast_buffer(monkeypatch)
     assert retask(["console", "--no-token", "--no-urdf"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("retask console: the installed viser") and "WebsockServer._broadcast_buffer" in err
     assert started == []
     monkeypatch.undo()
-    monkeypatch.setattr(console.app, "main", lambda argv: started.append(argv) or 0)
+    monkeypatch.setattr(console.startup, "main", lambda argv: started.append(argv) or 0)
     assert retask(["console", "--no-token", "--no-urdf"]) == 0 and started == [["--no-token", "--no-urdf"]]
 
 

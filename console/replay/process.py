@@ -91,7 +91,7 @@ class ReplayProcess:
     def start(self) -> ReplayProcess:
         cmd, env = self._command()
         try:
-            # stdin: a pipe only this process holds; the child ends when it closes (console.app main)
+            # stdin: a pipe only this process holds; the child ends when it closes (console.startup main)
             self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                          stderr=subprocess.STDOUT, text=True, errors="replace", close_fds=True)
         except OSError as e:
