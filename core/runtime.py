@@ -210,6 +210,14 @@ def _row_ops(fns: Iterable) -> int:
     return sum(lit.pred.ops for fn in fns for clause in fn.clauses for lit in clause)
 
 
+def _within_budget(cpu: float, budget: float) -> None:
+    """Refuse a modification whose control step would take ``cpu`` ms of CPU, over ``budget`` ms."""
+    if cpu > budget:
+        raise RetaskError(f"refused: with this modification one control step takes {cpu:.1f} ms of CPU on the "
+                          f"current state, over the step budget of {budget:g} ms; simplify it or split the task",
+                          kind="budget")
+
+
 def _op_cost_ms(fns: list, n: int, m: int) -> float:
     """CPU milliseconds per compiled operation of a step's rows, measured once on ``fns`` (the task's own
     functions, at a generic state x = 0.25, env = 1, away from the singular points of dist and bearing; the
@@ -1030,10 +1038,7 @@ class Executor:
             raise RetaskError(f"refused: with this modification the control step fails on the current state "
                               f"({type(exc).__name__}: {exc})", kind="budget") from None
         pm.ms["step_check"] = (time.perf_counter() - t0) * 1e3
-        if cpu > budget:
-            raise RetaskError(f"refused: with this modification one control step takes {cpu:.1f} ms of CPU on the "
-                              f"current state, over the step budget of {budget:g} ms; simplify it or split the "
-                              "task", kind="budget")
+        _within_budget(cpu, budget)
         return pm
 
     def _check_rows(self, pm: _modify.PreparedModification, budget: float, t0: float
@@ -1053,10 +1058,7 @@ class Executor:
         extra = (_row_ops(new_fns) - _row_ops(old_fns)) * self._op_ms
         cpu = self._last_cpu_ms + max(extra, 0.0)
         pm.ms["step_check"] = (time.perf_counter() - t0) * 1e3
-        if cpu > budget:
-            raise RetaskError(f"refused: with this modification one control step takes {cpu:.1f} ms of CPU on the "
-                              f"current state, over the step budget of {budget:g} ms; simplify it or split the "
-                              "task", kind="budget")
+        _within_budget(cpu, budget)
         return pm
 
     def _old_functions(self, ch) -> list:
